@@ -1,0 +1,270 @@
+"""The paper's heading-correction filter (Laidig, Schauer, Seel, ICORR 2017).
+
+Per sample: the joint axis in both earth frames (eqs. 6-7), the heading offset of
+their horizontal projections (eq. 8), the trust rating (eq. 14) and the clipped,
+trust-weighted exponential filter (eq. 15); then the corrected ``quat2`` (eq. 9)
+and the hinge angle (eq. 13, or eq. 11).
+
+The recursion is compiled with numba; :meth:`HeadingFilter.step` calls the same
+kernel on one sample, so online and batch results agree to the last bit.
+
+References
+----------
+D. Laidig, P. Schauer, T. Seel, "Exploiting Kinematic Constraints to Compensate
+Magnetic Disturbances when Calculating Joint Angles of Approximate Hinge Joints
+from Orientation Estimates of Inertial Sensors", IEEE ICORR 2017, 971-976,
+doi:10.1109/ICORR.2017.8009375.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from imujoint import Estimate, Recording
+from imujoint.angles import axis_to_z
+from imujoint.quat import wrap_to_pi
+from imujoint.recording import InputError
+
+from .base import check_params_field, require_orientations
+
+__all__ = ["HeadingFilter", "HeadingFilterParams", "HeadingFilterState", "FilterStep"]
+
+_ANGLE_METHODS = {"eq13": 0, "eq11": 1}
+
+
+@dataclass(frozen=True, kw_only=True)
+class HeadingFilterParams:
+    """Parameters of :class:`HeadingFilter`.
+
+    Attributes
+    ----------
+    tau : float, s
+        Time constant of the exponential filter (eq. 15). Default 0.05 s (the paper's).
+    clip : float, rad
+        Limit of the per-sample innovation ``delta_k - delta_f,k-1``. Default 0.2 rad.
+    angle_method : {"eq13", "eq11"}
+        Hinge angle by eq. (13) (default, the paper's choice) or the ISB Euler angle eq. (11).
+    """
+
+    tau: float = 0.05
+    clip: float = 0.2
+    angle_method: str = "eq13"
+
+    def __post_init__(self) -> None:
+        check_params_field("tau", self.tau, 0.0, math.inf)
+        check_params_field("clip", self.clip, 0.0, math.pi)
+        if self.angle_method not in _ANGLE_METHODS:
+            raise ValueError(f'invalid angle_method "{self.angle_method}" (valid: {", ".join(_ANGLE_METHODS)})')
+
+
+@dataclass(kw_only=True)
+class HeadingFilterState:
+    """Mutable state: filtered offset ``delta_f`` (rad, in (-pi, pi]), time of its last update (s)."""
+
+    delta_f: float = 0.0
+    t_last: float = math.nan
+    started: bool = False
+
+    def as_array(self) -> NDArray[np.float64]:
+        return np.array([self.delta_f, self.t_last, 1.0 if self.started else 0.0])
+
+
+@dataclass(frozen=True)
+class FilterStep:
+    """Output of one :meth:`HeadingFilter.step`: angle, filtered and raw delta (rad), rating, corrected quat2."""
+
+    angle: float
+    delta: float
+    delta_raw: float
+    rating: float
+    quat2: NDArray[np.float64] = field(repr=False)
+
+
+@numba.njit(cache=True, inline="always")
+def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):  # pragma: no cover - compiled
+    return (
+        a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+        a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+        a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+        a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0,
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _rot(q0, q1, q2, q3, v0, v1, v2):  # pragma: no cover - compiled
+    # q * v * q^-1 for unit q
+    t0 = 2.0 * (q2 * v2 - q3 * v1)
+    t1 = 2.0 * (q3 * v0 - q1 * v2)
+    t2 = 2.0 * (q1 * v1 - q2 * v0)
+    return (
+        v0 + q0 * t0 + (q2 * t2 - q3 * t1),
+        v1 + q0 * t1 + (q3 * t0 - q1 * t2),
+        v2 + q0 * t2 + (q1 * t1 - q2 * t0),
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _wrap(x):  # pragma: no cover - compiled
+    """Wrap to (-pi, pi]; exact for |x| < 3 pi (all calls here), else the general formula."""
+    if -math.pi < x <= math.pi:
+        return x
+    if -3.0 * math.pi < x <= 3.0 * math.pi:
+        return x - 2.0 * math.pi if x > math.pi else x + 2.0 * math.pi
+    return math.pi - ((math.pi - x) % (2.0 * math.pi))
+
+
+@numba.njit(cache=True)
+def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle, out_delta, out_raw, out_rating,
+            out_q2):  # pragma: no cover - compiled
+    """Run eqs. 6-15 over all samples; ``state`` = [delta_f, t_last, started] is updated in place."""
+    delta_f = state[0]
+    t_last = state[1]
+    started = state[2] != 0.0
+    for k in range(t.shape[0]):
+        a0, a1, a2, a3 = q1[k, 0], q1[k, 1], q1[k, 2], q1[k, 3]
+        b0, b1, b2, b3 = q2[k, 0], q2[k, 1], q2[k, 2], q2[k, 3]
+        if not (math.isfinite(a0) and math.isfinite(b0)):  # dropout: hold the estimate
+            out_raw[k] = math.nan
+            out_rating[k] = math.nan
+            out_delta[k] = delta_f if started else math.nan
+            out_angle[k] = math.nan
+            out_q2[k, 0] = math.nan
+            out_q2[k, 1] = math.nan
+            out_q2[k, 2] = math.nan
+            out_q2[k, 3] = math.nan
+            continue
+        e10, e11, _ = _rot(a0, a1, a2, a3, j1[0], j1[1], j1[2])
+        e20, e21, _ = _rot(b0, b1, b2, b3, j2[0], j2[1], j2[2])
+        d = _wrap(math.atan2(e21, e20) - math.atan2(e11, e10))
+        r = min(math.sqrt(e10 * e10 + e11 * e11), math.sqrt(e20 * e20 + e21 * e21))
+        if not started:
+            delta_f = d
+            started = True
+        else:
+            g = 1.0 - math.exp(-(t[k] - t_last) / tau)
+            inn = _wrap(d - delta_f)
+            if inn > clip:
+                inn = clip
+            elif inn < -clip:
+                inn = -clip
+            delta_f = _wrap(delta_f + r * g * inn)
+        t_last = t[k]
+        # corrected quat2 = Rz(-delta_f) * q2
+        c = math.cos(0.5 * delta_f)
+        s = -math.sin(0.5 * delta_f)
+        c0, c1, c2, c3 = _qmul(c, 0.0, 0.0, s, b0, b1, b2, b3)
+        out_q2[k, 0] = c0
+        out_q2[k, 1] = c1
+        out_q2[k, 2] = c2
+        out_q2[k, 3] = c3
+        # q_rel = (q1 r1)^-1 (q2c r2)
+        s10, s11, s12, s13 = _qmul(a0, a1, a2, a3, r1[0], r1[1], r1[2], r1[3])
+        s20, s21, s22, s23 = _qmul(c0, c1, c2, c3, r2[0], r2[1], r2[2], r2[3])
+        w, x, y, z = _qmul(s10, -s11, -s12, -s13, s20, s21, s22, s23)
+        if angle_method == 0:
+            out_angle[k] = _wrap(2.0 * math.atan2(z, w))
+        else:
+            out_angle[k] = math.atan2(2.0 * z * w - 2.0 * y * x, w * w + y * y - x * x - z * z)
+        out_delta[k] = delta_f
+        out_raw[k] = d
+        out_rating[k] = r
+    state[0] = delta_f
+    state[1] = t_last
+    state[2] = 1.0 if started else 0.0
+
+
+class HeadingFilter:
+    """Heading correction by the hinge constraint with singularity treatment (eqs. 6-15).
+
+    Parameters
+    ----------
+    tau : float, s
+        Filter time constant (default 0.05).
+    clip : float, rad
+        Innovation clip (default 0.2).
+    angle_method : {"eq13", "eq11"}
+        Hinge-angle formula.
+
+    Notes
+    -----
+    The gain of eq. (15) is ``1 - exp(-dt / tau)`` with ``dt`` the time since the
+    last update: for uniform sampling that is the paper's ``1 - exp(-ts / tau)``;
+    across a dropout (NaN quaternion rows) the estimate is held and the next
+    update uses the elapsed time. The filter starts with ``delta_f,0 = delta_0``.
+
+    Examples
+    --------
+    >>> est = HeadingFilter().run(rec)            # doctest: +SKIP
+    >>> f = HeadingFilter(); f.reset(rec.axis1, rec.axis2)
+    >>> out = [f.step(t, q1, q2) for t, q1, q2 in zip(rec.t, rec.quat1, rec.quat2)]  # doctest: +SKIP
+    """
+
+    name = "filter"
+
+    def __init__(self, *, tau: float = 0.05, clip: float = 0.2, angle_method: str = "eq13") -> None:
+        self.params = HeadingFilterParams(tau=tau, clip=clip, angle_method=angle_method)
+        self._axes: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._state = np.array([0.0, math.nan, 0.0])
+
+    # --- state -----------------------------------------------------------------
+    @property
+    def state(self) -> HeadingFilterState:
+        """A copy of the current state (restorable by assignment)."""
+        return HeadingFilterState(delta_f=float(self._state[0]), t_last=float(self._state[1]),
+                                  started=bool(self._state[2]))
+
+    @state.setter
+    def state(self, s: HeadingFilterState) -> None:
+        self._state = s.as_array()
+
+    def reset(self, axis1: ArrayLike, axis2: ArrayLike) -> None:
+        """Start afresh for joint axes ``axis1``, ``axis2`` (3,) in sensor coordinates."""
+        rec = Recording(t=np.zeros(1), axis1=axis1, axis2=axis2)  # validates and normalises
+        assert rec.axis1 is not None and rec.axis2 is not None
+        self._axes = (rec.axis1, rec.axis2)
+        self._state = np.array([0.0, math.nan, 0.0])
+
+    # --- processing --------------------------------------------------------------
+    def _process(self, t: NDArray[np.float64], q1: NDArray[np.float64], q2: NDArray[np.float64]):
+        assert self._axes is not None
+        j1, j2 = self._axes
+        n = t.shape[0]
+        out = [np.empty(n) for _ in range(4)] + [np.empty((n, 4))]
+        _kernel(t, q1, q2, j1, j2, axis_to_z(j1), axis_to_z(j2), float(self.params.tau), float(self.params.clip),
+                _ANGLE_METHODS[self.params.angle_method], self._state, *out)
+        return out
+
+    def step(self, t: float, quat1: ArrayLike, quat2: ArrayLike) -> FilterStep:
+        """Process one sample at time ``t`` (s) with orientations ``quat1``, ``quat2`` (4,).
+
+        Call :meth:`reset` first. Same numbers as :meth:`run`.
+        """
+        if self._axes is None:
+            raise InputError("HeadingFilter.step: call reset(axis1, axis2) before the first step")
+        q1 = np.asarray(quat1, dtype=float).reshape(1, 4)
+        q2 = np.asarray(quat2, dtype=float).reshape(1, 4)
+        tt = np.array([float(t)])
+        if self._state[2] and not tt[0] > self._state[1]:
+            raise InputError(f"HeadingFilter.step: expected t > {self._state[1]} (the previous step), got {tt[0]}")
+        a, d, raw, r, q2c = self._process(tt, q1, q2)
+        return FilterStep(angle=float(a[0]), delta=float(d[0]), delta_raw=float(raw[0]), rating=float(r[0]),
+                          quat2=q2c[0])
+
+    def run(self, rec: Recording) -> Estimate:
+        """Filter a whole recording (needs ``quat1, quat2, axis1, axis2``)."""
+        q1, q2, j1, j2 = require_orientations(rec, "HeadingFilter")
+        self.reset(j1, j2)
+        angle, delta, raw, r, q2c = self._process(rec.t, np.ascontiguousarray(q1), np.ascontiguousarray(q2))
+        return Estimate(
+            t=rec.t, angle=angle, delta=delta, quat1=np.array(q1), quat2=q2c,
+            info={"method": self.name, "params": self.params, "delta_raw": raw, "rating": r},
+        )
+
+
+def _check_wrap() -> None:  # keeps numpy's and the kernel's wrapping in one definition
+    assert float(wrap_to_pi(np.array(math.pi))) == _wrap(math.pi)

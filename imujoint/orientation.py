@@ -1,0 +1,113 @@
+"""Orientation stage: raw gyr/acc[/mag] -> ``quat1``, ``quat2`` with the vqf package.
+
+References
+----------
+D. Laidig and T. Seel, "VQF: Highly Accurate IMU Orientation Estimation with Bias
+Estimation and Magnetic Disturbance Rejection", Information Fusion 91, 2023,
+doi:10.1016/j.inffus.2022.10.014.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .recording import InputError, Recording
+
+__all__ = ["orient", "fuse", "METHODS", "uniform_sample_time"]
+
+#: Orientation methods: name -> (uses magnetometer, magnetic disturbance rejection).
+METHODS: dict[str, tuple[bool, bool]] = {
+    "vqf6d": (False, True),
+    "vqf9d": (True, True),
+    "vqf9d_norej": (True, False),
+}
+
+
+def uniform_sample_time(t: NDArray[np.float64], tol: float = 0.05) -> float:
+    """Sample time (s) of uniformly sampled ``t``; :class:`InputError` if not uniform within ``tol``."""
+    if t.size < 2:
+        raise InputError(f"t: expected at least 2 samples, got {t.size}")
+    d = np.diff(t)
+    ts = float(np.median(d))
+    worst = float(np.max(np.abs(d - ts)) / ts)
+    if worst > tol:
+        k = int(np.argmax(np.abs(d - ts)))
+        raise InputError(
+            f"t: expected uniform sampling (intervals within {tol:.0%} of {ts:.6g} s), got an interval of "
+            f"{d[k]:.6g} s at index {k}; mark missing samples as NaN rows instead of leaving gaps in t"
+        )
+    return ts
+
+
+def fuse(
+    gyr: NDArray[np.float64],
+    acc: NDArray[np.float64],
+    mag: NDArray[np.float64] | None,
+    ts: float,
+    *,
+    mag_rejection: bool = True,
+    vqf_params: Mapping[str, Any] | None = None,
+) -> NDArray[np.float64]:
+    """Fuse one IMU's raw signals into orientations (N, 4) with vqf (online, causal).
+
+    Dropout rows (NaN in gyr or acc, or in mag when given) yield NaN quaternions;
+    the filter state is carried across the gap unchanged.
+    """
+    import vqf
+
+    params = dict(vqf_params or {})
+    params.setdefault("magDistRejectionEnabled", bool(mag_rejection))
+    try:
+        f = vqf.VQF(ts, **params)
+    except (TypeError, KeyError, ValueError) as e:  # invalid vqf parameter names
+        raise ValueError(f"invalid vqf parameters {sorted(params)}: {e}") from e
+    n = gyr.shape[0]
+    valid = np.isfinite(gyr).all(1) & np.isfinite(acc).all(1)
+    if mag is not None:
+        valid &= np.isfinite(mag).all(1)
+    out = np.full((n, 4), np.nan)
+    key = "quat9D" if mag is not None else "quat6D"
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], valid.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2]):
+        g = np.ascontiguousarray(gyr[a:b])
+        ac = np.ascontiguousarray(acc[a:b])
+        res = f.updateBatch(g, ac, None if mag is None else np.ascontiguousarray(mag[a:b]))
+        out[a:b] = res[key]
+    return out
+
+
+def orient(
+    rec: Recording,
+    method: str = "vqf6d",
+    *,
+    vqf_params: Mapping[str, Any] | None = None,
+) -> Recording:
+    """A copy of ``rec`` with ``quat1``, ``quat2`` computed from its raw signals.
+
+    Parameters
+    ----------
+    rec : Recording
+        Needs ``gyr1, gyr2, acc1, acc2`` (and ``mag1, mag2`` for 9D), uniformly sampled.
+    method : {"vqf6d", "vqf9d", "vqf9d_norej"}
+        6D (no magnetometer), 9D with vqf's magnetic disturbance rejection (its
+        default), or 9D with the rejection switched off.
+    vqf_params : mapping, optional
+        Extra vqf parameters (vqf's own names, e.g. ``tauAcc``, ``tauMag``).
+    """
+    if method not in METHODS:
+        raise ValueError(f'invalid orientation method "{method}" (valid: {", ".join(METHODS)})')
+    use_mag, rej = METHODS[method]
+    need = ["gyr1", "gyr2", "acc1", "acc2"] + (["mag1", "mag2"] if use_mag else [])
+    rec.require(*need, who=f'orient(method="{method}")')
+    ts = uniform_sample_time(rec.t)
+    q = [
+        fuse(getattr(rec, f"gyr{i}"), getattr(rec, f"acc{i}"), getattr(rec, f"mag{i}") if use_mag else None, ts,
+             mag_rejection=rej, vqf_params=vqf_params)
+        for i in (1, 2)
+    ]
+    meta = dict(rec.meta, orientation=method)
+    return rec.replace(quat1=q[0], quat2=q[1], meta=meta)

@@ -1,0 +1,277 @@
+"""The measurement interface: :class:`Recording`, :class:`Truth` and :class:`Estimate`.
+
+Inputs are validated once, here, where they enter. Sensor dropouts are data: a
+sample row may be all-NaN (the sensor delivered nothing), but a row that is
+partly NaN, or holds an infinity, is rejected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["Recording", "Truth", "Estimate", "InputError", "QUAT_TOL", "SIGNAL_FIELDS"]
+
+Array = NDArray[np.float64]
+
+#: Largest accepted deviation of a quaternion's norm from 1; smaller deviations
+#: are normalised on entry, larger ones rejected.
+QUAT_TOL = 1e-2
+
+#: Per-sample signal fields of a Recording and their row width.
+SIGNAL_FIELDS: dict[str, int] = {
+    "quat1": 4, "quat2": 4, "gyr1": 3, "gyr2": 3, "acc1": 3, "acc2": 3, "mag1": 3, "mag2": 3,
+}
+
+
+class InputError(ValueError):
+    """Invalid input data: the message says what was expected and what came."""
+
+
+def _time(t: Any, name: str = "t") -> Array:
+    a = np.asarray(t, dtype=float)
+    if a.ndim != 1:
+        raise InputError(f"{name}: expected shape (N,), got shape {a.shape}")
+    if a.size == 0:
+        raise InputError(f"{name}: expected at least one sample, got 0")
+    if not np.all(np.isfinite(a)):
+        bad = int(np.flatnonzero(~np.isfinite(a))[0])
+        raise InputError(f"{name}: expected finite times, got {a[bad]} at index {bad}")
+    if a.size > 1:
+        d = np.diff(a)
+        if np.any(d <= 0):
+            bad = int(np.flatnonzero(d <= 0)[0])
+            raise InputError(
+                f"{name}: expected strictly increasing times, got {name}[{bad}]={a[bad]!r} "
+                f"followed by {name}[{bad + 1}]={a[bad + 1]!r}"
+            )
+    return a
+
+
+def _signal(name: str, x: Any, n: int, width: int, allow_nan: bool = True) -> Array:
+    a = np.array(x, dtype=float)
+    if a.shape != (n, width):
+        raise InputError(f"{name}: expected shape ({n}, {width}) to match t, got shape {a.shape}")
+    if np.any(np.isinf(a)):
+        bad = int(np.flatnonzero(np.isinf(a).any(axis=1))[0])
+        raise InputError(f"{name}: expected finite values or all-NaN rows, got inf at row {bad}")
+    nan = np.isnan(a)
+    partial = nan.any(axis=1) & ~nan.all(axis=1)
+    if np.any(partial):
+        bad = int(np.flatnonzero(partial)[0])
+        raise InputError(
+            f"{name}: expected a row to be all finite or all NaN (dropout), got a partly NaN row {bad}: {a[bad]}"
+        )
+    if not allow_nan and np.any(nan):
+        raise InputError(f"{name}: expected finite values, got NaN at row {int(np.flatnonzero(nan.any(1))[0])}")
+    a.setflags(write=False)
+    return a
+
+
+def _quat(name: str, x: Any, n: int, allow_nan: bool = True) -> Array:
+    a = np.array(_signal(name, x, n, 4, allow_nan))
+    norm = np.linalg.norm(a, axis=1)
+    ok = np.isnan(norm)
+    dev = np.abs(norm - 1.0)
+    if np.any(~ok & (dev > QUAT_TOL)):
+        bad = int(np.flatnonzero(~ok & (dev > QUAT_TOL))[0])
+        raise InputError(
+            f"{name}: expected unit quaternions (w, x, y, z) with |norm - 1| <= {QUAT_TOL}, "
+            f"got norm {norm[bad]:.6g} at row {bad}"
+        )
+    a = a / np.where(ok, 1.0, norm)[:, None]
+    a.setflags(write=False)
+    return a
+
+
+def _axis(name: str, x: Any) -> Array:
+    a = np.array(x, dtype=float).reshape(-1) if np.ndim(x) <= 1 else np.array(x, dtype=float)
+    if a.shape != (3,):
+        raise InputError(f"{name}: expected a 3-vector, got shape {np.shape(x)}")
+    norm = float(np.linalg.norm(a))
+    if not np.isfinite(norm) or norm < 1e-9:
+        raise InputError(f"{name}: expected a finite non-zero axis, got {a.tolist()}")
+    a = a / norm
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, kw_only=True)
+class Truth:
+    """Reference values from a simulation or an optical system (all optional).
+
+    Attributes
+    ----------
+    angle : (N,) or (N, k) rad
+        True joint angle(s).
+    delta : (N,) rad
+        True heading offset of E2 relative to E1 (eq. 8 sign).
+    quat1, quat2 : (N, 4)
+        True sensor orientations in one common earth frame.
+    axis_inclination : (N,) rad
+        Angle between the true joint axis and the vertical (0 = vertical).
+    """
+
+    angle: Array | None = None
+    delta: Array | None = None
+    quat1: Array | None = None
+    quat2: Array | None = None
+    axis_inclination: Array | None = None
+
+    def checked(self, n: int) -> "Truth":
+        """A validated copy whose arrays have N = ``n`` samples."""
+        out: dict[str, Any] = {}
+        for f in ("angle", "delta", "axis_inclination"):
+            v = getattr(self, f)
+            if v is None:
+                out[f] = None
+                continue
+            a = np.array(v, dtype=float)
+            if a.shape[:1] != (n,) or a.ndim > 2 or (f != "angle" and a.ndim != 1):
+                want = "(N,) or (N, k)" if f == "angle" else "(N,)"
+                raise InputError(f"truth.{f}: expected shape {want} with N={n}, got shape {a.shape}")
+            if np.any(np.isinf(a)):
+                raise InputError(f"truth.{f}: expected finite values or NaN, got inf")
+            a.setflags(write=False)
+            out[f] = a
+        for f in ("quat1", "quat2"):
+            v = getattr(self, f)
+            out[f] = None if v is None else _quat(f"truth.{f}", v, n)
+        return Truth(**out)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Recording:
+    """Signals of two IMUs across a joint; validated at construction.
+
+    Attributes
+    ----------
+    t : (N,) s
+        Strictly increasing sample times.
+    quat1, quat2 : (N, 4)
+        Orientation of sensor i, (w, x, y, z), sensor -> its own earth frame (z up).
+    gyr1, gyr2 : (N, 3) rad/s
+        Raw angular rate in the sensor frame.
+    acc1, acc2 : (N, 3) m/s^2
+        Raw specific force in the sensor frame.
+    mag1, mag2 : (N, 3) any unit
+        Raw magnetic field in the sensor frame.
+    axis1, axis2 : (3,)
+        Joint axis in sensor 1 / sensor 2 coordinates, normalised on entry.
+    truth : Truth or None
+        Reference values.
+    meta : dict
+        Free-form provenance (source file, sampling rate, ...).
+
+    A row of a signal may be all-NaN (a dropout). Quaternion norms within
+    ``QUAT_TOL`` of 1 are normalised, others rejected.
+    """
+
+    t: Array
+    quat1: Array | None = None
+    quat2: Array | None = None
+    gyr1: Array | None = None
+    gyr2: Array | None = None
+    acc1: Array | None = None
+    acc2: Array | None = None
+    mag1: Array | None = None
+    mag2: Array | None = None
+    axis1: Array | None = None
+    axis2: Array | None = None
+    truth: Truth | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        t = _time(self.t)
+        t.setflags(write=False)
+        n = t.size
+        set_ = object.__setattr__
+        set_(self, "t", t)
+        for name, width in SIGNAL_FIELDS.items():
+            v = getattr(self, name)
+            if v is None:
+                continue
+            set_(self, name, _quat(name, v, n) if width == 4 else _signal(name, v, n, width))
+        for name in ("axis1", "axis2"):
+            v = getattr(self, name)
+            if v is not None:
+                set_(self, name, _axis(name, v))
+        if self.truth is not None:
+            if not isinstance(self.truth, Truth):
+                raise InputError(f"truth: expected imujoint.Truth or None, got {type(self.truth).__name__}")
+            set_(self, "truth", self.truth.checked(n))
+        if not isinstance(self.meta, dict):
+            raise InputError(f"meta: expected a dict, got {type(self.meta).__name__}")
+
+    @property
+    def n(self) -> int:
+        """Number of samples N."""
+        return int(self.t.size)
+
+    @property
+    def rate(self) -> float:
+        """Mean sampling rate, Hz (1 / median sample interval)."""
+        if self.n < 2:
+            raise InputError("rate: expected at least 2 samples to derive a sampling rate, got 1")
+        return float(1.0 / np.median(np.diff(self.t)))
+
+    def require(self, *names: str, who: str = "this estimator") -> None:
+        """Raise :class:`InputError` naming every listed field that is absent."""
+        missing = [n for n in names if getattr(self, n) is None]
+        if missing:
+            have = [f for f in (*SIGNAL_FIELDS, "axis1", "axis2") if getattr(self, f) is not None]
+            raise InputError(
+                f"{who} needs Recording fields {', '.join(missing)}; this recording has "
+                f"{', '.join(have) or 'none'}"
+            )
+
+    def replace(self, **changes: Any) -> "Recording":
+        """A validated copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    def slice(self, start: int | None = None, stop: int | None = None) -> "Recording":
+        """The samples ``start:stop`` (truth included)."""
+        sl = slice(start, stop)
+        kw: dict[str, Any] = {"t": self.t[sl]}
+        for name in SIGNAL_FIELDS:
+            v = getattr(self, name)
+            kw[name] = None if v is None else v[sl]
+        truth = None
+        if self.truth is not None:
+            truth = Truth(**{
+                f.name: (None if getattr(self.truth, f.name) is None else getattr(self.truth, f.name)[sl])
+                for f in dataclasses.fields(Truth)
+            })
+        return Recording(**kw, axis1=self.axis1, axis2=self.axis2, truth=truth, meta=dict(self.meta))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Estimate:
+    """Output of every estimator.
+
+    Attributes
+    ----------
+    t : (N,) s
+    angle : (N,) or (N, k) rad
+        Joint angle(s).
+    delta : (N,) rad
+        Heading offset of E2 relative to E1 that the estimator applied.
+    quat1, quat2 : (N, 4)
+        Corrected sensor orientations in one common frame (E1).
+    delta_std : (N,) rad or None
+        Marginal standard deviation of ``delta`` where the estimator has one.
+    info : dict
+        Diagnostics: method name, iterations, solve time (s), ratings, ...
+    """
+
+    t: Array
+    angle: Array
+    delta: Array
+    quat1: Array
+    quat2: Array
+    delta_std: Array | None = None
+    info: dict[str, Any] = field(default_factory=dict)
