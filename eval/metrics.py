@@ -1,0 +1,59 @@
+"""Error metrics of joint angles and heading offsets (rad in, rad out unless ``_deg``)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from imujoint.quat import wrap_to_pi
+
+__all__ = ["angle_error", "rmse", "rmse_deg", "split_rmse_deg", "NEAR_VERTICAL_DEG"]
+
+#: Joint axis within this many degrees of vertical counts as near the singularity.
+NEAR_VERTICAL_DEG = 10.0
+
+
+def angle_error(est: ArrayLike, ref: ArrayLike, *, remove_mean: bool = False,
+                mask: ArrayLike | None = None) -> NDArray[np.float64]:
+    """Wrapped error ``est - ref`` (N,) rad; NaN where either is NaN or ``mask`` is False.
+
+    ``remove_mean`` subtracts the mean error over the valid samples (a constant
+    offset, e.g. the unknown zero of a reference system).
+    """
+    e = wrap_to_pi(np.asarray(est, dtype=float) - np.asarray(ref, dtype=float))
+    if mask is not None:
+        e = np.where(np.asarray(mask, dtype=bool), e, np.nan)
+    if remove_mean:
+        ok = np.isfinite(e)
+        if ok.any():
+            # circular mean, so an offset near +-pi is removed correctly
+            m = np.arctan2(np.mean(np.sin(e[ok])), np.mean(np.cos(e[ok])))
+            e = wrap_to_pi(e - m)
+    return e
+
+
+def rmse(est: ArrayLike, ref: ArrayLike, *, remove_mean: bool = False, mask: ArrayLike | None = None) -> float:
+    """Root-mean-square of :func:`angle_error` over its finite samples, rad (NaN if none)."""
+    e = angle_error(est, ref, remove_mean=remove_mean, mask=mask)
+    e = e[np.isfinite(e)]
+    return float(np.sqrt(np.mean(e * e))) if e.size else float("nan")
+
+
+def rmse_deg(est: ArrayLike, ref: ArrayLike, *, remove_mean: bool = False, mask: ArrayLike | None = None) -> float:
+    """:func:`rmse` in degrees."""
+    return float(np.degrees(rmse(est, ref, remove_mean=remove_mean, mask=mask)))
+
+
+def split_rmse_deg(est: ArrayLike, ref: ArrayLike, axis_inclination: ArrayLike,
+                   threshold_deg: float = NEAR_VERTICAL_DEG) -> dict[str, float]:
+    """RMSE (deg) overall, with the joint axis within ``threshold_deg`` of vertical, and the rest.
+
+    ``axis_inclination`` (N,) rad is the angle between the joint axis and the vertical.
+    """
+    near = np.degrees(np.asarray(axis_inclination, dtype=float)) < threshold_deg
+    return {
+        "all": rmse_deg(est, ref),
+        "near_vertical": rmse_deg(est, ref, mask=near),
+        "other": rmse_deg(est, ref, mask=~near),
+        "near_fraction": float(np.mean(near)),
+    }
