@@ -97,7 +97,9 @@ def from_axis_angle(axis: ArrayLike, angle: ArrayLike) -> Array:
     """Quaternion of a rotation by ``angle`` (rad, (...,)) about unit ``axis`` (..., 3)."""
     ax = normalize(_v(axis))
     half = 0.5 * np.asarray(angle, dtype=float)[..., None]
-    return np.concatenate(np.broadcast_arrays(np.cos(half), np.sin(half) * ax), axis=-1)
+    vec = np.sin(half) * ax
+    w = np.broadcast_to(np.cos(half), vec.shape[:-1] + (1,))
+    return np.concatenate([w, vec], axis=-1)
 
 
 def from_rotvec(rv: ArrayLike) -> Array:
@@ -146,7 +148,8 @@ def from_two_vectors(a: ArrayLike, b: ArrayLike) -> Array:
     """Shortest-arc rotation (..., 4) that turns direction ``a`` onto ``b`` (..., 3).
 
     For antiparallel vectors the rotation is by pi about an axis perpendicular to
-    ``a``: the one from ``a x e_x``, or ``a x e_y`` when ``a`` is along x.
+    ``a``: the direction of ``a x e_y``, or of ``a x e_x`` when ``a`` is along y
+    (so ``-z`` is reached from ``z`` by pi about x).
     """
     a = normalize(_v(a))
     b = normalize(_v(b))
@@ -158,9 +161,9 @@ def from_two_vectors(a: ArrayLike, b: ArrayLike) -> Array:
     if np.any(anti):
         ex = np.broadcast_to([1.0, 0.0, 0.0], a.shape)
         ey = np.broadcast_to([0.0, 1.0, 0.0], a.shape)
-        perp = np.cross(a, ex)
+        perp = np.cross(a, ey)
         small = np.linalg.norm(perp, axis=-1, keepdims=True) < 1e-6
-        perp = np.where(small, np.cross(a, ey), perp)
+        perp = np.where(small, np.cross(a, ex), perp)
         q = np.where(anti[..., None], np.concatenate([np.zeros_like(d), perp], axis=-1), q)
     return normalize(q)
 

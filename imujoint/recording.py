@@ -46,8 +46,8 @@ def _time(t: Any, name: str = "t") -> Array:
         if np.any(d <= 0):
             bad = int(np.flatnonzero(d <= 0)[0])
             raise InputError(
-                f"{name}: expected strictly increasing times, got {name}[{bad}]={a[bad]!r} "
-                f"followed by {name}[{bad + 1}]={a[bad + 1]!r}"
+                f"{name}: expected strictly increasing times, got {name}[{bad}]={float(a[bad])!r} "
+                f"followed by {name}[{bad + 1}]={float(a[bad + 1])!r}"
             )
     return a
 

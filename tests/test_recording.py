@@ -1,0 +1,72 @@
+"""Validation of the measurement interface: every error and its message."""
+
+import numpy as np
+import pytest
+
+from imujoint import Estimate, InputError, Recording, Truth
+
+
+def _q(n):
+    q = np.zeros((n, 4))
+    q[:, 0] = 1.0
+    return q
+
+
+def test_valid_recording_normalises_axes_and_small_quaternion_deviation():
+    q = _q(3) * (1 + 1e-4)
+    r = Recording(t=[0, 0.01, 0.02], quat1=q, quat2=_q(3), axis1=[0, 2, 0], axis2=[0, 0, 3])
+    np.testing.assert_allclose(np.linalg.norm(r.quat1, axis=1), 1.0, atol=1e-15)
+    np.testing.assert_array_equal(r.axis1, [0, 1, 0])
+    assert r.n == 3 and abs(r.rate - 100.0) < 1e-9
+    assert not r.t.flags.writeable
+
+
+@pytest.mark.parametrize(
+    "kw, msg",
+    [
+        ({"t": [[0, 1]]}, r"t: expected shape \(N,\), got shape \(1, 2\)"),
+        ({"t": []}, "t: expected at least one sample, got 0"),
+        ({"t": [0, np.nan]}, "t: expected finite times, got nan at index 1"),
+        ({"t": [0, 0.1, 0.1]}, r"t: expected strictly increasing times, got t\[1\]=0.1 followed by t\[2\]=0.1"),
+        ({"t": [0, 1], "gyr1": np.zeros((3, 3))}, r"gyr1: expected shape \(2, 3\) to match t, got shape \(3, 3\)"),
+        ({"t": [0, 1], "acc2": np.zeros((2, 4))}, r"acc2: expected shape \(2, 3\) to match t, got shape \(2, 4\)"),
+        ({"t": [0, 1], "gyr1": [[0, 0, np.inf], [0, 0, 0]]}, "gyr1: expected finite values or all-NaN rows, got inf at row 0"),
+        ({"t": [0, 1], "gyr1": [[0, 0, 0], [np.nan, 0, 0]]}, "gyr1: expected a row to be all finite or all NaN"),
+        ({"t": [0, 1], "quat1": [[1, 0, 0, 0], [1.1, 0, 0, 0]]}, r"quat1: expected unit quaternions .* got norm 1.1 at row 1"),
+        ({"t": [0, 1], "axis1": [0, 0, 0]}, r"axis1: expected a finite non-zero axis, got \[0.0, 0.0, 0.0\]"),
+        ({"t": [0, 1], "axis2": [0, 1]}, r"axis2: expected a 3-vector, got shape \(2,\)"),
+        ({"t": [0, 1], "truth": Truth(angle=np.zeros(3))}, r"truth.angle: expected shape \(N,\) or \(N, k\) with N=2"),
+        ({"t": [0, 1], "truth": Truth(delta=np.zeros((2, 2)))}, r"truth.delta: expected shape \(N,\) with N=2"),
+        ({"t": [0, 1], "truth": Truth(quat1=[[2, 0, 0, 0], [1, 0, 0, 0]])}, "truth.quat1: expected unit quaternions"),
+        ({"t": [0, 1], "truth": {"angle": [0, 0]}}, "truth: expected imujoint.Truth or None, got dict"),
+    ],
+)
+def test_validation_errors(kw, msg):
+    with pytest.raises(InputError, match=msg):
+        Recording(**kw)
+
+
+def test_dropout_rows_are_data():
+    q = _q(3)
+    q[1] = np.nan
+    r = Recording(t=[0, 1, 2], quat1=q)
+    assert np.isnan(r.quat1[1]).all() and np.isfinite(r.quat1[[0, 2]]).all()
+
+
+def test_require_names_missing_and_present_fields():
+    r = Recording(t=[0, 1], quat1=_q(2))
+    with pytest.raises(InputError, match="X needs Recording fields quat2, axis1; this recording has quat1"):
+        r.require("quat1", "quat2", "axis1", who="X")
+
+
+def test_slice_and_replace_keep_validation():
+    r = Recording(t=np.arange(5.0), quat1=_q(5), truth=Truth(angle=np.arange(5.0)))
+    s = r.slice(1, 3)
+    assert s.n == 2 and s.truth.angle.tolist() == [1.0, 2.0]
+    with pytest.raises(InputError):
+        r.replace(quat2=_q(4))
+
+
+def test_estimate_fields():
+    e = Estimate(t=np.zeros(2), angle=np.zeros(2), delta=np.zeros(2), quat1=_q(2), quat2=_q(2))
+    assert e.info == {} and e.delta_std is None
