@@ -83,7 +83,9 @@ def _quat(name: str, x: Any, n: int, allow_nan: bool = True) -> Array:
             f"{name}: expected unit quaternions (w, x, y, z) with |norm - 1| <= {QUAT_TOL}, "
             f"got norm {norm[bad]:.6g} at row {bad}"
         )
-    a = a / np.where(ok, 1.0, norm)[:, None]
+    # rows already unit to rounding are kept bit-exact (renormalising is not idempotent)
+    fix = ~ok & (dev > 4e-16 * 8)
+    a[fix] /= norm[fix, None]
     a.setflags(write=False)
     return a
 

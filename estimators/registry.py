@@ -1,0 +1,41 @@
+"""Estimators by name, for the command line and the evaluation harness."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from imujoint import Estimate, Recording
+from imujoint.angles import joint_angle
+
+from .base import Estimator, require_orientations
+from .heading_filter import HeadingFilter
+
+__all__ = ["NoCorrection", "METHODS", "make"]
+
+
+class NoCorrection:
+    """The joint angle of the orientations as given (delta = 0): the uncorrected baseline."""
+
+    name = "none"
+
+    def run(self, rec: Recording) -> Estimate:
+        import numpy as np
+
+        q1, q2, j1, j2 = require_orientations(rec, "NoCorrection")
+        return Estimate(t=rec.t, angle=joint_angle(q1, q2, j1, j2), delta=np.zeros(rec.n), quat1=np.array(q1),
+                        quat2=np.array(q2), info={"method": self.name})
+
+
+#: name -> factory taking keyword parameters. Filled further by the estimators that register below.
+METHODS: dict[str, Callable[..., Estimator]] = {
+    "none": NoCorrection,
+    "filter": HeadingFilter,
+}
+
+
+def make(name: str, **params: Any) -> Estimator:
+    """An estimator by name; ``ValueError`` naming the valid names otherwise."""
+    if name not in METHODS:
+        raise ValueError(f'invalid method "{name}" (valid: {", ".join(METHODS)})')
+    return METHODS[name](**params)

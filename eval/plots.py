@@ -1,0 +1,64 @@
+"""Plots of estimates: joint angle and heading offset over time, near-vertical periods shaded."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from imujoint import Estimate, Recording
+
+from .metrics import NEAR_VERTICAL_DEG
+
+__all__ = ["plot_estimate", "shade_near_vertical"]
+
+
+def shade_near_vertical(ax, t: np.ndarray, inclination: np.ndarray | None,
+                        threshold_deg: float = NEAR_VERTICAL_DEG) -> None:
+    """Shade the periods where the joint axis is within ``threshold_deg`` of vertical."""
+    if inclination is None:
+        return
+    near = np.degrees(inclination) < threshold_deg
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], near.astype(np.int8), [0]])))
+    for k, (a, b) in enumerate(zip(edges[::2], edges[1::2])):
+        ax.axvspan(t[a], t[min(b, t.size - 1)], color="orange", alpha=0.25, lw=0,
+                   label=f"axis < {threshold_deg:g} deg from vertical" if k == 0 else None)
+
+
+def plot_estimate(rec: Recording, estimates: dict[str, Estimate], path: str | Path, title: str = "") -> Path:
+    """Joint angle (top) and heading offset (bottom) over time, in degrees, saved as PNG.
+
+    ``estimates`` maps a label to an Estimate; the truth of ``rec`` is drawn where present.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    truth = rec.truth
+    incl = None if truth is None else truth.axis_inclination
+    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(10, 6), constrained_layout=True)
+    for ax in (a1, a2):
+        shade_near_vertical(ax, rec.t, incl)
+    if truth is not None and truth.angle is not None and truth.angle.ndim == 1:
+        a1.plot(rec.t, np.degrees(truth.angle), "k-", lw=1.2, label="reference")
+    if truth is not None and truth.delta is not None:
+        a2.plot(rec.t, np.degrees(truth.delta), "k-", lw=1.2, label="reference")
+    for label, est in estimates.items():
+        a1.plot(est.t, np.degrees(est.angle), lw=0.9, label=label)
+        a2.plot(est.t, np.degrees(np.unwrap(np.nan_to_num(est.delta))), lw=0.9, label=label)
+        raw = est.info.get("delta_raw")
+        if raw is not None:
+            a2.plot(est.t, np.degrees(raw), lw=0.4, alpha=0.5, label=f"{label}: per-sample delta (eq. 8)")
+    a1.set_ylabel("joint angle [deg]")
+    a2.set_ylabel("heading offset delta [deg]")
+    a2.set_xlabel("time [s]")
+    a1.legend(loc="upper right", fontsize=8)
+    a2.legend(loc="upper right", fontsize=8)
+    if title:
+        a1.set_title(title)
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return p

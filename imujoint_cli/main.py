@@ -1,0 +1,124 @@
+"""The ``imujoint`` command line: parses arguments and calls the layers below.
+
+Exit codes: 0 success, 2 bad input (one line on stderr, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["main"]
+
+
+class UsageError(Exception):
+    """A user error: reported as one line on stderr with exit code 2."""
+
+
+def _parser() -> argparse.ArgumentParser:
+    from estimators.registry import METHODS
+
+    p = argparse.ArgumentParser(prog="imujoint", description="Joint angles from two IMUs across a hinge joint.")
+    sub = p.add_subparsers(dest="command", required=True)
+    e = sub.add_parser("estimate", help="estimate the joint angle of a recording")
+    e.add_argument("input", help="recording: .npz, .csv or rig .mat")
+    e.add_argument("--method", default="filter", help=f"estimator (valid: {', '.join(METHODS)}); default filter")
+    e.add_argument("--axis1", help="joint axis in sensor-1 coordinates, e.g. 0,1,0")
+    e.add_argument("--axis2", help="joint axis in sensor-2 coordinates, e.g. 0,1,0")
+    e.add_argument("--orientation", default="auto", choices=["auto", "given", "vqf6d", "vqf9d", "vqf9d_norej"],
+                   help="orientation source: given quaternions, or vqf fusion of the raw signals; auto = given if "
+                        "present, else vqf9d with magnetometer, else vqf6d")
+    e.add_argument("-o", "--output", required=True, help="output CSV: t, angle_deg, delta_deg, ...")
+    e.add_argument("--plot", help="also write a PNG plot of angle and heading offset over time")
+    e.add_argument("--no-align", action="store_true",
+                   help="score against an optical reference as stored (no time-lag / frame alignment)")
+    return p
+
+
+def _orientation_method(rec, choice: str) -> str | None:
+    if choice == "given":
+        if rec.quat1 is None or rec.quat2 is None:
+            raise UsageError("--orientation given: the input has no quat1/quat2 columns; use vqf6d or vqf9d")
+        return None
+    if choice == "auto":
+        if rec.quat1 is not None and rec.quat2 is not None:
+            return None
+        return "vqf9d" if rec.mag1 is not None and rec.mag2 is not None else "vqf6d"
+    return choice
+
+
+def _estimate(args: argparse.Namespace) -> int:
+    import imujoint
+    from estimators.registry import make
+    from eval.metrics import rmse_deg
+
+    estimator = make(args.method)  # fails fast on an invalid name
+    rec = imujoint.io.load(args.input, axis1=args.axis1, axis2=args.axis2)
+    if rec.axis1 is None or rec.axis2 is None:
+        raise UsageError(f"{args.input}: no joint axes; give --axis1 x,y,z --axis2 x,y,z or '# axis1:' lines")
+    om = _orientation_method(rec, args.orientation)
+    if om is not None:
+        rec = imujoint.orient(rec, om)
+    scored = rec
+    aligned = False
+    if rec.truth is not None and rec.truth.quat1 is not None and not args.no_align and rec.meta.get("format") == "rig-mat":
+        from eval.alignment import align_recording
+
+        scored = align_recording(rec)
+        aligned = True
+    est = estimator.run(rec)
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cols = {"t": est.t, "angle_deg": np.degrees(est.angle), "delta_deg": np.degrees(est.delta)}
+    if est.delta_std is not None:
+        cols["delta_std_deg"] = np.degrees(est.delta_std)
+    truth = scored.truth
+    if truth is not None and truth.angle is not None and truth.angle.ndim == 1:
+        cols["true_angle_deg"] = np.degrees(truth.angle)
+    with open(out, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(list(cols))
+        w.writerows(np.column_stack(list(cols.values())).tolist())
+    print(f"wrote {out} ({rec.n} samples, method {args.method}, orientation {om or 'given'})")
+    if truth is not None and truth.angle is not None and truth.angle.ndim == 1:
+        mask = getattr(scored.meta.get("alignment"), "valid", None)
+        raw = rmse_deg(est.angle, truth.angle, mask=mask)
+        off = rmse_deg(est.angle, truth.angle, remove_mean=True, mask=mask)
+        how = "aligned reference" if aligned else "reference as stored"
+        print(f"joint-angle RMSE vs {how}: {raw:.2f} deg ({off:.2f} deg with the mean offset removed)")
+    if args.plot:
+        from eval.plots import plot_estimate
+
+        from estimators.registry import NoCorrection
+
+        shown = {args.method: est} if args.method == "none" else {"no correction": NoCorrection().run(rec),
+                                                                   args.method: est}
+        p = plot_estimate(scored, shown, args.plot, title=Path(args.input).name)
+        print(f"wrote {p}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``imujoint`` console script."""
+    from imujoint import InputError
+
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "estimate":
+            return _estimate(args)
+        return _reproduce(args)  # pragma: no cover - other subcommands arrive with their issues
+    except (UsageError, InputError, ValueError, FileNotFoundError, OSError) as e:
+        print(f"imujoint: error: {e}", file=sys.stderr)
+        return 2
+
+
+def _reproduce(args: argparse.Namespace) -> int:  # pragma: no cover
+    raise UsageError(f"unknown command {args.command}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

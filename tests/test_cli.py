@@ -1,0 +1,65 @@
+"""The command line: outputs, RMSE printing, exit code 2 with one line for user errors."""
+
+import csv
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from imujoint import Recording, Truth, io
+from imujoint import quat as Q
+from imujoint_cli.main import main
+
+
+def _npz(tmp_path):
+    n = 300
+    t = np.arange(n) * 0.01
+    j = np.array([0.0, 1.0, 0.0])
+    q1 = Q.from_axis_angle([1.0, 0, 0], 0.6 * np.sin(t))  # tilts the hinge axis
+    alpha = 0.7 * np.sin(3 * t)
+    q2 = Q.mul(Q.rot_z(np.full(n, 0.4)), Q.mul(q1, Q.from_axis_angle(j, alpha)))
+    p = tmp_path / "rec.npz"
+    io.save(p, Recording(t=t, quat1=q1, quat2=q2, axis1=j, axis2=j, truth=Truth(angle=alpha)))
+    return p
+
+
+def test_estimate_writes_csv_and_plot_and_prints_rmse(tmp_path, capsys):
+    out, png = tmp_path / "o.csv", tmp_path / "o.png"
+    assert main(["estimate", str(_npz(tmp_path)), "--method", "filter", "-o", str(out), "--plot", str(png)]) == 0
+    text = capsys.readouterr().out
+    assert "joint-angle RMSE vs reference as stored: 0.00 deg" in text
+    rows = list(csv.reader(open(out)))
+    assert rows[0][:3] == ["t", "angle_deg", "delta_deg"]
+    assert len(rows) == 301
+    np.testing.assert_allclose([float(r[2]) for r in rows[1:]], np.degrees(0.4), atol=1e-9)
+    assert png.stat().st_size > 10_000
+
+
+def test_uncorrected_rmse_matches_direct_computation(tmp_path, capsys):
+    from eval.metrics import rmse_deg
+    from imujoint.angles import joint_angle
+
+    p = _npz(tmp_path)
+    rec = io.load(p)
+    expect = rmse_deg(joint_angle(rec.quat1, rec.quat2, rec.axis1, rec.axis2), rec.truth.angle)
+    assert expect > 1.0
+    main(["estimate", str(p), "--method", "none", "-o", str(tmp_path / "o.csv")])
+    line = [s for s in capsys.readouterr().out.splitlines() if "RMSE" in s][0]
+    assert line.startswith(f"joint-angle RMSE vs reference as stored: {expect:.2f} deg")
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--method", "nope"], 'invalid method "nope" (valid: none, filter'),
+    (["--orientation", "given", "--axis1", "0,1"], "axis1: expected a 3-vector"),
+])
+def test_user_errors_exit_2_with_one_line(tmp_path, capsys, args, msg):
+    rc = main(["estimate", str(_npz(tmp_path)), "-o", str(tmp_path / "o.csv"), *args])
+    err = capsys.readouterr().err
+    assert rc == 2 and msg in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_console_script_missing_file_exit_code(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "imujoint_cli.main", "estimate", str(tmp_path / "x.npz"), "-o",
+                        str(tmp_path / "o.csv")], capture_output=True, text=True)
+    assert r.returncode == 2 and "no such file" in r.stderr and "Traceback" not in r.stderr
