@@ -124,7 +124,7 @@ class Truth:
     quat2: Array | None = None
     axis_inclination: Array | None = None
 
-    def checked(self, n: int) -> "Truth":
+    def checked(self, n: int) -> Truth:
         """A validated copy whose arrays have N = ``n`` samples."""
         out: dict[str, Any] = {}
         for f in ("angle", "delta", "axis_inclination"):
@@ -231,11 +231,11 @@ class Recording:
                 f"{', '.join(have) or 'none'}"
             )
 
-    def replace(self, **changes: Any) -> "Recording":
+    def replace(self, **changes: Any) -> Recording:
         """A validated copy with some fields changed."""
         return dataclasses.replace(self, **changes)
 
-    def slice(self, start: int | None = None, stop: int | None = None) -> "Recording":
+    def slice(self, start: int | None = None, stop: int | None = None) -> Recording:
         """The samples ``start:stop`` (truth included)."""
         sl = slice(start, stop)
         kw: dict[str, Any] = {"t": self.t[sl]}

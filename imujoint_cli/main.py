@@ -36,6 +36,14 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--plot", help="also write a PNG plot of angle and heading offset over time")
     e.add_argument("--no-align", action="store_true",
                    help="score against an optical reference as stored (no time-lag / frame alignment)")
+    r = sub.add_parser("reproduce", help="reproduce the paper's tables and figures in simulation")
+    r.add_argument("what", choices=["table1", "fig6", "fig7", "knee", "all"])
+    r.add_argument("--runs", type=int, default=100, help="simulation runs per cell (default 100)")
+    r.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
+    r.add_argument("--methods", default=None, help="comma-separated estimator names (default: all, and oracle)")
+    r.add_argument("--out", default="docs/reproduction", help="folder for tables, CSVs and PNGs")
+    r.add_argument("--seed", type=int, default=0, help="seed of the fig6 run")
+    r.add_argument("--no-progress", action="store_true")
     return p
 
 
@@ -65,7 +73,8 @@ def _estimate(args: argparse.Namespace) -> int:
         rec = imujoint.orient(rec, om)
     scored = rec
     aligned = False
-    if rec.truth is not None and rec.truth.quat1 is not None and not args.no_align and rec.meta.get("format") == "rig-mat":
+    optical = rec.truth is not None and rec.truth.quat1 is not None and rec.meta.get("format") == "rig-mat"
+    if optical and not args.no_align:
         from eval.alignment import align_recording
 
         scored = align_recording(rec)
@@ -91,9 +100,8 @@ def _estimate(args: argparse.Namespace) -> int:
         how = "aligned reference" if aligned else "reference as stored"
         print(f"joint-angle RMSE vs {how}: {raw:.2f} deg ({off:.2f} deg with the mean offset removed)")
     if args.plot:
-        from eval.plots import plot_estimate
-
         from estimators.registry import NoCorrection
+        from eval.plots import plot_estimate
 
         shown = {args.method: est} if args.method == "none" else {"no correction": NoCorrection().run(rec),
                                                                    args.method: est}
@@ -110,14 +118,34 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "estimate":
             return _estimate(args)
-        return _reproduce(args)  # pragma: no cover - other subcommands arrive with their issues
+        return _reproduce(args)
     except (UsageError, InputError, ValueError, FileNotFoundError, OSError) as e:
         print(f"imujoint: error: {e}", file=sys.stderr)
         return 2
 
 
-def _reproduce(args: argparse.Namespace) -> int:  # pragma: no cover
-    raise UsageError(f"unknown command {args.command}")
+def _reproduce(args: argparse.Namespace) -> int:
+    from eval import reproduce
+
+    if args.runs < 1:
+        raise UsageError(f"--runs: expected at least 1, got {args.runs}")
+    methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else None
+    if methods:
+        from estimators.registry import METHODS
+
+        bad = [m for m in methods if m not in METHODS and m != "oracle"]
+        if bad:
+            raise UsageError(f'invalid method "{bad[0]}" (valid: {", ".join([*METHODS, "oracle"])})')
+    todo = ["table1", "fig6", "fig7", "knee"] if args.what == "all" else [args.what]
+    for what in todo:
+        if what == "fig6":
+            md = reproduce.fig6(args.seed, out=args.out, methods=methods)
+        else:
+            md = getattr(reproduce, what)(args.runs, out=args.out, workers=args.workers, methods=methods,
+                                          progress=not args.no_progress)
+        print(f"## {what}\n\n{md}")
+    print(f"wrote tables, CSVs and figures to {args.out}")
+    return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

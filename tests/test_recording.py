@@ -30,9 +30,11 @@ def test_valid_recording_normalises_axes_and_small_quaternion_deviation():
         ({"t": [0, 0.1, 0.1]}, r"t: expected strictly increasing times, got t\[1\]=0.1 followed by t\[2\]=0.1"),
         ({"t": [0, 1], "gyr1": np.zeros((3, 3))}, r"gyr1: expected shape \(2, 3\) to match t, got shape \(3, 3\)"),
         ({"t": [0, 1], "acc2": np.zeros((2, 4))}, r"acc2: expected shape \(2, 3\) to match t, got shape \(2, 4\)"),
-        ({"t": [0, 1], "gyr1": [[0, 0, np.inf], [0, 0, 0]]}, "gyr1: expected finite values or all-NaN rows, got inf at row 0"),
+        ({"t": [0, 1], "gyr1": [[0, 0, np.inf], [0, 0, 0]]}, "gyr1: expected finite values or all-NaN rows, got inf at "
+         "row 0"),
         ({"t": [0, 1], "gyr1": [[0, 0, 0], [np.nan, 0, 0]]}, "gyr1: expected a row to be all finite or all NaN"),
-        ({"t": [0, 1], "quat1": [[1, 0, 0, 0], [1.1, 0, 0, 0]]}, r"quat1: expected unit quaternions .* got norm 1.1 at row 1"),
+        ({"t": [0, 1], "quat1": [[1, 0, 0, 0], [1.1, 0, 0, 0]]}, r"quat1: expected unit quaternions .* got norm 1.1 "
+         "at row 1"),
         ({"t": [0, 1], "axis1": [0, 0, 0]}, r"axis1: expected a finite non-zero axis, got \[0.0, 0.0, 0.0\]"),
         ({"t": [0, 1], "axis2": [0, 1]}, r"axis2: expected a 3-vector, got shape \(2,\)"),
         ({"t": [0, 1], "truth": Truth(angle=np.zeros(3))}, r"truth.angle: expected shape \(N,\) or \(N, k\) with N=2"),

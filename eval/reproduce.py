@@ -1,0 +1,192 @@
+"""Reproduction of the paper's study: Table I, Fig. 6, Fig. 7, finger vs knee scale.
+
+Each function runs its simulations (seeded: run ``k`` uses seed ``k``), writes a
+markdown table and a CSV (and a PNG where there is a figure) into ``out`` and
+returns the markdown. The command line calls them as ``imujoint reproduce NAME``.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .study import ORACLE, RunSpec, run_study, summarize
+
+__all__ = ["table1", "fig6", "fig7", "knee", "TARGETS", "PAPER", "default_methods"]
+
+#: The paper's figures (deg): Table I and the sensitivity results.
+PAPER = {
+    ("homogeneous", "none"): "about 1",
+    ("homogeneous", "filter"): "about 1 (marginally more)",
+    ("disturbed", "none"): "26.0",
+    ("disturbed", "filter"): "2.6",
+    "es5": "4.5",
+    "ej5": "3.8",
+    "knee": "2.9",
+}
+TARGETS = PAPER  # kept for symmetry with other studies
+
+_FIELDS = {"homogeneous": None, "disturbed": "recorded", "dipoles": "dipoles"}
+_LABEL = {"none": "correction off", "filter": "paper filter", ORACLE: "oracle (true delta)"}
+
+
+def default_methods() -> tuple[str, ...]:
+    """Every registered estimator, then the oracle."""
+    from estimators.registry import METHODS
+
+    return (*METHODS, ORACLE)
+
+
+def _write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+    keys: list[str] = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _fmt(s: dict[str, Any]) -> str:
+    return f"{s['mean']:.2f} ± {s['std']:.2f}"
+
+
+def _lookup(summary, **key) -> dict[str, Any]:
+    for s in summary:
+        if all(s.get(k) == v for k, v in key.items()):
+            return s
+    return {"mean": float("nan"), "std": float("nan"), "n": 0}
+
+
+def table1(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int | None = None,
+           orientations: Sequence[str] = ("vqf9d_norej", "vqf9d", "vqf6d"), methods: Sequence[str] | None = None,
+           scenario: str = "finger", progress: bool = True) -> str:
+    """Table I: homogeneous / disturbed field x correction off / on (+ every estimator, oracle), mean ± std."""
+    methods = tuple(methods or default_methods())
+    specs = [RunSpec(sim=dict(scenario=scenario, disturbance=_FIELDS[f], seed=k, orientation=o), methods=methods,
+                     tags={"field": f, "orientation": o})
+             for o in orientations for f in ("homogeneous", "disturbed") for k in range(runs)]
+    rows = run_study(specs, workers=workers, progress=progress, desc="table1")
+    outd = Path(out)
+    outd.mkdir(parents=True, exist_ok=True)
+    _write_csv(outd / "table1.csv", rows)
+    lines = [f"Joint-angle RMSE (deg), mean ± std over {runs} runs, scenario {scenario}; in brackets: samples "
+             f"with the joint axis < 10 deg from vertical.", "",
+             "| orientation | field | " + " | ".join(_LABEL.get(m, m) for m in methods) + " | paper off / on |",
+             "|---|---|" + "---|" * len(methods) + "---|"]
+    for metric in ("rmse",):
+        summ = summarize(rows, ("orientation", "field", "method"), metric)
+        near = summarize(rows, ("orientation", "field", "method"), "rmse_near")
+        for o in orientations:
+            for f in ("homogeneous", "disturbed"):
+                cells = [f"{_fmt(_lookup(summ, orientation=o, field=f, method=m))} "
+                         f"({_lookup(near, orientation=o, field=f, method=m)['mean']:.2f})" for m in methods]
+                paper = f"{PAPER[(f, 'none')]} / {PAPER[(f, 'filter')]}"
+                lines.append(f"| {o} | {f} | " + " | ".join(cells) + f" | {paper} |")
+    md = "\n".join(lines) + "\n"
+    (outd / "table1.md").write_text(md)
+    return md
+
+
+def _sensitivity(kind: str, values: Sequence[float], runs: int, workers: int | None, methods: Sequence[str],
+                 orientation: str, progress: bool) -> list[dict[str, Any]]:
+    specs = [RunSpec(sim=dict(disturbance="recorded", seed=k, orientation=orientation, **{f"{kind}_deg": float(v)}),
+                     methods=tuple(methods), tags={"kind": kind, "value_deg": float(v)})
+             for v in values for k in range(runs)]
+    return run_study(specs, workers=workers, progress=progress, desc=f"fig7 {kind}")
+
+
+def fig7(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int | None = None,
+         values: Sequence[float] = (0, 1, 2, 3, 4, 5, 6), methods: Sequence[str] | None = None,
+         orientation: str = "vqf9d_norej", progress: bool = True) -> str:
+    """Fig. 7: corrected RMSE vs sensor-to-segment error ES and vs joint-constraint violation EJ (0..6 deg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = tuple(m for m in (methods or default_methods()) if m != "none")
+    rows = _sensitivity("es", values, runs, workers, methods, orientation, progress)
+    rows += _sensitivity("ej", values, runs, workers, methods, orientation, progress)
+    outd = Path(out)
+    outd.mkdir(parents=True, exist_ok=True)
+    _write_csv(outd / "fig7.csv", rows)
+    summ = summarize(rows, ("kind", "value_deg", "method"))
+    fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), 3.6), sharey=True, squeeze=False,
+                             constrained_layout=True)
+    for ax, m in zip(axes[0], methods):
+        for kind, color, label in (("es", "C0", "ES (sensor-to-segment error)"), ("ej", "C3", "EJ (no pure hinge)")):
+            mu = np.array([_lookup(summ, kind=kind, value_deg=float(v), method=m)["mean"] for v in values])
+            sd = np.array([_lookup(summ, kind=kind, value_deg=float(v), method=m)["std"] for v in values])
+            ax.plot(values, mu, "-o", color=color, label=label, ms=3)
+            ax.plot(values, mu + sd, "--", color=color, lw=0.8)
+        ax.set_title(_LABEL.get(m, m))
+        ax.set_xlabel("ES, EJ [deg]")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("joint-angle RMSE [deg]")
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle(f"Sensitivity, strong disturbance, {runs} runs per point (dashed: mean + std)", fontsize=10)
+    fig.savefig(outd / "fig7.png", dpi=110)
+    plt.close(fig)
+    lines = [f"RMSE (deg), mean ± std over {runs} runs, strong disturbance, orientation {orientation}.", "",
+             "| error | value (deg) | " + " | ".join(_LABEL.get(m, m) for m in methods) + " |",
+             "|---|---|" + "---|" * len(methods)]
+    for kind in ("es", "ej"):
+        for v in values:
+            lines.append(f"| {kind.upper()} | {v:g} | " + " | ".join(
+                _fmt(_lookup(summ, kind=kind, value_deg=float(v), method=m)) for m in methods) + " |")
+    lines.append(f"\nPaper (filter): ES = 5 deg -> {PAPER['es5']} deg, EJ = 5 deg -> {PAPER['ej5']} deg "
+                 f"(from 2.6 deg at 0).")
+    md = "\n".join(lines) + "\n"
+    (outd / "fig7.md").write_text(md)
+    return md
+
+
+def knee(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int | None = None,
+         methods: Sequence[str] | None = None, orientation: str = "vqf9d_norej", progress: bool = True) -> str:
+    """Finger vs knee scale (segments 4 cm vs 40 cm), strong disturbance."""
+    methods = tuple(methods or default_methods())
+    specs = [RunSpec(sim=dict(scenario=s, disturbance="recorded", seed=k, orientation=orientation), methods=methods,
+                     tags={"scenario": s}) for s in ("finger", "knee") for k in range(runs)]
+    rows = run_study(specs, workers=workers, progress=progress, desc="knee")
+    outd = Path(out)
+    outd.mkdir(parents=True, exist_ok=True)
+    _write_csv(outd / "knee.csv", rows)
+    summ = summarize(rows, ("scenario", "method"))
+    lines = [f"RMSE (deg), mean ± std over {runs} runs, strong disturbance, orientation {orientation}.", "",
+             "| scale | " + " | ".join(_LABEL.get(m, m) for m in methods) + " |", "|---|" + "---|" * len(methods)]
+    for s in ("finger", "knee"):
+        lines.append(f"| {s} | " + " | ".join(_fmt(_lookup(summ, scenario=s, method=m)) for m in methods) + " |")
+    lines.append(f"\nPaper (filter): finger 2.6, knee {PAPER['knee']} deg.")
+    md = "\n".join(lines) + "\n"
+    (outd / "knee.md").write_text(md)
+    return md
+
+
+def fig6(seed: int = 0, *, out: str | Path = "docs/reproduction", methods: Sequence[str] | None = None,
+         orientation: str = "vqf9d_norej") -> str:
+    """Fig. 6: angles and heading offset over time for one strongly disturbed run, near-vertical periods shaded."""
+    import sim
+    from estimators.registry import make
+
+    from .plots import plot_estimate
+    from .study import oracle, score
+
+    rec = sim.simulate(disturbance="recorded", seed=seed, orientation=orientation)
+    methods = tuple(m for m in (methods or default_methods()))
+    ests = {_LABEL.get(m, m): (oracle(rec) if m == ORACLE else make(m).run(rec)) for m in methods if m != ORACLE}
+    outd = Path(out)
+    outd.mkdir(parents=True, exist_ok=True)
+    plot_estimate(rec, ests, outd / "fig6.png", title=f"finger, strong disturbance, seed {seed}, {orientation}")
+    lines = ["| method | RMSE (deg) | near vertical | heading-offset RMSE (deg) |", "|---|---|---|---|"]
+    for label, est in ests.items():
+        s = score(rec, est)
+        lines.append(f"| {label} | {s['rmse']:.2f} | {s.get('rmse_near', float('nan')):.2f} | "
+                     f"{s.get('delta_rmse', float('nan')):.2f} |")
+    md = "\n".join(lines) + "\n"
+    (outd / "fig6.md").write_text(md)
+    return md

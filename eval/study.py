@@ -1,0 +1,154 @@
+"""Studies of many simulation runs: one run = simulate, estimate with every method, score.
+
+A run is described by a plain, picklable :class:`RunSpec`; :func:`run_one` turns it
+into a flat dict of metrics, so runs can go to a process pool (:func:`run_study`)
+and results can be stored row by row.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from estimators.registry import make
+from imujoint import Estimate, Recording
+from imujoint.angles import correct, joint_angle
+
+from .metrics import rmse_deg, split_rmse_deg
+
+__all__ = ["RunSpec", "oracle", "score", "run_one", "run_study", "summarize", "ORACLE"]
+
+#: Name of the pseudo-method that corrects with the true heading offset (the floor of any heading correction).
+ORACLE = "oracle"
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunSpec:
+    """One simulation run and the methods to score on it.
+
+    Attributes
+    ----------
+    sim : dict
+        Keyword arguments of :func:`sim.simulate` (scenario, disturbance, es_deg, ej_deg, seed, orientation ...).
+    methods : tuple of str
+        Estimator names (see ``estimators.registry.METHODS``) and/or ``"oracle"``.
+    params : dict
+        Per-method keyword parameters, ``{name: {param: value}}``.
+    tags : dict
+        Labels copied into every result row (cell name, ...).
+    """
+
+    sim: dict[str, Any]
+    methods: tuple[str, ...] = ("none", "filter", ORACLE)
+    params: dict[str, dict[str, Any]] = field(default_factory=dict)
+    tags: dict[str, Any] = field(default_factory=dict)
+
+
+def oracle(rec: Recording) -> Estimate:
+    """Correction with the true heading offset ``truth.delta``: the floor of heading correction on this data."""
+    if rec.truth is None or rec.truth.delta is None:
+        raise ValueError("oracle: the recording has no truth.delta")
+    rec.require("quat1", "quat2", "axis1", "axis2", who="oracle")
+    d = rec.truth.delta
+    return Estimate(t=rec.t, angle=joint_angle(rec.quat1, rec.quat2, rec.axis1, rec.axis2, d), delta=np.array(d),
+                    quat1=np.array(rec.quat1), quat2=correct(rec.quat2, d), info={"method": ORACLE})
+
+
+def score(rec: Recording, est: Estimate) -> dict[str, float]:
+    """Joint-angle RMSE (deg) overall / near vertical / other, and heading-offset RMSE (deg)."""
+    truth = rec.truth
+    if truth is None or truth.angle is None:
+        raise ValueError("score: the recording has no truth.angle")
+    out: dict[str, float] = {}
+    if truth.axis_inclination is not None:
+        s = split_rmse_deg(est.angle, truth.angle, truth.axis_inclination)
+        out.update(rmse=s["all"], rmse_near=s["near_vertical"], rmse_other=s["other"],
+                   near_fraction=s["near_fraction"])
+    else:
+        out["rmse"] = rmse_deg(est.angle, truth.angle)
+    if truth.delta is not None:
+        out["delta_rmse"] = rmse_deg(est.delta, truth.delta)
+    return out
+
+
+def run_one(spec: RunSpec) -> list[dict[str, Any]]:
+    """Simulate ``spec.sim`` and score every method; one flat row per method."""
+    import sim
+
+    rec = sim.simulate(**spec.sim)
+    rows = []
+    for name in spec.methods:
+        est = oracle(rec) if name == ORACLE else make(name, **spec.params.get(name, {})).run(rec)
+        row: dict[str, Any] = {**spec.tags, **{f"sim_{k}": v for k, v in spec.sim.items()}, "method": name}
+        row.update(score(rec, est))
+        rows.append(row)
+    return rows
+
+
+def _init_worker() -> None:
+    # one BLAS thread per process: the pool provides the parallelism
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def run_study(specs: Sequence[RunSpec], *, workers: int | None = None, progress: bool = True,
+              desc: str = "runs", client: Any = None) -> list[dict[str, Any]]:
+    """Run many specs, in parallel over processes (``workers`` = 1: in this process) or on a Dask cluster.
+
+    Results keep the order of ``specs``. ``workers`` defaults to the number of CPUs.
+    ``client``: a ``dask.distributed.Client``; when given, runs go to its cluster.
+    """
+    from tqdm import tqdm
+
+    n_workers = (os.cpu_count() or 1) if workers is None else int(workers)
+    if n_workers < 1:
+        raise ValueError(f"invalid workers={workers!r} (valid: >= 1)")
+    bar = tqdm(total=len(specs), desc=desc, disable=not progress, unit="run")
+    out: list[list[dict[str, Any]]] = []
+    try:
+        if client is not None:
+            futures = client.map(run_one, list(specs), pure=False)
+            index = {f.key: i for i, f in enumerate(futures)}
+            done: dict[int, list[dict[str, Any]]] = {}
+            from dask.distributed import as_completed
+
+            for fut in as_completed(futures):
+                done[index[fut.key]] = fut.result()
+                bar.update()
+            out = [done[i] for i in range(len(futures))]
+        elif n_workers == 1:
+            for s in specs:
+                out.append(run_one(s))
+                bar.update()
+        else:
+            with ProcessPoolExecutor(n_workers, initializer=_init_worker) as ex:
+                for rows in ex.map(run_one, specs, chunksize=max(1, len(specs) // (8 * n_workers))):
+                    out.append(rows)
+                    bar.update()
+    finally:
+        bar.close()
+    return [r for rows in out for r in rows]
+
+
+def summarize(rows: Iterable[dict[str, Any]], by: Sequence[str], metric: str = "rmse") -> list[dict[str, Any]]:
+    """Mean, standard deviation and count of ``metric`` grouped by the keys ``by``."""
+    groups: dict[tuple, list[float]] = {}
+    for r in rows:
+        if metric in r:
+            groups.setdefault(tuple(r.get(k) for k in by), []).append(float(r[metric]))
+    res = []
+    for key, vals in groups.items():
+        v = np.asarray(vals)
+        v = v[np.isfinite(v)]
+        res.append({**dict(zip(by, key)), "mean": float(np.mean(v)) if v.size else float("nan"),
+                    "std": float(np.std(v)) if v.size else float("nan"), "n": int(v.size)})
+    return res
+
+
+def spec_dict(spec: RunSpec) -> dict[str, Any]:
+    """A JSON-friendly dict of a spec (for storing alongside results)."""
+    return asdict(spec)
