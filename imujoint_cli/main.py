@@ -75,9 +75,9 @@ def _estimate(args: argparse.Namespace) -> int:
     aligned = False
     optical = rec.truth is not None and rec.truth.quat1 is not None and rec.meta.get("format") == "rig-mat"
     if optical and not args.no_align:
-        from eval.alignment import align_recording
+        from eval.alignment import align_reference
 
-        scored = align_recording(rec)
+        scored, alignment = align_reference(rec)  # glitch samples of the reference become NaN, excluded from scoring
         aligned = True
     est = estimator.run(rec)
     out = Path(args.output)
@@ -94,10 +94,12 @@ def _estimate(args: argparse.Namespace) -> int:
         w.writerows(np.column_stack(list(cols.values())).tolist())
     print(f"wrote {out} ({rec.n} samples, method {args.method}, orientation {om or 'given'})")
     if truth is not None and truth.angle is not None and truth.angle.ndim == 1:
-        mask = getattr(scored.meta.get("alignment"), "valid", None)
-        raw = rmse_deg(est.angle, truth.angle, mask=mask)
-        off = rmse_deg(est.angle, truth.angle, remove_mean=True, mask=mask)
-        how = "aligned reference" if aligned else "reference as stored"
+        raw = rmse_deg(est.angle, truth.angle)
+        off = rmse_deg(est.angle, truth.angle, remove_mean=True)
+        how = "reference as stored"
+        if aligned:
+            how = (f"aligned reference (lag {alignment.lag * 1e3:.1f} ms, {alignment.n_glitch} glitch samples "
+                   f"excluded)")
         print(f"joint-angle RMSE vs {how}: {raw:.2f} deg ({off:.2f} deg with the mean offset removed)")
     if args.plot:
         from estimators.registry import NoCorrection

@@ -1,0 +1,423 @@
+"""Real-data evaluation on the 1-DOF rig recordings (Weygers & Kok 2020).
+
+Each trial: raw gyroscope/accelerometer of two IMUs across a mechanical hinge
+(sensor y axis in both), 50 Hz, no magnetometer. Orientations come from vqf in
+6D mode, so the two headings drift apart freely. Every method maps the
+oriented :class:`~imujoint.Recording` to a hinge angle (N,) rad; the angles are
+scored against the optical reference after the estimator-independent alignment
+of :mod:`eval.alignment` (fixed marker-to-IMU rotations, common sub-sample lag,
+glitch samples excluded).
+
+Run ``python -m eval.rig [--shared PATH] [--out docs/realdata.md]`` to print
+the table and write it into the given markdown file.
+
+Methods are a mapping ``name -> callable(rec) -> angle``; add a row to
+:data:`METHODS` (or pass ``methods=``) to evaluate another estimator.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import os
+import sys
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+import imujoint
+from eval.alignment import AlignmentParams, align_reference, aligned_recording
+from eval.metrics import NEAR_VERTICAL_DEG, rmse_deg
+from imujoint import Recording
+from imujoint.angles import joint_angle
+
+__all__ = [
+    "METHODS",
+    "METHOD_LABELS",
+    "MethodUnavailable",
+    "angle_none",
+    "angle_filter",
+    "angle_qmt",
+    "qmt_delta",
+    "shared_dir",
+    "rig_dir",
+    "trial_paths",
+    "evaluate_trial",
+    "rig_table",
+    "format_table",
+    "main",
+]
+
+Array = NDArray[np.float64]
+AngleMethod = Callable[[Recording], Array]
+
+#: Repository root (the parent of ``eval/``).
+REPO = Path(__file__).resolve().parent.parent
+#: Folder of the rig recordings below the shared directory.
+RIG_SUBDIR = Path("data") / "weygers-rig"
+#: Orientation stage used for every method.
+ORIENTATION = "vqf6d"
+
+
+class MethodUnavailable(RuntimeError):
+    """A method cannot run here (e.g. an optional peer package is not installed)."""
+
+
+# --- methods: Recording with quat1/quat2 -> hinge angle (N,) rad ---------------------------------------------------
+
+
+def angle_none(rec: Recording) -> Array:
+    """Hinge angle without heading correction, (N,) rad (eq. 13 with ``delta = 0``)."""
+    rec.require("quat1", "quat2", "axis1", "axis2", who="angle_none")
+    return joint_angle(rec.quat1, rec.quat2, rec.axis1, rec.axis2)
+
+
+def angle_filter(rec: Recording) -> Array:
+    """Hinge angle of the paper's heading filter (:class:`estimators.HeadingFilter`), (N,) rad."""
+    from estimators import HeadingFilter
+
+    return HeadingFilter().run(rec).angle
+
+
+def qmt_delta(rec: Recording, est_settings: Mapping[str, Any] | None = None) -> Array:
+    """Heading offset (N,) rad estimated by ``qmt.headingCorrection``, in this project's sign.
+
+    qmt returns ``quat2Corr = Rz(deltaFilt) * quat2`` (its offset is the heading
+    of E1 relative to E2); this project's ``delta`` is the heading of E2
+    relative to E1, with sensor 2 in E1 given by ``Rz(-delta) * quat2``, so
+    ``delta = -deltaFilt``.
+
+    Parameters
+    ----------
+    rec : Recording
+        Needs ``gyr1, gyr2`` (N, 3) rad/s, ``quat1, quat2`` (N, 4), equal axes
+        ``axis1 == axis2`` (qmt's 1-DOF method takes one axis), uniform sampling.
+    est_settings : mapping, optional
+        qmt's ``estSettings``; default ``{"constraint": "1d_corr"}``.
+
+    Raises
+    ------
+    MethodUnavailable
+        If qmt is not installed.
+    """
+    try:
+        import qmt
+    except ImportError as e:
+        raise MethodUnavailable(f"qmt is not installed ({e}); pip install qmt to evaluate it as a peer") from e
+    rec.require("gyr1", "gyr2", "quat1", "quat2", "axis1", "axis2", who="qmt headingCorrection")
+    if not np.allclose(rec.axis1, rec.axis2, atol=1e-9):
+        raise ValueError(
+            f"qmt's 1-DOF heading correction takes one joint axis for both sensors; expected axis1 == axis2, got "
+            f"{rec.axis1.tolist()} and {rec.axis2.tolist()}"
+        )
+    settings = {"constraint": "1d_corr", **dict(est_settings or {})}
+    out = qmt.headingCorrection(
+        np.asarray(rec.gyr1), np.asarray(rec.gyr2), np.asarray(rec.quat1), np.asarray(rec.quat2),
+        np.asarray(rec.t), np.asarray(rec.axis1), None, settings,
+    )
+    delta_filt = np.asarray(out[2], dtype=float).reshape(-1)
+    return -delta_filt
+
+
+def angle_qmt(rec: Recording) -> Array:
+    """Hinge angle (N,) rad after ``qmt.headingCorrection`` (constraint ``1d_corr``) as the peer."""
+    return joint_angle(rec.quat1, rec.quat2, rec.axis1, rec.axis2, delta=qmt_delta(rec))
+
+
+#: Methods evaluated by default: name -> callable(rec) -> hinge angle (N,) rad.
+METHODS: dict[str, AngleMethod] = {"none": angle_none, "filter": angle_filter, "qmt": angle_qmt}
+
+#: Column labels of the default methods in the markdown table.
+METHOD_LABELS: dict[str, str] = {
+    "none": "no correction",
+    "filter": "HeadingFilter",
+    "qmt": "qmt 1d_corr",
+}
+
+
+# --- data location ------------------------------------------------------------------------------------------------
+
+
+def shared_dir() -> Path:
+    """The shared directory: ``$IMUJOINT_SHARED`` if set, else ``<repo>/../shared``."""
+    env = os.environ.get("IMUJOINT_SHARED")
+    return Path(env) if env else (REPO.parent / "shared")
+
+
+def rig_dir(shared: str | Path | None = None) -> Path:
+    """Folder of the rig ``.mat`` files: ``<shared>/data/weygers-rig``, or ``shared`` itself if it holds them."""
+    base = Path(shared) if shared is not None else shared_dir()
+    if (base / RIG_SUBDIR).is_dir():
+        return base / RIG_SUBDIR
+    if any(base.glob("data_1D_*.mat")):
+        return base
+    return base / RIG_SUBDIR
+
+
+def trial_paths(shared: str | Path | None = None, pattern: str = "data_1D_*.mat") -> list[Path]:
+    """Sorted paths of the 1-DOF trials (empty if the folder is absent)."""
+    d = rig_dir(shared)
+    return sorted(d.glob(pattern)) if d.is_dir() else []
+
+
+# --- evaluation ---------------------------------------------------------------------------------------------------
+
+
+def evaluate_trial(
+    path: str | Path,
+    methods: Mapping[str, AngleMethod] | None = None,
+    *,
+    orientation: str = ORIENTATION,
+    params: AlignmentParams | None = None,
+    shift_check_ms: Sequence[float] = (-5.0, 5.0),
+) -> dict[str, Any]:
+    """Score every method on one rig trial against the aligned optical reference.
+
+    Parameters
+    ----------
+    path : str or Path
+        A rig ``.mat`` file (see :func:`imujoint.io.load`).
+    methods : mapping name -> callable(rec) -> (N,) rad, optional
+        Default :data:`METHODS`. Each callable gets the recording with
+        orientations from ``orientation`` (and the raw signals, axes).
+    orientation : str
+        Orientation stage for :func:`imujoint.orient`. Default ``"vqf6d"``.
+    params : AlignmentParams, optional
+        Tuning of the reference alignment.
+    shift_check_ms : sequence of float, ms
+        Extra shifts of the aligned reference at which the offset-removed RMSE
+        is also computed, a check that the alignment's timing is optimal for
+        the methods. Default (-5, +5).
+
+    Returns
+    -------
+    dict
+        ``trial`` (file stem), ``n`` samples, ``duration_s``, ``lag_ms``,
+        ``n_glitch``, ``near_vertical_pct`` (percent of scored samples with the
+        joint axis within ``NEAR_VERTICAL_DEG`` of vertical, aligned reference),
+        ``rotation_deg`` (2,) angles of the marker-to-IMU rotations,
+        ``residual_rms_raw`` / ``residual_rms`` (2,) rad/s rate residuals before
+        and after alignment, ``rmse`` = {name: {"raw": deg, "offset_removed": deg}}
+        (NaN for a method that could not run), ``skipped`` = {name: reason} and
+        ``shift_check`` = {shift_ms: {name: offset-removed RMSE, deg}}.
+        The glitch samples are excluded from every RMSE.
+    """
+    methods = METHODS if methods is None else methods
+    p = Path(path)
+    rec = imujoint.io.load(p)
+    aligned, al = align_reference(rec, params)
+    oriented = imujoint.orient(aligned, orientation)
+    truth = aligned.truth
+    assert truth is not None and truth.angle is not None and truth.axis_inclination is not None
+    ok = al.mask & np.isfinite(truth.angle)
+    near = np.degrees(truth.axis_inclination[ok]) < NEAR_VERTICAL_DEG
+    row: dict[str, Any] = {
+        "trial": p.stem,
+        "n": rec.n,
+        "duration_s": float(rec.t[-1] - rec.t[0]),
+        "lag_ms": 1e3 * al.lag,
+        "n_glitch": al.n_glitch,
+        "near_vertical_pct": 100.0 * float(np.mean(near)),
+        "rotation_deg": al.rotation_deg(),
+        "residual_rms_raw": tuple(float(x) for x in al.residual_rms_raw),
+        "residual_rms": tuple(float(x) for x in al.residual_rms),
+        "rmse": {},
+        "skipped": {},
+    }
+    shifted = {
+        float(s): aligned_recording(rec, dataclasses.replace(al, lag=al.lag + 1e-3 * float(s))).truth
+        for s in shift_check_ms
+    }
+    row["shift_check"] = {s: {} for s in shifted}
+    for name, fn in methods.items():
+        try:
+            ang = np.asarray(fn(oriented), dtype=float)
+        except MethodUnavailable as e:
+            row["rmse"][name] = {"raw": math.nan, "offset_removed": math.nan}
+            row["skipped"][name] = str(e)
+            for s in shifted:
+                row["shift_check"][s][name] = math.nan
+            continue
+        if ang.shape != (rec.n,):
+            raise ValueError(f'method "{name}": expected a hinge angle of shape ({rec.n},), got shape {ang.shape}')
+        row["rmse"][name] = {
+            "raw": rmse_deg(ang, truth.angle, mask=ok),
+            "offset_removed": rmse_deg(ang, truth.angle, mask=ok, remove_mean=True),
+        }
+        for s, tr in shifted.items():
+            assert tr is not None
+            row["shift_check"][s][name] = rmse_deg(ang, tr.angle, mask=ok, remove_mean=True)
+    return row
+
+
+def _mean_row(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    names = list(rows[0]["rmse"]) if rows else []
+    return {
+        "trial": "mean",
+        "n": int(sum(r["n"] for r in rows)),
+        "duration_s": float(sum(r["duration_s"] for r in rows)),
+        "lag_ms": float(np.mean([r["lag_ms"] for r in rows])),
+        "n_glitch": int(sum(r["n_glitch"] for r in rows)),
+        "near_vertical_pct": float(np.mean([r["near_vertical_pct"] for r in rows])),
+        "rmse": {
+            m: {k: float(np.mean([r["rmse"][m][k] for r in rows])) for k in ("raw", "offset_removed")}
+            for m in names
+        },
+        "skipped": {m: why for r in rows for m, why in r["skipped"].items()},
+        "shift_check": {
+            s: {m: float(np.mean([r["shift_check"][s][m] for r in rows])) for m in names}
+            for s in rows[0]["shift_check"]
+        } if rows else {},
+    }
+
+
+def rig_table(
+    paths: Sequence[str | Path],
+    methods: Mapping[str, AngleMethod] | None = None,
+    *,
+    params: AlignmentParams | None = None,
+    progress: bool = False,
+) -> list[dict[str, Any]]:
+    """Rows of :func:`evaluate_trial` for every path, then a ``"mean"`` row.
+
+    The mean row holds the mean of the RMSEs, lags and near-vertical percentages
+    over the trials, and the totals of samples, duration and glitch samples.
+    """
+    if not paths:
+        raise ValueError("rig_table: expected at least one trial path, got none")
+    rows = []
+    for pth in paths:
+        if progress:
+            print(f"evaluating {Path(pth).name} ...", file=sys.stderr, flush=True)
+        rows.append(evaluate_trial(pth, methods, params=params))
+    return rows + [_mean_row(rows)]
+
+
+def format_table(rows: Sequence[dict[str, Any]], labels: Mapping[str, str] | None = None) -> str:
+    """Markdown tables (RMSE per trial and mean; alignment diagnostics) of :func:`rig_table` rows."""
+    labels = {**METHOD_LABELS, **dict(labels or {})}
+    names = list(rows[0]["rmse"])
+    head = ["trial", "duration (s)", "lag (ms)", "glitch samples",
+            f"axis < {NEAR_VERTICAL_DEG:g} deg from vertical (%)"]
+    for m in names:
+        head += [f"{labels.get(m, m)} raw", f"{labels.get(m, m)} offset removed"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+
+    def f2(x: float) -> str:
+        return "n/a" if not math.isfinite(x) else f"{x:.2f}"
+
+    for r in rows:
+        cells = [r["trial"] if r["trial"] != "mean" else "**mean**", f"{r['duration_s']:.1f}", f"{r['lag_ms']:.2f}",
+                 str(r["n_glitch"]), f"{r['near_vertical_pct']:.1f}"]
+        for m in names:
+            cells += [f2(r["rmse"][m]["raw"]), f2(r["rmse"][m]["offset_removed"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("\nMean row: means over the trials, except duration and glitch samples (totals).")
+    shifts = list(rows[0].get("shift_check", {}))
+    if shifts:
+        order = [f"{s:+g} ms" for s in shifts if s < 0] + ["0"] + [f"{s:+g} ms" for s in shifts if s >= 0]
+        lines += ["", "Timing check: offset-removed RMSE (deg) with the aligned reference shifted by a further "
+                  + " / ".join(order) + " (the unshifted value should be the smallest).",
+                  "", "| trial | " + " | ".join(f"{labels.get(m, m)}" for m in names) + " |",
+                  "|---|" + "---|" * len(names)]
+        for r in rows:
+            cells = []
+            for m in names:
+                vals = [r["shift_check"][s][m] for s in shifts if s < 0] + [r["rmse"][m]["offset_removed"]] \
+                    + [r["shift_check"][s][m] for s in shifts if s >= 0]
+                cells.append(" / ".join(f2(v) for v in vals))
+            name = r["trial"] if r["trial"] != "mean" else "**mean**"
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    diag = ["", "Alignment diagnostics:", "", "| trial | rotation marker->IMU 1 (deg) | rotation marker->IMU 2 (deg) | "
+            "rate residual RMS IMU 1, raw -> aligned (rad/s) | rate residual RMS IMU 2, raw -> aligned (rad/s) |",
+            "|---|---|---|---|---|"]
+    for r in rows:
+        if r["trial"] == "mean":
+            continue
+        a, b = r["rotation_deg"]
+        (r1, r2), (s1, s2) = r["residual_rms_raw"], r["residual_rms"]
+        diag.append(f"| {r['trial']} | {a:.2f} | {b:.2f} | {r1:.3f} -> {s1:.3f} | {r2:.3f} -> {s2:.3f} |")
+    skipped = {m: why for r in rows for m, why in r["skipped"].items()}
+    notes = [f"\n{labels.get(m, m)}: not evaluated ({why})." for m, why in skipped.items()]
+    return "\n".join(lines + diag) + "".join(notes) + "\n"
+
+
+_DOC_HEAD = """# Real-data evaluation: the 1-DOF rig
+
+Generated by `{command}`; do not edit by hand.
+
+Data: the five `data_1D_*` trials of the rig recordings of Weygers & Kok
+(2020) in `shared/data/weygers-rig/` (two IMUs across a mechanical hinge, the
+sensor y axis in both, 50 Hz, no magnetometer). Orientations: vqf in 6D mode
+(`imujoint.orient(rec, "vqf6d")`), so the two headings drift apart freely and
+the heading offset must come from the hinge constraint.
+
+Methods (hinge angle by eq. 13, sensor y as the joint axis of both IMUs):
+
+- **no correction**: `imujoint.angles.joint_angle(q1, q2, axis1, axis2)`;
+- **HeadingFilter**: the paper's filter, default parameters (tau 0.05 s, clip 0.2 rad);
+- **qmt 1d_corr**: `qmt.headingCorrection(..., estSettings={{"constraint": "1d_corr"}})`
+  as a peer; qmt's `deltaFilt` is the negative of this project's `delta`
+  (qmt returns `quat2Corr = Rz(deltaFilt) * quat2`), so the angle uses
+  `delta = -deltaFilt`.
+
+Scoring: RMSE (deg) of the hinge angle against the optical reference, raw and
+with the mean offset removed (the reference's zero is that of the marker
+frames). The reference is first aligned to the IMUs by `eval.alignment`,
+which uses only the gyroscopes and the reference, never an estimator's output:
+
+1. a fixed marker-to-IMU rotation per IMU (least-squares rotation between the
+   gyroscope rates and the body rates of consecutive reference quaternions, over
+   moving samples, outliers dropped, constant gyroscope bias fitted jointly);
+   the aligned reference is `q_ref_body(t + lag) * q_body_imu`;
+2. one common sub-sample lag of the reference (both IMUs), minimising the rate
+   residual over a lag grid with parabolic refinement, the reference resampled by
+   slerp. Gyroscope sample k is taken as the mean rate over the interval ending
+   at t_k, the convention of strapdown integration (vqf, qmt). The lag is how
+   late the reference is in that convention; a negative lag means its sample k
+   shows the state of time t_k + |lag|. With the gyroscope read as an
+   instantaneous rate at t_k instead, the lag would be about half a sample
+   (10 ms) larger, i.e. positive: the reference lags the gyroscope by a
+   fraction of a sample;
+3. reference glitches: sample intervals whose rate residual, as an orientation
+   jump, exceeds max(median + 12 * 1.4826 * MAD, 0.04 rad) are flagged; flagged
+   intervals at most 5 samples apart form one episode and its inner samples are
+   excluded from scoring.
+
+The timing check below scores every method again with the aligned reference
+shifted by a further -5 and +5 ms: if the alignment's lag suits the
+orientations, the unshifted RMSE is the smallest.
+
+"""
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: print the markdown table; with ``--out`` also write the document."""
+    ap = argparse.ArgumentParser(prog="python -m eval.rig", description=__doc__.splitlines()[0])
+    ap.add_argument("--shared", default=None,
+                    help="shared directory (default: $IMUJOINT_SHARED or <repo>/../shared), "
+                         "or the folder of the .mat files")
+    ap.add_argument("--out", default=None, help="markdown file to write (e.g. docs/realdata.md)")
+    args = ap.parse_args(argv)
+    paths = trial_paths(args.shared)
+    if not paths:
+        print(f"error: no data_1D_*.mat files in {rig_dir(args.shared)}", file=sys.stderr)
+        return 2
+    rows = rig_table(paths, progress=True)
+    table = format_table(rows)
+    print(table)
+    if args.out:
+        cmd = "python -m eval.rig" + (f" --shared {args.shared}" if args.shared else "") + f" --out {args.out}"
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(_DOC_HEAD.format(command=cmd) + "## Results\n\n" + table)
+        print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,157 @@
+"""Real-data evaluation on the rig: the bundled trial, the qmt sign convention, all five shared trials."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import imujoint
+from eval import rig
+from eval.alignment import align_reference
+from eval.metrics import rmse_deg
+from imujoint.angles import joint_angle
+
+DATA = Path(__file__).resolve().parent / "data"
+FIXTURE = DATA / "data_1D_01.mat"
+HAVE_QMT = importlib.util.find_spec("qmt") is not None
+
+# Measured with `python -m eval.rig` (RMSE in deg, glitch samples excluded, offset removed).
+MEASURED = {
+    "data_1D_01": {"none": 0.84, "filter": 0.94, "qmt": 0.83, "n_glitch": 9, "lag_ms": -9.03},
+    "data_1D_02": {"none": 0.69, "filter": 0.77, "qmt": 0.64, "n_glitch": 0, "lag_ms": -4.49},
+    "data_1D_03": {"none": 0.66, "filter": 0.76, "qmt": 0.55, "n_glitch": 0, "lag_ms": -7.72},
+    "data_1D_04": {"none": 3.96, "filter": 1.13, "qmt": 1.01, "n_glitch": 0, "lag_ms": -4.93},
+    "data_1D_05": {"none": 1.50, "filter": 2.22, "qmt": 1.15, "n_glitch": 0, "lag_ms": -3.38},
+}
+MARGIN = 0.3  # deg
+
+
+@pytest.fixture(scope="module")
+def fixture_row():
+    return rig.evaluate_trial(FIXTURE, {"none": rig.angle_none, "filter": rig.angle_filter})
+
+
+def test_fixture_counts(fixture_row):
+    m = MEASURED["data_1D_01"]
+    assert fixture_row["n_glitch"] == m["n_glitch"]
+    assert fixture_row["lag_ms"] == pytest.approx(m["lag_ms"], abs=1.0)
+    assert fixture_row["n"] == 3007
+
+
+def test_fixture_filter_rmse(fixture_row):
+    r = fixture_row["rmse"]
+    assert r["filter"]["offset_removed"] < MEASURED["data_1D_01"]["filter"] + MARGIN
+    assert r["filter"]["offset_removed"] <= r["none"]["offset_removed"] + MARGIN
+    for name in ("none", "filter"):
+        assert r[name]["offset_removed"] <= r[name]["raw"] + 1e-12
+
+
+def test_fixture_timing_is_optimal(fixture_row):
+    """Shifting the aligned reference by +-5 ms makes every method worse (the lag suits vqf orientations)."""
+    for name, r in fixture_row["rmse"].items():
+        for shift, by_method in fixture_row["shift_check"].items():
+            assert by_method[name] > r["offset_removed"] + 0.1, (name, shift)
+
+
+@pytest.fixture(scope="module")
+def oriented():
+    rec = imujoint.io.load(FIXTURE)
+    aligned, al = align_reference(rec)
+    return imujoint.orient(aligned, "vqf6d"), al
+
+
+@pytest.mark.skipif(not HAVE_QMT, reason="qmt is not installed")
+def test_qmt_sign_convention(oriented):
+    """qmt's quat2Corr = Rz(deltaFilt) * quat2 is this project's Rz(-delta) * quat2 with delta = -deltaFilt.
+
+    A known heading offset of E2 relative to E1 (quat2 -> Rz(d0) * quat2) must come back as delta ~ d0.
+    """
+    import qmt
+
+    rec0, al = oriented
+    d0 = 0.8  # rad
+    rec = rec0.replace(quat2=imujoint.quat.mul(imujoint.quat.rot_z(d0), rec0.quat2))
+    q2corr, _, delta_filt, _, _ = qmt.headingCorrection(rec.gyr1, rec.gyr2, rec.quat1, rec.quat2, rec.t, rec.axis1,
+                                                        None, {"constraint": "1d_corr"})
+    ours = rig.qmt_delta(rec)
+    np.testing.assert_allclose(ours, -np.ravel(delta_filt), atol=0)
+    a_ours = joint_angle(rec.quat1, rec.quat2, rec.axis1, rec.axis2, delta=ours)
+    a_qmt = joint_angle(rec.quat1, q2corr, rec.axis1, rec.axis2)
+    np.testing.assert_allclose(a_ours, a_qmt, atol=1e-9)
+    # the offset is recovered with this project's sign (after qmt's start-up, 10 s)
+    late = rec.t > 10.0
+    d_base = rig.qmt_delta(rec0)[late]
+    err = imujoint.quat.wrap_to_pi(ours[late] - d_base - d0)
+    assert np.max(np.abs(err)) < 0.02
+    ref, mask = rec.truth.angle, al.mask
+    good = rmse_deg(a_ours, ref, mask=mask, remove_mean=True)
+    wrong = rmse_deg(joint_angle(rec.quat1, rec.quat2, rec.axis1, rec.axis2, delta=-ours), ref, mask=mask,
+                     remove_mean=True)
+    assert good < MEASURED["data_1D_01"]["qmt"] + MARGIN
+    assert wrong > 10.0 * good
+    # close to the paper's filter on the same data
+    assert rmse_deg(a_ours, rig.angle_filter(rec), mask=mask, remove_mean=True) < 1.0
+
+
+def test_qmt_missing_is_skipped_cleanly(oriented, monkeypatch):
+    rec, _ = oriented
+    monkeypatch.setitem(sys.modules, "qmt", None)  # import qmt -> ImportError
+    with pytest.raises(rig.MethodUnavailable, match="qmt is not installed"):
+        rig.angle_qmt(rec)
+    row = rig.evaluate_trial(FIXTURE, {"none": rig.angle_none, "qmt": rig.angle_qmt})
+    assert math.isnan(row["rmse"]["qmt"]["raw"])
+    assert "qmt" in row["skipped"]
+    assert "not evaluated" in rig.format_table([row])
+
+
+def test_custom_method_rows_and_shape_check():
+    zero = {"zero": lambda rec: np.zeros(rec.n)}
+    row = rig.evaluate_trial(FIXTURE, zero)
+    assert set(row["rmse"]) == {"zero"}
+    bad = {"bad": lambda rec: np.zeros(3)}
+    with pytest.raises(ValueError, match=r"expected a hinge angle of shape \(3007,\)"):
+        rig.evaluate_trial(FIXTURE, bad)
+
+
+def test_shared_dir_from_env(monkeypatch, tmp_path):
+    monkeypatch.setenv("IMUJOINT_SHARED", str(tmp_path))
+    assert rig.shared_dir() == tmp_path
+    assert rig.trial_paths() == []
+    monkeypatch.delenv("IMUJOINT_SHARED")
+    assert rig.shared_dir() == Path(rig.__file__).resolve().parent.parent.parent / "shared"
+    assert rig.trial_paths(DATA) == [FIXTURE]
+
+
+def test_main_writes_document(tmp_path, capsys):
+    out = tmp_path / "realdata.md"
+    assert rig.main(["--shared", str(DATA), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert f"python -m eval.rig --shared {DATA} --out {out}" in text
+    assert "| data_1D_01 |" in text and "| **mean** |" in text
+    assert "| data_1D_01 |" in capsys.readouterr().out
+    assert rig.main(["--shared", str(tmp_path)]) == 2
+
+
+def test_all_five_shared_trials(shared):
+    paths = rig.trial_paths(shared)
+    if len(paths) != 5:
+        pytest.skip(f"expected the five data_1D_*.mat trials in {rig.rig_dir(shared)}, found {len(paths)}")
+    methods = rig.METHODS if HAVE_QMT else {k: v for k, v in rig.METHODS.items() if k != "qmt"}
+    rows = rig.rig_table(paths, methods)
+    assert [r["trial"] for r in rows] == [*MEASURED, "mean"]
+    for r in rows[:-1]:
+        m = MEASURED[r["trial"]]
+        assert r["n_glitch"] == m["n_glitch"], r["trial"]
+        assert r["lag_ms"] == pytest.approx(m["lag_ms"], abs=1.0), r["trial"]
+        for name in methods:
+            assert r["rmse"][name]["offset_removed"] == pytest.approx(m[name], abs=MARGIN), (r["trial"], name)
+    mean = rows[-1]["rmse"]
+    # the correction pays off on average; measured means 1.53 / 1.16 / 0.83 deg
+    assert mean["filter"]["offset_removed"] < mean["none"]["offset_removed"]
+    if HAVE_QMT:
+        assert mean["qmt"]["offset_removed"] < mean["filter"]["offset_removed"]
