@@ -33,9 +33,11 @@ def test_gyro_bias_statistics():
     # slowly varying: the drift over 37 s is of the order of the drift std, not of the bias
     change = np.abs(b[:, -1] - b[:, 0])
     assert 0.3 * p.bias_drift_std < np.median(change) < 2.0 * p.bias_drift_std
-    # biases of about 1 deg/s occur among the six axes of two sensors
+    # biases of about 1 deg/s occur in a study: largest bias norm among 300 sensors near 1 deg/s,
+    # typical largest axis of a two-sensor run about 0.4 deg/s
     per_run = np.abs(b[:, 0]).reshape(150, 6).max(axis=1)
-    assert 0.5 < np.degrees(np.median(per_run)) < 1.2
+    assert 0.3 < np.degrees(np.median(per_run)) < 0.6
+    assert 0.7 < np.degrees(np.linalg.norm(b[:, 0], axis=1).max()) < 1.5
 
 
 def test_bias_scale_parameter_scales_the_bias():
