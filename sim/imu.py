@@ -51,8 +51,9 @@ class ImuParams:
         Default 0.25 deg/s, so that biases of about 1 deg/s occur in a study of many
         runs (the paper's "biases of about 1 deg/s"; the largest bias norm over 200
         simulated sensors is about 0.9 deg/s); the bias scale of the model (0
-        switches bias off). With 0.35 deg/s the homogeneous-field RMSE over 100 runs
-        rises to 1.7 deg, above the paper's "about 1 deg".
+        switches bias off). With 0.35 deg/s (and 0.1 deg/s drift) the uncorrected
+        homogeneous-field RMSE over 100 runs rises to 1.65 deg, above the paper's
+        "about 1 deg".
     bias_drift_std : float, rad/s
         Stationary standard deviation of the slowly varying part, per axis. Default 0.07 deg/s.
     bias_drift_tau : float, s
@@ -146,14 +147,27 @@ def measure(
     Returns
     -------
     ImuSignals
-        ``gyr = R^T w + bias + noise``, ``acc = R^T (a + g e_z) + noise`` (specific
+        ``gyr = w_k + bias + noise``, ``acc = R^T (a + g e_z) + noise`` (specific
         force; at rest ``(0, 0, 9.81)`` for a level sensor), ``mag = R^T B + noise``.
+
+    Notes
+    -----
+    The gyroscope sample ``w_k`` is the mean body rate over the interval ending at
+    ``t_k``, ``log(q_{k-1}^-1 q_k) / dt`` (an IMU's delta-angle output, the convention
+    of strapdown integration and of vqf), so that integrating the bias- and
+    noise-free samples reproduces the true orientation exactly. The first sample
+    is the instantaneous rate ``R^T w``. An instantaneous rate at every sample would
+    lag the integrated orientation by half a sample (about 0.5 deg of hinge angle in
+    the finger motion).
     """
     n = quat.shape[0]
     inv = Q.conj(quat)
     bias = gyro_bias(n, rate, params, rng)
     sq = math.sqrt(rate)
-    gyr = Q.rotate(inv, omega_earth) + bias + rng.normal(0.0, params.gyr_noise_density * sq, (n, 3))
+    rate_true = np.empty((n, 3))
+    rate_true[0] = Q.rotate(inv[0], omega_earth[0])
+    rate_true[1:] = Q.to_rotvec(Q.mul(inv[:-1], quat[1:])) * rate
+    gyr = rate_true + bias + rng.normal(0.0, params.gyr_noise_density * sq, (n, 3))
     g = np.array([0.0, 0.0, params.gravity])
     acc = Q.rotate(inv, acc_earth + g) + rng.normal(0.0, params.acc_noise_density * sq, (n, 3))
     mag = Q.rotate(inv, field_earth) + rng.normal(0.0, params.mag_noise_std, (n, 3))

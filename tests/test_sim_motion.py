@@ -37,21 +37,29 @@ def test_gyro_integrates_to_true_orientation(ideal_rec):
     rec = ideal_rec
     ts = 1.0 / rec.rate
     for gyr, qt in ((rec.gyr1, rec.truth.quat1), (rec.gyr2, rec.truth.quat2)):
-        # two-sample rotation vector with coning correction (third-order accurate per step)
-        rv = 0.5 * (gyr[:-1] + gyr[1:]) * ts + ts * ts / 12.0 * np.cross(gyr[:-1], gyr[1:])
-        dq = Q.from_rotvec(rv)
+        # strapdown integration as in vqf: q_k = q_{k-1} exp(gyr_k ts)
+        dq = Q.from_rotvec(gyr[1:] * ts)
         q = qt[0]
         out = [q]
         for d in dq:
             q = Q.mul(q, d)
             out.append(q)
         err = Q.angle(Q.mul(Q.conj(np.array(out)), qt))
-        assert err.max() < 1e-3
+        assert err.max() < 1e-9
+
+
+def test_gyro_sample_is_interval_mean_of_analytic_rate(ideal_rec):
+    # the delta-angle convention: sample k is close to the analytic body rate at mid-interval
+    rec = ideal_rec
+    m = make_motion(rec.t - 0.5 / rec.rate, FINGER)
+    w_mid = Q.rotate(Q.conj(Q.slerp(rec.truth.quat1[:-1], rec.truth.quat1[1:], np.full(rec.n - 1, 0.5))),
+                     m.seg1.omega[1:])
+    np.testing.assert_allclose(rec.gyr1[1:], w_mid, atol=2e-3)
 
 
 def test_accelerometer_at_rest_is_gravity_up():
     rng = np.random.default_rng(1)
-    q = Q.random(50, rng)
+    q = np.tile(Q.random((), rng), (50, 1))  # at rest: one orientation throughout
     zeros = np.zeros((50, 3))
     s = sim.imu.measure(q, zeros, zeros, zeros, 100.0, IDEAL, rng)
     np.testing.assert_allclose(np.linalg.norm(s.acc, axis=1), 9.81, atol=1e-12)
