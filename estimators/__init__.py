@@ -1,6 +1,18 @@
 """Estimators behind one protocol: ``run(rec: Recording) -> Estimate``."""
 
 from .base import Estimator
+from .fixed_lag import FixedLagSmoother, FixedLagSmootherParams, FixedLagStep
 from .heading_filter import HeadingFilter, HeadingFilterParams
+from .heading_smoother import HeadingGraphParams, HeadingSmoother, HeadingSmootherParams
 
-__all__ = ["Estimator", "HeadingFilter", "HeadingFilterParams"]
+__all__ = [
+    "Estimator",
+    "HeadingFilter",
+    "HeadingFilterParams",
+    "HeadingSmoother",
+    "HeadingSmootherParams",
+    "HeadingGraphParams",
+    "FixedLagSmoother",
+    "FixedLagSmootherParams",
+    "FixedLagStep",
+]

@@ -9,7 +9,9 @@ from imujoint import Estimate, Recording
 from imujoint.angles import joint_angle
 
 from .base import Estimator, require_orientations
+from .fixed_lag import FixedLagSmoother
 from .heading_filter import HeadingFilter
+from .heading_smoother import HeadingSmoother
 
 __all__ = ["NoCorrection", "METHODS", "make"]
 
@@ -31,6 +33,8 @@ class NoCorrection:
 METHODS: dict[str, Callable[..., Estimator]] = {
     "none": NoCorrection,
     "filter": HeadingFilter,
+    "mhe": FixedLagSmoother,
+    "smoother": HeadingSmoother,
 }
 
 

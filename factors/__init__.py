@@ -1,0 +1,39 @@
+"""gtsam factors and noise models of the heading-offset problem; knows no estimator.
+
+:mod:`factors.hinge`
+    The hinge constraint as a residual on the heading offset ``delta``.
+:mod:`factors.drift`
+    Process models of ``delta``: random walk and constant velocity (drift rate).
+"""
+
+from . import drift, hinge
+from .drift import (
+    DRIFT_MODELS,
+    Q_DELTA_DEFAULT,
+    Q_RATE_DEFAULT,
+    constant_velocity_factor,
+    constant_velocity_jacobian_factor,
+    drift_custom_factor,
+    process_model,
+    random_walk_factor,
+    random_walk_factor_rot2,
+    state_prior_factor,
+)
+from .hinge import (
+    ROBUST_LOSSES,
+    hinge_custom_factor,
+    hinge_jacobian_factor,
+    hinge_noise_model,
+    hinge_prior_rot2,
+    hinge_residual,
+    horizontal_projections,
+    linearize_hinge,
+)
+
+__all__ = [
+    "drift", "hinge", "DRIFT_MODELS", "Q_DELTA_DEFAULT", "Q_RATE_DEFAULT", "ROBUST_LOSSES",
+    "constant_velocity_factor", "constant_velocity_jacobian_factor", "drift_custom_factor", "process_model",
+    "random_walk_factor", "random_walk_factor_rot2", "state_prior_factor", "hinge_custom_factor",
+    "hinge_jacobian_factor", "hinge_noise_model", "hinge_prior_rot2", "hinge_residual", "horizontal_projections",
+    "linearize_hinge",
+]

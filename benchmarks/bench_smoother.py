@@ -1,0 +1,156 @@
+"""Throughput and memory of HeadingSmoother and FixedLagSmoother, with the gtsam routes beside them.
+
+Run: ``python benchmarks/bench_smoother.py [--quick]``. One run on one core prints
+
+- batch smoother (default ``"banded"`` solver) samples/s at 10k, 100k and 360k samples
+  (1 h at 100 Hz) and the cost growth exponent between them;
+- the ``"gtsam"`` solver (GaussianFactorGraph of built-in JacobianFactors, gtsam
+  elimination) and ``"gtsam_lm"`` (gtsam LM, hinge as CustomFactor) on shorter
+  recordings, as ratios to the banded solver;
+- fixed-lag smoother (lag 1 s) ``run`` and ``step`` as multiples of real time at
+  100 Hz, beside gtsam's ``IncrementalFixedLagSmoother`` on the same factors;
+- peak resident memory of the batch smoother on the 1-hour recording (child process).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import gtsam  # noqa: E402
+import numpy as np  # noqa: E402
+from synthetic import hinge_recording  # noqa: E402
+
+from estimators.fixed_lag import FixedLagSmoother  # noqa: E402
+from estimators.heading_smoother import HeadingSmoother  # noqa: E402
+from factors.drift import random_walk_factor, state_prior_factor  # noqa: E402
+from factors.hinge import hinge_custom_factor, hinge_noise_model, horizontal_projections  # noqa: E402
+
+RATE = 100.0
+
+
+def _best(fn, repeat: int) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _gtsam_ifl(rec, lag: float) -> float:
+    """Seconds for gtsam's IncrementalFixedLagSmoother over ``rec`` (random-walk drift, CustomFactor hinge)."""
+    sm = HeadingSmoother(drift="random_walk")
+    spec = sm._spec
+    h1, h2 = horizontal_projections(rec.quat1, rec.quat2, rec.axis1, rec.axis2)
+    noise = hinge_noise_model(spec.sigma, spec.robust, spec.k)
+    ifl = gtsam.IncrementalFixedLagSmoother(lag)
+    raw = np.arctan2(h2[:, 1], h2[:, 0]) - np.arctan2(h1[:, 1], h1[:, 0])
+    t0 = time.perf_counter()
+    est = raw[0]
+    for i in range(rec.n):
+        g = gtsam.NonlinearFactorGraph()
+        v = gtsam.Values()
+        ts = gtsam.FixedLagSmootherKeyTimestampMap()
+        v.insert(i, np.array([est]))
+        ts.insert((i, float(rec.t[i])))
+        g.add(hinge_custom_factor(i, h1[i], h2[i], noise))
+        if i == 0:
+            g.add(state_prior_factor(0, [raw[0]], [spec.prior_std[0]]))
+        else:
+            g.add(random_walk_factor(i - 1, i, float(rec.t[i] - rec.t[i - 1]), spec.q_delta))
+        ifl.update(g, v, ts)
+        est = float(ifl.calculateEstimate().atVector(i)[0])
+    return time.perf_counter() - t0
+
+
+def _memory_child(n: int) -> None:
+    rec = hinge_recording(n, rate=RATE, seed=1)
+    import tracemalloc
+
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    tracemalloc.start()
+    HeadingSmoother().run(rec)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    print(f"{before} {after} {peak}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--memory-child", type=int, default=0, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.memory_child:
+        _memory_child(a.memory_child)
+        return 0
+    sizes = [10_000, 100_000, 360_000] if not a.quick else [2_000, 10_000, 36_000]
+    recs = {n: hinge_recording(n, rate=RATE, seed=1) for n in sizes}
+    HeadingSmoother().run(recs[sizes[0]])  # load compiled kernels
+    FixedLagSmoother().run(recs[sizes[0]].slice(0, 500))
+
+    print(f"one core, {RATE:.0f} Hz synthetic hinge recordings (benchmarks/synthetic.py)\n")
+    print("batch HeadingSmoother (solver='banded', constant-velocity drift, Huber)")
+    times = {}
+    for n in sizes:
+        times[n] = _best(lambda r=recs[n]: HeadingSmoother().run(r), a.repeat)
+        it = HeadingSmoother().run(recs[n]).info["iterations"]
+        print(f"  N={n:>7d}: {times[n]:8.3f} s  {n / times[n]:>12,.0f} samples/s  ({it} Gauss-Newton iterations)")
+    ns = np.array(sizes, float)
+    slope = np.polyfit(np.log(ns), np.log([times[n] for n in sizes]), 1)[0]
+    print(f"  cost grows as N^{slope:.2f}; 1 h at 100 Hz: {sizes[-1] / times[sizes[-1]] / 100_000:.1f}x the "
+          f"100,000 samples/s target")
+
+    n_g = sizes[0]
+    tg = _best(lambda: HeadingSmoother(solver="gtsam").run(recs[n_g]), 1)
+    print(f"\nsolver='gtsam' (GaussianFactorGraph of JacobianFactors, gtsam elimination), N={n_g}: {tg:.2f} s, "
+          f"{n_g / tg:,.0f} samples/s = {tg / times[n_g]:.0f}x the banded time")
+    n_l = 2_000
+    r_l = recs[sizes[0]].slice(0, n_l)
+    tb = _best(lambda: HeadingSmoother().run(r_l), a.repeat)
+    tl = _best(lambda: HeadingSmoother(solver="gtsam_lm").run(r_l), 1)
+    print(f"solver='gtsam_lm' (gtsam LM, CustomFactor hinge), N={n_l}: {tl:.2f} s, {n_l / tl:,.0f} samples/s = "
+          f"{tl / tb:.0f}x the banded time")
+
+    print("\nFixedLagSmoother (lag 1 s)")
+    n_f = 60_000 if not a.quick else 6_000
+    r_f = recs[sizes[-1]].slice(0, n_f)
+    tf = _best(lambda: FixedLagSmoother().run(r_f), 1)
+    print(f"  run,  N={n_f}: {tf:.2f} s  {n_f / tf:,.0f} samples/s = {n_f / tf / RATE:.0f}x real time")
+    n_s = 5_000
+    r_s = r_f.slice(0, n_s)
+    fl = FixedLagSmoother()
+
+    def steps() -> None:
+        fl.reset(r_s.axis1, r_s.axis2)
+        for t, q1, q2 in zip(r_s.t, r_s.quat1, r_s.quat2):
+            fl.step(t, q1, q2)
+
+    ts_ = _best(steps, 1)
+    print(f"  step, N={n_s}: {ts_ / n_s * 1e6:.0f} us/step = {n_s / ts_ / RATE:.0f}x real time")
+    n_i = 1_000
+    ti = _gtsam_ifl(r_f.slice(0, n_i), 1.0)
+    print(f"  gtsam IncrementalFixedLagSmoother (random walk, CustomFactor hinge), N={n_i}: {ti / n_i * 1e6:.0f} "
+          f"us/sample = {n_i / ti / RATE:.1f}x real time")
+
+    n_m = sizes[-1]
+    out = subprocess.run([sys.executable, __file__, "--memory-child", str(n_m)], capture_output=True, text=True,
+                         check=True, env=dict(os.environ))
+    before, after, peak = (int(x) for x in out.stdout.split())
+    print(f"\npeak RSS of the process (data generation + batch smoother), N={n_m}: {after / 1024:.0f} MiB "
+          f"(before the smoother: {before / 1024:.0f} MiB; limit 2048 MiB); peak numpy allocations of the "
+          f"smoother (tracemalloc): {peak / 2**20:.0f} MiB")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

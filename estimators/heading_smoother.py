@@ -1,0 +1,238 @@
+"""Batch heading smoother: the whole recording as one factor graph over the heading offset.
+
+One state per sample (``[delta]`` for the random-walk drift model, ``[delta, rate]``
+for the constant-velocity model), a hinge factor per valid sample
+(:mod:`factors.hinge`: information ``~ |h1||h2| / sigma^2``, vanishing as the joint
+axis becomes vertical), a drift factor per interval (:mod:`factors.drift`) and a weak
+prior on the first state. Unlike the causal filter of the paper, the smoother
+interpolates ``delta`` across singular periods from both sides.
+
+``delta`` is a scalar, unwrapped; it is initialised from the paper's filter
+(:class:`~estimators.heading_filter.HeadingFilter`, unwrapped), which fixes the 2 pi
+branch; the hinge residual is 2 pi periodic. Reported ``delta`` is wrapped to
+(-pi, pi]; ``info["delta_unwrapped"]`` keeps the continuous one.
+
+References
+----------
+D. Laidig, P. Schauer, T. Seel, "Exploiting Kinematic Constraints to Compensate
+Magnetic Disturbances when Calculating Joint Angles of Approximate Hinge Joints
+from Orientation Estimates of Inertial Sensors", IEEE ICORR 2017, 971-976,
+doi:10.1109/ICORR.2017.8009375.
+
+F. Dellaert and GTSAM contributors, "borglab/gtsam", https://github.com/borglab/gtsam;
+F. Dellaert, M. Kaess, "Factor Graphs for Robot Perception", 2017,
+doi:10.1561/2300000043.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from factors.drift import DRIFT_MODELS, Q_DELTA_DEFAULT, Q_RATE_DEFAULT
+from factors.hinge import ROBUST_LOSSES, horizontal_projections
+from imujoint import Estimate, Recording
+from imujoint.angles import correct, joint_angle
+from imujoint.quat import wrap_to_pi
+
+from ._graph import SOLVERS, GraphSpec, solve
+from .base import check_params_field, require_orientations
+from .heading_filter import HeadingFilter
+
+__all__ = ["HeadingGraphParams", "HeadingSmootherParams", "HeadingSmoother", "initial_delta"]
+
+Array = NDArray[np.float64]
+_ANGLE_METHODS = ("eq13", "eq11")
+
+#: Default hinge residual standard deviation (unitless; about rad of joint-axis direction error).
+SIGMA_DEFAULT = 0.1
+
+
+@dataclass(frozen=True, kw_only=True)
+class HeadingGraphParams:
+    """Factor-graph parameters shared by :class:`HeadingSmoother` and the fixed-lag smoother.
+
+    Attributes
+    ----------
+    sigma : float, unitless (about rad)
+        Standard deviation of each component of the hinge residual
+        ``Rz(-delta) h2 - h1``: how far the joint axis may deviate from the
+        measured one (sensor-to-segment error, joint play, inclination error).
+        Default 0.1. The per-sample heading information is ``|h1||h2| / sigma^2``.
+    robust : {"none", "huber", "cauchy"}
+        M-estimator on the hinge residual for approximate hinges and outliers.
+        Default "huber".
+    robust_k : float or None, whitened units
+        Threshold of the M-estimator; None: 1.345 (Huber) or 2.3849 (Cauchy), the
+        95 %-efficiency values. Default None.
+    drift : {"constant_velocity", "random_walk"}
+        Process model of ``delta`` (:mod:`factors.drift`). Default "constant_velocity".
+    q_delta : float, rad/sqrt(s)
+        White-noise density of ``delta`` (random walk part). Default 0.05.
+    q_rate : float, rad/s/sqrt(s)
+        White-noise density of the drift rate (constant-velocity model only; must be
+        > 0 there). Default 0.003 (bias differences of 1 deg/s changing over ~30 s).
+    delta0_std : float, rad
+        Standard deviation of the prior on the first ``delta`` (mean: the
+        per-sample offset of eq. 8 at the first sample, 0 if that is a dropout).
+        Default pi (weak; it only keeps the problem well posed).
+    rate0_std : float, rad/s
+        Standard deviation of the zero-mean prior on the first drift rate. Default 0.02.
+    max_iter : int
+        Gauss-Newton iteration limit. Default 50.
+    tol : float, rad
+        Convergence: largest state change of an iteration below ``tol``. Default 1e-10.
+    angle_method : {"eq13", "eq11"}
+        Hinge-angle formula (paper eq. 13 or ISB Euler eq. 11). Default "eq13".
+    """
+
+    sigma: float = SIGMA_DEFAULT
+    robust: str = "huber"
+    robust_k: float | None = None
+    drift: str = "constant_velocity"
+    q_delta: float = Q_DELTA_DEFAULT
+    q_rate: float = Q_RATE_DEFAULT
+    delta0_std: float = math.pi
+    rate0_std: float = 0.02
+    max_iter: int = 50
+    tol: float = 1e-10
+    angle_method: str = "eq13"
+
+    def __post_init__(self) -> None:
+        check_params_field("sigma", self.sigma, 0.0, math.inf)
+        if self.robust not in ROBUST_LOSSES:
+            raise ValueError(f'invalid robust "{self.robust}" (valid: {", ".join(ROBUST_LOSSES)})')
+        if self.robust_k is not None:
+            check_params_field("robust_k", self.robust_k, 0.0, math.inf)
+        if self.drift not in DRIFT_MODELS:
+            raise ValueError(f'invalid drift "{self.drift}" (valid: {", ".join(DRIFT_MODELS)})')
+        check_params_field("q_delta", self.q_delta, 0.0, math.inf)
+        if self.drift == "constant_velocity":
+            check_params_field("q_rate", self.q_rate, 0.0, math.inf)
+        else:
+            check_params_field("q_rate", self.q_rate, 0.0, math.inf, lo_open=False)
+        check_params_field("delta0_std", self.delta0_std, 0.0, math.inf)
+        check_params_field("rate0_std", self.rate0_std, 0.0, math.inf)
+        if not isinstance(self.max_iter, int | np.integer) or self.max_iter < 1:
+            raise ValueError(f"invalid max_iter={self.max_iter!r} (valid: integer >= 1)")
+        check_params_field("tol", self.tol, 0.0, math.inf)
+        if self.angle_method not in _ANGLE_METHODS:
+            raise ValueError(f'invalid angle_method "{self.angle_method}" (valid: {", ".join(_ANGLE_METHODS)})')
+
+    def graph_spec(self) -> GraphSpec:
+        """Coefficients derived once from the parameters."""
+        dim = DRIFT_MODELS[self.drift]
+        k = ROBUST_LOSSES[self.robust] if self.robust_k is None or self.robust == "none" else float(self.robust_k)
+        return GraphSpec(dim=dim, sigma=float(self.sigma), robust=self.robust, k=k, q_delta=float(self.q_delta),
+                         q_rate=float(self.q_rate), prior_std=(float(self.delta0_std), float(self.rate0_std))[:dim],
+                         max_iter=int(self.max_iter), tol=float(self.tol))
+
+
+@dataclass(frozen=True, kw_only=True)
+class HeadingSmootherParams(HeadingGraphParams):
+    """Parameters of :class:`HeadingSmoother`: those of :class:`HeadingGraphParams` and
+
+    Attributes
+    ----------
+    solver : {"banded", "gtsam", "gtsam_lm"}
+        ``"banded"`` (default): Gauss-Newton on the vectorised linearisation, block-
+        tridiagonal elimination compiled with numba (O(N)); ``"gtsam"``: the same
+        Gauss-Newton, each linear system a gtsam GaussianFactorGraph of built-in
+        JacobianFactors; ``"gtsam_lm"``: gtsam Levenberg-Marquardt with the hinge as a
+        CustomFactor (reference, slow). All give the same solution; see
+        docs/smoothers.md for the measured speeds.
+    """
+
+    solver: str = "banded"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.solver not in SOLVERS:
+            raise ValueError(f'invalid solver "{self.solver}" (valid: {", ".join(SOLVERS)})')
+
+
+def initial_delta(rec: Recording, raw_first: float) -> Array:
+    """Unwrapped initial ``delta`` (N,) rad: the paper's filter, gaps filled, unwrapped.
+
+    Samples before the filter's first update take its first value; a recording
+    without any valid sample gets ``raw_first`` (0 if NaN).
+    """
+    d = np.array(HeadingFilter().run(rec).delta, dtype=float)
+    ok = np.isfinite(d)
+    if not ok.any():
+        return np.full(rec.n, 0.0 if not math.isfinite(raw_first) else raw_first)
+    first = int(np.flatnonzero(ok)[0])
+    d[:first] = d[first]
+    idx = np.maximum.accumulate(np.where(np.isfinite(d), np.arange(d.size), 0))
+    d = d[idx]
+    return np.unwrap(d)
+
+
+def raw_delta_first(h1: Array, h2: Array) -> float:
+    """Eq. (8) at the first sample (rad), 0 if that sample is a dropout or the axis is vertical."""
+    a, b = h1[0], h2[0]
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        return 0.0
+    return float(wrap_to_pi(math.atan2(b[1], b[0]) - math.atan2(a[1], a[0])))
+
+
+class HeadingSmoother:
+    """Batch smoother of the heading offset ``delta(t)`` on a factor graph.
+
+    Parameters
+    ----------
+    **params
+        Keyword parameters of :class:`HeadingSmootherParams` (``sigma``, ``robust``,
+        ``robust_k``, ``drift``, ``q_delta``, ``q_rate``, ``delta0_std``, ``rate0_std``,
+        ``max_iter``, ``tol``, ``angle_method``, ``solver``).
+
+    Notes
+    -----
+    Needs ``quat1, quat2, axis1, axis2``. Dropout rows (NaN quaternions) get no
+    hinge factor; the drift factors bridge them, ``delta`` is estimated there and the
+    angle is NaN. ``Estimate.delta_std`` is the marginal standard deviation of
+    ``delta`` (rad) from the Gauss-Newton information at the solution (with the
+    robust weights). ``info``: ``iterations``, ``solve_time`` (s, graph solve),
+    ``total_time`` (s), ``final_error`` (cost as gtsam's ``graph.error``),
+    ``converged``, ``solver``, ``delta_unwrapped`` (N,), ``rate`` (N,) rad/s or None,
+    ``information`` (N,) per-sample hinge information ``|h1||h2| / sigma^2`` (1/rad^2).
+
+    Examples
+    --------
+    >>> est = HeadingSmoother().run(rec)                      # doctest: +SKIP
+    >>> est = HeadingSmoother(drift="random_walk", q_delta=0.05).run(rec)  # doctest: +SKIP
+    """
+
+    name = "smoother"
+
+    def __init__(self, **params: object) -> None:
+        self.params = HeadingSmootherParams(**params)  # type: ignore[arg-type]
+        self._spec = self.params.graph_spec()
+
+    def run(self, rec: Recording) -> Estimate:
+        """Smooth a whole recording; returns an :class:`imujoint.Estimate`."""
+        t_start = time.perf_counter()
+        q1, q2, j1, j2 = require_orientations(rec, "HeadingSmoother")
+        h1, h2 = horizontal_projections(q1, q2, j1, j2)
+        raw0 = raw_delta_first(h1, h2)
+        init = initial_delta(rec, raw0)
+        dim = self._spec.dim
+        x0 = np.zeros((rec.n, dim))
+        x0[:, 0] = init
+        x, std, info = solve(rec.t, h1, h2, x0, raw0, self._spec, self.params.solver)
+        du = x[:, 0]
+        delta = wrap_to_pi(du)
+        angle = joint_angle(q1, q2, j1, j2, delta, method=self.params.angle_method)
+        info.update({
+            "method": self.name, "params": self.params, "delta_unwrapped": du,
+            "rate": x[:, 1].copy() if dim == 2 else None,
+            "information": np.nan_to_num(np.hypot(h1[:, 0], h1[:, 1]) * np.hypot(h2[:, 0], h2[:, 1]))
+            / self._spec.sigma**2,
+            "total_time": time.perf_counter() - t_start,
+        })
+        return Estimate(t=rec.t, angle=angle, delta=delta, quat1=np.array(q1), quat2=correct(q2, delta),
+                        delta_std=std, info=info)

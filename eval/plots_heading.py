@@ -1,0 +1,139 @@
+"""Heading-offset error against joint-axis inclination for filter, fixed-lag, batch smoother and oracle.
+
+Run ``python -m eval.plots_heading [--seeds 5] [--out docs/img/heading_error_vs_inclination.png]``:
+simulated finger motion with the recorded disturbance (``sim.simulate``), the
+absolute error of ``delta`` (deg) binned by the inclination of the joint axis
+(deg from vertical), and the joint-angle error in the same bins; it also prints
+the RMSE table (overall and near vertical) of docs/smoothers.md. ``--real``
+prints the rig table instead (:func:`eval.rig.evaluate_trial` with the smoothers
+added to its methods).
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from eval.metrics import NEAR_VERTICAL_DEG, rmse_deg
+from imujoint.quat import wrap_to_pi
+
+__all__ = ["binned_rms", "plot_error_vs_inclination", "main"]
+
+#: Default inclination bin edges, deg from vertical.
+BINS_DEG = (0, 2.5, 5, 7.5, 10, 15, 20, 30, 45, 60, 90)
+
+
+def binned_rms(err: ArrayLike, inclination: ArrayLike, bins_deg: Sequence[float] = BINS_DEG) -> np.ndarray:
+    """RMS of ``err`` (rad, wrapped) in inclination bins (``inclination`` rad), deg; NaN for empty bins."""
+    e = np.degrees(wrap_to_pi(np.asarray(err, float)))
+    inc = np.degrees(np.asarray(inclination, float))
+    out = np.full(len(bins_deg) - 1, np.nan)
+    for i, (lo, hi) in enumerate(zip(bins_deg[:-1], bins_deg[1:])):
+        m = (inc >= lo) & (inc < hi) & np.isfinite(e)
+        if m.any():
+            out[i] = np.sqrt(np.mean(e[m] ** 2))
+    return out
+
+
+def plot_error_vs_inclination(delta_err: Mapping[str, ArrayLike], angle_err: Mapping[str, ArrayLike],
+                              inclination: ArrayLike, path: str | Path,
+                              bins_deg: Sequence[float] = BINS_DEG, title: str = "") -> Path:
+    """Binned RMS heading-offset error (left) and joint-angle error (right) vs axis inclination, saved as PNG.
+
+    ``delta_err``/``angle_err`` map a method label to errors (N,) rad over the same
+    samples as ``inclination`` (N,) rad (0 = joint axis vertical).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    centers = 0.5 * (np.asarray(bins_deg[:-1]) + np.asarray(bins_deg[1:]))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    for ax, errs, lab in ((axes[0], delta_err, "heading offset error (deg, RMS)"),
+                          (axes[1], angle_err, "joint angle error (deg, RMS)")):
+        for name, e in errs.items():
+            ax.plot(centers, binned_rms(e, inclination, bins_deg), "o-", label=name)
+        ax.set_yscale("log")
+        ax.set_xlabel("joint axis inclination (deg from vertical)")
+        ax.set_ylabel(lab)
+        ax.axvspan(0, 10, color="orange", alpha=0.2, lw=0)
+        ax.grid(True, which="both", alpha=0.3)
+    for ax in axes:
+        ax.legend()
+    if title:
+        fig.suptitle(title)
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return p
+
+
+def _real() -> int:
+    from estimators.fixed_lag import FixedLagSmoother
+    from estimators.heading_smoother import HeadingSmoother
+    from eval.rig import METHODS, evaluate_trial, trial_paths
+
+    methods = dict(METHODS)
+    methods["smoother_rw"] = lambda rec: HeadingSmoother(drift="random_walk", robust="none").run(rec).angle
+    methods["smoother"] = lambda rec: HeadingSmoother().run(rec).angle
+    methods["fixed_lag"] = lambda rec: FixedLagSmoother().run(rec).angle
+    rows = [evaluate_trial(p, methods) for p in trial_paths()]
+    for kind in ("raw", "offset_removed"):
+        print(f"\nRMSE (deg) vs aligned reference, {kind}")
+        print(f"{'trial':<12}" + "".join(f"{m:>12}" for m in methods))
+        for r in rows:
+            print(f"{r['trial']:<12}" + "".join(f"{r['rmse'][m][kind]:12.3f}" for m in methods))
+        print(f"{'mean':<12}" + "".join(f"{np.mean([r['rmse'][m][kind] for r in rows]):12.3f}" for m in methods))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import sim
+    from estimators import HeadingFilter
+    from estimators.fixed_lag import FixedLagSmoother
+    from estimators.heading_smoother import HeadingSmoother
+    from imujoint.angles import joint_angle
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--out", default="docs/img/heading_error_vs_inclination.png")
+    ap.add_argument("--real", action="store_true", help="print the rig-data table instead")
+    a = ap.parse_args(argv)
+    if a.real:
+        return _real()
+    de: dict[str, list[np.ndarray]] = {k: [] for k in ("filter", "fixed-lag 1 s", "batch", "oracle")}
+    ae: dict[str, list[np.ndarray]] = {k: [] for k in de}
+    inc = []
+    for s in range(a.seeds):
+        rec = sim.simulate(scenario="finger", disturbance="recorded", seed=s)
+        tr = rec.truth
+        ests = {"filter": HeadingFilter().run(rec), "fixed-lag 1 s": FixedLagSmoother().run(rec),
+                "batch": HeadingSmoother().run(rec)}
+        for k, e in ests.items():
+            de[k].append(e.delta - tr.delta)
+            ae[k].append(e.angle - tr.angle)
+        de["oracle"].append(np.zeros(rec.n))
+        ae["oracle"].append(joint_angle(rec.quat1, rec.quat2, rec.axis1, rec.axis2, tr.delta) - tr.angle)
+        inc.append(tr.axis_inclination)
+    incc = np.concatenate(inc)
+    print(f"{'method':<14} {'all':>7} {'near vertical':>14}   (deg, mean over seeds of the per-seed RMSE)")
+    for k in ae:
+        alls = [rmse_deg(e, 0.0) for e in ae[k]]
+        nv = [rmse_deg(e, 0.0, mask=np.degrees(i) < NEAR_VERTICAL_DEG) for e, i in zip(ae[k], inc)]
+        print(f"{k:<14} {np.mean(alls):7.3f} {np.mean(nv):14.3f}")
+    dcat = {k: np.concatenate(v) for k, v in de.items() if k != "oracle"}
+    acat = {k: np.concatenate(v) for k, v in ae.items()}
+    p = plot_error_vs_inclination(dcat, acat, incc, a.out,
+                                  title=f"simulated finger, recorded disturbance, {a.seeds} seeds")
+    print(p)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
