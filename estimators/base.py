@@ -33,4 +33,5 @@ def check_params_field(name: str, value: float, lo: float, hi: float, lo_open: b
     ok = (lo < value if lo_open else lo <= value) and value <= hi and np.isfinite(value)
     if not ok:
         left = "(" if lo_open else "["
-        raise ValueError(f"invalid {name}={value!r} (valid: {left}{lo}, {hi}])")
+        right = ")" if np.isinf(hi) else "]"
+        raise ValueError(f"invalid {name}={value!r} (valid: {left}{lo}, {hi}{right})")

@@ -37,13 +37,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from imujoint import Estimate, Recording
+from factors.odometry import increment, odometry_offset
 from imujoint.angles import axis_to_z, correct
 from imujoint.quat import wrap_to_pi
 from imujoint.recording import InputError
 
 from ._graph import _gauss_newton, _hinge_lin, _inv, _process
 from .base import check_params_field, require_orientations
-from .heading_smoother import HeadingGraphParams
+from .heading_smoother import HeadingGraphParams, uses_odometry
 
 __all__ = ["FixedLagSmoother", "FixedLagSmootherParams", "FixedLagStep"]
 
@@ -169,8 +170,21 @@ def _rot_xy(w, x, y, z, j):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _proj(q1, q2, j1, j2, h, valid, raw):  # pragma: no cover - compiled
-    """Horizontal axis projections ``h`` (M, 4) = [h1, h2] (eqs. 6-7), validity and eq. (8) offset."""
+def _rot_z(w, x, y, z, j):  # pragma: no cover - compiled
+    """z of ``q * j * q^-1``."""
+    t0 = 2.0 * (y * j[2] - z * j[1])
+    t1 = 2.0 * (z * j[0] - x * j[2])
+    t2 = 2.0 * (x * j[1] - y * j[0])
+    return j[2] + w * t2 + (x * t1 - y * t0)
+
+
+@numba.njit(cache=True)
+def _proj(q1, q2, j1, j2, tilt_ratio, h, valid, raw):  # pragma: no cover - compiled
+    """Horizontal axis projections ``h`` (M, 4) = [h1, h2] (eqs. 6-7), validity and eq. (8) offset.
+
+    ``tilt_ratio`` = tilt_sigma / sigma > 0 scales both projections by
+    :func:`factors.odometry.tilt_scale`.
+    """
     for i in range(q1.shape[0]):
         ok = math.isfinite(q1[i, 0]) and math.isfinite(q2[i, 0])
         valid[i] = ok
@@ -181,6 +195,12 @@ def _proj(q1, q2, j1, j2, h, valid, raw):  # pragma: no cover - compiled
             continue
         h[i, 0], h[i, 1] = _rot_xy(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], j1)
         h[i, 2], h[i, 3] = _rot_xy(q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3], j2)
+        if tilt_ratio > 0.0:
+            z1 = _rot_z(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], j1)
+            z2 = _rot_z(q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3], j2)
+            sc = 1.0 / math.sqrt(1.0 + tilt_ratio * tilt_ratio * (z1 * z1 + z2 * z2))
+            for a in range(4):
+                h[i, a] *= sc
         r = math.atan2(h[i, 3], h[i, 2]) - math.atan2(h[i, 1], h[i, 0])
         raw[i] = math.pi - ((math.pi - r) % (2.0 * math.pi))
 
@@ -353,6 +373,8 @@ class FixedLagSmoother:
         self._wvar = np.zeros(cap)
         self._widx = np.zeros(cap, dtype=np.int64)
         self._st = np.array([0.0, 0.0, 0.0, math.nan])
+        self._odo: tuple[Array, Array, float, float] | None = None  # previous q1, q2, t, U
+        self._run_odometry: Array | None = None
         self._pm = np.zeros(2)
         self._pl = np.zeros((2, 2))
         self._quats: deque[tuple[float, Array, Array]] = deque()
@@ -385,7 +407,7 @@ class FixedLagSmoother:
         h = np.empty((m, 4))
         valid = np.empty(m, dtype=np.bool_)
         raw0 = np.empty(m)
-        _proj(q1, q2, self._axes[0], self._axes[1], h, valid, raw0)
+        _proj(q1, q2, self._axes[0], self._axes[1], self.params.tilt_sigma / self.params.sigma, h, valid, raw0)
         self._ensure(m)
         new_x = np.zeros((m, 2))
         new_var = np.zeros(m)
@@ -404,11 +426,33 @@ class FixedLagSmoother:
         _angles(q1, q2, self._r[0], self._r[1], np.ascontiguousarray(delta, dtype=float), self._method, out)
         return out
 
-    def step(self, t: float, quat1: ArrayLike, quat2: ArrayLike) -> FixedLagStep:
+    def _odometry_step(self, t: float, q1: Array, q2: Array, gyr1: ArrayLike | None,
+                       gyr2: ArrayLike | None) -> float:
+        """The odometry path ``U`` (rad) at this sample (0 without gyroscopes or with odometry off)."""
+        if self.params.gyro_odometry == "off":
+            return 0.0
+        if gyr1 is None or gyr2 is None:
+            if self.params.gyro_odometry == "on":
+                raise InputError('FixedLagSmoother.step(gyro_odometry="on"): expected gyr1 and gyr2, got None')
+            return 0.0
+        w1 = np.asarray(gyr1, dtype=float).reshape(3)
+        w2 = np.asarray(gyr2, dtype=float).reshape(3)
+        if self._odo is None:
+            U = 0.0
+        else:
+            p1, p2, tp, Up = self._odo
+            u = increment(p2, q2, w2, t - tp) - increment(p1, q1, w1, t - tp)
+            U = Up + (u if math.isfinite(u) else 0.0)
+        self._odo = (q1, q2, t, U)
+        return U
+
+    def step(self, t: float, quat1: ArrayLike, quat2: ArrayLike, gyr1: ArrayLike | None = None,
+             gyr2: ArrayLike | None = None) -> FixedLagStep:
         """Process one sample at time ``t`` (s) with orientations ``quat1``, ``quat2`` (4,).
 
-        Call :meth:`reset` first. Returns the newest estimate and the samples that
-        became final. Same numbers as :meth:`run`.
+        ``gyr1``, ``gyr2`` (3,) rad/s, optional: the gyroscope samples, for the
+        odometry (``gyro_odometry``). Call :meth:`reset` first. Returns the newest
+        estimate and the samples that became final. Same numbers as :meth:`run`.
         """
         if self._axes is None:
             raise InputError("FixedLagSmoother.step: call reset(axis1, axis2) before the first step")
@@ -418,13 +462,15 @@ class FixedLagSmoother:
         last = self._wt[n_w - 1] if n_w else self._st[3]
         if self._st[1] and not float(t) > last:
             raise InputError(f"FixedLagSmoother.step: expected t > {last} (the previous step), got {t}")
-        self._quats.append((float(t), q1[0], q2[0]))
-        new_x, new_var, idx, xs, var = self._process(np.array([float(t)]), q1, q2)
+        U = self._odometry_step(float(t), q1[0], q2[0], gyr1, gyr2)
+        self._quats.append((float(t), q1[0], q2[0], U))
+        q2e = correct(q2, np.array([U])) if U != 0.0 else q2
+        new_x, new_var, idx, xs, var = self._process(np.array([float(t)]), q1, q2e)
         finals = [self._quats.popleft() for _ in range(idx.size)]
         fq1 = np.array([f[1] for f in finals]).reshape(-1, 4)
         fq2 = np.array([f[2] for f in finals]).reshape(-1, 4)
-        fd = wrap_to_pi(xs[:, 0])
-        d_new = float(wrap_to_pi(new_x[0, 0]))
+        fd = wrap_to_pi(xs[:, 0] + np.array([f[3] for f in finals]))
+        d_new = float(wrap_to_pi(new_x[0, 0] + U))
         return FixedLagStep(
             t=float(t), delta=d_new, delta_std=float(np.sqrt(new_var[0])),
             angle=float(self._angle(q1, q2, np.array([d_new]))[0]),
@@ -435,9 +481,14 @@ class FixedLagSmoother:
     def window(self) -> dict[str, Array]:
         """Current estimates of the samples not yet final: ``t``, ``delta`` (wrapped), ``delta_std``, ``index``."""
         n_w = int(self._st[0])
-        return {"t": self._wt[:n_w].copy(), "delta": wrap_to_pi(self._wx[:n_w, 0]),
-                "delta_unwrapped": self._wx[:n_w, 0].copy(), "rate": self._wx[:n_w, 1].copy(),
-                "delta_std": np.sqrt(self._wvar[:n_w]), "index": self._widx[:n_w].copy()}
+        idx = self._widx[:n_w].copy()
+        if self._run_odometry is not None:  # after run(): the odometry path of the whole recording
+            U = self._run_odometry[idx]
+        else:  # online: the samples of the window are those still queued
+            U = np.array([f[3] for f in self._quats][-n_w:] if n_w else [], dtype=float)
+        du = self._wx[:n_w, 0] + U
+        return {"t": self._wt[:n_w].copy(), "delta": wrap_to_pi(du), "delta_unwrapped": du,
+                "rate": self._wx[:n_w, 1].copy(), "delta_std": np.sqrt(self._wvar[:n_w]), "index": idx}
 
     def run(self, rec: Recording) -> Estimate:
         """Run over a whole recording (needs ``quat1, quat2, axis1, axis2``)."""
@@ -446,12 +497,18 @@ class FixedLagSmoother:
         self.reset(j1, j2)
         q1 = np.ascontiguousarray(q1)
         q2 = np.ascontiguousarray(q2)
-        new_x, new_var, idx, xs, var = self._process(rec.t, q1, q2)
+        if uses_odometry(rec, self.params.gyro_odometry, "FixedLagSmoother"):
+            U = odometry_offset(q1, rec.gyr1, q2, rec.gyr2, rec.t)
+            q2e = np.ascontiguousarray(correct(q2, U))
+        else:
+            U, q2e = np.zeros(rec.n), q2
+        new_x, new_var, idx, xs, var = self._process(rec.t, q1, q2e)
+        self._run_odometry = U
         n = rec.n
         du = np.full(n, np.nan)
         std = np.full(n, np.nan)
         rate = np.full(n, np.nan)
-        du[idx] = xs[:, 0]
+        du[idx] = xs[:, 0] + U[idx]
         std[idx] = np.sqrt(var)
         rate[idx] = xs[:, 1]
         w = self.window()
@@ -459,10 +516,10 @@ class FixedLagSmoother:
         std[w["index"]] = w["delta_std"]
         rate[w["index"]] = w["rate"]
         delta = wrap_to_pi(du)
-        d_new = wrap_to_pi(new_x[:, 0])
+        d_new = wrap_to_pi(new_x[:, 0] + U)
         info = {
             "method": self.name, "params": self.params, "delta_unwrapped": du,
-            "rate": rate if self._spec.dim == 2 else None,
+            "rate": rate if self._spec.dim == 2 else None, "odometry": U,
             "delta_newest": d_new, "delta_newest_std": np.sqrt(new_var),
             "angle_newest": self._angle(q1, q2, d_new),
             "n_final": int(idx.size), "solve_time": time.perf_counter() - t0,

@@ -35,6 +35,8 @@ from numpy.typing import NDArray
 
 from factors.drift import DRIFT_MODELS, Q_DELTA_DEFAULT, Q_RATE_DEFAULT
 from factors.hinge import ROBUST_LOSSES, horizontal_projections
+from factors.odometry import odometry_offset, tilt_scale
+from imujoint import quat as Q
 from imujoint import Estimate, Recording
 from imujoint.angles import correct, joint_angle
 from imujoint.quat import wrap_to_pi
@@ -43,10 +45,12 @@ from ._graph import SOLVERS, GraphSpec, solve
 from .base import check_params_field, require_orientations
 from .heading_filter import HeadingFilter
 
-__all__ = ["HeadingGraphParams", "HeadingSmootherParams", "HeadingSmoother", "initial_delta"]
+__all__ = ["HeadingGraphParams", "HeadingSmootherParams", "HeadingSmoother", "initial_delta", "graph_inputs",
+           "uses_odometry"]
 
 Array = NDArray[np.float64]
 _ANGLE_METHODS = ("eq13", "eq11")
+_ODOMETRY = ("auto", "on", "off")
 
 #: Default hinge residual standard deviation (unitless; about rad of joint-axis direction error).
 SIGMA_DEFAULT = 0.1
@@ -88,6 +92,16 @@ class HeadingGraphParams:
         Convergence: largest state change of an iteration below ``tol``. Default 1e-10.
     angle_method : {"eq13", "eq11"}
         Hinge-angle formula (paper eq. 13 or ISB Euler eq. 11). Default "eq13".
+    gyro_odometry : {"auto", "on", "off"}
+        Use the gyroscopes' odometry of ``delta`` (:mod:`factors.odometry`): the drift
+        model then carries only the slow bias-difference term, and ``delta`` may
+        follow a disturbance as fast as the orientation estimates do. "auto"
+        (default): when the recording has ``gyr1`` and ``gyr2`` (they must be the
+        samples the orientations were computed from).
+    tilt_sigma : float, unitless (about rad)
+        Inclination error of the orientations, entering the hinge residual as
+        ``tilt_sigma |j_z|`` per sensor (:func:`factors.odometry.tilt_scale`); 0
+        switches the weighting off. Default 0.
     """
 
     sigma: float = SIGMA_DEFAULT
@@ -101,9 +115,14 @@ class HeadingGraphParams:
     max_iter: int = 50
     tol: float = 1e-10
     angle_method: str = "eq13"
+    gyro_odometry: str = "auto"
+    tilt_sigma: float = 0.0
 
     def __post_init__(self) -> None:
         check_params_field("sigma", self.sigma, 0.0, math.inf)
+        if self.gyro_odometry not in _ODOMETRY:
+            raise ValueError(f'invalid gyro_odometry "{self.gyro_odometry}" (valid: {", ".join(_ODOMETRY)})')
+        check_params_field("tilt_sigma", self.tilt_sigma, 0.0, math.inf, lo_open=False)
         if self.robust not in ROBUST_LOSSES:
             raise ValueError(f'invalid robust "{self.robust}" (valid: {", ".join(ROBUST_LOSSES)})')
         if self.robust_k is not None:
@@ -153,6 +172,35 @@ class HeadingSmootherParams(HeadingGraphParams):
         super().__post_init__()
         if self.solver not in SOLVERS:
             raise ValueError(f'invalid solver "{self.solver}" (valid: {", ".join(SOLVERS)})')
+
+
+def uses_odometry(rec: Recording, setting: str, who: str) -> bool:
+    """Whether gyroscope odometry applies to ``rec`` under ``setting`` ("auto", "on", "off")."""
+    have = rec.gyr1 is not None and rec.gyr2 is not None
+    if setting == "on" and not have:
+        rec.require("gyr1", "gyr2", who=f'{who}(gyro_odometry="on")')
+    return have and setting != "off"
+
+
+def graph_inputs(rec: Recording, params: HeadingGraphParams, who: str) -> tuple[Array, Array, Array, Array]:
+    """``h1, h2`` (N, 2) of the hinge factor, the odometry path ``U`` (N,) rad and sensor-2 orientations in
+    the odometry frame ``Rz(-U) quat2`` (N, 4).
+
+    The graph estimates ``eps = delta - U``; with odometry off, ``U = 0``. ``h1``, ``h2``
+    carry the inclination weighting when ``tilt_sigma > 0``.
+    """
+    q1, q2, j1, j2 = require_orientations(rec, who)
+    if uses_odometry(rec, params.gyro_odometry, who):
+        U = odometry_offset(q1, rec.gyr1, q2, rec.gyr2, rec.t)
+        q2e = correct(q2, U)
+    else:
+        U, q2e = np.zeros(rec.n), np.asarray(q2)
+    h1, h2 = horizontal_projections(q1, q2e, j1, j2)
+    if params.tilt_sigma > 0:
+        s = tilt_scale(Q.rotate(q1, j1)[:, 2], Q.rotate(q2e, j2)[:, 2], params.sigma, params.tilt_sigma)
+        h1 = np.ascontiguousarray(h1 * s[:, None])
+        h2 = np.ascontiguousarray(h2 * s[:, None])
+    return h1, h2, U, q2e
 
 
 def initial_delta(rec: Recording, raw_first: float) -> Array:
@@ -217,19 +265,19 @@ class HeadingSmoother:
         """Smooth a whole recording; returns an :class:`imujoint.Estimate`."""
         t_start = time.perf_counter()
         q1, q2, j1, j2 = require_orientations(rec, "HeadingSmoother")
-        h1, h2 = horizontal_projections(q1, q2, j1, j2)
+        h1, h2, U, q2e = graph_inputs(rec, self.params, "HeadingSmoother")
         raw0 = raw_delta_first(h1, h2)
-        init = initial_delta(rec, raw0)
+        init = initial_delta(rec if q2e is q2 else rec.replace(quat2=q2e), raw0)
         dim = self._spec.dim
         x0 = np.zeros((rec.n, dim))
         x0[:, 0] = init
         x, std, info = solve(rec.t, h1, h2, x0, raw0, self._spec, self.params.solver)
-        du = x[:, 0]
+        du = x[:, 0] + U
         delta = wrap_to_pi(du)
         angle = joint_angle(q1, q2, j1, j2, delta, method=self.params.angle_method)
         info.update({
             "method": self.name, "params": self.params, "delta_unwrapped": du,
-            "rate": x[:, 1].copy() if dim == 2 else None,
+            "rate": x[:, 1].copy() if dim == 2 else None, "odometry": U,
             "information": np.nan_to_num(np.hypot(h1[:, 0], h1[:, 1]) * np.hypot(h2[:, 0], h2[:, 1]))
             / self._spec.sigma**2,
             "total_time": time.perf_counter() - t_start,

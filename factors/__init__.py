@@ -4,9 +4,11 @@
     The hinge constraint as a residual on the heading offset ``delta``.
 :mod:`factors.drift`
     Process models of ``delta``: random walk and constant velocity (drift rate).
+:mod:`factors.odometry`
+    Gyroscope odometry of ``delta`` and the inclination weighting of the hinge factor.
 """
 
-from . import drift, hinge
+from . import drift, hinge, odometry
 from .drift import (
     DRIFT_MODELS,
     Q_DELTA_DEFAULT,
@@ -29,11 +31,12 @@ from .hinge import (
     horizontal_projections,
     linearize_hinge,
 )
+from .odometry import heading_increments, odometry_offset, tilt_scale
 
 __all__ = [
     "drift", "hinge", "DRIFT_MODELS", "Q_DELTA_DEFAULT", "Q_RATE_DEFAULT", "ROBUST_LOSSES",
     "constant_velocity_factor", "constant_velocity_jacobian_factor", "drift_custom_factor", "process_model",
     "random_walk_factor", "random_walk_factor_rot2", "state_prior_factor", "hinge_custom_factor",
     "hinge_jacobian_factor", "hinge_noise_model", "hinge_prior_rot2", "hinge_residual", "horizontal_projections",
-    "linearize_hinge",
+    "linearize_hinge", "odometry", "heading_increments", "odometry_offset", "tilt_scale",
 ]

@@ -170,7 +170,7 @@ def test_near_vertical_smoother_beats_filter() -> None:
 
 
 @pytest.mark.parametrize(("kw", "msg"), [
-    ({"sigma": 0.0}, r"invalid sigma=0.0 \(valid: \(0.0, inf\]\)"),
+    ({"sigma": 0.0}, r"invalid sigma=0.0 \(valid: \(0.0, inf\)\)"),
     ({"q_delta": -1.0}, "invalid q_delta=-1.0"),
     ({"q_rate": 0.0}, "invalid q_rate=0.0"),
     ({"robust": "tukey"}, 'invalid robust "tukey" \\(valid: none, huber, cauchy\\)'),

@@ -1,0 +1,119 @@
+"""Gyroscope odometry of the heading offset, and inclination weighting of the hinge factor.
+
+Odometry
+--------
+An orientation estimate integrates its own gyroscope and corrects the result:
+``q_{k+1} = C_k q_k exp(w_{k+1} dt)`` with a small earth-frame correction ``C_k``
+(accelerometer tilt corrections, magnetometer heading corrections, bias
+estimates). The heading part of ``C_k`` (its twist about the vertical),
+
+    u_k = twist_z( q_{k+1} (q_k exp(w_{k+1} dt))^-1 ),
+
+is how much the estimate turned its heading beyond what the gyroscope measured.
+The heading error ``e`` of the orientation against the true one changes by
+``u_k`` plus the earth-vertical component of the gyroscope's own bias. So the
+heading offset ``delta = e2 - e1`` follows the known path
+
+    U_k = sum_{i<k} (u2_i - u1_i)
+
+up to the integrated bias difference, which changes slowly. Smoothing
+``eps = delta - U`` instead of ``delta`` lets a disturbance-driven heading offset
+change as fast as it likes: the drift model only has to carry the slow
+bias-difference term. For the hinge factor ``Rz(-delta) h2 - h1`` this is a
+change of variables: ``h2`` is turned by ``Rz(-U)`` beforehand.
+
+Requires the gyroscope samples the orientations were computed from, with the
+delta-angle convention of strapdown integration (sample ``k+1`` is the mean rate
+over ``(t_k, t_{k+1}]``), as vqf uses them.
+
+Inclination weighting
+---------------------
+An inclination (tilt) error ``e_tilt`` of an orientation moves the horizontal
+projection of the joint axis by about ``e_tilt |j_z|``: nothing for a horizontal
+axis, fully for a vertical one. The hinge residual's standard deviation per
+sample is then ``sigma_k = sqrt(sigma^2 + tilt_sigma^2 (j1z^2 + j2z^2))``; scaling
+``h1``, ``h2`` by ``sigma / sigma_k`` applies it with one noise model.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["increment", "heading_increments", "odometry_offset", "tilt_scale"]
+
+Array = NDArray[np.float64]
+
+
+@numba.njit(cache=True)
+def increment(qa, qb, w, dt):  # pragma: no cover - compiled
+    """Twist about earth z (rad) of ``qb (qa exp(w dt))^-1`` for one interval; NaN if an input is NaN.
+
+    ``qa``, ``qb`` (4,) wxyz, ``w`` (3,) rad/s, ``dt`` s. Scalar code shared by the batch
+    and the online paths, so both give the same numbers to the last bit.
+    """
+    rx, ry, rz = w[0] * dt, w[1] * dt, w[2] * dt
+    ang = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if ang > 1e-8:
+        k = math.sin(0.5 * ang) / ang
+    else:
+        k = 0.5 - ang * ang / 48.0
+    e0, e1, e2, e3 = math.cos(0.5 * ang), k * rx, k * ry, k * rz
+    a0, a1, a2, a3 = qa[0], qa[1], qa[2], qa[3]
+    # p = qa * e
+    p0 = a0 * e0 - a1 * e1 - a2 * e2 - a3 * e3
+    p1 = a0 * e1 + a1 * e0 + a2 * e3 - a3 * e2
+    p2 = a0 * e2 - a1 * e3 + a2 * e0 + a3 * e1
+    p3 = a0 * e3 + a1 * e2 - a2 * e1 + a3 * e0
+    # d = qb * conj(p): only w and z are needed
+    b0, b1, b2, b3 = qb[0], qb[1], qb[2], qb[3]
+    d0 = b0 * p0 + b1 * p1 + b2 * p2 + b3 * p3
+    d3 = -b0 * p3 - b1 * p2 + b2 * p1 + b3 * p0
+    u = 2.0 * math.atan2(d3, d0)
+    if u > math.pi:
+        u -= 2.0 * math.pi
+    elif u <= -math.pi:
+        u += 2.0 * math.pi
+    return u
+
+
+@numba.njit(cache=True)
+def _increments(q, w, t, out):  # pragma: no cover - compiled
+    for k in range(q.shape[0] - 1):
+        out[k] = increment(q[k], q[k + 1], w[k + 1], t[k + 1] - t[k])
+
+
+def heading_increments(quat: ArrayLike, gyr: ArrayLike, t: ArrayLike) -> Array:
+    """Heading turned by the orientation estimate beyond its gyroscope, per interval, (N-1,) rad.
+
+    ``quat`` (N, 4) sensor -> earth, ``gyr`` (N, 3) rad/s (sample ``k+1`` covers the
+    interval ``(t_k, t_{k+1}]``), ``t`` (N,) s. NaN where a sample involved is NaN.
+    """
+    q = np.ascontiguousarray(quat, dtype=float)
+    w = np.ascontiguousarray(gyr, dtype=float)
+    tt = np.ascontiguousarray(t, dtype=float)
+    out = np.empty(max(q.shape[0] - 1, 0))
+    _increments(q, w, tt, out)
+    return out
+
+
+def odometry_offset(quat1: ArrayLike, gyr1: ArrayLike, quat2: ArrayLike, gyr2: ArrayLike, t: ArrayLike) -> Array:
+    """The heading-offset path ``U`` (N,) rad, ``U_0 = 0``, from both sensors' gyroscope odometry.
+
+    Intervals touching a dropout (NaN) contribute 0: the drift model bridges them.
+    """
+    u = heading_increments(quat2, gyr2, t) - heading_increments(quat1, gyr1, t)
+    u = np.where(np.isfinite(u), u, 0.0)
+    return np.concatenate([[0.0], np.cumsum(u)])
+
+
+def tilt_scale(j1z: ArrayLike, j2z: ArrayLike, sigma: float, tilt_sigma: float) -> Array:
+    """Per-sample factor ``sigma / sigma_k`` (N,) for the hinge projections (see the module docstring).
+
+    ``j1z``, ``j2z`` (N,): vertical components of the joint axis in E1, E2.
+    """
+    a, b = np.asarray(j1z, dtype=float), np.asarray(j2z, dtype=float)
+    return 1.0 / np.sqrt(1.0 + (tilt_sigma / sigma) ** 2 * (a * a + b * b))
