@@ -36,8 +36,8 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from imujoint import Estimate, Recording
 from factors.odometry import increment, odometry_offset
+from imujoint import Estimate, Recording
 from imujoint.angles import axis_to_z, correct
 from imujoint.quat import wrap_to_pi
 from imujoint.recording import InputError

@@ -36,8 +36,8 @@ from numpy.typing import NDArray
 from factors.drift import DRIFT_MODELS, Q_DELTA_DEFAULT, Q_RATE_DEFAULT
 from factors.hinge import ROBUST_LOSSES, horizontal_projections
 from factors.odometry import odometry_offset, tilt_scale
-from imujoint import quat as Q
 from imujoint import Estimate, Recording
+from imujoint import quat as Q
 from imujoint.angles import correct, joint_angle
 from imujoint.quat import wrap_to_pi
 
