@@ -33,6 +33,7 @@ import imujoint
 from eval.alignment import AlignmentParams, align_reference, aligned_recording
 from eval.metrics import NEAR_VERTICAL_DEG, rmse_deg
 from imujoint import Recording
+from imujoint import quat as Q
 from imujoint.angles import joint_angle
 
 __all__ = [
@@ -41,6 +42,9 @@ __all__ = [
     "MethodUnavailable",
     "angle_none",
     "angle_filter",
+    "angle_of",
+    "angle_oracle",
+    "reference_delta",
     "angle_qmt",
     "qmt_delta",
     "shared_dir",
@@ -81,6 +85,38 @@ def angle_filter(rec: Recording) -> Array:
     from estimators import HeadingFilter
 
     return HeadingFilter().run(rec).angle
+
+
+def angle_of(name: str) -> AngleMethod:
+    """A method that runs the registered estimator ``name`` with its defaults (``estimators.registry``)."""
+
+    def run(rec: Recording) -> Array:
+        from estimators.registry import make
+
+        return make(name).run(rec).angle
+
+    run.__name__ = f"angle_{name}"
+    run.__doc__ = f'Hinge angle (N,) rad of the registered estimator "{name}" with its default parameters.'
+    return run
+
+
+def reference_delta(rec: Recording) -> Array:
+    """Heading offset (N,) rad of the orientations against the aligned optical reference.
+
+    ``e_i`` = twist about the vertical of ``quat_i * truth.quat_i^-1`` (the heading error
+    of each orientation), ``delta = e2 - e1``: what a perfect heading correction would
+    apply. NaN where the reference is NaN (glitches).
+    """
+    rec.require("quat1", "quat2", who="reference_delta")
+    if rec.truth is None or rec.truth.quat1 is None or rec.truth.quat2 is None:
+        raise ValueError("reference_delta: expected truth.quat1 and truth.quat2 (the aligned reference)")
+    e = [Q.mul(q, Q.conj(r)) for q, r in ((rec.quat1, rec.truth.quat1), (rec.quat2, rec.truth.quat2))]
+    return Q.wrap_to_pi(2.0 * np.arctan2(e[1][:, 3], e[1][:, 0]) - 2.0 * np.arctan2(e[0][:, 3], e[0][:, 0]))
+
+
+def angle_oracle(rec: Recording) -> Array:
+    """Hinge angle (N,) rad corrected with :func:`reference_delta`: the floor of heading correction."""
+    return joint_angle(rec.quat1, rec.quat2, rec.axis1, rec.axis2, delta=reference_delta(rec))
 
 
 def qmt_delta(rec: Recording, est_settings: Mapping[str, Any] | None = None) -> Array:
@@ -129,13 +165,17 @@ def angle_qmt(rec: Recording) -> Array:
 
 
 #: Methods evaluated by default: name -> callable(rec) -> hinge angle (N,) rad.
-METHODS: dict[str, AngleMethod] = {"none": angle_none, "filter": angle_filter, "qmt": angle_qmt}
+METHODS: dict[str, AngleMethod] = {"none": angle_none, "filter": angle_filter, "mhe": angle_of("mhe"),
+                                   "smoother": angle_of("smoother"), "qmt": angle_qmt, "oracle": angle_oracle}
 
 #: Column labels of the default methods in the markdown table.
 METHOD_LABELS: dict[str, str] = {
     "none": "no correction",
     "filter": "HeadingFilter",
+    "mhe": "FixedLagSmoother (1 s)",
+    "smoother": "HeadingSmoother",
     "qmt": "qmt 1d_corr",
+    "oracle": "oracle (reference delta)",
 }
 
 
