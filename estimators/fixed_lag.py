@@ -352,18 +352,22 @@ class FixedLagSmoother:
 
     def __init__(self, **params: object) -> None:
         self.params = FixedLagSmootherParams(**params)  # type: ignore[arg-type]
-        self._spec = self.params.graph_spec()
-        self._par = self._spec.packed()
-        d = self._spec.dim
-        self._pl0 = np.zeros((2, 2))
-        for a in range(d):
-            self._pl0[a, a] = 1.0 / self._spec.prior_std[a] ** 2
+        self._configure(False)
         self._axes: tuple[Array, Array] | None = None
         self._r: tuple[Array, Array] = (np.zeros(4), np.zeros(4))
         self._method = 0 if self.params.angle_method == "eq13" else 1
         self._alloc(64)
 
     # --- state ---------------------------------------------------------------------
+    def _configure(self, odometry: bool) -> None:
+        """Coefficients for a run with or without gyroscope odometry (they set the default ``q_delta``)."""
+        self._odometry = odometry
+        self._spec = self.params.graph_spec(odometry)
+        self._par = self._spec.packed()
+        self._pl0 = np.zeros((2, 2))
+        for a in range(self._spec.dim):
+            self._pl0[a, a] = 1.0 / self._spec.prior_std[a] ** 2
+
     def _alloc(self, cap: int) -> None:
         self._cap = cap
         self._wt = np.zeros(cap)
@@ -374,6 +378,7 @@ class FixedLagSmoother:
         self._widx = np.zeros(cap, dtype=np.int64)
         self._st = np.array([0.0, 0.0, 0.0, math.nan])
         self._odo: tuple[Array, Array, float, float] | None = None  # previous q1, q2, t, U
+        self._configured = False  # odometry decided (at run, or at the first step)
         self._run_odometry: Array | None = None
         self._pm = np.zeros(2)
         self._pl = np.zeros((2, 2))
@@ -428,19 +433,25 @@ class FixedLagSmoother:
 
     def _odometry_step(self, t: float, q1: Array, q2: Array, gyr1: ArrayLike | None,
                        gyr2: ArrayLike | None) -> float:
-        """The odometry path ``U`` (rad) at this sample (0 without gyroscopes or with odometry off)."""
-        if self.params.gyro_odometry == "off":
+        """The odometry path ``U`` (rad) at this sample (0 without gyroscopes or with odometry off).
+
+        The first step decides: odometry is used when ``gyro_odometry`` is "on", or
+        "auto" with gyroscopes given. A later step without them adds no increment.
+        """
+        have = gyr1 is not None and gyr2 is not None
+        if self.params.gyro_odometry == "on" and not have:
+            raise InputError('FixedLagSmoother.step(gyro_odometry="on"): expected gyr1 and gyr2, got None')
+        if not self._configured:
+            self._configure(have and self.params.gyro_odometry != "off")
+            self._configured = True
+        if not self._odometry:
             return 0.0
-        if gyr1 is None or gyr2 is None:
-            if self.params.gyro_odometry == "on":
-                raise InputError('FixedLagSmoother.step(gyro_odometry="on"): expected gyr1 and gyr2, got None')
-            return 0.0
-        w1 = np.asarray(gyr1, dtype=float).reshape(3)
-        w2 = np.asarray(gyr2, dtype=float).reshape(3)
-        if self._odo is None:
-            U = 0.0
-        else:
-            p1, p2, tp, Up = self._odo
+        Up = self._odo[3] if self._odo is not None else 0.0
+        U = Up
+        if have and self._odo is not None:
+            p1, p2, tp, _ = self._odo
+            w1 = np.asarray(gyr1, dtype=float).reshape(3)
+            w2 = np.asarray(gyr2, dtype=float).reshape(3)
             u = increment(p2, q2, w2, t - tp) - increment(p1, q1, w1, t - tp)
             U = Up + (u if math.isfinite(u) else 0.0)
         self._odo = (q1, q2, t, U)
@@ -497,7 +508,10 @@ class FixedLagSmoother:
         self.reset(j1, j2)
         q1 = np.ascontiguousarray(q1)
         q2 = np.ascontiguousarray(q2)
-        if uses_odometry(rec, self.params.gyro_odometry, "FixedLagSmoother"):
+        odo = uses_odometry(rec, self.params.gyro_odometry, "FixedLagSmoother")
+        self._configure(odo)
+        self._configured = True
+        if odo:
             U = odometry_offset(q1, rec.gyr1, q2, rec.gyr2, rec.t)
             q2e = np.ascontiguousarray(correct(q2, U))
         else:

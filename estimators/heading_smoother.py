@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from factors.drift import DRIFT_MODELS, Q_DELTA_DEFAULT, Q_RATE_DEFAULT
+from factors.drift import DRIFT_MODELS, Q_DELTA_DEFAULT, Q_DELTA_ODOMETRY, Q_RATE_DEFAULT
 from factors.hinge import ROBUST_LOSSES, horizontal_projections
 from factors.odometry import odometry_offset, tilt_scale
 from imujoint import Estimate, Recording
@@ -75,8 +75,11 @@ class HeadingGraphParams:
         95 %-efficiency values. Default None.
     drift : {"constant_velocity", "random_walk"}
         Process model of ``delta`` (:mod:`factors.drift`). Default "constant_velocity".
-    q_delta : float, rad/sqrt(s)
-        White-noise density of ``delta`` (random walk part). Default 0.05.
+    q_delta : float or None, rad/sqrt(s)
+        White-noise density of ``delta`` (random walk part); with gyroscope odometry,
+        of ``delta - U``. Default None: 0.001 with odometry
+        (:data:`factors.drift.Q_DELTA_ODOMETRY`), 0.05 without
+        (:data:`factors.drift.Q_DELTA_DEFAULT`).
     q_rate : float, rad/s/sqrt(s)
         White-noise density of the drift rate (constant-velocity model only; must be
         > 0 there). Default 0.003 (bias differences of 1 deg/s changing over ~30 s).
@@ -101,14 +104,14 @@ class HeadingGraphParams:
     tilt_sigma : float, unitless (about rad)
         Inclination error of the orientations, entering the hinge residual as
         ``tilt_sigma |j_z|`` per sensor (:func:`factors.odometry.tilt_scale`); 0
-        switches the weighting off. Default 0.
+        switches the weighting off. Default 0.1.
     """
 
     sigma: float = SIGMA_DEFAULT
     robust: str = "huber"
     robust_k: float | None = None
     drift: str = "constant_velocity"
-    q_delta: float = Q_DELTA_DEFAULT
+    q_delta: float | None = None
     q_rate: float = Q_RATE_DEFAULT
     delta0_std: float = math.pi
     rate0_std: float = 0.02
@@ -116,7 +119,7 @@ class HeadingGraphParams:
     tol: float = 1e-10
     angle_method: str = "eq13"
     gyro_odometry: str = "auto"
-    tilt_sigma: float = 0.0
+    tilt_sigma: float = 0.1
 
     def __post_init__(self) -> None:
         check_params_field("sigma", self.sigma, 0.0, math.inf)
@@ -129,7 +132,8 @@ class HeadingGraphParams:
             check_params_field("robust_k", self.robust_k, 0.0, math.inf)
         if self.drift not in DRIFT_MODELS:
             raise ValueError(f'invalid drift "{self.drift}" (valid: {", ".join(DRIFT_MODELS)})')
-        check_params_field("q_delta", self.q_delta, 0.0, math.inf)
+        if self.q_delta is not None:
+            check_params_field("q_delta", self.q_delta, 0.0, math.inf)
         if self.drift == "constant_velocity":
             check_params_field("q_rate", self.q_rate, 0.0, math.inf)
         else:
@@ -142,11 +146,12 @@ class HeadingGraphParams:
         if self.angle_method not in _ANGLE_METHODS:
             raise ValueError(f'invalid angle_method "{self.angle_method}" (valid: {", ".join(_ANGLE_METHODS)})')
 
-    def graph_spec(self) -> GraphSpec:
-        """Coefficients derived once from the parameters."""
+    def graph_spec(self, odometry: bool = False) -> GraphSpec:
+        """Coefficients derived once from the parameters (``odometry``: whether gyroscope odometry is used)."""
         dim = DRIFT_MODELS[self.drift]
         k = ROBUST_LOSSES[self.robust] if self.robust_k is None or self.robust == "none" else float(self.robust_k)
-        return GraphSpec(dim=dim, sigma=float(self.sigma), robust=self.robust, k=k, q_delta=float(self.q_delta),
+        qd = self.q_delta if self.q_delta is not None else (Q_DELTA_ODOMETRY if odometry else Q_DELTA_DEFAULT)
+        return GraphSpec(dim=dim, sigma=float(self.sigma), robust=self.robust, k=k, q_delta=float(qd),
                          q_rate=float(self.q_rate), prior_std=(float(self.delta0_std), float(self.rate0_std))[:dim],
                          max_iter=int(self.max_iter), tol=float(self.tol))
 
@@ -182,7 +187,8 @@ def uses_odometry(rec: Recording, setting: str, who: str) -> bool:
     return have and setting != "off"
 
 
-def graph_inputs(rec: Recording, params: HeadingGraphParams, who: str) -> tuple[Array, Array, Array, Array]:
+def graph_inputs(rec: Recording, params: HeadingGraphParams, who: str,
+                 odometry: bool) -> tuple[Array, Array, Array, Array]:
     """``h1, h2`` (N, 2) of the hinge factor, the odometry path ``U`` (N,) rad and sensor-2 orientations in
     the odometry frame ``Rz(-U) quat2`` (N, 4).
 
@@ -190,7 +196,7 @@ def graph_inputs(rec: Recording, params: HeadingGraphParams, who: str) -> tuple[
     carry the inclination weighting when ``tilt_sigma > 0``.
     """
     q1, q2, j1, j2 = require_orientations(rec, who)
-    if uses_odometry(rec, params.gyro_odometry, who):
+    if odometry:
         U = odometry_offset(q1, rec.gyr1, q2, rec.gyr2, rec.t)
         q2e = correct(q2, U)
     else:
@@ -265,7 +271,9 @@ class HeadingSmoother:
         """Smooth a whole recording; returns an :class:`imujoint.Estimate`."""
         t_start = time.perf_counter()
         q1, q2, j1, j2 = require_orientations(rec, "HeadingSmoother")
-        h1, h2, U, q2e = graph_inputs(rec, self.params, "HeadingSmoother")
+        odo = uses_odometry(rec, self.params.gyro_odometry, "HeadingSmoother")
+        self._spec = self.params.graph_spec(odo)
+        h1, h2, U, q2e = graph_inputs(rec, self.params, "HeadingSmoother", odo)
         raw0 = raw_delta_first(h1, h2)
         init = initial_delta(rec if q2e is q2 else rec.replace(quat2=q2e), raw0)
         dim = self._spec.dim

@@ -25,9 +25,13 @@ Default noise densities (one set for simulation and rig data, see docs/smoothers
 
 - :data:`Q_RATE_DEFAULT`: gyroscope-bias differences of about 1 deg/s that change
   over tens of seconds: ``(1 deg/s) / sqrt(30 s)`` is about 0.003 rad/s/sqrt(s).
-- :data:`Q_DELTA_DEFAULT`: fast heading changes caused by a magnetic disturbance
-  (tens of degrees within a few seconds, e.g. 20 deg over 4 s gives
-  ``0.35 rad / sqrt(4 s)`` ~ 0.17 rad/sqrt(s)); tuned value below.
+- :data:`Q_DELTA_DEFAULT` (orientations only): a disturbance moves ``delta`` by
+  tens of degrees within seconds (20 deg over 4 s: ``0.35 rad / sqrt(4 s)`` ~ 0.17
+  rad/sqrt(s)); 0.05 rad/sqrt(s) balances that against the slow drift of
+  magnetometer-free recordings (docs/smoothers.md).
+- :data:`Q_DELTA_ODOMETRY` (with gyroscope odometry, :mod:`factors.odometry`): what
+  is left once the odometry has taken out the heading changes the orientation
+  estimates made: 0.001 rad/sqrt(s), tuned on simulation and rig data together.
 
 References
 ----------
@@ -54,6 +58,7 @@ __all__ = [
     "DRIFT_MODELS",
     "Q_DELTA_DEFAULT",
     "Q_RATE_DEFAULT",
+    "Q_DELTA_ODOMETRY",
     "state_dim",
     "process_model",
     "whitened_process",
@@ -71,8 +76,10 @@ Array = NDArray[np.float64]
 #: Drift models and their state dimension.
 DRIFT_MODELS: dict[str, int] = {"random_walk": 1, "constant_velocity": 2}
 
-#: Default white-noise density of ``delta`` itself, rad/sqrt(s).
+#: Default white-noise density of ``delta`` itself, rad/sqrt(s) (orientations only).
 Q_DELTA_DEFAULT = 0.05
+#: Default white-noise density of ``delta - U`` with gyroscope odometry ``U``, rad/sqrt(s).
+Q_DELTA_ODOMETRY = 0.001
 #: Default white-noise density of the drift rate, rad/s/sqrt(s).
 Q_RATE_DEFAULT = 0.003
 

@@ -62,7 +62,7 @@ def test_odometry_lets_the_smoother_follow_a_fast_disturbance(disturbed):
     off = np.mean([rmse_deg(HeadingSmoother(gyro_odometry="off").run(r).delta, r.truth.delta) for r in disturbed])
     on = np.mean([rmse_deg(HeadingSmoother(gyro_odometry="on").run(r).delta, r.truth.delta) for r in disturbed])
     flt = np.mean([rmse_deg(HeadingFilter().run(r).delta, r.truth.delta) for r in disturbed])
-    assert on < 0.6 * off and off < flt
+    assert on < 0.6 * off and on < 0.5 * flt
 
 
 def test_fixed_lag_with_odometry_step_equals_run_and_covers_batch(disturbed):

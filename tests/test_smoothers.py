@@ -77,6 +77,11 @@ def test_delta_std_equals_gtsam_marginals() -> None:
     est = sm.run(rec)
     spec = sm._spec
     h1, h2 = horizontal_projections(rec.quat1, rec.quat2, AXIS, AXIS)
+    # the inclination weighting, written out: sigma_k^2 = sigma^2 + tilt^2 (j1z^2 + j2z^2)
+    jz = Q.rotate(rec.quat1, AXIS)[:, 2] ** 2 + Q.rotate(rec.quat2, AXIS)[:, 2] ** 2
+    sc = spec.sigma / np.sqrt(spec.sigma**2 + sm.params.tilt_sigma**2 * jz)
+    assert sm.params.tilt_sigma > 0 and sc.min() < 0.9
+    h1, h2 = h1 * sc[:, None], h2 * sc[:, None]
     g = gtsam.NonlinearFactorGraph()
     v = gtsam.Values()
     h1_0, h2_0 = h1[0], h2[0]
@@ -132,12 +137,13 @@ def test_dropout_rows() -> None:
     q2[200:260] = np.nan
     q2[0:5] = np.nan
     rec_d = rec.replace(quat2=q2)
-    for est in (HeadingSmoother().run(rec_d), FixedLagSmoother().run(rec_d)):
+    for cls in (HeadingSmoother, FixedLagSmoother):
+        est, full = cls().run(rec_d), cls().run(rec)
         assert np.all(np.isnan(est.angle[200:260])) and np.all(np.isnan(est.angle[:5]))
         assert np.all(np.isfinite(est.delta)) and np.all(np.isfinite(est.delta_std))
         assert rmse(est.delta, rec.truth.delta) < np.radians(0.5)
-        # uncertainty grows inside the gap
-        assert est.delta_std[230] > 1.3 * est.delta_std[100]
+        # uncertainty grows inside the gap, against the same sample without the gap
+        assert est.delta_std[230] > 1.3 * full.delta_std[230]
 
 
 def test_all_dropout() -> None:
