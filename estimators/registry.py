@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -35,6 +36,9 @@ METHODS: dict[str, Callable[..., Estimator]] = {
     "filter": HeadingFilter,
     "mhe": FixedLagSmoother,
     "smoother": HeadingSmoother,
+    # the smoothers on the orientations alone, as the paper's filter (no gyroscope odometry)
+    "mhe_ori": functools.partial(FixedLagSmoother, gyro_odometry="off"),
+    "smoother_ori": functools.partial(HeadingSmoother, gyro_odometry="off"),
 }
 
 

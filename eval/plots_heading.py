@@ -4,9 +4,8 @@ Run ``python -m eval.plots_heading [--seeds 5] [--out docs/img/heading_error_vs_
 simulated finger motion with the recorded disturbance (``sim.simulate``), the
 absolute error of ``delta`` (deg) binned by the inclination of the joint axis
 (deg from vertical), and the joint-angle error in the same bins; it also prints
-the RMSE table (overall and near vertical) of docs/smoothers.md. ``--real``
-prints the rig table instead (:func:`eval.rig.evaluate_trial` with the smoothers
-added to its methods).
+the RMSE table (overall and near vertical) of docs/smoothers.md. The rig-data
+table is ``python -m eval.rig``.
 """
 
 from __future__ import annotations
@@ -74,59 +73,39 @@ def plot_error_vs_inclination(delta_err: Mapping[str, ArrayLike], angle_err: Map
     return p
 
 
-def _real() -> int:
-    from estimators.fixed_lag import FixedLagSmoother
-    from estimators.heading_smoother import HeadingSmoother
-    from eval.rig import METHODS, evaluate_trial, trial_paths
-
-    methods = dict(METHODS)
-    methods["smoother_rw"] = lambda rec: HeadingSmoother(drift="random_walk", robust="none").run(rec).angle
-    methods["smoother"] = lambda rec: HeadingSmoother().run(rec).angle
-    methods["fixed_lag"] = lambda rec: FixedLagSmoother().run(rec).angle
-    rows = [evaluate_trial(p, methods) for p in trial_paths()]
-    for kind in ("raw", "offset_removed"):
-        print(f"\nRMSE (deg) vs aligned reference, {kind}")
-        print(f"{'trial':<12}" + "".join(f"{m:>12}" for m in methods))
-        for r in rows:
-            print(f"{r['trial']:<12}" + "".join(f"{r['rmse'][m][kind]:12.3f}" for m in methods))
-        print(f"{'mean':<12}" + "".join(f"{np.mean([r['rmse'][m][kind] for r in rows]):12.3f}" for m in methods))
-    return 0
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     import sim
-    from estimators import HeadingFilter
-    from estimators.fixed_lag import FixedLagSmoother
-    from estimators.heading_smoother import HeadingSmoother
-    from imujoint.angles import joint_angle
+    from estimators.registry import make
+
+    from .study import oracle
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--out", default="docs/img/heading_error_vs_inclination.png")
-    ap.add_argument("--real", action="store_true", help="print the rig-data table instead")
     a = ap.parse_args(argv)
-    if a.real:
-        return _real()
-    de: dict[str, list[np.ndarray]] = {k: [] for k in ("filter", "fixed-lag 1 s", "batch", "oracle")}
+    names = {"filter": "paper filter", "mhe_ori": "fixed-lag 1 s, orientations only",
+             "smoother_ori": "batch, orientations only", "mhe": "fixed-lag 1 s", "smoother": "batch"}
+    de: dict[str, list[np.ndarray]] = {k: [] for k in (*names.values(), "oracle")}
     ae: dict[str, list[np.ndarray]] = {k: [] for k in de}
     inc = []
     for s in range(a.seeds):
         rec = sim.simulate(scenario="finger", disturbance="recorded", seed=s)
         tr = rec.truth
-        ests = {"filter": HeadingFilter().run(rec), "fixed-lag 1 s": FixedLagSmoother().run(rec),
-                "batch": HeadingSmoother().run(rec)}
+        ests = {label: make(name).run(rec) for name, label in names.items()}
+        ests["oracle"] = oracle(rec)
         for k, e in ests.items():
             de[k].append(e.delta - tr.delta)
             ae[k].append(e.angle - tr.angle)
-        de["oracle"].append(np.zeros(rec.n))
-        ae["oracle"].append(joint_angle(rec.quat1, rec.quat2, rec.axis1, rec.axis2, tr.delta) - tr.angle)
         inc.append(tr.axis_inclination)
     incc = np.concatenate(inc)
-    print(f"{'method':<14} {'all':>7} {'near vertical':>14}   (deg, mean over seeds of the per-seed RMSE)")
+    print(f"| method | all | near vertical (< {NEAR_VERTICAL_DEG:g} deg) | heading offset |  "
+          "(deg, mean over seeds of the per-seed RMSE)")
+    print("|---|---|---|---|")
     for k in ae:
         alls = [rmse_deg(e, 0.0) for e in ae[k]]
         nv = [rmse_deg(e, 0.0, mask=np.degrees(i) < NEAR_VERTICAL_DEG) for e, i in zip(ae[k], inc)]
-        print(f"{k:<14} {np.mean(alls):7.3f} {np.mean(nv):14.3f}")
+        dl = [rmse_deg(e, 0.0) for e in de[k]]
+        print(f"| {k} | {np.mean(alls):.3f} | {np.mean(nv):.3f} | {np.mean(dl):.3f} |")
     dcat = {k: np.concatenate(v) for k, v in de.items() if k != "oracle"}
     acat = {k: np.concatenate(v) for k, v in ae.items()}
     p = plot_error_vs_inclination(dcat, acat, incc, a.out,

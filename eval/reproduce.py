@@ -16,7 +16,7 @@ import numpy as np
 
 from .study import ORACLE, RunSpec, run_study, summarize
 
-__all__ = ["table1", "fig6", "fig7", "knee", "TARGETS", "PAPER", "default_methods"]
+__all__ = ["table1", "fig6", "fig7", "fig7_outputs", "knee", "TARGETS", "PAPER", "default_methods"]
 
 #: The paper's figures (deg): Table I and the sensitivity results.
 PAPER = {
@@ -31,7 +31,9 @@ PAPER = {
 TARGETS = PAPER  # kept for symmetry with other studies
 
 _FIELDS = {"homogeneous": None, "disturbed": "recorded", "dipoles": "dipoles"}
-_LABEL = {"none": "correction off", "filter": "paper filter", ORACLE: "oracle (true delta)"}
+_LABEL = {"none": "correction off", "filter": "paper filter", "mhe": "fixed-lag 1 s", "smoother": "batch smoother",
+          "mhe_ori": "fixed-lag 1 s, orientations only", "smoother_ori": "batch, orientations only",
+          ORACLE: "oracle (true delta)"}
 
 
 def default_methods() -> tuple[str, ...]:
@@ -104,30 +106,46 @@ def fig7(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int
          values: Sequence[float] = (0, 1, 2, 3, 4, 5, 6), methods: Sequence[str] | None = None,
          orientation: str = "vqf9d_norej", progress: bool = True) -> str:
     """Fig. 7: corrected RMSE vs sensor-to-segment error ES and vs joint-constraint violation EJ (0..6 deg)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     methods = tuple(m for m in (methods or default_methods()) if m != "none")
     rows = _sensitivity("es", values, runs, workers, methods, orientation, progress)
     rows += _sensitivity("ej", values, runs, workers, methods, orientation, progress)
     outd = Path(out)
     outd.mkdir(parents=True, exist_ok=True)
     _write_csv(outd / "fig7.csv", rows)
+    return fig7_outputs(rows, outd, methods=methods, values=values, runs=runs, orientation=orientation)
+
+
+def fig7_outputs(rows: Sequence[dict[str, Any]], out: str | Path, *, methods: Sequence[str],
+                 values: Sequence[float], runs: int, orientation: str) -> str:
+    """Figure (``fig7.png``) and table (``fig7.md``) of :func:`fig7` from its result rows; returns the markdown.
+
+    Rows read back from ``fig7.csv`` (``csv.DictReader``) work too: values are converted here.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [{**r, "value_deg": float(r["value_deg"]), "rmse": float(r["rmse"])} for r in rows]
+    outd = Path(out)
     summ = summarize(rows, ("kind", "value_deg", "method"))
-    fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), 3.6), sharey=True, squeeze=False,
+    ncol = min(3, len(methods))
+    nrow = -(-len(methods) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.4 * ncol, 3.4 * nrow), sharey=True, squeeze=False,
                              constrained_layout=True)
-    for ax, m in zip(axes[0], methods):
+    for ax in axes.flat[len(methods):]:
+        ax.set_visible(False)
+    for ax, m in zip(axes.flat, methods):
         for kind, color, label in (("es", "C0", "ES (sensor-to-segment error)"), ("ej", "C3", "EJ (no pure hinge)")):
             mu = np.array([_lookup(summ, kind=kind, value_deg=float(v), method=m)["mean"] for v in values])
             sd = np.array([_lookup(summ, kind=kind, value_deg=float(v), method=m)["std"] for v in values])
             ax.plot(values, mu, "-o", color=color, label=label, ms=3)
             ax.plot(values, mu + sd, "--", color=color, lw=0.8)
-        ax.set_title(_LABEL.get(m, m))
+        ax.set_title(_LABEL.get(m, m), fontsize=10)
         ax.set_xlabel("ES, EJ [deg]")
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("joint-angle RMSE [deg]")
+    for r in range(nrow):
+        axes[r][0].set_ylabel("joint-angle RMSE [deg]")
     axes[0][0].legend(fontsize=8)
     fig.suptitle(f"Sensitivity, strong disturbance, {runs} runs per point (dashed: mean + std)", fontsize=10)
     fig.savefig(outd / "fig7.png", dpi=110)
