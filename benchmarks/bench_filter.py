@@ -9,24 +9,13 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import numpy as np  # noqa: E402
-from synthetic import hinge_recording  # noqa: E402
+from synthetic import best_time, hinge_recording  # noqa: E402
 
 from estimators import HeadingFilter  # noqa: E402
-
-
-def _best(fn, repeat: int) -> float:
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -41,7 +30,7 @@ def main(argv: list[str] | None = None) -> None:
     rec = hinge_recording(n)
     f = HeadingFilter()
     f.run(rec.slice(0, 100))  # compile
-    t_ours = _best(lambda: f.run(rec), a.repeat)
+    t_ours = best_time(lambda: f.run(rec), a.repeat)
     print(f"HeadingFilter.run: {n} samples in {t_ours * 1e3:.1f} ms -> {n / t_ours / 1e6:.2f} M samples/s")
     try:
         import qmt
@@ -51,7 +40,7 @@ def main(argv: list[str] | None = None) -> None:
     nq = n if a.qmt_minutes is None else int(a.qmt_minutes * 60 * 100)
     rq = rec.slice(0, nq)
     settings = {"constraint": "1d_corr"}
-    t_qmt = _best(lambda: qmt.headingCorrection(rq.gyr1, rq.gyr2, rq.quat1, rq.quat2, rq.t, rq.axis1, None,
+    t_qmt = best_time(lambda: qmt.headingCorrection(rq.gyr1, rq.gyr2, rq.quat1, rq.quat2, rq.t, rq.axis1, None,
                                                 estSettings=settings), max(1, min(a.repeat, 2)))
     print(f"qmt.headingCorrection(1d_corr): {nq} samples in {t_qmt:.2f} s -> {nq / t_qmt / 1e3:.1f} k samples/s")
     print(f"ratio (ours / qmt throughput): {(n / t_ours) / (nq / t_qmt):.0f}x")

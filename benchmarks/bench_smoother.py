@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import gtsam  # noqa: E402
 import numpy as np  # noqa: E402
-from synthetic import hinge_recording  # noqa: E402
+from synthetic import best_time, hinge_recording  # noqa: E402
 
 from estimators.fixed_lag import FixedLagSmoother  # noqa: E402
 from estimators.heading_smoother import HeadingSmoother  # noqa: E402
@@ -35,14 +35,6 @@ from factors.hinge import hinge_custom_factor, hinge_noise_model, horizontal_pro
 
 RATE = 100.0
 
-
-def _best(fn, repeat: int) -> float:
-    best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
 
 
 def _gtsam_ifl(rec, lag: float) -> float:
@@ -102,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     print("batch HeadingSmoother (solver='banded', constant-velocity drift, Huber)")
     times = {}
     for n in sizes:
-        times[n] = _best(lambda r=recs[n]: HeadingSmoother().run(r), a.repeat)
+        times[n] = best_time(lambda r=recs[n]: HeadingSmoother().run(r), a.repeat)
         it = HeadingSmoother().run(recs[n]).info["iterations"]
         print(f"  N={n:>7d}: {times[n]:8.3f} s  {n / times[n]:>12,.0f} samples/s  ({it} Gauss-Newton iterations)")
     ns = np.array(sizes, float)
@@ -111,20 +103,20 @@ def main(argv: list[str] | None = None) -> int:
           f"100,000 samples/s target")
 
     n_g = sizes[0]
-    tg = _best(lambda: HeadingSmoother(solver="gtsam").run(recs[n_g]), 1)
+    tg = best_time(lambda: HeadingSmoother(solver="gtsam").run(recs[n_g]), 1)
     print(f"\nsolver='gtsam' (GaussianFactorGraph of JacobianFactors, gtsam elimination), N={n_g}: {tg:.2f} s, "
           f"{n_g / tg:,.0f} samples/s = {tg / times[n_g]:.0f}x the banded time")
     n_l = 2_000
     r_l = recs[sizes[0]].slice(0, n_l)
-    tb = _best(lambda: HeadingSmoother().run(r_l), a.repeat)
-    tl = _best(lambda: HeadingSmoother(solver="gtsam_lm").run(r_l), 1)
+    tb = best_time(lambda: HeadingSmoother().run(r_l), a.repeat)
+    tl = best_time(lambda: HeadingSmoother(solver="gtsam_lm").run(r_l), 1)
     print(f"solver='gtsam_lm' (gtsam LM, CustomFactor hinge), N={n_l}: {tl:.2f} s, {n_l / tl:,.0f} samples/s = "
           f"{tl / tb:.0f}x the banded time")
 
     print("\nFixedLagSmoother (lag 1 s)")
     n_f = 60_000 if not a.quick else 6_000
     r_f = recs[sizes[-1]].slice(0, n_f)
-    tf = _best(lambda: FixedLagSmoother().run(r_f), 1)
+    tf = best_time(lambda: FixedLagSmoother().run(r_f), 1)
     print(f"  run,  N={n_f}: {tf:.2f} s  {n_f / tf:,.0f} samples/s = {n_f / tf / RATE:.0f}x real time")
     n_s = 5_000
     r_s = r_f.slice(0, n_s)
@@ -135,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         for t, q1, q2 in zip(r_s.t, r_s.quat1, r_s.quat2):
             fl.step(t, q1, q2)
 
-    ts_ = _best(steps, 1)
+    ts_ = best_time(steps, 1)
     print(f"  step, N={n_s}: {ts_ / n_s * 1e6:.0f} us/step = {n_s / ts_ / RATE:.0f}x real time")
     n_i = 1_000
     ti = _gtsam_ifl(r_f.slice(0, n_i), 1.0)

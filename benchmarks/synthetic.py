@@ -1,6 +1,9 @@
-"""Synthetic long recordings for benchmarks: smooth motion across a hinge with a drifting heading offset."""
+"""Benchmark helpers: synthetic long recordings (smooth motion across a hinge, drifting heading offset), timing."""
 
 from __future__ import annotations
+
+import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -32,3 +35,13 @@ def hinge_recording(n: int, rate: float = 100.0, seed: int = 0) -> Recording:
 
     return Recording(t=t, quat1=q1, quat2=q2, gyr1=rates(q1), gyr2=rates(q2), axis1=j, axis2=j,
                      truth=Truth(angle=alpha, delta=Q.wrap_to_pi(delta), quat1=q1, quat2=q2_true))
+
+
+def best_time(fn: Callable[[], object], repeat: int) -> float:
+    """Shortest wall-clock time (s) of ``repeat`` calls of ``fn``."""
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
