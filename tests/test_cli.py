@@ -3,6 +3,7 @@
 import csv
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -63,3 +64,19 @@ def test_console_script_missing_file_exit_code(tmp_path):
     r = subprocess.run([sys.executable, "-m", "imujoint_cli.main", "estimate", str(tmp_path / "x.npz"), "-o",
                         str(tmp_path / "o.csv")], capture_output=True, text=True)
     assert r.returncode == 2 and "no such file" in r.stderr and "Traceback" not in r.stderr
+
+
+FIXTURE = Path(__file__).resolve().parent / "data" / "data_1D_01.mat"
+
+
+@pytest.mark.parametrize("method, bound", [("filter", 1.1), ("smoother", 0.95), ("mhe", 0.95)])
+def test_bundled_rig_trial_rmse(tmp_path, capsys, method, bound):
+    # measured (offset removed): filter 0.94, smoother 0.80, fixed-lag 0.82 deg
+    out = tmp_path / "o.csv"
+    assert main(["estimate", str(FIXTURE), "--method", method, "-o", str(out)]) == 0
+    line = [s for s in capsys.readouterr().out.splitlines() if "RMSE" in s][0]
+    assert "aligned reference" in line and "9 glitch samples excluded" in line
+    offset_removed = float(line.split("(")[-1].split()[0])
+    assert offset_removed < bound
+    header = next(csv.reader(open(out)))
+    assert ("delta_std_deg" in header) == (method != "filter")
