@@ -19,48 +19,19 @@ import os
 import resource
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import gtsam  # noqa: E402
 import numpy as np  # noqa: E402
 from synthetic import best_time, hinge_recording  # noqa: E402
 
 from estimators.fixed_lag import FixedLagSmoother  # noqa: E402
+from estimators.fixed_lag_gtsam import GtsamFixedLagSmoother  # noqa: E402
 from estimators.heading_smoother import HeadingSmoother  # noqa: E402
-from factors.drift import random_walk_factor, state_prior_factor  # noqa: E402
-from factors.hinge import hinge_custom_factor, hinge_noise_model, horizontal_projections  # noqa: E402
 
 RATE = 100.0
 
-
-
-def _gtsam_ifl(rec, lag: float) -> float:
-    """Seconds for gtsam's IncrementalFixedLagSmoother over ``rec`` (random-walk drift, CustomFactor hinge)."""
-    sm = HeadingSmoother(drift="random_walk")
-    spec = sm._spec
-    h1, h2 = horizontal_projections(rec.quat1, rec.quat2, rec.axis1, rec.axis2)
-    noise = hinge_noise_model(spec.sigma, spec.robust, spec.k)
-    ifl = gtsam.IncrementalFixedLagSmoother(lag)
-    raw = np.arctan2(h2[:, 1], h2[:, 0]) - np.arctan2(h1[:, 1], h1[:, 0])
-    t0 = time.perf_counter()
-    est = raw[0]
-    for i in range(rec.n):
-        g = gtsam.NonlinearFactorGraph()
-        v = gtsam.Values()
-        ts = gtsam.FixedLagSmootherKeyTimestampMap()
-        v.insert(i, np.array([est]))
-        ts.insert((i, float(rec.t[i])))
-        g.add(hinge_custom_factor(i, h1[i], h2[i], noise))
-        if i == 0:
-            g.add(state_prior_factor(0, [raw[0]], [spec.prior_std[0]]))
-        else:
-            g.add(random_walk_factor(i - 1, i, float(rec.t[i] - rec.t[i - 1]), spec.q_delta))
-        ifl.update(g, v, ts)
-        est = float(ifl.calculateEstimate().atVector(i)[0])
-    return time.perf_counter() - t0
 
 
 def _memory_child(n: int) -> None:
@@ -124,15 +95,17 @@ def main(argv: list[str] | None = None) -> int:
 
     def steps() -> None:
         fl.reset(r_s.axis1, r_s.axis2)
-        for t, q1, q2 in zip(r_s.t, r_s.quat1, r_s.quat2):
-            fl.step(t, q1, q2)
+        for t, q1, q2, g1, g2 in zip(r_s.t, r_s.quat1, r_s.quat2, r_s.gyr1, r_s.gyr2):
+            fl.step(t, q1, q2, g1, g2)
 
     ts_ = best_time(steps, 1)
     print(f"  step, N={n_s}: {ts_ / n_s * 1e6:.0f} us/step = {n_s / ts_ / RATE:.0f}x real time")
     n_i = 1_000
-    ti = _gtsam_ifl(r_f.slice(0, n_i), 1.0)
-    print(f"  gtsam IncrementalFixedLagSmoother (random walk, CustomFactor hinge), N={n_i}: {ti / n_i * 1e6:.0f} "
-          f"us/sample = {n_i / ti / RATE:.1f}x real time")
+    ti = best_time(lambda: GtsamFixedLagSmoother().run(r_f.slice(0, n_i)), 1)
+    to = best_time(lambda: FixedLagSmoother().run(r_f.slice(0, n_i)), 1)
+    print(f"  GtsamFixedLagSmoother (gtsam IncrementalFixedLagSmoother, same factors, CustomFactor hinge), N={n_i}: "
+          f"{ti / n_i * 1e6:.0f} us/sample = {n_i / ti / RATE:.1f}x real time; {ti / to:.0f}x the time of "
+          f"FixedLagSmoother.run")
 
     n_m = sizes[-1]
     out = subprocess.run([sys.executable, __file__, "--memory-child", str(n_m)], capture_output=True, text=True,

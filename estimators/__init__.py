@@ -2,6 +2,7 @@
 
 from .base import Estimator
 from .fixed_lag import FixedLagSmoother, FixedLagSmootherParams, FixedLagStep
+from .fixed_lag_gtsam import GtsamFixedLagSmoother, GtsamFixedLagSmootherParams
 from .heading_filter import HeadingFilter, HeadingFilterParams
 from .heading_smoother import HeadingGraphParams, HeadingSmoother, HeadingSmootherParams
 
@@ -15,4 +16,6 @@ __all__ = [
     "FixedLagSmoother",
     "FixedLagSmootherParams",
     "FixedLagStep",
+    "GtsamFixedLagSmoother",
+    "GtsamFixedLagSmootherParams",
 ]

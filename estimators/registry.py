@@ -11,10 +11,11 @@ from imujoint.angles import joint_angle
 
 from .base import Estimator, require_orientations
 from .fixed_lag import FixedLagSmoother
+from .fixed_lag_gtsam import GtsamFixedLagSmoother
 from .heading_filter import HeadingFilter
 from .heading_smoother import HeadingSmoother
 
-__all__ = ["NoCorrection", "METHODS", "make"]
+__all__ = ["NoCorrection", "METHODS", "REFERENCE_ONLY", "make"]
 
 
 class NoCorrection:
@@ -39,7 +40,12 @@ METHODS: dict[str, Callable[..., Estimator]] = {
     # the smoothers on the orientations alone, as the paper's filter (no gyroscope odometry)
     "mhe_ori": functools.partial(FixedLagSmoother, gyro_odometry="off"),
     "smoother_ori": functools.partial(HeadingSmoother, gyro_odometry="off"),
+    # the moving horizon on gtsam's IncrementalFixedLagSmoother (reference; ~25x slower than "mhe")
+    "mhe_gtsam": GtsamFixedLagSmoother,
 }
+
+#: Methods left out of studies by default (slow references).
+REFERENCE_ONLY: tuple[str, ...] = ("mhe_gtsam",)
 
 
 def make(name: str, **params: Any) -> Estimator:

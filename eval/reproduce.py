@@ -37,10 +37,10 @@ _LABEL = {"none": "correction off", "filter": "paper filter", "mhe": "fixed-lag 
 
 
 def default_methods() -> tuple[str, ...]:
-    """Every registered estimator, then the oracle."""
-    from estimators.registry import METHODS
+    """Every registered estimator but the slow references, then the oracle."""
+    from estimators.registry import METHODS, REFERENCE_ONLY
 
-    return (*METHODS, ORACLE)
+    return (*(m for m in METHODS if m not in REFERENCE_ONLY), ORACLE)
 
 
 def _write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
