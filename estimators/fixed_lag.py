@@ -462,7 +462,8 @@ class FixedLagSmoother:
         """Process one sample at time ``t`` (s) with orientations ``quat1``, ``quat2`` (4,).
 
         ``gyr1``, ``gyr2`` (3,) rad/s, optional: the gyroscope samples, for the
-        odometry (``gyro_odometry``). Call :meth:`reset` first. Returns the newest
+        odometry (``gyro_odometry``), minus the bias the orientation estimate
+        subtracted where it is known (``rec.gyr1 - rec.bias1``, as :meth:`run` uses). Call :meth:`reset` first. Returns the newest
         estimate and the samples that became final. Same numbers as :meth:`run`.
         """
         if self._axes is None:
@@ -512,7 +513,7 @@ class FixedLagSmoother:
         self._configure(odo)
         self._configured = True
         if odo:
-            U = odometry_offset(q1, rec.gyr1, q2, rec.gyr2, rec.t)
+            U = odometry_offset(q1, rec.gyr1, q2, rec.gyr2, rec.t, rec.bias1, rec.bias2)
             q2e = np.ascontiguousarray(correct(q2, U))
         else:
             U, q2e = np.zeros(rec.n), q2

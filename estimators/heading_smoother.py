@@ -82,7 +82,8 @@ class HeadingGraphParams:
         (:data:`factors.drift.Q_DELTA_DEFAULT`).
     q_rate : float, rad/s/sqrt(s)
         White-noise density of the drift rate (constant-velocity model only; must be
-        > 0 there). Default 0.003 (bias differences of 1 deg/s changing over ~30 s).
+        > 0 there). Default 0.001 (gyroscope-bias estimate errors of a few tenths of
+        a deg/s changing over ~30 s).
     delta0_std : float, rad
         Standard deviation of the prior on the first ``delta`` (mean: the
         per-sample offset of eq. 8 at the first sample, 0 if that is a dropout).
@@ -100,7 +101,8 @@ class HeadingGraphParams:
         model then carries only the slow bias-difference term, and ``delta`` may
         follow a disturbance as fast as the orientation estimates do. "auto"
         (default): when the recording has ``gyr1`` and ``gyr2`` (they must be the
-        samples the orientations were computed from).
+        samples the orientations were computed from; ``bias1``/``bias2``, the
+        bias estimates the orientation stage subtracted, are used where present).
     tilt_sigma : float, unitless (about rad)
         Inclination error of the orientations, entering the hinge residual as
         ``tilt_sigma |j_z|`` per sensor (:func:`factors.odometry.tilt_scale`); 0
@@ -197,7 +199,7 @@ def graph_inputs(rec: Recording, params: HeadingGraphParams, who: str,
     """
     q1, q2, j1, j2 = require_orientations(rec, who)
     if odometry:
-        U = odometry_offset(q1, rec.gyr1, q2, rec.gyr2, rec.t)
+        U = odometry_offset(q1, rec.gyr1, q2, rec.gyr2, rec.t, rec.bias1, rec.bias2)
         q2e = correct(q2, U)
     else:
         U, q2e = np.zeros(rec.n), np.asarray(q2)

@@ -23,8 +23,10 @@ Both models are linear in the state, so their factors are exact as linear
 
 Default noise densities (one set for simulation and rig data, see docs/smoothers.md):
 
-- :data:`Q_RATE_DEFAULT`: gyroscope-bias differences of about 1 deg/s that change
-  over tens of seconds: ``(1 deg/s) / sqrt(30 s)`` is about 0.003 rad/s/sqrt(s).
+- :data:`Q_RATE_DEFAULT`: the drift rate is what the gyroscope biases leave: with
+  the odometry of bias-corrected rates, the error of the orientation stage's
+  bias estimates (a few tenths of a deg/s, changing over tens of seconds:
+  ``(0.3 deg/s) / sqrt(30 s)`` is about 0.001 rad/s/sqrt(s)).
 - :data:`Q_DELTA_DEFAULT` (orientations only): a disturbance moves ``delta`` by
   tens of degrees within seconds (20 deg over 4 s: ``0.35 rad / sqrt(4 s)`` ~ 0.17
   rad/sqrt(s)); 0.05 rad/sqrt(s) balances that against the slow drift of
@@ -81,7 +83,7 @@ Q_DELTA_DEFAULT = 0.05
 #: Default white-noise density of ``delta - U`` with gyroscope odometry ``U``, rad/sqrt(s).
 Q_DELTA_ODOMETRY = 0.001
 #: Default white-noise density of the drift rate, rad/s/sqrt(s).
-Q_RATE_DEFAULT = 0.003
+Q_RATE_DEFAULT = 0.001
 
 
 def state_dim(model: str) -> int:

@@ -11,8 +11,9 @@ estimates). The heading part of ``C_k`` (its twist about the vertical),
 
 is how much the estimate turned its heading beyond what the gyroscope measured.
 The heading error ``e`` of the orientation against the true one changes by
-``u_k`` plus the earth-vertical component of the gyroscope's own bias. So the
-heading offset ``delta = e2 - e1`` follows the known path
+``u_k`` plus the earth-vertical component of the gyroscope's own bias; with the
+bias the estimate subtracted (``w - b_est`` in place of ``w``), of its bias
+*error* only. So the heading offset ``delta = e2 - e1`` follows the known path
 
     U_k = sum_{i<k} (u2_i - u1_i)
 
@@ -100,12 +101,18 @@ def heading_increments(quat: ArrayLike, gyr: ArrayLike, t: ArrayLike) -> Array:
     return out
 
 
-def odometry_offset(quat1: ArrayLike, gyr1: ArrayLike, quat2: ArrayLike, gyr2: ArrayLike, t: ArrayLike) -> Array:
+def odometry_offset(quat1: ArrayLike, gyr1: ArrayLike, quat2: ArrayLike, gyr2: ArrayLike, t: ArrayLike,
+                    bias1: ArrayLike | None = None, bias2: ArrayLike | None = None) -> Array:
     """The heading-offset path ``U`` (N,) rad, ``U_0 = 0``, from both sensors' gyroscope odometry.
 
-    Intervals touching a dropout (NaN) contribute 0: the drift model bridges them.
+    ``bias1``, ``bias2`` (N, 3) rad/s, optional: the gyroscope bias each orientation
+    estimate subtracted; the odometry then integrates the rate the estimate
+    integrated, and what is left for the drift model is the bias *error*. Intervals
+    touching a dropout (NaN) contribute 0: the drift model bridges them.
     """
-    u = heading_increments(quat2, gyr2, t) - heading_increments(quat1, gyr1, t)
+    w1 = np.asarray(gyr1, dtype=float) if bias1 is None else np.asarray(gyr1, dtype=float) - np.asarray(bias1)
+    w2 = np.asarray(gyr2, dtype=float) if bias2 is None else np.asarray(gyr2, dtype=float) - np.asarray(bias2)
+    u = heading_increments(quat2, w2, t) - heading_increments(quat1, w1, t)
     u = np.where(np.isfinite(u), u, 0.0)
     return np.concatenate([[0.0], np.cumsum(u)])
 

@@ -51,11 +51,14 @@ def fuse(
     *,
     mag_rejection: bool = True,
     vqf_params: Mapping[str, Any] | None = None,
-) -> NDArray[np.float64]:
+    return_bias: bool = False,
+) -> NDArray[np.float64] | tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Fuse one IMU's raw signals into orientations (N, 4) with vqf (online, causal).
 
     Dropout rows (NaN in gyr or acc, or in mag when given) yield NaN quaternions;
-    the filter state is carried across the gap unchanged.
+    the filter state is carried across the gap unchanged. With ``return_bias``
+    also vqf's gyroscope bias estimate (N, 3) rad/s, the bias its integration
+    subtracted at each sample (NaN in dropout rows).
     """
     import vqf
 
@@ -70,6 +73,7 @@ def fuse(
     if mag is not None:
         valid &= np.isfinite(mag).all(1)
     out = np.full((n, 4), np.nan)
+    bias = np.full((n, 3), np.nan)
     key = "quat9D" if mag is not None else "quat6D"
     edges = np.flatnonzero(np.diff(np.concatenate([[0], valid.astype(np.int8), [0]])))
     for a, b in zip(edges[::2], edges[1::2]):
@@ -77,7 +81,8 @@ def fuse(
         ac = np.ascontiguousarray(acc[a:b])
         res = f.updateBatch(g, ac, None if mag is None else np.ascontiguousarray(mag[a:b]))
         out[a:b] = res[key]
-    return out
+        bias[a:b] = res["bias"]
+    return (out, bias) if return_bias else out
 
 
 def orient(
@@ -87,6 +92,9 @@ def orient(
     vqf_params: Mapping[str, Any] | None = None,
 ) -> Recording:
     """A copy of ``rec`` with ``quat1``, ``quat2`` computed from its raw signals.
+
+    ``bias1``, ``bias2`` get vqf's gyroscope bias estimates (rad/s), which the
+    smoothers' gyroscope odometry uses.
 
     Parameters
     ----------
@@ -106,8 +114,8 @@ def orient(
     ts = uniform_sample_time(rec.t)
     q = [
         fuse(getattr(rec, f"gyr{i}"), getattr(rec, f"acc{i}"), getattr(rec, f"mag{i}") if use_mag else None, ts,
-             mag_rejection=rej, vqf_params=vqf_params)
+             mag_rejection=rej, vqf_params=vqf_params, return_bias=True)
         for i in (1, 2)
     ]
     meta = dict(rec.meta, orientation=method)
-    return rec.replace(quat1=q[0], quat2=q[1], meta=meta)
+    return rec.replace(quat1=q[0][0], quat2=q[1][0], bias1=q[0][1], bias2=q[1][1], meta=meta)

@@ -25,6 +25,7 @@ QUAT_TOL = 1e-2
 #: Per-sample signal fields of a Recording and their row width.
 SIGNAL_FIELDS: dict[str, int] = {
     "quat1": 4, "quat2": 4, "gyr1": 3, "gyr2": 3, "acc1": 3, "acc2": 3, "mag1": 3, "mag2": 3,
+    "bias1": 3, "bias2": 3,
 }
 
 
@@ -162,6 +163,9 @@ class Recording:
         Raw specific force in the sensor frame.
     mag1, mag2 : (N, 3) any unit
         Raw magnetic field in the sensor frame.
+    bias1, bias2 : (N, 3) rad/s
+        Gyroscope bias that the orientation estimate of ``quat1``/``quat2``
+        subtracted (its own bias estimate; :func:`imujoint.orient` fills it).
     axis1, axis2 : (3,)
         Joint axis in sensor 1 / sensor 2 coordinates, normalised on entry.
     truth : Truth or None
@@ -182,6 +186,8 @@ class Recording:
     acc2: Array | None = None
     mag1: Array | None = None
     mag2: Array | None = None
+    bias1: Array | None = None
+    bias2: Array | None = None
     axis1: Array | None = None
     axis2: Array | None = None
     truth: Truth | None = None

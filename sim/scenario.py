@@ -181,14 +181,17 @@ def simulate(
     # fusion over warm-up + scored part, then cut
     sl = slice(n_w, None)
     quat: list[Array | None] = [None, None]
+    bias_est: list[Array | None] = [None, None]
     delta = None
     herr: list[Array | None] = [None, None]
     if orientation is not None:
         use_mag, rej = METHODS[orientation]
         for i in (0, 1):
-            qf = fuse(sig[i].gyr, sig[i].acc, sig[i].mag if use_mag else None, 1.0 / rate, mag_rejection=rej,
-                      vqf_params=vqf_params)[sl]
+            qf, bf = fuse(sig[i].gyr, sig[i].acc, sig[i].mag if use_mag else None, 1.0 / rate, mag_rejection=rej,
+                          vqf_params=vqf_params, return_bias=True)
+            qf = qf[sl]
             quat[i] = qf
+            bias_est[i] = bf[sl]
             herr[i] = heading_error(qf, q_true[i][sl])
         delta = Q.wrap_to_pi(herr[1] - herr[0])
 
@@ -217,7 +220,7 @@ def simulate(
         **dip_info,
     }
     return Recording(
-        t=t_all[sl], quat1=quat[0], quat2=quat[1],
+        t=t_all[sl], quat1=quat[0], quat2=quat[1], bias1=bias_est[0], bias2=bias_est[1],
         gyr1=sig[0].gyr[sl], gyr2=sig[1].gyr[sl], acc1=sig[0].acc[sl], acc2=sig[1].acc[sl],
         mag1=sig[0].mag[sl], mag2=sig[1].mag[sl], axis1=NOMINAL_AXIS, axis2=NOMINAL_AXIS,
         truth=truth, meta=meta,

@@ -36,6 +36,18 @@ def test_earth_heading_correction_is_measured_exactly():
     assert np.abs(heading_increments(qt, w, t)[1:]).max() < 1e-12
 
 
+def test_bias_estimates_are_subtracted():
+    t, q, w = _integrated(n=60)
+    b = np.tile([0.01, -0.02, 0.03], (60, 1))
+    # the orientations integrated w - b: with b given, the odometry sees no heading correction
+    qb = [q[0]]
+    for k in range(1, 60):
+        qb.append(Q.mul(qb[-1], Q.from_rotvec((w[k] - b[k]) / 100.0)))
+    qb = np.array(qb)
+    np.testing.assert_allclose(odometry_offset(qb, w, qb, w, t, b, b), 0.0, atol=1e-13)
+    assert np.abs(heading_increments(qb, w, t)).max() > 1e-5  # without it, the bias shows as corrections
+
+
 def test_offset_path_and_dropouts():
     t, q, w = _integrated(n=50)
     q2 = Q.mul(Q.rot_z(0.01 * np.arange(50)), q)
@@ -71,7 +83,9 @@ def test_fixed_lag_with_odometry_step_equals_run_and_covers_batch(disturbed):
     est = fl.run(rec)
     assert np.abs(est.info["odometry"]).max() > 0.01
     fl.reset(rec.axis1, rec.axis2)
-    steps = [fl.step(t, a, b, g1, g2) for t, a, b, g1, g2 in zip(rec.t, rec.quat1, rec.quat2, rec.gyr1, rec.gyr2)]
+    assert rec.bias1 is not None  # the orientation stage's bias estimates: odometry integrates gyr - bias
+    w1, w2 = rec.gyr1 - rec.bias1, rec.gyr2 - rec.bias2
+    steps = [fl.step(t, a, b, g1, g2) for t, a, b, g1, g2 in zip(rec.t, rec.quat1, rec.quat2, w1, w2)]
     d = np.concatenate([s.final_delta for s in steps] + [fl.window()["delta"]])
     np.testing.assert_array_equal(d, est.delta)
     np.testing.assert_array_equal([s.delta for s in steps], est.info["delta_newest"])
