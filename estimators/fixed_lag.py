@@ -463,8 +463,9 @@ class FixedLagSmoother:
 
         ``gyr1``, ``gyr2`` (3,) rad/s, optional: the gyroscope samples, for the
         odometry (``gyro_odometry``), minus the bias the orientation estimate
-        subtracted where it is known (``rec.gyr1 - rec.bias1``, as :meth:`run` uses). Call :meth:`reset` first. Returns the newest
-        estimate and the samples that became final. Same numbers as :meth:`run`.
+        subtracted where it is known (``rec.gyr1 - rec.bias1``, as :meth:`run` uses).
+        Call :meth:`reset` first. Returns the newest estimate and the samples that
+        became final. Same numbers as :meth:`run`.
         """
         if self._axes is None:
             raise InputError("FixedLagSmoother.step: call reset(axis1, axis2) before the first step")

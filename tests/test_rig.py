@@ -22,15 +22,15 @@ HAVE_QMT = importlib.util.find_spec("qmt") is not None
 
 # Measured with `python -m eval.rig` (RMSE in deg, glitch samples excluded, offset removed).
 MEASURED = {
-    "data_1D_01": {"none": 0.84, "filter": 0.94, "qmt": 0.83, "mhe": 0.82, "smoother": 0.80, "oracle": 0.70,
+    "data_1D_01": {"none": 0.84, "filter": 0.94, "qmt": 0.83, "mhe": 0.82, "smoother": 0.79, "oracle": 0.70,
                    "n_glitch": 9, "lag_ms": -9.03},
-    "data_1D_02": {"none": 0.69, "filter": 0.77, "qmt": 0.64, "mhe": 0.65, "smoother": 0.64, "oracle": 0.59,
+    "data_1D_02": {"none": 0.69, "filter": 0.77, "qmt": 0.64, "mhe": 0.65, "smoother": 0.63, "oracle": 0.59,
                    "n_glitch": 0, "lag_ms": -4.49},
     "data_1D_03": {"none": 0.66, "filter": 0.76, "qmt": 0.55, "mhe": 0.58, "smoother": 0.56, "oracle": 0.53,
                    "n_glitch": 0, "lag_ms": -7.72},
     "data_1D_04": {"none": 3.96, "filter": 1.13, "qmt": 1.01, "mhe": 1.00, "smoother": 0.99, "oracle": 0.84,
                    "n_glitch": 0, "lag_ms": -4.93},
-    "data_1D_05": {"none": 1.50, "filter": 2.22, "qmt": 1.15, "mhe": 1.35, "smoother": 1.17, "oracle": 0.96,
+    "data_1D_05": {"none": 1.50, "filter": 2.22, "qmt": 1.15, "mhe": 1.17, "smoother": 1.15, "oracle": 0.96,
                    "n_glitch": 0, "lag_ms": -3.38},
 }
 MARGIN = 0.3  # deg
@@ -161,11 +161,11 @@ def test_all_five_shared_trials(shared):
     if HAVE_QMT:
         assert mean["qmt"]["offset_removed"] < mean["filter"]["offset_removed"]
     # the batch smoother: far better than the filter, not worse than no correction where the axis is often
-    # vertical (1D_05), within 0.05 deg of the peer on every trial, above the reference-delta oracle
+    # vertical (1D_05), within 0.03 deg of the peer on every trial, above the reference-delta oracle
     assert mean["smoother"]["offset_removed"] < mean["filter"]["offset_removed"] - 0.25
     r5 = rows[4]["rmse"]
     assert r5["smoother"]["offset_removed"] < r5["none"]["offset_removed"] - 0.2
     for r in rows[:-1]:
         assert r["rmse"]["oracle"]["offset_removed"] < r["rmse"]["smoother"]["offset_removed"]
         if HAVE_QMT:
-            assert r["rmse"]["smoother"]["offset_removed"] < r["rmse"]["qmt"]["offset_removed"] + 0.05
+            assert r["rmse"]["smoother"]["offset_removed"] < r["rmse"]["qmt"]["offset_removed"] + 0.03
