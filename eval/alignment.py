@@ -298,6 +298,20 @@ def _episodes(flag: Array, gap: int, n: int) -> NDArray[np.bool_]:
     return out
 
 
+def _grid_minimum(grid: Array, costs: Array, step: float) -> tuple[float, bool]:
+    """Minimiser of ``costs`` over the uniform ``grid`` (spacing ``step``), refined by a parabola through
+    the three points around it; the flag says whether the minimum lies inside the grid."""
+    i = int(np.argmin(costs))
+    x = float(grid[i])
+    inner = 0 < i < grid.size - 1
+    if inner:
+        c0, c1, c2 = costs[i - 1 : i + 2]
+        den = c0 - 2.0 * c1 + c2
+        if den > 0:
+            x = float(grid[i] + 0.5 * step * (c0 - c2) / den)
+    return x, inner
+
+
 def _check_rec(rec: Recording) -> tuple[Array, Array, Array, Array, Array]:
     if not isinstance(rec, Recording):
         raise InputError(f"estimate_alignment: expected an imujoint.Recording, got {type(rec).__name__}")
@@ -381,22 +395,10 @@ def estimate_alignment(rec: Recording, params: AlignmentParams | None = None) ->
     m = int(round(p.lag_max / p.lag_step))
     grid = np.arange(-m, m + 1) * p.lag_step
     costs = np.array([cost(float(x)) for x in grid])
-    i = int(np.argmin(costs))
-    lag = float(grid[i])
-    if 0 < i < grid.size - 1:
-        c0, c1, c2 = costs[i - 1 : i + 2]
-        den = c0 - 2.0 * c1 + c2
-        if den > 0:
-            lag = float(grid[i] + 0.5 * p.lag_step * (c0 - c2) / den)
+    lag, inner = _grid_minimum(grid, costs, p.lag_step)
+    if inner:
         fine = lag + np.arange(-10, 11) * p.lag_tol
-        fcost = np.array([cost(float(x)) for x in fine])
-        j = int(np.argmin(fcost))
-        lag = float(fine[j])
-        if 0 < j < fine.size - 1:
-            c0, c1, c2 = fcost[j - 1 : j + 2]
-            den = c0 - 2.0 * c1 + c2
-            if den > 0:
-                lag = float(fine[j] + 0.5 * p.lag_tol * (c0 - c2) / den)
+        lag, _ = _grid_minimum(fine, np.array([cost(float(x)) for x in fine]), p.lag_tol)
 
     # 3) final rotations at the lag, residuals and glitches
     w_lag = rates(lag)

@@ -10,7 +10,18 @@ from imujoint import Estimate, Recording
 
 from .metrics import NEAR_VERTICAL_DEG
 
-__all__ = ["plot_estimate", "shade_near_vertical"]
+__all__ = ["plot_estimate", "shade_near_vertical", "save_figure"]
+
+
+def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
+    """Save a matplotlib figure as ``path`` (folders created) and close it."""
+    import matplotlib.pyplot as plt
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, dpi=dpi)
+    plt.close(fig)
+    return p
 
 
 def shade_near_vertical(ax, t: np.ndarray, inclination: np.ndarray | None,
@@ -57,8 +68,4 @@ def plot_estimate(rec: Recording, estimates: dict[str, Estimate], path: str | Pa
     a2.legend(loc="upper right", fontsize=8)
     if title:
         a1.set_title(title)
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p, dpi=120)
-    plt.close(fig)
-    return p
+    return save_figure(fig, path)

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from eval.metrics import NEAR_VERTICAL_DEG, rmse_deg
+from eval.plots import save_figure
 from imujoint.quat import wrap_to_pi
 
 __all__ = ["binned_rms", "plot_error_vs_inclination", "main"]
@@ -66,11 +67,7 @@ def plot_error_vs_inclination(delta_err: Mapping[str, ArrayLike], angle_err: Map
         ax.legend()
     if title:
         fig.suptitle(title)
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p, dpi=120)
-    plt.close(fig)
-    return p
+    return save_figure(fig, path)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

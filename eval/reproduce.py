@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from .plots import save_figure
 from .study import ORACLE, RunSpec, run_study, summarize
 
 __all__ = ["table1", "fig6", "fig7", "fig7_outputs", "knee", "TARGETS", "PAPER", "default_methods"]
@@ -148,8 +149,7 @@ def fig7_outputs(rows: Sequence[dict[str, Any]], out: str | Path, *, methods: Se
         axes[r][0].set_ylabel("joint-angle RMSE [deg]")
     axes[0][0].legend(fontsize=8)
     fig.suptitle(f"Sensitivity, strong disturbance, {runs} runs per point (dashed: mean + std)", fontsize=10)
-    fig.savefig(outd / "fig7.png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, outd / "fig7.png", dpi=110)
     lines = [f"RMSE (deg), mean ± std over {runs} runs, strong disturbance, orientation {orientation}.", "",
              "| error | value (deg) | " + " | ".join(_LABEL.get(m, m) for m in methods) + " |",
              "|---|---|" + "---|" * len(methods)]
