@@ -16,7 +16,9 @@ Formats
     columns 0-3 / 4-7 are the optical orientations of IMU 1 / IMU 2 (IMU ->
     optical world). They become ``truth.quat1/quat2``; ``truth.angle`` is derived
     from them with the recording's axes. The hinge of the 1-DOF rig is the sensor
-    y axis of both IMUs, the default axes for ``data_1D_*`` files.
+    y axis of both IMUs, the default axes for ``data_1D_*`` files. The reference
+    is stored as recorded (marker frames, its own timing, glitches included): score
+    against it after ``eval.alignment.align_reference``.
 """
 
 from __future__ import annotations
