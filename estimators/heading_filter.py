@@ -27,7 +27,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from imujoint import Estimate, Recording
 from imujoint.angles import axis_to_z
-from imujoint.quat import wrap_to_pi
 from imujoint.recording import InputError
 
 from .base import check_params_field, require_orientations
@@ -265,6 +264,3 @@ class HeadingFilter:
             info={"method": self.name, "params": self.params, "delta_raw": raw, "rating": r},
         )
 
-
-def _check_wrap() -> None:  # keeps numpy's and the kernel's wrapping in one definition
-    assert float(wrap_to_pi(np.array(math.pi))) == _wrap(math.pi)
