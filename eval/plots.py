@@ -57,7 +57,12 @@ def plot_estimate(rec: Recording, estimates: dict[str, Estimate], path: str | Pa
         a2.plot(rec.t, np.degrees(truth.delta), "k-", lw=1.2, label="reference")
     for label, est in estimates.items():
         a1.plot(est.t, np.degrees(est.angle), lw=0.9, label=label)
-        a2.plot(est.t, np.degrees(np.unwrap(np.nan_to_num(est.delta))), lw=0.9, label=label)
+        d = np.degrees(np.unwrap(np.nan_to_num(est.delta)))
+        (line,) = a2.plot(est.t, d, lw=0.9, label=label)
+        if est.delta_std is not None:
+            s2 = 2.0 * np.degrees(est.delta_std)
+            a2.fill_between(est.t, d - s2, d + s2, color=line.get_color(), alpha=0.2, lw=0,
+                            label=f"{label}: +-2 std")
         raw = est.info.get("delta_raw")
         if raw is not None:
             a2.plot(est.t, np.degrees(raw), lw=0.4, alpha=0.5, label=f"{label}: per-sample delta (eq. 8)")

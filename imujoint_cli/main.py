@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -77,7 +78,11 @@ def _estimate(args: argparse.Namespace) -> int:
     if optical and not args.no_align:
         from eval.alignment import align_reference
 
+        from eval.rig import reference_delta
+
         scored, alignment = align_reference(rec)  # glitch samples of the reference become NaN, excluded from scoring
+        # the heading offset of the orientations against the reference: what a perfect correction would apply
+        scored = scored.replace(truth=dataclasses.replace(scored.truth, delta=reference_delta(scored)))
         aligned = True
     est = estimator.run(rec)
     out = Path(args.output)
@@ -101,6 +106,8 @@ def _estimate(args: argparse.Namespace) -> int:
             how = (f"aligned reference (lag {alignment.lag * 1e3:.1f} ms, {alignment.n_glitch} glitch samples "
                    f"excluded)")
         print(f"joint-angle RMSE vs {how}: {raw:.2f} deg ({off:.2f} deg with the mean offset removed)")
+        if truth.delta is not None:
+            print(f"heading-offset RMSE vs reference: {rmse_deg(est.delta, truth.delta):.2f} deg")
     if args.plot:
         from estimators.registry import NoCorrection
         from eval.plots import plot_estimate
