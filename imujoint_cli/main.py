@@ -77,7 +77,6 @@ def _estimate(args: argparse.Namespace) -> int:
     optical = rec.truth is not None and rec.truth.quat1 is not None and rec.meta.get("format") == "rig-mat"
     if optical and not args.no_align:
         from eval.alignment import align_reference
-
         from eval.rig import reference_delta
 
         scored, alignment = align_reference(rec)  # glitch samples of the reference become NaN, excluded from scoring
