@@ -80,3 +80,17 @@ def test_bundled_rig_trial_rmse(tmp_path, capsys, method, bound):
     assert offset_removed < bound
     header = next(csv.reader(open(out)))
     assert ("delta_std_deg" in header) == (method != "filter")
+
+
+def test_reproduce_small_table_and_figures(tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert main(["reproduce", "table1", "--runs", "2", "--workers", "1", "--methods", "none,filter,oracle",
+                 "--out", str(out), "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "| vqf9d_norej | disturbed |" in text and "26.0 / 2.6" in text
+    rows = list(csv.DictReader(open(out / "table1.csv")))
+    assert len(rows) == 3 * 2 * 2 * 3  # orientations x fields x runs x methods
+    assert main(["reproduce", "fig6", "--methods", "filter,smoother", "--out", str(out)]) == 0
+    assert (out / "fig6.png").stat().st_size > 10_000
+    assert main(["reproduce", "table1", "--methods", "nope", "--out", str(out)]) == 2
+    assert 'invalid method "nope"' in capsys.readouterr().err
