@@ -43,6 +43,7 @@ from imujoint.quat import wrap_to_pi
 from imujoint.recording import InputError
 
 from ._graph import _gauss_newton, _hinge_lin, _inv, _process
+from ._scalar import qmul, rotate, wrap_mod
 from .base import check_params_field, require_orientations
 from .heading_smoother import HeadingGraphParams, uses_odometry
 
@@ -161,24 +162,6 @@ def _marginalize_first(wx, wh, wv, wt, n_w, d, par, pm, pl):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _rot_xy(w, x, y, z, j):  # pragma: no cover - compiled
-    """x, y of ``q * j * q^-1``."""
-    t0 = 2.0 * (y * j[2] - z * j[1])
-    t1 = 2.0 * (z * j[0] - x * j[2])
-    t2 = 2.0 * (x * j[1] - y * j[0])
-    return j[0] + w * t0 + (y * t2 - z * t1), j[1] + w * t1 + (z * t0 - x * t2)
-
-
-@numba.njit(cache=True)
-def _rot_z(w, x, y, z, j):  # pragma: no cover - compiled
-    """z of ``q * j * q^-1``."""
-    t0 = 2.0 * (y * j[2] - z * j[1])
-    t1 = 2.0 * (z * j[0] - x * j[2])
-    t2 = 2.0 * (x * j[1] - y * j[0])
-    return j[2] + w * t2 + (x * t1 - y * t0)
-
-
-@numba.njit(cache=True)
 def _proj(q1, q2, j1, j2, tilt_ratio, h, valid, raw):  # pragma: no cover - compiled
     """Horizontal axis projections ``h`` (M, 4) = [h1, h2] (eqs. 6-7), validity and eq. (8) offset.
 
@@ -193,22 +176,14 @@ def _proj(q1, q2, j1, j2, tilt_ratio, h, valid, raw):  # pragma: no cover - comp
                 h[i, a] = 0.0
             raw[i] = 0.0
             continue
-        h[i, 0], h[i, 1] = _rot_xy(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], j1)
-        h[i, 2], h[i, 3] = _rot_xy(q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3], j2)
+        h[i, 0], h[i, 1], z1 = rotate(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], j1[0], j1[1], j1[2])
+        h[i, 2], h[i, 3], z2 = rotate(q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3], j2[0], j2[1], j2[2])
         if tilt_ratio > 0.0:
-            z1 = _rot_z(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], j1)
-            z2 = _rot_z(q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3], j2)
             sc = 1.0 / math.sqrt(1.0 + tilt_ratio * tilt_ratio * (z1 * z1 + z2 * z2))
             for a in range(4):
                 h[i, a] *= sc
         r = math.atan2(h[i, 3], h[i, 2]) - math.atan2(h[i, 1], h[i, 0])
-        raw[i] = math.pi - ((math.pi - r) % (2.0 * math.pi))
-
-
-@numba.njit(cache=True)
-def _qm(a0, a1, a2, a3, b0, b1, b2, b3):  # pragma: no cover - compiled
-    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3, a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1, a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
+        raw[i] = wrap_mod(r)
 
 
 @numba.njit(cache=True)
@@ -217,13 +192,12 @@ def _angles(q1, q2, r1, r2, delta, method, out):  # pragma: no cover - compiled
     for i in range(q1.shape[0]):
         c = math.cos(0.5 * delta[i])
         s = -math.sin(0.5 * delta[i])
-        b = _qm(c, 0.0, 0.0, s, q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3])
-        s1 = _qm(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], r1[0], r1[1], r1[2], r1[3])
-        s2 = _qm(b[0], b[1], b[2], b[3], r2[0], r2[1], r2[2], r2[3])
-        w, x, y, z = _qm(s1[0], -s1[1], -s1[2], -s1[3], s2[0], s2[1], s2[2], s2[3])
+        b = qmul(c, 0.0, 0.0, s, q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3])
+        s1 = qmul(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], r1[0], r1[1], r1[2], r1[3])
+        s2 = qmul(b[0], b[1], b[2], b[3], r2[0], r2[1], r2[2], r2[3])
+        w, x, y, z = qmul(s1[0], -s1[1], -s1[2], -s1[3], s2[0], s2[1], s2[2], s2[3])
         if method == 0:
-            a = 2.0 * math.atan2(z, w)
-            out[i] = math.pi - ((math.pi - a) % (2.0 * math.pi))
+            out[i] = wrap_mod(2.0 * math.atan2(z, w))
         else:
             out[i] = math.atan2(2.0 * z * w - 2.0 * y * x, w * w + y * y - x * x - z * z)
 

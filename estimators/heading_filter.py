@@ -29,6 +29,7 @@ from imujoint import Estimate, Recording
 from imujoint.angles import axis_to_z
 from imujoint.recording import InputError
 
+from ._scalar import qmul, rotate, wrap
 from .base import check_params_field, require_orientations
 
 __all__ = ["HeadingFilter", "HeadingFilterParams", "HeadingFilterState", "FilterStep"]
@@ -84,39 +85,6 @@ class FilterStep:
     quat2: NDArray[np.float64] = field(repr=False)
 
 
-@numba.njit(cache=True, inline="always")
-def _qmul(a0, a1, a2, a3, b0, b1, b2, b3):  # pragma: no cover - compiled
-    return (
-        a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-        a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-        a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
-        a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0,
-    )
-
-
-@numba.njit(cache=True, inline="always")
-def _rot(q0, q1, q2, q3, v0, v1, v2):  # pragma: no cover - compiled
-    # q * v * q^-1 for unit q
-    t0 = 2.0 * (q2 * v2 - q3 * v1)
-    t1 = 2.0 * (q3 * v0 - q1 * v2)
-    t2 = 2.0 * (q1 * v1 - q2 * v0)
-    return (
-        v0 + q0 * t0 + (q2 * t2 - q3 * t1),
-        v1 + q0 * t1 + (q3 * t0 - q1 * t2),
-        v2 + q0 * t2 + (q1 * t1 - q2 * t0),
-    )
-
-
-@numba.njit(cache=True, inline="always")
-def _wrap(x):  # pragma: no cover - compiled
-    """Wrap to (-pi, pi]; exact for |x| < 3 pi (all calls here), else the general formula."""
-    if -math.pi < x <= math.pi:
-        return x
-    if -3.0 * math.pi < x <= 3.0 * math.pi:
-        return x - 2.0 * math.pi if x > math.pi else x + 2.0 * math.pi
-    return math.pi - ((math.pi - x) % (2.0 * math.pi))
-
-
 @numba.njit(cache=True)
 def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle, out_delta, out_raw, out_rating,
             out_q2):  # pragma: no cover - compiled
@@ -137,36 +105,36 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
             out_q2[k, 2] = math.nan
             out_q2[k, 3] = math.nan
             continue
-        e10, e11, _ = _rot(a0, a1, a2, a3, j1[0], j1[1], j1[2])
-        e20, e21, _ = _rot(b0, b1, b2, b3, j2[0], j2[1], j2[2])
-        d = _wrap(math.atan2(e21, e20) - math.atan2(e11, e10))
+        e10, e11, _ = rotate(a0, a1, a2, a3, j1[0], j1[1], j1[2])
+        e20, e21, _ = rotate(b0, b1, b2, b3, j2[0], j2[1], j2[2])
+        d = wrap(math.atan2(e21, e20) - math.atan2(e11, e10))
         r = min(math.sqrt(e10 * e10 + e11 * e11), math.sqrt(e20 * e20 + e21 * e21))
         if not started:
             delta_f = d
             started = True
         else:
             g = 1.0 - math.exp(-(t[k] - t_last) / tau)
-            inn = _wrap(d - delta_f)
+            inn = wrap(d - delta_f)
             if inn > clip:
                 inn = clip
             elif inn < -clip:
                 inn = -clip
-            delta_f = _wrap(delta_f + r * g * inn)
+            delta_f = wrap(delta_f + r * g * inn)
         t_last = t[k]
         # corrected quat2 = Rz(-delta_f) * q2
         c = math.cos(0.5 * delta_f)
         s = -math.sin(0.5 * delta_f)
-        c0, c1, c2, c3 = _qmul(c, 0.0, 0.0, s, b0, b1, b2, b3)
+        c0, c1, c2, c3 = qmul(c, 0.0, 0.0, s, b0, b1, b2, b3)
         out_q2[k, 0] = c0
         out_q2[k, 1] = c1
         out_q2[k, 2] = c2
         out_q2[k, 3] = c3
         # q_rel = (q1 r1)^-1 (q2c r2)
-        s10, s11, s12, s13 = _qmul(a0, a1, a2, a3, r1[0], r1[1], r1[2], r1[3])
-        s20, s21, s22, s23 = _qmul(c0, c1, c2, c3, r2[0], r2[1], r2[2], r2[3])
-        w, x, y, z = _qmul(s10, -s11, -s12, -s13, s20, s21, s22, s23)
+        s10, s11, s12, s13 = qmul(a0, a1, a2, a3, r1[0], r1[1], r1[2], r1[3])
+        s20, s21, s22, s23 = qmul(c0, c1, c2, c3, r2[0], r2[1], r2[2], r2[3])
+        w, x, y, z = qmul(s10, -s11, -s12, -s13, s20, s21, s22, s23)
         if angle_method == 0:
-            out_angle[k] = _wrap(2.0 * math.atan2(z, w))
+            out_angle[k] = wrap(2.0 * math.atan2(z, w))
         else:
             out_angle[k] = math.atan2(2.0 * z * w - 2.0 * y * x, w * w + y * y - x * x - z * z)
         out_delta[k] = delta_f
