@@ -74,19 +74,6 @@ class MethodUnavailable(RuntimeError):
 # --- methods: Recording with quat1/quat2 -> hinge angle (N,) rad ---------------------------------------------------
 
 
-def angle_none(rec: Recording) -> Array:
-    """Hinge angle without heading correction, (N,) rad (eq. 13 with ``delta = 0``)."""
-    rec.require("quat1", "quat2", "axis1", "axis2", who="angle_none")
-    return joint_angle(rec.quat1, rec.quat2, rec.axis1, rec.axis2)
-
-
-def angle_filter(rec: Recording) -> Array:
-    """Hinge angle of the paper's heading filter (:class:`estimators.HeadingFilter`), (N,) rad."""
-    from estimators import HeadingFilter
-
-    return HeadingFilter().run(rec).angle
-
-
 def angle_of(name: str) -> AngleMethod:
     """A method that runs the registered estimator ``name`` with its defaults (``estimators.registry``)."""
 
@@ -117,6 +104,11 @@ def reference_delta(rec: Recording) -> Array:
 def angle_oracle(rec: Recording) -> Array:
     """Hinge angle (N,) rad corrected with :func:`reference_delta`: the floor of heading correction."""
     return joint_angle(rec.quat1, rec.quat2, rec.axis1, rec.axis2, delta=reference_delta(rec))
+
+
+#: The uncorrected angle and the paper's filter, as registered estimators.
+angle_none = angle_of("none")
+angle_filter = angle_of("filter")
 
 
 def qmt_delta(rec: Recording, est_settings: Mapping[str, Any] | None = None) -> Array:
