@@ -6,6 +6,8 @@ import functools
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 from imujoint import Estimate, Recording
 from imujoint.angles import joint_angle
 
@@ -24,8 +26,6 @@ class NoCorrection:
     name = "none"
 
     def run(self, rec: Recording) -> Estimate:
-        import numpy as np
-
         q1, q2, j1, j2 = require_orientations(rec, "NoCorrection")
         return Estimate(t=rec.t, angle=joint_angle(q1, q2, j1, j2), delta=np.zeros(rec.n), quat1=np.array(q1),
                         quat2=np.array(q2), info={"method": self.name})

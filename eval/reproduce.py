@@ -17,7 +17,7 @@ import numpy as np
 from .plots import save_figure
 from .study import ORACLE, RunSpec, run_study, summarize
 
-__all__ = ["table1", "fig6", "fig7", "fig7_outputs", "knee", "TARGETS", "PAPER", "default_methods"]
+__all__ = ["table1", "fig6", "fig7", "fig7_outputs", "knee", "PAPER", "default_methods"]
 
 #: The paper's figures (deg): Table I and the sensitivity results.
 PAPER = {
@@ -29,7 +29,6 @@ PAPER = {
     "ej5": "3.8",
     "knee": "2.9",
 }
-TARGETS = PAPER  # kept for symmetry with other studies
 
 _FIELDS = {"homogeneous": None, "disturbed": "recorded", "dipoles": "dipoles"}
 _LABEL = {"none": "correction off", "filter": "paper filter", "mhe": "fixed-lag 1 s", "smoother": "batch smoother",

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -148,7 +148,3 @@ def summarize(rows: Iterable[dict[str, Any]], by: Sequence[str], metric: str = "
                     "std": float(np.std(v)) if v.size else float("nan"), "n": int(v.size)})
     return res
 
-
-def spec_dict(spec: RunSpec) -> dict[str, Any]:
-    """A JSON-friendly dict of a spec (for storing alongside results)."""
-    return asdict(spec)
