@@ -187,6 +187,15 @@ def _proj(q1, q2, j1, j2, tilt_ratio, h, valid, raw):  # pragma: no cover - comp
 
 
 @numba.njit(cache=True)
+def _turn(q2, U, out):  # pragma: no cover - compiled
+    """``out[i] = Rz(-U[i]) * q2[i]``: sensor-2 orientations in the odometry frame (one code path for step and run)."""
+    for i in range(q2.shape[0]):
+        c = math.cos(0.5 * U[i])
+        s = -math.sin(0.5 * U[i])
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = qmul(c, 0.0, 0.0, s, q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3])
+
+
+@numba.njit(cache=True)
 def _angles(q1, q2, r1, r2, delta, method, out):  # pragma: no cover - compiled
     """Hinge angle of ``q_rel = (q1 r1)^-1 (Rz(-delta) q2 r2)`` (eq. 13 or eq. 11), as imujoint.angles.joint_angle."""
     for i in range(q1.shape[0]):
@@ -451,7 +460,8 @@ class FixedLagSmoother:
             raise InputError(f"FixedLagSmoother.step: expected t > {last} (the previous step), got {t}")
         U = self._odometry_step(float(t), q1[0], q2[0], gyr1, gyr2)
         self._quats.append((float(t), q1[0], q2[0], U))
-        q2e = correct(q2, np.array([U])) if U != 0.0 else q2
+        q2e = np.empty((1, 4))
+        _turn(q2, np.array([U]), q2e)
         new_x, new_var, idx, xs, var = self._process(np.array([float(t)]), q1, q2e)
         finals = [self._quats.popleft() for _ in range(idx.size)]
         fq1 = np.array([f[1] for f in finals]).reshape(-1, 4)
@@ -489,7 +499,8 @@ class FixedLagSmoother:
         self._configured = True
         if odo:
             U = odometry_offset(q1, rec.gyr1, q2, rec.gyr2, rec.t, rec.bias1, rec.bias2)
-            q2e = np.ascontiguousarray(correct(q2, U))
+            q2e = np.empty_like(q2)
+            _turn(q2, U, q2e)
         else:
             U, q2e = np.zeros(rec.n), q2
         new_x, new_var, idx, xs, var = self._process(rec.t, q1, q2e)
