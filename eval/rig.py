@@ -50,6 +50,7 @@ __all__ = [
     "shared_dir",
     "rig_dir",
     "trial_paths",
+    "cli_trial_paths",
     "evaluate_trial",
     "rig_table",
     "format_table",
@@ -194,6 +195,14 @@ def trial_paths(shared: str | Path | None = None, pattern: str = "data_1D_*.mat"
     """Sorted paths of the 1-DOF trials (empty if the folder is absent)."""
     d = rig_dir(shared)
     return sorted(d.glob(pattern)) if d.is_dir() else []
+
+
+def cli_trial_paths(shared: str | Path | None) -> list[Path]:
+    """:func:`trial_paths` for a command line: prints an error naming the folder if there are none."""
+    paths = trial_paths(shared)
+    if not paths:
+        print(f"error: no data_1D_*.mat files in {rig_dir(shared)}", file=sys.stderr)
+    return paths
 
 
 # --- evaluation ---------------------------------------------------------------------------------------------------
@@ -435,9 +444,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "or the folder of the .mat files")
     ap.add_argument("--out", default=None, help="markdown file to write (e.g. docs/realdata.md)")
     args = ap.parse_args(argv)
-    paths = trial_paths(args.shared)
+    paths = cli_trial_paths(args.shared)
     if not paths:
-        print(f"error: no data_1D_*.mat files in {rig_dir(args.shared)}", file=sys.stderr)
         return 2
     rows = rig_table(paths, progress=True)
     table = format_table(rows)

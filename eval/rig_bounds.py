@@ -40,7 +40,7 @@ from eval.alignment import AlignmentParams, align_reference
 from eval.metrics import angle_error, rmse_deg
 from eval.plots import save_figure
 from eval.plots_heading import binned_rms
-from eval.rig import ORIENTATION, MethodUnavailable, qmt_delta, reference_delta, rig_dir, trial_paths
+from eval.rig import ORIENTATION, MethodUnavailable, cli_trial_paths, qmt_delta, reference_delta
 from factors.drift import Q_DELTA_ODOMETRY
 from imujoint import Recording
 from imujoint import quat as Q
@@ -287,9 +287,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="markdown file to write (e.g. docs/rig_bounds.md)")
     ap.add_argument("--plot", default=None, help="PNG to write (e.g. docs/img/rig_error_by_inclination.png)")
     args = ap.parse_args(argv)
-    paths = trial_paths(args.shared)
+    paths = cli_trial_paths(args.shared)
     if not paths:
-        print(f"error: no data_1D_*.mat files in {rig_dir(args.shared)}", file=sys.stderr)
         return 2
     rows = []
     for p in paths:
