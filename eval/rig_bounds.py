@@ -216,7 +216,7 @@ def format_bounds(rows: Sequence[Mapping[str, Any]]) -> str:
     f3 = lambda x: "n/a" if not math.isfinite(x) else f"{x:.3f}"  # noqa: E731
     head = ["trial", *methods, *[f"oracle known > {t:g} deg" for t in thr], "relative tilt error RMS"]
     lines = ["Offset-removed hinge-angle RMSE (deg); the last columns are the interpolation bounds "
-             "and the relative tilt error of the two orientations (deg).", "",
+             "and the relative tilt error of the two orientations (RMS of its horizontal 2-vector, deg).", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         lines.append("| " + " | ".join([r["trial"], *[f3(r["rmse"][m]) for m in methods],
@@ -226,8 +226,8 @@ def format_bounds(rows: Sequence[Mapping[str, Any]]) -> str:
             f"{np.mean([r['tilt_rms'] for r in rows]):.2f}"]
     lines.append("| " + " | ".join(mean) + " |")
     labels = [_bin_label(lo, hi) for lo, hi in zip(bins[:-1], bins[1:])]
-    lines += ["", "Joint-angle RMSE (deg) per bin of joint-axis inclination (deg from vertical; share of the "
-              "samples in brackets), each method's offset removed over the whole trial:", "",
+    lines += ["", "Joint-angle RMSE (deg) per bin of joint-axis inclination (deg from vertical; row `share`: "
+              "the fraction of the scored samples in the bin), each method's offset removed over the whole trial:", "",
               "| trial | method | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
     for r in rows:
         lines.append(f"| {r['trial']} | share | " + " | ".join(f"{100 * x:.0f} %" for x in r["fraction"]) + " |")
