@@ -24,7 +24,7 @@ Formats
 from __future__ import annotations
 
 import csv
-import io as _io
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -112,8 +112,20 @@ def save(path: str | Path, rec: Recording) -> None:
 
 
 def _load_npz(p: Path, a1: np.ndarray | None, a2: np.ndarray | None) -> Recording:
-    with np.load(p, allow_pickle=False) as z:
-        d = {k: z[k] for k in z.files}
+    bad = (ValueError, OSError, EOFError, zipfile.BadZipFile)
+    try:
+        z = np.load(p, allow_pickle=False)
+    except bad as e:
+        raise InputError(f"{p}: not a valid .npz archive (expected a zip of arrays as written by numpy.savez)") from e
+    if not hasattr(z, "files"):
+        raise InputError(f"{p}: not a valid .npz archive (expected a zip of arrays, got a single .npy array)")
+    d: dict[str, np.ndarray] = {}
+    with z:
+        for k in z.files:
+            try:
+                d[k] = z[k]
+            except bad as e:
+                raise InputError(f"{p}: expected numeric arrays, got array {k!r} that cannot be read ({e})") from e
     if "t" not in d:
         raise InputError(f"{p}: expected an array named 't', got arrays {sorted(d)}")
     known = {"t", *SIGNAL_FIELDS, "axis1", "axis2", *(f"true_{f}" for f in _TRUTH)}
@@ -132,8 +144,8 @@ def _load_npz(p: Path, a1: np.ndarray | None, a2: np.ndarray | None) -> Recordin
 def _load_csv(p: Path, a1: np.ndarray | None, a2: np.ndarray | None) -> Recording:
     text = p.read_text()
     axes: dict[str, np.ndarray] = {}
-    body = []
-    for line in text.splitlines():
+    body, lineno = [], []
+    for i, line in enumerate(text.splitlines(), 1):
         s = line.strip()
         if s.startswith("#"):
             key, _, val = s[1:].partition(":")
@@ -141,23 +153,35 @@ def _load_csv(p: Path, a1: np.ndarray | None, a2: np.ndarray | None) -> Recordin
                 axes[key.strip()] = _axis_arg(key.strip(), val)  # type: ignore[assignment]
         elif s:
             body.append(line)
+            lineno.append(i)
     if not body:
         raise InputError(f"{p}: expected a header row and data rows, got none")
-    rows = list(csv.reader(_io.StringIO("\n".join(body))))
-    header = [h.strip() for h in rows[0]]
+    reader = csv.reader(body)
+    rows = [(lineno[reader.line_num - 1], r) for r in reader]
+    header = [h.strip() for h in rows[0][1]]
     valid = ["t"] + [f"{f}_{c}" for f, w in SIGNAL_FIELDS.items() for c in _COMP[w]] + ["true_angle", "true_delta"]
     unknown = [h for h in header if h not in valid]
     if unknown:
         raise InputError(f"{p}: unknown columns {unknown} (valid: t, quat1_w..quat1_z, gyr1_x.., acc1_x.., mag1_x.., "
                          f"the same for sensor 2, true_angle, true_delta)")
+    dup = sorted({h for h in header if header.count(h) > 1})
+    if dup:
+        raise InputError(f"{p}: expected each column once, got duplicated columns {dup}")
     if "t" not in header:
         raise InputError(f"{p}: expected a column 't', got columns {header}")
-    try:
-        data = np.array([[float(x) if x.strip() else np.nan for x in r] for r in rows[1:]], dtype=float)
-    except ValueError as e:
-        raise InputError(f"{p}: expected numbers in every cell: {e}") from e
-    if data.ndim != 2 or data.shape[1] != len(header):
-        raise InputError(f"{p}: expected {len(header)} cells in every row")
+    if len(rows) < 2:
+        raise InputError(f"{p}: expected data rows after the header, got none")
+    data = np.empty((len(rows) - 1, len(header)))
+    for i, (ln, r) in enumerate(rows[1:]):
+        if len(r) != len(header):
+            raise InputError(f"{p}: expected {len(header)} cells in every row (one per column), "
+                             f"got {len(r)} on line {ln}")
+        for j, x in enumerate(r):
+            try:
+                data[i, j] = float(x) if x.strip() else np.nan
+            except ValueError as e:
+                raise InputError(f"{p}: expected numbers in every cell, got {x!r} in column {header[j]} "
+                                 f"on line {ln}") from e
     col = {h: data[:, i] for i, h in enumerate(header)}
     kw: dict[str, Any] = {}
     for f, w in SIGNAL_FIELDS.items():

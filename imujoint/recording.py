@@ -33,8 +33,23 @@ class InputError(ValueError):
     """Invalid input data: the message says what was expected and what came."""
 
 
+def _real(name: str, x: Any, what: str = "real numbers (float)") -> Array:
+    """A float64 copy of ``x``; bool, complex, datetime, string and object input is rejected."""
+    try:
+        a = np.asarray(x)
+    except ValueError as e:
+        raise InputError(f"{name}: expected {what}, got a ragged sequence (rows of unequal length)") from e
+    kind = a.dtype.kind
+    if kind not in "iuf":
+        got = f"strings ({a.dtype})" if kind in "US" else str(a.dtype)
+        if kind in "Mm":
+            got += "; convert to seconds first, e.g. (t - t[0]) / np.timedelta64(1, 's')"
+        raise InputError(f"{name}: expected {what}, got {got}")
+    return np.array(a, dtype=float)  # always a copy: the caller's array stays writable and theirs
+
+
 def _time(t: Any, name: str = "t") -> Array:
-    a = np.asarray(t, dtype=float)
+    a = _real(name, t, "real numbers in seconds (float)")
     if a.ndim != 1:
         raise InputError(f"{name}: expected shape (N,), got shape {a.shape}")
     if a.size == 0:
@@ -54,7 +69,7 @@ def _time(t: Any, name: str = "t") -> Array:
 
 
 def _signal(name: str, x: Any, n: int, width: int, allow_nan: bool = True) -> Array:
-    a = np.array(x, dtype=float)
+    a = _real(name, x)
     if a.shape != (n, width):
         raise InputError(f"{name}: expected shape ({n}, {width}) to match t, got shape {a.shape}")
     if np.any(np.isinf(a)):
@@ -92,7 +107,8 @@ def _quat(name: str, x: Any, n: int, allow_nan: bool = True) -> Array:
 
 
 def _axis(name: str, x: Any) -> Array:
-    a = np.array(x, dtype=float).reshape(-1) if np.ndim(x) <= 1 else np.array(x, dtype=float)
+    a = _real(name, x)
+    a = a.reshape(-1) if a.ndim <= 1 else a
     if a.shape != (3,):
         raise InputError(f"{name}: expected a 3-vector, got shape {np.shape(x)}")
     norm = float(np.linalg.norm(a))
@@ -133,7 +149,7 @@ class Truth:
             if v is None:
                 out[f] = None
                 continue
-            a = np.array(v, dtype=float)
+            a = _real(f"truth.{f}", v, "real numbers in rad (float)")
             if a.shape[:1] != (n,) or a.ndim > 2 or (f != "angle" and a.ndim != 1):
                 want = "(N,) or (N, k)" if f == "angle" else "(N,)"
                 raise InputError(f"truth.{f}: expected shape {want} with N={n}, got shape {a.shape}")

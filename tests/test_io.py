@@ -70,3 +70,50 @@ def test_npz_unknown_array(tmp_path):
     np.savez(p, t=np.arange(3.0), bogus=np.zeros(3))
     with pytest.raises(InputError, match=r"unknown arrays \['bogus'\]"):
         io.load(p)
+
+
+def test_csv_row_with_wrong_cell_count_names_the_line(tmp_path):
+    p = tmp_path / "bad.csv"
+    p.write_text("# axis1: 0 1 0\nt,gyr1_x,gyr1_y,gyr1_z\n0,1,2,3\n\n0.01,1,2,3,4\n")
+    with pytest.raises(InputError, match=r"expected 4 cells in every row \(one per column\), got 5 on line 5$"):
+        io.load(p)
+    p.write_text("t,gyr1_x,gyr1_y,gyr1_z\n0,1,2,3\n0.01,1,2\n")
+    with pytest.raises(InputError, match="expected 4 cells in every row .*, got 3 on line 3$"):
+        io.load(p)
+    p.write_text("t,gyr1_x,gyr1_y,gyr1_z\n0,1,2,3\n0.01,1,b,3\n")
+    with pytest.raises(InputError, match="expected numbers in every cell, got 'b' in column gyr1_y on line 3$"):
+        io.load(p)
+
+
+def test_csv_duplicated_column_is_rejected(tmp_path):
+    p = tmp_path / "dup.csv"
+    p.write_text("t,gyr1_x,gyr1_y,gyr1_z,t\n0,1,2,3,5\n0.01,1,2,3,6\n")
+    with pytest.raises(InputError, match=r"dup.csv: expected each column once, got duplicated columns \['t'\]"):
+        io.load(p)
+    p.write_text("t,true_angle,true_angle,true_delta,true_delta\n0,1,2,3,4\n")
+    with pytest.raises(InputError, match=r"duplicated columns \['true_angle', 'true_delta'\]"):
+        io.load(p)
+
+
+def test_csv_header_without_data_rows(tmp_path):
+    p = tmp_path / "h.csv"
+    p.write_text("t,gyr1_x,gyr1_y,gyr1_z\n")
+    with pytest.raises(InputError, match="h.csv: expected data rows after the header, got none"):
+        io.load(p)
+
+
+def test_npz_that_is_not_an_archive_names_the_path(tmp_path):
+    p = tmp_path / "text.npz"
+    p.write_text("t,gyr1_x\n0,1\n")
+    with pytest.raises(InputError, match=r"text.npz: not a valid .npz archive") as ei:
+        io.load(p)
+    assert str(p) in str(ei.value) and "pickled" not in str(ei.value)
+    assert isinstance(ei.value.__cause__, ValueError) and "pickled" in str(ei.value.__cause__)
+    np.save(tmp_path / "one.npy", np.arange(3.0))
+    (tmp_path / "one.npy").rename(tmp_path / "one.npz")
+    with pytest.raises(InputError, match="one.npz: not a valid .npz archive .*single .npy array"):
+        io.load(tmp_path / "one.npz")
+    np.savez(tmp_path / "obj.npz", t=np.array([0.0, None]))
+    with pytest.raises(InputError, match="obj.npz: expected numeric arrays, got array 't' that cannot be read") as ei:
+        io.load(tmp_path / "obj.npz")
+    assert isinstance(ei.value.__cause__, ValueError)

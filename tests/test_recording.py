@@ -72,3 +72,60 @@ def test_slice_and_replace_keep_validation():
 def test_estimate_fields():
     e = Estimate(t=np.zeros(2), angle=np.zeros(2), delta=np.zeros(2), quat1=_q(2), quat2=_q(2))
     assert e.info == {} and e.delta_std is None
+
+
+def test_recording_owns_copies_of_caller_arrays():
+    n = 5
+    kw = {"t": np.arange(n, dtype=float), "quat1": _q(n), "quat2": _q(n), "axis1": np.array([0.0, 1.0, 0.0]),
+          "axis2": np.array([0.0, 0.0, 1.0])}
+    for f in ("gyr1", "gyr2", "acc1", "acc2", "mag1", "mag2", "bias1", "bias2"):
+        kw[f] = np.ones((n, 3))
+    tk = {"angle": np.zeros(n), "delta": np.zeros(n), "axis_inclination": np.zeros(n), "quat1": _q(n), "quat2": _q(n)}
+    r = Recording(**kw, truth=Truth(**tk))
+    before = {f: getattr(r, f).copy() for f in kw} | {f"truth.{f}": getattr(r.truth, f).copy() for f in tk}
+    for a in (*kw.values(), *tk.values()):
+        assert a.flags.writeable
+        a[0] = 7.0  # must neither raise nor reach the recording
+    for f in kw:
+        np.testing.assert_array_equal(getattr(r, f), before[f], err_msg=f)
+        assert not np.shares_memory(getattr(r, f), kw[f]), f
+    for f in tk:
+        np.testing.assert_array_equal(getattr(r.truth, f), before[f"truth.{f}"], err_msg=f)
+
+
+def test_recording_t_is_independent_of_a_view_of_the_caller_array():
+    base = np.arange(5.0)
+    r = Recording(t=base[:])
+    base[3] = 100.0
+    assert r.t.tolist() == [0.0, 1.0, 2.0, 3.0, 4.0]
+    s = r.slice(1, 4)
+    assert not np.shares_memory(s.t, r.t)
+
+
+@pytest.mark.parametrize(
+    "kw, msg",
+    [
+        ({"t": [0, 1 + 5j, 2]}, r"^t: expected real numbers in seconds \(float\), got complex128$"),
+        ({"t": np.array([0, 1 + 5j, 2])}, r"^t: expected real numbers in seconds \(float\), got complex128$"),
+        ({"t": np.array(["2024-01-01T00:00:00", "2024-01-01T00:00:01"], dtype="datetime64[ns]")},
+         r"^t: expected real numbers in seconds \(float\), got datetime64\[ns\]; convert to seconds"),
+        ({"t": np.array([0, 10], dtype="timedelta64[ms]")}, r"got timedelta64\[ms\]; convert to seconds"),
+        ({"t": ["0", "0.01", "x"]}, r"^t: expected real numbers in seconds \(float\), got strings \(<U4\)$"),
+        ({"t": [True, False]}, r"^t: expected real numbers in seconds \(float\), got bool$"),
+        ({"t": np.array([0.0, None, 2.0])}, r"^t: expected real numbers in seconds \(float\), got object$"),
+        ({"t": [[0, 1], [2]]}, r"^t: expected real numbers in seconds \(float\), got a ragged sequence"),
+        ({"t": [0, 1], "gyr1": np.zeros((2, 3), dtype=bool)}, r"^gyr1: expected real numbers \(float\), got bool$"),
+        ({"t": [0, 1], "quat2": np.ones((2, 4), dtype=complex)}, r"^quat2: expected real numbers .*, got complex"),
+        ({"t": [0, 1], "axis1": "0 1 0"}, r"^axis1: expected real numbers \(float\), got strings"),
+        ({"t": [0, 1], "truth": Truth(angle=[0j, 1j])}, r"^truth.angle: expected real numbers in rad \(float\), got "
+         "complex128$"),
+    ],
+)
+def test_non_real_dtypes_are_rejected(kw, msg):
+    with pytest.raises(InputError, match=msg):
+        Recording(**kw)
+
+
+def test_integer_times_are_accepted_as_float_seconds():
+    r = Recording(t=np.arange(3, dtype=np.int32), gyr1=np.zeros((3, 3), dtype=np.int64))
+    assert r.t.dtype == np.float64 and r.gyr1.dtype == np.float64 and r.t.tolist() == [0.0, 1.0, 2.0]
