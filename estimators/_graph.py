@@ -540,5 +540,6 @@ def _solve_gtsam_lm(t, h, valid, x, pm, pl, spec, want_std):
     if want_std:
         lin = graph.linearize(res)
         std = np.sqrt(_bayes_net_variances(lin.eliminateSequential(ordering), n, d))
-    return out, std, opt.iterations(), graph.error(res), True
+    # converged: LM stopped before its iteration limit (its relative/absolute error tolerances were met)
+    return out, std, opt.iterations(), graph.error(res), opt.iterations() < spec.max_iter
 

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from imujoint import Estimate, Recording
-from imujoint.recording import InputError
+from imujoint.recording import QUAT_TOL, InputError
 
-__all__ = ["Estimator", "check_params_field", "require_orientations"]
+__all__ = ["Estimator", "check_params_field", "require_orientations", "check_step_time", "step_quat", "step_gyr"]
 
 
 @runtime_checkable
@@ -29,9 +30,63 @@ def require_orientations(rec: Recording, who: str) -> tuple[np.ndarray, np.ndarr
 
 
 def check_params_field(name: str, value: float, lo: float, hi: float, lo_open: bool = True) -> None:
-    """Raise ``ValueError`` naming the field, the value and the valid range."""
-    ok = (lo < value if lo_open else lo <= value) and value <= hi and np.isfinite(value)
+    """Raise ``ValueError`` naming the field, the value and the valid range (a real number, not a bool)."""
+    left = "(" if lo_open else "["
+    right = ")" if np.isinf(hi) else "]"
+    real = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool | np.bool_)
+    ok = real and (lo < value if lo_open else lo <= value) and value <= hi and np.isfinite(value)
     if not ok:
-        left = "(" if lo_open else "["
-        right = ")" if np.isinf(hi) else "]"
-        raise ValueError(f"invalid {name}={value!r} (valid: {left}{lo}, {hi}{right})")
+        rng = f"{left}{lo}, {hi}{right}"
+        valid = rng if real else f"a real number in {rng}, got {type(value).__name__}"
+        raise ValueError(f"invalid {name}={value!r} (valid: {valid})")
+
+
+def check_step_time(who: str, t: object, previous: float | None) -> float:
+    """``t`` of an online ``step`` as float s: finite, real, and later than ``previous`` (None: first step)."""
+    if isinstance(t, bool | np.bool_) or not isinstance(t, int | float | np.integer | np.floating):
+        raise InputError(f"{who}: expected t as a real number in seconds, got {type(t).__name__} {t!r}")
+    tt = float(t)
+    if not np.isfinite(tt):
+        raise InputError(f"{who}: expected a finite t in seconds, got {tt}")
+    if previous is not None and not tt > previous:
+        raise InputError(f"{who}: expected t > {previous} (the previous step), got {tt}")
+    return tt
+
+
+def _step_row(who: str, name: str, x: object, width: int) -> np.ndarray:
+    try:
+        a = np.asarray(x, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise InputError(f"{who}: expected {name} as {width} real numbers, got {x!r}") from e
+    if a.shape != (width,) and a.shape != (1, width):
+        raise InputError(f"{who}: expected {name} of shape ({width},), got shape {a.shape}")
+    a = a.reshape(1, width)
+    if not math.isfinite(float(a.sum())):  # the fast path: a finite sum means every entry is finite
+        nan = np.isnan(a)
+        if not nan.all():
+            raise InputError(f"{who}: expected {name} all finite or all NaN (dropout), got {a[0].tolist()}")
+    return a
+
+
+def step_quat(who: str, name: str, q: object) -> np.ndarray:
+    """One orientation (4,) of an online ``step`` as (1, 4), checked and normalised as :class:`Recording` does.
+
+    All NaN is a dropout; partly NaN, inf, or ``|norm - 1| > QUAT_TOL`` raise :class:`InputError`.
+    """
+    a = _step_row(who, name, q, 4)
+    w, x, y, z = a[0].tolist()
+    if math.isnan(w):
+        return a
+    if abs(math.sqrt(w * w + x * x + y * y + z * z) - 1.0) < 1e-15:  # unit to rounding: Recording keeps it as is
+        return a
+    norm = float(np.linalg.norm(a, axis=1)[0])  # the same operations as Recording, for identical numbers
+    dev = abs(norm - 1.0)
+    if dev > QUAT_TOL:
+        raise InputError(f"{who}: expected {name} a unit quaternion (w, x, y, z) with |norm - 1| <= {QUAT_TOL}, "
+                         f"got norm {norm:.6g}")
+    return a / norm if dev > 4e-16 * 8 else a
+
+
+def step_gyr(who: str, name: str, w: object) -> np.ndarray:
+    """One gyroscope sample (3,) rad/s of an online ``step``: all finite, or all NaN (dropout)."""
+    return _step_row(who, name, w, 3)[0]

@@ -44,7 +44,7 @@ from imujoint.recording import InputError
 
 from ._graph import _gauss_newton, _hinge_lin, _inv, _process
 from ._scalar import qmul, rotate, wrap_mod
-from .base import check_params_field, require_orientations
+from .base import check_params_field, check_step_time, require_orientations, step_gyr, step_quat
 from .heading_smoother import HeadingGraphParams, uses_odometry
 
 __all__ = ["FixedLagSmoother", "FixedLagSmootherParams", "FixedLagStep"]
@@ -331,7 +331,7 @@ class FixedLagSmoother:
     >>> rest = fl.window()   # estimates of the samples not yet final     # doctest: +SKIP
     """
 
-    name = "fixed_lag"
+    name = "mhe"
 
     def __init__(self, **params: object) -> None:
         self.params = FixedLagSmootherParams(**params)  # type: ignore[arg-type]
@@ -362,7 +362,6 @@ class FixedLagSmoother:
         self._st = np.array([0.0, 0.0, 0.0, math.nan])
         self._odo: tuple[Array, Array, float, float] | None = None  # previous q1, q2, t, U
         self._configured = False  # odometry decided (at run, or at the first step)
-        self._run_odometry: Array | None = None
         self._pm = np.zeros(2)
         self._pl = np.zeros((2, 2))
         self._quats: deque[tuple[float, Array, Array]] = deque()
@@ -433,9 +432,7 @@ class FixedLagSmoother:
         U = Up
         if have and self._odo is not None:
             p1, p2, tp, _ = self._odo
-            w1 = np.asarray(gyr1, dtype=float).reshape(3)
-            w2 = np.asarray(gyr2, dtype=float).reshape(3)
-            u = increment(p2, q2, w2, t - tp) - increment(p1, q1, w1, t - tp)
+            u = increment(p2, q2, np.asarray(gyr2), t - tp) - increment(p1, q1, np.asarray(gyr1), t - tp)
             U = Up + (u if math.isfinite(u) else 0.0)
         self._odo = (q1, q2, t, U)
         return U
@@ -447,17 +444,21 @@ class FixedLagSmoother:
         ``gyr1``, ``gyr2`` (3,) rad/s, optional: the gyroscope samples, for the
         odometry (``gyro_odometry``), minus the bias the orientation estimate
         subtracted where it is known (``rec.gyr1 - rec.bias1``, as :meth:`run` uses).
-        Call :meth:`reset` first. Returns the newest estimate and the samples that
-        became final. Same numbers as :meth:`run`.
+        Call :meth:`reset` first (or :meth:`run`, to continue after its last sample).
+        Returns the newest estimate and the samples that became final. Same numbers
+        as :meth:`run`. ``t`` must increase from step to step; an all-NaN quaternion
+        is a dropout.
         """
+        who = "FixedLagSmoother.step"
         if self._axes is None:
-            raise InputError("FixedLagSmoother.step: call reset(axis1, axis2) before the first step")
-        q1 = np.asarray(quat1, dtype=float).reshape(1, 4)
-        q2 = np.asarray(quat2, dtype=float).reshape(1, 4)
+            raise InputError(f"{who}: call reset(axis1, axis2) before the first step")
         n_w = int(self._st[0])
         last = self._wt[n_w - 1] if n_w else self._st[3]
-        if self._st[1] and not float(t) > last:
-            raise InputError(f"FixedLagSmoother.step: expected t > {last} (the previous step), got {t}")
+        t = check_step_time(who, t, float(last) if self._st[1] else None)
+        q1 = step_quat(who, "quat1", quat1)
+        q2 = step_quat(who, "quat2", quat2)
+        gyr1 = None if gyr1 is None else step_gyr(who, "gyr1", gyr1)
+        gyr2 = None if gyr2 is None else step_gyr(who, "gyr2", gyr2)
         U = self._odometry_step(float(t), q1[0], q2[0], gyr1, gyr2)
         self._quats.append((float(t), q1[0], q2[0], U))
         q2e = np.empty((1, 4))
@@ -479,10 +480,8 @@ class FixedLagSmoother:
         """Current estimates of the samples not yet final: ``t``, ``delta`` (wrapped), ``delta_std``, ``index``."""
         n_w = int(self._st[0])
         idx = self._widx[:n_w].copy()
-        if self._run_odometry is not None:  # after run(): the odometry path of the whole recording
-            U = self._run_odometry[idx]
-        else:  # online: the samples of the window are those still queued
-            U = np.array([f[3] for f in self._quats][-n_w:] if n_w else [], dtype=float)
+        # the samples of the window are those still queued (run() queues its window too)
+        U = np.array([f[3] for f in self._quats][-n_w:] if n_w else [], dtype=float)
         du = self._wx[:n_w, 0] + U
         return {"t": self._wt[:n_w].copy(), "delta": wrap_to_pi(du), "delta_unwrapped": du,
                 "rate": self._wx[:n_w, 1].copy(), "delta_std": np.sqrt(self._wvar[:n_w]), "index": idx}
@@ -504,7 +503,10 @@ class FixedLagSmoother:
         else:
             U, q2e = np.zeros(rec.n), q2
         new_x, new_var, idx, xs, var = self._process(rec.t, q1, q2e)
-        self._run_odometry = U
+        # queue the window's samples as step() would have, so that step() can continue after run()
+        self._quats = deque((float(rec.t[i]), q1[i], q2[i], float(U[i])) for i in self._widx[: int(self._st[0])])
+        if odo:
+            self._odo = (q1[-1], q2[-1], float(rec.t[-1]), float(U[-1]))
         n = rec.n
         du = np.full(n, np.nan)
         std = np.full(n, np.nan)

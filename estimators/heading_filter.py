@@ -30,7 +30,7 @@ from imujoint.angles import axis_to_z
 from imujoint.recording import InputError
 
 from ._scalar import qmul, rotate, wrap
-from .base import check_params_field, require_orientations
+from .base import check_params_field, check_step_time, require_orientations, step_quat
 
 __all__ = ["HeadingFilter", "HeadingFilterParams", "HeadingFilterState", "FilterStep"]
 
@@ -177,6 +177,7 @@ class HeadingFilter:
         self.params = HeadingFilterParams(tau=tau, clip=clip, angle_method=angle_method)
         self._axes: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._state = np.array([0.0, math.nan, 0.0])
+        self._t_prev: float | None = None  # time of the previous step, dropouts included
 
     # --- state -----------------------------------------------------------------
     @property
@@ -188,6 +189,7 @@ class HeadingFilter:
     @state.setter
     def state(self, s: HeadingFilterState) -> None:
         self._state = s.as_array()
+        self._t_prev = s.t_last if s.started else None
 
     def reset(self, axis1: ArrayLike, axis2: ArrayLike) -> None:
         """Start afresh for joint axes ``axis1``, ``axis2`` (3,) in sensor coordinates."""
@@ -195,6 +197,7 @@ class HeadingFilter:
         assert rec.axis1 is not None and rec.axis2 is not None
         self._axes = (rec.axis1, rec.axis2)
         self._state = np.array([0.0, math.nan, 0.0])
+        self._t_prev = None
 
     # --- processing --------------------------------------------------------------
     def _process(self, t: NDArray[np.float64], q1: NDArray[np.float64], q2: NDArray[np.float64]):
@@ -209,15 +212,17 @@ class HeadingFilter:
     def step(self, t: float, quat1: ArrayLike, quat2: ArrayLike) -> FilterStep:
         """Process one sample at time ``t`` (s) with orientations ``quat1``, ``quat2`` (4,).
 
-        Call :meth:`reset` first. Same numbers as :meth:`run`.
+        Call :meth:`reset` first (or :meth:`run`, to continue after its last sample).
+        Same numbers as :meth:`run`. ``t`` must increase from step to step, dropouts
+        included; an all-NaN quaternion is a dropout.
         """
+        who = "HeadingFilter.step"
         if self._axes is None:
-            raise InputError("HeadingFilter.step: call reset(axis1, axis2) before the first step")
-        q1 = np.asarray(quat1, dtype=float).reshape(1, 4)
-        q2 = np.asarray(quat2, dtype=float).reshape(1, 4)
-        tt = np.array([float(t)])
-        if self._state[2] and not tt[0] > self._state[1]:
-            raise InputError(f"HeadingFilter.step: expected t > {self._state[1]} (the previous step), got {tt[0]}")
+            raise InputError(f"{who}: call reset(axis1, axis2) before the first step")
+        tt = np.array([check_step_time(who, t, self._t_prev)])
+        q1 = step_quat(who, "quat1", quat1)
+        q2 = step_quat(who, "quat2", quat2)
+        self._t_prev = float(tt[0])
         a, d, raw, r, q2c = self._process(tt, q1, q2)
         return FilterStep(angle=float(a[0]), delta=float(d[0]), delta_raw=float(raw[0]), rating=float(r[0]),
                           quat2=q2c[0])
@@ -227,6 +232,7 @@ class HeadingFilter:
         q1, q2, j1, j2 = require_orientations(rec, "HeadingFilter")
         self.reset(j1, j2)
         angle, delta, raw, r, q2c = self._process(rec.t, np.ascontiguousarray(q1), np.ascontiguousarray(q2))
+        self._t_prev = float(rec.t[-1])
         return Estimate(
             t=rec.t, angle=angle, delta=delta, quat1=np.array(q1), quat2=q2c,
             info={"method": self.name, "params": self.params, "delta_raw": raw, "rating": r},

@@ -142,7 +142,7 @@ class HeadingGraphParams:
             check_params_field("q_rate", self.q_rate, 0.0, math.inf, lo_open=False)
         check_params_field("delta0_std", self.delta0_std, 0.0, math.inf)
         check_params_field("rate0_std", self.rate0_std, 0.0, math.inf)
-        if not isinstance(self.max_iter, int | np.integer) or self.max_iter < 1:
+        if not isinstance(self.max_iter, int | np.integer) or isinstance(self.max_iter, bool) or self.max_iter < 1:
             raise ValueError(f"invalid max_iter={self.max_iter!r} (valid: integer >= 1)")
         check_params_field("tol", self.tol, 0.0, math.inf)
         if self.angle_method not in _ANGLE_METHODS:
@@ -182,10 +182,16 @@ class HeadingSmootherParams(HeadingGraphParams):
 
 
 def uses_odometry(rec: Recording, setting: str, who: str) -> bool:
-    """Whether gyroscope odometry applies to ``rec`` under ``setting`` ("auto", "on", "off")."""
+    """Whether gyroscope odometry applies to ``rec`` under ``setting`` ("auto", "on", "off").
+
+    "auto": when both gyroscopes are present with at least one valid (non-NaN) row each.
+    """
     have = rec.gyr1 is not None and rec.gyr2 is not None
     if setting == "on" and not have:
         rec.require("gyr1", "gyr2", who=f'{who}(gyro_odometry="on")')
+    if setting == "auto" and have:
+        assert rec.gyr1 is not None and rec.gyr2 is not None
+        have = bool(np.isfinite(rec.gyr1[:, 0]).any() and np.isfinite(rec.gyr2[:, 0]).any())
     return have and setting != "off"
 
 

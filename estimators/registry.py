@@ -49,7 +49,12 @@ REFERENCE_ONLY: tuple[str, ...] = ("mhe_gtsam",)
 
 
 def make(name: str, **params: Any) -> Estimator:
-    """An estimator by name; ``ValueError`` naming the valid names otherwise."""
+    """An estimator by name; ``ValueError`` naming the valid names otherwise.
+
+    Its ``name`` (and so ``info["method"]`` of its estimates) is the registry name.
+    """
     if name not in METHODS:
         raise ValueError(f'invalid method "{name}" (valid: {", ".join(METHODS)})')
-    return METHODS[name](**params)
+    est = METHODS[name](**params)
+    est.name = name  # type: ignore[attr-defined]
+    return est
