@@ -10,20 +10,32 @@ doi:10.1016/j.inffus.2022.10.014.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .recording import InputError, Recording
 
-__all__ = ["orient", "fuse", "METHODS", "uniform_sample_time"]
+__all__ = ["orient", "fuse", "METHODS", "OrientationMethod", "uniform_sample_time"]
 
-#: Orientation methods: name -> (uses magnetometer, magnetic disturbance rejection).
-METHODS: dict[str, tuple[bool, bool]] = {
-    "vqf6d": (False, True),
-    "vqf9d": (True, True),
-    "vqf9d_norej": (True, False),
+
+class OrientationMethod(NamedTuple):
+    """How :func:`orient` fuses: with the magnetometer, with vqf's magnetic disturbance rejection, offline."""
+
+    magnetometer: bool
+    mag_rejection: bool
+    offline: bool = False
+
+
+#: Orientation methods by name. ``*_offline``: vqf's acausal offline variant (``vqf.offlineVQF``: bias
+#: estimation and filtering with the whole recording), for reprocessing recordings.
+METHODS: dict[str, OrientationMethod] = {
+    "vqf6d": OrientationMethod(False, True),
+    "vqf9d": OrientationMethod(True, True),
+    "vqf9d_norej": OrientationMethod(True, False),
+    "vqf6d_offline": OrientationMethod(False, True, offline=True),
+    "vqf9d_offline": OrientationMethod(True, True, offline=True),
 }
 
 
@@ -50,22 +62,25 @@ def fuse(
     ts: float,
     *,
     mag_rejection: bool = True,
+    offline: bool = False,
     vqf_params: Mapping[str, Any] | None = None,
     return_bias: bool = False,
 ) -> NDArray[np.float64] | tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Fuse one IMU's raw signals into orientations (N, 4) with vqf (online, causal).
+    """Fuse one IMU's raw signals into orientations (N, 4) with vqf.
 
-    Dropout rows (NaN in gyr or acc, or in mag when given) yield NaN quaternions;
-    the filter state is carried across the gap unchanged. With ``return_bias``
-    also vqf's gyroscope bias estimate (N, 3) rad/s, the bias its integration
-    subtracted at each sample (NaN in dropout rows).
+    Online (default): ``vqf.VQF``, causal. Dropout rows (NaN in gyr or acc, or in
+    mag when given) yield NaN quaternions; the filter state is carried across the
+    gap unchanged. ``offline``: ``vqf.offlineVQF`` (acausal, uses the whole
+    recording); each run of valid rows between dropouts is fused on its own. With
+    ``return_bias`` also vqf's gyroscope bias estimate (N, 3) rad/s, the bias its
+    integration subtracted at each sample (NaN in dropout rows).
     """
     import vqf
 
     params = dict(vqf_params or {})
     params.setdefault("magDistRejectionEnabled", bool(mag_rejection))
     try:
-        f = vqf.VQF(ts, **params)
+        f = vqf.VQF(ts, **params)  # also validates the parameter names for the offline variant
     except (TypeError, KeyError, ValueError) as e:  # invalid vqf parameter names
         raise ValueError(f"invalid vqf parameters {sorted(params)}: {e}") from e
     n = gyr.shape[0]
@@ -79,7 +94,8 @@ def fuse(
     for a, b in zip(edges[::2], edges[1::2]):
         g = np.ascontiguousarray(gyr[a:b])
         ac = np.ascontiguousarray(acc[a:b])
-        res = f.updateBatch(g, ac, None if mag is None else np.ascontiguousarray(mag[a:b]))
+        m = None if mag is None else np.ascontiguousarray(mag[a:b])
+        res = vqf.offlineVQF(g, ac, m, ts, params) if offline else f.updateBatch(g, ac, m)
         out[a:b] = res[key]
         bias[a:b] = res["bias"]
     return (out, bias) if return_bias else out
@@ -100,21 +116,23 @@ def orient(
     ----------
     rec : Recording
         Needs ``gyr1, gyr2, acc1, acc2`` (and ``mag1, mag2`` for 9D), uniformly sampled.
-    method : {"vqf6d", "vqf9d", "vqf9d_norej"}
+    method : {"vqf6d", "vqf9d", "vqf9d_norej", "vqf6d_offline", "vqf9d_offline"}
         6D (no magnetometer), 9D with vqf's magnetic disturbance rejection (its
-        default), or 9D with the rejection switched off.
+        default), or 9D with the rejection switched off; ``*_offline``: vqf's
+        acausal offline variant (for reprocessing; each dropout-free run fused on its own).
     vqf_params : mapping, optional
         Extra vqf parameters (vqf's own names, e.g. ``tauAcc``, ``tauMag``).
     """
     if method not in METHODS:
         raise ValueError(f'invalid orientation method "{method}" (valid: {", ".join(METHODS)})')
-    use_mag, rej = METHODS[method]
+    m = METHODS[method]
+    use_mag = m.magnetometer
     need = ["gyr1", "gyr2", "acc1", "acc2"] + (["mag1", "mag2"] if use_mag else [])
     rec.require(*need, who=f'orient(method="{method}")')
     ts = uniform_sample_time(rec.t)
     q = [
         fuse(getattr(rec, f"gyr{i}"), getattr(rec, f"acc{i}"), getattr(rec, f"mag{i}") if use_mag else None, ts,
-             mag_rejection=rej, vqf_params=vqf_params, return_bias=True)
+             mag_rejection=m.mag_rejection, offline=m.offline, vqf_params=vqf_params, return_bias=True)
         for i in (1, 2)
     ]
     meta = dict(rec.meta, orientation=method)

@@ -22,6 +22,7 @@ class UsageError(Exception):
 
 def _parser() -> argparse.ArgumentParser:
     from estimators.registry import METHODS
+    from imujoint.orientation import METHODS as ORIENTATIONS
 
     p = argparse.ArgumentParser(prog="imujoint", description="Joint angles from two IMUs across a hinge joint.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -30,7 +31,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--method", default="filter", help=f"estimator (valid: {', '.join(METHODS)}); default filter")
     e.add_argument("--axis1", help="joint axis in sensor-1 coordinates, e.g. 0,1,0")
     e.add_argument("--axis2", help="joint axis in sensor-2 coordinates, e.g. 0,1,0")
-    e.add_argument("--orientation", default="auto", choices=["auto", "given", "vqf6d", "vqf9d", "vqf9d_norej"],
+    e.add_argument("--orientation", default="auto", choices=["auto", "given", *ORIENTATIONS],
                    help="orientation source: given quaternions, or vqf fusion of the raw signals; auto = given if "
                         "present, else vqf9d with magnetometer, else vqf6d")
     e.add_argument("-o", "--output", required=True, help="output CSV: t, angle_deg, delta_deg, ...")

@@ -185,10 +185,10 @@ def simulate(
     delta = None
     herr: list[Array | None] = [None, None]
     if orientation is not None:
-        use_mag, rej = METHODS[orientation]
+        om = METHODS[orientation]
         for i in (0, 1):
-            qf, bf = fuse(sig[i].gyr, sig[i].acc, sig[i].mag if use_mag else None, 1.0 / rate, mag_rejection=rej,
-                          vqf_params=vqf_params, return_bias=True)
+            qf, bf = fuse(sig[i].gyr, sig[i].acc, sig[i].mag if om.magnetometer else None, 1.0 / rate,
+                          mag_rejection=om.mag_rejection, offline=om.offline, vqf_params=vqf_params, return_bias=True)
             qf = qf[sl]
             quat[i] = qf
             bias_est[i] = bf[sl]

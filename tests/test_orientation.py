@@ -6,6 +6,7 @@ import pytest
 import sim
 from imujoint import InputError, orient
 from imujoint import quat as Q
+from imujoint.orientation import uniform_sample_time
 
 
 def _inclination_error_deg(q_est, q_true):
@@ -19,7 +20,7 @@ def raw():
     return sim.simulate(disturbance=None, seed=3, orientation=None)
 
 
-@pytest.mark.parametrize("method", ["vqf6d", "vqf9d", "vqf9d_norej"])
+@pytest.mark.parametrize("method", ["vqf6d", "vqf9d", "vqf9d_norej", "vqf6d_offline", "vqf9d_offline"])
 def test_inclination_accurate(raw, method):
     rec = orient(raw, method)
     err = _inclination_error_deg(rec.quat1, raw.truth.quat1)
@@ -46,8 +47,34 @@ def test_dropout_rows_become_nan_and_fusion_resumes(raw):
     np.testing.assert_array_equal(rec.quat1[:1000], ref.quat1[:1000])
 
 
+def test_offline_is_vqfs_offline_variant_and_more_accurate(raw):
+    """vqf6d_offline = vqf.offlineVQF on each IMU; its inclination beats the causal filter's on the same data."""
+    import vqf
+
+    rec = orient(raw, "vqf6d_offline")
+    ts = uniform_sample_time(raw.t)
+    ref = vqf.offlineVQF(np.ascontiguousarray(raw.gyr1), np.ascontiguousarray(raw.acc1), None, ts,
+                         {"magDistRejectionEnabled": True})
+    np.testing.assert_array_equal(rec.quat1, ref["quat6D"])
+    np.testing.assert_array_equal(rec.bias1, ref["bias"])
+    on = orient(raw, "vqf6d")
+    rms = [np.sqrt(np.mean(_inclination_error_deg(r.quat1, raw.truth.quat1) ** 2)) for r in (rec, on)]
+    assert rms[0] < rms[1]
+
+
+def test_offline_dropouts_split_the_recording(raw):
+    g = np.array(raw.gyr1)
+    g[1000:1050] = np.nan
+    rec = orient(raw.replace(gyr1=g), "vqf6d_offline")
+    assert np.isnan(rec.quat1[1000:1050]).all() and np.isnan(rec.bias1[1000:1050]).all()
+    assert np.isfinite(rec.quat1[:1000]).all() and np.isfinite(rec.quat1[1050:]).all()
+    # each dropout-free run is fused on its own: the part before the gap is the offline fusion of that part alone
+    alone = orient(raw.replace(gyr1=g).slice(0, 1000), "vqf6d_offline")
+    np.testing.assert_array_equal(rec.quat1[:1000], alone.quat1)
+
+
 def test_errors(raw):
-    with pytest.raises(ValueError, match=r'invalid orientation method "vqf" \(valid: vqf6d, vqf9d, vqf9d_norej\)'):
+    with pytest.raises(ValueError, match=r'invalid orientation method "vqf" \(valid: vqf6d, vqf9d, vqf9d_norej, '):
         orient(raw, "vqf")
     with pytest.raises(InputError, match=r'orient\(method="vqf9d"\) needs Recording fields mag1, mag2'):
         orient(raw.replace(mag1=None, mag2=None), "vqf9d")

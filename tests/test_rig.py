@@ -142,6 +142,21 @@ def test_main_writes_document(tmp_path, capsys):
     assert rig.main(["--shared", str(tmp_path)]) == 2
 
 
+def test_offline_orientation_document(tmp_path):
+    """--orientation vqf6d_offline: the command and the orientation stage are named in the document."""
+    out = tmp_path / "offline.md"
+    methods = {"none": rig.angle_none, "smoother": rig.METHODS["smoother"]}
+    rows = rig.rig_table([FIXTURE], methods, orientation="vqf6d_offline")
+    online = rig.rig_table([FIXTURE], methods)
+    # offline orientations are better for both (measured 0.75 / 0.69 vs 0.84 / 0.79 deg)
+    for m in methods:
+        assert rows[0]["rmse"][m]["offset_removed"] < online[0]["rmse"][m]["offset_removed"]
+    assert rig.main(["--shared", str(DATA), "--orientation", "vqf6d_offline", "--out", str(out)]) == 0
+    text = out.read_text()
+    assert f"python -m eval.rig --shared {DATA} --orientation vqf6d_offline --out {out}" in text
+    assert "vqf.offlineVQF" in text
+
+
 def test_all_five_shared_trials(shared):
     paths = rig.trial_paths(shared)
     if len(paths) != 5:
@@ -169,3 +184,14 @@ def test_all_five_shared_trials(shared):
         assert r["rmse"]["oracle"]["offset_removed"] < r["rmse"]["smoother"]["offset_removed"]
         if HAVE_QMT:
             assert r["rmse"]["smoother"]["offset_removed"] < r["rmse"]["qmt"]["offset_removed"] + 0.03
+
+
+def test_five_shared_trials_offline_orientations(shared):
+    """The offline-orientation table of docs/smoothers.md: batch smoother mean 0.757, oracle 0.651 (measured)."""
+    paths = rig.trial_paths(shared)
+    if len(paths) != 5:
+        pytest.skip(f"expected the five data_1D_*.mat trials in {rig.rig_dir(shared)}, found {len(paths)}")
+    methods = {"smoother": rig.METHODS["smoother"], "oracle": rig.angle_oracle}
+    mean = rig.rig_table(paths, methods, orientation="vqf6d_offline")[-1]["rmse"]
+    assert mean["smoother"]["offset_removed"] == pytest.approx(0.757, abs=0.005)
+    assert mean["oracle"]["offset_removed"] == pytest.approx(0.651, abs=0.005)
