@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 import imujoint
+from estimators.registry import make
 from eval.alignment import AlignmentParams, align_reference
 from eval.metrics import angle_error, rmse_deg
 from eval.plots import save_figure
@@ -47,8 +48,8 @@ from imujoint import quat as Q
 from imujoint.angles import axes_in_earth, heading_offset, joint_angle
 
 __all__ = ["INCLINATION_BINS_DEG", "BOUND_THRESHOLDS_DEG", "oriented_trial", "inclination_bias_fit",
-           "heading_estimates", "interpolated_reference_delta", "raw_hinge_error", "relative_tilt_rms", "trial_bounds",
-           "format_bounds", "plot_bounds", "main"]
+           "heading_estimates", "with_reference_tilt", "interpolated_reference_delta", "raw_hinge_error",
+           "relative_tilt_rms", "trial_bounds", "format_bounds", "plot_bounds", "main"]
 
 Array = NDArray[np.float64]
 
@@ -97,8 +98,6 @@ def heading_estimates(rec: Recording, mask: NDArray[np.bool_]) -> dict[str, Arra
     :func:`inclination_bias_fit`; its offset then corrects the original orientations),
     ``qmt`` (if installed) and ``oracle`` (:func:`eval.rig.reference_delta`).
     """
-    from estimators.registry import make
-
     out = {"smoother": make("smoother").run(rec).delta}
     _, c1 = inclination_bias_fit(rec, mask)
     j1e = Q.rotate(rec.quat1, rec.axis1)
@@ -163,6 +162,26 @@ def relative_tilt_rms(rec: Recording, mask: NDArray[np.bool_]) -> float:
     return float(np.degrees(np.sqrt(np.mean(np.sum(rel * rel, axis=1)))))
 
 
+def with_reference_tilt(rec: Recording, mask: NDArray[np.bool_]) -> Recording:
+    """``rec`` with each orientation replaced by the reference turned by the orientation's heading error.
+
+    ``quat_i = Rz(psi_i) truth.quat_i`` with ``psi_i`` the twist about the vertical of
+    ``quat_i * truth.quat_i^-1``: the estimate's heading (so the same heading offset to
+    find) with the reference's tilt. Rows outside ``mask`` or without a reference are
+    dropouts (NaN); the gyroscope fields are dropped (they do not belong to these
+    orientations).
+    """
+    tr = rec.truth
+    ok = mask & np.isfinite(tr.quat1).all(axis=1) & np.isfinite(tr.quat2).all(axis=1)
+    out = {}
+    for name, q, r in (("quat1", rec.quat1, tr.quat1), ("quat2", rec.quat2, tr.quat2)):
+        qq = np.full((rec.n, 4), np.nan)
+        e = Q.mul(q[ok], Q.conj(r[ok]))
+        qq[ok] = Q.mul(Q.rot_z(2.0 * np.arctan2(e[:, 3], e[:, 0])), r[ok])
+        out[name] = qq
+    return rec.replace(**out, gyr1=None, gyr2=None, bias1=None, bias2=None)
+
+
 def trial_bounds(path: str | Path, *, bins_deg: Sequence[float] = INCLINATION_BINS_DEG,
                  thresholds_deg: Sequence[float] = BOUND_THRESHOLDS_DEG,
                  params: AlignmentParams | None = None) -> dict[str, Any]:
@@ -173,7 +192,9 @@ def trial_bounds(path: str | Path, *, bins_deg: Sequence[float] = INCLINATION_BI
     and ``fraction`` (n_bins,) of the scored samples per bin; ``bound``
     {threshold_deg: offset-removed RMSE of :func:`interpolated_reference_delta` with the
     offset known where the axis is more than the threshold from vertical, deg};
-    ``raw`` (:func:`raw_hinge_error`); ``tilt_rms`` (:func:`relative_tilt_rms`, deg).
+    ``raw`` (:func:`raw_hinge_error`); ``tilt_rms`` (:func:`relative_tilt_rms`, deg);
+    ``reference_tilt_smoother``: offset-removed RMSE (deg) of the batch smoother on
+    :func:`with_reference_tilt` (the heading problem alone).
     """
     rec, mask = oriented_trial(path, params)
     tr = rec.truth
@@ -184,6 +205,11 @@ def trial_bounds(path: str | Path, *, bins_deg: Sequence[float] = INCLINATION_BI
         return angle_error(ang, tr.angle, mask=mask, remove_mean=True)
 
     errs = {name: err(d) for name, d in heading_estimates(rec, mask).items()}
+    # the same smoother (odometry off, its default drift noise) on orientations with the reference's tilt
+    rt = with_reference_tilt(rec, mask)
+    d_rt = make("smoother", gyro_odometry="off", q_delta=Q_DELTA_ODOMETRY).run(rt).delta
+    e_rt = angle_error(joint_angle(rt.quat1, rt.quat2, rt.axis1, rt.axis2, delta=d_rt), tr.angle, mask=mask,
+                       remove_mean=True)
     inc_deg = np.degrees(inc[mask])
     fraction = np.histogram(inc_deg, bins=np.asarray(bins_deg))[0] / max(inc_deg.size, 1)
     bound = {}
@@ -199,6 +225,7 @@ def trial_bounds(path: str | Path, *, bins_deg: Sequence[float] = INCLINATION_BI
         "bound": bound,
         "raw": raw_hinge_error(rec, mask, bins_deg),
         "tilt_rms": relative_tilt_rms(rec, mask),
+        "reference_tilt_smoother": rmse_deg(e_rt, 0.0),
     }
 
 
@@ -214,16 +241,21 @@ def format_bounds(rows: Sequence[Mapping[str, Any]]) -> str:
     thr = list(rows[0]["bound"])
     bins = rows[0]["bins_deg"]
     f3 = lambda x: "n/a" if not math.isfinite(x) else f"{x:.3f}"  # noqa: E731
-    head = ["trial", *methods, *[f"oracle known > {t:g} deg" for t in thr], "relative tilt error RMS"]
+    head = ["trial", *methods, *[f"oracle known > {t:g} deg" for t in thr], "relative tilt error RMS",
+            "smoother on the reference's tilt"]
     lines = ["Offset-removed hinge-angle RMSE (deg); the last columns are the interpolation bounds "
-             "and the relative tilt error of the two orientations (RMS of its horizontal 2-vector, deg).", "",
+             "and the relative tilt error of the two orientations (RMS of its horizontal 2-vector, deg); the last, "
+             "the batch smoother on the orientations' headings with the reference's tilt (the heading problem "
+             "alone, deg).", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         lines.append("| " + " | ".join([r["trial"], *[f3(r["rmse"][m]) for m in methods],
-                                        *[f3(r["bound"][t]) for t in thr], f"{r['tilt_rms']:.2f}"]) + " |")
+                                        *[f3(r["bound"][t]) for t in thr], f"{r['tilt_rms']:.2f}",
+                                        f3(r["reference_tilt_smoother"])]) + " |")
     mean = ["**mean**", *[f3(float(np.mean([r["rmse"][m] for r in rows]))) for m in methods],
             *[f3(float(np.mean([r["bound"][t] for r in rows]))) for t in thr],
-            f"{np.mean([r['tilt_rms'] for r in rows]):.2f}"]
+            f"{np.mean([r['tilt_rms'] for r in rows]):.2f}",
+            f3(float(np.mean([r["reference_tilt_smoother"] for r in rows])))]
     lines.append("| " + " | ".join(mean) + " |")
     labels = [_bin_label(lo, hi) for lo, hi in zip(bins[:-1], bins[1:])]
     lines += ["", "Joint-angle RMSE (deg) per bin of joint-axis inclination (deg from vertical; row `share`: "

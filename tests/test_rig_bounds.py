@@ -16,13 +16,14 @@ DATA = Path(__file__).resolve().parent / "data"
 FIXTURE = DATA / "data_1D_01.mat"
 
 # Measured with `python -m eval.rig_bounds` (deg): per trial the smoother, the oracle and the
-# interpolation bounds with the reference offset known where the axis is > 75 / 60 / 45 deg from vertical.
+# interpolation bounds with the reference offset known where the axis is > 75 / 60 / 45 deg from vertical,
+# and (rt) the smoother on the orientations' headings with the reference's tilt.
 MEASURED = {
-    "data_1D_01": {"smoother": 0.789, "oracle": 0.704, 75.0: 0.768, 60.0: 0.745, 45.0: 0.716},
-    "data_1D_02": {"smoother": 0.634, "oracle": 0.588, 75.0: 0.619, 60.0: 0.603, 45.0: 0.589},
-    "data_1D_03": {"smoother": 0.562, "oracle": 0.533, 75.0: 0.551, 60.0: 0.536, 45.0: 0.533},
-    "data_1D_04": {"smoother": 0.986, "oracle": 0.842, 75.0: 0.966, 60.0: 0.899, 45.0: 0.867},
-    "data_1D_05": {"smoother": 1.147, "oracle": 0.960, 75.0: 1.139, 60.0: 1.061, 45.0: 1.020},
+    "data_1D_01": {"smoother": 0.789, "oracle": 0.704, 75.0: 0.768, 60.0: 0.745, 45.0: 0.716, "rt": 0.235},
+    "data_1D_02": {"smoother": 0.634, "oracle": 0.588, 75.0: 0.619, 60.0: 0.603, 45.0: 0.589, "rt": 0.122},
+    "data_1D_03": {"smoother": 0.562, "oracle": 0.533, 75.0: 0.551, 60.0: 0.536, 45.0: 0.533, "rt": 0.111},
+    "data_1D_04": {"smoother": 0.986, "oracle": 0.842, 75.0: 0.966, 60.0: 0.899, 45.0: 0.867, "rt": 0.265},
+    "data_1D_05": {"smoother": 1.147, "oracle": 0.960, 75.0: 1.139, 60.0: 1.061, 45.0: 1.020, "rt": 0.372},
 }
 
 
@@ -111,6 +112,20 @@ def test_heading_drives_the_angle_through_the_vertical_axis_component(trial):
     assert np.sqrt(np.mean((slope + jz) ** 2)) < 0.05
 
 
+def test_reference_tilt_leaves_only_the_heading_problem(trial, fixture_row):
+    """With the reference's tilt, the reference offset corrects the angle exactly; the smoother comes close."""
+    rec, mask = trial
+    rt = rig_bounds.with_reference_tilt(rec, mask)
+    assert np.isnan(rt.quat1[~mask]).all() and rt.gyr1 is None
+    ang = joint_angle(rt.quat1, rt.quat2, rt.axis1, rt.axis2, delta=rig.reference_delta(rt))
+    assert rmse_deg(ang, rec.truth.angle, mask=mask, remove_mean=True) < 1e-6
+    # the heading of each orientation is kept: the same offset to find
+    ok = mask & np.isfinite(rig.reference_delta(rec))
+    np.testing.assert_allclose(Q.wrap_to_pi(rig.reference_delta(rt)[ok] - rig.reference_delta(rec)[ok]), 0,
+                               atol=1e-9)
+    assert fixture_row["reference_tilt_smoother"] == pytest.approx(0.235, abs=0.01)
+
+
 def test_format_and_main(tmp_path, fixture_row):
     text = rig_bounds.format_bounds([fixture_row])
     assert "oracle known > 60 deg" in text and "**mean**" in text and "eq. (8)" in text
@@ -135,6 +150,7 @@ def test_all_five_shared_trials(shared, fixture_row):
         assert r["rmse"]["oracle"] == pytest.approx(m["oracle"], abs=0.01)
         for thr in (75.0, 60.0, 45.0):
             assert r["bound"][thr] == pytest.approx(m[thr], abs=0.01)
+        assert r["reference_tilt_smoother"] == pytest.approx(m["rt"], abs=0.01)
     # the claim of docs/smoothers.md: knowing the offset exactly wherever the axis is > 75 deg from
     # vertical is not enough for a mean of 0.78 deg; > 60 deg is
     every = [fixture_row, *rows]
