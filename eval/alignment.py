@@ -396,6 +396,12 @@ def estimate_alignment(rec: Recording, params: AlignmentParams | None = None) ->
     grid = np.arange(-m, m + 1) * p.lag_step
     costs = np.array([cost(float(x)) for x in grid])
     lag, inner = _grid_minimum(grid, costs, p.lag_step)
+    if not inner:
+        raise ValueError(
+            f"estimate_alignment: expected the reference lag within +-{1e3 * p.lag_max:g} ms, got the smallest rate "
+            f"residual at the edge of that range ({1e3 * lag:+g} ms): the reference is further out of step; "
+            "widen AlignmentParams(lag_max=...) or score without alignment"
+        )
     if inner:
         fine = lag + np.arange(-10, 11) * p.lag_tol
         lag, _ = _grid_minimum(fine, np.array([cost(float(x)) for x in fine]), p.lag_tol)

@@ -20,9 +20,16 @@ def angle_error(est: ArrayLike, ref: ArrayLike, *, remove_mean: bool = False,
     ``remove_mean`` subtracts the mean error over the valid samples (a constant
     offset, e.g. the unknown zero of a reference system).
     """
-    e = wrap_to_pi(np.asarray(est, dtype=float) - np.asarray(ref, dtype=float))
+    a, b = np.asarray(est, dtype=float), np.asarray(ref, dtype=float)
+    if a.ndim and b.ndim and a.shape != b.shape:
+        raise ValueError(f"angle_error: expected est and ref of the same shape (or a scalar), got {a.shape} and "
+                         f"{b.shape}")
+    e = wrap_to_pi(a - b)
     if mask is not None:
-        e = np.where(np.asarray(mask, dtype=bool), e, np.nan)
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != e.shape:
+            raise ValueError(f"angle_error: expected mask of shape {e.shape}, got {m.shape}")
+        e = np.where(m, e, np.nan)
     if remove_mean:
         ok = np.isfinite(e)
         if ok.any():
@@ -48,12 +55,16 @@ def split_rmse_deg(est: ArrayLike, ref: ArrayLike, axis_inclination: ArrayLike,
                    threshold_deg: float = NEAR_VERTICAL_DEG) -> dict[str, float]:
     """RMSE (deg) overall, with the joint axis within ``threshold_deg`` of vertical, and the rest.
 
-    ``axis_inclination`` (N,) rad is the angle between the joint axis and the vertical.
+    ``axis_inclination`` (N,) rad is the angle between the joint axis and the vertical;
+    samples where it is NaN count in ``all`` only. ``near_fraction``: share of the
+    samples with a finite inclination that are near vertical (NaN if there are none).
     """
-    near = np.degrees(np.asarray(axis_inclination, dtype=float)) < threshold_deg
+    inc = np.degrees(np.asarray(axis_inclination, dtype=float))
+    known = np.isfinite(inc)
+    near = known & (inc < threshold_deg)
     return {
         "all": rmse_deg(est, ref),
         "near_vertical": rmse_deg(est, ref, mask=near),
-        "other": rmse_deg(est, ref, mask=~near),
-        "near_fraction": float(np.mean(near)),
+        "other": rmse_deg(est, ref, mask=known & ~near),
+        "near_fraction": float(np.sum(near) / np.sum(known)) if known.any() else float("nan"),
     }

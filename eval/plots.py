@@ -55,17 +55,30 @@ def plot_estimate(rec: Recording, estimates: dict[str, Estimate], path: str | Pa
         a1.plot(rec.t, np.degrees(truth.angle), "k-", lw=1.2, label="reference")
     if truth is not None and truth.delta is not None:
         a2.plot(rec.t, np.degrees(truth.delta), "k-", lw=1.2, label="reference")
-    for label, est in estimates.items():
-        a1.plot(est.t, np.degrees(est.angle), lw=0.9, label=label)
+    lo, hi = np.inf, -np.inf
+    band = raw_label = True
+    for i, (label, est) in enumerate(estimates.items()):
+        color = f"C{i % 10}"  # the same colour for a method in both panels
+        a1.plot(est.t, np.degrees(est.angle), lw=0.9, color=color, label=label)
         d = np.degrees(np.unwrap(np.nan_to_num(est.delta)))
-        (line,) = a2.plot(est.t, d, lw=0.9, label=label)
+        a2.plot(est.t, d, lw=0.9, color=color)
+        lo, hi = min(lo, float(np.min(d))), max(hi, float(np.max(d)))
         if est.delta_std is not None:
             s2 = 2.0 * np.degrees(est.delta_std)
-            a2.fill_between(est.t, d - s2, d + s2, color=line.get_color(), alpha=0.2, lw=0,
-                            label=f"{label}: +-2 std")
+            a2.fill_between(est.t, d - s2, d + s2, color=color, alpha=0.2, lw=0,
+                            label="+-2 std (smoothers)" if band else None)
+            band = False
         raw = est.info.get("delta_raw")
         if raw is not None:
-            a2.plot(est.t, np.degrees(raw), lw=0.4, alpha=0.5, label=f"{label}: per-sample delta (eq. 8)")
+            a2.plot(est.t, np.degrees(raw), lw=0.4, alpha=0.5, color=color,
+                    label="per-sample delta, eq. (8)" if raw_label else None)
+            raw_label = False
+    if np.isfinite(lo):  # the estimates set the scale; eq. (8) spikes near vertical may leave it
+        if truth is not None and truth.delta is not None:
+            td = np.degrees(truth.delta[np.isfinite(truth.delta)])
+            lo, hi = (min(lo, float(td.min())), max(hi, float(td.max()))) if td.size else (lo, hi)
+        pad = max(5.0, 0.1 * (hi - lo))
+        a2.set_ylim(lo - pad, hi + pad)
     a1.set_ylabel("joint angle [deg]")
     a2.set_ylabel("heading offset delta [deg]")
     a2.set_xlabel("time [s]")

@@ -43,6 +43,29 @@ def default_methods() -> tuple[str, ...]:
     return (*(m for m in METHODS if m not in REFERENCE_ONLY), ORACLE)
 
 
+def _prepare(who: str, out: str | Path, methods: Sequence[str] | None, runs: int | None = None,
+             drop: Sequence[str] = ()) -> tuple[Path, tuple[str, ...]]:
+    """The output folder (created now, before any run) and the checked method names of a reproduction."""
+    from estimators.registry import METHODS
+
+    if runs is not None and (isinstance(runs, bool) or not isinstance(runs, int | np.integer) or runs < 1):
+        raise ValueError(f"{who}: expected runs as an integer >= 1, got {runs!r}")
+    names = tuple(methods) if methods else default_methods()
+    valid = (*METHODS, ORACLE)
+    bad = [m for m in names if m not in valid]
+    if bad:
+        raise ValueError(f'{who}: invalid method "{bad[0]}" (valid: {", ".join(valid)})')
+    kept = tuple(m for m in names if m not in drop)
+    if not kept:
+        raise ValueError(f"{who}: expected at least one method other than {', '.join(drop)}, got {list(names)}")
+    outd = Path(out)
+    try:
+        outd.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OSError(f"{who}: cannot create the output folder {outd}: {e.strerror or e}") from e
+    return outd, kept
+
+
 def _write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
     keys: list[str] = []
     for r in rows:
@@ -68,13 +91,11 @@ def table1(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: i
            orientations: Sequence[str] = ("vqf9d_norej", "vqf9d", "vqf6d"), methods: Sequence[str] | None = None,
            scenario: str = "finger", progress: bool = True) -> str:
     """Table I: homogeneous / disturbed field x correction off / on (+ every estimator, oracle), mean ± std."""
-    methods = tuple(methods or default_methods())
+    outd, methods = _prepare("table1", out, methods, runs)
     specs = [RunSpec(sim=dict(scenario=scenario, disturbance=_FIELDS[f], seed=k, orientation=o), methods=methods,
                      tags={"field": f, "orientation": o})
              for o in orientations for f in ("homogeneous", "disturbed") for k in range(runs)]
     rows = run_study(specs, workers=workers, progress=progress, desc="table1")
-    outd = Path(out)
-    outd.mkdir(parents=True, exist_ok=True)
     _write_csv(outd / "table1.csv", rows)
     lines = [f"Joint-angle RMSE (deg), mean ± std over {runs} runs, scenario {scenario}; in brackets: samples "
              f"with the joint axis < 10 deg from vertical.", "",
@@ -106,11 +127,9 @@ def fig7(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int
          values: Sequence[float] = (0, 1, 2, 3, 4, 5, 6), methods: Sequence[str] | None = None,
          orientation: str = "vqf9d_norej", progress: bool = True) -> str:
     """Fig. 7: corrected RMSE vs sensor-to-segment error ES and vs joint-constraint violation EJ (0..6 deg)."""
-    methods = tuple(m for m in (methods or default_methods()) if m != "none")
+    outd, methods = _prepare("fig7", out, methods, runs, drop=("none",))
     rows = _sensitivity("es", values, runs, workers, methods, orientation, progress)
     rows += _sensitivity("ej", values, runs, workers, methods, orientation, progress)
-    outd = Path(out)
-    outd.mkdir(parents=True, exist_ok=True)
     _write_csv(outd / "fig7.csv", rows)
     return fig7_outputs(rows, outd, methods=methods, values=values, runs=runs, orientation=orientation)
 
@@ -166,12 +185,10 @@ def fig7_outputs(rows: Sequence[dict[str, Any]], out: str | Path, *, methods: Se
 def knee(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int | None = None,
          methods: Sequence[str] | None = None, orientation: str = "vqf9d_norej", progress: bool = True) -> str:
     """Finger vs knee scale (segments 4 cm vs 40 cm), strong disturbance."""
-    methods = tuple(methods or default_methods())
+    outd, methods = _prepare("knee", out, methods, runs)
     specs = [RunSpec(sim=dict(scenario=s, disturbance="recorded", seed=k, orientation=orientation), methods=methods,
                      tags={"scenario": s}) for s in ("finger", "knee") for k in range(runs)]
     rows = run_study(specs, workers=workers, progress=progress, desc="knee")
-    outd = Path(out)
-    outd.mkdir(parents=True, exist_ok=True)
     _write_csv(outd / "knee.csv", rows)
     summ = summarize(rows, ("scenario", "method"))
     lines = [f"RMSE (deg), mean ± std over {runs} runs, strong disturbance, orientation {orientation}.", "",
@@ -193,11 +210,9 @@ def fig6(seed: int = 0, *, out: str | Path = "docs/reproduction", methods: Seque
     from .plots import plot_estimate
     from .study import oracle, score
 
+    outd, methods = _prepare("fig6", out, methods)
     rec = sim.simulate(disturbance="recorded", seed=seed, orientation=orientation)
-    methods = tuple(m for m in (methods or default_methods()))
-    ests = {_LABEL.get(m, m): (oracle(rec) if m == ORACLE else make(m).run(rec)) for m in methods if m != ORACLE}
-    outd = Path(out)
-    outd.mkdir(parents=True, exist_ok=True)
+    ests = {_LABEL.get(m, m): (oracle(rec) if m == ORACLE else make(m).run(rec)) for m in methods}
     plot_estimate(rec, ests, outd / "fig6.png", title=f"finger, strong disturbance, seed {seed}, {orientation}")
     lines = ["| method | RMSE (deg) | near vertical | heading-offset RMSE (deg) |", "|---|---|---|---|"]
     for label, est in ests.items():

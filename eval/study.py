@@ -48,6 +48,25 @@ class RunSpec:
     params: dict[str, dict[str, Any]] = field(default_factory=dict)
     tags: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        from estimators.registry import METHODS
+
+        if isinstance(self.methods, str) or not all(isinstance(m, str) for m in self.methods):
+            raise ValueError(f"RunSpec.methods: expected a sequence of method names, got {self.methods!r}")
+        object.__setattr__(self, "methods", tuple(self.methods))
+        if not self.methods:
+            raise ValueError("RunSpec.methods: expected at least one method, got none")
+        valid = (*METHODS, ORACLE)
+        bad = [m for m in self.methods if m not in valid]
+        if bad:
+            raise ValueError(f'RunSpec.methods: invalid method "{bad[0]}" (valid: {", ".join(valid)})')
+        extra = [k for k in self.params if k not in self.methods]
+        if extra:
+            raise ValueError(f"RunSpec.params: expected parameters of the methods {list(self.methods)}, "
+                             f"got parameters for {extra}")
+        if not isinstance(self.sim, dict):
+            raise ValueError(f"RunSpec.sim: expected a dict of sim.simulate arguments, got {type(self.sim).__name__}")
+
 
 def oracle(rec: Recording) -> Estimate:
     """Correction with the true heading offset ``truth.delta``: the floor of heading correction on this data."""
@@ -90,9 +109,16 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
     return rows
 
 
+_BLAS_LIMIT: Any = None
+
+
 def _init_worker() -> None:
-    # one BLAS thread per process: the pool provides the parallelism
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    """One BLAS/OpenMP thread per worker process (the pool provides the parallelism)."""
+    global _BLAS_LIMIT
+    from threadpoolctl import threadpool_limits
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")  # for libraries that start their pools later
+    _BLAS_LIMIT = threadpool_limits(limits=1)  # the pools already running (numpy's BLAS in a forked child)
 
 
 def run_study(specs: Sequence[RunSpec], *, workers: int | None = None, progress: bool = True,
@@ -104,9 +130,11 @@ def run_study(specs: Sequence[RunSpec], *, workers: int | None = None, progress:
     """
     from tqdm import tqdm
 
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int | np.integer)):
+        raise ValueError(f"invalid workers={workers!r} (valid: an integer >= 1, or None for one per CPU)")
     n_workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if n_workers < 1:
-        raise ValueError(f"invalid workers={workers!r} (valid: >= 1)")
+        raise ValueError(f"invalid workers={workers!r} (valid: an integer >= 1, or None for one per CPU)")
     bar = tqdm(total=len(specs), desc=desc, disable=not progress, unit="run")
     out: list[list[dict[str, Any]]] = []
     try:

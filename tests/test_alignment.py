@@ -197,3 +197,10 @@ def test_rig_aligned_truth_angle(rig):
     # the alignment changes the reference angle by a small amount (rotations < 1 deg, lag < 1 sample)
     d = np.degrees(np.abs(Q.wrap_to_pi(a[ok] - rec.truth.angle[ok])))
     assert np.median(d) < 2.0
+
+
+def test_lag_outside_the_search_range_is_an_error(synthetic):
+    """A reference further out of step than lag_max: an error, not a lag silently capped at the edge."""
+    rec, _, _ = synthetic
+    with pytest.raises(ValueError, match=r"expected the reference lag within \+-4 ms, got .* at the edge"):
+        estimate_alignment(rec, AlignmentParams(lag_max=0.004, lag_step=0.002))

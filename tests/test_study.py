@@ -51,5 +51,37 @@ def test_oracle_is_exact_without_noise_in_delta():
 
 
 def test_invalid_workers():
-    with pytest.raises(ValueError, match=r"invalid workers=0 \(valid: >= 1\)"):
+    with pytest.raises(ValueError, match=r"invalid workers=0 \(valid: an integer >= 1"):
         run_study([], workers=0, progress=False)
+
+
+@pytest.mark.parametrize("kw, msg", [
+    ({"methods": "filter"}, "expected a sequence of method names, got 'filter'"),
+    ({"methods": ()}, "expected at least one method"),
+    ({"methods": ("filter", "kalman")}, 'invalid method "kalman"'),
+    ({"methods": ("filter",), "params": {"fitler": {"tau": 1.0}}}, r"got parameters for \['fitler'\]"),
+])
+def test_runspec_validation(kw, msg):
+    with pytest.raises(ValueError, match=msg):
+        RunSpec(sim={"seed": 0}, **kw)
+
+
+@pytest.mark.parametrize("workers", [2.7, True, "2"])
+def test_workers_must_be_an_integer(workers):
+    with pytest.raises(ValueError, match="invalid workers"):
+        run_study([], workers=workers, progress=False)
+
+
+def test_worker_initialiser_limits_blas_threads():
+    """The pool initialiser caps the BLAS pools already loaded (numpy's) at one thread."""
+    from threadpoolctl import threadpool_info
+
+    from eval import study
+
+    before = [p["num_threads"] for p in threadpool_info()]
+    try:
+        study._init_worker()
+        assert all(p["num_threads"] == 1 for p in threadpool_info())
+    finally:
+        study._BLAS_LIMIT.restore_original_limits()
+    assert [p["num_threads"] for p in threadpool_info()] == before
