@@ -8,7 +8,9 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -61,13 +63,67 @@ def _orientation_method(rec, choice: str) -> str | None:
     return choice
 
 
+def _axis_option(option: str, text: str | None) -> np.ndarray | None:
+    """``--axis1``/``--axis2`` text as (3,), or a UsageError naming the option."""
+    if text is None:
+        return None
+    try:
+        v = np.array([float(x) for x in text.replace(",", " ").split()])
+    except ValueError:
+        v = np.empty(0)
+    if v.shape != (3,):
+        raise UsageError(f"{option}: expected 3 comma-separated numbers, got {text!r}")
+    if not np.isfinite(v).all() or not v.any():
+        raise UsageError(f"{option}: expected a finite non-zero axis, got {text!r}")
+    return v
+
+
+def _output_path(option: str, path: str, taken: dict[str, str]) -> Path:
+    """``path`` of an output option, its folder created and checked writable, or a UsageError naming the option.
+
+    ``taken``: paths it must differ from, by description (e.g. ``{"the input": ...}``).
+    """
+    p = Path(path)
+    for what, other in taken.items():
+        if os.path.realpath(p) == os.path.realpath(other):
+            raise UsageError(f"{option}: expected a path other than {what}, got {path!r}")
+    if p.is_dir():
+        raise UsageError(f"{option}: expected a file path, got the folder {path!r}")
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=p.parent):
+            pass
+    except OSError as e:
+        why = "not a folder" if isinstance(e, FileExistsError | NotADirectoryError) else e.strerror or str(e)
+        raise UsageError(f"{option}: expected a writable folder, got {str(p.parent)!r} ({why})") from None
+    if p.exists() and not os.access(p, os.W_OK):
+        raise UsageError(f"{option}: expected a writable file, got {path!r} (permission denied)")
+    return p
+
+
+def _output_paths(args: argparse.Namespace) -> tuple[Path, Path | None]:
+    """The -o and --plot paths, checked before anything is computed or written (no partial results)."""
+    out = _output_path("-o", args.output, {"the input": args.input})
+    if not args.plot:
+        return out, None
+    from matplotlib.figure import Figure
+
+    kinds = Figure().canvas.get_supported_filetypes()
+    ext = Path(args.plot).suffix.lower().lstrip(".")
+    if ext and ext not in kinds:
+        raise UsageError(f"--plot: expected an image file such as .png, .pdf or .svg, got {args.plot!r}")
+    return out, _output_path("--plot", args.plot, {"the input": args.input, "the -o file": args.output})
+
+
 def _estimate(args: argparse.Namespace) -> int:
     import imujoint
     from estimators.registry import make
     from eval.metrics import rmse_deg
 
     estimator = make(args.method)  # fails fast on an invalid name
-    rec = imujoint.io.load(args.input, axis1=args.axis1, axis2=args.axis2)
+    axis1, axis2 = _axis_option("--axis1", args.axis1), _axis_option("--axis2", args.axis2)
+    out, plot = _output_paths(args)
+    rec = imujoint.io.load(args.input, axis1=axis1, axis2=axis2)
     if rec.axis1 is None or rec.axis2 is None:
         raise UsageError(f"{args.input}: no joint axes; give --axis1 x,y,z --axis2 x,y,z or '# axis1:' lines")
     om = _orientation_method(rec, args.orientation)
@@ -85,8 +141,6 @@ def _estimate(args: argparse.Namespace) -> int:
         scored = scored.replace(truth=dataclasses.replace(scored.truth, delta=reference_delta(scored)))
         aligned = True
     est = estimator.run(rec)
-    out = Path(args.output)
-    out.parent.mkdir(parents=True, exist_ok=True)
     cols = {"t": est.t, "angle_deg": np.degrees(est.angle), "delta_deg": np.degrees(est.delta)}
     if est.delta_std is not None:
         cols["delta_std_deg"] = np.degrees(est.delta_std)
@@ -108,13 +162,13 @@ def _estimate(args: argparse.Namespace) -> int:
         print(f"joint-angle RMSE vs {how}: {raw:.2f} deg ({off:.2f} deg with the mean offset removed)")
         if truth.delta is not None:
             print(f"heading-offset RMSE vs reference: {rmse_deg(est.delta, truth.delta):.2f} deg")
-    if args.plot:
+    if plot is not None:
         from estimators.registry import NoCorrection
         from eval.plots import plot_estimate
 
         shown = {args.method: est} if args.method == "none" else {"no correction": NoCorrection().run(rec),
                                                                    args.method: est}
-        p = plot_estimate(scored, shown, args.plot, title=Path(args.input).name)
+        p = plot_estimate(scored, shown, plot, title=Path(args.input).name)
         print(f"wrote {p}")
     return 0
 

@@ -3,32 +3,76 @@
 from __future__ import annotations
 
 import math
+import numbers
 
-__all__ = ["check_range", "check_choice"]
+import numpy as np
+
+__all__ = ["check_range", "check_choice", "check_type", "is_real", "is_integer"]
+
+
+def is_real(value: object) -> bool:
+    """True for a real number (Python or numpy int/float scalar), False for bool, str, arrays, None, ..."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_)
+
+
+def is_integer(value: object) -> bool:
+    """True for a Python or numpy integer, False for bool and for floats (even integral ones like 30.0)."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool | np.bool_)
 
 
 def check_range(
     name: str, value: float, lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False,
-    hi_open: bool = False,
+    hi_open: bool = False, integer: bool = False,
 ) -> None:
     """Raise ``ValueError`` naming the field, the value and the valid range unless ``lo <= value <= hi``.
 
-    ``lo_open`` / ``hi_open`` make the respective bound exclusive. NaN is always invalid.
+    ``value`` must be a real number (not a bool or a numeric string), with ``integer`` an
+    integer (not a float). ``lo_open`` / ``hi_open`` make the respective bound exclusive.
+    NaN is always invalid.
     """
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"invalid {name}={value!r} (expected a number)") from None
-    ok = not math.isnan(v)
+    left = "(" if lo_open else "["
+    right = ")" if hi_open else "]"
+    rng = f"{left}{lo}, {hi}{right}"
+    kind = "an integer" if integer else "a real number"
+    if not (is_integer(value) if integer else is_real(value)):
+        raise ValueError(f"invalid {name}={value!r} (valid: {kind} in {rng}, got {type(value).__name__})")
+    v = value if is_integer(value) else float(value)  # ints compare exactly, also beyond float range
+    ok = not (isinstance(v, float) and math.isnan(v))
     ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
     if not ok:
-        left = "(" if lo_open else "["
-        right = ")" if hi_open else "]"
-        raise ValueError(f"invalid {name}={value!r} (valid: {left}{lo}, {hi}{right})")
+        raise ValueError(f"invalid {name}={value!r} (valid: {rng})")
+
+
+def _same_kind(value: object, option: object) -> bool:
+    if option is None:
+        return value is None
+    if isinstance(option, str):
+        return isinstance(value, str)
+    if isinstance(option, int):
+        return is_integer(value)
+    return type(value) is type(option)
+
+
+def _fmt(v: object) -> str:
+    return v if isinstance(v, str) else repr(v)
 
 
 def check_choice(name: str, value: object, valid: tuple[object, ...]) -> None:
-    """Raise ``ValueError`` naming the field, the value and the valid options unless ``value in valid``."""
-    if value not in valid:
-        opts = ", ".join(repr(v) if not isinstance(v, str) else v for v in valid)
-        raise ValueError(f'invalid {name}="{value}" (valid: {opts})')
+    """Raise ``ValueError`` naming the field, the value and the valid options unless ``value`` is one of ``valid``.
+
+    The value must be of the options' kind: ``True`` is not ``1``, ``30.0`` is not the trial ``30``.
+    """
+    if any(_same_kind(value, v) and value == v for v in valid):
+        return
+    opts = ", ".join(_fmt(v) for v in valid)
+    if any(_same_kind(value, v) for v in valid):
+        shown = f'"{value}"' if isinstance(value, str) else repr(value)
+        raise ValueError(f"invalid {name}={shown} (valid: {opts})")
+    kind = "an integer in" if all(isinstance(v, int) for v in valid) else "one of"
+    raise ValueError(f"invalid {name}={value!r} (valid: {kind} {opts}, got {type(value).__name__})")
+
+
+def check_type(name: str, value: object, cls: type) -> None:
+    """Raise ``ValueError`` naming the field unless ``value`` is None or a ``cls``."""
+    if value is not None and not isinstance(value, cls):
+        raise ValueError(f"invalid {name}={value!r} (valid: {cls.__name__} or None, got {type(value).__name__})")

@@ -231,9 +231,7 @@ class DipoleField:
     strength: float = 1.0
 
     def __post_init__(self) -> None:
-        check_range("count", self.count, 1, 100)
-        if int(self.count) != self.count:
-            raise ValueError(f"invalid count={self.count!r} (valid: integers in [1, 100])")
+        check_range("count", self.count, 1, 100, integer=True)
         check_range("distance", self.distance, 0.0, 100.0, lo_open=True)
         check_range("strength", self.strength, 0.0, 1e4)
 

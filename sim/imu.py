@@ -81,6 +81,8 @@ class ImuParams:
 
     def scaled(self, noise: float = 1.0, bias: float = 1.0) -> ImuParams:
         """A copy with all noise terms multiplied by ``noise`` and both bias terms by ``bias``."""
+        check_range("noise", noise, 0.0)
+        check_range("bias", bias, 0.0)
         return ImuParams(
             gyr_noise_density=noise * self.gyr_noise_density, acc_noise_density=noise * self.acc_noise_density,
             mag_noise_std=noise * self.mag_noise_std, bias_std=bias * self.bias_std,

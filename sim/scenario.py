@@ -26,7 +26,7 @@ from imujoint import quat as Q
 from imujoint.angles import joint_angle
 from imujoint.orientation import METHODS, fuse
 
-from ._check import check_choice, check_range
+from ._check import check_choice, check_range, check_type
 from .errors import joint_violation, mounting_error
 from .field import DipoleField, DisturbanceWindow, EarthField, RecordedField, dipole_field
 from .imu import ImuParams, measure
@@ -129,8 +129,11 @@ def simulate(
     check_range("rate", rate, 1.0, 10000.0)
     check_range("duration", duration, 0.0, 1e5, lo_open=True)
     check_range("warmup", warmup, 0.0, 1e5)
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"invalid seed={seed!r} (valid: integers >= 0)")
+    check_range("seed", seed, 0, math.inf, integer=True)
+    for name, value, cls in (("motion", motion, MotionParams), ("imu", imu, ImuParams), ("earth", earth, EarthField),
+                             ("window", window, DisturbanceWindow), ("recorded", recorded, RecordedField),
+                             ("dipoles", dipoles, DipoleField), ("vqf_params", vqf_params, dict)):
+        check_type(name, value, cls)
     mp = SCENARIOS[scenario] if motion is None else motion
     ip = ImuParams() if imu is None else imu
     ep = EarthField() if earth is None else earth

@@ -89,6 +89,54 @@ def test_simulate_rejects_invalid_names():
         sim.simulate(seed=-3)
 
 
+@pytest.mark.parametrize(
+    ("call", "msg"),
+    [
+        (lambda: sim.simulate(ej_deg="3"), r"invalid ej_deg='3' \(valid: a real number in \[0.0, 180.0\], got str\)"),
+        (lambda: sim.simulate(rate="100"), r"invalid rate='100' \(valid: a real number in \[1.0, 10000.0\], got str\)"),
+        (lambda: sim.simulate(es_deg=True),
+         r"invalid es_deg=True \(valid: a real number in \[0.0, 360.0\], got bool\)"),
+        (lambda: sim.simulate(duration=None), r"invalid duration=None \(valid: a real number in .*got NoneType\)"),
+        (lambda: sim.simulate(seed=1.0), r"invalid seed=1.0 \(valid: an integer in \[0, inf\], got float\)"),
+        (lambda: sim.simulate(seed=True), r"invalid seed=True \(valid: an integer in \[0, inf\], got bool\)"),
+        (lambda: sim.simulate(scenario=1), r"invalid scenario=1 \(valid: one of finger, knee, got int\)"),
+        (lambda: sim.simulate(disturbance=0),
+         r"invalid disturbance=0 \(valid: one of recorded, dipoles, None, got int\)"),
+        (lambda: sim.simulate(imu={"bias_std": 0.0}),
+         r"invalid imu=\{'bias_std': 0.0\} \(valid: ImuParams or None, got dict\)"),
+        (lambda: sim.simulate(vqf_params=[1]), r"invalid vqf_params=\[1\] \(valid: dict or None, got list\)"),
+        (lambda: ImuParams(gyr_noise_density="0.001"),
+         r"invalid gyr_noise_density='0.001' \(valid: a real number in \[0.0, 1.0\], got str\)"),
+        (lambda: ImuParams().scaled(noise="2"), r"invalid noise='2' \(valid: a real number in \[0.0, inf\], got str\)"),
+        (lambda: sim.MotionParams(jitter=np.array([0.1])), r"invalid jitter=array\(\[0.1\]\) .*got ndarray\)"),
+        (lambda: sim.EarthField(norm=np.bool_(True)), r"invalid norm=.*True_? \(valid: a real number .*got bool_?\)"),
+        (lambda: sim.RecordedField(trial=30.0), r"invalid trial=30.0 \(valid: an integer in 30, 31, got float\)"),
+        (lambda: sim.RecordedField(trial="30"), r"invalid trial='30' \(valid: an integer in 30, 31, got str\)"),
+        (lambda: sim.RecordedField(trial=True), r"invalid trial=True \(valid: an integer in 30, 31, got bool\)"),
+        (lambda: sim.RecordedField(trial=np.int64(32)), r"invalid trial=.*32\)? \(valid: 30, 31\)"),
+        (lambda: sim.RecordedField(start="1"), r"invalid start='1' \(valid: a real number in .*got str\)"),
+        (lambda: sim.RecordedField().deviation(np.zeros(2), sim.DisturbanceWindow(), sensor=1.0),
+         r"invalid sensor=1.0 \(valid: an integer in 1, 2, got float\)"),
+        (lambda: sim.DipoleField(count=5.0), r"invalid count=5.0 \(valid: an integer in \[1, 100\], got float\)"),
+        (lambda: sim.DipoleField(count=True), r"invalid count=True \(valid: an integer in \[1, 100\], got bool\)"),
+        (lambda: sim.mounting_error("0.1", np.random.default_rng(0)), r"invalid es='0.1' .*got str\)"),
+    ],
+)
+def test_parameter_types_are_checked_by_name(call, msg):
+    """Strings, bools, arrays and floats where an integer is meant: a ValueError naming field, kind and type."""
+    with pytest.raises(ValueError, match=msg):
+        call()
+
+
+def test_numpy_scalars_are_accepted():
+    assert sim.RecordedField(trial=np.int64(31)).deviation(np.zeros(2), sim.DisturbanceWindow(), 2).shape == (2, 3)
+    assert sim.DipoleField(count=np.int32(3)).count == 3
+    assert ImuParams(bias_std=np.float32(0.01)).scaled(noise=np.float64(2.0)).bias_std == pytest.approx(0.01)
+    rec = sim.simulate(seed=np.int64(2), es_deg=np.float64(3.0), rate=np.int64(50), orientation=None,
+                       duration=2.0, warmup=1.0)
+    assert rec.meta["seed"] == 2 and rec.meta["rate"] == 50.0 and rec.n == 100
+
+
 def test_magnetometer_measures_field_in_sensor_frame():
     rec = sim.simulate("finger", "dipoles", seed=1, orientation=None, imu=sim.imu.IDEAL)
     np.testing.assert_allclose(Q.rotate(rec.truth.quat1, rec.mag1), rec.meta["field1"], atol=1e-9)
