@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 from factors.drift import constant_velocity_factor, random_walk_factor, state_prior_factor, whitened_process
 from factors.hinge import hinge_custom_factor, hinge_noise_model, hinge_residual, robust_weight
 
-__all__ = ["GraphSpec", "SOLVERS", "solve"]
+__all__ = ["GraphSpec", "SOLVERS", "solve", "interval_q_delta"]
 
 Array = NDArray[np.float64]
 
@@ -56,6 +56,7 @@ class GraphSpec:
 
     ``dim`` 1 (random walk) or 2 (constant velocity); ``sigma`` hinge residual std;
     ``robust``/``k`` M-estimator; ``q_delta`` rad/sqrt(s), ``q_rate`` rad/s/sqrt(s);
+    ``q_delta_gap`` rad/sqrt(s): ``q_delta`` of intervals without an odometry increment;
     ``prior_std`` (dim,) std of the prior on the first state; ``max_iter``, ``tol`` (rad)
     of Gauss-Newton.
     """
@@ -67,6 +68,7 @@ class GraphSpec:
     q_delta: float
     q_rate: float
     prior_std: tuple[float, ...]
+    q_delta_gap: float = math.nan
     max_iter: int
     tol: float
 
@@ -134,9 +136,9 @@ def _hinge_lin(delta, h1x, h1y, h2x, h2y, sigma, rcode, k):  # pragma: no cover 
 
 
 @numba.njit(cache=True)
-def _cost(t, h, valid, x, n, d, par, pm, pl):  # pragma: no cover - compiled
-    """Total cost of the chain at states ``x[:n]``."""
-    sigma, rcode, k, qd, qr = par[0], int(par[1]), par[2], par[3], par[4]
+def _cost(t, h, valid, x, n, d, par, pm, pl, qdi):  # pragma: no cover - compiled
+    """Total cost of the chain at states ``x[:n]``; ``qdi[i + 1]`` is ``q_delta`` of the interval (t_i, t_i+1]."""
+    sigma, rcode, k, qr = par[0], int(par[1]), par[2], par[4]
     F = np.zeros((2, 2))
     Qi = np.zeros((2, 2))
     total = 0.0
@@ -148,7 +150,7 @@ def _cost(t, h, valid, x, n, d, par, pm, pl):  # pragma: no cover - compiled
         if valid[i]:
             total += _hinge_lin(x[i, 0], h[i, 0], h[i, 1], h[i, 2], h[i, 3], sigma, rcode, k)[2]
         if i + 1 < n:
-            _process(t[i + 1] - t[i], d, qd, qr, F, Qi)
+            _process(t[i + 1] - t[i], d, qdi[i + 1], qr, F, Qi)
             e = np.zeros(2)
             for a in range(d):
                 e[a] = x[i + 1, a]
@@ -161,9 +163,9 @@ def _cost(t, h, valid, x, n, d, par, pm, pl):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _assemble(t, h, valid, x, n, d, par, pm, pl, D, Off, g):  # pragma: no cover - compiled
+def _assemble(t, h, valid, x, n, d, par, pm, pl, D, Off, g, qdi):  # pragma: no cover - compiled
     """Gauss-Newton normal equations (block tridiagonal: D (n,2,2), Off (n-1,2,2), g (n,2)); returns the cost."""
-    sigma, rcode, k, qd, qr = par[0], int(par[1]), par[2], par[3], par[4]
+    sigma, rcode, k, qr = par[0], int(par[1]), par[2], par[4]
     F = np.zeros((2, 2))
     Qi = np.zeros((2, 2))
     QiF = np.zeros((2, 2))
@@ -187,7 +189,7 @@ def _assemble(t, h, valid, x, n, d, par, pm, pl, D, Off, g):  # pragma: no cover
             g[i, 0] += gr
             total += c
         if i + 1 < n:
-            _process(t[i + 1] - t[i], d, qd, qr, F, Qi)
+            _process(t[i + 1] - t[i], d, qdi[i + 1], qr, F, Qi)
             for a in range(d):
                 e[a] = x[i + 1, a]
                 for b in range(d):
@@ -306,8 +308,8 @@ def _btd_solve(D, Off, g, n, d, dx, want_var, var):  # pragma: no cover - compil
 
 
 @numba.njit(cache=True)
-def _gauss_newton(t, h, valid, x, n, d, par, pm, pl, want_var, var):  # pragma: no cover - compiled
-    """Gauss-Newton with step halving on the chain, ``x[:n]`` updated in place.
+def _gauss_newton(t, h, valid, x, n, d, par, pm, pl, want_var, var, qdi):  # pragma: no cover - compiled
+    """Gauss-Newton with step halving on the chain, ``x[:n]`` updated in place (``qdi``: see :func:`_cost`).
 
     Returns ``(iterations, final cost, converged)``; ``var[:n]`` holds the marginal
     variances of ``delta`` at the solution if ``want_var``.
@@ -320,7 +322,7 @@ def _gauss_newton(t, h, valid, x, n, d, par, pm, pl, want_var, var):  # pragma: 
     dx = np.zeros((n, 2))
     xt = np.zeros((n, 2))
     dummy = np.zeros(1)
-    cost = _assemble(t, h, valid, x, n, d, par, pm, pl, D, Off, g)
+    cost = _assemble(t, h, valid, x, n, d, par, pm, pl, D, Off, g, qdi)
     it = 0
     converged = False
     while it < max_iter:
@@ -332,7 +334,7 @@ def _gauss_newton(t, h, valid, x, n, d, par, pm, pl, want_var, var):  # pragma: 
             for i in range(n):
                 for a in range(d):
                     xt[i, a] = x[i, a] + step * dx[i, a]
-            c_new = _cost(t, h, valid, xt, n, d, par, pm, pl)
+            c_new = _cost(t, h, valid, xt, n, d, par, pm, pl, qdi)
             if c_new <= cost + 1e-12 * abs(cost) + 1e-300:
                 accepted = True
                 break
@@ -343,7 +345,7 @@ def _gauss_newton(t, h, valid, x, n, d, par, pm, pl, want_var, var):  # pragma: 
                 for a in range(d):
                     mx = max(mx, abs(xt[i, a] - x[i, a]))
                     x[i, a] = xt[i, a]
-        cost = _assemble(t, h, valid, x, n, d, par, pm, pl, D, Off, g)
+        cost = _assemble(t, h, valid, x, n, d, par, pm, pl, D, Off, g, qdi)
         if mx < tol or not accepted:
             converged = mx < tol or not accepted
             break
@@ -372,8 +374,23 @@ def _prior(spec: GraphSpec, mean0: float) -> tuple[Array, Array]:
     return pm, pl
 
 
+def interval_q_delta(spec: GraphSpec, n: int, gaps: NDArray[np.bool_] | None = None) -> Array:
+    """``q_delta`` per interval as the kernels take it, (N,) rad/sqrt(s): entry ``i + 1`` for (t_i, t_i+1].
+
+    ``gaps`` (N-1,) marks the intervals without an odometry increment; they get
+    ``spec.q_delta_gap`` (the orientation-only density), the others ``spec.q_delta``.
+    """
+    q = np.full(max(n, 1), spec.q_delta)
+    if gaps is not None and n > 1:
+        g = np.asarray(gaps, dtype=bool)
+        if g.shape != (n - 1,):
+            raise ValueError(f"interval_q_delta: expected gaps of shape ({n - 1},), got {g.shape}")
+        q[1:][g] = spec.q_delta_gap
+    return q
+
+
 def solve(t: Array, h1: Array, h2: Array, x0: Array, prior_mean: float, spec: GraphSpec, solver: str = "banded",
-          want_std: bool = True) -> tuple[Array, Array | None, dict]:
+          want_std: bool = True, gaps: NDArray[np.bool_] | None = None) -> tuple[Array, Array | None, dict]:
     """Minimise the chain cost from the initial states ``x0`` (N, dim).
 
     Parameters
@@ -389,6 +406,8 @@ def solve(t: Array, h1: Array, h2: Array, x0: Array, prior_mean: float, spec: Gr
     solver : {"banded", "gtsam", "gtsam_lm"}
     want_std : bool
         Also compute the marginal standard deviation of ``delta``.
+    gaps : (N-1,) bool, optional
+        Intervals without an odometry increment (their drift uses ``spec.q_delta_gap``).
 
     Returns
     -------
@@ -407,31 +426,32 @@ def solve(t: Array, h1: Array, h2: Array, x0: Array, prior_mean: float, spec: Gr
     t0 = time.perf_counter()
     h, valid = _pack_h(h1, h2)
     pm, pl = _prior(spec, prior_mean)
+    qdi = interval_q_delta(spec, n, gaps)
     if solver == "banded":
         x = np.zeros((n, 2))
         x[:, :d] = x0
         var = np.zeros(n)
         it, cost, conv = _gauss_newton(np.ascontiguousarray(t, dtype=float), h, valid, x, n, d, spec.packed(), pm,
-                                       pl, want_std, var)
+                                       pl, want_std, var, qdi)
         out, std = x[:, :d].copy(), (np.sqrt(var) if want_std else None)
     elif solver == "gtsam":
-        out, std, it, cost, conv = _solve_gtsam_linear(t, h, valid, np.array(x0, float), pm, pl, spec, want_std)
+        out, std, it, cost, conv = _solve_gtsam_linear(t, h, valid, np.array(x0, float), pm, pl, spec, want_std, qdi)
     else:
-        out, std, it, cost, conv = _solve_gtsam_lm(t, h, valid, np.array(x0, float), pm, pl, spec, want_std)
+        out, std, it, cost, conv = _solve_gtsam_lm(t, h, valid, np.array(x0, float), pm, pl, spec, want_std, qdi)
     info = {"iterations": int(it), "solve_time": time.perf_counter() - t0, "final_error": float(cost),
             "converged": bool(conv), "solver": solver}
     return out, std, info
 
 
 def _numpy_cost(t: Array, h: Array, valid: NDArray[np.bool_], x: Array, pm: Array, pl: Array,
-                spec: GraphSpec) -> float:
+                spec: GraphSpec, qdi: Array) -> float:
     d = spec.dim
     xx = np.zeros((x.shape[0], 2))
     xx[:, :d] = x
-    return float(_cost(np.ascontiguousarray(t, float), h, valid, xx, x.shape[0], d, spec.packed(), pm, pl))
+    return float(_cost(np.ascontiguousarray(t, float), h, valid, xx, x.shape[0], d, spec.packed(), pm, pl, qdi))
 
 
-def _solve_gtsam_linear(t, h, valid, x, pm, pl, spec, want_std):
+def _solve_gtsam_linear(t, h, valid, x, pm, pl, spec, want_std, qdi):
     """Gauss-Newton driven from Python; each step a GaussianFactorGraph of built-in JacobianFactors."""
     n, d = x.shape
     unit_d = gtsam.noiseModel.Unit.Create(d)
@@ -440,7 +460,7 @@ def _solve_gtsam_linear(t, h, valid, x, pm, pl, spec, want_std):
     for i in range(n):
         ordering.push_back(i)
     dts = np.diff(t)
-    whit = [whitened_process(float(dt), spec.model, spec.q_delta, spec.q_rate) for dt in dts]
+    whit = [whitened_process(float(dt), spec.model, float(qdi[i + 1]), spec.q_rate) for i, dt in enumerate(dts)]
     Lp = np.sqrt(np.diag(pl)[:d])
     kk = spec.k if math.isfinite(spec.k) else math.inf
 
@@ -462,7 +482,7 @@ def _solve_gtsam_linear(t, h, valid, x, pm, pl, spec, want_std):
             g.add(gtsam.JacobianFactor(i, A0, i + 1, A1, -(A0 @ xc[i] + A1 @ xc[i + 1]), unit_d))
         return g
 
-    cost = _numpy_cost(t, h, valid, x, pm, pl, spec)
+    cost = _numpy_cost(t, h, valid, x, pm, pl, spec, qdi)
     it, conv = 0, False
     while it < spec.max_iter:
         it += 1
@@ -472,7 +492,7 @@ def _solve_gtsam_linear(t, h, valid, x, pm, pl, spec, want_std):
         step, accepted = 1.0, False
         for _ in range(30):
             xt = x + step * dx
-            c_new = _numpy_cost(t, h, valid, xt, pm, pl, spec)
+            c_new = _numpy_cost(t, h, valid, xt, pm, pl, spec, qdi)
             if c_new <= cost + 1e-12 * abs(cost) + 1e-300:
                 accepted = True
                 break
@@ -507,7 +527,7 @@ def _bayes_net_variances(bn, n: int, d: int) -> Array:
     return var
 
 
-def _solve_gtsam_lm(t, h, valid, x, pm, pl, spec, want_std):
+def _solve_gtsam_lm(t, h, valid, x, pm, pl, spec, want_std, qdi):
     """gtsam Levenberg-Marquardt on a NonlinearFactorGraph (hinge as CustomFactor)."""
     n, d = x.shape
     graph = gtsam.NonlinearFactorGraph()
@@ -521,9 +541,9 @@ def _solve_gtsam_lm(t, h, valid, x, pm, pl, spec, want_std):
         if i + 1 < n:
             dt = float(t[i + 1] - t[i])
             if d == 1:
-                graph.add(random_walk_factor(i, i + 1, dt, spec.q_delta))
+                graph.add(random_walk_factor(i, i + 1, dt, float(qdi[i + 1])))
             else:
-                graph.add(constant_velocity_factor(i, i + 1, dt, spec.q_delta, spec.q_rate))
+                graph.add(constant_velocity_factor(i, i + 1, dt, float(qdi[i + 1]), spec.q_rate))
     params = gtsam.LevenbergMarquardtParams()
     params.setLinearSolverType("SEQUENTIAL_CHOLESKY")  # a deep chain overflows the stack in multifrontal mode
     params.setMaxIterations(spec.max_iter)

@@ -36,13 +36,13 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from factors.odometry import increment, odometry_offset
+from factors.odometry import increment, odometry_path
 from imujoint import Estimate, Recording
 from imujoint.angles import axis_to_z, correct
 from imujoint.quat import wrap_to_pi
 from imujoint.recording import InputError
 
-from ._graph import _gauss_newton, _hinge_lin, _inv, _process
+from ._graph import _gauss_newton, _hinge_lin, _inv, _process, interval_q_delta
 from ._scalar import qmul, rotate, wrap_mod
 from .base import check_params_field, check_step_time, require_orientations, step_gyr, step_quat
 from .heading_smoother import HeadingGraphParams, uses_odometry
@@ -95,12 +95,12 @@ class FixedLagStep:
 
 
 @numba.njit(cache=True)
-def _marginalize_first(wx, wh, wv, wt, n_w, d, par, pm, pl):  # pragma: no cover - compiled
+def _marginalize_first(wx, wh, wv, wt, wq, n_w, d, par, pm, pl):  # pragma: no cover - compiled
     """Fold state 0 of the window (prior, hinge at its estimate, drift to state 1) into a prior on state 1.
 
     With a single state: its own posterior (prior + hinge) replaces ``pm``, ``pl``.
     """
-    sigma, rcode, k, qd, qr = par[0], int(par[1]), par[2], par[3], par[4]
+    sigma, rcode, k, qr = par[0], int(par[1]), par[2], par[4]
     A = np.zeros((2, 2))
     eta = np.zeros(2)
     for a in range(d):
@@ -123,7 +123,7 @@ def _marginalize_first(wx, wh, wv, wt, n_w, d, par, pm, pl):  # pragma: no cover
         return
     F = np.zeros((2, 2))
     Qi = np.zeros((2, 2))
-    _process(wt[1] - wt[0], d, qd, qr, F, Qi)
+    _process(wt[1] - wt[0], d, wq[1], qr, F, Qi)
     QiF = np.zeros((2, 2))
     for a in range(d):
         for b in range(d):
@@ -212,9 +212,10 @@ def _angles(q1, q2, r1, r2, delta, method, out):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _shift(wt, wh, wv, wx, wvar, widx, n_w):  # pragma: no cover - compiled
+def _shift(wt, wh, wv, wx, wvar, widx, wq, n_w):  # pragma: no cover - compiled
     for i in range(n_w - 1):
         wt[i] = wt[i + 1]
+        wq[i] = wq[i + 1]
         wv[i] = wv[i + 1]
         wvar[i] = wvar[i + 1]
         widx[i] = widx[i + 1]
@@ -225,11 +226,12 @@ def _shift(wt, wh, wv, wx, wvar, widx, n_w):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _fl_kernel(t, h, valid, raw0, lag, eps, par, pl0, wt, wh, wv, wx, wvar, widx, st, pm, pl,
+def _fl_kernel(t, h, valid, raw0, qnew, lag, eps, par, pl0, wt, wh, wv, wx, wvar, widx, wq, st, pm, pl,
                new_x, new_var, out_idx, out_x, out_var):  # pragma: no cover - compiled
     """Process samples ``t`` (M,) into the window; returns the number of finalised states written to ``out_*``.
 
-    ``st`` = [n_w, started, next index, t of the last finalised state].
+    ``qnew`` (M,): ``q_delta`` of the interval ending at each sample. ``st`` = [n_w,
+    started, next index, t of the last finalised state].
     """
     d = int(par[7])
     n_w = int(st[0])
@@ -250,7 +252,7 @@ def _fl_kernel(t, h, valid, raw0, lag, eps, par, pl0, wt, wh, wv, wx, wvar, widx
                 started = True
             else:
                 # predict the last final state's marginal to this sample: P = F L^-1 F^T + Q
-                _process(t[j] - st[3], d, par[3], par[4], F, Qi)
+                _process(t[j] - st[3], d, qnew[j], par[4], F, Qi)
                 Pi = np.zeros((2, 2))
                 _inv(pl, d, Pi)
                 P = np.zeros((2, 2))
@@ -271,11 +273,12 @@ def _fl_kernel(t, h, valid, raw0, lag, eps, par, pl0, wt, wh, wv, wx, wvar, widx
             for a in range(d):
                 xn[a] = pm[a]
         else:
-            _process(t[j] - wt[n_w - 1], d, par[3], par[4], F, Qi)
+            _process(t[j] - wt[n_w - 1], d, qnew[j], par[4], F, Qi)
             for a in range(d):
                 for b in range(d):
                     xn[a] += F[a, b] * wx[n_w - 1, b]
         wt[n_w] = t[j]
+        wq[n_w] = qnew[j]
         wv[n_w] = valid[j]
         widx[n_w] = nxt
         for a in range(4):
@@ -284,7 +287,7 @@ def _fl_kernel(t, h, valid, raw0, lag, eps, par, pl0, wt, wh, wv, wx, wvar, widx
             wx[n_w, a] = xn[a]
         n_w += 1
         nxt += 1
-        _gauss_newton(wt, wh, wv, wx, n_w, d, par, pm, pl, True, wvar)
+        _gauss_newton(wt, wh, wv, wx, n_w, d, par, pm, pl, True, wvar, wq)
         new_x[j, 0] = wx[n_w - 1, 0]
         new_x[j, 1] = wx[n_w - 1, 1]
         new_var[j] = wvar[n_w - 1]
@@ -295,8 +298,8 @@ def _fl_kernel(t, h, valid, raw0, lag, eps, par, pl0, wt, wh, wv, wx, wvar, widx
             out_var[n_out] = wvar[0]
             n_out += 1
             st[3] = wt[0]
-            _marginalize_first(wx, wh, wv, wt, n_w, d, par, pm, pl)
-            _shift(wt, wh, wv, wx, wvar, widx, n_w)
+            _marginalize_first(wx, wh, wv, wt, wq, n_w, d, par, pm, pl)
+            _shift(wt, wh, wv, wx, wvar, widx, wq, n_w)
             n_w -= 1
     st[0] = n_w
     st[1] = 1.0 if started else 0.0
@@ -354,6 +357,7 @@ class FixedLagSmoother:
     def _alloc(self, cap: int) -> None:
         self._cap = cap
         self._wt = np.zeros(cap)
+        self._wq = np.zeros(cap)  # q_delta of the interval ending at each window sample
         self._wh = np.zeros((cap, 4))
         self._wv = np.zeros(cap, dtype=np.bool_)
         self._wx = np.zeros((cap, 2))
@@ -371,7 +375,7 @@ class FixedLagSmoother:
         if need <= self._cap:
             return
         cap = max(need, 2 * self._cap)
-        for name in ("_wt", "_wh", "_wv", "_wx", "_wvar", "_widx"):
+        for name in ("_wt", "_wq", "_wh", "_wv", "_wx", "_wvar", "_widx"):
             old = getattr(self, name)
             new = np.zeros((cap,) + old.shape[1:], dtype=old.dtype)
             new[: old.shape[0]] = old
@@ -388,7 +392,7 @@ class FixedLagSmoother:
         self._alloc(max(n, 8))
 
     # --- processing ------------------------------------------------------------------
-    def _process(self, t: Array, q1: Array, q2: Array):
+    def _process(self, t: Array, q1: Array, q2: Array, qnew: Array):
         assert self._axes is not None
         m = t.size
         h = np.empty((m, 4))
@@ -402,9 +406,11 @@ class FixedLagSmoother:
         out_idx = np.zeros(cap_out, dtype=np.int64)
         out_x = np.zeros((cap_out, 2))
         out_var = np.zeros(cap_out)
-        n_out = _fl_kernel(np.ascontiguousarray(t, dtype=float), h, valid, raw0, float(self.params.lag), TIME_EPS,
+        n_out = _fl_kernel(np.ascontiguousarray(t, dtype=float), h, valid, raw0,
+                           np.ascontiguousarray(qnew, dtype=float), float(self.params.lag), TIME_EPS,
                            self._par,
-                           self._pl0, self._wt, self._wh, self._wv, self._wx, self._wvar, self._widx, self._st,
+                           self._pl0, self._wt, self._wh, self._wv, self._wx, self._wvar, self._widx, self._wq,
+                           self._st,
                            self._pm, self._pl, new_x, new_var, out_idx, out_x, out_var)
         return new_x, new_var, out_idx[:n_out], out_x[:n_out], out_var[:n_out]
 
@@ -414,8 +420,9 @@ class FixedLagSmoother:
         return out
 
     def _odometry_step(self, t: float, q1: Array, q2: Array, gyr1: ArrayLike | None,
-                       gyr2: ArrayLike | None) -> float:
-        """The odometry path ``U`` (rad) at this sample (0 without gyroscopes or with odometry off).
+                       gyr2: ArrayLike | None) -> tuple[float, float]:
+        """The odometry path ``U`` (rad) at this sample (0 without gyroscopes or with odometry off) and the
+        ``q_delta`` of the interval ending here (``q_delta_gap`` where odometry is on but has no increment).
 
         The first step decides: odometry is used when ``gyro_odometry`` is "on", or
         "auto" with gyroscopes given. A later step without them adds no increment.
@@ -427,15 +434,17 @@ class FixedLagSmoother:
             self._configure(have and self.params.gyro_odometry != "off")
             self._configured = True
         if not self._odometry:
-            return 0.0
+            return 0.0, self._spec.q_delta
         Up = self._odo[3] if self._odo is not None else 0.0
         U = Up
+        gap = True
         if have and self._odo is not None:
             p1, p2, tp, _ = self._odo
             u = increment(p2, q2, np.asarray(gyr2), t - tp) - increment(p1, q1, np.asarray(gyr1), t - tp)
-            U = Up + (u if math.isfinite(u) else 0.0)
+            gap = not math.isfinite(u)
+            U = Up + (0.0 if gap else u)
         self._odo = (q1, q2, t, U)
-        return U
+        return U, (self._spec.q_delta_gap if gap else self._spec.q_delta)
 
     def step(self, t: float, quat1: ArrayLike, quat2: ArrayLike, gyr1: ArrayLike | None = None,
              gyr2: ArrayLike | None = None) -> FixedLagStep:
@@ -459,11 +468,11 @@ class FixedLagSmoother:
         q2 = step_quat(who, "quat2", quat2)
         gyr1 = None if gyr1 is None else step_gyr(who, "gyr1", gyr1)
         gyr2 = None if gyr2 is None else step_gyr(who, "gyr2", gyr2)
-        U = self._odometry_step(float(t), q1[0], q2[0], gyr1, gyr2)
+        U, qd = self._odometry_step(float(t), q1[0], q2[0], gyr1, gyr2)
         self._quats.append((float(t), q1[0], q2[0], U))
         q2e = np.empty((1, 4))
         _turn(q2, np.array([U]), q2e)
-        new_x, new_var, idx, xs, var = self._process(np.array([float(t)]), q1, q2e)
+        new_x, new_var, idx, xs, var = self._process(np.array([float(t)]), q1, q2e, np.array([qd]))
         finals = [self._quats.popleft() for _ in range(idx.size)]
         fq1 = np.array([f[1] for f in finals]).reshape(-1, 4)
         fq2 = np.array([f[2] for f in finals]).reshape(-1, 4)
@@ -497,12 +506,15 @@ class FixedLagSmoother:
         self._configure(odo)
         self._configured = True
         if odo:
-            U = odometry_offset(q1, rec.gyr1, q2, rec.gyr2, rec.t, rec.bias1, rec.bias2)
+            U, gaps = odometry_path(q1, rec.gyr1, q2, rec.gyr2, rec.t, rec.bias1, rec.bias2)
             q2e = np.empty_like(q2)
             _turn(q2, U, q2e)
+            # the first sample has no interval: as in step(), it counts as a gap (its q_delta is never used)
+            gaps = np.concatenate([[True], gaps])
         else:
-            U, q2e = np.zeros(rec.n), q2
-        new_x, new_var, idx, xs, var = self._process(rec.t, q1, q2e)
+            U, q2e, gaps = np.zeros(rec.n), q2, None
+        new_x, new_var, idx, xs, var = self._process(rec.t, q1, q2e, interval_q_delta(self._spec, rec.n, gaps[1:])
+                                                     if gaps is not None else interval_q_delta(self._spec, rec.n))
         # queue the window's samples as step() would have, so that step() can continue after run()
         self._quats = deque((float(rec.t[i]), q1[i], q2[i], float(U[i])) for i in self._widx[: int(self._st[0])])
         if odo:

@@ -31,6 +31,7 @@ from imujoint import Estimate, Recording
 from imujoint.angles import correct, joint_angle
 from imujoint.quat import wrap_to_pi
 
+from ._graph import interval_q_delta
 from .base import check_params_field, require_orientations
 from .heading_smoother import HeadingGraphParams, graph_inputs, initial_delta, raw_delta_first, uses_odometry
 
@@ -87,7 +88,8 @@ class GtsamFixedLagSmoother:
         q1, q2, j1, j2 = require_orientations(rec, "GtsamFixedLagSmoother")
         odo = uses_odometry(rec, self.params.gyro_odometry, "GtsamFixedLagSmoother")
         spec = self.params.graph_spec(odo)
-        h1, h2, U, q2e = graph_inputs(rec, self.params, "GtsamFixedLagSmoother", odo)
+        h1, h2, U, q2e, gaps = graph_inputs(rec, self.params, "GtsamFixedLagSmoother", odo)
+        qdi = interval_q_delta(spec, rec.n, gaps)
         raw0 = raw_delta_first(h1, h2)
         init = initial_delta(rec if q2e is q2 else rec.replace(quat2=q2e), raw0)
         d = spec.dim
@@ -121,8 +123,8 @@ class GtsamFixedLagSmoother:
                 g.add(state_prior_factor(0, mean, np.array(spec.prior_std[:d])))
             else:
                 dt = float(rec.t[i] - rec.t[i - 1])
-                g.add(random_walk_factor(i - 1, i, dt, spec.q_delta) if d == 1 else
-                      constant_velocity_factor(i - 1, i, dt, spec.q_delta, spec.q_rate))
+                g.add(random_walk_factor(i - 1, i, dt, float(qdi[i])) if d == 1 else
+                      constant_velocity_factor(i - 1, i, dt, float(qdi[i]), spec.q_rate))
             smoother.update(g, v, stamps)
             # every state still in the window: its latest estimate; the value it had when gtsam
             # marginalised it stays (the estimate at the lag)

@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 
 from factors.drift import DRIFT_MODELS, Q_DELTA_DEFAULT, Q_DELTA_ODOMETRY, Q_RATE_DEFAULT
 from factors.hinge import ROBUST_LOSSES, horizontal_projections
-from factors.odometry import odometry_offset, tilt_scale
+from factors.odometry import odometry_path, tilt_scale
 from imujoint import Estimate, Recording
 from imujoint import quat as Q
 from imujoint.angles import correct, joint_angle
@@ -107,6 +107,11 @@ class HeadingGraphParams:
         Inclination error of the orientations, entering the hinge residual as
         ``tilt_sigma |j_z|`` per sensor (:func:`factors.odometry.tilt_scale`); 0
         switches the weighting off. Default 0.1.
+    q_delta_gap : float or None, rad/sqrt(s)
+        With gyroscope odometry: white-noise density of ``delta - U`` over intervals
+        without an odometry increment (a dropout of a gyroscope or an orientation),
+        where the heading offset may change unobserved. Default None: 0.05, the
+        orientation-only density (:data:`factors.drift.Q_DELTA_DEFAULT`).
     """
 
     sigma: float = SIGMA_DEFAULT
@@ -122,6 +127,7 @@ class HeadingGraphParams:
     angle_method: str = "eq13"
     gyro_odometry: str = "auto"
     tilt_sigma: float = 0.1
+    q_delta_gap: float | None = None
 
     def __post_init__(self) -> None:
         check_params_field("sigma", self.sigma, 0.0, math.inf)
@@ -136,6 +142,8 @@ class HeadingGraphParams:
             raise ValueError(f'invalid drift "{self.drift}" (valid: {", ".join(DRIFT_MODELS)})')
         if self.q_delta is not None:
             check_params_field("q_delta", self.q_delta, 0.0, math.inf)
+        if self.q_delta_gap is not None:
+            check_params_field("q_delta_gap", self.q_delta_gap, 0.0, math.inf)
         if self.drift == "constant_velocity":
             check_params_field("q_rate", self.q_rate, 0.0, math.inf)
         else:
@@ -153,9 +161,10 @@ class HeadingGraphParams:
         dim = DRIFT_MODELS[self.drift]
         k = ROBUST_LOSSES[self.robust] if self.robust_k is None or self.robust == "none" else float(self.robust_k)
         qd = self.q_delta if self.q_delta is not None else (Q_DELTA_ODOMETRY if odometry else Q_DELTA_DEFAULT)
+        qg = self.q_delta_gap if self.q_delta_gap is not None else Q_DELTA_DEFAULT
         return GraphSpec(dim=dim, sigma=float(self.sigma), robust=self.robust, k=k, q_delta=float(qd),
                          q_rate=float(self.q_rate), prior_std=(float(self.delta0_std), float(self.rate0_std))[:dim],
-                         max_iter=int(self.max_iter), tol=float(self.tol))
+                         max_iter=int(self.max_iter), tol=float(self.tol), q_delta_gap=float(qg))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -196,16 +205,17 @@ def uses_odometry(rec: Recording, setting: str, who: str) -> bool:
 
 
 def graph_inputs(rec: Recording, params: HeadingGraphParams, who: str,
-                 odometry: bool) -> tuple[Array, Array, Array, Array]:
-    """``h1, h2`` (N, 2) of the hinge factor, the odometry path ``U`` (N,) rad and sensor-2 orientations in
-    the odometry frame ``Rz(-U) quat2`` (N, 4).
+                 odometry: bool) -> tuple[Array, Array, Array, Array, NDArray[np.bool_] | None]:
+    """``h1, h2`` (N, 2) of the hinge factor, the odometry path ``U`` (N,) rad, sensor-2 orientations in
+    the odometry frame ``Rz(-U) quat2`` (N, 4), and the odometry's gaps (N-1,) bool (None without odometry).
 
     The graph estimates ``eps = delta - U``; with odometry off, ``U = 0``. ``h1``, ``h2``
     carry the inclination weighting when ``tilt_sigma > 0``.
     """
     q1, q2, j1, j2 = require_orientations(rec, who)
+    gaps = None
     if odometry:
-        U = odometry_offset(q1, rec.gyr1, q2, rec.gyr2, rec.t, rec.bias1, rec.bias2)
+        U, gaps = odometry_path(q1, rec.gyr1, q2, rec.gyr2, rec.t, rec.bias1, rec.bias2)
         q2e = correct(q2, U)
     else:
         U, q2e = np.zeros(rec.n), np.asarray(q2)
@@ -214,7 +224,7 @@ def graph_inputs(rec: Recording, params: HeadingGraphParams, who: str,
         s = tilt_scale(Q.rotate(q1, j1)[:, 2], Q.rotate(q2e, j2)[:, 2], params.sigma, params.tilt_sigma)
         h1 = np.ascontiguousarray(h1 * s[:, None])
         h2 = np.ascontiguousarray(h2 * s[:, None])
-    return h1, h2, U, q2e
+    return h1, h2, U, q2e, gaps
 
 
 def initial_delta(rec: Recording, raw_first: float) -> Array:
@@ -281,13 +291,13 @@ class HeadingSmoother:
         q1, q2, j1, j2 = require_orientations(rec, "HeadingSmoother")
         odo = uses_odometry(rec, self.params.gyro_odometry, "HeadingSmoother")
         self._spec = self.params.graph_spec(odo)
-        h1, h2, U, q2e = graph_inputs(rec, self.params, "HeadingSmoother", odo)
+        h1, h2, U, q2e, gaps = graph_inputs(rec, self.params, "HeadingSmoother", odo)
         raw0 = raw_delta_first(h1, h2)
         init = initial_delta(rec if q2e is q2 else rec.replace(quat2=q2e), raw0)
         dim = self._spec.dim
         x0 = np.zeros((rec.n, dim))
         x0[:, 0] = init
-        x, std, info = solve(rec.t, h1, h2, x0, raw0, self._spec, self.params.solver)
+        x, std, info = solve(rec.t, h1, h2, x0, raw0, self._spec, self.params.solver, gaps=gaps)
         du = x[:, 0] + U
         delta = wrap_to_pi(du)
         angle = joint_angle(q1, q2, j1, j2, delta, method=self.params.angle_method)

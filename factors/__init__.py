@@ -31,12 +31,12 @@ from .hinge import (
     horizontal_projections,
     linearize_hinge,
 )
-from .odometry import heading_increments, odometry_offset, tilt_scale
+from .odometry import heading_increments, odometry_offset, odometry_path, tilt_scale
 
 __all__ = [
     "drift", "hinge", "DRIFT_MODELS", "Q_DELTA_DEFAULT", "Q_RATE_DEFAULT", "ROBUST_LOSSES",
     "constant_velocity_factor", "constant_velocity_jacobian_factor", "drift_custom_factor", "process_model",
     "random_walk_factor", "random_walk_factor_rot2", "state_prior_factor", "hinge_custom_factor",
     "hinge_jacobian_factor", "hinge_noise_model", "hinge_prior_rot2", "hinge_residual", "horizontal_projections",
-    "linearize_hinge", "odometry", "heading_increments", "odometry_offset", "tilt_scale",
+    "linearize_hinge", "odometry", "heading_increments", "odometry_offset", "odometry_path", "tilt_scale",
 ]

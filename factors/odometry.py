@@ -44,7 +44,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["increment", "heading_increments", "odometry_offset", "tilt_scale"]
+__all__ = ["increment", "heading_increments", "odometry_path", "odometry_offset", "tilt_scale"]
 
 Array = NDArray[np.float64]
 
@@ -101,20 +101,28 @@ def heading_increments(quat: ArrayLike, gyr: ArrayLike, t: ArrayLike) -> Array:
     return out
 
 
-def odometry_offset(quat1: ArrayLike, gyr1: ArrayLike, quat2: ArrayLike, gyr2: ArrayLike, t: ArrayLike,
-                    bias1: ArrayLike | None = None, bias2: ArrayLike | None = None) -> Array:
-    """The heading-offset path ``U`` (N,) rad, ``U_0 = 0``, from both sensors' gyroscope odometry.
+def odometry_path(quat1: ArrayLike, gyr1: ArrayLike, quat2: ArrayLike, gyr2: ArrayLike, t: ArrayLike,
+                  bias1: ArrayLike | None = None, bias2: ArrayLike | None = None) -> tuple[Array, NDArray[np.bool_]]:
+    """The heading-offset path ``U`` (N,) rad, ``U_0 = 0``, and its gaps (N-1,) bool.
 
     ``bias1``, ``bias2`` (N, 3) rad/s, optional: the gyroscope bias each orientation
     estimate subtracted; the odometry then integrates the rate the estimate
     integrated, and what is left for the drift model is the bias *error*. Intervals
-    touching a dropout (NaN) contribute 0: the drift model bridges them.
+    touching a dropout (NaN) contribute 0 and are marked in ``gaps``: the drift
+    model bridges them with the orientation-only noise density.
     """
     w1 = np.asarray(gyr1, dtype=float) if bias1 is None else np.asarray(gyr1, dtype=float) - np.asarray(bias1)
     w2 = np.asarray(gyr2, dtype=float) if bias2 is None else np.asarray(gyr2, dtype=float) - np.asarray(bias2)
     u = heading_increments(quat2, w2, t) - heading_increments(quat1, w1, t)
-    u = np.where(np.isfinite(u), u, 0.0)
-    return np.concatenate([[0.0], np.cumsum(u)])
+    gaps = ~np.isfinite(u)
+    u = np.where(gaps, 0.0, u)
+    return np.concatenate([[0.0], np.cumsum(u)]), gaps
+
+
+def odometry_offset(quat1: ArrayLike, gyr1: ArrayLike, quat2: ArrayLike, gyr2: ArrayLike, t: ArrayLike,
+                    bias1: ArrayLike | None = None, bias2: ArrayLike | None = None) -> Array:
+    """The path ``U`` (N,) rad of :func:`odometry_path` alone."""
+    return odometry_path(quat1, gyr1, quat2, gyr2, t, bias1, bias2)[0]
 
 
 def tilt_scale(j1z: ArrayLike, j2z: ArrayLike, sigma: float, tilt_sigma: float) -> Array:
