@@ -5,6 +5,7 @@ from .fixed_lag import FixedLagSmoother, FixedLagSmootherParams, FixedLagStep
 from .fixed_lag_gtsam import GtsamFixedLagSmoother, GtsamFixedLagSmootherParams
 from .heading_filter import HeadingFilter, HeadingFilterParams
 from .heading_smoother import HeadingGraphParams, HeadingSmoother, HeadingSmootherParams
+from .relative_smoother import RelativeSmoother, RelativeSmootherParams
 
 __all__ = [
     "Estimator",
@@ -18,4 +19,6 @@ __all__ = [
     "FixedLagStep",
     "GtsamFixedLagSmoother",
     "GtsamFixedLagSmootherParams",
+    "RelativeSmoother",
+    "RelativeSmootherParams",
 ]

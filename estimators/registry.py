@@ -16,6 +16,7 @@ from .fixed_lag import FixedLagSmoother
 from .fixed_lag_gtsam import GtsamFixedLagSmoother
 from .heading_filter import HeadingFilter
 from .heading_smoother import HeadingSmoother
+from .relative_smoother import RelativeSmoother
 
 __all__ = ["NoCorrection", "METHODS", "REFERENCE_ONLY", "make"]
 
@@ -40,6 +41,8 @@ METHODS: dict[str, Callable[..., Estimator]] = {
     # the smoothers on the orientations alone, as the paper's filter (no gyroscope odometry)
     "mhe_ori": functools.partial(FixedLagSmoother, gyro_odometry="off"),
     "smoother_ori": functools.partial(HeadingSmoother, gyro_odometry="off"),
+    # heading and relative tilt, joint axes identified from the data
+    "smoother_rel": RelativeSmoother,
     # the moving horizon on gtsam's IncrementalFixedLagSmoother (reference; ~25x slower than "mhe")
     "mhe_gtsam": GtsamFixedLagSmoother,
 }

@@ -33,7 +33,7 @@ PAPER = {
 _FIELDS = {"homogeneous": None, "disturbed": "recorded", "dipoles": "dipoles"}
 _LABEL = {"none": "correction off", "filter": "paper filter", "mhe": "fixed-lag 1 s", "smoother": "batch smoother",
           "mhe_ori": "fixed-lag 1 s, orientations only", "smoother_ori": "batch, orientations only",
-          ORACLE: "oracle (true delta)"}
+          "smoother_rel": "batch, heading + relative tilt", ORACLE: "oracle (true delta)"}
 
 
 def default_methods() -> tuple[str, ...]:

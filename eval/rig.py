@@ -166,7 +166,8 @@ def angle_qmt(rec: Recording) -> Array:
 
 #: Methods evaluated by default: name -> callable(rec) -> hinge angle (N,) rad.
 METHODS: dict[str, AngleMethod] = {"none": angle_none, "filter": angle_filter, "mhe": angle_of("mhe"),
-                                   "smoother": angle_of("smoother"), "qmt": angle_qmt, "oracle": angle_oracle}
+                                   "smoother": angle_of("smoother"), "smoother_rel": angle_of("smoother_rel"),
+                                   "qmt": angle_qmt, "oracle": angle_oracle}
 
 #: Column labels of the default methods in the markdown table.
 METHOD_LABELS: dict[str, str] = {
@@ -174,6 +175,7 @@ METHOD_LABELS: dict[str, str] = {
     "filter": "HeadingFilter",
     "mhe": "FixedLagSmoother (1 s)",
     "smoother": "HeadingSmoother",
+    "smoother_rel": "RelativeSmoother",
     "qmt": "qmt 1d_corr",
     "oracle": "oracle (reference delta)",
 }
@@ -415,6 +417,8 @@ Methods (hinge angle by eq. 13, sensor y as the joint axis of both IMUs):
   `delta = -deltaFilt`;
 - **FixedLagSmoother (1 s)**, **HeadingSmoother**: the smoothers of
   [smoothers.md](smoothers.md), registered defaults (`--method mhe`, `--method smoother`);
+- **RelativeSmoother**: heading and relative tilt of the two orientations, joint axes
+  identified from the data (`--method smoother_rel`; the angle uses sensor y as the others);
 - **oracle**: the orientations corrected with their own heading offset against the
   aligned reference (`eval.rig.reference_delta`), the floor of heading correction.
 
