@@ -22,15 +22,20 @@ HAVE_QMT = importlib.util.find_spec("qmt") is not None
 
 # Measured with `python -m eval.rig` (RMSE in deg, glitch samples excluded, offset removed).
 MEASURED = {
-    "data_1D_01": {"none": 0.84, "filter": 0.94, "qmt": 0.83, "mhe": 0.82, "smoother": 0.79, "oracle": 0.70,
+    "data_1D_01": {"none": 0.84, "filter": 0.94, "qmt": 0.83, "mhe": 0.82, "smoother": 0.79,
+                   "smoother_rel": 0.72, "oracle": 0.70,
                    "n_glitch": 9, "lag_ms": -9.03},
-    "data_1D_02": {"none": 0.69, "filter": 0.77, "qmt": 0.64, "mhe": 0.65, "smoother": 0.63, "oracle": 0.59,
+    "data_1D_02": {"none": 0.69, "filter": 0.77, "qmt": 0.64, "mhe": 0.65, "smoother": 0.63,
+                   "smoother_rel": 0.56, "oracle": 0.59,
                    "n_glitch": 0, "lag_ms": -4.49},
-    "data_1D_03": {"none": 0.66, "filter": 0.76, "qmt": 0.55, "mhe": 0.58, "smoother": 0.56, "oracle": 0.53,
+    "data_1D_03": {"none": 0.66, "filter": 0.76, "qmt": 0.55, "mhe": 0.58, "smoother": 0.56,
+                   "smoother_rel": 0.50, "oracle": 0.53,
                    "n_glitch": 0, "lag_ms": -7.72},
-    "data_1D_04": {"none": 3.96, "filter": 1.13, "qmt": 1.01, "mhe": 1.00, "smoother": 0.99, "oracle": 0.84,
+    "data_1D_04": {"none": 3.96, "filter": 1.13, "qmt": 1.01, "mhe": 1.00, "smoother": 0.99,
+                   "smoother_rel": 0.93, "oracle": 0.84,
                    "n_glitch": 0, "lag_ms": -4.93},
-    "data_1D_05": {"none": 1.50, "filter": 2.22, "qmt": 1.15, "mhe": 1.17, "smoother": 1.15, "oracle": 0.96,
+    "data_1D_05": {"none": 1.50, "filter": 2.22, "qmt": 1.15, "mhe": 1.17, "smoother": 1.15,
+                   "smoother_rel": 1.13, "oracle": 0.96,
                    "n_glitch": 0, "lag_ms": -3.38},
 }
 MARGIN = 0.3  # deg
