@@ -36,6 +36,21 @@ def shade_near_vertical(ax, t: np.ndarray, inclination: np.ndarray | None,
                    label=f"axis < {threshold_deg:g} deg from vertical" if k == 0 else None)
 
 
+def _unwrap_nan(x: np.ndarray, like: np.ndarray | None = None) -> np.ndarray:
+    """``x`` (N,) rad unwrapped over its finite samples (NaN kept), on the 2 pi branch nearest ``like``."""
+    x = np.asarray(x, dtype=float)
+    y = np.full(x.shape, np.nan)
+    ok = np.isfinite(x)
+    if not ok.any():
+        return y
+    y[ok] = np.unwrap(x[ok])
+    if like is not None:
+        both = ok & np.isfinite(like)
+        if both.any():
+            y -= 2.0 * np.pi * np.round(np.median(y[both] - like[both]) / (2.0 * np.pi))
+    return y
+
+
 def plot_estimate(rec: Recording, estimates: dict[str, Estimate], path: str | Path, title: str = "") -> Path:
     """Joint angle (top) and heading offset (bottom) over time, in degrees, saved as PNG.
 
@@ -53,29 +68,34 @@ def plot_estimate(rec: Recording, estimates: dict[str, Estimate], path: str | Pa
         shade_near_vertical(ax, rec.t, incl)
     if truth is not None and truth.angle is not None and truth.angle.ndim == 1:
         a1.plot(rec.t, np.degrees(truth.angle), "k-", lw=1.2, label="reference")
+    ref = None
     if truth is not None and truth.delta is not None:
-        a2.plot(rec.t, np.degrees(truth.delta), "k-", lw=1.2, label="reference")
+        ref = _unwrap_nan(truth.delta)
+        a2.plot(rec.t, np.degrees(ref), "k-", lw=1.2, label="reference")
     lo, hi = np.inf, -np.inf
     band = raw_label = True
     for i, (label, est) in enumerate(estimates.items()):
         color = f"C{i % 10}"  # the same colour for a method in both panels
         a1.plot(est.t, np.degrees(est.angle), lw=0.9, color=color, label=label)
-        d = np.degrees(np.unwrap(np.nan_to_num(est.delta)))
-        a2.plot(est.t, d, lw=0.9, color=color)
-        lo, hi = min(lo, float(np.min(d))), max(hi, float(np.max(d)))
+        du = _unwrap_nan(est.delta, ref)
+        d = np.degrees(du)
+        a2.plot(est.t, d, lw=0.9, color=color)  # NaN (dropouts) leave gaps
+        if np.isfinite(d).any():
+            lo, hi = min(lo, float(np.nanmin(d))), max(hi, float(np.nanmax(d)))
         if est.delta_std is not None:
             s2 = 2.0 * np.degrees(est.delta_std)
             a2.fill_between(est.t, d - s2, d + s2, color=color, alpha=0.2, lw=0,
                             label="+-2 std (smoothers)" if band else None)
             band = False
         raw = est.info.get("delta_raw")
-        if raw is not None:
+        if raw is not None:  # per-sample values, each brought to the branch of the estimate
+            raw = du + np.angle(np.exp(1j * (np.asarray(raw, dtype=float) - du)))
             a2.plot(est.t, np.degrees(raw), lw=0.4, alpha=0.5, color=color,
                     label="per-sample delta, eq. (8)" if raw_label else None)
             raw_label = False
     if np.isfinite(lo):  # the estimates set the scale; eq. (8) spikes near vertical may leave it
-        if truth is not None and truth.delta is not None:
-            td = np.degrees(truth.delta[np.isfinite(truth.delta)])
+        if ref is not None:
+            td = np.degrees(ref[np.isfinite(ref)])
             lo, hi = (min(lo, float(td.min())), max(hi, float(td.max()))) if td.size else (lo, hi)
         pad = max(5.0, 0.1 * (hi - lo))
         a2.set_ylim(lo - pad, hi + pad)

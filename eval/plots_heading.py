@@ -28,12 +28,16 @@ BINS_DEG = (0, 2.5, 5, 7.5, 10, 15, 20, 30, 45, 60, 90)
 
 
 def binned_rms(err: ArrayLike, inclination: ArrayLike, bins_deg: Sequence[float] = BINS_DEG) -> np.ndarray:
-    """RMS of ``err`` (rad, wrapped) in inclination bins (``inclination`` rad), deg; NaN for empty bins."""
+    """RMS of ``err`` (rad, wrapped) in inclination bins (``inclination`` rad), deg; NaN for empty bins.
+
+    Bins are ``[lo, hi)``, the last one ``[lo, hi]``.
+    """
     e = np.degrees(wrap_to_pi(np.asarray(err, float)))
     inc = np.degrees(np.asarray(inclination, float))
     out = np.full(len(bins_deg) - 1, np.nan)
+    last = len(bins_deg) - 2
     for i, (lo, hi) in enumerate(zip(bins_deg[:-1], bins_deg[1:])):
-        m = (inc >= lo) & (inc < hi) & np.isfinite(e)
+        m = (inc >= lo) & ((inc < hi) | ((i == last) & (inc <= hi))) & np.isfinite(e)  # the last bin is closed
         if m.any():
             out[i] = np.sqrt(np.mean(e[m] ** 2))
     return out

@@ -78,7 +78,7 @@ def hinge_angle_eq11(q_rel: ArrayLike) -> Array:
     """Hinge angle as the first z-x'-y'' Euler angle (eq. 11, ISB), rad."""
     q = np.asarray(q_rel, dtype=float)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.arctan2(2 * z * w - 2 * y * x, w * w + y * y - x * x - z * z)
+    return Q.wrap_to_pi(np.arctan2(2 * z * w - 2 * y * x, w * w + y * y - x * x - z * z))
 
 
 def joint_angle(

@@ -9,6 +9,7 @@ doi:10.1016/j.inffus.2022.10.014.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
@@ -17,7 +18,7 @@ from numpy.typing import NDArray
 
 from .recording import InputError, Recording
 
-__all__ = ["orient", "fuse", "METHODS", "OrientationMethod", "uniform_sample_time"]
+__all__ = ["orient", "fuse", "METHODS", "OrientationMethod", "uniform_sample_time", "check_vqf_params"]
 
 
 class OrientationMethod(NamedTuple):
@@ -55,6 +56,30 @@ def uniform_sample_time(t: NDArray[np.float64], tol: float = 0.05) -> float:
     return ts
 
 
+def check_vqf_params(vqf_params: Mapping[str, Any] | None, ts: float) -> dict[str, Any]:
+    """``vqf_params`` as a dict, checked: known vqf names, booleans where vqf takes a switch, finite
+    numbers elsewhere, and ``tauAcc``, ``restFilterTau`` > 0 (vqf aborts the whole process otherwise)."""
+    import vqf
+
+    params = dict(vqf_params or {})
+    defaults = vqf.VQF(ts).params
+    unknown = sorted(k for k in params if k not in defaults)
+    if unknown:
+        raise ValueError(f"invalid vqf parameters {unknown} (valid: {', '.join(defaults)})")
+    for k, v in params.items():
+        if isinstance(defaults[k], bool):
+            if not isinstance(v, bool | np.bool_):
+                raise ValueError(f"invalid vqf parameter {k}={v!r} (valid: True or False)")
+            continue
+        ok = isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool) and np.isfinite(v)
+        if not ok:
+            raise ValueError(f"invalid vqf parameter {k}={v!r} (valid: a finite number)")
+        if k in ("tauAcc", "restFilterTau"):
+            if not v > 0:
+                raise ValueError(f"invalid vqf parameter {k}={v!r} (valid: a time constant > 0 s)")
+    return params
+
+
 def fuse(
     gyr: NDArray[np.float64],
     acc: NDArray[np.float64],
@@ -77,12 +102,9 @@ def fuse(
     """
     import vqf
 
-    params = dict(vqf_params or {})
+    params = check_vqf_params(vqf_params, ts)
     params.setdefault("magDistRejectionEnabled", bool(mag_rejection))
-    try:
-        f = vqf.VQF(ts, **params)  # also validates the parameter names for the offline variant
-    except (TypeError, KeyError, ValueError) as e:  # invalid vqf parameter names
-        raise ValueError(f"invalid vqf parameters {sorted(params)}: {e}") from e
+    f = vqf.VQF(ts, **params)
     n = gyr.shape[0]
     valid = np.isfinite(gyr).all(1) & np.isfinite(acc).all(1)
     if mag is not None:
@@ -91,6 +113,11 @@ def fuse(
     bias = np.full((n, 3), np.nan)
     key = "quat9D" if mag is not None else "quat6D"
     edges = np.flatnonzero(np.diff(np.concatenate([[0], valid.astype(np.int8), [0]])))
+    if offline and edges.size > 2:
+        warnings.warn(f"offline vqf: the {edges.size // 2} dropout-free runs are fused separately, so each "
+                      "starts with its own heading (6D: an arbitrary one) and the heading offset jumps at every "
+                      "dropout; use the online variant to carry the heading across dropouts", RuntimeWarning,
+                      stacklevel=3)
     for a, b in zip(edges[::2], edges[1::2]):
         g = np.ascontiguousarray(gyr[a:b])
         ac = np.ascontiguousarray(acc[a:b])

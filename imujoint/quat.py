@@ -99,7 +99,8 @@ def from_axis_angle(axis: ArrayLike, angle: ArrayLike) -> Array:
     half = 0.5 * np.asarray(angle, dtype=float)[..., None]
     vec = np.sin(half) * ax
     w = np.broadcast_to(np.cos(half), vec.shape[:-1] + (1,))
-    return np.concatenate([w, vec], axis=-1)
+    q = np.concatenate([w, vec], axis=-1)
+    return np.where(np.isnan(q).any(axis=-1, keepdims=True), np.nan, q)  # a NaN input gives an all-NaN row
 
 
 def from_rotvec(rv: ArrayLike) -> Array:
@@ -134,7 +135,7 @@ def angle(q: ArrayLike) -> Array:
 def rot_z(angle: ArrayLike) -> Array:
     """Quaternion of a rotation about the vertical (earth z) axis, ``angle`` (...,) rad."""
     half = 0.5 * np.asarray(angle, dtype=float)
-    z = np.zeros_like(half)
+    z = 0.0 * half  # NaN where the angle is NaN: an all-NaN row
     return np.stack([np.cos(half), z, z, np.sin(half)], axis=-1)
 
 
@@ -227,7 +228,8 @@ def canonical(q: ArrayLike) -> Array:
 def wrap_to_pi(x: ArrayLike) -> Array:
     """Wrap angles (rad) to (-pi, pi]."""
     a = np.asarray(x, dtype=float)
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    r = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    return np.where(r <= -np.pi, r + 2.0 * np.pi, r)  # mod may round up to 2 pi just above +pi
 
 
 def random(shape: tuple[int, ...] | int, rng: np.random.Generator) -> Array:

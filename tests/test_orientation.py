@@ -65,7 +65,8 @@ def test_offline_is_vqfs_offline_variant_and_more_accurate(raw):
 def test_offline_dropouts_split_the_recording(raw):
     g = np.array(raw.gyr1)
     g[1000:1050] = np.nan
-    rec = orient(raw.replace(gyr1=g), "vqf6d_offline")
+    with pytest.warns(RuntimeWarning, match="2 dropout-free runs are fused separately"):
+        rec = orient(raw.replace(gyr1=g), "vqf6d_offline")
     assert np.isnan(rec.quat1[1000:1050]).all() and np.isnan(rec.bias1[1000:1050]).all()
     assert np.isfinite(rec.quat1[:1000]).all() and np.isfinite(rec.quat1[1050:]).all()
     # each dropout-free run is fused on its own: the part before the gap is the offline fusion of that part alone
@@ -82,3 +83,17 @@ def test_errors(raw):
     t[500:] += 0.5
     with pytest.raises(InputError, match="expected uniform sampling"):
         orient(raw.replace(t=t), "vqf6d")
+
+
+@pytest.mark.parametrize("params, msg", [
+    ({"tauAcc": 0}, r"invalid vqf parameter tauAcc=0 \(valid: a time constant > 0 s\)"),
+    ({"restFilterTau": -1.0}, "invalid vqf parameter restFilterTau=-1.0"),
+    ({"tauAcc": float("nan")}, "valid: a finite number"),
+    ({"motionBiasEstEnabled": 1}, r"motionBiasEstEnabled=1 \(valid: True or False\)"),
+    ({"tauacc": 2.0}, r"invalid vqf parameters \['tauacc'\] \(valid: tauAcc, tauMag, "),
+])
+def test_vqf_parameters_checked_before_vqf_sees_them(raw, params, msg):
+    """vqf itself aborts the process on tauAcc <= 0: the check must come first, for both variants."""
+    for method in ("vqf6d", "vqf6d_offline"):
+        with pytest.raises(ValueError, match=msg):
+            orient(raw.slice(0, 100), method, vqf_params=params)
