@@ -4,7 +4,8 @@ Formats
 -------
 .npz
     One array per Recording field, same names; truth fields as ``true_angle``,
-    ``true_delta``, ``true_quat1``, ``true_quat2``, ``true_axis_inclination``.
+    ``true_delta``, ``true_quat1``, ``true_quat2``, ``true_axis_inclination``; ``meta``
+    as a JSON string ``meta_json`` (and in a ``# meta: {...}`` line of a .csv).
 .csv
     A header row; columns ``t``, ``quat1_w..quat1_z``, ``gyr1_x..gyr1_z``,
     ``acc1_x..``, ``mag1_x..``, the same for sensor 2, ``true_angle``,
@@ -24,6 +25,7 @@ Formats
 from __future__ import annotations
 
 import csv
+import json
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -70,12 +72,37 @@ def load(path: str | Path, *, axis1: Any = None, axis2: Any = None) -> Recording
     raise InputError(f'{p}: unknown file type "{ext}" (valid: {", ".join(FORMATS)})')
 
 
+def _meta_json(p: Path, meta: dict[str, Any]) -> str:
+    """``meta`` as JSON (arrays as lists); InputError naming a value JSON cannot hold."""
+    def plain(v: Any) -> Any:
+        return v.tolist() if isinstance(v, np.ndarray | np.generic) else v
+
+    out = {}
+    for k, v in meta.items():
+        try:
+            out[str(k)] = json.loads(json.dumps(plain(v)))
+        except (TypeError, ValueError) as e:
+            raise InputError(f"{p}: cannot store meta[{k!r}] ({type(v).__name__}): expected numbers, strings, "
+                             f"lists or dicts of them") from e
+    return json.dumps(out)
+
+
+def _meta_from_json(p: Path, text: str) -> dict[str, Any]:
+    try:
+        meta = json.loads(text)
+    except ValueError as e:
+        raise InputError(f"{p}: expected the stored meta as JSON, got {text[:60]!r}") from e
+    if not isinstance(meta, dict):
+        raise InputError(f"{p}: expected the stored meta as a JSON object, got {type(meta).__name__}")
+    return {**meta, "source": str(p)}
+
+
 def save(path: str | Path, rec: Recording) -> None:
-    """Write ``rec`` to ``path`` (.npz or .csv)."""
+    """Write ``rec`` to ``path`` (.npz or .csv); ``meta`` is kept as JSON (arrays come back as lists)."""
     p = Path(path)
     ext = p.suffix.lower()
     if ext == ".npz":
-        arrays: dict[str, np.ndarray] = {"t": rec.t}
+        arrays: dict[str, np.ndarray] = {"t": rec.t, "meta_json": np.array(_meta_json(p, rec.meta))}
         for f in (*SIGNAL_FIELDS, "axis1", "axis2"):
             v = getattr(rec, f)
             if v is not None:
@@ -99,7 +126,9 @@ def save(path: str | Path, rec: Recording) -> None:
                 if v is not None and v.ndim == 1:
                     cols.append(v[:, None])
                     names.append(f"true_{f}")
+        meta = _meta_json(p, rec.meta)
         with open(p, "w", newline="") as fh:
+            fh.write(f"# meta: {meta}\n")
             for f in ("axis1", "axis2"):
                 v = getattr(rec, f)
                 if v is not None:
@@ -128,6 +157,7 @@ def _load_npz(p: Path, a1: np.ndarray | None, a2: np.ndarray | None) -> Recordin
                 raise InputError(f"{p}: expected numeric arrays, got array {k!r} that cannot be read ({e})") from e
     if "t" not in d:
         raise InputError(f"{p}: expected an array named 't', got arrays {sorted(d)}")
+    meta = _meta_from_json(p, str(d.pop("meta_json"))) if "meta_json" in d else {"source": str(p)}
     known = {"t", *SIGNAL_FIELDS, "axis1", "axis2", *(f"true_{f}" for f in _TRUTH)}
     unknown = sorted(set(d) - known)
     if unknown:
@@ -138,12 +168,13 @@ def _load_npz(p: Path, a1: np.ndarray | None, a2: np.ndarray | None) -> Recordin
         kw["axis1"] = a1
     if a2 is not None:
         kw["axis2"] = a2
-    return Recording(t=d["t"], **kw, truth=Truth(**truth_kw) if truth_kw else None, meta={"source": str(p)})
+    return Recording(t=d["t"], **kw, truth=Truth(**truth_kw) if truth_kw else None, meta=meta)
 
 
 def _load_csv(p: Path, a1: np.ndarray | None, a2: np.ndarray | None) -> Recording:
     text = p.read_text()
     axes: dict[str, np.ndarray] = {}
+    meta: dict[str, Any] = {"source": str(p)}
     body, lineno = [], []
     for i, line in enumerate(text.splitlines(), 1):
         s = line.strip()
@@ -151,6 +182,8 @@ def _load_csv(p: Path, a1: np.ndarray | None, a2: np.ndarray | None) -> Recordin
             key, _, val = s[1:].partition(":")
             if key.strip() in ("axis1", "axis2"):
                 axes[key.strip()] = _axis_arg(key.strip(), val)  # type: ignore[assignment]
+            elif key.strip() == "meta":
+                meta = _meta_from_json(p, val.strip())
         elif s:
             body.append(line)
             lineno.append(i)
@@ -194,7 +227,7 @@ def _load_csv(p: Path, a1: np.ndarray | None, a2: np.ndarray | None) -> Recordin
     truth_kw = {f: col[f"true_{f}"] for f in ("angle", "delta") if f"true_{f}" in col}
     kw["axis1"] = a1 if a1 is not None else axes.get("axis1")
     kw["axis2"] = a2 if a2 is not None else axes.get("axis2")
-    return Recording(t=col["t"], **kw, truth=Truth(**truth_kw) if truth_kw else None, meta={"source": str(p)})
+    return Recording(t=col["t"], **kw, truth=Truth(**truth_kw) if truth_kw else None, meta=meta)
 
 
 def load_rig_mat(path: str | Path, *, axis1: Any = None, axis2: Any = None) -> Recording:

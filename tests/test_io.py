@@ -1,5 +1,7 @@
 """File formats: round trips, the CSV axis comment, errors that name what was expected."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -117,3 +119,30 @@ def test_npz_that_is_not_an_archive_names_the_path(tmp_path):
     with pytest.raises(InputError, match="obj.npz: expected numeric arrays, got array 't' that cannot be read") as ei:
         io.load(tmp_path / "obj.npz")
     assert isinstance(ei.value.__cause__, ValueError)
+
+
+@pytest.mark.parametrize("ext", ["npz", "csv"])
+def test_meta_round_trips_as_json(tmp_path, ext):
+    rec = io.load(Path(__file__).parent / "data" / "data_1D_01.mat")
+    p = tmp_path / f"r.{ext}"
+    io.save(p, rec)
+    back = io.load(p)
+    assert back.meta["format"] == "rig-mat" and back.meta["rate"] == 50.0
+    np.testing.assert_array_equal(back.meta["r_12"], rec.meta["r_12"])  # arrays come back as lists
+    assert back.meta["source"] == str(p)
+    with pytest.raises(InputError, match=r"cannot store meta\['bad'\] \(object\)"):
+        io.save(tmp_path / f"s.{ext}", rec.replace(meta={"bad": object()}))
+
+
+def test_converted_rig_file_is_scored_like_the_original(tmp_path, capsys):
+    """A rig .mat saved as .npz keeps its format tag and reference, so the CLI aligns it the same way."""
+    from imujoint_cli.main import main
+
+    src = Path(__file__).parent / "data" / "data_1D_01.mat"
+    npz = tmp_path / "r.npz"
+    io.save(npz, io.load(src))
+    outs = []
+    for f in (src, npz):
+        assert main(["estimate", str(f), "--method", "filter", "-o", str(tmp_path / f"{f.suffix[1:]}.csv")]) == 0
+        outs.append([ln for ln in capsys.readouterr().out.splitlines() if "RMSE" in ln])
+    assert outs[0] == outs[1] and outs[0]
