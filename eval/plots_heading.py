@@ -85,7 +85,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", default="docs/img/heading_error_vs_inclination.png")
     a = ap.parse_args(argv)
     names = {"filter": "paper filter", "mhe_ori": "fixed-lag 1 s, orientations only",
-             "smoother_ori": "batch, orientations only", "mhe": "fixed-lag 1 s", "smoother": "batch"}
+             "smoother_ori": "batch, orientations only", "mhe": "fixed-lag 1 s", "smoother": "batch",
+             "smoother_rel": "batch, heading + relative tilt"}
     de: dict[str, list[np.ndarray]] = {k: [] for k in (*names.values(), "oracle")}
     ae: dict[str, list[np.ndarray]] = {k: [] for k in de}
     inc = []
