@@ -1,4 +1,4 @@
-"""Throughput and memory of HeadingSmoother and FixedLagSmoother, with the gtsam routes beside them.
+"""Throughput and memory of the heading, relative and fixed-lag smoothers, with the gtsam routes beside them.
 
 Run: ``python benchmarks/bench_smoother.py [--quick]``. One run on one core prints
 
@@ -7,6 +7,8 @@ Run: ``python benchmarks/bench_smoother.py [--quick]``. One run on one core prin
 - the ``"gtsam"`` solver (GaussianFactorGraph of built-in JacobianFactors, gtsam
   elimination) and ``"gtsam_lm"`` (gtsam LM, hinge as CustomFactor) on shorter
   recordings, as ratios to the banded solver;
+- the relative smoother (heading and tilt, axes identified) on the 1-hour recording,
+  as a ratio to the heading smoother;
 - fixed-lag smoother (lag 1 s) ``run`` and ``step`` as multiples of real time at
   100 Hz, beside gtsam's ``IncrementalFixedLagSmoother`` on the same factors;
 - peak resident memory of the batch smoother on the 1-hour recording (child process).
@@ -29,6 +31,7 @@ from synthetic import best_time, hinge_recording  # noqa: E402
 from estimators.fixed_lag import FixedLagSmoother  # noqa: E402
 from estimators.fixed_lag_gtsam import GtsamFixedLagSmoother  # noqa: E402
 from estimators.heading_smoother import HeadingSmoother  # noqa: E402
+from estimators.relative_smoother import RelativeSmoother  # noqa: E402
 
 RATE = 100.0
 
@@ -83,6 +86,15 @@ def main(argv: list[str] | None = None) -> int:
     tl = best_time(lambda: HeadingSmoother(solver="gtsam_lm").run(r_l), 1)
     print(f"solver='gtsam_lm' (gtsam LM, CustomFactor hinge), N={n_l}: {tl:.2f} s, {n_l / tl:,.0f} samples/s = "
           f"{tl / tb:.0f}x the banded time")
+
+    n_r = sizes[-1]
+    tr = best_time(lambda: RelativeSmoother().run(recs[n_r]), 1)
+    n_q = sizes[0]
+    tqb = best_time(lambda: RelativeSmoother().run(recs[n_q]), 1)
+    tqg = best_time(lambda: RelativeSmoother(solver="gtsam").run(recs[n_q]), 1)
+    print(f"\nRelativeSmoother (axes identified, heading smoother x2, banded tilt solve), N={n_r}: {tr:.2f} s, "
+          f"{n_r / tr:,.0f} samples/s = {tr / times[n_r]:.1f}x the HeadingSmoother time; with the tilt problem "
+          f"eliminated by gtsam (solver='gtsam'), N={n_q}: {tqg / tqb:.0f}x the time")
 
     print("\nFixedLagSmoother (lag 1 s)")
     n_f = 60_000 if not a.quick else 6_000
