@@ -41,19 +41,32 @@ def test_csv_axes_from_arguments_override_comment(tmp_path):
     np.testing.assert_array_equal(back.axis2, [0, 0, 1])
 
 
-def test_csv_errors(tmp_path):
+CSV_ERRORS = [
+    ("t,quat1_w,quat1_x\n0,1,0\n", r"field quat1 needs columns \['quat1_w', 'quat1_x', 'quat1_y', 'quat1_z'\]"),
+    ("t,foo\n0,1\n", r"unknown columns \['foo'\]"),
+    ("t,gyr1_x,gyr1_y,gyr1_z\n0,1,a,0\n", "expected numbers in every cell"),
+    ("# axis1: 0 1 0\nt,gyr1_x,gyr1_y,gyr1_z\n0,1,2,3\n\n0.01,1,2,3,4\n",
+     r"expected 4 cells in every row \(one per column\), got 5 on line 5$"),
+    ("t,gyr1_x,gyr1_y,gyr1_z\n0,1,2,3\n0.01,1,2\n", "expected 4 cells in every row .*, got 3 on line 3$"),
+    ("t,gyr1_x,gyr1_y,gyr1_z\n0,1,2,3\n0.01,1,b,3\n",
+     "expected numbers in every cell, got 'b' in column gyr1_y on line 3$"),
+]
+
+
+@pytest.mark.parametrize("text, msg", CSV_ERRORS)
+def test_csv_errors(tmp_path, text, msg):
+    """Each malformed file: an InputError naming what was expected, what came, and where."""
     p = tmp_path / "bad.csv"
-    p.write_text("t,quat1_w,quat1_x\n0,1,0\n")
-    with pytest.raises(InputError, match=r"field quat1 needs columns \['quat1_w', 'quat1_x', 'quat1_y', 'quat1_z'\]"):
+    p.write_text(text)
+    with pytest.raises(InputError, match=msg):
         io.load(p)
-    p.write_text("t,foo\n0,1\n")
-    with pytest.raises(InputError, match=r"unknown columns \['foo'\]"):
-        io.load(p)
-    p.write_text("t,gyr1_x,gyr1_y,gyr1_z\n0,1,a,0\n")
-    with pytest.raises(InputError, match="expected numbers in every cell"):
-        io.load(p)
+
+
+def test_csv_bad_axis_argument(tmp_path):
+    p = tmp_path / "ok.csv"
+    p.write_text("t,gyr1_x,gyr1_y,gyr1_z\n0,1,2,0\n")
     with pytest.raises(InputError, match="axis1: expected three numbers like 0,1,0, got 'x'"):
-        io.load(tmp_path / "bad.csv", axis1="x")
+        io.load(p, axis1="x")
 
 
 def test_unknown_extension_and_missing_file(tmp_path):
@@ -71,19 +84,6 @@ def test_npz_unknown_array(tmp_path):
     p = tmp_path / "a.npz"
     np.savez(p, t=np.arange(3.0), bogus=np.zeros(3))
     with pytest.raises(InputError, match=r"unknown arrays \['bogus'\]"):
-        io.load(p)
-
-
-def test_csv_row_with_wrong_cell_count_names_the_line(tmp_path):
-    p = tmp_path / "bad.csv"
-    p.write_text("# axis1: 0 1 0\nt,gyr1_x,gyr1_y,gyr1_z\n0,1,2,3\n\n0.01,1,2,3,4\n")
-    with pytest.raises(InputError, match=r"expected 4 cells in every row \(one per column\), got 5 on line 5$"):
-        io.load(p)
-    p.write_text("t,gyr1_x,gyr1_y,gyr1_z\n0,1,2,3\n0.01,1,2\n")
-    with pytest.raises(InputError, match="expected 4 cells in every row .*, got 3 on line 3$"):
-        io.load(p)
-    p.write_text("t,gyr1_x,gyr1_y,gyr1_z\n0,1,2,3\n0.01,1,b,3\n")
-    with pytest.raises(InputError, match="expected numbers in every cell, got 'b' in column gyr1_y on line 3$"):
         io.load(p)
 
 
