@@ -157,8 +157,12 @@ def from_two_vectors(a: ArrayLike, b: ArrayLike) -> Array:
     a, b = np.broadcast_arrays(a, b)
     c = np.cross(a, b)
     d = np.sum(a * b, axis=-1, keepdims=True)
-    q = np.concatenate([1.0 + d, c], axis=-1)
-    anti = (1.0 + d[..., 0]) < 1e-12
+    sn = np.linalg.norm(c, axis=-1, keepdims=True)
+    half = 0.5 * np.arctan2(sn, d)  # half the angle, accurate near 0 and near pi (unlike 1 + a.b)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        axis = np.where(sn > 0, c / np.where(sn > 0, sn, 1.0), 0.0)
+    q = np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
+    anti = (d[..., 0] < 0.0) & (sn[..., 0] == 0.0)  # exactly antiparallel: no axis from the cross product
     if np.any(anti):
         ex = np.broadcast_to([1.0, 0.0, 0.0], a.shape)
         ey = np.broadcast_to([0.0, 1.0, 0.0], a.shape)

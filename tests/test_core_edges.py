@@ -46,3 +46,12 @@ def test_plot_unwrapping_keeps_gaps_and_the_reference_branch():
     # an estimate on another 2 pi branch is brought next to the reference
     assert np.nanmax(np.abs(_unwrap_nan(est + 2 * np.pi, ref) - ref)) < 1e-12
     assert np.isnan(_unwrap_nan(np.full(3, np.nan))).all()
+
+
+def test_from_two_vectors_accurate_near_antiparallel():
+    for eps in (1e-6, 1e-9, 1e-11):
+        b = Q.normalize(np.array([eps, 0.0, -1.0]))
+        r = Q.rotate(Q.from_two_vectors([0, 0, 1.0], b), [0, 0, 1.0])
+        assert np.linalg.norm(r - b) < 1e-12
+    r = Q.rotate(Q.from_two_vectors([0, 0, 1.0], [0, 0, -1.0]), [0, 0, 1.0])
+    np.testing.assert_allclose(r, [0, 0, -1.0], atol=1e-15)
