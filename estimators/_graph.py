@@ -77,7 +77,8 @@ class GraphSpec:
         return "random_walk" if self.dim == 1 else "constant_velocity"
 
     def packed(self) -> Array:
-        """Scalars for the compiled kernels."""
+        """Scalars for the compiled kernels (entry 3, ``q_delta``, is informative only: the kernels take
+        per-interval densities, :func:`interval_q_delta`)."""
         k = self.k if math.isfinite(self.k) else 1e300
         return np.array([self.sigma, _ROBUST_CODE[self.robust], k, self.q_delta, self.q_rate,
                          float(self.max_iter), self.tol, float(self.dim)])

@@ -8,7 +8,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from imujoint import Estimate, Recording
-from imujoint.recording import QUAT_TOL, InputError
+from imujoint.checks import is_real
+from imujoint.recording import InputError, unit_quaternions
 
 __all__ = ["Estimator", "check_params_field", "require_orientations", "check_step_time", "step_quat", "step_gyr"]
 
@@ -33,7 +34,7 @@ def check_params_field(name: str, value: float, lo: float, hi: float, lo_open: b
     """Raise ``ValueError`` naming the field, the value and the valid range (a real number, not a bool)."""
     left = "(" if lo_open else "["
     right = ")" if np.isinf(hi) else "]"
-    real = isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool | np.bool_)
+    real = is_real(value)
     ok = real and (lo < value if lo_open else lo <= value) and value <= hi and np.isfinite(value)
     if not ok:
         rng = f"{left}{lo}, {hi}{right}"
@@ -43,7 +44,7 @@ def check_params_field(name: str, value: float, lo: float, hi: float, lo_open: b
 
 def check_step_time(who: str, t: object, previous: float | None) -> float:
     """``t`` of an online ``step`` as float s: finite, real, and later than ``previous`` (None: first step)."""
-    if isinstance(t, bool | np.bool_) or not isinstance(t, int | float | np.integer | np.floating):
+    if not is_real(t):
         raise InputError(f"{who}: expected t as a real number in seconds, got {type(t).__name__} {t!r}")
     tt = float(t)
     if not np.isfinite(tt):
@@ -71,20 +72,14 @@ def _step_row(who: str, name: str, x: object, width: int) -> np.ndarray:
 def step_quat(who: str, name: str, q: object) -> np.ndarray:
     """One orientation (4,) of an online ``step`` as (1, 4), checked and normalised as :class:`Recording` does.
 
-    All NaN is a dropout; partly NaN, inf, or ``|norm - 1| > QUAT_TOL`` raise :class:`InputError`.
+    All NaN is a dropout; partly NaN, inf, or ``|norm - 1| > QUAT_TOL`` raise :class:`InputError`
+    (:func:`imujoint.recording.unit_quaternions`, the rule ``Recording`` applies).
     """
     a = _step_row(who, name, q, 4)
     w, x, y, z = a[0].tolist()
-    if math.isnan(w):
-        return a
-    if abs(math.sqrt(w * w + x * x + y * y + z * z) - 1.0) < 1e-15:  # unit to rounding: Recording keeps it as is
-        return a
-    norm = float(np.linalg.norm(a, axis=1)[0])  # the same operations as Recording, for identical numbers
-    dev = abs(norm - 1.0)
-    if dev > QUAT_TOL:
-        raise InputError(f"{who}: expected {name} a unit quaternion (w, x, y, z) with |norm - 1| <= {QUAT_TOL}, "
-                         f"got norm {norm:.6g}")
-    return a / norm if dev > 4e-16 * 8 else a
+    if math.isnan(w) or abs(math.sqrt(w * w + x * x + y * y + z * z) - 1.0) < 1e-15:
+        return a  # a dropout, or unit to rounding (kept as is): the common case without numpy overhead
+    return unit_quaternions(f"{who}: {name}", a)
 
 
 def step_gyr(who: str, name: str, w: object) -> np.ndarray:

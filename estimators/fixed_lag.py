@@ -468,18 +468,18 @@ class FixedLagSmoother:
         q2 = step_quat(who, "quat2", quat2)
         gyr1 = None if gyr1 is None else step_gyr(who, "gyr1", gyr1)
         gyr2 = None if gyr2 is None else step_gyr(who, "gyr2", gyr2)
-        U, qd = self._odometry_step(float(t), q1[0], q2[0], gyr1, gyr2)
-        self._quats.append((float(t), q1[0], q2[0], U))
+        U, qd = self._odometry_step(t, q1[0], q2[0], gyr1, gyr2)
+        self._quats.append((t, q1[0], q2[0], U))
         q2e = np.empty((1, 4))
         _turn(q2, np.array([U]), q2e)
-        new_x, new_var, idx, xs, var = self._process(np.array([float(t)]), q1, q2e, np.array([qd]))
+        new_x, new_var, idx, xs, var = self._process(np.array([t]), q1, q2e, np.array([qd]))
         finals = [self._quats.popleft() for _ in range(idx.size)]
         fq1 = np.array([f[1] for f in finals]).reshape(-1, 4)
         fq2 = np.array([f[2] for f in finals]).reshape(-1, 4)
         fd = wrap_to_pi(xs[:, 0] + np.array([f[3] for f in finals]))
         d_new = float(wrap_to_pi(new_x[0, 0] + U))
         return FixedLagStep(
-            t=float(t), delta=d_new, delta_std=float(np.sqrt(new_var[0])),
+            t=t, delta=d_new, delta_std=float(np.sqrt(new_var[0])),
             angle=float(self._angle(q1, q2, np.array([d_new]))[0]),
             final_t=np.array([f[0] for f in finals]), final_delta=fd, final_delta_std=np.sqrt(var),
             final_angle=self._angle(fq1, fq2, fd) if idx.size else np.zeros(0),
@@ -509,12 +509,9 @@ class FixedLagSmoother:
             U, gaps = odometry_path(q1, rec.gyr1, q2, rec.gyr2, rec.t, rec.bias1, rec.bias2)
             q2e = np.empty_like(q2)
             _turn(q2, U, q2e)
-            # the first sample has no interval: as in step(), it counts as a gap (its q_delta is never used)
-            gaps = np.concatenate([[True], gaps])
         else:
             U, q2e, gaps = np.zeros(rec.n), q2, None
-        new_x, new_var, idx, xs, var = self._process(rec.t, q1, q2e, interval_q_delta(self._spec, rec.n, gaps[1:])
-                                                     if gaps is not None else interval_q_delta(self._spec, rec.n))
+        new_x, new_var, idx, xs, var = self._process(rec.t, q1, q2e, interval_q_delta(self._spec, rec.n, gaps))
         # queue the window's samples as step() would have, so that step() can continue after run()
         self._quats = deque((float(rec.t[i]), q1[i], q2[i], float(U[i])) for i in self._widx[: int(self._st[0])])
         if odo:

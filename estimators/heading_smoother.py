@@ -39,6 +39,7 @@ from factors.odometry import odometry_path, tilt_scale
 from imujoint import Estimate, Recording
 from imujoint import quat as Q
 from imujoint.angles import correct, joint_angle
+from imujoint.checks import is_integer
 from imujoint.quat import wrap_to_pi
 
 from ._graph import SOLVERS, GraphSpec, solve
@@ -150,7 +151,7 @@ class HeadingGraphParams:
             check_params_field("q_rate", self.q_rate, 0.0, math.inf, lo_open=False)
         check_params_field("delta0_std", self.delta0_std, 0.0, math.inf)
         check_params_field("rate0_std", self.rate0_std, 0.0, math.inf)
-        if not isinstance(self.max_iter, int | np.integer) or isinstance(self.max_iter, bool) or self.max_iter < 1:
+        if not is_integer(self.max_iter) or self.max_iter < 1:
             raise ValueError(f"invalid max_iter={self.max_iter!r} (valid: integer >= 1)")
         check_params_field("tol", self.tol, 0.0, math.inf)
         if self.angle_method not in _ANGLE_METHODS:

@@ -4,7 +4,7 @@ The heading smoother (:class:`~estimators.heading_smoother.HeadingSmoother`)
 turns sensor 2 about the vertical only. What is left is the relative *tilt*
 error of the two orientation estimates (about 1 deg on the rig recordings, from
 the accelerometer corrections of each fusion), and it moves the hinge angle as
-much as heading does (see docs/smoothers.md, "Why the rig targets are not met").
+much as heading does (see docs/smoothers.md, "Why heading correction alone misses the rig targets").
 The hinge constraint also sees that error: after the heading correction, the
 joint axis in E1, ``jE1 = q1 j1``, and the corrected axis of sensor 2,
 ``jE2 = Rz(-delta) q2 j2``, still differ by the small relative rotation ``eps``
@@ -12,9 +12,9 @@ joint axis in E1, ``jE1 = q1 j1``, and the corrected axis of sensor 2,
 ``exp(eps) jE2 = jE1``. This estimator
 
 1. identifies the joint axes in both sensor frames from the data
-   (:func:`hinge_axes`: the principal rotation axis of the relative orientation,
-   alternating with the heading smoother; the axes given in the recording are
-   only the starting point and define the angle's sign),
+   (:func:`hinge_axes`: the principal rotation axis of the relative orientation
+   after a heading-smoother run with the given axes, ``axis_iterations`` rounds; the
+   axes given in the recording are the starting point and define the angle's sign),
 2. runs the heading smoother with those axes,
 3. smooths ``eps(t)`` in one linear least-squares problem over the recording:
    the linearised hinge residual ``jE2 + eps x jE2 - jE1`` per sample (std
@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 from imujoint import Estimate, Recording
 from imujoint import quat as Q
 from imujoint.angles import correct, joint_angle
+from imujoint.checks import is_integer
 from imujoint.recording import InputError
 
 from .base import check_params_field, require_orientations
@@ -94,17 +95,16 @@ def hinge_axes(quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike, axis2: Arra
 
 
 def _system(t: Array, jE1: Array, jE2: Array, sigma: float, tilt_q: float, heading_q: float,
-            prior_std: float) -> tuple[Array, Array, Array, Array, Array]:
-    """Blocks of the linear problem: hinge rows (N, 3, 3) and targets (N, 3), drift whitening (N-1, 3), prior."""
+            prior_std: float) -> tuple[Array, Array, Array, Array]:
+    """Blocks of the linear problem: hinge rows (N, 3, 3) and targets (N, 3), drift whitening (N-1, 3), prior (3,)."""
     valid = np.isfinite(jE1).all(axis=1) & np.isfinite(jE2).all(axis=1)
     v = np.where(valid[:, None], jE2, 0.0)
-    M = -_skew(v) / sigma                       # eps x v = -[v]x eps
+    M = -_skew(v) / sigma  # eps x v = -[v]x eps; zero rows where there is no measurement
     y = np.where(valid[:, None], jE1 - v, 0.0) / sigma
-    M[~valid] = 0.0
     dt = np.diff(t)
     dens = np.array([tilt_q, tilt_q, heading_q])
     W = 1.0 / (dens[None, :] * np.sqrt(dt)[:, None])  # (N-1, 3) whitening of eps_{k+1} - eps_k
-    return M, y, W, valid, np.full(3, 1.0 / prior_std)
+    return M, y, W, np.full(3, 1.0 / prior_std)
 
 
 def smooth_relative_rotation(t: ArrayLike, jE1: ArrayLike, jE2: ArrayLike, *, sigma: float = 0.1,
@@ -126,7 +126,7 @@ def smooth_relative_rotation(t: ArrayLike, jE1: ArrayLike, jE2: ArrayLike, *, si
     n = tt.size
     if a.shape != (n, 3) or b.shape != (n, 3):
         raise InputError(f"smooth_relative_rotation: expected jE1, jE2 of shape ({n}, 3), got {a.shape}, {b.shape}")
-    M, y, W, _, P = _system(tt, a, b, sigma, tilt_q, heading_q, prior_std)
+    M, y, W, P = _system(tt, a, b, sigma, tilt_q, heading_q, prior_std)
     if solver == "gtsam":
         return _solve_gtsam(M, y, W, P)
     # normal equations, block tridiagonal with 3x3 blocks: H = blkdiag(M^T M) + drift + prior
@@ -215,7 +215,7 @@ class RelativeSmootherParams:
         if not isinstance(self.identify_axes, bool):
             raise ValueError(f"invalid identify_axes={self.identify_axes!r} (valid: True, False)")
         it = self.axis_iterations
-        if isinstance(it, bool) or not isinstance(it, int | np.integer) or it < 1:
+        if not is_integer(it) or it < 1:
             raise ValueError(f"invalid axis_iterations={it!r} (valid: integer >= 1)")
         if self.solver not in _SOLVERS:
             raise ValueError(f'invalid solver "{self.solver}" (valid: {", ".join(_SOLVERS)})')
@@ -247,11 +247,13 @@ class RelativeSmoother:
         p = self.params
         j1, j2, used = np.array(a1), np.array(a2), 0
         stage = HeadingSmoother(**p.heading)
+        staged = rec  # the recording the heading stage sees: with the axes identified so far
         if p.identify_axes:
             for _ in range(p.axis_iterations):
-                d = stage.run(rec.replace(axis1=j1, axis2=j2)).delta
+                d = stage.run(staged).delta
                 j1, j2, used = hinge_axes(q1, correct(q2, d), a1, a2, p.min_rotation)
-        head = stage.run(rec.replace(axis1=j1, axis2=j2))
+                staged = rec.replace(axis1=j1, axis2=j2)
+        head = stage.run(staged)
         q2c = correct(q2, head.delta)
         eps = smooth_relative_rotation(rec.t, Q.rotate(q1, j1), Q.rotate(q2c, j2), sigma=p.sigma, tilt_q=p.tilt_q,
                                        heading_q=p.heading_q, prior_std=p.prior_std, solver=p.solver)

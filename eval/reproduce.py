@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from imujoint.checks import is_integer
+
 from .plots import save_figure
 from .study import ORACLE, RunSpec, run_study, summarize
 
@@ -48,7 +50,7 @@ def _prepare(who: str, out: str | Path, methods: Sequence[str] | None, runs: int
     """The output folder (created now, before any run) and the checked method names of a reproduction."""
     from estimators.registry import METHODS
 
-    if runs is not None and (isinstance(runs, bool) or not isinstance(runs, int | np.integer) or runs < 1):
+    if runs is not None and (not is_integer(runs) or runs < 1):
         raise ValueError(f"{who}: expected runs as an integer >= 1, got {runs!r}")
     names = tuple(methods) if methods else default_methods()
     valid = (*METHODS, ORACLE)

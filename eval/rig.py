@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 import imujoint
-from eval.alignment import AlignmentParams, align_reference, aligned_recording
+from eval.alignment import AlignmentParams, ReferenceAlignment, align_reference, aligned_recording
 from eval.metrics import NEAR_VERTICAL_DEG, rmse_deg
 from imujoint import Recording
 from imujoint import quat as Q
@@ -51,6 +51,7 @@ __all__ = [
     "rig_dir",
     "trial_paths",
     "cli_trial_paths",
+    "prepare_trial",
     "evaluate_trial",
     "rig_table",
     "format_table",
@@ -217,6 +218,19 @@ def cli_trial_paths(shared: str | Path | None) -> list[Path]:
 # --- evaluation ---------------------------------------------------------------------------------------------------
 
 
+def prepare_trial(path: str | Path, orientation: str = ORIENTATION, params: AlignmentParams | None = None
+                  ) -> tuple[Recording, ReferenceAlignment, Recording, NDArray[np.bool_]]:
+    """A rig trial as loaded, its reference alignment, the aligned recording with orientations from
+    ``orientation``, and the mask (N,) of scored samples (no reference glitch, a reference angle)."""
+    rec = imujoint.io.load(Path(path))
+    aligned, al = align_reference(rec, params)
+    oriented = imujoint.orient(aligned, orientation)
+    truth = oriented.truth
+    if truth is None or truth.angle is None or truth.axis_inclination is None:
+        raise ValueError(f"{path}: expected a reference angle and axis inclination after alignment")
+    return rec, al, oriented, al.mask & np.isfinite(truth.angle)
+
+
 def evaluate_trial(
     path: str | Path,
     methods: Mapping[str, AngleMethod] | None = None,
@@ -258,12 +272,9 @@ def evaluate_trial(
     """
     methods = METHODS if methods is None else methods
     p = Path(path)
-    rec = imujoint.io.load(p)
-    aligned, al = align_reference(rec, params)
-    oriented = imujoint.orient(aligned, orientation)
-    truth = aligned.truth
+    rec, al, oriented, ok = prepare_trial(p, orientation, params)
+    truth = oriented.truth
     assert truth is not None and truth.angle is not None and truth.axis_inclination is not None
-    ok = al.mask & np.isfinite(truth.angle)
     near = np.degrees(truth.axis_inclination[ok]) < NEAR_VERTICAL_DEG
     row: dict[str, Any] = {
         "trial": p.stem,

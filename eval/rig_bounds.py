@@ -35,13 +35,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-import imujoint
 from estimators.registry import make
-from eval.alignment import AlignmentParams, align_reference
+from eval.alignment import AlignmentParams
 from eval.metrics import angle_error, rmse_deg
 from eval.plots import save_figure
 from eval.plots_heading import binned_rms
-from eval.rig import ORIENTATION, MethodUnavailable, cli_trial_paths, qmt_delta, reference_delta
+from eval.rig import ORIENTATION, MethodUnavailable, cli_trial_paths, prepare_trial, qmt_delta, reference_delta
 from factors.drift import Q_DELTA_ODOMETRY
 from imujoint import Recording
 from imujoint import quat as Q
@@ -62,16 +61,17 @@ BOUND_THRESHOLDS_DEG: tuple[float, ...] = (75.0, 60.0, 45.0, 30.0)
 def oriented_trial(path: str | Path, params: AlignmentParams | None = None) -> tuple[Recording, NDArray[np.bool_]]:
     """A rig trial with the aligned reference and vqf 6D orientations, and the mask of scored samples (N,).
 
-    The same steps as :func:`eval.rig.evaluate_trial`: reference glitches and samples
-    without a reference angle are outside the mask.
+    The same steps as :func:`eval.rig.evaluate_trial` (:func:`eval.rig.prepare_trial`).
     """
-    rec = imujoint.io.load(Path(path))
-    aligned, al = align_reference(rec, params)
-    oriented = imujoint.orient(aligned, ORIENTATION)
-    truth = oriented.truth
-    if truth is None or truth.angle is None or truth.axis_inclination is None:
-        raise ValueError(f"{path}: expected a reference angle and axis inclination after alignment")
-    return oriented, al.mask & np.isfinite(truth.angle)
+    _, _, oriented, mask = prepare_trial(path, ORIENTATION, params)
+    return oriented, mask
+
+
+def _tilt_regressor(rec: Recording) -> tuple[Array, Array]:
+    """``|h|`` and ``s = |j_z| / |h|`` (N,) of sensor 1's joint axis in E1 (``|h|`` floored at 1e-3 in ``s``)."""
+    j1e = Q.rotate(rec.quat1, rec.axis1)
+    h = np.hypot(j1e[:, 0], j1e[:, 1])
+    return h, np.abs(j1e[:, 2]) / np.maximum(h, 1e-3)
 
 
 def inclination_bias_fit(rec: Recording, mask: NDArray[np.bool_]) -> tuple[float, float]:
@@ -82,11 +82,10 @@ def inclination_bias_fit(rec: Recording, mask: NDArray[np.bool_]) -> tuple[float
     for what modelling this bias could give, not an estimator.
     """
     j1e, j2e = axes_in_earth(rec.quat1, rec.quat2, rec.axis1, rec.axis2)
-    h = np.hypot(j1e[:, 0], j1e[:, 1])
+    h, s = _tilt_regressor(rec)
     e = Q.wrap_to_pi(heading_offset(j1e, j2e) - reference_delta(rec))
     m = mask & (h > 0.5) & np.isfinite(e)
-    x = np.abs(j1e[m, 2]) / h[m]
-    c, *_ = np.linalg.lstsq(np.column_stack([np.ones(x.size), x]), e[m], rcond=None)
+    c, *_ = np.linalg.lstsq(np.column_stack([np.ones(m.sum()), s[m]]), e[m], rcond=None)
     return float(c[0]), float(c[1])
 
 
@@ -100,8 +99,7 @@ def heading_estimates(rec: Recording, mask: NDArray[np.bool_]) -> dict[str, Arra
     """
     out = {"smoother": make("smoother").run(rec).delta}
     _, c1 = inclination_bias_fit(rec, mask)
-    j1e = Q.rotate(rec.quat1, rec.axis1)
-    s = np.abs(j1e[:, 2]) / np.maximum(np.hypot(j1e[:, 0], j1e[:, 1]), 1e-3)
+    _, s = _tilt_regressor(rec)
     turned = rec.replace(quat2=Q.mul(Q.rot_z(-c1 * np.nan_to_num(s)), rec.quat2))
     # odometry off, as the turn is not a motion the gyroscopes saw, with the drift noise of the default (which
     # uses odometry; on 6D orientations the odometry is ~0, so this is the default smoother on other inputs)

@@ -18,6 +18,7 @@ import numpy as np
 from estimators.registry import make
 from imujoint import Estimate, Recording
 from imujoint.angles import correct, joint_angle
+from imujoint.checks import is_integer
 
 from .metrics import rmse_deg, split_rmse_deg
 
@@ -130,7 +131,7 @@ def run_study(specs: Sequence[RunSpec], *, workers: int | None = None, progress:
     """
     from tqdm import tqdm
 
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int | np.integer)):
+    if workers is not None and not is_integer(workers):
         raise ValueError(f"invalid workers={workers!r} (valid: an integer >= 1, or None for one per CPU)")
     n_workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if n_workers < 1:

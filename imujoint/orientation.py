@@ -16,6 +16,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from .checks import is_real
 from .recording import InputError, Recording
 
 __all__ = ["orient", "fuse", "METHODS", "OrientationMethod", "uniform_sample_time", "check_vqf_params"]
@@ -71,7 +72,7 @@ def check_vqf_params(vqf_params: Mapping[str, Any] | None, ts: float) -> dict[st
             if not isinstance(v, bool | np.bool_):
                 raise ValueError(f"invalid vqf parameter {k}={v!r} (valid: True or False)")
             continue
-        ok = isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool) and np.isfinite(v)
+        ok = is_real(v) and np.isfinite(v)
         if not ok:
             raise ValueError(f"invalid vqf parameter {k}={v!r} (valid: a finite number)")
         if k in ("tauAcc", "restFilterTau"):

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Recording", "Truth", "Estimate", "InputError", "QUAT_TOL", "SIGNAL_FIELDS"]
+__all__ = ["Recording", "Truth", "Estimate", "InputError", "QUAT_TOL", "SIGNAL_FIELDS", "unit_quaternions"]
 
 Array = NDArray[np.float64]
 
@@ -88,20 +88,27 @@ def _signal(name: str, x: Any, n: int, width: int, allow_nan: bool = True) -> Ar
     return a
 
 
-def _quat(name: str, x: Any, n: int, allow_nan: bool = True) -> Array:
-    a = np.array(_signal(name, x, n, 4, allow_nan))
+def unit_quaternions(name: str, a: Array) -> Array:
+    """Rows of ``a`` (n, 4) within ``QUAT_TOL`` of unit norm, normalised in place (NaN rows kept); else InputError.
+
+    Rows already unit to rounding are kept bit-exact (renormalising is not idempotent).
+    The one rule for every quaternion input: :class:`Recording` fields and online ``step`` calls.
+    """
     norm = np.linalg.norm(a, axis=1)
     ok = np.isnan(norm)
     dev = np.abs(norm - 1.0)
     if np.any(~ok & (dev > QUAT_TOL)):
         bad = int(np.flatnonzero(~ok & (dev > QUAT_TOL))[0])
-        raise InputError(
-            f"{name}: expected unit quaternions (w, x, y, z) with |norm - 1| <= {QUAT_TOL}, "
-            f"got norm {norm[bad]:.6g} at row {bad}"
-        )
-    # rows already unit to rounding are kept bit-exact (renormalising is not idempotent)
+        what, where = ("unit quaternions", f" at row {bad}") if a.shape[0] > 1 else ("a unit quaternion", "")
+        raise InputError(f"{name}: expected {what} (w, x, y, z) with |norm - 1| <= {QUAT_TOL}, "
+                         f"got norm {norm[bad]:.6g}{where}")
     fix = ~ok & (dev > 4e-16 * 8)
     a[fix] /= norm[fix, None]
+    return a
+
+
+def _quat(name: str, x: Any, n: int, allow_nan: bool = True) -> Array:
+    a = unit_quaternions(name, np.array(_signal(name, x, n, 4, allow_nan)))
     a.setflags(write=False)
     return a
 
