@@ -1,0 +1,379 @@
+"""Compiled linear algebra of block-tridiagonal systems with a dense border ("arrowhead").
+
+The normal equations of every graph of this project have one block ``x_k`` (dimension ``d``) per
+time step, coupled only to its neighbours ``x_{k-1}``, ``x_{k+1}``, plus ``m`` global variables ``p``
+(constant biases, joint axes, ...) coupled to every step::
+
+        [ D_0  O_0^T                 B_0^T ]
+        [ O_0  D_1   O_1^T           B_1^T ]
+    H = [      O_1   D_2   ...       ...   ]      D_k = H[x_k, x_k]      (n, d, d)
+        [            ...   D_{n-1}   B_n^T ]      O_k = H[x_{k+1}, x_k]  (n-1, d, d)
+        [ B_0  B_1   ...   B_{n-1}   C     ]      B_k = H[p, x_k]        (n, m, d),  C = H[p, p] (m, m)
+
+:func:`block_solve` eliminates the chain in time order (block Cholesky of the Schur complements,
+what gtsam's sequential elimination does with the natural ordering), then the border through its
+Schur complement ``C - B T^-1 B^T``: O(n d^3 + n d^2 m + m^3) time, O(n d (d + m)) memory.
+:func:`block_marginals` gives the exact diagonal and first off-diagonal blocks of ``H^-1`` by the
+backward covariance recursion (the Rauch-Tung-Striebel form) plus the border's low-rank term.
+
+Every function here is ``numba.njit`` and allocation-light, so fixed-lag windows can call it from
+compiled code. Small dense blocks are factorised by hand-written Cholesky (no LAPACK call per block).
+
+References
+----------
+F. Dellaert, M. Kaess, "Factor Graphs for Robot Perception", Foundations and Trends in Robotics
+6(1-2), 2017, doi:10.1561/2300000043 (elimination of chains, marginals from the Bayes net).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["block_solve", "block_marginals", "chol_inverse"]
+
+
+@numba.njit(cache=True)
+def chol_inverse(A, d, out, L):  # pragma: no cover - compiled
+    """``out[:d, :d] = A^-1`` for symmetric positive definite ``A[:d, :d]``; ``L`` (d, d) workspace.
+
+    Returns False (``out`` undefined) if ``A`` is not positive definite to working precision.
+    """
+    scale = 0.0
+    for i in range(d):
+        scale = max(scale, abs(A[i, i]))
+    eps = 1e-13 * scale if scale > 0.0 else 1e-300
+    for j in range(d):
+        s = A[j, j]
+        for c in range(j):
+            s -= L[j, c] * L[j, c]
+        if not (s > eps):
+            return False
+        L[j, j] = np.sqrt(s)
+        for i in range(j + 1, d):
+            s = A[i, j]
+            for c in range(j):
+                s -= L[i, c] * L[j, c]
+            L[i, j] = s / L[j, j]
+        for i in range(j):
+            L[i, j] = 0.0
+    # inverse of L (lower), in place into out as Linv (lower)
+    for i in range(d):
+        for j in range(d):
+            out[i, j] = 0.0
+    for j in range(d):
+        out[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, d):
+            s = 0.0
+            for c in range(j, i):
+                s -= L[i, c] * out[c, j]
+            out[i, j] = s / L[i, i]
+    # A^-1 = Linv^T Linv, computed into L (free now), then copied
+    for i in range(d):
+        for j in range(i + 1):
+            s = 0.0
+            for c in range(i, d):
+                s += out[c, i] * out[c, j]
+            L[i, j] = s
+            L[j, i] = s
+    for i in range(d):
+        for j in range(d):
+            out[i, j] = L[i, j]
+    return True
+
+
+@numba.njit(cache=True)
+def block_solve(D, O, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - compiled
+    """Solve ``(H + damping * diag(max(diag H, min_diag))) s = -g`` for the arrowhead ``H`` above.
+
+    Parameters
+    ----------
+    D (n, d, d), O (max(n-1, 0), d, d), Bd (n, m, d), C (m, m), gx (n, d), gp (m,)
+        Blocks of ``H`` and the gradient ``g``.
+    damping : float
+        Levenberg-Marquardt damping (0: Gauss-Newton), scaled by each diagonal entry of ``H``
+        clipped below at ``min_diag``.
+
+    Returns
+    -------
+    dx (n, d), dp (m,)
+        The step.
+    Sinv (n, d, d)
+        Inverses of the chain's Schur blocks (for :func:`block_marginals`).
+    W (n, d, m)
+        ``T^-1 B^T`` (for :func:`block_marginals`).
+    Spinv (m, m)
+        Inverse of the border's Schur complement.
+    bad : int
+        -1 on success; else the step whose Schur block is not positive definite, or ``n`` for the border.
+    """
+    n, d = gx.shape
+    m = gp.shape[0]
+    ncol = 1 + m
+    Sinv = np.zeros((n, d, d))
+    Z = np.zeros((n, d, ncol))
+    S = np.zeros((d, d))
+    M = np.zeros((d, d))
+    L = np.zeros((max(d, m), max(d, m)))
+    dx = np.zeros((n, d))
+    dp = np.zeros(m)
+    W = np.zeros((n, d, m))
+    Spinv = np.zeros((m, m))
+    for k in range(n):
+        for a in range(d):
+            for b in range(d):
+                S[a, b] = D[k, a, b]
+            if damping > 0.0:
+                S[a, a] += damping * max(D[k, a, a], min_diag)
+            Z[k, a, 0] = gx[k, a]
+            for c in range(m):
+                Z[k, a, 1 + c] = Bd[k, c, a]
+        if k > 0:
+            # M = O_{k-1} Sinv_{k-1}; S -= M O_{k-1}^T; Z_k -= M Z_{k-1}
+            for a in range(d):
+                for b in range(d):
+                    s = 0.0
+                    for c in range(d):
+                        s += O[k - 1, a, c] * Sinv[k - 1, c, b]
+                    M[a, b] = s
+            for a in range(d):
+                for b in range(d):
+                    s = 0.0
+                    for c in range(d):
+                        s += M[a, c] * O[k - 1, b, c]
+                    S[a, b] -= s
+                for j in range(ncol):
+                    s = 0.0
+                    for c in range(d):
+                        s += M[a, c] * Z[k - 1, c, j]
+                    Z[k, a, j] -= s
+        if not chol_inverse(S, d, Sinv[k], L):
+            return dx, dp, Sinv, W, Spinv, k
+    # back substitution: Y_k = Sinv_k (Z_k - O_k^T Y_{k+1}); Y = [u | W] = T^-1 [gx | B^T]
+    Y = np.zeros((d, ncol))
+    Ynext = np.zeros((d, ncol))
+    R = np.zeros((d, ncol))
+    for k in range(n - 1, -1, -1):
+        for a in range(d):
+            for j in range(ncol):
+                s = Z[k, a, j]
+                if k < n - 1:
+                    for c in range(d):
+                        s -= O[k, c, a] * Ynext[c, j]
+                R[a, j] = s
+        for a in range(d):
+            for j in range(ncol):
+                s = 0.0
+                for c in range(d):
+                    s += Sinv[k, a, c] * R[c, j]
+                Y[a, j] = s
+        for a in range(d):
+            dx[k, a] = -Y[a, 0]
+            for c in range(m):
+                W[k, a, c] = Y[a, 1 + c]
+            for j in range(ncol):
+                Ynext[a, j] = Y[a, j]
+    if m > 0:
+        # Sp = C - sum_k B_k W_k ; rhs = sum_k B_k u_k - gp ; u_k = -dx_k (so far)
+        Sp = np.zeros((m, m))
+        rhs = np.zeros(m)
+        for a in range(m):
+            for b in range(m):
+                Sp[a, b] = C[a, b]
+            if damping > 0.0:
+                Sp[a, a] += damping * max(C[a, a], min_diag)
+            rhs[a] = -gp[a]
+        for k in range(n):
+            for a in range(m):
+                s = 0.0
+                for c in range(d):
+                    s -= Bd[k, a, c] * dx[k, c]
+                rhs[a] += s
+                for b in range(m):
+                    s = 0.0
+                    for c in range(d):
+                        s += Bd[k, a, c] * W[k, c, b]
+                    Sp[a, b] -= s
+        if not chol_inverse(Sp, m, Spinv, L):
+            return dx, dp, Sinv, W, Spinv, n
+        for a in range(m):
+            s = 0.0
+            for b in range(m):
+                s += Spinv[a, b] * rhs[b]
+            dp[a] = s
+        for k in range(n):
+            for a in range(d):
+                s = 0.0
+                for c in range(m):
+                    s += W[k, a, c] * dp[c]
+                dx[k, a] -= s
+    return dx, dp, Sinv, W, Spinv, -1
+
+
+@numba.njit(cache=True)
+def block_marginals(Sinv, O, W, Spinv):  # pragma: no cover - compiled
+    """Exact blocks of ``H^-1`` from the factorisation of :func:`block_solve` (undamped).
+
+    Returns ``cov_x`` (n, d, d) = cov(x_k), ``cov_next`` (max(n-1, 0), d, d) = cov(x_{k+1}, x_k),
+    ``cov_xp`` (n, d, m) = cov(x_k, p), ``cov_p`` (m, m).
+    """
+    n, d, _ = Sinv.shape
+    m = Spinv.shape[0]
+    cov_x = np.zeros((n, d, d))
+    cov_next = np.zeros((max(n - 1, 0), d, d))
+    cov_xp = np.zeros((n, d, m))
+    G = np.zeros((d, d))
+    GP = np.zeros((d, d))
+    if n > 0:
+        for a in range(d):
+            for b in range(d):
+                cov_x[n - 1, a, b] = Sinv[n - 1, a, b]
+    for k in range(n - 2, -1, -1):
+        # G_k = Sinv_k O_k^T ; P_k = Sinv_k + G_k P_{k+1} G_k^T ; cov(x_{k+1}, x_k) = -P_{k+1} G_k^T
+        for a in range(d):
+            for b in range(d):
+                s = 0.0
+                for c in range(d):
+                    s += Sinv[k, a, c] * O[k, b, c]
+                G[a, b] = s
+        for a in range(d):
+            for b in range(d):
+                s = 0.0
+                for c in range(d):
+                    s += G[a, c] * cov_x[k + 1, c, b]
+                GP[a, b] = s
+        for a in range(d):
+            for b in range(d):
+                s = Sinv[k, a, b]
+                for c in range(d):
+                    s += GP[a, c] * G[b, c]
+                cov_x[k, a, b] = s
+                cov_next[k, b, a] = -GP[a, b]
+    if m > 0:
+        # border: cov_x += W Spinv W^T, cov_next += W_{k+1} Spinv W_k^T, cov_xp = -W Spinv
+        for k in range(n):
+            for a in range(d):
+                for b in range(m):
+                    s = 0.0
+                    for c in range(m):
+                        s += W[k, a, c] * Spinv[c, b]
+                    cov_xp[k, a, b] = -s
+        for k in range(n):
+            for a in range(d):
+                for b in range(d):
+                    s = 0.0
+                    for c in range(m):
+                        s -= cov_xp[k, a, c] * W[k, b, c]
+                    cov_x[k, a, b] += s
+                    if k + 1 < n:
+                        s = 0.0
+                        for c in range(m):
+                            s -= cov_xp[k + 1, a, c] * W[k, b, c]
+                        cov_next[k, a, b] += s
+    return cov_x, cov_next, cov_xp, Spinv.copy()
+
+
+@numba.njit(cache=True)
+def accumulate(Hd, Ho, Hb, Hpp, gx, gp, k, r, J0, J1, Jp, w, has0, has1, hasp):  # pragma: no cover - compiled
+    """Add ``w_i J_i^T J_i`` and ``w_i J_i^T r_i`` of a batch of factors into the arrowhead arrays.
+
+    Factor ``i`` touches ``x_{k_i}`` (``J0[i]``, if ``has0``), ``x_{k_i + 1}`` (``J1[i]``, if ``has1``)
+    and ``p`` (``Jp[i]``, if ``hasp``). Returns ``0.5 * sum_i w_i |r_i|^2``.
+    """
+    N, nr = r.shape
+    d = Hd.shape[1]
+    m = Hpp.shape[0]
+    total = 0.0
+    for i in range(N):
+        wi = w[i]
+        if wi == 0.0:
+            continue
+        ki = k[i]
+        rr = 0.0
+        for q in range(nr):
+            rr += r[i, q] * r[i, q]
+        total += 0.5 * wi * rr
+        if has0:
+            for a in range(d):
+                s = 0.0
+                for q in range(nr):
+                    s += J0[i, q, a] * r[i, q]
+                gx[ki, a] += wi * s
+                for b in range(d):
+                    s = 0.0
+                    for q in range(nr):
+                        s += J0[i, q, a] * J0[i, q, b]
+                    Hd[ki, a, b] += wi * s
+        if has1:
+            for a in range(d):
+                s = 0.0
+                for q in range(nr):
+                    s += J1[i, q, a] * r[i, q]
+                gx[ki + 1, a] += wi * s
+                for b in range(d):
+                    s = 0.0
+                    for q in range(nr):
+                        s += J1[i, q, a] * J1[i, q, b]
+                    Hd[ki + 1, a, b] += wi * s
+            if has0:
+                for a in range(d):
+                    for b in range(d):
+                        s = 0.0
+                        for q in range(nr):
+                            s += J1[i, q, a] * J0[i, q, b]
+                        Ho[ki, a, b] += wi * s
+        if hasp:
+            for a in range(m):
+                s = 0.0
+                for q in range(nr):
+                    s += Jp[i, q, a] * r[i, q]
+                gp[a] += wi * s
+                for b in range(m):
+                    s = 0.0
+                    for q in range(nr):
+                        s += Jp[i, q, a] * Jp[i, q, b]
+                    Hpp[a, b] += wi * s
+                if has0:
+                    for b in range(d):
+                        s = 0.0
+                        for q in range(nr):
+                            s += Jp[i, q, a] * J0[i, q, b]
+                        Hb[ki, a, b] += wi * s
+                if has1:
+                    for b in range(d):
+                        s = 0.0
+                        for q in range(nr):
+                            s += Jp[i, q, a] * J1[i, q, b]
+                        Hb[ki + 1, a, b] += wi * s
+    return total
+
+
+@numba.njit(cache=True)
+def quadratic_form(Hd, Ho, Hb, Hpp, gx, gp, dx, dp):  # pragma: no cover - compiled
+    """``g^T s + 0.5 s^T H s`` for the step ``s = (dx, dp)``: the change of the linearised cost."""
+    n, d = gx.shape
+    m = gp.shape[0]
+    lin = 0.0
+    quad = 0.0
+    for k in range(n):
+        for a in range(d):
+            lin += gx[k, a] * dx[k, a]
+            s = 0.0
+            for b in range(d):
+                s += Hd[k, a, b] * dx[k, b]
+            quad += dx[k, a] * s
+            if k + 1 < n:
+                s = 0.0
+                for b in range(d):
+                    s += Ho[k, a, b] * dx[k, b]
+                quad += 2.0 * dx[k + 1, a] * s
+        for a in range(m):
+            s = 0.0
+            for b in range(d):
+                s += Hb[k, a, b] * dx[k, b]
+            quad += 2.0 * dp[a] * s
+    for a in range(m):
+        lin += gp[a] * dp[a]
+        for b in range(m):
+            quad += dp[a] * Hpp[a, b] * dp[b]
+    return lin + 0.5 * quad

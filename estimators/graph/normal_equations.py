@@ -1,0 +1,177 @@
+"""Gauss-Newton normal equations of a chain-in-time graph with global variables.
+
+Factors are added in batches of one type (vectorised residuals and Jacobians, whitened by the
+factor code, robust losses as iteratively reweighted least-squares weights); the compiled kernels
+of :mod:`estimators.graph.blocks` scatter them into the block-tridiagonal-with-border matrix and solve.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from estimators.graph.blocks import accumulate, block_marginals, block_solve, quadratic_form
+
+__all__ = ["NormalEquations", "Marginals"]
+
+Array = NDArray[np.float64]
+
+_MIN_DIAG = 1e-6  # floor of the Levenberg-Marquardt scaling diag(H), as in Ceres' min_diagonal
+
+
+@dataclass(frozen=True)
+class Marginals:
+    """Blocks of the covariance ``H^-1`` at the linearisation point.
+
+    ``x`` (n, d, d) cov(x_k); ``x_next`` (n-1, d, d) cov(x_{k+1}, x_k); ``xp`` (n, d, m) cov(x_k, p);
+    ``p`` (m, m) cov(p). Units: those of the tangent coordinates (rad for rotations).
+    """
+
+    x: Array
+    x_next: Array
+    xp: Array
+    p: Array
+
+
+def _batch(name: str, a: object, n_rows: int, nr: int, dim: int) -> Array:
+    arr = np.ascontiguousarray(a, dtype=float)
+    if arr.shape != (n_rows, nr, dim):
+        raise ValueError(f"NormalEquations.add: expected {name} of shape ({n_rows}, {nr}, {dim}), got {arr.shape}")
+    return arr
+
+
+class NormalEquations:
+    """``H`` and ``g`` of ``0.5 * sum_i w_i |r_i(x + s)|^2 ~ const + g^T s + 0.5 s^T H s``.
+
+    Parameters
+    ----------
+    n : int
+        Number of per-step variables ``x_0 .. x_{n-1}``.
+    d : int
+        Tangent dimension of each ``x_k``.
+    m : int
+        Number of global variables ``p`` (0 for none).
+    """
+
+    def __init__(self, n: int, d: int, m: int = 0) -> None:
+        if n < 1 or d < 1 or m < 0:
+            raise ValueError(f"NormalEquations: expected n >= 1, d >= 1, m >= 0, got n={n}, d={d}, m={m}")
+        self.n, self.d, self.m = int(n), int(d), int(m)
+        self.H_diag = np.zeros((n, d, d))
+        self.H_off = np.zeros((max(n - 1, 0), d, d))
+        self.H_border = np.zeros((n, m, d))
+        self.H_pp = np.zeros((m, m))
+        self.g_x = np.zeros((n, d))
+        self.g_p = np.zeros(m)
+        #: 0.5 * sum of the weighted squared residuals added (the Gauss-Newton model's constant)
+        self.quadratic_cost = 0.0
+        self._factor: tuple | None = None
+
+    def add(self, k: object, r: object, J0: object = None, J1: object = None, Jp: object = None,
+            w: object = None) -> None:
+        """Add a batch of ``N`` factors.
+
+        Parameters
+        ----------
+        k : (N,) int or None
+            Step of the first variable of each factor (``None`` when only ``Jp`` is given).
+        r : (N, nr)
+            Whitened residuals.
+        J0, J1 : (N, nr, d), optional
+            Jacobians with respect to ``x_k`` and ``x_{k+1}``.
+        Jp : (N, nr, m), optional
+            Jacobian with respect to ``p``.
+        w : (N,), optional
+            Weights (robust IRLS weights; default 1). Rows with weight 0 are skipped.
+        """
+        rr = np.ascontiguousarray(r, dtype=float)
+        if rr.ndim == 1:
+            rr = rr[:, None]
+        if rr.ndim != 2:
+            raise ValueError(f"NormalEquations.add: expected r of shape (N, nr), got {rr.shape}")
+        N, nr = rr.shape
+        if J0 is None and J1 is None and Jp is None:
+            raise ValueError("NormalEquations.add: a factor needs at least one of J0, J1, Jp")
+        if k is None:
+            if J0 is not None or J1 is not None:
+                raise ValueError("NormalEquations.add: k is required with J0 or J1")
+            kk = np.zeros(N, dtype=np.int64)
+        else:
+            kk = np.ascontiguousarray(k, dtype=np.int64).reshape(-1)
+            if kk.shape != (N,):
+                raise ValueError(f"NormalEquations.add: expected k of shape ({N},), got {kk.shape}")
+            hi = self.n - 1 if J1 is None else self.n - 2
+            if N and (kk.min() < 0 or kk.max() > hi):
+                raise ValueError(f"NormalEquations.add: k must lie in [0, {hi}], got [{kk.min()}, {kk.max()}]")
+        empty = np.zeros((0, nr, self.d))
+        a0 = empty if J0 is None else _batch("J0", J0, N, nr, self.d)
+        a1 = empty if J1 is None else _batch("J1", J1, N, nr, self.d)
+        if Jp is not None and self.m == 0:
+            raise ValueError("NormalEquations.add: Jp given but the problem has no global variables (m=0)")
+        ap = np.zeros((0, nr, self.m)) if Jp is None else _batch("Jp", Jp, N, nr, self.m)
+        ww = np.ones(N) if w is None else np.ascontiguousarray(w, dtype=float).reshape(-1)
+        if ww.shape != (N,):
+            raise ValueError(f"NormalEquations.add: expected w of shape ({N},), got {ww.shape}")
+        self._factor = None
+        self.quadratic_cost += accumulate(self.H_diag, self.H_off, self.H_border, self.H_pp, self.g_x, self.g_p,
+                                          kk, rr, a0, a1, ap, ww, J0 is not None, J1 is not None, Jp is not None)
+
+    def add_diag(self, k: object, info: object) -> None:
+        """``H[x_k, x_k] += info`` for each row (``info`` (N, d, d) symmetric), no gradient."""
+        kk = np.asarray(k, dtype=np.int64).reshape(-1)
+        inf = np.asarray(info, dtype=float)
+        if inf.shape != (kk.size, self.d, self.d):
+            raise ValueError(f"NormalEquations.add_diag: expected info of shape ({kk.size}, {self.d}, {self.d}), "
+                             f"got {inf.shape}")
+        self._factor = None
+        np.add.at(self.H_diag, kk, inf)
+
+    def _factorise(self, damping: float) -> tuple:
+        O = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
+        dx, dp, Sinv, W, Spinv, bad = block_solve(self.H_diag, O, self.H_border, self.H_pp, self.g_x, self.g_p,
+                                                  float(damping), _MIN_DIAG)
+        if bad >= 0:
+            where = "the global variables" if bad == self.n else f"step {bad}"
+            raise np.linalg.LinAlgError(f"normal equations not positive definite at {where} "
+                                        f"(damping {damping:g}): a variable without a constraining factor?")
+        return dx, dp, Sinv, W, Spinv
+
+    def solve(self, damping: float = 0.0) -> tuple[Array, Array]:
+        """The step ``s = -(H + damping * diag(H))^-1 g``: ``dx`` (n, d), ``dp`` (m,)."""
+        if not damping >= 0.0:
+            raise ValueError(f"NormalEquations.solve: expected damping >= 0, got {damping}")
+        dx, dp, Sinv, W, Spinv = self._factorise(damping)
+        if damping == 0.0:
+            self._factor = (Sinv, W, Spinv)
+        return dx, dp
+
+    def model_change(self, dx: Array, dp: Array) -> float:
+        """``g^T s + 0.5 s^T H s``: the change of the Gauss-Newton model for the step ``s``."""
+        return float(quadratic_form(self.H_diag, self.H_off, self.H_border, self.H_pp, self.g_x, self.g_p,
+                                    np.ascontiguousarray(dx, float), np.ascontiguousarray(dp, float)))
+
+    def marginals(self) -> Marginals:
+        """Exact covariance blocks of ``H^-1`` (undamped)."""
+        if self._factor is None:
+            _, _, Sinv, W, Spinv = self._factorise(0.0)
+            self._factor = (Sinv, W, Spinv)
+        Sinv, W, Spinv = self._factor
+        O = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
+        cx, cn, cxp, cp = block_marginals(Sinv, O, W, Spinv)
+        return Marginals(x=cx, x_next=cn, xp=cxp, p=cp)
+
+    def dense(self) -> tuple[Array, Array]:
+        """``(H, g)`` as dense arrays, variables ordered ``x_0 .. x_{n-1}, p`` (for tests and small problems)."""
+        n, d, m = self.n, self.d, self.m
+        H = np.zeros((n * d + m, n * d + m))
+        for k in range(n):
+            H[k * d:(k + 1) * d, k * d:(k + 1) * d] = self.H_diag[k]
+            if k + 1 < n:
+                H[(k + 1) * d:(k + 2) * d, k * d:(k + 1) * d] = self.H_off[k]
+                H[k * d:(k + 1) * d, (k + 1) * d:(k + 2) * d] = self.H_off[k].T
+            H[n * d:, k * d:(k + 1) * d] = self.H_border[k]
+            H[k * d:(k + 1) * d, n * d:] = self.H_border[k].T
+        H[n * d:, n * d:] = self.H_pp
+        return H, np.concatenate([self.g_x.reshape(-1), self.g_p])

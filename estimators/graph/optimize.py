@@ -1,0 +1,142 @@
+"""Gauss-Newton and Levenberg-Marquardt over :class:`~estimators.graph.normal_equations.NormalEquations`."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from estimators.graph.normal_equations import NormalEquations
+
+__all__ = ["GraphProblem", "OptimizeInfo", "optimize", "METHODS"]
+
+METHODS = ("lm", "gn")
+
+
+class GraphProblem(Protocol):
+    """What :func:`optimize` needs of a problem; ``state`` is any object the problem understands."""
+
+    def linearize(self, state: Any) -> tuple[NormalEquations, float]:
+        """Normal equations at ``state`` and the (robust) cost there."""
+
+    def cost(self, state: Any) -> float:
+        """The (robust) cost ``0.5 * sum_i rho(|r_i|^2)`` at ``state``."""
+
+    def retract(self, state: Any, dx: np.ndarray, dp: np.ndarray) -> Any:
+        """A new state moved by the tangent step; ``state`` itself unchanged."""
+
+
+@dataclass
+class OptimizeInfo:
+    """How an optimisation ended.
+
+    ``converged`` is True only when the last accepted step was below ``tol`` (max abs entry) or the
+    cost stopped decreasing (relative change below 1e-12 at an accepted step); ``reason`` says which,
+    or why it stopped otherwise (iteration limit, no decrease found, singular system).
+    """
+
+    iterations: int
+    converged: bool
+    reason: str
+    cost: float
+    step_norm: float
+    cost_history: list[float] = field(default_factory=list)
+    #: the linearisation at the final state (for :meth:`NormalEquations.marginals`)
+    normal_equations: NormalEquations | None = field(default=None, repr=False)
+
+    def as_dict(self) -> dict:
+        return {"iterations": self.iterations, "converged": self.converged, "reason": self.reason,
+                "final_error": self.cost, "step_norm": self.step_norm}
+
+
+def _step_norm(dx: np.ndarray, dp: np.ndarray) -> float:
+    a = float(np.max(np.abs(dx))) if dx.size else 0.0
+    b = float(np.max(np.abs(dp))) if dp.size else 0.0
+    return max(a, b)
+
+
+def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: float = 1e-9, method: str = "lm",
+             initial_damping: float = 1e-4) -> tuple[Any, OptimizeInfo]:
+    """Minimise ``problem``'s cost from ``state``.
+
+    ``"gn"``: Gauss-Newton with step halving (up to 30 halvings). ``"lm"``: Levenberg-Marquardt with
+    the diagonal of ``H`` as scaling and Nielsen's damping update from the gain ratio (H. B. Nielsen,
+    "Damping parameter in Marquardt's method", IMM-REP-1999-05, DTU, 1999).
+
+    Returns the final state and an :class:`OptimizeInfo`.
+    """
+    if method not in METHODS:
+        raise ValueError(f'invalid method "{method}" (valid: {", ".join(METHODS)})')
+    if not (isinstance(max_iter, int) and max_iter >= 1):
+        raise ValueError(f"optimize: expected max_iter an integer >= 1, got {max_iter!r}")
+    ne, cost = problem.linearize(state)
+    history = [float(cost)]
+    lam, nu = float(initial_damping), 2.0
+    it, step = 0, math.inf
+    reason, converged = "iteration limit", False
+    while it < max_iter:
+        it += 1
+        if method == "gn":
+            try:
+                dx, dp = ne.solve(0.0)
+            except np.linalg.LinAlgError as err:
+                reason = f"singular system: {err}"
+                break
+            frac, accepted = 1.0, False
+            for _ in range(30):
+                cand = problem.retract(state, frac * dx, frac * dp)
+                c_new = problem.cost(cand)
+                if c_new <= cost:
+                    accepted = True
+                    break
+                frac *= 0.5
+            if not accepted:
+                reason = "no decrease along the Gauss-Newton step"
+                break
+            step = _step_norm(frac * dx, frac * dp)
+        else:
+            accepted = False
+            while not accepted:
+                try:
+                    dx, dp = ne.solve(lam)
+                except np.linalg.LinAlgError:
+                    lam *= nu
+                    nu *= 2.0
+                    if lam > 1e16:
+                        break
+                    continue
+                cand = problem.retract(state, dx, dp)
+                c_new = problem.cost(cand)
+                predicted = -ne.model_change(dx, dp)
+                rho = (cost - c_new) / predicted if predicted > 0 else -1.0
+                if c_new <= cost:
+                    accepted = True
+                    rho = min(max(rho, 0.0), 1.0)
+                    lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+                    nu = 2.0
+                else:
+                    lam *= nu
+                    nu *= 2.0
+                    if lam > 1e16:
+                        break
+            if not accepted:
+                reason = "no decrease for any damping"
+                break
+            step = _step_norm(dx, dp)
+        rel = (cost - c_new) / max(abs(cost), 1e-300)
+        state, cost = cand, c_new
+        history.append(float(cost))
+        if step < tol:
+            reason, converged = "step below tol", True
+            ne, cost = problem.linearize(state)
+            break
+        if rel < 1e-12:
+            reason, converged = "cost stopped decreasing", True
+            ne, cost = problem.linearize(state)
+            break
+        ne, cost = problem.linearize(state)
+    info = OptimizeInfo(iterations=it, converged=converged, reason=reason, cost=float(cost),
+                        step_norm=float(step), cost_history=history, normal_equations=ne)
+    return state, info
