@@ -48,6 +48,7 @@ def test_solve_and_marginals_equal_dense(n: int, d: int, m: int) -> None:
             np.testing.assert_allclose(mg.x_next[k], cov[(k + 1) * d:(k + 2) * d, k * d:(k + 1) * d],
                                        rtol=1e-8, atol=1e-11)
     np.testing.assert_allclose(mg.p, cov[n * d:, n * d:], rtol=1e-8, atol=1e-11)
+    assert ne.logdet() == pytest.approx(np.linalg.slogdet(H)[1], rel=1e-10, abs=1e-10)
     # model change of the step equals the dense quadratic
     assert ne.model_change(dx, dp) == pytest.approx(g @ s + 0.5 * s @ H @ s, rel=1e-9)
 

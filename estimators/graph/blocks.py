@@ -37,7 +37,7 @@ __all__ = ["block_solve", "block_marginals", "chol_inverse"]
 def chol_inverse(A, d, out, L):  # pragma: no cover - compiled
     """``out[:d, :d] = A^-1`` for symmetric positive definite ``A[:d, :d]``; ``L`` (d, d) workspace.
 
-    Returns False (``out`` undefined) if ``A`` is not positive definite to working precision.
+    Returns ``log det A``, or NaN (``out`` undefined) if ``A`` is not positive definite to working precision.
     """
     scale = 0.0
     for i in range(d):
@@ -48,7 +48,7 @@ def chol_inverse(A, d, out, L):  # pragma: no cover - compiled
         for c in range(j):
             s -= L[j, c] * L[j, c]
         if not (s > eps):
-            return False
+            return np.nan
         L[j, j] = np.sqrt(s)
         for i in range(j + 1, d):
             s = A[i, j]
@@ -57,6 +57,9 @@ def chol_inverse(A, d, out, L):  # pragma: no cover - compiled
             L[i, j] = s / L[j, j]
         for i in range(j):
             L[i, j] = 0.0
+    logdet = 0.0
+    for j in range(d):
+        logdet += 2.0 * np.log(L[j, j])
     # inverse of L (lower), in place into out as Linv (lower)
     for i in range(d):
         for j in range(d):
@@ -79,7 +82,7 @@ def chol_inverse(A, d, out, L):  # pragma: no cover - compiled
     for i in range(d):
         for j in range(d):
             out[i, j] = L[i, j]
-    return True
+    return logdet
 
 
 @numba.njit(cache=True)
@@ -106,6 +109,8 @@ def block_solve(D, O, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - c
         Inverse of the border's Schur complement.
     bad : int
         -1 on success; else the step whose Schur block is not positive definite, or ``n`` for the border.
+    logdet : float
+        ``log det`` of the (damped) matrix: the sum over the Schur blocks (NaN unless ``bad == -1``).
     """
     n, d = gx.shape
     m = gp.shape[0]
@@ -119,6 +124,7 @@ def block_solve(D, O, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - c
     dp = np.zeros(m)
     W = np.zeros((n, d, m))
     Spinv = np.zeros((m, m))
+    logdet = 0.0
     for k in range(n):
         for a in range(d):
             for b in range(d):
@@ -147,8 +153,10 @@ def block_solve(D, O, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - c
                     for c in range(d):
                         s += M[a, c] * Z[k - 1, c, j]
                     Z[k, a, j] -= s
-        if not chol_inverse(S, d, Sinv[k], L):
-            return dx, dp, Sinv, W, Spinv, k
+        ld = chol_inverse(S, d, Sinv[k], L)
+        if not np.isfinite(ld):
+            return dx, dp, Sinv, W, Spinv, k, np.nan
+        logdet += ld
     # back substitution: Y_k = Sinv_k (Z_k - O_k^T Y_{k+1}); Y = [u | W] = T^-1 [gx | B^T]
     Y = np.zeros((d, ncol))
     Ynext = np.zeros((d, ncol))
@@ -194,8 +202,10 @@ def block_solve(D, O, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - c
                     for c in range(d):
                         s += Bd[k, a, c] * W[k, c, b]
                     Sp[a, b] -= s
-        if not chol_inverse(Sp, m, Spinv, L):
-            return dx, dp, Sinv, W, Spinv, n
+        ld = chol_inverse(Sp, m, Spinv, L)
+        if not np.isfinite(ld):
+            return dx, dp, Sinv, W, Spinv, n, np.nan
+        logdet += ld
         for a in range(m):
             s = 0.0
             for b in range(m):
@@ -207,7 +217,7 @@ def block_solve(D, O, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - c
                 for c in range(m):
                     s += W[k, a, c] * dp[c]
                 dx[k, a] -= s
-    return dx, dp, Sinv, W, Spinv, -1
+    return dx, dp, Sinv, W, Spinv, -1, logdet
 
 
 @numba.njit(cache=True)

@@ -130,21 +130,21 @@ class NormalEquations:
 
     def _factorise(self, damping: float) -> tuple:
         O = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
-        dx, dp, Sinv, W, Spinv, bad = block_solve(self.H_diag, O, self.H_border, self.H_pp, self.g_x, self.g_p,
+        dx, dp, Sinv, W, Spinv, bad, logdet = block_solve(self.H_diag, O, self.H_border, self.H_pp, self.g_x, self.g_p,
                                                   float(damping), _MIN_DIAG)
         if bad >= 0:
             where = "the global variables" if bad == self.n else f"step {bad}"
             raise np.linalg.LinAlgError(f"normal equations not positive definite at {where} "
                                         f"(damping {damping:g}): a variable without a constraining factor?")
+        if damping == 0.0:
+            self._factor = (Sinv, W, Spinv, logdet)
         return dx, dp, Sinv, W, Spinv
 
     def solve(self, damping: float = 0.0) -> tuple[Array, Array]:
         """The step ``s = -(H + damping * diag(H))^-1 g``: ``dx`` (n, d), ``dp`` (m,)."""
         if not damping >= 0.0:
             raise ValueError(f"NormalEquations.solve: expected damping >= 0, got {damping}")
-        dx, dp, Sinv, W, Spinv = self._factorise(damping)
-        if damping == 0.0:
-            self._factor = (Sinv, W, Spinv)
+        dx, dp, *_ = self._factorise(damping)
         return dx, dp
 
     def model_change(self, dx: Array, dp: Array) -> float:
@@ -155,12 +155,18 @@ class NormalEquations:
     def marginals(self) -> Marginals:
         """Exact covariance blocks of ``H^-1`` (undamped)."""
         if self._factor is None:
-            _, _, Sinv, W, Spinv = self._factorise(0.0)
-            self._factor = (Sinv, W, Spinv)
-        Sinv, W, Spinv = self._factor
+            self._factorise(0.0)
+        Sinv, W, Spinv, _ = self._factor
         O = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
         cx, cn, cxp, cp = block_marginals(Sinv, O, W, Spinv)
         return Marginals(x=cx, x_next=cn, xp=cxp, p=cp)
+
+    def logdet(self) -> float:
+        """``log det H`` (undamped), from the same elimination: the log-determinant term of a
+        linear-Gaussian model's evidence."""
+        if self._factor is None:
+            self._factorise(0.0)
+        return float(self._factor[3])
 
     def dense(self) -> tuple[Array, Array]:
         """``(H, g)`` as dense arrays, variables ordered ``x_0 .. x_{n-1}, p`` (for tests and small problems)."""
