@@ -51,3 +51,81 @@ def wrap(x):  # pragma: no cover - compiled
     if -3.0 * math.pi < x <= 3.0 * math.pi:
         return x - 2.0 * math.pi if x > math.pi else x + 2.0 * math.pi
     return wrap_mod(x)
+
+
+# Cephes' double-precision arctangent (S. L. Moshier, "Methods and Programs for Mathematical Functions",
+# 1989): argument reduction by tan(3 pi / 8) and tan(pi / 8), then a (4, 5) rational approximation;
+# error below 2 ulp. glibc's atan2 is correctly rounded and several times slower; the outputs of the
+# kernels that use this one agree with it to 1e-15 rad (tests/test_scalar.py).
+_ATAN_P0, _ATAN_P1, _ATAN_P2, _ATAN_P3, _ATAN_P4 = (
+    -8.750608600031904122785e-01, -1.615753718733365076637e01, -7.500855792314704667340e01,
+    -1.228866684490136173410e02, -6.485021904942025371773e01)
+_ATAN_Q0, _ATAN_Q1, _ATAN_Q2, _ATAN_Q3, _ATAN_Q4 = (
+    2.485846490142306297962e01, 1.650270098316988542046e02, 4.328810604912902668951e02,
+    4.853903996359136964868e02, 1.945506571482613964425e02)
+_T3P8 = 2.41421356237309504880  # tan(3 pi / 8)
+_MOREBITS = 6.123233995736765886130e-17  # pi / 2 - fl(pi / 2)
+
+
+@numba.njit(cache=True, inline="always")
+def atan_pos(x):  # pragma: no cover - compiled
+    """``atan(x)`` for ``x >= 0`` (finite or +inf), Cephes' reduction and rational approximation."""
+    if x > _T3P8:
+        base = 0.5 * math.pi
+        extra = _MOREBITS
+        x = -1.0 / x
+    elif x <= 0.66:
+        base = 0.0
+        extra = 0.0
+    else:
+        base = 0.25 * math.pi
+        extra = 0.5 * _MOREBITS
+        x = (x - 1.0) / (x + 1.0)
+    z = x * x
+    p = (((_ATAN_P0 * z + _ATAN_P1) * z + _ATAN_P2) * z + _ATAN_P3) * z + _ATAN_P4
+    q = ((((z + _ATAN_Q0) * z + _ATAN_Q1) * z + _ATAN_Q2) * z + _ATAN_Q3) * z + _ATAN_Q4
+    return base + ((x * (z * p / q) + x) + extra)
+
+
+@numba.njit(cache=True, inline="always")
+def atan2(y, x):  # pragma: no cover - compiled
+    """``atan2(y, x)`` in [-pi, pi] by :func:`atan_pos` (NaN in, NaN out; ``atan2(0, 0) = 0``).
+
+    ``y = +-0`` with ``x < 0`` gives ``+pi`` (libm: the sign of the zero); elsewhere within 2 ulp of libm.
+    """
+    ax = abs(x)
+    ay = abs(y)
+    if ay <= ax:
+        a = atan_pos(ay / ax) if ax > 0.0 else 0.0
+    else:
+        a = 0.5 * math.pi - atan_pos(ax / ay)
+    if x < 0.0:
+        a = math.pi - a
+    if y < 0.0:
+        a = -a
+    if math.isnan(x) or math.isnan(y):
+        return math.nan
+    return a
+
+
+# Cephes' minimax polynomials of sin and cos on [-pi/4, pi/4] (sin.c: sincof, coscof); error below 1 ulp there.
+_SIN0, _SIN1, _SIN2, _SIN3, _SIN4, _SIN5 = (
+    1.58962301576546568060e-10, -2.50507477628578072866e-8, 2.75573136213857245213e-6,
+    -1.98412698295895385996e-4, 8.33333333332211858878e-3, -1.66666666666666307295e-1)
+_COS0, _COS1, _COS2, _COS3, _COS4, _COS5 = (
+    -1.13585365213876817300e-11, 2.08757008419747316778e-9, -2.75573141792967388112e-7,
+    2.48015872888517045348e-5, -1.38888888888730564116e-3, 4.16666666666665929218e-2)
+
+
+@numba.njit(cache=True, inline="always")
+def half_angle(a):  # pragma: no cover - compiled
+    """``(cos(a / 2), sin(a / 2))`` for ``a`` in [-pi, pi], without a libm call.
+
+    ``x = a / 4`` lies in [-pi/4, pi/4], where Cephes' polynomials give ``sin x``, ``cos x``; then the
+    double-angle formulas. Within 4e-16 of ``math.cos``/``math.sin`` (tests/test_scalar.py).
+    """
+    x = 0.25 * a
+    z = x * x
+    s = x + x * z * (((((_SIN0 * z + _SIN1) * z + _SIN2) * z + _SIN3) * z + _SIN4) * z + _SIN5)
+    c = 1.0 - 0.5 * z + z * z * (((((_COS0 * z + _COS1) * z + _COS2) * z + _COS3) * z + _COS4) * z + _COS5)
+    return (c - s) * (c + s), 2.0 * s * c

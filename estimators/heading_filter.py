@@ -29,7 +29,7 @@ from imujoint import Estimate, Recording
 from imujoint.angles import axis_to_z
 from imujoint.recording import InputError
 
-from ._scalar import qmul, rotate, wrap
+from ._scalar import atan2, half_angle, qmul, rotate, wrap
 from .base import check_params_field, check_step_time, require_orientations, step_quat
 
 __all__ = ["HeadingFilter", "HeadingFilterParams", "HeadingFilterState", "FilterStep"]
@@ -85,61 +85,92 @@ class FilterStep:
     quat2: NDArray[np.float64] = field(repr=False)
 
 
+_BLOCK = 4096  # samples per block of the three passes (their arrays stay in the L1/L2 cache)
+
+
 @numba.njit(cache=True)
 def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle, out_delta, out_raw, out_rating,
             out_q2):  # pragma: no cover - compiled
-    """Run eqs. 6-15 over all samples; ``state`` = [delta_f, t_last, started] is updated in place."""
+    """Run eqs. 6-15 over all samples; ``state`` = [delta_f, t_last, started] is updated in place.
+
+    Transcendental calls per sample are kept to the outputs' own (``atan2`` is Cephes' rational
+    approximation, :func:`estimators._scalar.atan2`, within 2 ulp of libm's): eq. (8) as one ``atan2`` of the
+    complex product ``e2 * conj(e1)`` of the horizontal projections (the difference of the two
+    headings, already in (-pi, pi]); the rating as one ``sqrt`` of the smaller squared norm (``sqrt`` is
+    monotone and correctly rounded, so this is ``min`` of the two norms exactly); the gain
+    ``1 - exp(-dt / tau)`` recomputed only when ``dt`` changes; ``cos``/``sin`` of ``delta_f / 2`` by
+    :func:`estimators._scalar.half_angle` (polynomials, no libm call).
+    Three passes over blocks of ``_BLOCK`` samples, so that only the recursion of eq. (15) is
+    sequential: the per-sample geometry before and after it has independent iterations that the
+    processor overlaps, and the block's arrays stay in cache between the passes.
+    """
+    n = t.shape[0]
     delta_f = state[0]
     t_last = state[1]
     started = state[2] != 0.0
-    for k in range(t.shape[0]):
-        a0, a1, a2, a3 = q1[k, 0], q1[k, 1], q1[k, 2], q1[k, 3]
-        b0, b1, b2, b3 = q2[k, 0], q2[k, 1], q2[k, 2], q2[k, 3]
-        if not (math.isfinite(a0) and math.isfinite(b0)):  # dropout: hold the estimate
-            out_raw[k] = math.nan
-            out_rating[k] = math.nan
-            out_delta[k] = delta_f if started else math.nan
-            out_angle[k] = math.nan
-            out_q2[k, 0] = math.nan
-            out_q2[k, 1] = math.nan
-            out_q2[k, 2] = math.nan
-            out_q2[k, 3] = math.nan
-            continue
-        e10, e11, _ = rotate(a0, a1, a2, a3, j1[0], j1[1], j1[2])
-        e20, e21, _ = rotate(b0, b1, b2, b3, j2[0], j2[1], j2[2])
-        d = wrap(math.atan2(e21, e20) - math.atan2(e11, e10))
-        r = min(math.sqrt(e10 * e10 + e11 * e11), math.sqrt(e20 * e20 + e21 * e21))
-        if not started:
-            delta_f = d
-            started = True
-        else:
-            g = 1.0 - math.exp(-(t[k] - t_last) / tau)
-            inn = wrap(d - delta_f)
-            if inn > clip:
-                inn = clip
-            elif inn < -clip:
-                inn = -clip
-            delta_f = wrap(delta_f + r * g * inn)
-        t_last = t[k]
-        # corrected quat2 = Rz(-delta_f) * q2
-        c = math.cos(0.5 * delta_f)
-        s = -math.sin(0.5 * delta_f)
-        c0, c1, c2, c3 = qmul(c, 0.0, 0.0, s, b0, b1, b2, b3)
-        out_q2[k, 0] = c0
-        out_q2[k, 1] = c1
-        out_q2[k, 2] = c2
-        out_q2[k, 3] = c3
-        # q_rel = (q1 r1)^-1 (q2c r2)
-        s10, s11, s12, s13 = qmul(a0, a1, a2, a3, r1[0], r1[1], r1[2], r1[3])
-        s20, s21, s22, s23 = qmul(c0, c1, c2, c3, r2[0], r2[1], r2[2], r2[3])
-        w, x, y, z = qmul(s10, -s11, -s12, -s13, s20, s21, s22, s23)
-        if angle_method == 0:
-            out_angle[k] = wrap(2.0 * math.atan2(z, w))
-        else:
-            out_angle[k] = math.atan2(2.0 * z * w - 2.0 * y * x, w * w + y * y - x * x - z * z)
-        out_delta[k] = delta_f
-        out_raw[k] = d
-        out_rating[k] = r
+    dt_prev = math.nan
+    g = 0.0
+    for lo in range(0, n, _BLOCK):
+        hi = min(lo + _BLOCK, n)
+        # pass 1 (independent samples): eq. (8) and the rating (eq. 14) into out_raw, out_rating
+        for k in range(lo, hi):
+            a0, a1, a2, a3 = q1[k, 0], q1[k, 1], q1[k, 2], q1[k, 3]
+            b0, b1, b2, b3 = q2[k, 0], q2[k, 1], q2[k, 2], q2[k, 3]
+            if not (math.isfinite(a0) and math.isfinite(b0)):  # dropout
+                out_raw[k] = math.nan
+                out_rating[k] = math.nan
+                continue
+            e10, e11, _ = rotate(a0, a1, a2, a3, j1[0], j1[1], j1[2])
+            e20, e21, _ = rotate(b0, b1, b2, b3, j2[0], j2[1], j2[2])
+            out_raw[k] = wrap(atan2(e21 * e10 - e20 * e11, e20 * e10 + e21 * e11))
+            out_rating[k] = math.sqrt(min(e10 * e10 + e11 * e11, e20 * e20 + e21 * e21))
+        # pass 2 (the recursion, eq. 15): out_delta; a dropout holds the estimate
+        for k in range(lo, hi):
+            d = out_raw[k]
+            if not math.isfinite(d):
+                out_delta[k] = delta_f if started else math.nan
+                continue
+            if not started:
+                delta_f = d
+                started = True
+            else:
+                dt = t[k] - t_last
+                if dt != dt_prev:
+                    g = 1.0 - math.exp(-dt / tau)
+                    dt_prev = dt
+                inn = wrap(d - delta_f)
+                if inn > clip:
+                    inn = clip
+                elif inn < -clip:
+                    inn = -clip
+                delta_f = wrap(delta_f + out_rating[k] * g * inn)
+            t_last = t[k]
+            out_delta[k] = delta_f
+        # pass 3 (independent samples): corrected quat2 = Rz(-delta_f) * q2 (eq. 9) and the hinge angle
+        for k in range(lo, hi):
+            if not math.isfinite(out_raw[k]):
+                out_angle[k] = math.nan
+                out_q2[k, 0] = math.nan
+                out_q2[k, 1] = math.nan
+                out_q2[k, 2] = math.nan
+                out_q2[k, 3] = math.nan
+                continue
+            a0, a1, a2, a3 = q1[k, 0], q1[k, 1], q1[k, 2], q1[k, 3]
+            b0, b1, b2, b3 = q2[k, 0], q2[k, 1], q2[k, 2], q2[k, 3]
+            c, s = half_angle(out_delta[k])
+            c0, c1, c2, c3 = qmul(c, 0.0, 0.0, -s, b0, b1, b2, b3)
+            out_q2[k, 0] = c0
+            out_q2[k, 1] = c1
+            out_q2[k, 2] = c2
+            out_q2[k, 3] = c3
+            # q_rel = (q1 r1)^-1 (q2c r2)
+            s10, s11, s12, s13 = qmul(a0, a1, a2, a3, r1[0], r1[1], r1[2], r1[3])
+            s20, s21, s22, s23 = qmul(c0, c1, c2, c3, r2[0], r2[1], r2[2], r2[3])
+            w, x, y, z = qmul(s10, -s11, -s12, -s13, s20, s21, s22, s23)
+            if angle_method == 0:
+                out_angle[k] = wrap(2.0 * atan2(z, w))
+            else:
+                out_angle[k] = atan2(2.0 * z * w - 2.0 * y * x, w * w + y * y - x * x - z * z)
     state[0] = delta_f
     state[1] = t_last
     state[2] = 1.0 if started else 0.0

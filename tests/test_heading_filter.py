@@ -98,6 +98,18 @@ def test_fast_equals_reference_other_params_and_axes():
     assert np.max(np.abs(Q.wrap_to_pi(est.angle - a_ref))) < 1e-12
 
 
+def test_fast_equals_reference_irregular_sampling():
+    # the kernel recomputes the gain only when dt changes: jittered and repeated intervals both exercised
+    rec, _, _ = _random_rec(n=900, seed=3)
+    rng = np.random.default_rng(4)
+    dt = np.where(rng.uniform(size=899) < 0.5, 0.01, rng.uniform(0.002, 0.03, 899))
+    rec = rec.replace(t=np.concatenate([[0.0], np.cumsum(dt)]))
+    est = HeadingFilter().run(rec)
+    d_ref, a_ref = reference_filter(rec.t, rec.quat1, rec.quat2, tuple(rec.axis1), tuple(rec.axis2))
+    assert np.max(np.abs(Q.wrap_to_pi(est.delta - d_ref))) < 1e-12
+    assert np.max(np.abs(Q.wrap_to_pi(est.angle - a_ref))) < 1e-12
+
+
 def test_step_equals_run_bitwise():
     rec, _, _ = _random_rec(n=500)
     est = HeadingFilter().run(rec)
