@@ -78,6 +78,7 @@ class GtsamFixedLagSmoother:
     """
 
     name = "mhe_gtsam"
+    causal = True  # a moving horizon like FixedLagSmoother (no step() of its own): online fusion under auto
 
     def __init__(self, **params: object) -> None:
         self.params = GtsamFixedLagSmootherParams(**params)  # type: ignore[arg-type]

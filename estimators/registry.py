@@ -18,7 +18,7 @@ from .heading_filter import HeadingFilter
 from .heading_smoother import HeadingSmoother
 from .relative_smoother import RelativeSmoother
 
-__all__ = ["NoCorrection", "METHODS", "REFERENCE_ONLY", "make"]
+__all__ = ["NoCorrection", "METHODS", "REFERENCE_ONLY", "make", "is_causal"]
 
 
 class NoCorrection:
@@ -61,3 +61,15 @@ def make(name: str, **params: Any) -> Estimator:
     est = METHODS[name](**params)
     est.name = name  # type: ignore[attr-defined]
     return est
+
+
+def is_causal(name: str) -> bool:
+    """Whether the registered estimator ``name`` runs causally (online): its class's ``causal`` attribute where it
+    declares one, else whether it has an online ``step``. The orientation stage follows it
+    (:func:`imujoint.orientation.auto_method`): online fusion for a causal estimator, offline otherwise."""
+    if name not in METHODS:
+        raise ValueError(f'invalid method "{name}" (valid: {", ".join(METHODS)})')
+    factory = METHODS[name]
+    cls = factory.func if isinstance(factory, functools.partial) else factory
+    declared = getattr(cls, "causal", None)
+    return bool(declared) if declared is not None else callable(getattr(cls, "step", None))

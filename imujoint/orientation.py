@@ -9,17 +9,18 @@ doi:10.1016/j.inffus.2022.10.014.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
+from . import quat as Q
 from .checks import is_real
 from .recording import InputError, Recording
 
-__all__ = ["orient", "fuse", "METHODS", "OrientationMethod", "uniform_sample_time", "check_vqf_params"]
+__all__ = ["orient", "fuse", "METHODS", "OrientationMethod", "uniform_sample_time", "check_vqf_params",
+           "auto_method", "heading_difference", "carry_heading"]
 
 
 class OrientationMethod(NamedTuple):
@@ -39,6 +40,47 @@ METHODS: dict[str, OrientationMethod] = {
     "vqf6d_offline": OrientationMethod(False, True, offline=True),
     "vqf9d_offline": OrientationMethod(True, True, offline=True),
 }
+
+
+def auto_method(rec: Recording, *, causal: bool) -> str | None:
+    """The recommended orientation stage of ``rec`` for an estimator: None (keep the given orientations), or a
+    :data:`METHODS` name.
+
+    Given ``quat1, quat2`` are kept. Otherwise vqf with the magnetometers where both are present (``vqf9d``),
+    without them otherwise (``vqf6d``); for an estimator that is not ``causal`` (a batch smoother, reprocessing a
+    whole recording) vqf's offline variant of the same (``vqf9d_offline``, ``vqf6d_offline``), which is more
+    accurate (bias estimation and filtering with the whole recording; docs/realdata_offline.md). A ``causal``
+    estimator (online ``step``) keeps the online fusion, so that the whole chain stays causal.
+    """
+    if rec.quat1 is not None and rec.quat2 is not None:
+        return None
+    base = "vqf9d" if rec.mag1 is not None and rec.mag2 is not None else "vqf6d"
+    return base if causal else f"{base}_offline"
+
+
+def heading_difference(qa: NDArray[np.float64], qb: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Heading (rad, (-pi, pi]) of ``qa`` relative to ``qb``, (..., 4) -> (...): the twist about the vertical of
+    ``qa * qb^-1``, i.e. ``qa ~ Rz(h) * qb`` for orientations of one sensor in two earth frames."""
+    e = Q.mul(qa, Q.conj(qb))
+    return Q.wrap_to_pi(2.0 * np.arctan2(e[..., 3], e[..., 0]))
+
+
+def carry_heading(quat: NDArray[np.float64], runs: NDArray[np.int64]) -> NDArray[np.float64]:
+    """``quat`` (N, 4) with each run after the first turned about the vertical so that its first heading is the
+    last heading of the run before: the heading held across every dropout.
+
+    ``runs`` (R, 2): start and end (exclusive) of each dropout-free run, in order. Without a gyroscope in the gap
+    (the gap is a dropout) nothing tells how the heading turned there; holding it is what the online filter does
+    (its state carried across the gap unchanged). vqf's offline variant instead starts every run with a heading of
+    its own (6D: the sensor's yaw taken as zero), so the heading offset between two sensors jumps by an arbitrary
+    angle at a dropout of one of them. The turn of the run is one rotation about the vertical, so its inclination
+    and its heading changes within the run are kept.
+    """
+    out = np.array(quat, dtype=float)
+    for (_, prev_end), (a, b) in zip(runs[:-1], runs[1:]):
+        turn = heading_difference(out[prev_end - 1], out[a])
+        out[a:b] = Q.mul(Q.rot_z(np.full(b - a, turn)), out[a:b])
+    return out
 
 
 def uniform_sample_time(t: NDArray[np.float64], tol: float = 0.05) -> float:
@@ -97,9 +139,11 @@ def fuse(
     Online (default): ``vqf.VQF``, causal. Dropout rows (NaN in gyr or acc, or in
     mag when given) yield NaN quaternions; the filter state is carried across the
     gap unchanged. ``offline``: ``vqf.offlineVQF`` (acausal, uses the whole
-    recording); each run of valid rows between dropouts is fused on its own. With
-    ``return_bias`` also vqf's gyroscope bias estimate (N, 3) rad/s, the bias its
-    integration subtracted at each sample (NaN in dropout rows).
+    recording); each run of valid rows between dropouts is fused on its own; in 6D
+    (``mag`` None) the heading is then carried across each dropout as the online
+    filter carries it (:func:`carry_heading`); in 9D each run keeps the heading its
+    magnetometer gives. With ``return_bias`` also vqf's gyroscope bias estimate
+    (N, 3) rad/s, the bias its integration subtracted at each sample (NaN in dropout rows).
     """
     import vqf
 
@@ -114,18 +158,16 @@ def fuse(
     bias = np.full((n, 3), np.nan)
     key = "quat9D" if mag is not None else "quat6D"
     edges = np.flatnonzero(np.diff(np.concatenate([[0], valid.astype(np.int8), [0]])))
-    if offline and edges.size > 2:
-        warnings.warn(f"offline vqf: the {edges.size // 2} dropout-free runs are fused separately, so each "
-                      "starts with its own heading (6D: an arbitrary one) and the heading offset jumps at every "
-                      "dropout; use the online variant to carry the heading across dropouts", RuntimeWarning,
-                      stacklevel=3)
-    for a, b in zip(edges[::2], edges[1::2]):
+    runs = edges.reshape(-1, 2)
+    for a, b in runs:
         g = np.ascontiguousarray(gyr[a:b])
         ac = np.ascontiguousarray(acc[a:b])
         m = None if mag is None else np.ascontiguousarray(mag[a:b])
         res = vqf.offlineVQF(g, ac, m, ts, params) if offline else f.updateBatch(g, ac, m)
         out[a:b] = res[key]
         bias[a:b] = res["bias"]
+    if offline and mag is None and len(runs) > 1:
+        out = carry_heading(out, runs)
     return (out, bias) if return_bias else out
 
 
@@ -147,9 +189,22 @@ def orient(
     method : {"vqf6d", "vqf9d", "vqf9d_norej", "vqf6d_offline", "vqf9d_offline"}
         6D (no magnetometer), 9D with vqf's magnetic disturbance rejection (its
         default), or 9D with the rejection switched off; ``*_offline``: vqf's
-        acausal offline variant (for reprocessing; each dropout-free run fused on its own).
+        acausal offline variant (for reprocessing; each dropout-free run fused on
+        its own, in 6D with the heading carried across the dropout, see :func:`fuse`).
     vqf_params : mapping, optional
         Extra vqf parameters (vqf's own names, e.g. ``tauAcc``, ``tauMag``).
+
+    Notes
+    -----
+    Recommendation (what ``--orientation auto`` and :func:`auto_method` pick):
+    to reprocess a recording with a batch smoother (``HeadingSmoother``,
+    ``RelativeSmoother``), use the offline variant, ``"vqf6d_offline"`` (or
+    ``"vqf9d_offline"`` with magnetometers): it estimates the gyroscope bias and
+    filters with the whole recording, and every smoother gains from it (rig mean
+    hinge-angle RMSE, offset removed, ``HeadingSmoother`` 0.82 -> 0.76 deg;
+    docs/realdata.md). For a causal estimator that must run online
+    (``HeadingFilter``, ``FixedLagSmoother``), use the online ``"vqf6d"`` /
+    ``"vqf9d"`` so that the whole chain stays causal.
     """
     if method not in METHODS:
         raise ValueError(f'invalid orientation method "{method}" (valid: {", ".join(METHODS)})')

@@ -35,7 +35,9 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--axis2", help="joint axis in sensor-2 coordinates, e.g. 0,1,0")
     e.add_argument("--orientation", default="auto", choices=["auto", "given", *ORIENTATIONS],
                    help="orientation source: given quaternions, or vqf fusion of the raw signals; auto = given if "
-                        "present, else vqf9d with magnetometer, else vqf6d")
+                        "present, else vqf's offline fusion for a batch estimator (vqf9d_offline with "
+                        "magnetometers, else vqf6d_offline) and the online one for a causal estimator (filter, "
+                        "mhe: vqf9d, else vqf6d)")
     e.add_argument("-o", "--output", required=True, help="output CSV: t, angle_deg, delta_deg, ...")
     e.add_argument("--plot", help="also write a PNG plot of angle and heading offset over time")
     e.add_argument("--no-align", action="store_true",
@@ -51,16 +53,26 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _orientation_method(rec, choice: str) -> str | None:
+def _orientation_method(rec, choice: str, method: str) -> tuple[str | None, str]:
+    """The orientation stage for ``--orientation choice`` and ``--method method`` (None: the given
+    orientations), and why, in words."""
+    from estimators.registry import is_causal
+    from imujoint.orientation import auto_method
+
     if choice == "given":
         if rec.quat1 is None or rec.quat2 is None:
             raise UsageError("--orientation given: the input has no quat1/quat2 columns; use vqf6d or vqf9d")
-        return None
-    if choice == "auto":
-        if rec.quat1 is not None and rec.quat2 is not None:
-            return None
-        return "vqf9d" if rec.mag1 is not None and rec.mag2 is not None else "vqf6d"
-    return choice
+        return None, "given orientations, as asked"
+    if choice != "auto":
+        return choice, "as asked"
+    causal = is_causal(method)
+    om = auto_method(rec, causal=causal)
+    if om is None:
+        return None, "auto: the input has orientations"
+    mag = "with magnetometers" if om.startswith("vqf9d") else "without magnetometers"
+    how = (f"online fusion for the causal estimator {method}" if causal
+           else f"offline fusion for the batch estimator {method}")
+    return om, f"auto: raw signals {mag}, {how}"
 
 
 def _axis_option(option: str, text: str | None) -> np.ndarray | None:
@@ -119,16 +131,20 @@ def _estimate(args: argparse.Namespace) -> int:
     import imujoint
     from estimators.registry import make
     from eval.metrics import rmse_deg
+    from imujoint_cli.sidecar import clear_sidecar, sidecar_path, update_sidecar
 
     estimator = make(args.method)  # fails fast on an invalid name
     axis1, axis2 = _axis_option("--axis1", args.axis1), _axis_option("--axis2", args.axis2)
     out, plot = _output_paths(args)
+    clear_sidecar(out)  # OUT.json holds this run's choices only
     rec = imujoint.io.load(args.input, axis1=axis1, axis2=axis2)
     if rec.axis1 is None or rec.axis2 is None:
         raise UsageError(f"{args.input}: no joint axes; give --axis1 x,y,z --axis2 x,y,z or '# axis1:' lines")
-    om = _orientation_method(rec, args.orientation)
+    om, why = _orientation_method(rec, args.orientation, args.method)
     if om is not None:
         rec = imujoint.orient(rec, om)
+    orientation = {"requested": args.orientation, "used": om or "given", "why": why}
+    print(f"orientation: {orientation['used']} ({why})")
     scored = rec
     aligned = False
     optical = rec.truth is not None and rec.truth.quat1 is not None and rec.meta.get("format") == "rig-mat"
@@ -141,6 +157,7 @@ def _estimate(args: argparse.Namespace) -> int:
         scored = scored.replace(truth=dataclasses.replace(scored.truth, delta=reference_delta(scored)))
         aligned = True
     est = estimator.run(rec)
+    est.info["orientation"] = orientation["used"]
     cols = {"t": est.t, "angle_deg": np.degrees(est.angle), "delta_deg": np.degrees(est.delta)}
     if est.delta_std is not None:
         cols["delta_std_deg"] = np.degrees(est.delta_std)
@@ -151,7 +168,10 @@ def _estimate(args: argparse.Namespace) -> int:
         w = csv.writer(fh)
         w.writerow(list(cols))
         w.writerows(np.column_stack(list(cols.values())).tolist())
-    print(f"wrote {out} ({rec.n} samples, method {args.method}, orientation {om or 'given'})")
+    update_sidecar(out, {"input": str(args.input), "output": str(out), "method": args.method,
+                         "orientation": orientation})
+    print(f"wrote {out} ({rec.n} samples, method {args.method}, orientation {orientation['used']}) and "
+          f"{sidecar_path(out)}")
     if truth is not None and truth.angle is not None and truth.angle.ndim == 1:
         raw = rmse_deg(est.angle, truth.angle)
         off = rmse_deg(est.angle, truth.angle, remove_mean=True)

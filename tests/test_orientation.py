@@ -6,7 +6,7 @@ import pytest
 import sim
 from imujoint import InputError, orient
 from imujoint import quat as Q
-from imujoint.orientation import uniform_sample_time
+from imujoint.orientation import auto_method, carry_heading, heading_difference, uniform_sample_time
 
 
 def _inclination_error_deg(q_est, q_true):
@@ -62,16 +62,95 @@ def test_offline_is_vqfs_offline_variant_and_more_accurate(raw):
     assert rms[0] < rms[1]
 
 
-def test_offline_dropouts_split_the_recording(raw):
+def test_offline_dropouts_split_the_recording_and_carry_the_heading(raw):
+    """Each dropout-free run is vqf's offline fusion of that run alone; in 6D every run after the first is turned
+    about the vertical so that the heading is held across the gap (inclination untouched)."""
+    import vqf
+
     g = np.array(raw.gyr1)
     g[1000:1050] = np.nan
-    with pytest.warns(RuntimeWarning, match="2 dropout-free runs are fused separately"):
-        rec = orient(raw.replace(gyr1=g), "vqf6d_offline")
+    rec = orient(raw.replace(gyr1=g), "vqf6d_offline")
     assert np.isnan(rec.quat1[1000:1050]).all() and np.isnan(rec.bias1[1000:1050]).all()
     assert np.isfinite(rec.quat1[:1000]).all() and np.isfinite(rec.quat1[1050:]).all()
-    # each dropout-free run is fused on its own: the part before the gap is the offline fusion of that part alone
     alone = orient(raw.replace(gyr1=g).slice(0, 1000), "vqf6d_offline")
     np.testing.assert_array_equal(rec.quat1[:1000], alone.quat1)
+    ts = uniform_sample_time(raw.t)
+    after = vqf.offlineVQF(np.ascontiguousarray(g[1050:]), np.ascontiguousarray(raw.acc1[1050:]), None, ts,
+                           {})["quat6D"]
+    turn = heading_difference(rec.quat1[1050:], after)
+    np.testing.assert_allclose(np.diff(turn), 0.0, atol=1e-9)  # one rotation about the vertical for the run
+    np.testing.assert_allclose(_inclination_error_deg(rec.quat1[1050:], after), 0.0, atol=1e-5)
+    assert abs(heading_difference(rec.quat1[1050], rec.quat1[999])) < 1e-12  # the heading held across the gap
+    np.testing.assert_array_equal(rec.quat2, orient(raw, "vqf6d_offline").quat2)  # sensor 2 had no dropout
+
+
+def test_heading_difference_and_carry_heading_by_hand():
+    q = Q.mul(Q.rot_z(np.array([0.3, -2.0])), Q.from_axis_angle([1.0, 0, 0], [0.2, 0.5]))
+    np.testing.assert_allclose(heading_difference(Q.mul(Q.rot_z(np.full(2, 0.7)), q), q), 0.7, atol=1e-12)
+    np.testing.assert_allclose(heading_difference(q[1], q[0]), -2.3, atol=1e-12)
+    qq = np.stack([q[0], q[0], [np.nan] * 4, q[1], q[1]])
+    out = carry_heading(qq, np.array([[0, 2], [3, 5]]))
+    np.testing.assert_array_equal(out[:2], qq[:2])
+    np.testing.assert_allclose(heading_difference(out[3:], out[1]), 0.0, atol=1e-12)
+    np.testing.assert_allclose(_inclination_error_deg(out[3:], qq[3:]), 0.0, atol=1e-6)
+
+
+def _dropout(rec, fields, gap):
+    return rec.replace(**{f: np.where(np.isin(np.arange(rec.n), np.arange(rec.n)[gap])[:, None], np.nan,
+                                      getattr(rec, f)) for f in fields})
+
+
+_RAW = ("gyr1", "gyr2", "acc1", "acc2", "mag1", "mag2")
+# The dropout cases of the tests: 4 s of every raw signal (tests/test_dropout_bridging.py, its GAP) and 0.5 s of
+# one gyroscope (test above). HeadingSmoother hinge-angle RMSE (deg) vs truth, measured:
+#   case                  fusion  online   offline   offline, runs not turned (vqf's own heading)
+#   4 s, both sensors     6D      13.37    0.70      0.40
+#   4 s, both sensors     9D      13.37    0.26      (9D: each run keeps its magnetometer heading)
+#   0.5 s, one gyroscope  6D       1.69    0.77      0.62
+#   0.5 s, one gyroscope  9D       1.69    0.23
+# (the online fusion resumes with the inclination it had before the gap, ~3 s to reconverge). Bound: offline at
+# most 0.02 deg above online (the issue's requirement), and below the measured value + 0.1 deg.
+DROPOUT_CASES = {
+    "4 s both, 6D": (dict(disturbance="recorded", seed=0), _RAW, slice(900, 1300), "vqf6d", 0.70),
+    "4 s both, 9D": (dict(disturbance="recorded", seed=0), _RAW, slice(900, 1300), "vqf9d", 0.26),
+    "0.5 s gyr1, 6D": (dict(disturbance=None, seed=3), ("gyr1",), slice(1000, 1050), "vqf6d", 0.77),
+    "0.5 s gyr1, 9D": (dict(disturbance=None, seed=3), ("gyr1",), slice(1000, 1050), "vqf9d", 0.23),
+}
+
+
+@pytest.mark.parametrize("case", list(DROPOUT_CASES))
+def test_offline_fusion_with_dropouts_loses_nothing_against_online(case):
+    from estimators import HeadingSmoother
+    from eval.metrics import rmse_deg
+
+    kw, fields, gap, online, measured = DROPOUT_CASES[case]
+    full = sim.simulate(orientation=None, **kw)
+    rec = _dropout(full, fields, gap)
+    on, off = (rmse_deg(HeadingSmoother().run(orient(rec, m)).angle, full.truth.angle)
+               for m in (online, f"{online}_offline"))
+    assert off < on + 0.02
+    assert off < measured + 0.1
+
+
+def test_carried_heading_helps_where_one_sensor_drops_out():
+    """Sensor 2 missing twice for 1 s: the offset jumps at each restart of vqf's offline 6D heading; carried across
+    the gaps, measured HeadingSmoother 2.75 deg (runs not turned 4.93, online fusion 9.10)."""
+    import vqf
+    from estimators import HeadingSmoother
+    from eval.metrics import rmse_deg
+
+    full = sim.simulate(disturbance=None, seed=1, orientation=None)
+    rec = _dropout(_dropout(full, ("gyr2", "acc2"), slice(500, 600)), ("gyr2", "acc2"), slice(1500, 1600))
+    off = orient(rec, "vqf6d_offline")
+    ts = uniform_sample_time(rec.t)
+    own = np.array(off.quat2)
+    for a, b in ((0, 500), (600, 1500), (1600, rec.n)):
+        own[a:b] = vqf.offlineVQF(np.ascontiguousarray(rec.gyr2[a:b]), np.ascontiguousarray(rec.acc2[a:b]), None,
+                                  ts, {})["quat6D"]
+    carried, not_turned, online = (rmse_deg(HeadingSmoother().run(r).angle, full.truth.angle)
+                                   for r in (off, off.replace(quat2=own), orient(rec, "vqf6d")))
+    assert carried < 2.75 + 0.3
+    assert carried < not_turned - 1.5 and carried < online - 5.0
 
 
 def test_errors(raw):
@@ -97,3 +176,14 @@ def test_vqf_parameters_checked_before_vqf_sees_them(raw, params, msg):
     for method in ("vqf6d", "vqf6d_offline"):
         with pytest.raises(ValueError, match=msg):
             orient(raw.slice(0, 100), method, vqf_params=params)
+
+
+def test_auto_method(raw):
+    """Given orientations kept; else offline fusion for a batch estimator, online for a causal one; 9D with mags."""
+    assert auto_method(orient(raw, "vqf6d"), causal=False) is None
+    assert auto_method(raw, causal=False) == "vqf9d_offline"
+    assert auto_method(raw, causal=True) == "vqf9d"
+    no_mag = raw.replace(mag1=None, mag2=None)
+    assert auto_method(no_mag, causal=False) == "vqf6d_offline"
+    assert auto_method(no_mag, causal=True) == "vqf6d"
+    assert auto_method(raw.replace(mag2=None), causal=True) == "vqf6d"

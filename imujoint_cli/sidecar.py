@@ -1,0 +1,71 @@
+"""The JSON sidecar of a command-line output: ``OUT.json`` beside ``OUT.csv``, holding what the run chose.
+
+Each part of a run merges its keys into the one document (:func:`update_sidecar`); every write goes to a
+temporary file in the same folder, then replaces the sidecar by a rename, so a reader never sees half a document.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["sidecar_path", "update_sidecar", "clear_sidecar"]
+
+
+def sidecar_path(output: str | Path) -> Path:
+    """``OUT.json`` for the output ``OUT.csv`` (the output's suffix replaced, or ``.json`` appended)."""
+    return Path(output).with_suffix(".json")
+
+
+def _plain(x: Any) -> Any:
+    """numpy scalars and arrays as JSON numbers and lists (the ``default`` of :func:`json.dumps`)."""
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"sidecar: expected JSON-serialisable values, got {type(x).__name__} {x!r}")
+
+
+def update_sidecar(output: str | Path, entries: Mapping[str, Any]) -> Path:
+    """Merge ``entries`` (top-level keys) into the sidecar of ``output`` and write it atomically; its path.
+
+    Keys already in the document and not in ``entries`` are kept; a sidecar that is not a JSON object raises
+    ``ValueError`` naming the file.
+    """
+    path = sidecar_path(output)
+    doc: dict[str, Any] = {}
+    if path.exists():
+        try:
+            doc = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: expected a JSON sidecar, got unreadable JSON ({e})") from None
+        if not isinstance(doc, dict):
+            raise ValueError(f"{path}: expected a JSON object, got {type(doc).__name__}")
+    doc.update(entries)
+    text = json.dumps(doc, indent=2, default=_plain) + "\n"
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 -> the mode a plain open() would give
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def clear_sidecar(output: str | Path) -> None:
+    """Remove the sidecar of ``output`` left by an earlier run, so that the new run's document holds its own
+    choices only."""
+    sidecar_path(output).unlink(missing_ok=True)
