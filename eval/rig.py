@@ -8,8 +8,10 @@ scored against the optical reference after the estimator-independent alignment
 of :mod:`eval.alignment` (fixed marker-to-IMU rotations, common sub-sample lag,
 glitch samples excluded).
 
-Run ``python -m eval.rig [--shared PATH] [--out docs/realdata.md]`` to print
-the table and write it into the given markdown file.
+Run ``python -m eval.rig [--shared PATH] [--orientation auto|vqf6d|vqf6d_offline] [--out docs/realdata.md]``
+to print the tables and write them into the given markdown file. ``auto`` (default) scores every
+method with both orientation stages and marks the one ``--orientation auto`` of the command line
+picks: vqf's offline variant for the batch smoothers, the online filter for the causal estimators.
 
 Methods are a mapping ``name -> callable(rec) -> angle``; add a row to
 :data:`METHODS` (or pass ``methods=``) to evaluate another estimator.
@@ -54,7 +56,11 @@ __all__ = [
     "prepare_trial",
     "evaluate_trial",
     "rig_table",
+    "auto_tables",
+    "auto_orientation",
     "format_table",
+    "format_fusion_comparison",
+    "format_auto_summary",
     "main",
 ]
 
@@ -65,15 +71,23 @@ AngleMethod = Callable[[Recording], Array]
 REPO = Path(__file__).resolve().parent.parent
 #: Folder of the rig recordings below the shared directory.
 RIG_SUBDIR = Path("data") / "weygers-rig"
-#: Orientation stage used for every method.
+#: Online orientation stage (causal): the one of the causal estimators under ``auto``.
 ORIENTATION = "vqf6d"
+#: Offline orientation stage (vqf's acausal variant): the one of the batch estimators under ``auto``.
+OFFLINE_ORIENTATION = "vqf6d_offline"
 #: Orientation stages that suit the rig (no magnetometer), with their description in the document.
 ORIENTATION_TEXT = {
     "vqf6d": 'vqf in 6D mode, online and causal (`imujoint.orient(rec, "vqf6d")`)',
     "vqf6d_offline": "vqf's acausal offline variant in 6D mode (`imujoint.orient(rec, \"vqf6d_offline\")`, "
                      "`vqf.offlineVQF`: bias estimation and filtering with the whole recording)",
+    "auto": "vqf in 6D mode, offline for the batch smoothers (`vqf6d_offline`, `vqf.offlineVQF`: bias "
+            "estimation and filtering with the whole recording) and online for the causal estimators (`vqf6d`), "
+            "what `--orientation auto` picks (every method is also scored with the other stage, the baselines "
+            "with both)",
 }
 RIG_ORIENTATIONS = tuple(ORIENTATION_TEXT)
+#: Columns that are references to compare with, not estimators: scored with the fusion of the estimator beside them.
+BASELINES = ("none", "qmt", "oracle")
 
 
 class MethodUnavailable(RuntimeError):
@@ -180,6 +194,15 @@ METHOD_LABELS: dict[str, str] = {
     "qmt": "qmt 1d_corr",
     "oracle": "oracle (reference delta)",
 }
+
+
+def auto_orientation(name: str) -> str:
+    """The rig orientation stage ``--orientation auto`` gives the registered estimator ``name``: online
+    (:data:`ORIENTATION`) for a causal one, offline (:data:`OFFLINE_ORIENTATION`) otherwise
+    (``estimators.registry.is_causal``, :func:`imujoint.orientation.auto_method`)."""
+    from estimators.registry import is_causal
+
+    return ORIENTATION if is_causal(name) else OFFLINE_ORIENTATION
 
 
 # --- data location ------------------------------------------------------------------------------------------------
@@ -359,6 +382,87 @@ def rig_table(
     return rows + [_mean_row(rows)]
 
 
+def auto_tables(
+    paths: Sequence[str | Path],
+    methods: Mapping[str, AngleMethod] | None = None,
+    *,
+    params: AlignmentParams | None = None,
+    progress: bool = False,
+) -> dict[str, list[dict[str, Any]]]:
+    """:func:`rig_table` rows with the online and with the offline orientation stage, by stage name.
+
+    Every method is scored with both: the estimators with the stage ``--orientation auto`` gives them
+    (:func:`auto_orientation`) and with the other one for comparison, the baselines (:data:`BASELINES`) with the
+    stage of each estimator they are compared with.
+    """
+    return {o: rig_table(paths, methods, orientation=o, params=params, progress=progress)
+            for o in (ORIENTATION, OFFLINE_ORIENTATION)}
+
+
+def _estimator_names(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """The registered estimators among the methods of ``rows`` (not baselines, not custom callables)."""
+    from estimators.registry import METHODS as REGISTERED
+
+    return [m for m in rows[0]["rmse"] if m in REGISTERED and m not in BASELINES]
+
+
+def format_fusion_comparison(tables: Mapping[str, Sequence[dict[str, Any]]],
+                             labels: Mapping[str, str] | None = None) -> str:
+    """Markdown table of :func:`auto_tables`: offset-removed RMSE (deg) of every estimator with the online and
+    the offline orientation stage, per trial and mean, ``--orientation auto``'s choice in bold; then the mean
+    change from online to offline."""
+    labels = {**METHOD_LABELS, **dict(labels or {})}
+    on, off = tables[ORIENTATION], tables[OFFLINE_ORIENTATION]
+    names = _estimator_names(on)
+    cols = [(m, o) for m in names for o in (ORIENTATION, OFFLINE_ORIENTATION)]
+    lines = ["| trial | " + " | ".join(f"{labels.get(m, m)}, {o}" for m, o in cols) + " |",
+             "|---|" + "---|" * len(cols)]
+    for r_on, r_off in zip(on, off):
+        by = {ORIENTATION: r_on, OFFLINE_ORIENTATION: r_off}
+        cells = []
+        for m, o in cols:
+            v = by[o]["rmse"][m]["offset_removed"]
+            txt = "n/a" if not math.isfinite(v) else f"{v:.3f}"
+            cells.append(f"**{txt}**" if o == auto_orientation(m) else txt)
+        name = r_on["trial"] if r_on["trial"] != "mean" else "**mean**"
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    gains = []
+    for m in names:
+        a, b = on[-1]["rmse"][m]["offset_removed"], off[-1]["rmse"][m]["offset_removed"]
+        gains.append(f"{labels.get(m, m)} {a:.3f} -> {b:.3f} ({100.0 * (b - a) / a:+.0f} %)")
+    lines += ["", "Bold: the orientation stage `--orientation auto` picks (offline for the batch smoothers, online "
+              "for the causal estimators). Mean change from online to offline fusion: " + "; ".join(gains) + "."]
+    return "\n".join(lines) + "\n"
+
+
+def format_auto_summary(tables: Mapping[str, Sequence[dict[str, Any]]],
+                        labels: Mapping[str, str] | None = None) -> str:
+    """Markdown table of the means of :func:`auto_tables`: one row per estimator and orientation stage (the one
+    ``--orientation auto`` picks first, the other labelled beside it), with the baselines scored on the same
+    orientations as the row's estimator."""
+    labels = {**METHOD_LABELS, **dict(labels or {})}
+    names = _estimator_names(tables[ORIENTATION])
+    base = [b for b in BASELINES if b in tables[ORIENTATION][0]["rmse"]]
+    head = ["estimator", "orientations", "raw", "offset removed"] + [f"{labels.get(b, b)}, same orientations"
+                                                                    for b in base]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+
+    def f2(x: float) -> str:
+        return "n/a" if not math.isfinite(x) else f"{x:.2f}"
+
+    for m in names:
+        auto = auto_orientation(m)
+        for o in (auto, *(x for x in (ORIENTATION, OFFLINE_ORIENTATION) if x != auto)):
+            mean = tables[o][-1]["rmse"]
+            how = "online" if o == ORIENTATION else "offline"
+            label = f"**{labels.get(m, m)}**" if o == auto else f"{labels.get(m, m)}, {how}, for comparison"
+            tag = f"`{o}` ({how}{', auto' if o == auto else ''})"
+            lines.append("| " + " | ".join([label, tag, f2(mean[m]["raw"]), f2(mean[m]["offset_removed"])]
+                                           + [f2(mean[b]["offset_removed"]) for b in base]) + " |")
+    lines.append("\nMeans over the trials, deg; the baselines offset removed.")
+    return "\n".join(lines) + "\n"
+
+
 def format_table(rows: Sequence[dict[str, Any]], labels: Mapping[str, str] | None = None) -> str:
     """Markdown tables (RMSE per trial and mean; alignment diagnostics) of :func:`rig_table` rows."""
     labels = {**METHOD_LABELS, **dict(labels or {})}
@@ -463,6 +567,17 @@ orientations, the unshifted RMSE is the smallest.
 """
 
 
+_WHY_OFFLINE = """
+Why the offline fusion for the smoothers: a batch smoother reprocesses a whole recording, so nothing
+forces its orientations to be causal. vqf's offline variant (`vqf.offlineVQF`) estimates the
+gyroscope bias and low-pass filters the accelerometer forwards and backwards over the whole
+recording; its inclination is more accurate (the oracle, limited by the orientations' tilt
+alone, gains too), and every method gains. The causal estimators keep
+the online fusion (`--orientation auto` picks it for them) so that the whole chain stays causal;
+their offline rows show what an offline reprocessing with them would give.
+"""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line: print the markdown table; with ``--out`` also write the document."""
     ap = argparse.ArgumentParser(prog="python -m eval.rig", description=__doc__.splitlines()[0])
@@ -470,22 +585,28 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="shared directory (default: $IMUJOINT_SHARED or <repo>/../shared), "
                          "or the folder of the .mat files")
     ap.add_argument("--out", default=None, help="markdown file to write (e.g. docs/realdata.md)")
-    ap.add_argument("--orientation", default=ORIENTATION, choices=RIG_ORIENTATIONS,
-                    help=f"orientation stage (default {ORIENTATION}; vqf6d_offline: vqf's acausal offline variant)")
+    ap.add_argument("--orientation", default="auto", choices=RIG_ORIENTATIONS,
+                    help=f"orientation stage (default auto: {OFFLINE_ORIENTATION} for the batch smoothers, "
+                         f"{ORIENTATION} for the causal estimators, both shown; or one stage for every method)")
     args = ap.parse_args(argv)
     paths = cli_trial_paths(args.shared)
     if not paths:
         return 2
-    rows = rig_table(paths, orientation=args.orientation, progress=True)
-    table = format_table(rows)
+    if args.orientation == "auto":
+        tables = auto_tables(paths, progress=True)
+        table = ("## `--orientation auto`: each estimator with its orientation stage\n\n" + format_auto_summary(tables)
+                 + "\n## Online and offline fusion, per trial (offset removed, deg)\n\n"
+                 + format_fusion_comparison(tables) + _WHY_OFFLINE
+                 + "".join(f"\n## Results, orientations `{o}`\n\n" + format_table(rows) for o, rows in tables.items()))
+    else:
+        table = "## Results\n\n" + format_table(rig_table(paths, orientation=args.orientation, progress=True))
     print(table)
     if args.out:
         cmd = "python -m eval.rig" + (f" --shared {args.shared}" if args.shared else "") + (
-            f" --orientation {args.orientation}" if args.orientation != ORIENTATION else "") + f" --out {args.out}"
+            f" --orientation {args.orientation}" if args.orientation != "auto" else "") + f" --out {args.out}"
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(_DOC_HEAD.format(command=cmd, orientation_text=ORIENTATION_TEXT[args.orientation])
-                       + "## Results\n\n" + table)
+        out.write_text(_DOC_HEAD.format(command=cmd, orientation_text=ORIENTATION_TEXT[args.orientation]) + table)
         print(f"wrote {out}", file=sys.stderr)
     return 0
 

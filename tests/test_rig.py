@@ -162,12 +162,31 @@ def test_offline_orientation_document(tmp_path):
     assert "vqf.offlineVQF" in text
 
 
-def test_all_five_shared_trials(shared):
-    paths = rig.trial_paths(shared)
+# Measured with `python -m eval.rig --out docs/realdata.md` (orientations vqf6d_offline, what --orientation auto
+# picks for the batch smoothers; offset-removed RMSE, deg, three decimals). Bound: measured + OFFLINE_MARGIN.
+MEASURED_OFFLINE = {
+    "smoother": [0.690, 0.548, 0.484, 0.930, 1.132],  # mean 0.757
+    "smoother_rel": [0.677, 0.533, 0.469, 0.921, 1.120],  # mean 0.744
+    "oracle": [0.584, 0.488, 0.443, 0.799, 0.944],  # mean 0.651
+}
+OFFLINE_MARGIN = 0.01  # deg: rounding of the three decimals plus platform differences of the solvers
+
+
+@pytest.fixture(scope="module")
+def five():
+    """:func:`eval.rig.auto_tables` of the five shared trials (online and offline orientations), or a skip."""
+    from conftest import shared_dir
+
+    paths = rig.trial_paths(shared_dir())
     if len(paths) != 5:
-        pytest.skip(f"expected the five data_1D_*.mat trials in {rig.rig_dir(shared)}, found {len(paths)}")
+        pytest.skip(f"expected the five data_1D_*.mat trials in {rig.rig_dir(shared_dir())}, found {len(paths)}")
     methods = rig.METHODS if HAVE_QMT else {k: v for k, v in rig.METHODS.items() if k != "qmt"}
-    rows = rig.rig_table(paths, methods)
+    return rig.auto_tables(paths, methods), methods
+
+
+def test_all_five_shared_trials(five):
+    tables, methods = five
+    rows = tables[rig.ORIENTATION]
     assert [r["trial"] for r in rows] == [*MEASURED, "mean"]
     for r in rows[:-1]:
         m = MEASURED[r["trial"]]
@@ -191,12 +210,51 @@ def test_all_five_shared_trials(shared):
             assert r["rmse"]["smoother"]["offset_removed"] < r["rmse"]["qmt"]["offset_removed"] + 0.03
 
 
-def test_five_shared_trials_offline_orientations(shared):
-    """The offline-orientation table of docs/smoothers.md: batch smoother mean 0.757, oracle 0.651 (measured)."""
-    paths = rig.trial_paths(shared)
-    if len(paths) != 5:
-        pytest.skip(f"expected the five data_1D_*.mat trials in {rig.rig_dir(shared)}, found {len(paths)}")
-    methods = {"smoother": rig.METHODS["smoother"], "oracle": rig.angle_oracle}
-    mean = rig.rig_table(paths, methods, orientation="vqf6d_offline")[-1]["rmse"]
-    assert mean["smoother"]["offset_removed"] == pytest.approx(0.757, abs=0.005)
-    assert mean["oracle"]["offset_removed"] == pytest.approx(0.651, abs=0.005)
+def test_five_shared_trials_offline_orientations(five):
+    """The smoothers on the offline orientations (--orientation auto's choice for them): per trial below the
+    measured figures + OFFLINE_MARGIN, and every smoother gains against the online orientations on every trial."""
+    tables, _ = five
+    off, on = tables[rig.OFFLINE_ORIENTATION], tables[rig.ORIENTATION]
+    for name, measured in MEASURED_OFFLINE.items():
+        got = [r["rmse"][name]["offset_removed"] for r in off[:-1]]
+        assert np.all(np.array(got) < np.array(measured) + OFFLINE_MARGIN), (name, got)
+        assert off[-1]["rmse"][name]["offset_removed"] == pytest.approx(np.mean(measured), abs=OFFLINE_MARGIN)
+    for name in ("smoother", "smoother_rel", "filter", "mhe"):
+        for a, b in zip(off[:-1], on[:-1]):
+            assert a["rmse"][name]["offset_removed"] < b["rmse"][name]["offset_removed"], (name, a["trial"])
+    # the best result of the table (README): the relative smoother, offline, mean 0.744 deg
+    best = min((r for r in off[-1]["rmse"] if r != "oracle"), key=lambda m: off[-1]["rmse"][m]["offset_removed"])
+    assert best == "smoother_rel"
+    text = rig.format_auto_summary(tables)
+    assert "| **HeadingSmoother** | `vqf6d_offline` (offline, auto) |" in text
+    assert "| HeadingSmoother, online, for comparison | `vqf6d` (online) |" in text
+    assert "| **HeadingFilter** | `vqf6d` (online, auto) |" in text
+
+
+def test_auto_orientation_follows_the_registry():
+    """--orientation auto in the rig tables: the stage imujoint.orientation.auto_method gives the rig files."""
+    from estimators.registry import METHODS, is_causal
+    from imujoint.orientation import auto_method
+
+    rec = imujoint.io.load(FIXTURE)
+    for name in METHODS:
+        assert rig.auto_orientation(name) == auto_method(rec, causal=is_causal(name)), name
+    assert rig.auto_orientation("smoother") == "vqf6d_offline" and rig.auto_orientation("filter") == "vqf6d"
+
+
+def test_auto_document_on_the_fixture(tmp_path):
+    """The default (auto) document: both stages scored, auto's choice in bold, baselines with both."""
+    out = tmp_path / "auto.md"
+    methods = {"none": rig.angle_none, "filter": rig.angle_filter, "smoother": rig.METHODS["smoother"],
+               "oracle": rig.angle_oracle}
+    tables = rig.auto_tables([FIXTURE], methods)
+    cmp = rig.format_fusion_comparison(tables)
+    on, off = (tables[o][0]["rmse"] for o in (rig.ORIENTATION, rig.OFFLINE_ORIENTATION))
+    # measured 0.944 / 0.690 (filter), 0.789 / 0.690 (smoother): bold where auto picks
+    assert (f"| data_1D_01 | **{on['filter']['offset_removed']:.3f}** | {off['filter']['offset_removed']:.3f} | "
+            f"{on['smoother']['offset_removed']:.3f} | **{off['smoother']['offset_removed']:.3f}** |") in cmp
+    assert off["oracle"]["offset_removed"] < on["oracle"]["offset_removed"]  # the baseline with each stage
+    assert rig.main(["--shared", str(DATA), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "## Results, orientations `vqf6d`" in text and "## Results, orientations `vqf6d_offline`" in text
+    assert "Why the offline fusion for the smoothers" in text
