@@ -42,6 +42,10 @@ METHODS: dict[str, OrientationMethod] = {
 }
 
 
+#: What heading the offline fusion gives each dropout-free run after the first (:func:`fuse`).
+DROPOUT_HEADINGS = ("carry", "restart")
+
+
 def auto_method(rec: Recording, *, causal: bool) -> str | None:
     """The recommended orientation stage of ``rec`` for an estimator: None (keep the given orientations), or a
     :data:`METHODS` name.
@@ -65,20 +69,27 @@ def heading_difference(qa: NDArray[np.float64], qb: NDArray[np.float64]) -> NDAr
     return Q.wrap_to_pi(2.0 * np.arctan2(e[..., 3], e[..., 0]))
 
 
-def carry_heading(quat: NDArray[np.float64], runs: NDArray[np.int64]) -> NDArray[np.float64]:
-    """``quat`` (N, 4) with each run after the first turned about the vertical so that its first heading is the
-    last heading of the run before: the heading held across every dropout.
+def carry_heading(quat: NDArray[np.float64], runs: NDArray[np.int64], gyr: NDArray[np.float64] | None = None,
+                  ts: float | None = None) -> NDArray[np.float64]:
+    """``quat`` (N, 4) with each run after the first turned about the vertical so that the heading is held
+    across every dropout.
 
     ``runs`` (R, 2): start and end (exclusive) of each dropout-free run, in order. Without a gyroscope in the gap
     (the gap is a dropout) nothing tells how the heading turned there; holding it is what the online filter does
     (its state carried across the gap unchanged). vqf's offline variant instead starts every run with a heading of
     its own (6D: the sensor's yaw taken as zero), so the heading offset between two sensors jumps by an arbitrary
-    angle at a dropout of one of them. The turn of the run is one rotation about the vertical, so its inclination
-    and its heading changes within the run are kept.
+    angle at a dropout of one of them. The held state is the orientation before the first sample of the run:
+    with ``gyr`` (N, 3) rad/s (bias removed) and the sample time ``ts`` s, the run's first orientation is taken
+    back by its own gyroscope step (sample k covers the interval ending at k, the strapdown convention) before its
+    heading is matched to the last one before the gap. The turn of the run is one rotation about the vertical,
+    so its inclination and its heading changes within the run are kept.
     """
     out = np.array(quat, dtype=float)
     for (_, prev_end), (a, b) in zip(runs[:-1], runs[1:]):
-        turn = heading_difference(out[prev_end - 1], out[a])
+        first = out[a]
+        if gyr is not None and ts is not None:
+            first = Q.mul(first, Q.from_rotvec(-np.asarray(gyr[a], dtype=float) * ts))
+        turn = heading_difference(out[prev_end - 1], first)
         out[a:b] = Q.mul(Q.rot_z(np.full(b - a, turn)), out[a:b])
     return out
 
@@ -133,20 +144,27 @@ def fuse(
     offline: bool = False,
     vqf_params: Mapping[str, Any] | None = None,
     return_bias: bool = False,
+    dropout_heading: str = "carry",
 ) -> NDArray[np.float64] | tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Fuse one IMU's raw signals into orientations (N, 4) with vqf.
 
     Online (default): ``vqf.VQF``, causal. Dropout rows (NaN in gyr or acc, or in
     mag when given) yield NaN quaternions; the filter state is carried across the
     gap unchanged. ``offline``: ``vqf.offlineVQF`` (acausal, uses the whole
-    recording); each run of valid rows between dropouts is fused on its own; in 6D
-    (``mag`` None) the heading is then carried across each dropout as the online
-    filter carries it (:func:`carry_heading`); in 9D each run keeps the heading its
-    magnetometer gives. With ``return_bias`` also vqf's gyroscope bias estimate
-    (N, 3) rad/s, the bias its integration subtracted at each sample (NaN in dropout rows).
+    recording); each run of valid rows between dropouts is fused on its own, and
+    ``dropout_heading`` says what heading each run after the first gets: ``"carry"``
+    (default: the heading held across the dropout, as the online filter holds it;
+    :func:`carry_heading`) or ``"restart"`` (the heading vqf gives the run on its
+    own: in 6D an arbitrary one, in 9D the magnetometer's, which a disturbed field at
+    the start of the run can spoil; docs/orientation_dropouts.md compares the two
+    with the online fusion). With ``return_bias`` also vqf's gyroscope
+    bias estimate (N, 3) rad/s, the bias its integration subtracted at each sample
+    (NaN in dropout rows).
     """
     import vqf
 
+    if dropout_heading not in DROPOUT_HEADINGS:
+        raise ValueError(f'invalid dropout_heading "{dropout_heading}" (valid: {", ".join(DROPOUT_HEADINGS)})')
     params = check_vqf_params(vqf_params, ts)
     params.setdefault("magDistRejectionEnabled", bool(mag_rejection))
     f = vqf.VQF(ts, **params)
@@ -166,8 +184,8 @@ def fuse(
         res = vqf.offlineVQF(g, ac, m, ts, params) if offline else f.updateBatch(g, ac, m)
         out[a:b] = res[key]
         bias[a:b] = res["bias"]
-    if offline and mag is None and len(runs) > 1:
-        out = carry_heading(out, runs)
+    if offline and dropout_heading == "carry" and len(runs) > 1:
+        out = carry_heading(out, runs, gyr - np.where(np.isfinite(bias), bias, 0.0), ts)
     return (out, bias) if return_bias else out
 
 
@@ -190,7 +208,7 @@ def orient(
         6D (no magnetometer), 9D with vqf's magnetic disturbance rejection (its
         default), or 9D with the rejection switched off; ``*_offline``: vqf's
         acausal offline variant (for reprocessing; each dropout-free run fused on
-        its own, in 6D with the heading carried across the dropout, see :func:`fuse`).
+        its own, the heading carried across each dropout, see :func:`fuse`).
     vqf_params : mapping, optional
         Extra vqf parameters (vqf's own names, e.g. ``tauAcc``, ``tauMag``).
 

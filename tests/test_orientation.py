@@ -6,7 +6,7 @@ import pytest
 import sim
 from imujoint import InputError, orient
 from imujoint import quat as Q
-from imujoint.orientation import auto_method, carry_heading, heading_difference, uniform_sample_time
+from imujoint.orientation import auto_method, carry_heading, fuse, heading_difference, uniform_sample_time
 
 
 def _inclination_error_deg(q_est, q_true):
@@ -80,7 +80,10 @@ def test_offline_dropouts_split_the_recording_and_carry_the_heading(raw):
     turn = heading_difference(rec.quat1[1050:], after)
     np.testing.assert_allclose(np.diff(turn), 0.0, atol=1e-9)  # one rotation about the vertical for the run
     np.testing.assert_allclose(_inclination_error_deg(rec.quat1[1050:], after), 0.0, atol=1e-5)
-    assert abs(heading_difference(rec.quat1[1050], rec.quat1[999])) < 1e-12  # the heading held across the gap
+    # the heading held across the gap: the state before sample 1050's gyroscope step has the last heading before it
+    before_step = Q.mul(rec.quat1[1050], Q.from_rotvec(-(g[1050] - rec.bias1[1050]) * ts))
+    assert abs(heading_difference(rec.quat1[999], before_step)) < 1e-12
+    assert abs(heading_difference(rec.quat1[999], rec.quat1[1050])) > 1e-4  # (the step itself turns it)
     np.testing.assert_array_equal(rec.quat2, orient(raw, "vqf6d_offline").quat2)  # sensor 2 had no dropout
 
 
@@ -93,28 +96,29 @@ def test_heading_difference_and_carry_heading_by_hand():
     np.testing.assert_array_equal(out[:2], qq[:2])
     np.testing.assert_allclose(heading_difference(out[3:], out[1]), 0.0, atol=1e-12)
     np.testing.assert_allclose(_inclination_error_deg(out[3:], qq[3:]), 0.0, atol=1e-6)
-
-
-def _dropout(rec, fields, gap):
-    return rec.replace(**{f: np.where(np.isin(np.arange(rec.n), np.arange(rec.n)[gap])[:, None], np.nan,
-                                      getattr(rec, f)) for f in fields})
+    # with the gyroscope: a pure yaw rate w over one sample ts turns the held heading by w * ts
+    gyr = np.zeros((5, 3))
+    gyr[3] = Q.rotate(Q.conj(qq[3]), [0.0, 0.0, 2.0])  # 2 rad/s about the vertical, in sensor coordinates
+    out = carry_heading(qq, np.array([[0, 2], [3, 5]]), gyr, 0.01)
+    np.testing.assert_allclose(heading_difference(out[3], out[1]), 0.02, atol=1e-12)
 
 
 _RAW = ("gyr1", "gyr2", "acc1", "acc2", "mag1", "mag2")
 # The dropout cases of the tests: 4 s of every raw signal (tests/test_dropout_bridging.py, its GAP) and 0.5 s of
 # one gyroscope (test above). HeadingSmoother hinge-angle RMSE (deg) vs truth, measured:
-#   case                  fusion  online   offline   offline, runs not turned (vqf's own heading)
-#   4 s, both sensors     6D      13.37    0.70      0.40
-#   4 s, both sensors     9D      13.37    0.26      (9D: each run keeps its magnetometer heading)
-#   0.5 s, one gyroscope  6D       1.69    0.77      0.62
-#   0.5 s, one gyroscope  9D       1.69    0.23
-# (the online fusion resumes with the inclination it had before the gap, ~3 s to reconverge). Bound: offline at
-# most 0.02 deg above online (the issue's requirement), and below the measured value + 0.1 deg.
+#   case                  fusion  online   offline (heading carried)   offline, heading restarted per run
+#   4 s, both sensors     6D      13.37    0.69                        0.40
+#   4 s, both sensors     9D      13.37    0.69                        0.26
+#   0.5 s, one gyroscope  6D       1.69    0.75                        0.62
+#   0.5 s, one gyroscope  9D       1.69    0.75                        0.23
+# (the online fusion resumes with the inclination it had before the gap, ~3 s to reconverge; restarting loses
+# up to 30 deg against online on other cases, docs/orientation_dropouts.md). Bound: offline at most 0.02 deg
+# above online (the issue's requirement), and below the measured value + 0.1 deg.
 DROPOUT_CASES = {
-    "4 s both, 6D": (dict(disturbance="recorded", seed=0), _RAW, slice(900, 1300), "vqf6d", 0.70),
-    "4 s both, 9D": (dict(disturbance="recorded", seed=0), _RAW, slice(900, 1300), "vqf9d", 0.26),
-    "0.5 s gyr1, 6D": (dict(disturbance=None, seed=3), ("gyr1",), slice(1000, 1050), "vqf6d", 0.77),
-    "0.5 s gyr1, 9D": (dict(disturbance=None, seed=3), ("gyr1",), slice(1000, 1050), "vqf9d", 0.23),
+    "4 s both, 6D": (dict(disturbance="recorded", seed=0), _RAW, ((900, 1300),), "vqf6d", 0.69),
+    "4 s both, 9D": (dict(disturbance="recorded", seed=0), _RAW, ((900, 1300),), "vqf9d", 0.69),
+    "0.5 s gyr1, 6D": (dict(disturbance=None, seed=3), ("gyr1",), ((1000, 1050),), "vqf6d", 0.75),
+    "0.5 s gyr1, 9D": (dict(disturbance=None, seed=3), ("gyr1",), ((1000, 1050),), "vqf9d", 0.75),
 }
 
 
@@ -123,9 +127,11 @@ def test_offline_fusion_with_dropouts_loses_nothing_against_online(case):
     from estimators import HeadingSmoother
     from eval.metrics import rmse_deg
 
-    kw, fields, gap, online, measured = DROPOUT_CASES[case]
+    from eval.orientation_dropouts import dropout
+
+    kw, fields, spans, online, measured = DROPOUT_CASES[case]
     full = sim.simulate(orientation=None, **kw)
-    rec = _dropout(full, fields, gap)
+    rec = dropout(full, fields, spans)
     on, off = (rmse_deg(HeadingSmoother().run(orient(rec, m)).angle, full.truth.angle)
                for m in (online, f"{online}_offline"))
     assert off < on + 0.02
@@ -133,24 +139,36 @@ def test_offline_fusion_with_dropouts_loses_nothing_against_online(case):
 
 
 def test_carried_heading_helps_where_one_sensor_drops_out():
-    """Sensor 2 missing twice for 1 s: the offset jumps at each restart of vqf's offline 6D heading; carried across
-    the gaps, measured HeadingSmoother 2.75 deg (runs not turned 4.93, online fusion 9.10)."""
-    import vqf
+    """Sensor 2 missing twice for 1 s: restarting vqf's offline 6D heading makes the offset jump at each restart;
+    carried across the gaps, measured HeadingSmoother 2.73 deg (restarted 4.93, online fusion 9.10)."""
     from estimators import HeadingSmoother
     from eval.metrics import rmse_deg
+    from eval.orientation_dropouts import dropout, orient_variant
 
     full = sim.simulate(disturbance=None, seed=1, orientation=None)
-    rec = _dropout(_dropout(full, ("gyr2", "acc2"), slice(500, 600)), ("gyr2", "acc2"), slice(1500, 1600))
-    off = orient(rec, "vqf6d_offline")
+    rec = dropout(full, ("gyr2", "acc2", "mag2"), ((500, 600), (1500, 1600)))
+    carried, restarted, online = (rmse_deg(HeadingSmoother().run(orient_variant(rec, "6d", v)).angle,
+                                           full.truth.angle) for v in ("carry", "restart", "online"))
+    np.testing.assert_array_equal(orient_variant(rec, "6d", "carry").quat2, orient(rec, "vqf6d_offline").quat2)
+    assert carried < 2.73 + 0.3
+    assert carried < restarted - 1.5 and carried < online - 5.0
+
+
+def test_restarted_runs_are_vqfs_offline_fusion_of_each_run():
+    import vqf
+
+    from eval.orientation_dropouts import dropout, orient_variant
+
+    full = sim.simulate(disturbance=None, seed=1, orientation=None, duration=8.0)
+    rec = dropout(full, ("gyr2",), ((300, 340),))
+    got = orient_variant(rec, "6d", "restart").quat2
     ts = uniform_sample_time(rec.t)
-    own = np.array(off.quat2)
-    for a, b in ((0, 500), (600, 1500), (1600, rec.n)):
-        own[a:b] = vqf.offlineVQF(np.ascontiguousarray(rec.gyr2[a:b]), np.ascontiguousarray(rec.acc2[a:b]), None,
-                                  ts, {})["quat6D"]
-    carried, not_turned, online = (rmse_deg(HeadingSmoother().run(r).angle, full.truth.angle)
-                                   for r in (off, off.replace(quat2=own), orient(rec, "vqf6d")))
-    assert carried < 2.75 + 0.3
-    assert carried < not_turned - 1.5 and carried < online - 5.0
+    for a, b in ((0, 300), (340, rec.n)):
+        ref = vqf.offlineVQF(np.ascontiguousarray(rec.gyr2[a:b]), np.ascontiguousarray(rec.acc2[a:b]), None, ts,
+                             {})["quat6D"]
+        np.testing.assert_array_equal(got[a:b], ref)
+    with pytest.raises(ValueError, match='invalid dropout_heading "hold" \\(valid: carry, restart\\)'):
+        fuse(rec.gyr1, rec.acc1, None, ts, offline=True, dropout_heading="hold")
 
 
 def test_errors(raw):
