@@ -22,7 +22,7 @@ from imujoint.checks import is_integer
 
 from .metrics import rmse_deg, split_rmse_deg
 
-__all__ = ["RunSpec", "oracle", "score", "run_one", "run_study", "summarize", "ORACLE"]
+__all__ = ["RunSpec", "oracle", "score", "run_one", "run_study", "summarize", "ORACLE", "BASELINES"]
 
 #: Name of the pseudo-method that corrects with the true heading offset (the floor of any heading correction).
 ORACLE = "oracle"
@@ -35,7 +35,9 @@ class RunSpec:
     Attributes
     ----------
     sim : dict
-        Keyword arguments of :func:`sim.simulate` (scenario, disturbance, es_deg, ej_deg, seed, orientation ...).
+        Keyword arguments of :func:`sim.simulate` (scenario, disturbance, es_deg, ej_deg, seed, orientation ...);
+        ``orientation="auto"``: each method with the orientation stage ``--orientation auto`` gives it
+        (:func:`run_one`).
     methods : tuple of str
         Estimator names (see ``estimators.registry.METHODS``) and/or ``"oracle"``.
     params : dict
@@ -96,17 +98,51 @@ def score(rec: Recording, est: Estimate) -> dict[str, float]:
     return out
 
 
+#: Methods scored as baselines: with ``orientation="auto"``, once with each orientation stage the estimators use.
+BASELINES = ("none", ORACLE)
+
+
+def _auto_stages(spec: RunSpec, raw: Recording) -> dict[str, str]:
+    """``orientation="auto"``: the stage of each estimator of ``spec`` (:func:`imujoint.orientation.auto_method`
+    on the simulated raw signals, by ``estimators.registry.is_causal``), and under ``None`` the online stage."""
+    from estimators.registry import is_causal
+    from imujoint.orientation import auto_method
+
+    stages = {m: str(auto_method(raw, causal=is_causal(m))) for m in spec.methods if m not in BASELINES}
+    return {**stages, None: str(auto_method(raw, causal=True))}  # type: ignore[dict-item]
+
+
 def run_one(spec: RunSpec) -> list[dict[str, Any]]:
-    """Simulate ``spec.sim`` and score every method; one flat row per method."""
+    """Simulate ``spec.sim`` and score every method; one flat row per method.
+
+    ``sim["orientation"] = "auto"``: every estimator gets the orientation stage ``--orientation auto`` gives it
+    (vqf's offline fusion for a batch smoother, the online one for a causal estimator; the same seed gives the same
+    raw signals), and the baselines (none, oracle) are scored once with each stage in use. ``orientation_used``
+    in each row names the stage.
+    """
     import sim
 
-    rec = sim.simulate(**spec.sim)
+    auto = spec.sim.get("orientation") == "auto"
+    recs: dict[Any, Recording] = {}
+
+    def recording(o: Any) -> Recording:
+        if o not in recs:
+            recs[o] = sim.simulate(**{**spec.sim, "orientation": o}) if auto else sim.simulate(**spec.sim)
+        return recs[o]
+
+    stages = _auto_stages(spec, recording(None)) if auto else {}
+    online = stages.pop(None, None)  # type: ignore[call-overload]
+    used = sorted(set(stages.values())) or [online]
+
     rows = []
     for name in spec.methods:
-        est = oracle(rec) if name == ORACLE else make(name, **spec.params.get(name, {})).run(rec)
-        row: dict[str, Any] = {**spec.tags, **{f"sim_{k}": v for k, v in spec.sim.items()}, "method": name}
-        row.update(score(rec, est))
-        rows.append(row)
+        for o in ((used if name in BASELINES else [stages[name]]) if auto else [None]):
+            rec = recording(o)
+            est = oracle(rec) if name == ORACLE else make(name, **spec.params.get(name, {})).run(rec)
+            row: dict[str, Any] = {**spec.tags, **{f"sim_{k}": v for k, v in spec.sim.items()}, "method": name,
+                                   "orientation_used": rec.meta.get("orientation")}
+            row.update(score(rec, est))
+            rows.append(row)
     return rows
 
 

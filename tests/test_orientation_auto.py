@@ -118,3 +118,20 @@ def test_a_new_run_replaces_a_stale_sidecar(raw_npz, tmp_path):
     update_sidecar(out, {"stale": True})
     assert main(["estimate", str(raw_npz), "--method", "filter", "-o", str(out)]) == 0
     assert "stale" not in json.loads(sidecar_path(out).read_text())
+
+
+def test_study_auto_gives_each_estimator_its_stage_and_baselines_both():
+    """RunSpec(sim=dict(orientation="auto")): smoother on vqf9d_offline, filter on vqf9d, none and oracle on both;
+    the same seed, so the same raw signals (the online rows equal a study run with orientation="vqf9d")."""
+    from eval.study import RunSpec, run_one
+
+    sim_kw = dict(seed=1, duration=4.0, warmup=2.0)
+    methods = ("none", "filter", "smoother", "oracle")
+    rows = run_one(RunSpec(sim={**sim_kw, "orientation": "auto"}, methods=methods))
+    assert [(r["method"], r["orientation_used"]) for r in rows] == [
+        ("none", "vqf9d"), ("none", "vqf9d_offline"), ("filter", "vqf9d"), ("smoother", "vqf9d_offline"),
+        ("oracle", "vqf9d"), ("oracle", "vqf9d_offline")]
+    online = run_one(RunSpec(sim={**sim_kw, "orientation": "vqf9d"}, methods=("none", "filter", "oracle")))
+    got = {(r["method"], r["orientation_used"]): r["rmse"] for r in rows}
+    for r in online:
+        assert got[(r["method"], "vqf9d")] == r["rmse"]
