@@ -572,9 +572,12 @@ Why the offline fusion for the smoothers: a batch smoother reprocesses a whole r
 forces its orientations to be causal. vqf's offline variant (`vqf.offlineVQF`) estimates the
 gyroscope bias and low-pass filters the accelerometer forwards and backwards over the whole
 recording; its inclination is more accurate (the oracle, limited by the orientations' tilt
-alone, gains too), and every method gains. The causal estimators keep
-the online fusion (`--orientation auto` picks it for them) so that the whole chain stays causal;
-their offline rows show what an offline reprocessing with them would give.
+alone, gains too), and every estimator and the peer gain on every trial (only the uncorrected
+angle of one trial is worse, its heading offset drifting differently). The causal estimators
+keep the online fusion (`--orientation auto` picks it for them) so that the whole chain stays
+causal; their offline rows show what an offline reprocessing with them would give. Across
+sensor dropouts the offline fusion carries the heading as the online one does
+([orientation_dropouts.md](orientation_dropouts.md)).
 """
 
 
