@@ -70,8 +70,7 @@ def _orientation_method(rec, choice: str, method: str) -> tuple[str | None, str]
     if om is None:
         return None, "auto: the input has orientations"
     mag = "with magnetometers" if om.startswith("vqf9d") else "without magnetometers"
-    how = (f"online fusion for the causal estimator {method}" if causal
-           else f"offline fusion for the batch estimator {method}")
+    how = f"online fusion, {method} is causal" if causal else f"offline fusion, {method} is not causal"
     return om, f"auto: raw signals {mag}, {how}"
 
 
@@ -168,7 +167,9 @@ def _estimate(args: argparse.Namespace) -> int:
         w = csv.writer(fh)
         w.writerow(list(cols))
         w.writerows(np.column_stack(list(cols.values())).tolist())
+    params = getattr(estimator, "params", None)
     update_sidecar(out, {"input": str(args.input), "output": str(out), "method": args.method,
+                         "parameters": dataclasses.asdict(params) if dataclasses.is_dataclass(params) else {},
                          "orientation": orientation})
     print(f"wrote {out} ({rec.n} samples, method {args.method}, orientation {orientation['used']}) and "
           f"{sidecar_path(out)}")

@@ -3,13 +3,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
 import pytest
 
 import sim
-from estimators.registry import METHODS, is_causal
+from estimators.registry import METHODS, is_causal, make
 from imujoint import io
 from imujoint_cli.main import main
 from imujoint_cli.sidecar import clear_sidecar, sidecar_path, update_sidecar
@@ -50,11 +51,11 @@ def test_auto_picks_offline_for_smoothers_online_for_causal(raw_npz, tmp_path, c
     printed = capsys.readouterr().out
     assert f"orientation: {expect} (auto: raw signals with{'' if mag else 'out'} magnetometers, " in printed
     doc = json.loads((tmp_path / "o.json").read_text())
-    kind = "online fusion for the causal" if is_causal(method) else "offline fusion for the batch"
+    kind = f"online fusion, {method} is causal" if is_causal(method) else f"offline fusion, {method} is not causal"
+    assert doc.pop("parameters") == dataclasses.asdict(make(method).params)  # the estimator's defaults
     assert doc == {"input": str(src), "output": str(out), "method": method,
                    "orientation": {"requested": "auto", "used": expect,
-                                   "why": f"auto: raw signals with{'' if mag else 'out'} magnetometers, {kind} "
-                                          f"estimator {method}"}}
+                                   "why": f"auto: raw signals with{'' if mag else 'out'} magnetometers, {kind}"}}
 
 
 def test_given_orientations_are_kept_and_explicit_choice_wins(raw_npz, tmp_path, capsys):
