@@ -126,7 +126,6 @@ DROPOUT_CASES = {
 def test_offline_fusion_with_dropouts_loses_nothing_against_online(case):
     from estimators import HeadingSmoother
     from eval.metrics import rmse_deg
-
     from eval.orientation_dropouts import dropout
 
     kw, fields, spans, online, measured = DROPOUT_CASES[case]

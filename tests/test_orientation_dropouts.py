@@ -24,6 +24,7 @@ def test_main_rejects_no_seeds(capsys):
 
 def test_dropout_marks_the_spans():
     import numpy as np
+
     import sim
 
     rec = sim.simulate(disturbance=None, seed=0, orientation=None, duration=2.0)
