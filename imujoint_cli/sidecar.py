@@ -19,8 +19,11 @@ __all__ = ["sidecar_path", "update_sidecar", "clear_sidecar"]
 
 
 def sidecar_path(output: str | Path) -> Path:
-    """``OUT.json`` for the output ``OUT.csv`` (the output's suffix replaced, or ``.json`` appended)."""
-    return Path(output).with_suffix(".json")
+    """``OUT.json`` for the output ``OUT.csv`` (the output's suffix replaced, or ``.json`` appended; an output
+    that is itself ``.json`` gets ``OUT.json.json``, never itself)."""
+    p = Path(output)
+    side = p.with_suffix(".json")
+    return side if side != p else p.with_name(p.name + ".json")
 
 
 def _plain(x: Any) -> Any:

@@ -92,6 +92,8 @@ def test_cli_estimate_info_names_the_orientation(monkeypatch, tmp_path):
 def test_sidecar_merges_keys_atomically(tmp_path):
     out = tmp_path / "run.csv"
     assert sidecar_path(out) == tmp_path / "run.json"
+    assert sidecar_path(tmp_path / "run") == tmp_path / "run.json"
+    assert sidecar_path(tmp_path / "run.json") == tmp_path / "run.json.json"
     update_sidecar(out, {"orientation": {"used": "vqf6d_offline"}})
     import numpy as np
 
