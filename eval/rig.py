@@ -37,6 +37,7 @@ from eval.metrics import NEAR_VERTICAL_DEG, rmse_deg
 from imujoint import Recording
 from imujoint import quat as Q
 from imujoint.angles import joint_angle
+from imujoint.orientation import heading_difference
 
 __all__ = [
     "METHODS",
@@ -120,8 +121,8 @@ def reference_delta(rec: Recording) -> Array:
     rec.require("quat1", "quat2", who="reference_delta")
     if rec.truth is None or rec.truth.quat1 is None or rec.truth.quat2 is None:
         raise ValueError("reference_delta: expected truth.quat1 and truth.quat2 (the aligned reference)")
-    e = [Q.mul(q, Q.conj(r)) for q, r in ((rec.quat1, rec.truth.quat1), (rec.quat2, rec.truth.quat2))]
-    return Q.wrap_to_pi(2.0 * np.arctan2(e[1][:, 3], e[1][:, 0]) - 2.0 * np.arctan2(e[0][:, 3], e[0][:, 0]))
+    e1, e2 = (heading_difference(q, r) for q, r in ((rec.quat1, rec.truth.quat1), (rec.quat2, rec.truth.quat2)))
+    return Q.wrap_to_pi(e2 - e1)
 
 
 def angle_oracle(rec: Recording) -> Array:

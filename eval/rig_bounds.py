@@ -45,6 +45,7 @@ from factors.drift import Q_DELTA_ODOMETRY
 from imujoint import Recording
 from imujoint import quat as Q
 from imujoint.angles import axes_in_earth, heading_offset, joint_angle
+from imujoint.orientation import heading_difference
 
 __all__ = ["INCLINATION_BINS_DEG", "BOUND_THRESHOLDS_DEG", "oriented_trial", "inclination_bias_fit",
            "heading_estimates", "with_reference_tilt", "interpolated_reference_delta", "raw_hinge_error",
@@ -174,8 +175,7 @@ def with_reference_tilt(rec: Recording, mask: NDArray[np.bool_]) -> Recording:
     out = {}
     for name, q, r in (("quat1", rec.quat1, tr.quat1), ("quat2", rec.quat2, tr.quat2)):
         qq = np.full((rec.n, 4), np.nan)
-        e = Q.mul(q[ok], Q.conj(r[ok]))
-        qq[ok] = Q.mul(Q.rot_z(2.0 * np.arctan2(e[:, 3], e[:, 0])), r[ok])
+        qq[ok] = Q.mul(Q.rot_z(heading_difference(q[ok], r[ok])), r[ok])
         out[name] = qq
     return rec.replace(**out, gyr1=None, gyr2=None, bias1=None, bias2=None)
 

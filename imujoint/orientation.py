@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import quat as Q
+from .angles import hinge_angle_eq13
 from .checks import is_real
 from .recording import InputError, Recording
 
@@ -65,8 +66,7 @@ def auto_method(rec: Recording, *, causal: bool) -> str | None:
 def heading_difference(qa: NDArray[np.float64], qb: NDArray[np.float64]) -> NDArray[np.float64]:
     """Heading (rad, (-pi, pi]) of ``qa`` relative to ``qb``, (..., 4) -> (...): the twist about the vertical of
     ``qa * qb^-1``, i.e. ``qa ~ Rz(h) * qb`` for orientations of one sensor in two earth frames."""
-    e = Q.mul(qa, Q.conj(qb))
-    return Q.wrap_to_pi(2.0 * np.arctan2(e[..., 3], e[..., 0]))
+    return hinge_angle_eq13(Q.mul(qa, Q.conj(qb)))  # the same twist about z as eq. (13)
 
 
 def carry_heading(quat: NDArray[np.float64], runs: NDArray[np.int64], gyr: NDArray[np.float64] | None = None,

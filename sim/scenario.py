@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from imujoint import Recording, Truth
 from imujoint import quat as Q
 from imujoint.angles import joint_angle
-from imujoint.orientation import METHODS, fuse
+from imujoint.orientation import METHODS, fuse, heading_difference
 
 from ._check import check_choice, check_range, check_type
 from .errors import joint_violation, mounting_error
@@ -52,8 +52,7 @@ def heading_error(quat_est: Array, quat_true: Array) -> Array:
     ``e = 2 atan2(d_z, d_w)`` of ``d = quat_est * quat_true^-1`` (the z-rotation closest
     to ``d``, as eq. 13), wrapped to (-pi, pi].
     """
-    d = Q.mul(quat_est, Q.conj(quat_true))
-    return Q.wrap_to_pi(2.0 * np.arctan2(d[:, 3], d[:, 0]))
+    return heading_difference(quat_est, quat_true)
 
 
 def simulate(
