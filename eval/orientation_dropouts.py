@@ -10,12 +10,14 @@ module scores, in simulation, the batch smoothers on recordings with dropouts of
 
 and, for reference, the offline and online fusion of the same recording without dropouts.
 
-Run ``python -m eval.orientation_dropouts [--seeds 4] [--out docs/orientation_dropouts.md]``.
+Run ``python -m eval.orientation_dropouts [--seeds 4] [--out docs/orientation_dropouts.md]
+[--plot docs/img/orientation_dropouts.png]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -23,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["CASES", "dropout", "orient_variant", "score_case", "dropout_table", "format_dropout_table", "main"]
+__all__ = ["CASES", "FAMILIES", "dropout", "orient_variant", "score_case", "dropout_table", "format_dropout_table",
+           "plot_case", "main"]
 
 _RAW = ("gyr1", "gyr2", "acc1", "acc2", "mag1", "mag2")
 _S1 = ("gyr1", "acc1", "mag1")
@@ -131,23 +134,61 @@ def format_dropout_table(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def plot_case(path: str | Path, family: str = "finger, homogeneous", seed: int = 1,
+              case: str = "sensor 2, 2 x 1 s", method: str = "smoother") -> Path:
+    """PNG of one run: the hinge-angle error (deg) over time of ``method`` on the online fusion and on the offline
+    fusion with the heading carried and restarted (6D), the dropouts shaded; its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import sim
+    from estimators.registry import make
+    from eval.metrics import angle_error
+    from eval.plots import save_figure
+
+    full = sim.simulate(orientation=None, seed=seed, **FAMILIES[family])
+    fields, spans = CASES[case]
+    rec = dropout(full, fields, spans)
+    fig, ax = plt.subplots(figsize=(9, 3.5), layout="constrained")
+    for v, label in (("online", "online vqf6d"), ("carry", "offline, heading carried (default)"),
+                     ("restart", "offline, heading restarted per run")):
+        err = np.degrees(angle_error(make(method).run(orient_variant(rec, "6d", v)).angle, full.truth.angle))
+        ax.plot(full.t, err, lw=1, label=label)
+    for a, b in spans:
+        ax.axvspan(full.t[a], full.t[b - 1], color="0.85", lw=0)
+    ax.set(xlabel="time (s)", ylabel="hinge-angle error (deg)",
+           title=f"{method}, {case} (shaded), {family}, seed {seed}")
+    ax.legend(loc="best", fontsize=8)
+    return save_figure(fig, path)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line: print the table; with ``--out`` also write it into a markdown file."""
     ap = argparse.ArgumentParser(prog="python -m eval.orientation_dropouts", description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=4, help="seeds per simulation family (default 4)")
     ap.add_argument("--out", default=None, help="markdown file to write (e.g. docs/orientation_dropouts.md)")
+    ap.add_argument("--plot", default=None, help="PNG of one run to write (e.g. docs/img/orientation_dropouts.png)")
     args = ap.parse_args(argv)
     if args.seeds < 1:
         print(f"error: --seeds: expected at least 1, got {args.seeds}", file=sys.stderr)
         return 2
     table = format_dropout_table(dropout_table(args.seeds))
     print(table)
+    img = ""
+    if args.plot:
+        png = plot_case(args.plot)
+        print(f"wrote {png}", file=sys.stderr)
+        if args.out:
+            rel = os.path.relpath(png, Path(args.out).resolve().parent)
+            img = f"![hinge-angle error across two dropouts of sensor 2]({rel})\n\n"
     if args.out:
         cmd = "python -m eval.orientation_dropouts" + (f" --seeds {args.seeds}" if args.seeds != 4 else "") + \
-            f" --out {args.out}"
+            f" --out {args.out}" + (f" --plot {args.plot}" if args.plot else "")
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(_DOC.format(command=cmd) + table)
+        out.write_text(_DOC.format(command=cmd) + img + table)
         print(f"wrote {out}", file=sys.stderr)
     return 0
 

@@ -32,3 +32,8 @@ def test_dropout_marks_the_spans():
     assert np.isnan(r.gyr2[10:20]).all() and np.isnan(r.mag1[50]).all()
     assert np.isfinite(r.gyr2[:10]).all() and np.isfinite(r.gyr1).all()
     assert np.isnan(r.gyr2).any(axis=1).sum() == 11
+
+
+def test_plot_case_writes_a_png(tmp_path):
+    p = od.plot_case(tmp_path / "img" / "d.png", case="gyroscope 1, 0.5 s", seed=3)
+    assert p.stat().st_size > 10_000
