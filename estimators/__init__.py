@@ -1,5 +1,6 @@
 """Estimators behind one protocol: ``run(rec: Recording) -> Estimate``."""
 
+from .axes import AxesFirst, AxisParams, estimate_hinge_axes
 from .base import Estimator
 from .fixed_lag import FixedLagSmoother, FixedLagSmootherParams, FixedLagStep
 from .fixed_lag_gtsam import GtsamFixedLagSmoother, GtsamFixedLagSmootherParams
@@ -8,6 +9,9 @@ from .heading_smoother import HeadingGraphParams, HeadingSmoother, HeadingSmooth
 from .relative_smoother import RelativeSmoother, RelativeSmootherParams
 
 __all__ = [
+    "estimate_hinge_axes",
+    "AxisParams",
+    "AxesFirst",
     "Estimator",
     "HeadingFilter",
     "HeadingFilterParams",

@@ -11,6 +11,7 @@ import numpy as np
 from imujoint import Estimate, Recording
 from imujoint.angles import joint_angle
 
+from .axes import AxesFirst
 from .base import Estimator, require_orientations
 from .fixed_lag import FixedLagSmoother
 from .fixed_lag_gtsam import GtsamFixedLagSmoother
@@ -54,10 +55,12 @@ REFERENCE_ONLY: tuple[str, ...] = ("mhe_gtsam",)
 def make(name: str, **params: Any) -> Estimator:
     """An estimator by name; ``ValueError`` naming the valid names otherwise.
 
-    Its ``name`` (and so ``info["method"]`` of its estimates) is the registry name.
+    Its ``name`` (and so ``info["method"]`` of its estimates) is the registry name. A recording
+    without joint axes gets them identified first (:class:`~estimators.axes.AxesFirst`, the one place
+    for every estimator; the identified axes in ``info["identified_axes"]``).
     """
     if name not in METHODS:
         raise ValueError(f'invalid method "{name}" (valid: {", ".join(METHODS)})')
     est = METHODS[name](**params)
     est.name = name  # type: ignore[attr-defined]
-    return est
+    return AxesFirst(est)  # type: ignore[return-value]

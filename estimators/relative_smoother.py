@@ -45,6 +45,7 @@ from imujoint.angles import correct, joint_angle
 from imujoint.checks import is_integer
 from imujoint.recording import InputError
 
+from .axes import hinge_axes
 from .base import check_params_field, require_orientations
 from .heading_smoother import HeadingSmoother
 
@@ -61,37 +62,6 @@ def _skew(v: Array) -> Array:
     s[..., 1, 0], s[..., 1, 2] = v[..., 2], -v[..., 0]
     s[..., 2, 0], s[..., 2, 1] = -v[..., 1], v[..., 0]
     return s
-
-
-def hinge_axes(quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike, axis2: ArrayLike,
-               min_rotation: float = 0.3) -> tuple[Array, Array, int]:
-    """Joint axes (3,), (3,) in the sensor frames from orientations in one common frame, and the samples used.
-
-    For a hinge, ``q_rel = quat1^-1 quat2`` is a fixed mounting rotation ``R0`` times a
-    rotation about the axis ``j2`` of sensor 2 by the joint angle. With ``q_m`` the
-    chordal mean of ``q_rel`` (on the same one-parameter family), ``q_rel q_m^-1`` is a
-    rotation about ``j1 = R0 j2`` alone: ``j1`` is the principal direction of those
-    rotation vectors (samples turned by more than ``min_rotation`` rad from the mean),
-    and ``j2 = q_rel^-1 j1`` averaged. ``axis1`` fixes the sign. Returns the given axes
-    unchanged (and 0) if fewer than 20 samples turn that far.
-    """
-    q1, q2 = np.asarray(quat1, dtype=float), np.asarray(quat2, dtype=float)
-    a1, a2 = np.asarray(axis1, dtype=float), np.asarray(axis2, dtype=float)
-    ok = np.isfinite(q1).all(axis=1) & np.isfinite(q2).all(axis=1)
-    qrel = Q.mul(Q.conj(q1[ok]), q2[ok])
-    if qrel.shape[0] < 20:
-        return a1 / np.linalg.norm(a1), a2 / np.linalg.norm(a2), 0
-    w, v = np.linalg.eigh(qrel.T @ qrel)  # chordal mean: principal eigenvector of sum q q^T
-    qm = v[:, -1]
-    rv = Q.to_rotvec(Q.mul(qrel, Q.conj(qm)))  # rotations about j1 (sensor-1 frame) by the angle's deviation
-    big = np.linalg.norm(rv, axis=1) > min_rotation
-    if big.sum() < 20:
-        return a1 / np.linalg.norm(a1), a2 / np.linalg.norm(a2), 0
-    j1 = np.linalg.svd(rv[big], full_matrices=False)[2][0]
-    j1 = j1 if j1 @ a1 >= 0 else -j1
-    j2 = np.mean(Q.rotate(Q.conj(qrel), j1), axis=0)
-    j2 /= np.linalg.norm(j2)
-    return j1, j2, int(big.sum())
 
 
 def _system(t: Array, jE1: Array, jE2: Array, sigma: float, tilt_q: float, heading_q: float,

@@ -31,8 +31,9 @@ def _parser() -> argparse.ArgumentParser:
     e = sub.add_parser("estimate", help="estimate the joint angle of a recording")
     e.add_argument("input", help="recording: .npz, .csv or rig .mat")
     e.add_argument("--method", default="filter", help=f"estimator (valid: {', '.join(METHODS)}); default filter")
-    e.add_argument("--axis1", help="joint axis in sensor-1 coordinates, e.g. 0,1,0")
-    e.add_argument("--axis2", help="joint axis in sensor-2 coordinates, e.g. 0,1,0")
+    e.add_argument("--axis1", help="joint axis in sensor-1 coordinates, e.g. 0,1,0, or auto (identified from the "
+                                   "data; the default when the file has no axes)")
+    e.add_argument("--axis2", help="joint axis in sensor-2 coordinates, e.g. 0,1,0, or auto")
     e.add_argument("--orientation", default="auto", choices=["auto", "given", *ORIENTATIONS],
                    help="orientation source: given quaternions, or vqf fusion of the raw signals; auto = given if "
                         "present, else vqf9d with magnetometer, else vqf6d")
@@ -63,10 +64,10 @@ def _orientation_method(rec, choice: str) -> str | None:
     return choice
 
 
-def _axis_option(option: str, text: str | None) -> np.ndarray | None:
-    """``--axis1``/``--axis2`` text as (3,), or a UsageError naming the option."""
-    if text is None:
-        return None
+def _axis_option(option: str, text: str | None) -> np.ndarray | str | None:
+    """``--axis1``/``--axis2`` text as (3,) (or ``"auto"``), or a UsageError naming the option."""
+    if text is None or text.strip().lower() == "auto":
+        return None if text is None else "auto"
     try:
         v = np.array([float(x) for x in text.replace(",", " ").split()])
     except ValueError:
@@ -115,6 +116,34 @@ def _output_paths(args: argparse.Namespace) -> tuple[Path, Path | None]:
     return out, _output_path("--plot", args.plot, {"the input": args.input, "the -o file": args.output})
 
 
+def _joint_axes(rec, auto: bool, out: Path):
+    """``rec`` with joint axes: identified when ``auto`` or when the file has none (printed, with warnings);
+    the axes and their quality go into the sidecar ``OUT.json``."""
+    from estimators import estimate_hinge_axes
+
+    from .sidecar import merge_sidecar, sidecar_path
+
+    if not auto and rec.axis1 is not None and rec.axis2 is not None:
+        merge_sidecar(sidecar_path(out), {"axes": {"source": "given", "axis1": rec.axis1, "axis2": rec.axis2}})
+        return rec
+    if rec.gyr1 is None and rec.quat1 is None:
+        raise UsageError("no joint axes and no gyroscopes or orientations to identify them from; give "
+                         "--axis1 x,y,z --axis2 x,y,z or '# axis1:' lines")
+    a1, a2, info = estimate_hinge_axes(rec)
+    unc = info["uncertainty_deg"]
+    quality = {k: info[k] for k in ("residual_rms", "excitation") if k in info}
+    how = "; ".join([f"residual {quality['residual_rms']:.3g} rad/s" if "residual_rms" in quality else "",
+                     f"excitation {quality['excitation']:.3g} rad/s" if "excitation" in quality else ""]).strip("; ")
+    print(f"joint axes identified ({info['method']}): axis1 {np.round(a1, 4).tolist()} +- {unc[0]:.2g} deg, "
+          f"axis2 {np.round(a2, 4).tolist()} +- {unc[1]:.2g} deg" + (f" ({how})" if how else ""))
+    for w in info["warnings"]:
+        print(f"imujoint: warning: {w}", file=sys.stderr)
+    merge_sidecar(sidecar_path(out), {"axes": {"source": "identified", "method": info["method"], "axis1": a1,
+                                               "axis2": a2, "uncertainty_deg": list(unc), **quality,
+                                               "warnings": info["warnings"]}})
+    return rec.replace(axis1=a1, axis2=a2)
+
+
 def _estimate(args: argparse.Namespace) -> int:
     import imujoint
     from estimators.registry import make
@@ -122,13 +151,16 @@ def _estimate(args: argparse.Namespace) -> int:
 
     estimator = make(args.method)  # fails fast on an invalid name
     axis1, axis2 = _axis_option("--axis1", args.axis1), _axis_option("--axis2", args.axis2)
+    auto = isinstance(axis1, str) or isinstance(axis2, str)
+    if auto and not (isinstance(axis1, str) and isinstance(axis2, str)):
+        raise UsageError("--axis1/--axis2: expected both auto or both x,y,z, got "
+                         f"{args.axis1!r} and {args.axis2!r}")
     out, plot = _output_paths(args)
-    rec = imujoint.io.load(args.input, axis1=axis1, axis2=axis2)
-    if rec.axis1 is None or rec.axis2 is None:
-        raise UsageError(f"{args.input}: no joint axes; give --axis1 x,y,z --axis2 x,y,z or '# axis1:' lines")
+    rec = imujoint.io.load(args.input, axis1=None if auto else axis1, axis2=None if auto else axis2)
     om = _orientation_method(rec, args.orientation)
     if om is not None:
         rec = imujoint.orient(rec, om)
+    rec = _joint_axes(rec, auto, out)
     scored = rec
     aligned = False
     optical = rec.truth is not None and rec.truth.quat1 is not None and rec.meta.get("format") == "rig-mat"

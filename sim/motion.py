@@ -142,18 +142,25 @@ class MotionParams:
         ``U(1 - jitter, 1 + jitter)`` and frequencies by ``U(1 - jitter/4, 1 + jitter/4)``
         (drawn from the seed). Valid [0, 0.5]; up to 0.5 the axis still becomes
         vertical at least five times in 22 s.
+    rotation_scale : float
+        Factor on the amplitudes of segment 1's rotation (the z-x'-z'' angles a, b, c;
+        b is the axis inclination): the richness of the motion beyond the hinge.
+        1 (default): the reference; 0: segment 1 does not turn and the joint axis
+        stays vertical (planar motion). Valid [0, 2].
     """
 
     segment_length: float = 0.04
     imu_height: float = 0.008
     travel_scale: float = 1.0
     jitter: float = 0.0
+    rotation_scale: float = 1.0
 
     def __post_init__(self) -> None:
         check_range("segment_length", self.segment_length, 0.0, 10.0, lo_open=True)
         check_range("imu_height", self.imu_height, 0.0, 10.0)
         check_range("travel_scale", self.travel_scale, 0.0, 1000.0, lo_open=True)
         check_range("jitter", self.jitter, 0.0, 0.5)
+        check_range("rotation_scale", self.rotation_scale, 0.0, 2.0)
 
 
 FINGER = MotionParams()
@@ -292,6 +299,9 @@ def make_motion(
         sig = {k: s.jittered(rng, params.jitter) for k, s in sig.items()}
     for k in ("x", "y", "z"):
         sig[k] = _scaled(sig[k], params.travel_scale)
+    if params.rotation_scale != 1.0:
+        for k in ("a", "b", "c"):
+            sig[k] = _scaled(sig[k], params.rotation_scale)
     pos = np.stack([sig[k].evaluate(tt)[0] for k in "xyz"], axis=1)
     acc = np.stack([sig[k].evaluate(tt)[2] for k in "xyz"], axis=1)
     seg1 = rotation_chain([(_EZ, sig["a"].evaluate(tt)), (_EX, sig["b"].evaluate(tt)), (_EZ, sig["c"].evaluate(tt))])

@@ -1,0 +1,696 @@
+"""Joint-axis identification for a hinge: :func:`estimate_hinge_axes`.
+
+Two methods, one result type ``(axis1, axis2, info)``:
+
+``"gyro"``
+    From the raw gyroscopes alone (no magnetometer, no orientation, no starting
+    guess). For a hinge, ``w2 = R21(t) w1 + dtheta/dt j2`` in sensor-2 coordinates, so
+    the rate components perpendicular to the axis have equal norms,
+    ``|j1 x w1| = |j2 x w2|`` (Seel, Schauer, Raisch 2012). The axes are the
+    robust (Huber) nonlinear least-squares solution of that residual on the unit
+    spheres (``scipy.optimize.least_squares``, analytic Jacobian, each axis in a
+    tangent chart around its current value), started from a linear relaxation
+    (below) and from the pairs of sensor coordinate axes; the best cost wins.
+    The residual cannot tell either axis from its negative:
+
+    - *relative sign* (both axes pointing the same way across the joint), from the
+      data: with consistent signs, the rate components perpendicular to the axis,
+      written as complex numbers ``z1``, ``z2`` in right-handed bases about ``j1`` and
+      ``j2``, satisfy ``z2 = exp(-i theta) z1 exp(i c)``, so the phase of
+      ``z2 conj(z1)`` turns at ``-dtheta/dt = j1.w1 - j2.w2``. With ``j2`` flipped the
+      phase does not follow the rate. The sign whose phase increments match the
+      rates (median absolute mismatch) wins; ``info["sign_margin"]`` is the ratio
+      of the two mismatches;
+    - *global sign* (documented convention): the component of largest magnitude
+      of ``axis1`` is positive (both axes flip together, which flips the hinge
+      angle's sign only).
+
+    Time convention: both gyroscopes are sampled at the same instants ``rec.t``;
+    sample ``k`` of one sensor is paired with sample ``k`` of the other, and a row
+    where either is a dropout (NaN) is left out. Sample ``k`` is read as the mean
+    rate over ``(t[k-1], t[k]]`` (an IMU's delta angle, the convention of vqf and of
+    :mod:`sim`), i.e. the interval rotation ``d = exp(w dt)``. For it the
+    constraint holds exactly in chord form: ``j2 . (d2 j2) = j1 . (d1 j1)`` (the axis
+    is carried equally far by each segment's interval rotation), which is
+    ``|j1 x c1| = |j2 x c2|`` for the chord rates ``c = w * 2 sin(|w| dt / 2) / (|w| dt)``.
+    The fit uses the chord rates (a relative change of ``(|w| dt)^2 / 24``: 4e-6 at
+    1 rad/s and 100 Hz); for instantaneous rates the error of that reading is of
+    the same order. The phase test compares the phase
+    increment over ``(t[k-1], t[k]]`` with the mean of the rates of samples ``k-1``
+    and ``k``.
+
+    Linear relaxation: ``|j x w|^2 = |w|^2 - w^T (j j^T) w`` is linear in the
+    symmetric matrices ``J_i = j_i j_i^T``; with ``trace J_i = 1`` (which removes
+    the one-parameter family ``(1 - c) J + c I`` that also fits) the squared
+    constraint is a linear least-squares problem in ten unknowns, and the principal
+    eigenvectors of its ``J_i`` start the nonlinear fit.
+
+``"orientation"``
+    The principal-axis method of :func:`hinge_axes` on orientations in one common
+    frame: it starts from the ``gyro`` estimate (or the given axes), runs the
+    :class:`~estimators.heading_smoother.HeadingSmoother` with them to put sensor 2
+    into the frame of sensor 1, and identifies the axes from the corrected relative
+    orientation. Needs ``quat1, quat2``.
+
+``"auto"``
+    ``gyro`` when the recording has both gyroscopes, else ``orientation``. The gyro
+    fit is the more accurate on the rig and in simulation (docs/axes.md): the
+    orientations carry the fusion's relative tilt error (about 1 deg on the rig).
+
+Quality (``info``): ``residual_rms`` (rad/s, of the fitted constraint),
+``excitation`` (rad/s: the square root of the smallest eigenvalue of the mean
+Gauss-Newton information per sample, i.e. how fast the residual grows per radian of
+axis error in the worst direction), ``uncertainty_deg`` (2,) the standard deviation
+of each axis direction in degrees (square root of the trace of its block of a
+sandwich covariance ``H^-1 S H^-1`` with the Huber weights, ``S`` summed over lags
+with Bartlett weights up to the residual's correlation length, so that serially
+correlated errors are not counted as independent samples), ``warnings`` (list of
+str) for insufficient excitation: a segment at rest, too little joint motion,
+motion about the joint axis only (e.g. the axis permanently vertical).
+
+References
+----------
+T. Seel, T. Schauer, J. Raisch, "Joint axis and position estimation from inertial
+measurement data by exploiting kinematic constraints", IEEE CCA 2012,
+doi:10.1109/CCA.2012.6402423.
+F. Olsson, M. Kok, T. Seel, K. Halvorsen, "Robust plug-and-play joint axis
+estimation using inertial sensors", Sensors 20(12), 2020, doi:10.3390/s20123534.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import scipy.optimize
+from numpy.typing import ArrayLike, NDArray
+
+from imujoint import Recording
+from imujoint import quat as Q
+from imujoint.angles import correct
+from imujoint.recording import InputError
+
+from .base import check_params_field
+
+__all__ = [
+    "AxesFirst",
+    "AxisParams",
+    "METHODS",
+    "estimate_hinge_axes",
+    "gyro_hinge_axes",
+    "hinge_axes",
+    "sign_convention",
+    "angle_between_deg",
+]
+
+Array = NDArray[np.float64]
+
+#: Valid ``method`` values of :func:`estimate_hinge_axes`.
+METHODS = ("auto", "gyro", "orientation")
+
+#: Samples (evenly spread) on which every start is fitted before the full-data refinement from the best.
+MULTISTART_SAMPLES = 2000
+
+_MAD = 1.4826  # MAD -> standard deviation for normal data
+_HUBER = 1.345  # Huber's threshold in units of the residual std: 95 % efficiency under normal errors
+
+
+@dataclass(frozen=True, kw_only=True)
+class AxisParams:
+    """Parameters of :func:`estimate_hinge_axes`.
+
+    Attributes
+    ----------
+    rest_rate : float, rad/s
+        A sensor whose RMS angular rate is below this counts as at rest (its axis
+        is not identifiable from its gyroscope). Default 0.1 rad/s (5.7 deg/s): well
+        above the noise and bias of MEMS gyroscopes (about 1 deg/s), well below any
+        deliberate motion.
+    min_joint_rate : float, rad/s
+        RMS hinge-angle rate ``|j2.w2 - j1.w1|`` below this counts as too little joint
+        motion (the two segments then move as one body and the axis is free in its
+        plane). Default 0.1 rad/s.
+    min_perpendicular : float
+        RMS of ``|j1 x w1|`` below this fraction of the RMS of ``|w1|``: the segments
+        turn about the joint axis only (planar motion, e.g. the axis stays vertical),
+        the relative sign is undetermined. Default 0.05.
+    vertical_deg : float, deg
+        With accelerometers: the joint axis counts as vertical when within this
+        angle of the (1 s moving-average) accelerometer direction. Default 20 deg.
+    vertical_fraction : float
+        Warn when the axis is vertical in more than this fraction of the samples.
+        Default 0.9.
+    max_uncertainty_deg : float, deg
+        Warn when an axis' uncertainty exceeds this. Default 5 deg.
+    robust_rounds : int
+        Rounds of re-estimating the residual scale (for the Huber threshold) and
+        refitting. Default 2.
+    orientation_rounds : int
+        ``orientation`` method: rounds of heading smoothing and principal-axis fit.
+        Default 1 (more rounds do not improve the axes on the rig; docs/smoothers.md).
+    min_rotation : float, rad
+        ``orientation`` method: samples turned by more than this from the mean
+        relative orientation enter the principal-axis fit. Default 0.3.
+    """
+
+    rest_rate: float = 0.1
+    min_joint_rate: float = 0.1
+    min_perpendicular: float = 0.05
+    vertical_deg: float = 20.0
+    vertical_fraction: float = 0.9
+    max_uncertainty_deg: float = 5.0
+    robust_rounds: int = 2
+    orientation_rounds: int = 1
+    min_rotation: float = 0.3
+
+    def __post_init__(self) -> None:
+        for name in ("rest_rate", "min_joint_rate", "min_perpendicular", "max_uncertainty_deg", "min_rotation"):
+            check_params_field(name, getattr(self, name), 0.0, math.inf)
+        check_params_field("vertical_deg", self.vertical_deg, 0.0, 90.0)
+        check_params_field("vertical_fraction", self.vertical_fraction, 0.0, 1.0)
+        for name in ("robust_rounds", "orientation_rounds"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"invalid {name}={v!r} (valid: integer >= 1)")
+
+
+# --- small geometry -----------------------------------------------------------------------------------------------
+
+
+def _unit(v: ArrayLike) -> Array:
+    a = np.asarray(v, dtype=float)
+    return a / np.linalg.norm(a, axis=-1, keepdims=True)
+
+
+def _tangent(b: Array) -> Array:
+    """Orthonormal basis (3, 2) of the plane perpendicular to unit ``b``, right-handed about ``b``."""
+    ref = np.eye(3)[int(np.argmin(np.abs(b)))]
+    e1 = _unit(np.cross(b, ref))
+    return np.column_stack([e1, np.cross(b, e1)])
+
+
+def angle_between_deg(a: ArrayLike, b: ArrayLike) -> float:
+    """Angle (deg) between two directions (3,), sign included (antiparallel = 180)."""
+    u, v = _unit(a), _unit(b)
+    return float(np.degrees(np.arctan2(np.linalg.norm(np.cross(u, v)), float(u @ v))))
+
+
+def sign_convention(axis1: ArrayLike, axis2: ArrayLike) -> tuple[Array, Array]:
+    """Both axes flipped together if needed so that ``axis1``'s component of largest magnitude is positive."""
+    a1, a2 = _unit(axis1), _unit(axis2)
+    s = 1.0 if a1[int(np.argmax(np.abs(a1)))] >= 0 else -1.0
+    return s * a1, s * a2
+
+
+# --- the gyroscope constraint --------------------------------------------------------------------------------------
+
+
+def _perp_norm(j: Array, w: Array) -> tuple[Array, Array]:
+    """``|j x w|`` (n,) and its gradient with respect to ``j`` (n, 3)."""
+    jw = w @ j
+    ww = np.einsum("ij,ij->i", w, w)
+    n = np.sqrt(np.maximum(ww - jw * jw, 0.0))  # |j x w| for unit j
+    safe = np.where(n > 1e-12, n, np.inf)
+    # d|j x w| / dj = w x (j x w) / |j x w| = (|w|^2 j - (j.w) w) / |j x w|
+    g = (ww[:, None] * j[None, :] - jw[:, None] * w) / safe[:, None]
+    return n, g
+
+
+def _chord(w: Array, dt: Array) -> Array:
+    """Chord rates ``w * 2 sin(|w| dt / 2) / (|w| dt)`` (n, 3) of interval-mean rates ``w`` (n, 3), ``dt`` (n,) s."""
+    h = 0.5 * np.linalg.norm(w, axis=1) * dt
+    return w * np.sinc(h / np.pi)[:, None]
+
+
+def _residual(j1: Array, j2: Array, w1: Array, w2: Array) -> Array:
+    return _perp_norm(j1, w1)[0] - _perp_norm(j2, w2)[0]
+
+
+class _Chart:
+    """Both axes as ``normalize(b_i + T_i x_i)``, ``x = (x1, x2)`` (4,) about base axes ``b1, b2``."""
+
+    def __init__(self, b1: Array, b2: Array) -> None:
+        self.b = (_unit(b1), _unit(b2))
+        self.T = (_tangent(self.b[0]), _tangent(self.b[1]))
+
+    def axes(self, x: Array) -> tuple[Array, Array]:
+        return (_unit(self.b[0] + self.T[0] @ x[:2]), _unit(self.b[1] + self.T[1] @ x[2:]))
+
+    def jac_axes(self, x: Array) -> tuple[Array, Array]:
+        """d j_i / d x_i, each (3, 2)."""
+        out = []
+        for i, xi in enumerate((x[:2], x[2:])):
+            y = self.b[i] + self.T[i] @ xi
+            r = np.linalg.norm(y)
+            j = y / r
+            out.append((np.eye(3) - np.outer(j, j)) @ self.T[i] / r)
+        return out[0], out[1]
+
+    def fun(self, x: Array, w1: Array, w2: Array) -> Array:
+        j1, j2 = self.axes(x)
+        return _residual(j1, j2, w1, w2)
+
+    def jac(self, x: Array, w1: Array, w2: Array) -> Array:
+        j1, j2 = self.axes(x)
+        D1, D2 = self.jac_axes(x)
+        g1 = _perp_norm(j1, w1)[1]
+        g2 = _perp_norm(j2, w2)[1]
+        return np.hstack([g1 @ D1, -(g2 @ D2)])
+
+
+def _linear_start(w1: Array, w2: Array) -> tuple[Array, Array]:
+    """Principal eigenvectors of ``J1, J2`` of the linear relaxation (module docstring)."""
+    def quad(w: Array) -> Array:  # coefficients of (Jxx, Jyy, Jxy, Jxz, Jyz) in w^T J w with Jzz = 1 - Jxx - Jyy
+        x, y, z = w[:, 0], w[:, 1], w[:, 2]
+        return np.column_stack([x * x - z * z, y * y - z * z, 2 * x * y, 2 * x * z, 2 * y * z]), z * z
+
+    A1, c1 = quad(w1)
+    A2, c2 = quad(w2)
+    # |w1|^2 - w1^T J1 w1 = |w2|^2 - w2^T J2 w2  ->  A1 p1 - A2 p2 = |w1|^2 - |w2|^2 - c1 + c2
+    A = np.hstack([A1, -A2])
+    b = np.sum(w1 * w1, axis=1) - np.sum(w2 * w2, axis=1) - c1 + c2
+    scale = np.maximum(np.sum(w1 * w1, axis=1) + np.sum(w2 * w2, axis=1), 1e-6)  # equal weight per sample
+    p = np.linalg.lstsq(A / scale[:, None], b / scale, rcond=None)[0]
+    axes = []
+    for q in (p[:5], p[5:]):
+        J = np.array([[q[0], q[2], q[3]], [q[2], q[1], q[4]], [q[3], q[4], 1.0 - q[0] - q[1]]])
+        axes.append(np.linalg.eigh(J)[1][:, -1])
+    return axes[0], axes[1]
+
+
+def _starts(w1: Array, w2: Array) -> list[tuple[Array, Array]]:
+    """Deterministic starts: the linear relaxation, then every pair of sensor coordinate axes."""
+    out = [_linear_start(w1, w2)]
+    eye = np.eye(3)
+    out += [(eye[a], eye[b]) for a in range(3) for b in range(3)]
+    return out
+
+
+def _solve(j1: Array, j2: Array, w1: Array, w2: Array, f_scale: float | None) -> tuple[Array, Array, int]:
+    """Huber least squares (plain with ``f_scale=None``) from ``(j1, j2)``; re-charted at the solution until it
+    stays near the chart's base."""
+    nfev = 0
+    for _ in range(4):
+        ch = _Chart(j1, j2)
+        res = scipy.optimize.least_squares(ch.fun, np.zeros(4), jac=ch.jac, args=(w1, w2),
+                                           loss="linear" if f_scale is None else "huber",
+                                           f_scale=1.0 if f_scale is None else f_scale, method="trf", x_scale=1.0,
+                                           xtol=1e-10, ftol=1e-12, gtol=1e-12, max_nfev=200)
+        nfev += int(res.nfev)
+        j1, j2 = ch.axes(res.x)
+        if np.linalg.norm(res.x) < 1e-3:
+            break
+    return j1, j2, nfev
+
+
+def _bartlett_lags(psi: Array) -> int:
+    """Correlation length (samples) of the residual sequence: first lag with autocorrelation <= 0.05."""
+    n = psi.size
+    x = psi - psi.mean()
+    v = float(x @ x)
+    if n < 4 or v <= 0:
+        return 0
+    m = min(n // 4, 2000)
+    f = np.fft.rfft(x, 2 * n)
+    ac = np.fft.irfft(f * np.conj(f))[: m + 1] / v
+    below = np.flatnonzero(ac[1:] <= 0.05)
+    return int(below[0]) + 1 if below.size else m
+
+
+def _covariance(J: Array, r: Array, f_scale: float) -> tuple[Array, Array, int]:
+    """Sandwich covariance (4, 4) of the chart coordinates, the information matrix (4, 4), the lag window."""
+    inl = np.abs(r) <= f_scale
+    psi = np.clip(r, -f_scale, f_scale)
+    H = (J[inl].T @ J[inl])
+    s = J * psi[:, None]
+    L = _bartlett_lags(psi)
+    S = s.T @ s
+    for lag in range(1, 2 * L + 1):  # Bartlett window of width twice the correlation length
+        wgt = 1.0 - lag / (2 * L + 1)
+        C = s[lag:].T @ s[:-lag]
+        S += wgt * (C + C.T)
+    Hi = np.linalg.pinv(H)
+    return Hi @ S @ Hi, H, L
+
+
+def _relative_sign(j1: Array, j2: Array, w1: Array, w2: Array, dt: Array, pair: NDArray[np.bool_]
+                   ) -> tuple[float, float, int]:
+    """+1 or -1 for ``j2``, the mismatch ratio (wrong / right), and the samples used (module docstring)."""
+    def z(j: Array, w: Array) -> Array:
+        T = _tangent(j)
+        p = w - np.outer(w @ j, j)
+        return (p @ T[:, 0]) + 1j * (p @ T[:, 1])
+
+    z1, z2 = z(j1, w1), z(j2, w2)
+    a1, a2 = np.abs(z1), np.abs(z2)
+    big = (a1 > max(0.05, 0.1 * float(np.sqrt(np.mean(a1**2))))) & (
+        a2 > max(0.05, 0.1 * float(np.sqrt(np.mean(a2**2)))))
+    use = pair & big[1:] & big[:-1]
+    n = int(use.sum())
+    mism = []
+    for s in (1.0, -1.0):
+        zz2 = z2 if s > 0 else np.conj(z2)
+        ph = zz2 * np.conj(z1)
+        dphi = np.angle(ph[1:] * np.conj(ph[:-1]))
+        rate = s * (w2 @ j2) - (w1 @ j1)
+        mean_rate = 0.5 * (rate[1:] + rate[:-1])
+        e = Q.wrap_to_pi(dphi + mean_rate * dt)
+        mism.append(float(np.median(np.abs(e[use]))) if n else math.nan)
+    if n < 20 or not all(math.isfinite(m) for m in mism):
+        return math.nan, math.nan, n
+    sign = 1.0 if mism[0] <= mism[1] else -1.0
+    lo, hi = min(mism), max(mism)
+    return sign, (hi / lo if lo > 0 else math.inf), n
+
+
+def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayLike | None = None,
+                    acc2: ArrayLike | None = None, params: AxisParams | None = None
+                    ) -> tuple[Array, Array, dict[str, Any]]:
+    """Hinge axes (3,), (3,) in the sensor frames from the gyroscopes; see the module docstring.
+
+    Parameters
+    ----------
+    t : (N,) s
+        Common sample times of both gyroscopes.
+    gyr1, gyr2 : (N, 3) rad/s
+        Angular rates in the sensor frames; all-NaN rows are dropouts.
+    acc1, acc2 : (N, 3) m/s^2, optional
+        Only for the "axis vertical" check.
+    params : AxisParams, optional
+
+    Returns
+    -------
+    axis1, axis2 : (3,)
+        Unit axes, relative sign from the data, global sign by :func:`sign_convention`.
+    info : dict
+        ``method``, ``residual_rms`` rad/s, ``excitation`` rad/s, ``uncertainty_deg`` (2,),
+        ``covariance`` (4, 4) rad^2 (tangent coordinates of both axes), ``samples``,
+        ``starts``, ``minima`` (distinct local minima among the starts), ``sign_margin``,
+        ``correlation_lags``, ``joint_rate_rms`` rad/s, ``rate_rms`` (2,) rad/s,
+        ``warnings`` (list of str), ``solve_time`` s.
+    """
+    t0 = time.perf_counter()
+    p = AxisParams() if params is None else params
+    tt = np.asarray(t, dtype=float)
+    g1, g2 = np.asarray(gyr1, dtype=float), np.asarray(gyr2, dtype=float)
+    ok = np.isfinite(g1).all(axis=1) & np.isfinite(g2).all(axis=1)
+    n = int(ok.sum())
+    if n < 10:
+        raise InputError(f"estimate_hinge_axes: expected at least 10 samples where both gyroscopes are finite, "
+                         f"got {n}")
+    dt_all = np.diff(tt, prepend=tt[0] - (float(np.median(np.diff(tt))) if tt.size > 1 else 1.0))
+    w1, w2 = _chord(g1[ok], dt_all[ok]), _chord(g2[ok], dt_all[ok])
+    warnings: list[str] = []
+    rate_rms = (float(np.sqrt(np.mean(np.sum(w1**2, axis=1)))), float(np.sqrt(np.mean(np.sum(w2**2, axis=1)))))
+
+    # plain least squares from every start on at most MULTISTART_SAMPLES evenly spread samples (fast Gauss-Newton
+    # convergence into the basins), then Huber rounds on all samples from the best
+    sub = slice(None, None, max(1, n // MULTISTART_SAMPLES))
+    v1, v2 = w1[sub], w2[sub]
+    starts = _starts(v1, v2)
+    sols = []
+    nfev = 0
+    for a, b in starts:
+        s1, s2, k = _solve(a, b, v1, v2, None)
+        nfev += k
+        r = _residual(s1, s2, v1, v2)
+        sols.append((float(r @ r), s1, s2))
+    sols.sort(key=lambda s: s[0])
+    j1, j2 = sols[0][1], sols[0][2]
+    minima = 1 + sum(1 for c, a, b in sols[1:]
+                     if abs(a @ j1) < math.cos(1e-3) or abs(b @ j2) < math.cos(1e-3))
+    for _ in range(p.robust_rounds):
+        r = _residual(j1, j2, w1, w2)
+        f_scale = max(_HUBER * _MAD * float(np.median(np.abs(r - np.median(r)))), 1e-12)
+        j1, j2, k = _solve(j1, j2, w1, w2, f_scale)
+        nfev += k
+
+    # relative sign from the data, then the global convention
+    pair = ok[1:] & ok[:-1]
+    dt = np.diff(tt)
+    full1, full2 = np.where(ok[:, None], g1, 0.0), np.where(ok[:, None], g2, 0.0)
+    sign, margin, n_sign = _relative_sign(j1, j2, full1, full2, dt, pair)
+    if not math.isfinite(sign):
+        c = float(np.corrcoef(w1 @ j1, w2 @ j2)[0, 1]) if n > 2 else 0.0
+        sign = 1.0 if not c < 0 else -1.0
+        warnings.append(f"the relative sign of the axes is undetermined by the phase test ({n_sign} usable samples "
+                        f"with rotation perpendicular to the axis); taken from the correlation of the axis-parallel "
+                        f"rates ({c:+.2f}), so axis2 may point the other way")
+    elif margin < 1.5:
+        warnings.append(f"the relative sign of the axes is weakly determined (mismatch ratio {margin:.2f} < 1.5)")
+    j1, j2 = sign_convention(j1, sign * j2)
+
+    # quality
+    ch = _Chart(j1, j2)
+    r = _residual(j1, j2, w1, w2)
+    J = ch.jac(np.zeros(4), w1, w2)
+    cov, H, lags = _covariance(J, r, f_scale)
+    unc = tuple(float(np.degrees(np.sqrt(max(np.trace(cov[2 * i:2 * i + 2, 2 * i:2 * i + 2]), 0.0))))
+                for i in (0, 1))
+    excitation = float(np.sqrt(max(np.linalg.eigvalsh(J.T @ J / n)[0], 0.0)))
+    joint_rate = w2 @ j2 - w1 @ j1
+    joint_rms = float(np.sqrt(np.mean(joint_rate**2)))
+    perp = float(np.sqrt(np.mean(np.sum(np.cross(j1, w1) ** 2, axis=1))))
+
+    for i, rr in enumerate(rate_rms):
+        if rr < p.rest_rate:
+            warnings.append(f"sensor {i + 1} is at rest (RMS rate {rr:.3f} rad/s < {p.rest_rate} rad/s): its axis "
+                            f"is not identifiable from its gyroscope")
+    if joint_rms < p.min_joint_rate:
+        warnings.append(f"too little joint motion (RMS hinge rate {joint_rms:.3f} rad/s < {p.min_joint_rate} "
+                        f"rad/s): the axes are not identifiable when the segments move as one body")
+    if perp < p.min_perpendicular * max(rate_rms[0], 1e-12):
+        warnings.append(f"the segments turn about the joint axis only (rate perpendicular to the axis "
+                        f"{perp:.3f} rad/s, {100 * perp / max(rate_rms[0], 1e-12):.1f} % of the RMS rate): planar "
+                        f"motion, e.g. the axis stays vertical; the relative sign is undetermined")
+    if acc1 is not None:
+        frac = _vertical_fraction(tt, np.asarray(acc1, dtype=float), j1, p.vertical_deg)
+        if frac > p.vertical_fraction:
+            warnings.append(f"the joint axis is within {p.vertical_deg:g} deg of vertical in {100 * frac:.0f} % of "
+                            f"the samples: too little rotation of the axis relative to gravity")
+    for i, u in enumerate(unc):
+        if not u < p.max_uncertainty_deg:
+            warnings.append(f"axis{i + 1} is poorly determined (uncertainty {u:.2g} deg > "
+                            f"{p.max_uncertainty_deg:g} deg): too little excitation")
+    info = {
+        "method": "gyro", "residual_rms": float(np.sqrt(np.mean(r**2))), "excitation": excitation,
+        "uncertainty_deg": unc, "covariance": cov, "samples": n, "starts": len(starts), "minima": minima,
+        "sign_margin": margin, "sign_samples": n_sign, "correlation_lags": lags, "huber_scale": f_scale,
+        "joint_rate_rms": joint_rms, "rate_rms": rate_rms, "nfev": nfev, "warnings": warnings,
+        "solve_time": time.perf_counter() - t0,
+    }
+    return j1, j2, info
+
+
+def _vertical_fraction(t: Array, acc: Array, j: Array, limit_deg: float) -> float:
+    """Fraction of samples where ``j`` is within ``limit_deg`` of the 1 s moving-average accelerometer direction."""
+    ok = np.isfinite(acc).all(axis=1)
+    if ok.sum() < 2:
+        return 0.0
+    a = acc[ok]
+    k = max(1, int(round(1.0 / float(np.median(np.diff(t[ok]))))))
+    cs = np.cumsum(np.vstack([np.zeros((1, 3)), a]), axis=0)
+    lo = np.clip(np.arange(a.shape[0]) - k // 2, 0, a.shape[0])
+    hi = np.clip(np.arange(a.shape[0]) + k // 2 + 1, 0, a.shape[0])
+    m = (cs[hi] - cs[lo]) / (hi - lo)[:, None]
+    c = np.abs(_unit(m) @ j)
+    return float(np.mean(c > math.cos(math.radians(limit_deg))))
+
+
+# --- the orientation method --------------------------------------------------------------------------------------
+
+
+def _principal_axes(quat1: ArrayLike, quat2: ArrayLike, min_rotation: float
+                    ) -> tuple[Array, Array, int, tuple[float, float]] | None:
+    """Principal-axis fit of :func:`hinge_axes` with the direction std (rad) of each axis; None if too few samples."""
+    q1, q2 = np.asarray(quat1, dtype=float), np.asarray(quat2, dtype=float)
+    ok = np.isfinite(q1).all(axis=1) & np.isfinite(q2).all(axis=1)
+    qrel = Q.mul(Q.conj(q1[ok]), q2[ok])
+    if qrel.shape[0] < 20:
+        return None
+    v = np.linalg.eigh(qrel.T @ qrel)[1]  # chordal mean: principal eigenvector of sum q q^T
+    qm = v[:, -1]
+    rv = Q.to_rotvec(Q.mul(qrel, Q.conj(qm)))  # rotations about j1 (sensor-1 frame) by the angle's deviation
+    big = np.linalg.norm(rv, axis=1) > min_rotation
+    m = int(big.sum())
+    if m < 20:
+        return None
+    _, s, vt = np.linalg.svd(rv[big], full_matrices=False)
+    j1 = vt[0]
+    lam = s**2 / m
+    var1 = sum(lam[0] * lam[k] / (m * (lam[0] - lam[k]) ** 2) for k in (1, 2) if lam[0] > lam[k])
+    d2 = Q.rotate(Q.conj(qrel), j1)
+    j2 = np.mean(d2, axis=0)
+    j2 /= np.linalg.norm(j2)
+    spread = float(np.mean(np.sum(np.cross(d2, j2) ** 2, axis=1)))
+    return j1, j2, m, (math.sqrt(var1), math.sqrt(var1 + spread / ok.sum()))
+
+
+def hinge_axes(quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike, axis2: ArrayLike,
+               min_rotation: float = 0.3) -> tuple[Array, Array, int]:
+    """Joint axes (3,), (3,) in the sensor frames from orientations in one common frame, and the samples used.
+
+    For a hinge, ``q_rel = quat1^-1 quat2`` is a fixed mounting rotation ``R0`` times a
+    rotation about the axis ``j2`` of sensor 2 by the joint angle. With ``q_m`` the
+    chordal mean of ``q_rel`` (on the same one-parameter family), ``q_rel q_m^-1`` is a
+    rotation about ``j1 = R0 j2`` alone: ``j1`` is the principal direction of those
+    rotation vectors (samples turned by more than ``min_rotation`` rad from the mean),
+    and ``j2 = q_rel^-1 j1`` averaged. ``axis1`` fixes the sign. Returns the given axes
+    unchanged (and 0) if fewer than 20 samples turn that far.
+    """
+    a1, a2 = _unit(axis1), _unit(axis2)
+    fit = _principal_axes(quat1, quat2, min_rotation)
+    if fit is None:
+        return a1, a2, 0
+    j1, j2, used, _ = fit
+    s = 1.0 if j1 @ a1 >= 0 else -1.0
+    return s * j1, s * j2, used
+
+
+def _orientation_axes(rec: Recording, start: tuple[Array, Array] | None, p: AxisParams
+                      ) -> tuple[Array, Array, dict[str, Any]]:
+    from .heading_smoother import HeadingSmoother
+
+    t0 = time.perf_counter()
+    rec.require("quat1", "quat2", who='estimate_hinge_axes(method="orientation")')
+    assert rec.quat1 is not None and rec.quat2 is not None
+    info: dict[str, Any] = {"method": "orientation", "warnings": []}
+    if start is None:
+        if rec.gyr1 is not None and rec.gyr2 is not None:
+            a1, a2, ginfo = gyro_hinge_axes(rec.t, rec.gyr1, rec.gyr2, rec.acc1, rec.acc2, p)
+            info["start"] = ginfo
+            info["warnings"] += ginfo["warnings"]
+        else:  # no gyroscopes: the principal axes of the uncorrected relative orientation start the refinement
+            fit = _principal_axes(rec.quat1, rec.quat2, p.min_rotation)
+            if fit is None:
+                raise InputError("estimate_hinge_axes: expected at least 20 samples turned by more than "
+                                 f"{p.min_rotation} rad from the mean relative orientation, got fewer")
+            a1, a2 = sign_convention(fit[0], fit[1])
+            info["start"] = {"method": "principal axes of the uncorrected orientations"}
+    else:
+        a1, a2 = _unit(start[0]), _unit(start[1])
+        info["start"] = {"method": "given"}
+    j1, j2 = a1, a2
+    smoother = HeadingSmoother()
+    unc: tuple[float, float] = (math.nan, math.nan)
+    used = 0
+    for _ in range(p.orientation_rounds):
+        d = smoother.run(rec.replace(axis1=j1, axis2=j2)).delta
+        fit = _principal_axes(rec.quat1, correct(rec.quat2, d), p.min_rotation)
+        if fit is None:
+            info["warnings"].append(f"too little joint motion for the orientation method (fewer than 20 samples "
+                                    f"turned by more than {p.min_rotation} rad): the starting axes are returned")
+            break
+        f1, f2, used, std = fit
+        s = 1.0 if f1 @ j1 >= 0 else -1.0  # the start fixes the sign
+        j1, j2 = s * f1, s * f2
+        unc = (math.degrees(std[0]), math.degrees(std[1]))
+    j1, j2 = sign_convention(j1, j2)
+    info.update({"samples": used, "uncertainty_deg": unc, "solve_time": time.perf_counter() - t0})
+    return j1, j2, info
+
+
+# --- public entry point -------------------------------------------------------------------------------------------
+
+
+def estimate_hinge_axes(rec: Recording, method: str = "auto", *, axis1: ArrayLike | None = None,
+                        axis2: ArrayLike | None = None, **params: Any) -> tuple[Array, Array, dict[str, Any]]:
+    """Identify the hinge axes of a recording in both sensor frames.
+
+    Parameters
+    ----------
+    rec : Recording
+        ``gyro`` needs ``gyr1, gyr2`` (rad/s; ``acc1`` used for a check if present);
+        ``orientation`` needs ``quat1, quat2`` (and uses the gyroscopes for its start
+        when present).
+    method : {"auto", "gyro", "orientation"}
+        See the module docstring. ``auto``: ``gyro`` if both gyroscopes are present,
+        else ``orientation``.
+    axis1, axis2 : (3,), optional
+        ``orientation`` only: the starting axes (default: the ``gyro`` estimate).
+    **params
+        Fields of :class:`AxisParams`.
+
+    Returns
+    -------
+    axis1, axis2 : (3,)
+        Unit joint axes in sensor-1 / sensor-2 coordinates, pointing the same way
+        across the joint; the component of ``axis1`` of largest magnitude is positive.
+    info : dict
+        ``method`` (the one used), ``uncertainty_deg`` (2,), ``warnings`` (list of str),
+        and per method the quality figures (``residual_rms``, ``excitation`` ... for
+        ``gyro``; see :func:`gyro_hinge_axes`), ``params``, ``solve_time`` s.
+
+    Examples
+    --------
+    >>> a1, a2, info = estimate_hinge_axes(rec)              # doctest: +SKIP
+    >>> rec = rec.replace(axis1=a1, axis2=a2)                # doctest: +SKIP
+    """
+    if not isinstance(rec, Recording):
+        raise InputError(f"estimate_hinge_axes: expected an imujoint.Recording, got {type(rec).__name__}")
+    if method not in METHODS:
+        raise ValueError(f'invalid axis method "{method}" (valid: {", ".join(METHODS)})')
+    p = AxisParams(**params)
+    if (axis1 is None) != (axis2 is None):
+        raise ValueError("estimate_hinge_axes: expected both axis1 and axis2 as the start, or neither")
+    have_gyro = rec.gyr1 is not None and rec.gyr2 is not None
+    if method == "auto":
+        method = "gyro" if have_gyro else "orientation"
+    if method == "gyro":
+        if axis1 is not None:
+            raise ValueError('estimate_hinge_axes: method="gyro" takes no starting axes (it needs no guess)')
+        rec.require("gyr1", "gyr2", who='estimate_hinge_axes(method="gyro")')
+        j1, j2, info = gyro_hinge_axes(rec.t, rec.gyr1, rec.gyr2, rec.acc1, rec.acc2, p)  # type: ignore[arg-type]
+    else:
+        start = None if axis1 is None else (np.asarray(axis1, dtype=float), np.asarray(axis2, dtype=float))
+        j1, j2, info = _orientation_axes(rec, start, p)
+    info["params"] = asdict(p)
+    return j1, j2, info
+
+
+class AxesFirst:
+    """An estimator that identifies the hinge axes first when a recording has none.
+
+    ``AxesFirst(est).run(rec)``: if ``rec`` lacks ``axis1`` or ``axis2``, they come
+    from :func:`estimate_hinge_axes` (``method``, default ``"auto"``) and the inner
+    estimator runs on ``rec.replace(axis1=..., axis2=...)``; the estimate's
+    ``info["identified_axes"]`` then holds ``axis1``, ``axis2`` and the identification's
+    ``info``. With axes present it is the inner estimator unchanged. Every other
+    attribute (``name``, ``params``, ``step``, ``reset`` ...) is the inner estimator's.
+    :func:`estimators.registry.make` wraps every estimator in it.
+    """
+
+    def __init__(self, estimator: Any, method: str = "auto") -> None:
+        if method not in METHODS:
+            raise ValueError(f'invalid axis method "{method}" (valid: {", ".join(METHODS)})')
+        self.__dict__["_inner"] = estimator
+        self.__dict__["_method"] = method
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.__dict__["_inner"], name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        setattr(self.__dict__["_inner"], name, value)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
+    @property
+    def inner(self) -> Any:
+        """The wrapped estimator."""
+        return self.__dict__["_inner"]
+
+    def run(self, rec: Recording) -> Any:
+        """``inner.run(rec)``, with the axes identified first if ``rec`` has none."""
+        if not isinstance(rec, Recording) or (rec.axis1 is not None and rec.axis2 is not None):
+            return self.inner.run(rec)
+        a1, a2, info = estimate_hinge_axes(rec, self.__dict__["_method"])
+        est = self.inner.run(rec.replace(axis1=a1, axis2=a2))
+        est.info["identified_axes"] = {"axis1": a1, "axis2": a2, "info": info}
+        return est
