@@ -20,7 +20,11 @@ Two methods, one result type ``(axis1, axis2, info)``:
       ``z2 conj(z1)`` turns at ``-dtheta/dt = j1.w1 - j2.w2``. With ``j2`` flipped the
       phase does not follow the rate. The sign whose phase increments match the
       rates (median absolute mismatch) wins; ``info["sign_margin"]`` is the ratio
-      of the two mismatches;
+      of the two mismatches. Where that test is weak (planar motion: the rates have
+      no component perpendicular to the axis), the accelerometers decide if present:
+      the specific force along the axis is nearly equal in both sensors
+      (``corr(j1.a1, j2.a2)`` near +1 with consistent signs, near -1 with ``j2``
+      flipped), ``info["acc_correlation"]``; ``info["sign_source"]`` says which test decided;
     - *global sign* (documented convention): the component of largest magnitude
       of ``axis1`` is positive (both axes flip together, which flips the hinge
       angle's sign only).
@@ -145,6 +149,13 @@ class AxisParams:
         Default 0.9.
     max_uncertainty_deg : float, deg
         Warn when an axis' uncertainty exceeds this. Default 5 deg.
+    sign_margin : float
+        The rate-phase test decides the relative sign when the wrong sign's mismatch is
+        at least this many times the right one's. Default 1.5 (rich motion gives 10-20,
+        random signs about 1).
+    acc_correlation : float
+        Otherwise the accelerometers decide when ``|corr(j1.a1, j2.a2)|`` is at least
+        this. Default 0.5.
     robust_rounds : int
         Rounds of re-estimating the residual scale (for the Huber threshold) and
         refitting. Default 2.
@@ -162,6 +173,8 @@ class AxisParams:
     vertical_deg: float = 20.0
     vertical_fraction: float = 0.9
     max_uncertainty_deg: float = 5.0
+    sign_margin: float = 1.5
+    acc_correlation: float = 0.5
     robust_rounds: int = 2
     orientation_rounds: int = 1
     min_rotation: float = 0.3
@@ -171,6 +184,8 @@ class AxisParams:
             check_params_field(name, getattr(self, name), 0.0, math.inf)
         check_params_field("vertical_deg", self.vertical_deg, 0.0, 90.0)
         check_params_field("vertical_fraction", self.vertical_fraction, 0.0, 1.0)
+        check_params_field("sign_margin", self.sign_margin, 1.0, math.inf, lo_open=False)
+        check_params_field("acc_correlation", self.acc_correlation, 0.0, 1.0)
         for name in ("robust_rounds", "orientation_rounds"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -298,7 +313,7 @@ def _solve(j1: Array, j2: Array, w1: Array, w2: Array, f_scale: float | None) ->
         res = scipy.optimize.least_squares(ch.fun, np.zeros(4), jac=ch.jac, args=(w1, w2),
                                            loss="linear" if f_scale is None else "huber",
                                            f_scale=1.0 if f_scale is None else f_scale, method="trf", x_scale=1.0,
-                                           xtol=1e-10, ftol=1e-12, gtol=1e-12, max_nfev=200)
+                                           xtol=1e-10, ftol=1e-12, gtol=1e-12, max_nfev=50)
         nfev += int(res.nfev)
         j1, j2 = ch.axes(res.x)
         if np.linalg.norm(res.x) < 1e-3:
@@ -429,18 +444,34 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
         nfev += k
 
     # relative sign from the data, then the global convention
+    sign_source = ""
     pair = ok[1:] & ok[:-1]
     dt = np.diff(tt)
     full1, full2 = np.where(ok[:, None], g1, 0.0), np.where(ok[:, None], g2, 0.0)
     sign, margin, n_sign = _relative_sign(j1, j2, full1, full2, dt, pair)
-    if not math.isfinite(sign):
-        c = float(np.corrcoef(w1 @ j1, w2 @ j2)[0, 1]) if n > 2 else 0.0
-        sign = 1.0 if not c < 0 else -1.0
-        warnings.append(f"the relative sign of the axes is undetermined by the phase test ({n_sign} usable samples "
-                        f"with rotation perpendicular to the axis); taken from the correlation of the axis-parallel "
-                        f"rates ({c:+.2f}), so axis2 may point the other way")
-    elif margin < 1.5:
-        warnings.append(f"the relative sign of the axes is weakly determined (mismatch ratio {margin:.2f} < 1.5)")
+    acc_corr = _acc_sign_correlation(acc1, acc2, j1, j2)
+    phase_ok = math.isfinite(sign) and margin >= p.sign_margin
+    if math.isfinite(acc_corr) and abs(acc_corr) >= p.acc_correlation:
+        acc_sign = 1.0 if acc_corr > 0 else -1.0
+        if phase_ok and acc_sign != sign:
+            warnings.append(f"the relative sign of the axes is contradictory: the rate phase (mismatch ratio "
+                            f"{margin:.2f}) and the accelerometers (correlation {acc_corr:+.2f}) disagree; the "
+                            f"rate phase is kept")
+        elif not phase_ok:
+            sign, sign_source = acc_sign, "accelerometers"
+    if phase_ok:
+        sign_source = "rate phase"
+    elif sign_source != "accelerometers":
+        if math.isfinite(sign):
+            sign_source = "rate phase (weak)"
+            warnings.append(f"the relative sign of the axes is weakly determined (mismatch ratio {margin:.2f} < "
+                            f"{p.sign_margin:g}, accelerometer correlation {acc_corr:+.2f})")
+        else:
+            c = float(np.corrcoef(w1 @ j1, w2 @ j2)[0, 1]) if n > 2 else 0.0
+            sign, sign_source = (1.0 if not c < 0 else -1.0), "axis-parallel rates"
+            warnings.append(f"the relative sign of the axes is undetermined ({n_sign} samples with rotation "
+                            f"perpendicular to the axis, accelerometer correlation {acc_corr:+.2f}); taken from the "
+                            f"correlation of the axis-parallel rates ({c:+.2f}), so axis2 may point the other way")
     j1, j2 = sign_convention(j1, sign * j2)
 
     # quality
@@ -455,10 +486,13 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     joint_rms = float(np.sqrt(np.mean(joint_rate**2)))
     perp = float(np.sqrt(np.mean(np.sum(np.cross(j1, w1) ** 2, axis=1))))
 
+    unc_list = list(unc)
     for i, rr in enumerate(rate_rms):
         if rr < p.rest_rate:
+            unc_list[i] = math.inf  # the linearised figure is meaningless: the axis is not identifiable
             warnings.append(f"sensor {i + 1} is at rest (RMS rate {rr:.3f} rad/s < {p.rest_rate} rad/s): its axis "
                             f"is not identifiable from its gyroscope")
+    unc = (unc_list[0], unc_list[1])
     if joint_rms < p.min_joint_rate:
         warnings.append(f"too little joint motion (RMS hinge rate {joint_rms:.3f} rad/s < {p.min_joint_rate} "
                         f"rad/s): the axes are not identifiable when the segments move as one body")
@@ -466,23 +500,45 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
         warnings.append(f"the segments turn about the joint axis only (rate perpendicular to the axis "
                         f"{perp:.3f} rad/s, {100 * perp / max(rate_rms[0], 1e-12):.1f} % of the RMS rate): planar "
                         f"motion, e.g. the axis stays vertical; the relative sign is undetermined")
-    if acc1 is not None:
-        frac = _vertical_fraction(tt, np.asarray(acc1, dtype=float), j1, p.vertical_deg)
+    fracs = [_vertical_fraction(tt, np.asarray(a, dtype=float), j, p.vertical_deg)
+             for a, j in ((acc1, j1), (acc2, j2)) if a is not None]
+    if fracs:  # either sensor's view of the same line (one of them may be at rest, its axis unknown)
+        frac = max(fracs)
         if frac > p.vertical_fraction:
             warnings.append(f"the joint axis is within {p.vertical_deg:g} deg of vertical in {100 * frac:.0f} % of "
                             f"the samples: too little rotation of the axis relative to gravity")
     for i, u in enumerate(unc):
-        if not u < p.max_uncertainty_deg:
+        if math.isfinite(u) and not u < p.max_uncertainty_deg:
             warnings.append(f"axis{i + 1} is poorly determined (uncertainty {u:.2g} deg > "
                             f"{p.max_uncertainty_deg:g} deg): too little excitation")
     info = {
         "method": "gyro", "residual_rms": float(np.sqrt(np.mean(r**2))), "excitation": excitation,
         "uncertainty_deg": unc, "covariance": cov, "samples": n, "starts": len(starts), "minima": minima,
-        "sign_margin": margin, "sign_samples": n_sign, "correlation_lags": lags, "huber_scale": f_scale,
+        "sign_margin": margin, "sign_samples": n_sign, "sign_source": sign_source, "acc_correlation": acc_corr, "correlation_lags": lags, "huber_scale": f_scale,
         "joint_rate_rms": joint_rms, "rate_rms": rate_rms, "nfev": nfev, "warnings": warnings,
         "solve_time": time.perf_counter() - t0,
     }
     return j1, j2, info
+
+
+def _acc_sign_correlation(acc1: ArrayLike | None, acc2: ArrayLike | None, j1: Array, j2: Array) -> float:
+    """Uncentred correlation of ``j1.a1`` and ``j2.a2`` (NaN without accelerometers).
+
+    Both are the specific force along the joint axis: gravity and the joint centre's
+    acceleration project equally on it (only the lever-arm terms differ), so with
+    consistent signs the correlation is near +1 whenever the axis is not always
+    horizontal, and near -1 with ``j2`` flipped. It decides where the rate phase cannot
+    (planar motion, e.g. a vertical axis).
+    """
+    if acc1 is None or acc2 is None:
+        return math.nan
+    a1, a2 = np.asarray(acc1, dtype=float), np.asarray(acc2, dtype=float)
+    ok = np.isfinite(a1).all(axis=1) & np.isfinite(a2).all(axis=1)
+    if ok.sum() < 10:
+        return math.nan
+    x, y = a1[ok] @ j1, a2[ok] @ j2
+    d = math.sqrt(float(x @ x) * float(y @ y))
+    return float(x @ y) / d if d > 0 else math.nan
 
 
 def _vertical_fraction(t: Array, acc: Array, j: Array, limit_deg: float) -> float:

@@ -48,6 +48,7 @@ __all__ = [
     "reference_axes",
     "axis_error_deg",
     "qmt_axes",
+    "remounted_trial",
     "rig_trial",
     "sim_axes",
     "sim_tables",
@@ -131,22 +132,28 @@ def _timed(fn: Callable[[], Any]) -> tuple[Any, float]:
     return out, time.perf_counter() - t0
 
 
+def remounted_trial(path: str | Path, seed: int) -> tuple[Recording, Array, Array, NDArray[np.bool_]]:
+    """A rig trial aligned to its reference, remounted by :func:`random_mounting` ``(seed)``, without axes; its
+    reference axes (:func:`reference_axes`) and the mask of scored samples (no reference glitch)."""
+    rec = imujoint.io.load(Path(path))
+    aligned, al = align_reference(rec)
+    moved = remount(aligned, *random_mounting(seed))
+    ref1, ref2 = reference_axes(moved)
+    return moved.replace(axis1=None, axis2=None), ref1, ref2, al.mask
+
+
 def rig_trial(path: str | Path, seed: int) -> dict[str, Any]:
     """One remounted rig trial: axis errors (deg) of ``gyro``, ``orientation`` and the peer, their times (s),
     the predicted uncertainty, and the HeadingSmoother hinge-angle RMSE (deg, offset removed) with the estimated
     and with the reference axes."""
     from estimators import HeadingSmoother
 
-    rec = imujoint.io.load(Path(path))
-    aligned, al = align_reference(rec)
-    moved = remount(aligned, *random_mounting(seed))
-    ref1, ref2 = reference_axes(moved)
-    moved = moved.replace(axis1=None, axis2=None)
+    moved, ref1, ref2, scored = remounted_trial(path, seed)
     oriented = imujoint.orient(moved, "vqf6d")
     assert oriented.truth is not None and oriented.truth.quat1 is not None and oriented.truth.quat2 is not None
     true_angle = joint_angle(oriented.truth.quat1, oriented.truth.quat2, ref1, ref2)
-    mask = al.mask & np.isfinite(true_angle)
-    row: dict[str, Any] = {"trial": Path(path).stem, "seed": seed, "duration_s": float(rec.t[-1] - rec.t[0])}
+    mask = scored & np.isfinite(true_angle)
+    row: dict[str, Any] = {"trial": Path(path).stem, "seed": seed, "duration_s": float(moved.t[-1] - moved.t[0])}
     (g1, g2, ginfo), row["time_gyro"] = _timed(lambda: estimate_hinge_axes(oriented, "gyro"))
     (o1, o2, oinfo), row["time_orientation"] = _timed(lambda: estimate_hinge_axes(oriented, "orientation"))
     row["gyro"] = (axis_error_deg(g1, ref1, True), axis_error_deg(g2, ref2, True))
