@@ -24,7 +24,6 @@ import contextlib
 import io
 import math
 import sys
-import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -126,12 +125,6 @@ def qmt_axes(rec: Recording) -> tuple[Array, Array]:
     return np.asarray(j1, dtype=float).reshape(3), np.asarray(j2, dtype=float).reshape(3)
 
 
-def _timed(fn: Callable[[], Any]) -> tuple[Any, float]:
-    t0 = time.perf_counter()
-    out = fn()
-    return out, time.perf_counter() - t0
-
-
 def remounted_trial(path: str | Path, seed: int) -> tuple[Recording, Array, Array, NDArray[np.bool_]]:
     """A rig trial aligned to its reference, remounted by :func:`random_mounting` ``(seed)``, without axes; its
     reference axes (:func:`reference_axes`) and the mask of scored samples (no reference glitch)."""
@@ -143,8 +136,8 @@ def remounted_trial(path: str | Path, seed: int) -> tuple[Recording, Array, Arra
 
 
 def rig_trial(path: str | Path, seed: int) -> dict[str, Any]:
-    """One remounted rig trial: axis errors (deg) of ``gyro``, ``orientation`` and the peer, their times (s),
-    the predicted uncertainty, and the HeadingSmoother hinge-angle RMSE (deg, offset removed) with the estimated
+    """One remounted rig trial: axis errors (deg) of ``gyro``, ``orientation`` and the peer, the predicted
+    uncertainty, and the HeadingSmoother hinge-angle RMSE (deg, offset removed) with the estimated
     and with the reference axes."""
     from estimators import HeadingSmoother
 
@@ -154,17 +147,17 @@ def rig_trial(path: str | Path, seed: int) -> dict[str, Any]:
     true_angle = joint_angle(oriented.truth.quat1, oriented.truth.quat2, ref1, ref2)
     mask = scored & np.isfinite(true_angle)
     row: dict[str, Any] = {"trial": Path(path).stem, "seed": seed, "duration_s": float(moved.t[-1] - moved.t[0])}
-    (g1, g2, ginfo), row["time_gyro"] = _timed(lambda: estimate_hinge_axes(oriented, "gyro"))
-    (o1, o2, oinfo), row["time_orientation"] = _timed(lambda: estimate_hinge_axes(oriented, "orientation"))
+    g1, g2, ginfo = estimate_hinge_axes(oriented, "gyro")
+    o1, o2, _ = estimate_hinge_axes(oriented, "orientation")
     row["gyro"] = (axis_error_deg(g1, ref1, True), axis_error_deg(g2, ref2, True))
     row["orientation"] = (axis_error_deg(o1, ref1, True), axis_error_deg(o2, ref2, True))
     row["uncertainty_gyro"] = ginfo["uncertainty_deg"]
     row["warnings"] = ginfo["warnings"]
     try:
-        (p1, p2), row["time_qmt"] = _timed(lambda: qmt_axes(oriented))
+        p1, p2 = qmt_axes(oriented)
         row["qmt"] = (axis_error_deg(p1, ref1), axis_error_deg(p2, ref2))
     except MethodUnavailable:
-        row["qmt"], row["time_qmt"] = (math.nan, math.nan), math.nan
+        row["qmt"] = (math.nan, math.nan)
     hs = HeadingSmoother()
     for name, (a1, a2) in (("reference", (ref1, ref2)), ("gyro", (g1, g2)), ("orientation", (o1, o2))):
         ang = hs.run(oriented.replace(axis1=a1, axis2=a2)).angle
@@ -173,21 +166,22 @@ def rig_trial(path: str | Path, seed: int) -> dict[str, Any]:
 
 
 def sim_axes(duration: float, richness: float, seed: int, *, peer: bool = True) -> dict[str, Any]:
-    """One remounted simulation (finger, paper noise, no orientation fusion): axis errors (deg) and uncertainty."""
+    """One remounted simulation (finger, paper noise, no orientation fusion, motion ``jitter=0.3``): axis errors
+    (deg, ``gyro`` signed, ``qmt`` up to sign), predicted uncertainty (deg) and warnings."""
     mp = sim.MotionParams(rotation_scale=richness, jitter=0.3)
     rec = sim.simulate(seed=seed, orientation=None, disturbance=None, duration=duration, warmup=0.0, motion=mp)
     moved = remount(rec, *random_mounting(seed))
     t1, t2 = sign_convention(moved.axis1, moved.axis2)
     moved = moved.replace(axis1=None, axis2=None)
-    (a1, a2, info), el = _timed(lambda: estimate_hinge_axes(moved, "gyro"))
+    a1, a2, info = estimate_hinge_axes(moved, "gyro")
     out = {"gyro": (axis_error_deg(a1, t1, True), axis_error_deg(a2, t2, True)),
-           "uncertainty": info["uncertainty_deg"], "warnings": info["warnings"], "time_gyro": el}
+           "uncertainty": info["uncertainty_deg"], "warnings": info["warnings"]}
     if peer:
         try:
-            (p1, p2), out["time_qmt"] = _timed(lambda: qmt_axes(moved))
+            p1, p2 = qmt_axes(moved)
             out["qmt"] = (axis_error_deg(p1, t1), axis_error_deg(p2, t2))
         except MethodUnavailable:
-            out["qmt"], out["time_qmt"] = (math.nan, math.nan), math.nan
+            out["qmt"] = (math.nan, math.nan)
     return out
 
 
@@ -200,7 +194,7 @@ def sim_tables(seeds: int = 10, progress: bool = False) -> str:
     """Markdown tables: axis error vs recording length (richness 1) and vs richness (22 s), ``seeds`` runs each."""
     lines = []
     head = ("| {what} | mean error (deg) | max error (deg) | RMS error (deg) | RMS predicted uncertainty (deg) | "
-            "qmt mean (deg) | qmt max (deg) | runs with a warning |\n|---|---|---|---|---|---|---|---|")
+            "sign errors | qmt mean (deg) | qmt max (deg) | runs with a warning |\n|---|---|---|---|---|---|---|---|---|")
     for what, cells in (("length (s)", [(d, 1.0) for d in LENGTHS_S]), ("richness", [(22.0, s) for s in RICHNESS])):
         lines.append(head.format(what=what))
         for dur, rich in cells:
@@ -209,34 +203,99 @@ def sim_tables(seeds: int = 10, progress: bool = False) -> str:
             rows = [sim_axes(dur, rich, seed) for seed in range(seeds)]
             err = np.array([r["gyro"] for r in rows]).reshape(-1)
             unc = np.array([r["uncertainty"] for r in rows]).reshape(-1)
+            unc_txt = f"{np.sqrt(np.mean(unc**2)):.3f}" if np.isfinite(unc).all() else "inf (a sensor at rest)"
+            flips = int(np.sum(err > 90.0))
             qm, qx = _stats(rows, "qmt")
             warned = sum(1 for r in rows if r["warnings"])
             label = f"{dur:g}" if what.startswith("length") else f"{rich:g}"
             lines.append(f"| {label} | {err.mean():.3f} | {err.max():.3f} | {np.sqrt(np.mean(err**2)):.3f} | "
-                         f"{np.sqrt(np.mean(unc**2)):.3f} | {qm:.3f} | {qx:.3f} | {warned}/{seeds} |")
+                         f"{unc_txt} | {flips}/{err.size} | {qm:.3f} | {qx:.3f} | {warned}/{seeds} |")
         lines.append("")
     return "\n".join(lines)
 
 
 def rig_table(rows: Sequence[dict[str, Any]]) -> str:
-    """Markdown table of :func:`rig_trial` rows with a mean and a max row."""
-    out = ["| trial | gyro axis1 | gyro axis2 | uncertainty axis1 / axis2 | orientation axis1 | orientation axis2 | "
-           "qmt axis1 | qmt axis2 | time gyro (s) | time qmt (s) | RMSE reference axes | RMSE gyro axes | "
-           "RMSE orientation axes |", "|---|" + "---|" * 13]
-    for r in rows:
-        out.append(f"| {r['trial']} | {r['gyro'][0]:.2f} | {r['gyro'][1]:.2f} | {r['uncertainty_gyro'][0]:.2f} / "
-                   f"{r['uncertainty_gyro'][1]:.2f} | {r['orientation'][0]:.2f} | {r['orientation'][1]:.2f} | "
-                   f"{r['qmt'][0]:.2f} | {r['qmt'][1]:.2f} | {r['time_gyro']:.3f} | {r['time_qmt']:.3f} | "
-                   f"{r['rmse_reference']:.3f} | {r['rmse_gyro']:.3f} | {r['rmse_orientation']:.3f} |")
-    for agg, fn in (("mean", np.nanmean), ("max", np.nanmax)):
-        def c(key: str, i: int | None = None) -> float:
-            return float(fn([r[key] if i is None else r[key][i] for r in rows]))
+    """Markdown table of :func:`rig_trial` rows (errors in deg) with a mean and a max row."""
+    out = ["| trial | gyro axis1 | gyro axis2 | predicted uncertainty axis1 / axis2 | orientation axis1 | "
+           "orientation axis2 | qmt axis1 | qmt axis2 | RMSE reference axes | RMSE gyro axes | RMSE orientation axes |",
+           "|---|" + "---|" * 10]
 
-        out.append(f"| **{agg}** | {c('gyro', 0):.2f} | {c('gyro', 1):.2f} | {c('uncertainty_gyro', 0):.2f} / "
-                   f"{c('uncertainty_gyro', 1):.2f} | {c('orientation', 0):.2f} | {c('orientation', 1):.2f} | "
-                   f"{c('qmt', 0):.2f} | {c('qmt', 1):.2f} | {c('time_gyro'):.3f} | {c('time_qmt'):.3f} | "
-                   f"{c('rmse_reference'):.3f} | {c('rmse_gyro'):.3f} | {c('rmse_orientation'):.3f} |")
+    def line(label: str, get: Callable[[str, int | None], float]) -> str:
+        return (f"| {label} | {get('gyro', 0):.2f} | {get('gyro', 1):.2f} | {get('uncertainty_gyro', 0):.2f} / "
+                f"{get('uncertainty_gyro', 1):.2f} | {get('orientation', 0):.2f} | {get('orientation', 1):.2f} | "
+                f"{get('qmt', 0):.2f} | {get('qmt', 1):.2f} | {get('rmse_reference', None):.3f} | "
+                f"{get('rmse_gyro', None):.3f} | {get('rmse_orientation', None):.3f} |")
+
+    for r in rows:
+        out.append(line(r["trial"], lambda k, i, r=r: r[k] if i is None else r[k][i]))
+    for agg, fn in (("mean", np.nanmean), ("max", np.nanmax)):
+        out.append(line(f"**{agg}**", lambda k, i, fn=fn: float(fn([r[k] if i is None else r[k][i] for r in rows]))))
     return "\n".join(out)
+
+
+_DOC = """# Joint-axis identification
+
+Generated by `{command}`; do not edit by hand.
+
+`estimators.estimate_hinge_axes(rec, method="auto" | "gyro" | "orientation") -> (axis1, axis2, info)`
+identifies the hinge axes in both sensor frames (module `estimators/axes.py`, which states the
+mathematics):
+
+- **gyro** (the default of `auto` when both gyroscopes are present): the constraint
+  `|j1 x w1| = |j2 x w2|` on the raw gyroscopes, in chord form (exact for delta-angle samples), solved
+  by Huber-robust nonlinear least squares (`scipy.optimize.least_squares`) on the unit spheres from ten
+  deterministic starts (a linear relaxation and the pairs of sensor axes), no guess needed. The relative
+  sign comes from the data (the phase of the perpendicular rates turns at the hinge rate only with
+  consistent signs; in planar motion the accelerometers decide), the global sign by convention: the
+  component of largest magnitude of `axis1` is positive.
+- **orientation**: the principal axis of the relative orientation after a `HeadingSmoother` run with the
+  gyro estimate (the method of `RelativeSmoother`).
+- `info`: `residual_rms` (rad/s), `excitation` (rad/s), `uncertainty_deg` per axis (a sandwich
+  covariance with the robust weights and the residuals' serial correlation), `warnings` (a segment at
+  rest, too little joint motion, motion about the axis only / the axis always vertical, a weak or
+  contradictory sign decision, a poorly determined axis).
+
+Where it is used: `imujoint estimate ... --axis1 auto --axis2 auto` (also the default when a file has
+no axes) prints the axes, their uncertainty and the quality figures, and writes them under `"axes"`
+into the sidecar `OUT.json`; every estimator made by `estimators.registry.make` (the command line, the
+evaluations, the studies) identifies the axes first when a `Recording` has none
+(`estimators.AxesFirst`) and reports them in `Estimate.info["identified_axes"]`.
+
+Peer: `qmt.jointAxisEstHingeOlsson(acc1, acc2, gyr1, gyr2)` (Olsson et al. 2020: the same gyroscope
+residual plus an accelerometer residual, Gauss-Newton from one start and its sign flip), default settings,
+on the same data. Its axes have no sign convention, so its errors are up to sign; ours are signed (a
+wrong relative or global sign would count as an error near 180 deg). Speed: `benchmarks/bench_axes.py`
+([axes_speed.md](axes_speed.md)).
+
+## Rig, every sensor remounted
+
+The five `data_1D_*` trials (Weygers & Kok 2020), reference aligned by `eval.alignment`; then each sensor
+remounted by a seeded random rotation (`eval.axes.random_mounting(k)` for trial k: raw signals and
+reference orientation turned into the new sensor frame), so that the sensor axes carry no hint; no axes
+given. Reference axes: the principal axes of the aligned optical relative rotation
+(`eval.axes.reference_axes`). Errors in deg. RMSE: hinge angle of the `HeadingSmoother` (vqf 6D
+orientations of the remounted signals) against the optical angle with the reference axes, deg, mean
+offset removed (the angle's zero depends on the axes), glitch samples excluded.
+
+{rig}
+
+Targets (issue 10): axis error mean <= 0.7 deg and max <= 2 deg per sensor, better than the peer on
+the mean, and a hinge-angle RMSE at most 0.05 deg (mean of trials) above the one with the reference
+axes. Read the mean and max rows above against them. The predicted uncertainty is smaller than the
+observed error on the rig: the reference axes are themselves estimates, and the rig is not an exact
+hinge; in simulation (below) the prediction matches the scatter.
+
+## Simulation
+
+`sim.simulate` (finger scenario, the paper's IMU noise and bias levels, `jitter=0.3` so that every seed
+has its own motion), each sensor remounted by `random_mounting(seed)`, {seeds} seeds per row, gyro
+method. Errors against the true axes in deg, signed (a sign error counts as up to 180 deg); qmt up to
+sign. Richness: `MotionParams.rotation_scale`, the amplitude of segment 1's rotation beyond the hinge
+(1 the reference; 0: segment 1 does not turn and the axis stays vertical, sensor 1 at rest). Rows
+with a warning show how the warnings follow the excitation. Target: <= 0.5 deg at the paper's noise levels.
+
+{sim}
+"""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -259,11 +318,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.out:
         cmd = "python -m eval.axes" + (f" --shared {args.shared}" if args.shared else "") + (
             f" --seeds {args.seeds}" if args.seeds != 10 else "") + f" --out {args.out}"
-        from eval._axes_doc import DOC
-
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(DOC.format(command=cmd, rig=rig, sim=simt, seeds=args.seeds))
+        out.write_text(_DOC.format(command=cmd, rig=rig, sim=simt, seeds=args.seeds))
         print(f"wrote {out}", file=sys.stderr)
     return 0
 

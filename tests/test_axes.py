@@ -16,7 +16,7 @@ from estimators.axes import angle_between_deg, gyro_hinge_axes, hinge_axes, sign
 from estimators.registry import make
 from eval import rig
 from eval.axes import axis_error_deg, qmt_axes, random_mounting, remount, remounted_trial
-from imujoint import Recording, io
+from imujoint import io
 from imujoint import quat as Q
 from imujoint_cli.main import main
 from imujoint_cli.sidecar import merge_sidecar
@@ -215,6 +215,7 @@ def test_sidecar_merge_is_atomic_and_keeps_other_keys(tmp_path):
     assert [f.name for f in tmp_path.iterdir()] == ["o.json"]  # no temporary file left behind
 
 
+@pytest.mark.slow
 def test_rig_trials_remounted_within_the_targets_and_better_than_the_peer(shared):
     paths = rig.trial_paths(shared)
     if len(paths) != 5:
