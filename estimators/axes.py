@@ -58,8 +58,8 @@ Two methods, one result type ``(axis1, axis2, info)``:
 
 ``"auto"``
     ``gyro`` when the recording has both gyroscopes, else ``orientation``. The gyro
-    fit is the more accurate on the rig and in simulation (docs/axes.md): the
-    orientations carry the fusion's relative tilt error (about 1 deg on the rig).
+    fit is the more accurate on the rig (docs/axes.md): the orientations carry the
+    fusion's relative tilt error (about 1 deg on the rig).
 
 Quality (``info``): ``residual_rms`` (rad/s, of the fitted constraint),
 ``excitation`` (rad/s: the square root of the smallest eigenvalue of the mean
@@ -143,7 +143,9 @@ class AxisParams:
         the relative sign is undetermined. Default 0.05.
     vertical_deg : float, deg
         With accelerometers: the joint axis counts as vertical when within this
-        angle of the (1 s moving-average) accelerometer direction. Default 20 deg.
+        angle of the (1 s moving-average) accelerometer direction. Default 10 deg, the
+        project's "near vertical" (``eval.metrics.NEAR_VERTICAL_DEG``), where the heading
+        correction also loses its information.
     vertical_fraction : float
         Warn when the axis is vertical in more than this fraction of the samples.
         Default 0.9.
@@ -170,7 +172,7 @@ class AxisParams:
     rest_rate: float = 0.1
     min_joint_rate: float = 0.1
     min_perpendicular: float = 0.05
-    vertical_deg: float = 20.0
+    vertical_deg: float = 10.0
     vertical_fraction: float = 0.9
     max_uncertainty_deg: float = 5.0
     sign_margin: float = 1.5

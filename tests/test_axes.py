@@ -109,7 +109,7 @@ def test_warning_when_sensor_1_rests_while_the_joint_moves():
     a1, a2, info = estimate_hinge_axes(rec)
     text = " ".join(info["warnings"])
     assert "sensor 1 is at rest" in text and "sensor 2 is at rest" not in text
-    assert "within 20 deg of vertical" in text
+    assert "within 10 deg of vertical" in text
     assert info["uncertainty_deg"][0] == math.inf and info["uncertainty_deg"][1] < 0.1
     assert angle_between_deg(a2, t2) < 0.5 or angle_between_deg(a2, -t2) < 0.5  # axis2 still found (the rates)
 
