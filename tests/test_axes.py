@@ -142,6 +142,11 @@ def test_orientation_method_refines_from_the_gyro_start():
     assert angle_between_deg(a1, t1) < 1.0 and angle_between_deg(a2, t2) < 1.0
     g1, g2, _ = estimate_hinge_axes(rec, "orientation", axis1=t1, axis2=t2)
     assert angle_between_deg(g1, a1) < 0.5
+    # orientations alone (no gyroscopes): "auto" takes the orientation method, started from the principal
+    # axes of the uncorrected relative orientation
+    o1, o2, info = estimate_hinge_axes(rec.replace(gyr1=None, gyr2=None))
+    assert info["method"] == "orientation" and info["start"]["method"].startswith("principal axes")
+    assert angle_between_deg(o1, t1) < 1.0 and angle_between_deg(o2, t2) < 1.0
     # hinge_axes (the relative smoother's step) is the same function
     from estimators import relative_smoother
 
