@@ -7,8 +7,8 @@ Two methods, one result type ``(axis1, axis2, info)``:
     guess). For a hinge, ``w2 = R21(t) w1 + dtheta/dt j2`` in sensor-2 coordinates, so
     the rate components perpendicular to the axis have equal norms,
     ``|j1 x w1| = |j2 x w2|`` (Seel, Schauer, Raisch 2012). The axes are the
-    robust (Huber) nonlinear least-squares solution of that residual on the unit
-    spheres (``scipy.optimize.least_squares``, analytic Jacobian, each axis in a
+    robust (Huber, threshold chosen from the data) nonlinear least-squares solution of
+    that residual on the unit spheres (``scipy.optimize.least_squares``, analytic Jacobian, each axis in a
     tangent chart around its current value), started from a linear relaxation
     (below) and from the pairs of sensor coordinate axes; the best cost wins.
     The residual cannot tell either axis from its negative:
@@ -95,6 +95,7 @@ from numpy.typing import ArrayLike, NDArray
 from imujoint import Recording
 from imujoint import quat as Q
 from imujoint.angles import correct
+from imujoint.checks import is_real
 from imujoint.recording import InputError
 
 from .base import check_params_field
@@ -119,7 +120,6 @@ METHODS = ("auto", "gyro", "orientation")
 MULTISTART_SAMPLES = 2000
 
 _MAD = 1.4826  # MAD -> standard deviation for normal data
-_HUBER = 1.345  # Huber's threshold in units of the residual std: 95 % efficiency under normal errors
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -158,9 +158,16 @@ class AxisParams:
     acc_correlation : float
         Otherwise the accelerometers decide when ``|corr(j1.a1, j2.a2)|`` is at least
         this. Default 0.5.
+    huber_k : tuple of float
+        Candidate Huber thresholds in units of the residuals' robust standard deviation
+        (1.4826 MAD); ``inf`` is plain least squares. The fit is made with each, and the
+        one whose sandwich covariance has the smallest trace is kept (adaptive
+        M-estimation: the data say how heavy their tails are). Default (1, 1.345, 2, 3,
+        inf); 1.345 is Huber's 95 %-efficiency choice under normal errors. On the rig
+        the small thresholds win, in simulation (normal noise) the large ones.
     robust_rounds : int
         Rounds of re-estimating the residual scale (for the Huber threshold) and
-        refitting. Default 2.
+        refitting, per candidate threshold. Default 2.
     orientation_rounds : int
         ``orientation`` method: rounds of heading smoothing and principal-axis fit.
         Default 1 (more rounds do not improve the axes on the rig; docs/smoothers.md).
@@ -177,6 +184,7 @@ class AxisParams:
     max_uncertainty_deg: float = 5.0
     sign_margin: float = 1.5
     acc_correlation: float = 0.5
+    huber_k: tuple[float, ...] = (1.0, 1.345, 2.0, 3.0, math.inf)
     robust_rounds: int = 2
     orientation_rounds: int = 1
     min_rotation: float = 0.3
@@ -188,6 +196,9 @@ class AxisParams:
         check_params_field("vertical_fraction", self.vertical_fraction, 0.0, 1.0)
         check_params_field("sign_margin", self.sign_margin, 1.0, math.inf, lo_open=False)
         check_params_field("acc_correlation", self.acc_correlation, 0.0, 1.0)
+        k = self.huber_k
+        if not isinstance(k, tuple) or not k or not all(is_real(x) and x > 0 for x in k):
+            raise ValueError(f"invalid huber_k={k!r} (valid: a non-empty tuple of numbers > 0, inf allowed)")
         for name in ("robust_rounds", "orientation_rounds"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -439,11 +450,23 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     j1, j2 = sols[0][1], sols[0][2]
     minima = 1 + sum(1 for c, a, b in sols[1:]
                      if abs(a @ j1) < math.cos(1e-3) or abs(b @ j2) < math.cos(1e-3))
-    for _ in range(p.robust_rounds):
-        r = _residual(j1, j2, w1, w2)
-        f_scale = max(_HUBER * _MAD * float(np.median(np.abs(r - np.median(r)))), 1e-12)
-        j1, j2, k = _solve(j1, j2, w1, w2, f_scale)
-        nfev += k
+    # the Huber threshold from the data: of ``huber_k`` (units of the residuals' robust std), the one whose
+    # sandwich covariance has the smallest trace (adaptive M-estimation)
+    best: tuple[float, Array, Array, float, float] | None = None
+    for kk in p.huber_k:
+        a, b = j1, j2
+        fs = math.inf
+        for _ in range(p.robust_rounds if math.isfinite(kk) else 1):
+            r = _residual(a, b, w1, w2)
+            fs = max(kk * _MAD * float(np.median(np.abs(r - np.median(r)))), 1e-12) if math.isfinite(kk) else math.inf
+            a, b, k = _solve(a, b, w1, w2, fs if math.isfinite(fs) else None)
+            nfev += k
+        r = _residual(a, b, w1, w2)
+        tr = float(np.trace(_covariance(_Chart(a, b).jac(np.zeros(4), w1, w2), r, fs)[0]))
+        if best is None or tr < best[0]:
+            best = (tr, a, b, fs, kk)
+    assert best is not None
+    _, j1, j2, f_scale, huber_k = best
 
     # relative sign from the data, then the global convention
     sign_source = ""
@@ -516,7 +539,8 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     info = {
         "method": "gyro", "residual_rms": float(np.sqrt(np.mean(r**2))), "excitation": excitation,
         "uncertainty_deg": unc, "covariance": cov, "samples": n, "starts": len(starts), "minima": minima,
-        "sign_margin": margin, "sign_samples": n_sign, "sign_source": sign_source, "acc_correlation": acc_corr, "correlation_lags": lags, "huber_scale": f_scale,
+        "sign_margin": margin, "sign_samples": n_sign, "sign_source": sign_source, "acc_correlation": acc_corr, "correlation_lags": lags, "huber_k": huber_k,
+        "huber_scale": f_scale,
         "joint_rate_rms": joint_rms, "rate_rms": rate_rms, "nfev": nfev, "warnings": warnings,
         "solve_time": time.perf_counter() - t0,
     }
