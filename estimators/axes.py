@@ -356,10 +356,15 @@ def _covariance(J: Array, r: Array, f_scale: float) -> tuple[Array, Array, int]:
     s = J * psi[:, None]
     L = _bartlett_lags(psi)
     S = s.T @ s
-    for lag in range(1, 2 * L + 1):  # Bartlett window of width twice the correlation length
-        wgt = 1.0 - lag / (2 * L + 1)
-        C = s[lag:].T @ s[:-lag]
-        S += wgt * (C + C.T)
+    m = min(2 * L, s.shape[0] - 1)  # Bartlett window of width twice the correlation length
+    if m > 0:
+        n2 = 1 << int(math.ceil(math.log2(2 * s.shape[0])))
+        F = np.fft.rfft(s, n2, axis=0)
+        # C[l, a, b] = sum_k s[k + l, a] s[k, b], every lag at once
+        C = np.fft.irfft(F[:, :, None] * np.conj(F[:, None, :]), n2, axis=0)[1:m + 1]
+        wgt = 1.0 - np.arange(1, m + 1) / (m + 1)
+        Cw = np.einsum("l,lab->ab", wgt, C)
+        S = S + Cw + Cw.T
     Hi = np.linalg.pinv(H)
     return Hi @ S @ Hi, H, L
 
@@ -453,8 +458,8 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     # the Huber threshold from the data: of ``huber_k`` (units of the residuals' robust std), the one whose
     # sandwich covariance has the smallest trace (adaptive M-estimation)
     best: tuple[float, Array, Array, float, float] | None = None
-    for kk in p.huber_k:
-        a, b = j1, j2
+    a, b = j1, j2
+    for kk in sorted(p.huber_k, reverse=True):  # each candidate starts from the previous one's solution
         fs = math.inf
         for _ in range(p.robust_rounds if math.isfinite(kk) else 1):
             r = _residual(a, b, w1, w2)

@@ -194,7 +194,7 @@ def sim_tables(seeds: int = 10, progress: bool = False) -> str:
     """Markdown tables: axis error vs recording length (richness 1) and vs richness (22 s), ``seeds`` runs each."""
     lines = []
     head = ("| {what} | mean error (deg) | max error (deg) | RMS error (deg) | RMS predicted uncertainty (deg) | "
-            "sign errors | qmt mean (deg) | qmt max (deg) | runs with a warning |\n|---|---|---|---|---|---|---|---|---|")
+            "errors > 90 deg | qmt mean (deg) | qmt max (deg) | runs with a warning |\n|---|---|---|---|---|---|---|---|---|")
     for what, cells in (("length (s)", [(d, 1.0) for d in LENGTHS_S]), ("richness", [(22.0, s) for s in RICHNESS])):
         lines.append(head.format(what=what))
         for dur, rich in cells:
@@ -289,8 +289,8 @@ hinge; in simulation (below) the prediction matches the scatter.
 
 `sim.simulate` (finger scenario, the paper's IMU noise and bias levels, `jitter=0.3` so that every seed
 has its own motion), each sensor remounted by `random_mounting(seed)`, {seeds} seeds per row, gyro
-method. Errors against the true axes in deg, signed (a sign error counts as up to 180 deg); qmt up to
-sign. Richness: `MotionParams.rotation_scale`, the amplitude of segment 1's rotation beyond the hinge
+method. Errors against the true axes in deg, signed (a sign error counts as up to 180 deg; "errors > 90
+deg" counts those and unidentifiable axes); qmt up to sign. Richness: `MotionParams.rotation_scale`, the amplitude of segment 1's rotation beyond the hinge
 (1 the reference; 0: segment 1 does not turn and the axis stays vertical, sensor 1 at rest). Rows
 with a warning show how the warnings follow the excitation. Target: <= 0.5 deg at the paper's noise levels.
 
