@@ -14,7 +14,7 @@ estimated with none given.
   true axes vs recording length and vs motion richness (``MotionParams.rotation_scale``),
   with the predicted uncertainty beside the observed error.
 
-Run ``python -m eval.axes [--shared PATH] [--seeds N] --out docs/axes.md``.
+Run ``python -m eval.axes [--shared PATH] [--seeds N] --out docs/axes.md --plot docs/img/axes_simulation.png``.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import argparse
 import contextlib
 import io
 import math
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -50,7 +51,9 @@ __all__ = [
     "remounted_trial",
     "rig_trial",
     "sim_axes",
+    "sim_study",
     "sim_tables",
+    "plot_sim",
     "main",
 ]
 
@@ -185,33 +188,70 @@ def sim_axes(duration: float, richness: float, seed: int, *, peer: bool = True) 
     return out
 
 
-def _stats(rows: Sequence[dict[str, Any]], key: str) -> tuple[float, float]:
-    v = np.array([r[key] for r in rows], dtype=float).reshape(-1)
-    return float(np.nanmean(v)), float(np.nanmax(v))
-
-
-def sim_tables(seeds: int = 10, progress: bool = False) -> str:
-    """Markdown tables: axis error vs recording length (richness 1) and vs richness (22 s), ``seeds`` runs each."""
-    lines = []
-    head = ("| {what} | mean error (deg) | max error (deg) | RMS error (deg) | RMS predicted uncertainty (deg) | "
-            "errors > 90 deg | qmt mean (deg) | qmt max (deg) | runs with a warning |\n|---|---|---|---|---|---|---|---|---|")
-    for what, cells in (("length (s)", [(d, 1.0) for d in LENGTHS_S]), ("richness", [(22.0, s) for s in RICHNESS])):
-        lines.append(head.format(what=what))
+def sim_study(seeds: int = 10, progress: bool = False) -> dict[str, list[tuple[float, list[dict[str, Any]]]]]:
+    """:func:`sim_axes` rows, ``seeds`` runs per cell: ``{"length": [(s, rows), ...], "richness": [...]}``
+    (length at richness 1, richness at 22 s)."""
+    out: dict[str, list[tuple[float, list[dict[str, Any]]]]] = {"length": [], "richness": []}
+    for what, cells in (("length", [(d, 1.0) for d in LENGTHS_S]), ("richness", [(22.0, s) for s in RICHNESS])):
         for dur, rich in cells:
             if progress:
                 print(f"simulation: {dur:g} s, richness {rich:g} ...", file=sys.stderr, flush=True)
-            rows = [sim_axes(dur, rich, seed) for seed in range(seeds)]
-            err = np.array([r["gyro"] for r in rows]).reshape(-1)
-            unc = np.array([r["uncertainty"] for r in rows]).reshape(-1)
+            out[what].append((dur if what == "length" else rich, [sim_axes(dur, rich, seed) for seed in range(seeds)]))
+    return out
+
+
+def _errors(rows: Sequence[dict[str, Any]], key: str) -> Array:
+    return np.array([r[key] for r in rows], dtype=float).reshape(-1)
+
+
+def sim_tables(study: dict[str, list[tuple[float, list[dict[str, Any]]]]]) -> str:
+    """Markdown tables of :func:`sim_study`: axis error vs recording length and vs richness."""
+    lines = []
+    head = ("| {what} | mean error (deg) | max error (deg) | RMS error (deg) | RMS predicted uncertainty (deg) | "
+            "errors > 90 deg | qmt mean (deg) | qmt max (deg) | runs with a warning |\n|---|---|---|---|---|---|---|---|---|")
+    for what, cells in study.items():
+        lines.append(head.format(what="length (s)" if what == "length" else what))
+        for x, rows in cells:
+            err, unc, peer = _errors(rows, "gyro"), _errors(rows, "uncertainty"), _errors(rows, "qmt")
             unc_txt = f"{np.sqrt(np.mean(unc**2)):.3f}" if np.isfinite(unc).all() else "inf (a sensor at rest)"
-            flips = int(np.sum(err > 90.0))
-            qm, qx = _stats(rows, "qmt")
             warned = sum(1 for r in rows if r["warnings"])
-            label = f"{dur:g}" if what.startswith("length") else f"{rich:g}"
-            lines.append(f"| {label} | {err.mean():.3f} | {err.max():.3f} | {np.sqrt(np.mean(err**2)):.3f} | "
-                         f"{unc_txt} | {flips}/{err.size} | {qm:.3f} | {qx:.3f} | {warned}/{seeds} |")
+            lines.append(f"| {x:g} | {err.mean():.3f} | {err.max():.3f} | {np.sqrt(np.mean(err**2)):.3f} | "
+                         f"{unc_txt} | {int(np.sum(err > 90.0))}/{err.size} | {np.nanmean(peer):.3f} | "
+                         f"{np.nanmax(peer):.3f} | {warned}/{len(rows)} |")
         lines.append("")
     return "\n".join(lines)
+
+
+def plot_sim(study: dict[str, list[tuple[float, list[dict[str, Any]]]]], path: str | Path) -> Path:
+    """Figure of :func:`sim_study`: mean and max axis error (ours, qmt) and the RMS predicted uncertainty
+    against recording length and against richness (log scale)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from eval.plots import save_figure
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, (what, cells) in zip(axes, study.items()):
+        x = np.array([c[0] for c in cells])
+        for key, label, style, color in (("gyro", "estimate_hinge_axes", "o-", "C0"),
+                                         ("qmt", "qmt Olsson (up to sign)", "s--", "C1")):
+            e = [_errors(rows, key) for _, rows in cells]
+            ax.plot(x, [v.mean() for v in e], style, color=color, label=f"{label}, mean")
+            ax.plot(x, [v.max() for v in e], style, color=color, alpha=0.4, label=f"{label}, max")
+        unc = [np.sqrt(np.mean(_errors(rows, "uncertainty") ** 2)) for _, rows in cells]
+        ax.plot(x, unc, "k:", label="predicted uncertainty (RMS)")
+        ax.set_yscale("log")
+        ax.set_ylim(1e-3, 200)
+        ax.set_xlabel("recording length (s)" if what == "length" else "richness (rotation_scale), 22 s")
+        ax.set_ylabel("axis error (deg)")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[1].invert_xaxis()
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Hinge-axis identification, simulation with every sensor remounted (paper noise levels)")
+    fig.tight_layout()
+    return save_figure(fig, path)
 
 
 def rig_table(rows: Sequence[dict[str, Any]]) -> str:
@@ -295,7 +335,7 @@ deg" counts those and unidentifiable axes); qmt up to sign. Richness: `MotionPar
 with a warning show how the warnings follow the excitation. Target: <= 0.5 deg at the paper's noise levels.
 
 {sim}
-"""
+{figure}"""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -304,6 +344,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--shared", default=None, help="shared directory (default: $IMUJOINT_SHARED or <repo>/../shared)")
     ap.add_argument("--seeds", type=int, default=10, help="simulation runs per table cell (default 10)")
     ap.add_argument("--out", default=None, help="markdown file to write (e.g. docs/axes.md)")
+    ap.add_argument("--plot", default=None, help="PNG of the simulation tables (e.g. docs/img/axes_simulation.png)")
     args = ap.parse_args(argv)
     paths = cli_trial_paths(args.shared)
     if not paths:
@@ -313,14 +354,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"rig: {p.name} ...", file=sys.stderr, flush=True)
         rows.append(rig_trial(p, seed=k))
     rig = rig_table(rows)
-    simt = sim_tables(args.seeds, progress=True)
+    study = sim_study(args.seeds, progress=True)
+    simt = sim_tables(study)
     print(rig + "\n\n" + simt)
+    if args.plot:
+        print(f"wrote {plot_sim(study, args.plot)}", file=sys.stderr)
     if args.out:
         cmd = "python -m eval.axes" + (f" --shared {args.shared}" if args.shared else "") + (
-            f" --seeds {args.seeds}" if args.seeds != 10 else "") + f" --out {args.out}"
+            f" --seeds {args.seeds}" if args.seeds != 10 else "") + f" --out {args.out}" + (
+            f" --plot {args.plot}" if args.plot else "")
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(_DOC.format(command=cmd, rig=rig, sim=simt, seeds=args.seeds))
+        fig = ""
+        if args.plot:
+            rel = Path(os.path.relpath(Path(args.plot).resolve(), out.resolve().parent)).as_posix()
+            fig = f"![axis error vs length and richness]({rel})\n"
+        out.write_text(_DOC.format(command=cmd, rig=rig, sim=simt, seeds=args.seeds, figure=fig))
         print(f"wrote {out}", file=sys.stderr)
     return 0
 

@@ -26,7 +26,7 @@ def _plain(v: Any) -> Any:
     if isinstance(v, np.ndarray):
         return _plain(v.tolist())
     if isinstance(v, np.generic):
-        return v.item()
+        return _plain(v.item())
     if isinstance(v, float) and not np.isfinite(v):
         return None  # JSON has no NaN / inf
     return v

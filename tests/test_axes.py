@@ -215,8 +215,8 @@ def test_cli_identifies_axes_when_the_file_has_none(tmp_path, capsys):
 def test_sidecar_merge_is_atomic_and_keeps_other_keys(tmp_path):
     p = tmp_path / "o.json"
     merge_sidecar(p, {"a": {"x": np.arange(2)}})
-    merge_sidecar(p, {"b": math.nan})
-    assert json.loads(p.read_text()) == {"a": {"x": [0, 1]}, "b": None}
+    merge_sidecar(p, {"b": math.nan, "c": [np.float64(np.inf), 1.5]})
+    assert json.loads(p.read_text()) == {"a": {"x": [0, 1]}, "b": None, "c": [None, 1.5]}
     assert [f.name for f in tmp_path.iterdir()] == ["o.json"]  # no temporary file left behind
 
 
