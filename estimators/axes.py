@@ -8,9 +8,10 @@ Two methods, one result type ``(axis1, axis2, info)``:
     the rate components perpendicular to the axis have equal norms,
     ``|j1 x w1| = |j2 x w2|`` (Seel, Schauer, Raisch 2012). The axes are the
     robust (Huber, threshold chosen from the data) nonlinear least-squares solution of
-    that residual on the unit spheres (``scipy.optimize.least_squares``, analytic Jacobian, each axis in a
-    tangent chart around its current value), started from a linear relaxation
-    (below) and from the pairs of sensor coordinate axes; the best cost wins.
+    that residual on the unit spheres (``scipy.optimize.least_squares``, analytic
+    Jacobian, each axis in a tangent chart around its current value), started from a
+    linear relaxation (below) and from the pairs of sensor coordinate axes; the best
+    cost wins.
     The residual cannot tell either axis from its negative:
 
     - *relative sign* (both axes pointing the same way across the joint), from the
@@ -411,7 +412,8 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     gyr1, gyr2 : (N, 3) rad/s
         Angular rates in the sensor frames; all-NaN rows are dropouts.
     acc1, acc2 : (N, 3) m/s^2, optional
-        Only for the "axis vertical" check.
+        For the relative sign where the rate phase cannot tell it, and the "axis
+        vertical" check; not used in the fit.
     params : AxisParams, optional
 
     Returns
@@ -422,8 +424,10 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
         ``method``, ``residual_rms`` rad/s, ``excitation`` rad/s, ``uncertainty_deg`` (2,),
         ``covariance`` (4, 4) rad^2 (tangent coordinates of both axes), ``samples``,
         ``starts``, ``minima`` (distinct local minima among the starts), ``sign_margin``,
-        ``correlation_lags``, ``joint_rate_rms`` rad/s, ``rate_rms`` (2,) rad/s,
-        ``warnings`` (list of str), ``solve_time`` s.
+        ``sign_samples``, ``sign_source``, ``acc_correlation``, ``correlation_lags``,
+        ``huber_k`` (the threshold chosen, robust stds), ``huber_scale`` rad/s,
+        ``joint_rate_rms`` rad/s, ``rate_rms`` (2,) rad/s, ``nfev``, ``warnings``
+        (list of str), ``solve_time`` s.
     """
     t0 = time.perf_counter()
     p = AxisParams() if params is None else params
@@ -529,7 +533,8 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     if perp < p.min_perpendicular * max(rate_rms[0], 1e-12):
         warnings.append(f"the segments turn about the joint axis only (rate perpendicular to the axis "
                         f"{perp:.3f} rad/s, {100 * perp / max(rate_rms[0], 1e-12):.1f} % of the RMS rate): planar "
-                        f"motion, e.g. the axis stays vertical; the relative sign is undetermined")
+                        f"motion, e.g. the axis stays vertical; the relative sign "
+                        + ("rests on the accelerometers" if sign_source == "accelerometers" else "is undetermined"))
     fracs = [_vertical_fraction(tt, np.asarray(a, dtype=float), j, p.vertical_deg)
              for a, j in ((acc1, j1), (acc2, j2)) if a is not None]
     if fracs:  # either sensor's view of the same line (one of them may be at rest, its axis unknown)
@@ -544,7 +549,8 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     info = {
         "method": "gyro", "residual_rms": float(np.sqrt(np.mean(r**2))), "excitation": excitation,
         "uncertainty_deg": unc, "covariance": cov, "samples": n, "starts": len(starts), "minima": minima,
-        "sign_margin": margin, "sign_samples": n_sign, "sign_source": sign_source, "acc_correlation": acc_corr, "correlation_lags": lags, "huber_k": huber_k,
+        "sign_margin": margin, "sign_samples": n_sign, "sign_source": sign_source, "acc_correlation": acc_corr,
+        "correlation_lags": lags, "huber_k": huber_k,
         "huber_scale": f_scale,
         "joint_rate_rms": joint_rms, "rate_rms": rate_rms, "nfev": nfev, "warnings": warnings,
         "solve_time": time.perf_counter() - t0,

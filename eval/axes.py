@@ -208,7 +208,7 @@ def sim_tables(study: dict[str, list[tuple[float, list[dict[str, Any]]]]]) -> st
     """Markdown tables of :func:`sim_study`: axis error vs recording length and vs richness."""
     lines = []
     head = ("| {what} | mean error (deg) | max error (deg) | RMS error (deg) | RMS predicted uncertainty (deg) | "
-            "errors > 90 deg | qmt mean (deg) | qmt max (deg) | runs with a warning |\n|---|---|---|---|---|---|---|---|---|")
+            "errors > 90 deg | qmt mean (deg) | qmt max (deg) | runs with a warning |\n" + "|---" * 9 + "|")
     for what, cells in study.items():
         lines.append(head.format(what="length (s)" if what == "length" else what))
         for x, rows in cells:
@@ -330,12 +330,22 @@ hinge; in simulation (below) the prediction matches the scatter.
 `sim.simulate` (finger scenario, the paper's IMU noise and bias levels, `jitter=0.3` so that every seed
 has its own motion), each sensor remounted by `random_mounting(seed)`, {seeds} seeds per row, gyro
 method. Errors against the true axes in deg, signed (a sign error counts as up to 180 deg; "errors > 90
-deg" counts those and unidentifiable axes); qmt up to sign. Richness: `MotionParams.rotation_scale`, the amplitude of segment 1's rotation beyond the hinge
+deg" counts those and unidentifiable axes); qmt up to sign. Richness: `MotionParams.rotation_scale`, the
+amplitude of segment 1's rotation beyond the hinge
 (1 the reference; 0: segment 1 does not turn and the axis stays vertical, sensor 1 at rest). Rows
 with a warning show how the warnings follow the excitation. Target: <= 0.5 deg at the paper's noise levels.
 
 {sim}
-{figure}"""
+{figure}
+Reading the simulation: with normal noise the data choose plain least squares (`info["huber_k"]`
+inf or 3), and the result is then that of the peer's gyroscope residual; the rig's heavier-tailed
+residuals choose the smaller Huber thresholds, where the robust fit beats the peer. The predicted
+uncertainty follows the observed RMS error while the motion is rich; with little rotation beyond the
+hinge both grow and the warnings fire. With segment 1 at rest (richness 0) its axis is not
+identifiable from the gyroscopes: the estimate reports `uncertainty_deg` inf and warns. The peer
+keeps about a degree there only because the axis is then vertical and its accelerometer residual
+(the specific force along the axis is equal in both sensors) ties axis1 to gravity.
+"""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
