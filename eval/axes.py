@@ -337,8 +337,9 @@ with a warning show how the warnings follow the excitation. Target: <= 0.5 deg a
 
 {sim}
 {figure}
-Reading the simulation: with normal noise the data choose plain least squares (`info["huber_k"]`
-inf or 3), and the result is then that of the peer's gyroscope residual; the rig's heavier-tailed
+Reading the simulation: with normal noise the data mostly choose the largest thresholds
+(`info["huber_k"]` 3 robust stds or plain least squares), and the result is then close to that of the
+peer, which minimises the same gyroscope residual; the rig's heavier-tailed
 residuals choose the smaller Huber thresholds, where the robust fit beats the peer. The predicted
 uncertainty follows the observed RMS error while the motion is rich; with little rotation beyond the
 hinge both grow and the warnings fire. With segment 1 at rest (richness 0) its axis is not
