@@ -763,7 +763,10 @@ class AxesFirst:
         self.__dict__["_method"] = method
 
     def __getattr__(self, name: str) -> Any:
-        return getattr(self.__dict__["_inner"], name)
+        inner = self.__dict__.get("_inner")
+        if inner is None:  # not yet initialised (e.g. while unpickling)
+            raise AttributeError(name)
+        return getattr(inner, name)
 
     def __setattr__(self, name: str, value: Any) -> None:
         setattr(self.__dict__["_inner"], name, value)
@@ -773,6 +776,9 @@ class AxesFirst:
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
+
+    def __repr__(self) -> str:
+        return f"AxesFirst({self.__dict__.get('_inner')!r})"
 
     @property
     def inner(self) -> Any:
