@@ -55,7 +55,7 @@ def test_dropouts_are_left_out():
     g2[500:520] = np.nan
     a1, a2, info = estimate_hinge_axes(rec.replace(gyr1=g1, gyr2=g2))
     assert info["samples"] == rec.n - 80
-    # measured 0.02 / 0.04 deg at the paper's noise; bound 0.3 deg
+    # measured 0.07 / 0.05 deg at the paper's noise; bound 0.3 deg
     assert angle_between_deg(a1, t1) < 0.3 and angle_between_deg(a2, t2) < 0.3
 
 
@@ -70,13 +70,13 @@ def test_paper_noise_error_and_uncertainty_against_the_scatter_over_seeds_and_th
         peer += [axis_error_deg(p1, t1), axis_error_deg(p2, t2)]
         unc += list(info["uncertainty_deg"])
     err, unc, peer = np.array(err), np.array(unc), np.array(peer)
-    # measured: max 0.14 deg (target 0.5 deg at the paper's noise levels)
+    # measured: max 0.13 deg (target 0.5 deg at the paper's noise levels)
     assert err.max() < 0.5
-    # measured RMS error / RMS predicted 1.0 (0.081 / 0.078 deg); bound within a factor of 2
+    # measured RMS error / RMS predicted 0.90 (0.074 / 0.083 deg); bound within a factor of 2
     ratio = np.sqrt(np.mean(err**2) / np.mean(unc**2))
     assert 0.5 < ratio < 2.0
-    # the peer on the same data: measured mean 0.072 vs ours 0.075 deg; both within 0.1 deg of each other
-    assert abs(err.mean() - peer.mean()) < 0.1
+    # the peer on the same data: measured mean 0.068 vs ours 0.068 deg; bound: within 0.02 deg of each other
+    assert abs(err.mean() - peer.mean()) < 0.02
 
 
 def test_flipping_a_sensor_frame_gives_the_same_hinge_angle_up_to_sign():
@@ -98,7 +98,7 @@ def test_flipping_a_sensor_frame_gives_the_same_hinge_angle_up_to_sign():
         sign = 1.0 if back @ ax > 0 else -1.0
         if i == 2:
             assert sign == 1.0  # the relative sign follows sensor 1, which did not move
-        assert angle_between_deg(back, sign * ax) < 1e-4  # the same physical axis (measured 1e-7 deg)
+        assert angle_between_deg(back, sign * ax) < 1e-4  # the same physical axis (measured 1e-8 deg)
         d = Q.wrap_to_pi(flipped.angle - sign * base.angle)
         # measured std 1e-9 deg (the same physical axes; the angle's zero moves by a constant); bound 1e-4 deg
         assert np.degrees(np.std(d - np.mean(d))) < 1e-4
@@ -138,7 +138,7 @@ def test_orientation_method_refines_from_the_gyro_start():
     rec = imujoint.orient(rec, "vqf9d_norej")
     a1, a2, info = estimate_hinge_axes(rec, "orientation")
     assert info["method"] == "orientation" and info["start"]["method"] == "gyro"
-    # measured 0.1-0.3 deg (the fusion's relative tilt error); bound 1 deg
+    # measured 0.07 / 0.12 deg (the fusion's relative tilt error); bound 1 deg
     assert angle_between_deg(a1, t1) < 1.0 and angle_between_deg(a2, t2) < 1.0
     g1, g2, _ = estimate_hinge_axes(rec, "orientation", axis1=t1, axis2=t2)
     assert angle_between_deg(g1, a1) < 0.5
@@ -146,7 +146,7 @@ def test_orientation_method_refines_from_the_gyro_start():
     # axes of the uncorrected relative orientation
     o1, o2, info = estimate_hinge_axes(rec.replace(gyr1=None, gyr2=None))
     assert info["method"] == "orientation" and info["start"]["method"].startswith("principal axes")
-    assert angle_between_deg(o1, t1) < 1.0 and angle_between_deg(o2, t2) < 1.0
+    assert angle_between_deg(o1, t1) < 1.0 and angle_between_deg(o2, t2) < 1.0  # measured 0.05 / 0.11 deg
     # hinge_axes (the relative smoother's step) is the same function
     from estimators import relative_smoother
 
@@ -234,7 +234,7 @@ def test_rig_trials_remounted_within_the_targets_and_better_than_the_peer(shared
         q1, q2 = qmt_axes(rec)
         peer.append((axis_error_deg(q1, r1), axis_error_deg(q2, r2)))
     ours, peer = np.array(ours), np.array(peer)
-    # measured mean 0.09 / 0.20 deg, max 0.16 / 0.27 deg (targets: mean 0.7, max 2); bounds: mean 0.35, max 0.6
+    # measured mean 0.09 / 0.20 deg, max 0.15 / 0.27 deg (targets: mean 0.7, max 2); bounds: mean 0.35, max 0.6
     assert (ours.mean(axis=0) < 0.35).all() and (ours.max(axis=0) < 0.6).all()
     # the peer, live: measured mean 0.17 / 0.34 deg; ours better on the mean of each sensor
     assert (ours.mean(axis=0) < peer.mean(axis=0)).all()
@@ -247,5 +247,5 @@ def test_rig_end_to_end_with_estimated_axes(shared):
     if not paths:
         pytest.skip(f"no data_1D_*.mat trials in {rig.rig_dir(shared)}")
     row = rig_trial(paths[1], seed=1)
-    # measured 0.643 vs 0.638 deg (loss 0.005 deg); target loss <= 0.05 deg, bound 0.03 deg for this trial
+    # measured 0.642 vs 0.638 deg (loss 0.004 deg); target loss <= 0.05 deg, bound 0.03 deg for this trial
     assert row["rmse_gyro"] - row["rmse_reference"] < 0.03
