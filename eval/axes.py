@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import io
 import math
 import os
@@ -168,11 +169,14 @@ def rig_trial(path: str | Path, seed: int) -> dict[str, Any]:
     return row
 
 
-def sim_axes(duration: float, richness: float, seed: int, *, peer: bool = True) -> dict[str, Any]:
-    """One remounted simulation (finger, paper noise, no orientation fusion, motion ``jitter=0.3``): axis errors
-    (deg, ``gyro`` signed, ``qmt`` up to sign), predicted uncertainty (deg) and warnings."""
-    mp = sim.MotionParams(rotation_scale=richness, jitter=0.3)
-    rec = sim.simulate(seed=seed, orientation=None, disturbance=None, duration=duration, warmup=0.0, motion=mp)
+def sim_axes(duration: float, richness: float, seed: int, *, peer: bool = True, scenario: str = "finger",
+             ej_deg: float = 0.0) -> dict[str, Any]:
+    """One remounted simulation (paper noise, no orientation fusion, motion ``jitter=0.3``): axis errors
+    (deg, ``gyro`` signed, ``qmt`` up to sign), predicted uncertainty (deg) and warnings. ``ej_deg``: the
+    joint-constraint violation of :func:`sim.simulate` (the true axes are then the nominal hinge's)."""
+    mp = dataclasses.replace(sim.motion.SCENARIOS[scenario], rotation_scale=richness, jitter=0.3)
+    rec = sim.simulate(scenario=scenario, ej_deg=ej_deg, seed=seed, orientation=None, disturbance=None,
+                       duration=duration, warmup=0.0, motion=mp)
     moved = remount(rec, *random_mounting(seed))
     t1, t2 = sign_convention(moved.axis1, moved.axis2)
     moved = moved.replace(axis1=None, axis2=None)
@@ -188,15 +192,22 @@ def sim_axes(duration: float, richness: float, seed: int, *, peer: bool = True) 
     return out
 
 
-def sim_study(seeds: int = 10, progress: bool = False) -> dict[str, list[tuple[float, list[dict[str, Any]]]]]:
-    """:func:`sim_axes` rows, ``seeds`` runs per cell: ``{"length": [(s, rows), ...], "richness": [...]}``
-    (length at richness 1, richness at 22 s)."""
-    out: dict[str, list[tuple[float, list[dict[str, Any]]]]] = {"length": [], "richness": []}
-    for what, cells in (("length", [(d, 1.0) for d in LENGTHS_S]), ("richness", [(22.0, s) for s in RICHNESS])):
-        for dur, rich in cells:
-            if progress:
-                print(f"simulation: {dur:g} s, richness {rich:g} ...", file=sys.stderr, flush=True)
-            out[what].append((dur if what == "length" else rich, [sim_axes(dur, rich, seed) for seed in range(seeds)]))
+#: Simulation families of the third table: label -> (scenario, EJ deg), 22 s, richness 1.
+FAMILIES = {"finger": ("finger", 0.0), "knee": ("knee", 0.0), "finger, EJ 1 deg": ("finger", 1.0),
+            "finger, EJ 2 deg": ("finger", 2.0)}
+
+
+def sim_study(seeds: int = 10, progress: bool = False) -> dict[str, list[tuple[Any, list[dict[str, Any]]]]]:
+    """:func:`sim_axes` rows, ``seeds`` runs per cell: ``{"length": [(s, rows), ...], "richness": [...],
+    "family": [(label, rows), ...]}`` (length at richness 1, richness at 22 s, families of :data:`FAMILIES`)."""
+    out: dict[str, list[tuple[Any, list[dict[str, Any]]]]] = {"length": [], "richness": [], "family": []}
+    cells = [("length", d, (d, 1.0, "finger", 0.0)) for d in LENGTHS_S]
+    cells += [("richness", r, (22.0, r, "finger", 0.0)) for r in RICHNESS]
+    cells += [("family", label, (22.0, 1.0, sc, ej)) for label, (sc, ej) in FAMILIES.items()]
+    for what, x, (dur, rich, sc, ej) in cells:
+        if progress:
+            print(f"simulation: {what} {x} ...", file=sys.stderr, flush=True)
+        out[what].append((x, [sim_axes(dur, rich, seed, scenario=sc, ej_deg=ej) for seed in range(seeds)]))
     return out
 
 
@@ -211,11 +222,12 @@ def sim_tables(study: dict[str, list[tuple[float, list[dict[str, Any]]]]]) -> st
             "errors > 90 deg | qmt mean (deg) | qmt max (deg) | runs with a warning |\n" + "|---" * 9 + "|")
     for what, cells in study.items():
         lines.append(head.format(what="length (s)" if what == "length" else what))
-        for x, rows in cells:
+        for x0, rows in cells:
+            x = f"{x0:g}" if isinstance(x0, float) else str(x0)
             err, unc, peer = _errors(rows, "gyro"), _errors(rows, "uncertainty"), _errors(rows, "qmt")
             unc_txt = f"{np.sqrt(np.mean(unc**2)):.3f}" if np.isfinite(unc).all() else "inf (a sensor at rest)"
             warned = sum(1 for r in rows if r["warnings"])
-            lines.append(f"| {x:g} | {err.mean():.3f} | {err.max():.3f} | {np.sqrt(np.mean(err**2)):.3f} | "
+            lines.append(f"| {x} | {err.mean():.3f} | {err.max():.3f} | {np.sqrt(np.mean(err**2)):.3f} | "
                          f"{unc_txt} | {int(np.sum(err > 90.0))}/{err.size} | {np.nanmean(peer):.3f} | "
                          f"{np.nanmax(peer):.3f} | {warned}/{len(rows)} |")
         lines.append("")
@@ -233,7 +245,8 @@ def plot_sim(study: dict[str, list[tuple[float, list[dict[str, Any]]]]], path: s
     from eval.plots import save_figure
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for ax, (what, cells) in zip(axes, study.items()):
+    for ax, what in zip(axes, ("length", "richness")):
+        cells = study[what]
         x = np.array([c[0] for c in cells])
         for key, label, style, color in (("gyro", "estimate_hinge_axes", "o-", "C0"),
                                          ("qmt", "qmt Olsson (up to sign)", "s--", "C1")):
@@ -334,6 +347,12 @@ deg" counts those and unidentifiable axes); qmt up to sign. Richness: `MotionPar
 amplitude of segment 1's rotation beyond the hinge
 (1 the reference; 0: segment 1 does not turn and the axis stays vertical, sensor 1 at rest). Rows
 with a warning show how the warnings follow the excitation. Target: <= 0.5 deg at the paper's noise levels.
+Families (22 s, richness 1): the knee scale (ten times the accelerations), and the joint-constraint
+violation EJ of the paper's sensitivity study (segment 2 also turns about the 2nd and 3rd joint axes by
+sinusoids whose amplitudes sum to EJ; the true axes are the nominal hinge's, so part of that error is the
+definition of "the" axis of a joint that is not a hinge). The knee has the finger's rotations (only the
+translations are ten times larger), so the gyroscope fit is the same there; the peer's accelerometer
+residual sees the larger lever-arm accelerations.
 
 {sim}
 {figure}

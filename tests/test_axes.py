@@ -212,6 +212,19 @@ def test_cli_identifies_axes_when_the_file_has_none(tmp_path, capsys):
     assert "expected both auto or both x,y,z" in capsys.readouterr().err
 
 
+def test_simulation_tables_and_figure(tmp_path, monkeypatch):
+    import eval.axes as E
+
+    monkeypatch.setattr(E, "LENGTHS_S", (3.0,))
+    monkeypatch.setattr(E, "RICHNESS", (0.0,))
+    monkeypatch.setattr(E, "FAMILIES", {"finger, EJ 1 deg": ("finger", 1.0)})
+    study = E.sim_study(1)
+    text = E.sim_tables(study)
+    assert "| 3 | " in text and "| 0 | " in text and "| finger, EJ 1 deg | " in text
+    assert "inf (a sensor at rest)" in text and "| 1/1 |" in text  # richness 0: warned
+    assert E.plot_sim(study, tmp_path / "f.png").stat().st_size > 1000
+
+
 def test_sidecar_merge_is_atomic_and_keeps_other_keys(tmp_path):
     p = tmp_path / "o.json"
     merge_sidecar(p, {"a": {"x": np.arange(2)}})
