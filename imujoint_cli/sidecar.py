@@ -2,11 +2,13 @@
 
 Each part of a run merges its keys into the one document (:func:`update_sidecar`); every write goes to a
 temporary file in the same folder, then replaces the sidecar by a rename, so a reader never sees half a document.
+Arrays become lists, numpy scalars numbers, and NaN/inf ``null`` (JSON has neither).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from collections.abc import Mapping
@@ -27,13 +29,21 @@ def sidecar_path(output: str | Path) -> Path:
 
 
 def _plain(x: Any) -> Any:
-    """numpy scalars and arrays as JSON numbers and lists (the ``default`` of :func:`json.dumps`)."""
+    """``x`` with numpy arrays/scalars, paths and non-finite floats made JSON values; TypeError for the rest."""
+    if isinstance(x, Mapping):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_plain(v) for v in x]
     if isinstance(x, np.ndarray):
-        return x.tolist()
+        return _plain(x.tolist())
     if isinstance(x, np.generic):
-        return x.item()
+        return _plain(x.item())
     if isinstance(x, Path):
         return str(x)
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if x is None or isinstance(x, bool | int | str):
+        return x
     raise TypeError(f"sidecar: expected JSON-serialisable values, got {type(x).__name__} {x!r}")
 
 
@@ -44,6 +54,7 @@ def update_sidecar(output: str | Path, entries: Mapping[str, Any]) -> Path:
     ``ValueError`` naming the file.
     """
     path = sidecar_path(output)
+    new = _plain(entries)  # before touching the file: an unserialisable value leaves it as it was
     doc: dict[str, Any] = {}
     if path.exists():
         try:
@@ -52,8 +63,8 @@ def update_sidecar(output: str | Path, entries: Mapping[str, Any]) -> Path:
             raise ValueError(f"{path}: expected a JSON sidecar, got unreadable JSON ({e})") from None
         if not isinstance(doc, dict):
             raise ValueError(f"{path}: expected a JSON object, got {type(doc).__name__}")
-    doc.update(entries)
-    text = json.dumps(doc, indent=2, default=_plain) + "\n"
+    doc.update(new)
+    text = json.dumps(doc, indent=2, allow_nan=False) + "\n"
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "w") as fh:

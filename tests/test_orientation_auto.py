@@ -53,6 +53,7 @@ def test_auto_picks_offline_for_smoothers_online_for_causal(raw_npz, tmp_path, c
     doc = json.loads((tmp_path / "o.json").read_text())
     kind = f"online fusion, {method} is causal" if is_causal(method) else f"offline fusion, {method} is not causal"
     assert doc.pop("parameters") == dataclasses.asdict(make(method).params)  # the estimator's defaults
+    assert doc.pop("axes")["source"] == "given"  # the file's axes, beside the orientation choice
     assert doc == {"input": str(src), "output": str(out), "method": method,
                    "orientation": {"requested": "auto", "used": expect,
                                    "why": f"auto: raw signals with{'' if mag else 'out'} magnetometers, {kind}"}}
