@@ -7,10 +7,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from imujoint.quat import wrap_to_pi
 
-__all__ = ["angle_error", "rmse", "rmse_deg", "split_rmse_deg", "NEAR_VERTICAL_DEG"]
+__all__ = ["angle_error", "rmse", "rmse_deg", "split_rmse_deg", "binned_sse_deg", "NEAR_VERTICAL_DEG",
+           "INCLINATION_BINS_DEG"]
 
 #: Joint axis within this many degrees of vertical counts as near the singularity.
 NEAR_VERTICAL_DEG = 10.0
+#: Default joint-axis inclination bin edges, deg from vertical.
+INCLINATION_BINS_DEG = (0, 2.5, 5, 7.5, 10, 15, 20, 30, 45, 60, 90)
 
 
 def angle_error(est: ArrayLike, ref: ArrayLike, *, remove_mean: bool = False,
@@ -68,3 +71,21 @@ def split_rmse_deg(est: ArrayLike, ref: ArrayLike, axis_inclination: ArrayLike,
         "other": rmse_deg(est, ref, mask=known & ~near),
         "near_fraction": float(np.sum(near) / np.sum(known)) if known.any() else float("nan"),
     }
+
+
+def binned_sse_deg(err: ArrayLike, inclination: ArrayLike,
+                   bins_deg: tuple[float, ...] = INCLINATION_BINS_DEG) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Sum of squared errors (deg^2) and sample counts per inclination bin: ``(sse, n)``, each (len(bins_deg) - 1,).
+
+    ``err`` (N,) rad (wrapped here), ``inclination`` (N,) rad (0 = joint axis vertical);
+    samples with a NaN in either are left out. Bins are ``[lo, hi)``, the last one
+    ``[lo, hi]``. Sums and counts pool across runs: RMS = sqrt(sum sse / sum n).
+    """
+    e = np.degrees(wrap_to_pi(np.asarray(err, float)))
+    inc = np.degrees(np.asarray(inclination, float))
+    edges = np.asarray(bins_deg, float)
+    ok = np.isfinite(e) & np.isfinite(inc) & (inc >= edges[0]) & (inc <= edges[-1])
+    idx = np.clip(np.searchsorted(edges, inc[ok], side="right") - 1, 0, edges.size - 2)  # the last bin is closed
+    sse = np.bincount(idx, weights=e[ok] ** 2, minlength=edges.size - 1)
+    n = np.bincount(idx, minlength=edges.size - 1).astype(np.int64)
+    return sse, n

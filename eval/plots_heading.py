@@ -17,30 +17,23 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
-from eval.metrics import NEAR_VERTICAL_DEG, rmse_deg
+from eval.metrics import INCLINATION_BINS_DEG, NEAR_VERTICAL_DEG, binned_sse_deg, rmse_deg
 from eval.plots import save_figure
-from imujoint.quat import wrap_to_pi
 
 __all__ = ["binned_rms", "plot_error_vs_inclination", "main"]
 
 #: Default inclination bin edges, deg from vertical.
-BINS_DEG = (0, 2.5, 5, 7.5, 10, 15, 20, 30, 45, 60, 90)
+BINS_DEG = INCLINATION_BINS_DEG
 
 
 def binned_rms(err: ArrayLike, inclination: ArrayLike, bins_deg: Sequence[float] = BINS_DEG) -> np.ndarray:
     """RMS of ``err`` (rad, wrapped) in inclination bins (``inclination`` rad), deg; NaN for empty bins.
 
-    Bins are ``[lo, hi)``, the last one ``[lo, hi]``.
+    Bins are ``[lo, hi)``, the last one ``[lo, hi]`` (:func:`eval.metrics.binned_sse_deg`).
     """
-    e = np.degrees(wrap_to_pi(np.asarray(err, float)))
-    inc = np.degrees(np.asarray(inclination, float))
-    out = np.full(len(bins_deg) - 1, np.nan)
-    last = len(bins_deg) - 2
-    for i, (lo, hi) in enumerate(zip(bins_deg[:-1], bins_deg[1:])):
-        m = (inc >= lo) & ((inc < hi) | ((i == last) & (inc <= hi))) & np.isfinite(e)  # the last bin is closed
-        if m.any():
-            out[i] = np.sqrt(np.mean(e[m] ** 2))
-    return out
+    sse, n = binned_sse_deg(err, inclination, tuple(bins_deg))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, np.sqrt(sse / np.maximum(n, 1)), np.nan)
 
 
 def plot_error_vs_inclination(delta_err: Mapping[str, ArrayLike], angle_err: Mapping[str, ArrayLike],

@@ -1,8 +1,11 @@
 """Reproduction of the paper's study: Table I, Fig. 6, Fig. 7, finger vs knee scale.
 
-Each function runs its simulations (seeded: run ``k`` uses seed ``k``), writes a
-markdown table and a CSV (and a PNG where there is a figure) into ``out`` and
-returns the markdown. The command line calls them as ``imujoint reproduce NAME``.
+Table I, Fig. 7 and the knee comparison are the study files shipped in
+``eval/studies/`` (``table1.toml``, ``fig7.toml``, ``knee.toml``); each function here
+runs its study (seeded: run ``k`` uses seed ``k``) into the resumable results store
+``out/NAME.parquet`` (:mod:`eval.store`), writes a markdown table and a CSV (and a PNG
+where there is a figure) beside it and returns the markdown. The command line calls
+them as ``imujoint reproduce NAME``; an interrupted reproduction resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -17,7 +20,10 @@ import numpy as np
 from imujoint.checks import is_integer
 
 from .plots import save_figure
-from .study import ORACLE, RunSpec, run_study, summarize
+from .runner import run_stored
+from .store import ResultStore
+from .study import ORACLE, summarize
+from .studyfile import builtin_study
 
 __all__ = ["table1", "fig6", "fig7", "fig7_outputs", "knee", "PAPER", "default_methods"]
 
@@ -69,6 +75,9 @@ def _prepare(who: str, out: str | Path, methods: Sequence[str] | None, runs: int
 
 
 def _write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+    """Rows as CSV: every scalar column (the per-bin lists and the store's bookkeeping stay in the store)."""
+    skip = ("key", "code", "study", "run_index", "method_index", "params_json")
+    rows = [{k: v for k, v in r.items() if not isinstance(v, list) and k not in skip} for r in rows]
     keys: list[str] = []
     for r in rows:
         keys += [k for k in r if k not in keys]
@@ -94,10 +103,10 @@ def table1(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: i
            scenario: str = "finger", progress: bool = True) -> str:
     """Table I: homogeneous / disturbed field x correction off / on (+ every estimator, oracle), mean ± std."""
     outd, methods = _prepare("table1", out, methods, runs)
-    specs = [RunSpec(sim=dict(scenario=scenario, disturbance=_FIELDS[f], seed=k, orientation=o), methods=methods,
-                     tags={"field": f, "orientation": o})
-             for o in orientations for f in ("homogeneous", "disturbed") for k in range(runs)]
-    rows = run_study(specs, workers=workers, progress=progress, desc="table1")
+    rows = _run_builtin("table1", outd, runs, methods, workers, progress,
+                        orientation=list(orientations), scenario=scenario)
+    for r in rows:
+        r["orientation"] = r["sim_orientation"]
     _write_csv(outd / "table1.csv", rows)
     lines = [f"Joint-angle RMSE (deg), mean ± std over {runs} runs, scenario {scenario}; in brackets: samples "
              f"with the joint axis < 10 deg from vertical.", "",
@@ -117,12 +126,16 @@ def table1(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: i
     return md
 
 
-def _sensitivity(kind: str, values: Sequence[float], runs: int, workers: int | None, methods: Sequence[str],
-                 orientation: str, progress: bool) -> list[dict[str, Any]]:
-    specs = [RunSpec(sim=dict(disturbance="recorded", seed=k, orientation=orientation, **{f"{kind}_deg": float(v)}),
-                     methods=tuple(methods), tags={"kind": kind, "value_deg": float(v)})
-             for v in values for k in range(runs)]
-    return run_study(specs, workers=workers, progress=progress, desc=f"fig7 {kind}")
+def _run_builtin(name: str, outd: Path, runs: int, methods: Sequence[str], workers: int | None, progress: bool,
+                 **overrides: Any) -> list[dict[str, Any]]:
+    """Run the shipped study ``name`` into ``outd/NAME.parquet`` (resuming); its rows in study order."""
+    study = builtin_study(name, seeds=runs, methods=methods, overrides=overrides)
+    res = run_stored(study.specs, ResultStore(outd / f"{name}.parquet"), name=name, workers=workers,
+                     progress=progress, source=study.source)
+    if res.failed:
+        i, msg = res.failed[0]
+        raise RuntimeError(f"{name}: {len(res.failed)} runs failed (run {i}: {msg}); run again to resume")
+    return res.rows
 
 
 def fig7(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int | None = None,
@@ -130,8 +143,11 @@ def fig7(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int
          orientation: str = "vqf9d_norej", progress: bool = True) -> str:
     """Fig. 7: corrected RMSE vs sensor-to-segment error ES and vs joint-constraint violation EJ (0..6 deg)."""
     outd, methods = _prepare("fig7", out, methods, runs, drop=("none",))
-    rows = _sensitivity("es", values, runs, workers, methods, orientation, progress)
-    rows += _sensitivity("ej", values, runs, workers, methods, orientation, progress)
+    vals = [float(v) for v in values]
+    rows = _run_builtin("fig7", outd, runs, methods, workers, progress, es_deg=vals, ej_deg=vals,
+                        orientation=orientation)
+    for r in rows:
+        r["value_deg"] = r[f"sim_{r['kind']}_deg"]
     _write_csv(outd / "fig7.csv", rows)
     return fig7_outputs(rows, outd, methods=methods, values=values, runs=runs, orientation=orientation)
 
@@ -188,9 +204,9 @@ def knee(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int
          methods: Sequence[str] | None = None, orientation: str = "vqf9d_norej", progress: bool = True) -> str:
     """Finger vs knee scale (segments 4 cm vs 40 cm), strong disturbance."""
     outd, methods = _prepare("knee", out, methods, runs)
-    specs = [RunSpec(sim=dict(scenario=s, disturbance="recorded", seed=k, orientation=orientation), methods=methods,
-                     tags={"scenario": s}) for s in ("finger", "knee") for k in range(runs)]
-    rows = run_study(specs, workers=workers, progress=progress, desc="knee")
+    rows = _run_builtin("knee", outd, runs, methods, workers, progress, orientation=orientation)
+    for r in rows:
+        r["scenario"] = r["sim_scenario"]
     _write_csv(outd / "knee.csv", rows)
     summ = summarize(rows, ("scenario", "method"))
     lines = [f"RMSE (deg), mean ± std over {runs} runs, strong disturbance, orientation {orientation}.", "",

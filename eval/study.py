@@ -8,8 +8,8 @@ and results can be stored row by row.
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -20,7 +20,7 @@ from imujoint import Estimate, Recording
 from imujoint.angles import correct, joint_angle
 from imujoint.checks import is_integer
 
-from .metrics import rmse_deg, split_rmse_deg
+from .metrics import binned_sse_deg, rmse_deg, split_rmse_deg
 
 __all__ = ["RunSpec", "oracle", "score", "run_one", "run_study", "summarize", "ORACLE"]
 
@@ -79,8 +79,12 @@ def oracle(rec: Recording) -> Estimate:
                     quat1=np.array(rec.quat1), quat2=correct(rec.quat2, d), info={"method": ORACLE})
 
 
-def score(rec: Recording, est: Estimate) -> dict[str, float]:
-    """Joint-angle RMSE (deg) overall / near vertical / other, and heading-offset RMSE (deg)."""
+def score(rec: Recording, est: Estimate) -> dict[str, Any]:
+    """Joint-angle RMSE (deg) overall / near vertical / other, heading-offset RMSE (deg), inclination bins.
+
+    ``incl_sse``/``incl_n``: squared joint-angle errors (deg^2) summed and samples
+    counted per bin of :data:`eval.metrics.INCLINATION_BINS_DEG` (lists; pooled over runs by a report).
+    """
     truth = rec.truth
     if truth is None or truth.angle is None:
         raise ValueError("score: the recording has no truth.angle")
@@ -89,6 +93,8 @@ def score(rec: Recording, est: Estimate) -> dict[str, float]:
         s = split_rmse_deg(est.angle, truth.angle, truth.axis_inclination)
         out.update(rmse=s["all"], rmse_near=s["near_vertical"], rmse_other=s["other"],
                    near_fraction=s["near_fraction"])
+        sse, n = binned_sse_deg(np.asarray(est.angle) - truth.angle, truth.axis_inclination)
+        out.update(incl_sse=sse.tolist(), incl_n=n.tolist())
     else:
         out["rmse"] = rmse_deg(est.angle, truth.angle)
     if truth.delta is not None:
@@ -97,16 +103,26 @@ def score(rec: Recording, est: Estimate) -> dict[str, float]:
 
 
 def run_one(spec: RunSpec) -> list[dict[str, Any]]:
-    """Simulate ``spec.sim`` and score every method; one flat row per method."""
+    """Simulate ``spec.sim`` and score every method; one flat row per method.
+
+    Besides the tags, the ``sim_*`` arguments and the scores (:func:`score`), each row
+    holds ``method_s`` (s, wall time of the method's ``run``) and ``run_s`` (s, the whole run).
+    """
     import sim
 
+    t0 = time.perf_counter()
     rec = sim.simulate(**spec.sim)
     rows = []
     for name in spec.methods:
+        t1 = time.perf_counter()
         est = oracle(rec) if name == ORACLE else make(name, **spec.params.get(name, {})).run(rec)
-        row: dict[str, Any] = {**spec.tags, **{f"sim_{k}": v for k, v in spec.sim.items()}, "method": name}
+        row: dict[str, Any] = {**spec.tags, **{f"sim_{k}": v for k, v in spec.sim.items()}, "method": name,
+                               "method_s": time.perf_counter() - t1}
         row.update(score(rec, est))
         rows.append(row)
+    run_s = time.perf_counter() - t0
+    for row in rows:
+        row["run_s"] = run_s
     return rows
 
 
@@ -128,39 +144,19 @@ def run_study(specs: Sequence[RunSpec], *, workers: int | None = None, progress:
 
     Results keep the order of ``specs``. ``workers`` defaults to the number of CPUs.
     ``client``: a ``dask.distributed.Client``; when given, runs go to its cluster.
+    Rows stay in memory; :func:`eval.runner.run_stored` keeps them in a resumable store.
+    A run that raises stops the study with a ``RuntimeError`` naming it.
     """
-    from tqdm import tqdm
+    from .runner import check_workers, execute
 
-    if workers is not None and not is_integer(workers):
-        raise ValueError(f"invalid workers={workers!r} (valid: an integer >= 1, or None for one per CPU)")
-    n_workers = (os.cpu_count() or 1) if workers is None else int(workers)
-    if n_workers < 1:
-        raise ValueError(f"invalid workers={workers!r} (valid: an integer >= 1, or None for one per CPU)")
-    bar = tqdm(total=len(specs), desc=desc, disable=not progress, unit="run")
-    out: list[list[dict[str, Any]]] = []
-    try:
-        if client is not None:
-            futures = client.map(run_one, list(specs), pure=False)
-            index = {f.key: i for i, f in enumerate(futures)}
-            done: dict[int, list[dict[str, Any]]] = {}
-            from dask.distributed import as_completed
-
-            for fut in as_completed(futures):
-                done[index[fut.key]] = fut.result()
-                bar.update()
-            out = [done[i] for i in range(len(futures))]
-        elif n_workers == 1:
-            for s in specs:
-                out.append(run_one(s))
-                bar.update()
-        else:
-            with ProcessPoolExecutor(n_workers, initializer=_init_worker) as ex:
-                for rows in ex.map(run_one, specs, chunksize=max(1, len(specs) // (8 * n_workers))):
-                    out.append(rows)
-                    bar.update()
-    finally:
-        bar.close()
-    return [r for rows in out for r in rows]
+    check_workers(workers)
+    out: dict[int, list[dict[str, Any]]] = {}
+    for i, ok, res in execute(run_one, list(specs), workers=workers, client=client, progress=progress, desc=desc,
+                              unit="run"):
+        if not ok:
+            raise RuntimeError(f"run {i} ({specs[i].sim}) failed: {res}")
+        out[i] = res
+    return [r for i in range(len(specs)) for r in out[i]]
 
 
 def summarize(rows: Iterable[dict[str, Any]], by: Sequence[str], metric: str = "rmse") -> list[dict[str, Any]]:

@@ -47,7 +47,7 @@ def no_runs(monkeypatch):
     def fail(*a, **k):
         raise AssertionError("a run started before the inputs were checked")
 
-    monkeypatch.setattr(reproduce, "run_study", fail)
+    monkeypatch.setattr(reproduce, "run_stored", fail)
 
 
 def test_output_folder_checked_before_runs(tmp_path, no_runs):
