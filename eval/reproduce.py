@@ -100,10 +100,13 @@ def _lookup(summary, **key) -> dict[str, Any]:
 
 def table1(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int | None = None,
            orientations: Sequence[str] = ("vqf9d_norej", "vqf9d", "vqf6d"), methods: Sequence[str] | None = None,
-           scenario: str = "finger", progress: bool = True) -> str:
-    """Table I: homogeneous / disturbed field x correction off / on (+ every estimator, oracle), mean ± std."""
+           scenario: str = "finger", progress: bool = True, client: Any = None) -> str:
+    """Table I: homogeneous / disturbed field x correction off / on (+ every estimator, oracle), mean ± std.
+
+    ``client``: a ``dask.distributed.Client`` to run on (default: the local pool of ``workers``).
+    """
     outd, methods = _prepare("table1", out, methods, runs)
-    rows = _run_builtin("table1", outd, runs, methods, workers, progress,
+    rows = _run_builtin("table1", outd, runs, methods, workers, progress, client,
                         orientation=list(orientations), scenario=scenario)
     for r in rows:
         r["orientation"] = r["sim_orientation"]
@@ -127,11 +130,11 @@ def table1(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: i
 
 
 def _run_builtin(name: str, outd: Path, runs: int, methods: Sequence[str], workers: int | None, progress: bool,
-                 **overrides: Any) -> list[dict[str, Any]]:
+                 client: Any = None, **overrides: Any) -> list[dict[str, Any]]:
     """Run the shipped study ``name`` into ``outd/NAME.parquet`` (resuming); its rows in study order."""
     study = builtin_study(name, seeds=runs, methods=methods, overrides=overrides)
-    res = run_stored(study.specs, ResultStore(outd / f"{name}.parquet"), name=name, workers=workers,
-                     progress=progress, source=study.source)
+    res = run_stored(study.specs, ResultStore(outd / f"{name}.parquet"), name=name, workers=workers, client=client,
+                     progress=progress, source=Path(study.source).read_text())
     if res.failed:
         i, msg = res.failed[0]
         raise RuntimeError(f"{name}: {len(res.failed)} runs failed (run {i}: {msg}); run again to resume")
@@ -140,11 +143,11 @@ def _run_builtin(name: str, outd: Path, runs: int, methods: Sequence[str], worke
 
 def fig7(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int | None = None,
          values: Sequence[float] = (0, 1, 2, 3, 4, 5, 6), methods: Sequence[str] | None = None,
-         orientation: str = "vqf9d_norej", progress: bool = True) -> str:
+         orientation: str = "vqf9d_norej", progress: bool = True, client: Any = None) -> str:
     """Fig. 7: corrected RMSE vs sensor-to-segment error ES and vs joint-constraint violation EJ (0..6 deg)."""
     outd, methods = _prepare("fig7", out, methods, runs, drop=("none",))
     vals = [float(v) for v in values]
-    rows = _run_builtin("fig7", outd, runs, methods, workers, progress, es_deg=vals, ej_deg=vals,
+    rows = _run_builtin("fig7", outd, runs, methods, workers, progress, client, es_deg=vals, ej_deg=vals,
                         orientation=orientation)
     for r in rows:
         r["value_deg"] = r[f"sim_{r['kind']}_deg"]
@@ -201,10 +204,11 @@ def fig7_outputs(rows: Sequence[dict[str, Any]], out: str | Path, *, methods: Se
 
 
 def knee(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int | None = None,
-         methods: Sequence[str] | None = None, orientation: str = "vqf9d_norej", progress: bool = True) -> str:
+         methods: Sequence[str] | None = None, orientation: str = "vqf9d_norej", progress: bool = True,
+         client: Any = None) -> str:
     """Finger vs knee scale (segments 4 cm vs 40 cm), strong disturbance."""
     outd, methods = _prepare("knee", out, methods, runs)
-    rows = _run_builtin("knee", outd, runs, methods, workers, progress, orientation=orientation)
+    rows = _run_builtin("knee", outd, runs, methods, workers, progress, client, orientation=orientation)
     for r in rows:
         r["scenario"] = r["sim_scenario"]
     _write_csv(outd / "knee.csv", rows)

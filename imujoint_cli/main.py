@@ -48,7 +48,30 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="docs/reproduction", help="folder for tables, CSVs and PNGs")
     r.add_argument("--seed", type=int, default=0, help="seed of the fig6 run")
     r.add_argument("--no-progress", action="store_true")
+    r.add_argument("--dask", default=None, metavar="local|tcp://HOST:PORT",
+                   help="run on a Dask LocalCluster (--workers processes) or an existing scheduler")
+    _add_study_parsers(sub)
     return p
+
+
+def _add_study_parsers(sub) -> None:
+    """The ``study`` and ``report`` subcommands."""
+    s = sub.add_parser("study", help="run a study file (TOML) into a resumable Parquet results store")
+    s.add_argument("file", help="study file (.toml), or the name of a shipped study (table1, fig7, knee)")
+    s.add_argument("--out", required=True, help="output folder: NAME.parquet dataset, summary and figures")
+    s.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs; 1: in this process)")
+    s.add_argument("--dask", default=None, metavar="local|tcp://HOST:PORT",
+                   help="run on a Dask LocalCluster (--workers processes, default 2) or an existing scheduler")
+    s.add_argument("--runs", type=int, default=None, help="seeds 0..RUNS-1 instead of the file's seeds")
+    s.add_argument("--methods", default=None, help="comma-separated estimator names instead of the file's")
+    s.add_argument("--no-progress", action="store_true")
+    s.add_argument("--no-report", action="store_true", help="do not print the summary table at the end")
+    r = sub.add_parser("report", help="summary tables and figures of a study output folder")
+    r.add_argument("folder", help="a study output folder (holding NAME.parquet datasets) or one dataset")
+    r.add_argument("--out", default=None, help="folder for tables and figures (default: FOLDER)")
+    r.add_argument("--by", default=None, help="comma-separated cell columns (default: tags and varied sim_*)")
+    r.add_argument("--metric", default="rmse", help="rmse (default), rmse_near, rmse_other or delta_rmse")
+    r.add_argument("--run", type=int, default=0, help="run index of the heading-offset figure (default 0)")
 
 
 def _orientation_method(rec, choice: str) -> str | None:
@@ -181,7 +204,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "estimate":
             return _estimate(args)
+        if args.command in ("study", "report"):
+            return _study(args) if args.command == "study" else _report(args)
         return _reproduce(args)
+    except KeyboardInterrupt:
+        print("imujoint: interrupted; finished runs are stored, the same command resumes", file=sys.stderr)
+        return 130
     except (UsageError, InputError, ValueError, FileNotFoundError, OSError) as e:
         print(f"imujoint: error: {e}", file=sys.stderr)
         return 2
@@ -200,14 +228,76 @@ def _reproduce(args: argparse.Namespace) -> int:
         if bad:
             raise UsageError(f'invalid method "{bad[0]}" (valid: {", ".join([*METHODS, "oracle"])})')
     todo = ["table1", "fig6", "fig7", "knee"] if args.what == "all" else [args.what]
-    for what in todo:
-        if what == "fig6":
-            md = reproduce.fig6(args.seed, out=args.out, methods=methods)
-        else:
-            md = getattr(reproduce, what)(args.runs, out=args.out, workers=args.workers, methods=methods,
-                                          progress=not args.no_progress)
-        print(f"## {what}\n\n{md}")
-    print(f"wrote tables, CSVs and figures to {args.out}")
+    with _dask_client(args.dask, args.workers) as client:
+        for what in todo:
+            if what == "fig6":
+                md = reproduce.fig6(args.seed, out=args.out, methods=methods)
+            else:
+                md = getattr(reproduce, what)(args.runs, out=args.out, workers=args.workers, methods=methods,
+                                              progress=not args.no_progress, client=client)
+            print(f"## {what}\n\n{md}")
+    print(f"wrote tables, CSVs, figures and the results stores (NAME.parquet) to {args.out}")
+    return 0
+
+
+class _dask_client:
+    """Context: None (the local pool) or a Dask client for ``--dask``, closed (and its LocalCluster) on exit."""
+
+    def __init__(self, address: str | None, workers: int | None) -> None:
+        self.address, self.workers, self.client, self.cluster = address, workers, None, None
+
+    def __enter__(self):
+        if self.address is not None:
+            from eval.runner import connect_dask
+
+            self.client, self.cluster = connect_dask(self.address, self.workers)
+        return self.client
+
+    def __exit__(self, *exc) -> None:
+        for c in (self.client, self.cluster):
+            if c is not None:
+                c.close()
+
+
+def _study(args: argparse.Namespace) -> int:
+    from eval.report import cell_columns, summary, summary_markdown
+    from eval.runner import run_stored
+    from eval.store import ResultStore
+    from eval.studyfile import builtin_studies, load_study
+
+    if args.runs is not None and args.runs < 1:
+        raise UsageError(f"--runs: expected at least 1, got {args.runs}")
+    methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else None
+    path = Path(args.file)
+    if not path.exists() and args.file in builtin_studies():
+        path = builtin_studies()[args.file]
+    study = load_study(path, seeds=args.runs, methods=methods)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: expected a folder, got the file {args.out!r}")
+    store = ResultStore(out / f"{study.name}.parquet")
+    with _dask_client(args.dask, args.workers) as client:
+        res = run_stored(study.specs, store, name=study.name, workers=args.workers, client=client,
+                         progress=not args.no_progress, source=path.read_text())
+    n = len(study.specs)
+    rate = f", {res.ran / res.wall_s:.2f} runs/s" if res.ran and res.wall_s > 0 else ""
+    print(f"{study.name}: {n} runs: {res.ran} computed now in {res.wall_s:.1f} s{rate}, {res.skipped} found in "
+          f"{store.path}, {len(res.failed)} failed")
+    if res.rows and not args.no_report:
+        cells = cell_columns(res.rows)
+        print("\n" + summary_markdown(summary(res.rows, cells), cells))
+    if res.failed:
+        print(f"imujoint: error: {len(res.failed)} of {n} runs failed (listed above); the same command runs "
+              f"them again", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from eval.report import write_report
+
+    by = [c.strip() for c in args.by.split(",")] if args.by else None
+    write_report(args.folder, out=args.out, by=by, metric=args.metric, run=args.run)
     return 0
 
 
