@@ -29,7 +29,8 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="imujoint", description="Joint angles from two IMUs across a hinge joint.")
     sub = p.add_subparsers(dest="command", required=True)
     e = sub.add_parser("estimate", help="estimate the joint angle of a recording")
-    e.add_argument("input", help="recording: .npz, .csv or rig .mat")
+    e.add_argument("input", help="recording: .npz, .csv, rig .mat or OpenSense .sto; or a folder or a quoted glob "
+                   "of them (then -o names an output folder)")
     e.add_argument("--method", default="filter", help=f"estimator (valid: {', '.join(METHODS)}); default filter")
     e.add_argument("--axis1", help="joint axis in sensor-1 coordinates, e.g. 0,1,0")
     e.add_argument("--axis2", help="joint axis in sensor-2 coordinates, e.g. 0,1,0")
@@ -40,6 +41,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--plot", help="also write a PNG plot of angle and heading offset over time")
     e.add_argument("--no-align", action="store_true",
                    help="score against an optical reference as stored (no time-lag / frame alignment)")
+    e.add_argument("--workers", type=int, default=None,
+                   help="processes for a folder or glob of inputs (default: all CPUs; 1: in this process)")
     r = sub.add_parser("reproduce", help="reproduce the paper's tables and figures in simulation")
     r.add_argument("what", choices=["table1", "fig6", "fig7", "knee", "all"])
     r.add_argument("--runs", type=int, default=100, help="simulation runs per cell (default 100)")
@@ -144,6 +147,9 @@ def _estimate(args: argparse.Namespace) -> int:
     from eval.metrics import rmse_deg
 
     estimator = make(args.method)  # fails fast on an invalid name
+    many = _many_inputs(args.input)
+    if many is not None:
+        return _estimate_many(args, many)
     axis1, axis2 = _axis_option("--axis1", args.axis1), _axis_option("--axis2", args.axis2)
     out, plot = _output_paths(args)
     rec = imujoint.io.load(args.input, axis1=axis1, axis2=axis2)
@@ -194,6 +200,122 @@ def _estimate(args: argparse.Namespace) -> int:
         p = plot_estimate(scored, shown, plot, title=Path(args.input).name)
         print(f"wrote {p}")
     return 0
+
+
+_GLOB_CHARS = ("*", "?", "[")
+
+
+def _many_inputs(text: str) -> list[Path] | None:
+    """The recordings of a folder or glob ``INPUT`` (sorted), or None for a single file; UsageError if none match."""
+    import glob
+
+    from imujoint.io import FORMATS
+
+    p = Path(text)
+    if p.is_dir():
+        files = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in (*FORMATS, ".sto"))
+        where = f"the folder {text!r}"
+    elif not p.exists() and any(c in text for c in _GLOB_CHARS):
+        files = sorted(Path(f) for f in glob.glob(text, recursive=True) if Path(f).is_file())
+        where = f"the glob {text!r}"
+    else:
+        return None
+    if not files:
+        raise UsageError(f"expected recordings ({', '.join((*FORMATS, '.sto'))}) in {where}, found none")
+    return files
+
+
+def _output_names(files: list[Path]) -> list[str]:
+    """One output stem per input: the file's stem, with its extension (and then a number) where stems collide."""
+    stems = [f.stem for f in files]
+    names = [s if stems.count(s) == 1 else f"{s}_{f.suffix.lstrip('.').lower()}" for s, f in zip(stems, files)]
+    return [n if names.count(n) == 1 else f"{n}_{i}" for i, n in enumerate(names)]
+
+
+def _estimate_file(task: dict) -> dict:
+    """One input of a folder run: ``_estimate`` on it with its output captured; the summary row (pool worker)."""
+    import contextlib
+    import io as _io
+
+    from imujoint import InputError
+
+    ns = argparse.Namespace(**task)
+    buf = _io.StringIO()
+    row = {"input": ns.input, "output": ns.output, "status": "ok", "samples": "", "rmse_deg": "", "error": ""}
+    try:
+        with contextlib.redirect_stdout(buf):
+            _estimate(ns)
+    except (UsageError, InputError, ValueError, FileNotFoundError, OSError) as e:
+        row.update(status="failed", error=str(e))
+    else:
+        row.update(_output_rmse(Path(ns.output)))
+    row["log"] = buf.getvalue()
+    return row
+
+
+def _output_rmse(path: Path) -> dict:
+    """Samples and joint-angle RMSE (deg) of a written output against its ``true_angle_deg`` column, if any."""
+    from eval.metrics import rmse_deg
+
+    if path.suffix.lower() != ".csv":
+        return {}
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    out: dict = {"samples": len(rows)}
+    if rows and "true_angle_deg" in rows[0]:
+        a = np.radians([float(r["angle_deg"]) for r in rows])
+        t = np.radians([float(r["true_angle_deg"]) for r in rows])
+        out["rmse_deg"] = f"{rmse_deg(a, t):.3f}"
+    return out
+
+
+def _estimate_many(args: argparse.Namespace, files: list[Path]) -> int:
+    """Every recording of a folder or glob: one output per input in the ``-o`` folder and ``summary.csv``.
+
+    A failing input is reported on one line and the others go on; exit code 2 if any failed.
+    """
+    from eval.runner import execute
+
+    outd = Path(args.output)
+    if outd.exists() and not outd.is_dir():
+        raise UsageError(f"-o: expected an output folder for the inputs of {args.input!r}, got the file {args.output!r}")
+    plotd = Path(args.plot) if args.plot else None
+    for opt, d in (("-o", outd), ("--plot", plotd)):
+        if d is not None:
+            try:
+                d.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise UsageError(f"{opt}: expected a writable folder, got {str(d)!r} ({e.strerror or e})") from None
+    base = {k: v for k, v in vars(args).items() if k not in ("input", "output", "plot")}
+    tasks = [{**base, "input": str(f), "output": str(outd / f"{n}.csv"),
+              "plot": str(plotd / f"{n}.png") if plotd else None} for f, n in zip(files, _output_names(files))]
+    rows: list[dict] = [{}] * len(tasks)
+    for i, ok, row in execute(_estimate_file, tasks, workers=args.workers, desc="recordings", unit="file",
+                              progress=len(tasks) > 1):
+        if not ok:  # an unexpected error (not a user error) in the worker: still one line, the others go on
+            row = {"input": tasks[i]["input"], "output": tasks[i]["output"], "status": "failed", "samples": "",
+                   "rmse_deg": "", "error": row, "log": ""}
+        rows[i] = row
+        if row["status"] == "ok":
+            sys.stdout.write(row["log"])
+        else:
+            msg = " ".join(str(row["error"]).split())  # one line
+            from tqdm import tqdm
+
+            tqdm.write(f"imujoint: error: {msg if msg.startswith(row['input']) else row['input'] + ': ' + msg}",
+                       file=sys.stderr)  # above the progress bar
+    summary = outd / "summary.csv"
+    cols = ["input", "output", "status", "samples", "rmse_deg", "error"]
+    with open(summary, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    failed = sum(r["status"] != "ok" for r in rows)
+    print("| input | status | samples | RMSE (deg) |\n|---|---|---|---|")
+    for r in rows:
+        print(f"| {Path(r['input']).name} | {r['status']} | {r['samples']} | {r['rmse_deg'] or '-'} |")
+    print(f"wrote {summary} ({len(rows) - failed} of {len(rows)} inputs done, {failed} failed)")
+    return 2 if failed else 0
 
 
 def main(argv: list[str] | None = None) -> int:
