@@ -37,7 +37,7 @@ from .recording import SIGNAL_FIELDS, InputError, Recording, Truth
 
 __all__ = ["load", "save", "load_rig_mat", "FORMATS"]
 
-FORMATS = (".npz", ".csv", ".mat")
+FORMATS = (".npz", ".csv", ".mat", ".sto")
 _TRUTH = ("angle", "delta", "quat1", "quat2", "axis_inclination")
 _COMP = {4: "wxyz", 3: "xyz"}
 
@@ -53,10 +53,11 @@ def _axis_arg(name: str, v: Any) -> np.ndarray | None:
     return np.asarray(v, dtype=float)
 
 
-def load(path: str | Path, *, axis1: Any = None, axis2: Any = None) -> Recording:
-    """Read a Recording from ``path`` (.npz, .csv, or rig .mat).
+def load(path: str | Path, *, axis1: Any = None, axis2: Any = None, sto: dict[str, Any] | None = None) -> Recording:
+    """Read a Recording from ``path`` (.npz, .csv, rig .mat, or OpenSense .sto).
 
-    ``axis1``/``axis2`` (3,) override or supply the joint axes.
+    ``axis1``/``axis2`` (3,) override or supply the joint axes. ``sto``: keyword
+    arguments of :func:`imujoint.opensim.load_sto` (``sensors``, ``world``).
     """
     p = Path(path)
     if not p.exists():
@@ -69,6 +70,10 @@ def load(path: str | Path, *, axis1: Any = None, axis2: Any = None) -> Recording
         return _load_csv(p, a1, a2)
     if ext == ".mat":
         return load_rig_mat(p, axis1=a1, axis2=a2)
+    if ext == ".sto":  # OpenSense orientation table (imujoint.opensim)
+        from .opensim import load_sto
+
+        return load_sto(p, axis1=a1, axis2=a2, **(sto or {}))
     raise InputError(f'{p}: unknown file type "{ext}" (valid: {", ".join(FORMATS)})')
 
 

@@ -37,7 +37,13 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--orientation", default="auto", choices=["auto", "given", *ORIENTATIONS],
                    help="orientation source: given quaternions, or vqf fusion of the raw signals; auto = given if "
                         "present, else vqf9d with magnetometer, else vqf6d")
-    e.add_argument("-o", "--output", required=True, help="output CSV: t, angle_deg, delta_deg, ...")
+    e.add_argument("-o", "--output", required=True,
+                   help="output CSV (t, angle_deg, delta_deg, ...) or OpenSim .mot (degrees); a folder for many inputs")
+    e.add_argument("--sensors", default=None, metavar="NAME1,NAME2",
+                   help="the two IMU columns of an OpenSense .sto (default: its two columns)")
+    e.add_argument("--sto-world", default="z-up", choices=["z-up", "y-up"],
+                   help="frame of the .sto quaternions: each IMU's z-up world (default, as OpenSense's readers "
+                        "write them) or OpenSim ground (y up)")
     e.add_argument("--plot", help="also write a PNG plot of angle and heading offset over time")
     e.add_argument("--no-align", action="store_true",
                    help="score against an optical reference as stored (no time-lag / frame alignment)")
@@ -152,7 +158,7 @@ def _estimate(args: argparse.Namespace) -> int:
         return _estimate_many(args, many)
     axis1, axis2 = _axis_option("--axis1", args.axis1), _axis_option("--axis2", args.axis2)
     out, plot = _output_paths(args)
-    rec = imujoint.io.load(args.input, axis1=axis1, axis2=axis2)
+    rec = imujoint.io.load(args.input, axis1=axis1, axis2=axis2, sto=_sto_options(args))
     if rec.axis1 is None or rec.axis2 is None:
         raise UsageError(f"{args.input}: no joint axes; give --axis1 x,y,z --axis2 x,y,z or '# axis1:' lines")
     om = _orientation_method(rec, args.orientation)
@@ -176,10 +182,15 @@ def _estimate(args: argparse.Namespace) -> int:
     truth = scored.truth
     if truth is not None and truth.angle is not None and truth.angle.ndim == 1:
         cols["true_angle_deg"] = np.degrees(truth.angle)
-    with open(out, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(list(cols))
-        w.writerows(np.column_stack(list(cols.values())).tolist())
+    if out.suffix.lower() == ".mot":  # OpenSim motion: degrees, hinge_angle and heading_offset
+        from imujoint.opensim import write_mot
+
+        write_mot(out, est.t, {"hinge_angle": cols["angle_deg"], "heading_offset": cols["delta_deg"]})
+    else:
+        with open(out, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(list(cols))
+            w.writerows(np.column_stack(list(cols.values())).tolist())
     print(f"wrote {out} ({rec.n} samples, method {args.method}, orientation {om or 'given'})")
     if truth is not None and truth.angle is not None and truth.angle.ndim == 1:
         raw = rmse_deg(est.angle, truth.angle)
@@ -202,6 +213,19 @@ def _estimate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sto_options(args: argparse.Namespace) -> dict | None:
+    """``--sensors``/``--sto-world`` as keyword arguments of imujoint.opensim.load_sto (None unless a .sto)."""
+    if Path(args.input).suffix.lower() != ".sto":
+        return None
+    opts: dict = {"world": getattr(args, "sto_world", "z-up")}
+    if getattr(args, "sensors", None):
+        names = [s.strip() for s in args.sensors.split(",")]
+        if len(names) != 2 or not all(names):
+            raise UsageError(f"--sensors: expected two column names like femur_r_imu,tibia_r_imu, got {args.sensors!r}")
+        opts["sensors"] = names
+    return opts
+
+
 _GLOB_CHARS = ("*", "?", "[")
 
 
@@ -213,7 +237,7 @@ def _many_inputs(text: str) -> list[Path] | None:
 
     p = Path(text)
     if p.is_dir():
-        files = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in (*FORMATS, ".sto"))
+        files = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in FORMATS)
         where = f"the folder {text!r}"
     elif not p.exists() and any(c in text for c in _GLOB_CHARS):
         files = sorted(Path(f) for f in glob.glob(text, recursive=True) if Path(f).is_file())
@@ -221,7 +245,7 @@ def _many_inputs(text: str) -> list[Path] | None:
     else:
         return None
     if not files:
-        raise UsageError(f"expected recordings ({', '.join((*FORMATS, '.sto'))}) in {where}, found none")
+        raise UsageError(f"expected recordings ({', '.join(FORMATS)}) in {where}, found none")
     return files
 
 

@@ -70,7 +70,7 @@ def test_csv_bad_axis_argument(tmp_path):
 
 
 def test_unknown_extension_and_missing_file(tmp_path):
-    with pytest.raises(InputError, match=r'unknown file type ".txt" \(valid: .npz, .csv, .mat\)'):
+    with pytest.raises(InputError, match=r'unknown file type ".txt" \(valid: .npz, .csv, .mat, .sto\)'):
         (tmp_path / "a.txt").write_text("x")
         io.load(tmp_path / "a.txt")
     with pytest.raises(InputError, match="no such file"):
