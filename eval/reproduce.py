@@ -75,8 +75,8 @@ def _prepare(who: str, out: str | Path, methods: Sequence[str] | None, runs: int
 
 
 def _write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
-    """Rows as CSV: every scalar column (the per-bin lists and the store's bookkeeping stay in the store)."""
-    skip = ("key", "code", "study", "run_index", "method_index", "params_json")
+    """Rows as CSV: every scalar column but wall times (the per-bin lists and the bookkeeping stay in the store)."""
+    skip = ("key", "code", "study", "run_index", "method_index", "params_json", "method_s", "run_s")
     rows = [{k: v for k, v in r.items() if not isinstance(v, list) and k not in skip} for r in rows]
     keys: list[str] = []
     for r in rows:

@@ -118,7 +118,7 @@ class StudyRun:
     failed : list of (int, str)
         Run index and error message of each run that raised (not stored: done again on the next resume).
     problems : list of StoreProblem
-        Parts that could not be used (renamed ``*.corrupt``; their runs were done again).
+        Parts that could not be used (renamed ``_corrupt-*``; their runs were done again).
     wall_s, work_s, store_s : float
         Wall time of the runs computed now; sum of their in-worker run times; time spent writing parts.
     """
@@ -217,7 +217,7 @@ def connect_dask(address: str, workers: int | None = None) -> tuple[Any, Any]:
     cluster = None
     if address == "local":
         cluster = LocalCluster(n_workers=check_workers(workers or 2), threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+                               dashboard_address=":0")
         client = Client(cluster)
     elif address.startswith("tcp://"):
         try:

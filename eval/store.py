@@ -45,7 +45,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["ResultStore", "StoreProblem", "code_identity", "run_key", "atomic_write", "CODE_PACKAGES", "PART_PREFIX",
-           "MANIFEST"]
+           "CORRUPT_PREFIX", "MANIFEST"]
 
 #: Source folders whose files define the numbers of a run (hashed into :func:`code_identity`).
 CODE_PACKAGES = ("imujoint", "sim", "factors", "estimators")
@@ -53,6 +53,8 @@ CODE_PACKAGES = ("imujoint", "sim", "factors", "estimators")
 CODE_EVAL_FILES = ("eval/study.py", "eval/metrics.py")
 PART_PREFIX = "part-"
 _TMP_PREFIX = ".tmp-"
+#: Prefix of a part set aside as unusable (its run is done again).
+CORRUPT_PREFIX = "_corrupt-"
 #: The study's manifest in the dataset folder: name, source text, code identity and run keys in study order.
 MANIFEST = "_study.json"
 
@@ -192,7 +194,7 @@ class ResultStore:
         A part that does not read back whole (truncated, not Parquet, no ``key``
         column, or rows of another key) is a problem, named; leftovers of an
         interrupted write (``.tmp-*``) are problems too. ``quarantine``: rename each
-        bad part to ``*.corrupt`` and remove the leftovers, so that its run is done again.
+        bad part to ``_corrupt-part-*.parquet`` and remove the leftovers, so that its run is done again.
         """
         import pyarrow.parquet as pq
 
@@ -217,13 +219,23 @@ class ResultStore:
                 else:
                     good[key] = t
                     continue
-            if quarantine:
-                os.replace(p, p.with_name(p.name + ".corrupt"))
+            if quarantine:  # the "_" prefix keeps it out of the part glob and of pyarrow's dataset discovery
+                os.replace(p, p.with_name(f"{CORRUPT_PREFIX}{p.name}"))
         return good, problems
 
     def keys(self) -> set[str]:
         """Keys of the runs whose parts read back whole."""
         return set(self.scan()[0])
+
+    def table(self, keys: Iterable[str] | None = None) -> Any:
+        """Every row as one ``pyarrow.Table`` (columns missing from a part are null there), sorted as :meth:`rows`.
+
+        ``table().to_pandas()`` gives a DataFrame where pandas is installed.
+        """
+        import pyarrow as pa
+
+        rows = self.rows(keys)
+        return pa.Table.from_pylist(rows) if rows else pa.table({})
 
     def rows(self, keys: Iterable[str] | None = None) -> list[dict[str, Any]]:
         """Every row (dicts), sorted by ``run_index`` then ``method_index``; problems in ``self.problems``.

@@ -195,7 +195,7 @@ def test_corrupt_and_partial_parts_are_reported_by_name(reference, tmp_path, cap
     lines = []
     res = run_stored(st.specs, ResultStore(store_dir), name=st.name, workers=1, progress=False, log=lines.append)
     assert any(bad.name in s and "unreadable" in s for s in lines) and any(cut.name in s for s in lines)
-    assert res.ran == 2 and (store_dir / (bad.name + ".corrupt")).exists()
+    assert res.ran == 2 and (store_dir / f"_corrupt-{bad.name}").exists()
     assert _plain(res.rows) == _plain(ref.rows)
 
 
