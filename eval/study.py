@@ -18,7 +18,6 @@ import numpy as np
 from estimators.registry import make
 from imujoint import Estimate, Recording
 from imujoint.angles import correct, joint_angle
-from imujoint.checks import is_integer
 
 from .metrics import binned_sse_deg, rmse_deg, split_rmse_deg
 

@@ -302,7 +302,8 @@ def _estimate_many(args: argparse.Namespace, files: list[Path]) -> int:
 
     outd = Path(args.output)
     if outd.exists() and not outd.is_dir():
-        raise UsageError(f"-o: expected an output folder for the inputs of {args.input!r}, got the file {args.output!r}")
+        raise UsageError(f"-o: expected an output folder for the inputs of {args.input!r}, "
+                         f"got the file {args.output!r}")
     plotd = Path(args.plot) if args.plot else None
     for opt, d in (("-o", outd), ("--plot", plotd)):
         if d is not None:

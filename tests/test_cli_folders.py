@@ -5,8 +5,8 @@ import csv
 import pytest
 
 import sim
-from eval.metrics import rmse_deg
 from estimators import HeadingFilter
+from eval.metrics import rmse_deg
 from imujoint import io
 from imujoint_cli.main import main
 

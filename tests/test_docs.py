@@ -37,7 +37,8 @@ def test_every_long_block_has_a_shortened_variant():
     assert len(bl) > 10
     for i, b in enumerate(bl):
         if b[4] == "long":
-            assert i + 1 < len(bl) and bl[i + 1][4] == "shortened", f"guide.md:{b[0]}: long block without a shortened one"
+            ok = i + 1 < len(bl) and bl[i + 1][4] == "shortened"
+            assert ok, f"guide.md:{b[0]}: long block without a shortened one"
 
 
 def _command(line_no, cmd, env, capsys):

@@ -94,7 +94,8 @@ def test_shipped_studies_are_the_paper_design():
     f7 = builtin_study("fig7", seeds=1)
     assert "none" not in f7.specs[0].methods and "oracle" in f7.specs[0].methods
     es = [s for s in f7.specs if s.tags["kind"] == "es"]
-    assert [s.sim["es_deg"] for s in es] == [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0] and all("ej_deg" not in s.sim for s in es)
+    assert [s.sim["es_deg"] for s in es] == [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    assert all("ej_deg" not in s.sim for s in es)
     f7o = builtin_study("fig7", seeds=1, overrides={"es_deg": [0.0, 2.0], "ej_deg": [1.0]})
     assert [(s.tags["kind"], s.sim.get("es_deg"), s.sim.get("ej_deg")) for s in f7o.specs] == [
         ("es", 0.0, None), ("es", 2.0, None), ("ej", None, 1.0)]
