@@ -263,10 +263,11 @@ def write_report(folder: str | Path, *, out: str | Path | None = None, by: Seque
 
     ``run``: run index of the heading-offset figure (None: no such figure).
     """
+    studies = load_results(folder)  # before anything is created: a mistyped folder is an error, not a new folder
     outd = Path(folder) if out is None else Path(out)
     outd.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
-    for res in load_results(folder):
+    for res in studies:
         for p in res.problems:
             log(f"imujoint: warning: {res.path / p.name}: {p.reason}; not used")
         if res.stale:

@@ -227,3 +227,5 @@ def test_cli_study_reports_and_resumes(tmp_path, capsys):
     assert "0 computed now" in capsys.readouterr().out
     assert main(["study", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o")]) == 2
     assert "nope.toml: no such study file" in capsys.readouterr().err
+    assert main(["report", str(tmp_path / "typo")]) == 2 and not (tmp_path / "typo").exists()
+    assert "typo: no such folder" in capsys.readouterr().err
