@@ -9,12 +9,14 @@ worker count (and on a Dask LocalCluster of the largest count with ``--dask``), 
 - storage: time the parent spent writing parts, as % of the run time;
 - overhead: ``(workers * wall - run time) / run time``: every worker-second not spent in a run
   (scheduling, storage, start-up, and for more than one worker the idle tail and the parent's share
-  of the cores).
+  of the cores);
+- load avg: the machine's 1-minute load average before -> after (other processes share the cores).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -27,13 +29,14 @@ from eval.studyfile import builtin_study  # noqa: E402
 
 
 def _measure(study, workers: int, client=None) -> dict:
+    load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as d:
         res = run_stored(study.specs, ResultStore(Path(d) / "s.parquet"), name=study.name, workers=workers,
                          client=client, progress=False)
     if res.failed or res.ran != len(study.specs):
         raise SystemExit(f"{len(res.failed)} runs failed: {res.failed[:1]}")
     return {"workers": workers, "wall": res.wall_s, "work": res.work_s, "store": res.store_s,
-            "rows": [(r["key"], r["method"], r["rmse"]) for r in res.rows]}
+            "load": (load0, os.getloadavg()[0]), "rows": [(r["key"], r["method"], r["rmse"]) for r in res.rows]}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -59,13 +62,13 @@ def main(argv: list[str] | None = None) -> None:
     same = all(r["rows"] == results[0]["rows"] for r in results)
     n = len(study.specs)
     print(f"{a.study}: {n} runs x {len(study.specs[0].methods)} methods ({', '.join(study.specs[0].methods)})\n")
-    print("| workers | wall (s) | runs/s | speedup vs first | run time (s) | storage | overhead |")
-    print("|---|---|---|---|---|---|---|")
+    print("| workers | wall (s) | runs/s | speedup vs first | run time (s) | storage | overhead | load avg |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in results:
         w = r["workers"]
         print(f"| {r.get('label', w)} | {r['wall']:.1f} | {n / r['wall']:.2f} | {results[0]['wall'] / r['wall']:.2f}x"
               f" | {r['work']:.1f} | {100 * r['store'] / r['work']:.2f} % | "
-              f"{100 * (w * r['wall'] - r['work']) / r['work']:.1f} % |")
+              f"{100 * (w * r['wall'] - r['work']) / r['work']:.1f} % | {r['load'][0]:.1f} -> {r['load'][1]:.1f} |")
     print(f"\nidentical results in every configuration: {same}")
 
 

@@ -430,6 +430,9 @@ def _study(args: argparse.Namespace) -> int:
     rate = f", {res.ran / res.wall_s:.2f} runs/s" if res.ran and res.wall_s > 0 else ""
     print(f"{study.name}: {n} runs: {res.ran} computed now in {res.wall_s:.1f} s{rate}, {res.skipped} found in "
           f"{store.path}, {len(res.failed)} failed")
+    if res.ran:
+        print(f"  in-worker run time {res.work_s:.1f} s, storage {res.store_s:.2f} s "
+              f"({100 * res.store_s / max(res.work_s, 1e-9):.2f} % of the run time)")
     if res.rows and not args.no_report:
         cells = cell_columns(res.rows)
         print("\n" + summary_markdown(summary(res.rows, cells), cells))
