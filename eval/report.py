@@ -28,7 +28,8 @@ __all__ = ["StudyResults", "load_results", "cell_columns", "summary", "summary_m
 
 #: Score columns of a stored row (deg).
 METRICS = ("rmse", "rmse_near", "rmse_other", "delta_rmse")
-_BOOKKEEPING = {"key", "code", "study", "run_index", "method_index", "method", "params_json", "near_fraction",
+_BOOKKEEPING = {"key", "code", "study", "run_index", "method_index", "method", "estimator", "params_json",
+                "near_fraction",
                 "incl_sse", "incl_n", "method_s", "run_s", *METRICS}
 
 
@@ -251,7 +252,8 @@ def plot_run(rows: Sequence[dict[str, Any]], run_index: int, path: str | Path) -
     ests = {}
     for r in sel:
         m = r["method"]
-        ests[m] = oracle(rec) if m == ORACLE else make(m, **json.loads(r.get("params_json") or "{}")).run(rec)
+        name = r.get("estimator") or m
+        ests[m] = oracle(rec) if m == ORACLE else make(name, **json.loads(r.get("params_json") or "{}")).run(rec)
     title = ", ".join(f"{k}={v}" for k, v in simkw.items())
     return plot_estimate(rec, ests, path, title=f"run {run_index}: {title}")
 

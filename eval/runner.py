@@ -144,6 +144,7 @@ def _stored_rows(spec: RunSpec, rows: list[dict[str, Any]], *, key: str, code: s
     out = []
     for mi, r in enumerate(rows):
         out.append({"key": key, "code": code, "study": study, "run_index": index, "method_index": mi, **r,
+                    "estimator": spec.variants.get(r["method"], r["method"]),
                     "params_json": json.dumps(spec.params.get(r["method"], {}), sort_keys=True)})
     return out
 

@@ -20,6 +20,7 @@ column             type           meaning
 ``method``         string         estimator name or ``oracle``
 ``<tag>``          any            the run's tags (cell labels), one column each
 ``sim_<arg>``      any            the :func:`sim.simulate` arguments, one column each
+``estimator``      string         the registry name behind ``method`` (differs for a study's variants)
 ``params_json``    string         the method's keyword parameters as JSON
 ``rmse``           float64, deg   joint-angle RMSE over the run
 ``rmse_near``      float64, deg   ... over samples with the axis < 10 deg from vertical
@@ -120,6 +121,8 @@ def run_key(spec: Any, code: str | None = None) -> str:
     """Hex key (32 digits) of a :class:`~eval.study.RunSpec` under the code identity ``code`` (default: this code)."""
     doc = {"sim": _plain(spec.sim), "methods": list(spec.methods), "params": _plain(spec.params),
            "tags": _plain(spec.tags), "code": code_identity() if code is None else code}
+    if spec.variants:
+        doc["variants"] = _plain(spec.variants)
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=repr).encode()).hexdigest()[:32]
 
 

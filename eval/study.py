@@ -41,12 +41,17 @@ class RunSpec:
         Per-method keyword parameters, ``{name: {param: value}}``.
     tags : dict
         Labels copied into every result row (cell name, ...).
+    variants : dict
+        Method labels that stand for a registry estimator with other parameters,
+        ``{label: registry name}`` (e.g. ``{"filter_slow": "filter"}`` with
+        ``params={"filter_slow": {"tau": 0.5}}``); the label is the row's ``method``.
     """
 
     sim: dict[str, Any]
     methods: tuple[str, ...] = ("none", "filter", ORACLE)
     params: dict[str, dict[str, Any]] = field(default_factory=dict)
     tags: dict[str, Any] = field(default_factory=dict)
+    variants: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         from estimators.registry import METHODS
@@ -56,7 +61,11 @@ class RunSpec:
         object.__setattr__(self, "methods", tuple(self.methods))
         if not self.methods:
             raise ValueError("RunSpec.methods: expected at least one method, got none")
-        valid = (*METHODS, ORACLE)
+        bad_v = [k for k, v in self.variants.items() if k in (*METHODS, ORACLE) or v not in METHODS]
+        if bad_v:
+            raise ValueError(f'RunSpec.variants: expected new labels of registry estimators ({", ".join(METHODS)}), '
+                             f'got "{bad_v[0]}" -> "{self.variants[bad_v[0]]}"')
+        valid = (*METHODS, ORACLE, *self.variants)
         bad = [m for m in self.methods if m not in valid]
         if bad:
             raise ValueError(f'RunSpec.methods: invalid method "{bad[0]}" (valid: {", ".join(valid)})')
@@ -114,7 +123,10 @@ def run_one(spec: RunSpec) -> list[dict[str, Any]]:
     rows = []
     for name in spec.methods:
         t1 = time.perf_counter()
-        est = oracle(rec) if name == ORACLE else make(name, **spec.params.get(name, {})).run(rec)
+        if name == ORACLE:
+            est = oracle(rec)
+        else:
+            est = make(spec.variants.get(name, name), **spec.params.get(name, {})).run(rec)
         row: dict[str, Any] = {**spec.tags, **{f"sim_{k}": v for k, v in spec.sim.items()}, "method": name,
                                "method_s": time.perf_counter() - t1}
         row.update(score(rec, est))

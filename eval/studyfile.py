@@ -24,6 +24,10 @@ A study file (read with :mod:`tomllib`)::
     [params.filter]                    # keyword parameters of an estimator
     tau = 0.05
 
+    [variants.filter_slow]             # an estimator with other parameters, under its own name
+    method = "filter"                  # (list it in [study] methods)
+    tau = 0.5
+
 Grid keys are :func:`sim.simulate` arguments (``scenario``, ``disturbance``,
 ``es_deg``, ``ej_deg``, ``orientation``, ``rate``, ``duration``, ``warmup``);
 ``tags`` values may be lists too. Without ``[[grid]]`` the study is ``[sim]``
@@ -50,7 +54,7 @@ __all__ = ["Study", "load_study", "parse_study", "builtin_studies", "builtin_stu
 SIM_KEYS = ("scenario", "disturbance", "es_deg", "ej_deg", "orientation", "rate", "duration", "warmup")
 _NULLABLE = ("disturbance", "orientation")
 _FLOATS = ("es_deg", "ej_deg", "rate", "duration", "warmup")
-_SECTIONS = ("study", "sim", "grid", "params")
+_SECTIONS = ("study", "sim", "grid", "params", "variants")
 _STUDY_KEYS = ("name", "description", "seeds", "methods", "drop_methods")
 
 
@@ -133,7 +137,18 @@ def parse_study(doc: dict[str, Any], *, source: str = "<string>", seeds: int | N
         meth = tuple(head["methods"]) if "methods" in head else default_methods()
     else:
         meth = tuple(methods)
-    valid = (*METHODS, ORACLE)
+    variants: dict[str, str] = {}
+    vparams: dict[str, dict[str, Any]] = {}
+    for label, v in doc.get("variants", {}).items():
+        where = f"{source} [variants.{label}]"
+        if not isinstance(v, dict) or v.get("method") not in METHODS:
+            got = v.get("method") if isinstance(v, dict) else v
+            raise _err(where, f'expected method = one of {", ".join(METHODS)}, got {got!r}')
+        if label in METHODS or label == ORACLE:
+            raise _err(where, f'expected a new name, got the estimator name "{label}"')
+        variants[label] = v["method"]
+        vparams[label] = {k: x for k, x in v.items() if k != "method"}
+    valid = (*METHODS, ORACLE, *variants)
     drop = head.get("drop_methods", [])
     bad = [m for m in (*meth, *drop) if not isinstance(m, str) or m not in valid]
     if bad:
@@ -142,17 +157,19 @@ def parse_study(doc: dict[str, Any], *, source: str = "<string>", seeds: int | N
     if not meth:
         raise _err(f"{source} [study] methods", f"expected at least one method other than {', '.join(drop)}")
     params = doc.get("params", {})
-    _check_keys(f"{source} [params]", params, valid)
+    _check_keys(f"{source} [params]", params, (*METHODS, ORACLE))
     for m, p in params.items():
         if not isinstance(p, dict):
             raise _err(f"{source} [params.{m}]", f"expected a table of parameters, got {p!r}")
-    params = {m: p for m, p in params.items() if m in meth}
+    params = {m: p for m, p in {**params, **vparams}.items() if m in meth}
+    variants = {k: v for k, v in variants.items() if k in meth}
     for m, p in params.items():  # construct once now, so a bad parameter fails before any run
         if m != ORACLE:
             try:
-                METHODS[m](**p)
+                METHODS[variants.get(m, m)](**p)
             except (TypeError, ValueError) as e:
-                raise _err(f"{source} [params.{m}]", str(e)) from e
+                sect = f"variants.{m}" if m in variants else f"params.{m}"
+                raise _err(f"{source} [{sect}]", str(e)) from e
     over = dict(overrides or {})
     _check_keys(f"{source} overrides", over, SIM_KEYS)
     base = dict(doc.get("sim", {}))
@@ -183,7 +200,8 @@ def parse_study(doc: dict[str, Any], *, source: str = "<string>", seeds: int | N
             simkw = {a[1]: x for a, x in zip(axes, combo) if a[0] == "sim"}
             tagkw = {a[1]: x for a, x in zip(axes, combo) if a[0] == "tag"}
             for s in seed_list:
-                specs.append(RunSpec(sim={**simkw, "seed": s}, methods=meth, params=params, tags=tagkw))
+                specs.append(RunSpec(sim={**simkw, "seed": s}, methods=meth, params=params, tags=tagkw,
+                                     variants=variants))
     _check_sim(source, specs)
     return Study(name=name, specs=tuple(specs), description=str(head.get("description", "")), source=source,
                  doc=doc)

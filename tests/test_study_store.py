@@ -101,6 +101,38 @@ def test_shipped_studies_are_the_paper_design():
         ("es", 0.0, None), ("es", 2.0, None), ("ej", None, 1.0)]
 
 
+def test_variants_run_an_estimator_with_other_parameters(tmp_path):
+    import tomllib
+
+    doc = tomllib.loads("""
+[study]
+methods = ["filter", "filter_slow"]
+[sim]
+duration = 3.0
+warmup = 2.0
+[variants.filter_slow]
+method = "filter"
+tau = 0.5
+""")
+    st = parse_study(doc, source="v.toml")
+    assert st.specs[0].variants == {"filter_slow": "filter"} and st.specs[0].params == {"filter_slow": {"tau": 0.5}}
+    res = run_stored(st.specs, ResultStore(tmp_path / "v.parquet"), name="v", workers=1, progress=False)
+    import sim
+    from estimators import HeadingFilter
+    from eval.metrics import rmse_deg
+
+    rec = sim.simulate(**st.specs[0].sim)
+    by = {r["method"]: r for r in res.rows}
+    assert by["filter_slow"]["estimator"] == "filter" and by["filter_slow"]["params_json"] == '{"tau": 0.5}'
+    assert by["filter_slow"]["rmse"] == rmse_deg(HeadingFilter(tau=0.5).run(rec).angle, rec.truth.angle)
+    assert by["filter"]["rmse"] == rmse_deg(HeadingFilter().run(rec).angle, rec.truth.angle)
+    assert by["filter"]["rmse"] != by["filter_slow"]["rmse"]
+    with pytest.raises(ValueError, match=r"\[variants.filter_slow\]"):
+        parse_study({**doc, "variants": {"filter_slow": {"method": "filter", "tau": -1.0}}}, source="v.toml")
+    with pytest.raises(ValueError, match='got the estimator name "smoother"'):
+        parse_study({**doc, "variants": {"smoother": {"method": "filter"}}}, source="v.toml")
+
+
 def test_key_changes_with_parameters_and_code():
     a = RunSpec(sim={"seed": 0}, methods=("filter",))
     assert run_key(a) == run_key(RunSpec(sim={"seed": 0}, methods=("filter",)))
