@@ -44,7 +44,8 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--sto-world", default="z-up", choices=["z-up", "y-up"],
                    help="frame of the .sto quaternions: each IMU's z-up world (default, as OpenSense's readers "
                         "write them) or OpenSim ground (y up)")
-    e.add_argument("--plot", help="also write a PNG plot of angle and heading offset over time")
+    e.add_argument("--plot", help="also write a PNG plot of angle and heading offset over time (a folder of them for "
+                   "many inputs)")
     e.add_argument("--no-align", action="store_true",
                    help="score against an optical reference as stored (no time-lag / frame alignment)")
     e.add_argument("--workers", type=int, default=None,
