@@ -199,9 +199,16 @@ def test_dask_local_cluster_equals_pool(reference, tmp_path):
     client, cluster = connect_dask("local", 2)
     try:
         got = run_stored(st.specs, ResultStore(tmp_path / "d.parquet"), name=st.name, client=client, progress=False)
+        # the command line on an existing scheduler (tcp://HOST:PORT)
+        f = _study_file(tmp_path)
+        assert main(["study", str(f), "--out", str(tmp_path / "tcp"), "--dask", cluster.scheduler_address,
+                     "--no-progress", "--no-report"]) == 0
+        tcp = ResultStore(tmp_path / "tcp" / "small.parquet").rows()
     finally:
         client.close()
         cluster.close()
+    assert _plain(tcp) == _plain(ref.rows)
+    assert main(["study", str(f), "--out", str(tmp_path / "x"), "--dask", "udp://nowhere"]) == 2
     pool = run_stored(st.specs, ResultStore(tmp_path / "p.parquet"), name=st.name, workers=2, progress=False)
     assert _plain(got.rows) == _plain(pool.rows) == _plain(ref.rows)
     assert isinstance(distributed.Client, type)
