@@ -29,7 +29,7 @@ def test_folder_with_one_bad_file(tmp_path, capsys):
     cap = capsys.readouterr()
     bad = [ln for ln in cap.err.splitlines() if "broken.npz" in ln]
     assert len(bad) == 1 and bad[0].startswith("imujoint: error: ") and "not a valid .npz archive" in bad[0]
-    assert sorted(p.name for p in out.iterdir()) == ["run0.csv", "run1.csv", "summary.csv"]
+    assert sorted(p.name for p in out.iterdir()) == ["run0.csv", "run0.json", "run1.csv", "run1.json", "summary.csv"]
     summary = {r["input"].rsplit("/", 1)[-1]: r for r in csv.DictReader(open(out / "summary.csv"))}
     assert summary["broken.npz"]["status"] == "failed" and "not a valid .npz" in summary["broken.npz"]["error"]
     for name, rec in recs.items():  # the summary's RMSE is the filter's RMSE on that recording
@@ -43,7 +43,7 @@ def test_glob_all_good_exit_0_on_the_pool(tmp_path, capsys):
     d, _ = _folder(tmp_path)
     out = tmp_path / "g"
     assert main(["estimate", str(d / "run*.npz"), "--method", "filter", "-o", str(out), "--workers", "2"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["run0.csv", "run1.csv", "summary.csv"]
+    assert sorted(p.name for p in out.iterdir()) == ["run0.csv", "run0.json", "run1.csv", "run1.json", "summary.csv"]
     assert "2 of 2 inputs done, 0 failed" in capsys.readouterr().out
 
 
