@@ -8,7 +8,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from imujoint import Estimate, Recording
-from imujoint.checks import is_real
+from imujoint.checks import check_range, is_real
 from imujoint.recording import InputError, unit_quaternions
 
 __all__ = ["Estimator", "check_params_field", "require_orientations", "check_step_time", "step_quat", "step_gyr"]
@@ -31,15 +31,8 @@ def require_orientations(rec: Recording, who: str) -> tuple[np.ndarray, np.ndarr
 
 
 def check_params_field(name: str, value: float, lo: float, hi: float, lo_open: bool = True) -> None:
-    """Raise ``ValueError`` naming the field, the value and the valid range (a real number, not a bool)."""
-    left = "(" if lo_open else "["
-    right = ")" if np.isinf(hi) else "]"
-    real = is_real(value)
-    ok = real and (lo < value if lo_open else lo <= value) and value <= hi and np.isfinite(value)
-    if not ok:
-        rng = f"{left}{lo}, {hi}{right}"
-        valid = rng if real else f"a real number in {rng}, got {type(value).__name__}"
-        raise ValueError(f"invalid {name}={value!r} (valid: {valid})")
+    """:func:`imujoint.checks.check_range` with an open lower bound by default (the estimators' common case)."""
+    check_range(name, value, lo, hi, lo_open=lo_open)
 
 
 def check_step_time(who: str, t: object, previous: float | None) -> float:

@@ -9,11 +9,15 @@ on the oldest remaining state (hinge linearised at the final estimate), as gtsam
 fixed-lag smoothers do. With a lag longer than the recording nothing is
 marginalised, and the result is the batch smoother's.
 
-The window solve is the compiled block-tridiagonal Gauss-Newton of
-:mod:`estimators._graph` (the batch smoother's ``"banded"`` solver); gtsam's
-``IncrementalFixedLagSmoother`` with the same factors is measured against it in
-``benchmarks/bench_smoother.py`` (docs/smoothers.md). :meth:`FixedLagSmoother.step`
-calls the same kernel on one sample, so online and batch results agree bit for bit.
+Everything runs in one compiled kernel on the core: the window's factor rows come from
+:func:`estimators.graph.heading.chain_rows` (the batch smoother's rows, built from the
+kernels of :mod:`factors`), its normal equations from the core's ``accumulate``, each
+step from the compiled block elimination ``block_solve`` and the marginal variances from
+``block_marginals`` (:mod:`estimators.graph.blocks`); the Gauss-Newton rule is that of
+:func:`estimators.graph.optimize` (``method="gn"``). gtsam's ``IncrementalFixedLagSmoother``
+on the same factors is :class:`~estimators.fixed_lag_gtsam.GtsamFixedLagSmoother`.
+:meth:`FixedLagSmoother.step` calls the same kernel on one sample, so online and batch
+results agree bit for bit.
 
 References
 ----------
@@ -27,25 +31,29 @@ planetary landing", J. Field Robotics 27(5), 2010, doi:10.1002/rob.20360.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from factors.drift import process_row
+from factors.hinge import hinge_input_row
 from factors.odometry import increment, odometry_path
 from imujoint import Estimate, Recording
-from imujoint.angles import axis_to_z, correct
+from imujoint.angles import ANGLE_METHODS, axis_to_z, correct, heading_offset_row, joint_angle_row
+from imujoint.checks import check_range
 from imujoint.quat import wrap_to_pi
 from imujoint.recording import InputError
 
-from ._graph import _gauss_newton, _hinge_lin, _inv, _process, interval_q_delta
-from ._scalar import qmul, rotate, wrap_mod
-from .base import check_params_field, check_step_time, require_orientations, step_gyr, step_quat
-from .heading_smoother import HeadingGraphParams, uses_odometry
+from .base import check_step_time, require_orientations, step_gyr, step_quat
+from .graph.blocks import accumulate, block_marginals, block_solve, chol_inverse
+from .graph.heading import ChainRows, HeadingGraphParams, alloc_rows, chain_rows, interval_q_delta, uses_odometry
 
 __all__ = ["FixedLagSmoother", "FixedLagSmootherParams", "FixedLagStep"]
 
@@ -71,7 +79,7 @@ class FixedLagSmootherParams(HeadingGraphParams):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        check_params_field("lag", self.lag, 0.0, math.inf, lo_open=False)
+        check_range("lag", self.lag, 0.0, math.inf)
 
 
 @dataclass(frozen=True)
@@ -94,216 +102,313 @@ class FixedLagStep:
     final_angle: Array = field(repr=False)
 
 
-@numba.njit(cache=True)
-def _marginalize_first(wx, wh, wv, wt, wq, n_w, d, par, pm, pl):  # pragma: no cover - compiled
-    """Fold state 0 of the window (prior, hinge at its estimate, drift to state 1) into a prior on state 1.
+class WindowParams(NamedTuple):
+    """Scalars of the window solve: ``lag`` (s), ``time_eps`` (s, :data:`TIME_EPS`), Gauss-Newton
+    ``max_iter`` and ``tol`` (rad), ``prior_std`` (d,) of the prior on the very first state."""
 
-    With a single state: its own posterior (prior + hinge) replaces ``pm``, ``pl``.
-    """
-    sigma, rcode, k, qr = par[0], int(par[1]), par[2], par[4]
-    A = np.zeros((2, 2))
-    eta = np.zeros(2)
-    for a in range(d):
-        for b in range(d):
-            A[a, b] = pl[a, b]
-            eta[a] += pl[a, b] * pm[b]
-    if wv[0]:
-        hs, gr, _ = _hinge_lin(wx[0, 0], wh[0, 0], wh[0, 1], wh[0, 2], wh[0, 3], sigma, rcode, k)
-        A[0, 0] += hs
-        eta[0] += hs * wx[0, 0] - gr
-    if n_w == 1:
-        Ai = np.zeros((2, 2))
-        _inv(A, d, Ai)
+    lag: float
+    time_eps: float
+    max_iter: int
+    tol: float
+    prior_std: np.ndarray
+
+
+class Samples(NamedTuple):
+    """New samples for the window: ``t`` (M,) s, hinge inputs ``h1``, ``h2`` (M, 2) (NaN: dropout), ``raw``
+    (M,) eq. (8) offset (rad, 0 at a dropout), ``qd`` (M,) ``q_delta`` of the interval ending at each."""
+
+    t: np.ndarray
+    h1: np.ndarray
+    h2: np.ndarray
+    raw: np.ndarray
+    qd: np.ndarray
+
+
+class Window(NamedTuple):
+    """The window's states and factors (capacity ``cap``): ``t``, ``h1``, ``h2``, ``qd`` as in
+    :class:`Samples`; states ``x`` (cap, d); marginal variance of ``delta`` ``var``; sample index ``idx``;
+    the prior on the oldest state, ``prior_mean`` (d,) and ``prior_info`` (d, d); counters
+    ``n`` (states in the window), ``next`` (index of the next sample); ``started`` (a first
+    sample was seen); ``t_final`` (time of the last finalised state)."""
+
+    t: np.ndarray
+    h1: np.ndarray
+    h2: np.ndarray
+    qd: np.ndarray
+    x: np.ndarray
+    var: np.ndarray
+    idx: np.ndarray
+    prior_mean: np.ndarray
+    prior_info: np.ndarray
+    n: np.ndarray
+    next: np.ndarray
+    started: np.ndarray
+    t_final: np.ndarray
+
+
+class Output(NamedTuple):
+    """Results of a kernel call: the newest estimate of each new sample (``new_x`` (M, d), ``new_var`` (M,)),
+    and the states that became final (``idx``, ``x``, ``var``, first ``n_out`` rows)."""
+
+    new_x: np.ndarray
+    new_var: np.ndarray
+    idx: np.ndarray
+    x: np.ndarray
+    var: np.ndarray
+
+
+def new_window(cap: int, d: int) -> Window:
+    """An empty :class:`Window` of capacity ``cap`` for states of dimension ``d``."""
+    return Window(t=np.zeros(cap), h1=np.zeros((cap, 2)), h2=np.zeros((cap, 2)), qd=np.zeros(cap),
+                  x=np.zeros((cap, d)), var=np.zeros(cap), idx=np.zeros(cap, dtype=np.int64),
+                  prior_mean=np.zeros(d), prior_info=np.zeros((d, d)), n=np.zeros(1, dtype=np.int64),
+                  next=np.zeros(1, dtype=np.int64), started=np.zeros(1, dtype=np.bool_),
+                  t_final=np.full(1, math.nan))
+
+
+@numba.njit(cache=True)
+def _sqrt_info(info, d, R):  # pragma: no cover - compiled
+    """Upper-triangular ``R`` with ``R^T R = info`` (Cholesky), the prior as a whitened residual ``R (x - mean)``."""
+    for j in range(d):
+        s = info[j, j]
+        for c in range(j):
+            s -= R[c, j] * R[c, j]
+        R[j, j] = math.sqrt(max(s, 0.0))
+        for i in range(j + 1, d):
+            s = info[j, i]
+            for c in range(j):
+                s -= R[c, j] * R[c, i]
+            R[j, i] = s / R[j, j]
+            R[i, j] = 0.0
+
+
+@numba.njit(cache=True)
+def _system(rows, n, nh, d):  # pragma: no cover - compiled
+    """Normal equations (``D``, ``O``, ``gx``) of ``rows`` (:class:`~estimators.graph.heading.ChainRows`) on states
+    ``0..n-1``, hinge factors of the first ``nh`` states, through the core's :func:`accumulate`."""
+    D = np.zeros((n, d, d))
+    O = np.zeros((max(n - 1, 0), d, d))
+    B = np.zeros((n, 0, d))
+    C = np.zeros((0, 0))
+    gx = np.zeros((n, d))
+    gp = np.zeros(0)
+    Jp = np.zeros((0, 2, 0))
+    e0 = np.zeros((0, 2, d))
+    k = np.arange(n)
+    accumulate(D, O, B, C, gx, gp, k[:nh], rows.hr[:nh], rows.hJ[:nh], e0, Jp, rows.hw[:nh], True, False, False)
+    if n > 1:
+        accumulate(D, O, B, C, gx, gp, k[:n - 1], rows.dr[:n - 1], rows.dJ0[:n - 1], rows.dJ1[:n - 1],
+                   np.zeros((0, d, 0)), np.ones(n - 1), True, True, False)
+    accumulate(D, O, B, C, gx, gp, k[:1], rows.pr, rows.pJ, np.zeros((0, d, d)), np.zeros((0, d, 0)), np.ones(1),
+               True, False, False)
+    return D, O, B, C, gx, gp
+
+
+@numba.njit(cache=True)
+def _rows_at(x, win, n, hp, dp, rows):  # pragma: no cover - compiled
+    """The window's factor rows at states ``x[:n]`` (:func:`chain_rows`); returns the robust cost."""
+    d = dp.dim
+    R = np.zeros((d, d))
+    _sqrt_info(win.prior_info, d, R)
+    return chain_rows(x, n, win.t, win.h1, win.h2, win.qd, hp, dp, win.prior_mean, R, rows)
+
+
+@numba.njit(cache=True)
+def _solve_window(win, n, hp, dp, wp, rows):  # pragma: no cover - compiled
+    """Gauss-Newton with step halving on the window (states ``win.x[:n]`` updated in place), the rule of
+    :func:`estimators.graph.optimize` (``method="gn"``); ``win.var[:n]`` the marginal variances of ``delta``."""
+    d = dp.dim
+    x = win.x
+    xt = np.zeros((n, d))
+    cost = _rows_at(x, win, n, hp, dp, rows)
+    it = 0
+    while it < wp.max_iter:
+        it += 1
+        D, O, B, C, gx, gp = _system(rows, n, n, d)
+        dx, _, _, _, _, bad, _ = block_solve(D, O, B, C, gx, gp, 0.0, 1.0)
+        if bad >= 0:
+            break
+        frac = 1.0
+        accepted = False
+        c_new = cost
+        for _ in range(30):
+            for i in range(n):
+                for a in range(d):
+                    xt[i, a] = x[i, a] + frac * dx[i, a]
+            c_new = _rows_at(xt, win, n, hp, dp, rows)
+            if c_new <= cost:
+                accepted = True
+                break
+            frac *= 0.5
+        if not accepted:
+            cost = _rows_at(x, win, n, hp, dp, rows)
+            break
+        step = 0.0
+        for i in range(n):
+            for a in range(d):
+                step = max(step, abs(xt[i, a] - x[i, a]))
+                x[i, a] = xt[i, a]
+        rel = (cost - c_new) / max(abs(cost), 1e-300)
+        cost = c_new
+        if step < wp.tol or rel < 1e-12:
+            break
+    D, O, B, C, gx, gp = _system(rows, n, n, d)
+    _, _, Sinv, W, Spinv, bad, _ = block_solve(D, O, B, C, gx, gp, 0.0, 1.0)
+    cov = block_marginals(Sinv, O, W, Spinv)[0]
+    for i in range(n):
+        win.var[i] = cov[i, 0, 0] if bad < 0 else math.nan
+
+
+@numba.njit(cache=True)
+def _marginalize_first(win, n, hp, dp, rows):  # pragma: no cover - compiled
+    """Fold state 0 of the window (its prior, its hinge factor at the estimate, the drift to state 1) into a
+    Gaussian prior on state 1 (Schur complement); with a single state, its own posterior replaces the prior."""
+    d = dp.dim
+    m = min(n, 2)
+    _rows_at(win.x, win, m, hp, dp, rows)
+    D, O, _, _, gx, _ = _system(rows, m, 1, d)
+    L = np.zeros((d, d))
+    Ai = np.zeros((d, d))
+    chol_inverse(D[0], d, Ai, L)
+    if m == 1:
+        info, g, xl = D[0].copy(), gx[0].copy(), win.x[0]
+    else:
+        # info = D1 - O0 Ai O0^T, g = g1 - O0 Ai g0 (O0 = H[x1, x0])
+        M = np.zeros((d, d))
+        info = np.zeros((d, d))
+        g = np.zeros(d)
         for a in range(d):
-            acc = 0.0
             for b in range(d):
-                acc += Ai[a, b] * eta[b]
-                pl[a, b] = A[a, b]
-            pm[a] = acc
-        return
-    F = np.zeros((2, 2))
-    Qi = np.zeros((2, 2))
-    _process(wt[1] - wt[0], d, wq[1], qr, F, Qi)
-    QiF = np.zeros((2, 2))
-    for a in range(d):
-        for b in range(d):
+                for c in range(d):
+                    M[a, b] += O[0, a, c] * Ai[c, b]
+        for a in range(d):
+            g[a] = gx[1, a]
             for c in range(d):
-                QiF[a, b] += Qi[a, c] * F[c, b]
-    for a in range(d):
-        for b in range(d):
-            for c in range(d):
-                A[a, b] += F[c, a] * QiF[c, b]
-    Ai = np.zeros((2, 2))
-    _inv(A, d, Ai)
-    # Schur complement on state 1: L' = Qi - QiF Ai (QiF)^T, eta' = QiF Ai eta
-    M = np.zeros((2, 2))
-    for a in range(d):
-        for b in range(d):
-            for c in range(d):
-                M[a, b] += QiF[a, c] * Ai[c, b]
-    L = np.zeros((2, 2))
-    e1 = np.zeros(2)
-    for a in range(d):
-        for b in range(d):
-            acc = Qi[a, b]
-            for c in range(d):
-                acc -= M[a, c] * QiF[b, c]
-            L[a, b] = acc
-        for c in range(d):
-            e1[a] += M[a, c] * eta[c]
-    Li = np.zeros((2, 2))
-    _inv(L, d, Li)
+                g[a] -= M[a, c] * gx[0, c]
+            for b in range(d):
+                info[a, b] = D[1, a, b]
+                for c in range(d):
+                    info[a, b] -= M[a, c] * O[0, b, c]
+        xl = win.x[1]
+    P = np.zeros((d, d))
+    chol_inverse(info, d, P, L)
     for a in range(d):
         acc = 0.0
         for b in range(d):
-            acc += Li[a, b] * e1[b]
-            pl[a, b] = L[a, b]
-        pm[a] = acc
+            acc += P[a, b] * g[b]
+            win.prior_info[a, b] = 0.5 * (info[a, b] + info[b, a])
+        win.prior_mean[a] = xl[a] - acc
 
 
 @numba.njit(cache=True)
-def _proj(q1, q2, j1, j2, tilt_ratio, h, valid, raw):  # pragma: no cover - compiled
-    """Horizontal axis projections ``h`` (M, 4) = [h1, h2] (eqs. 6-7), validity and eq. (8) offset.
+def _predict_prior(win, dt, qd, dp):  # pragma: no cover - compiled
+    """Prior of a new state when the window is empty: the last final state's marginal through the drift model,
+    ``mean = F m``, ``cov = F P F^T + Q`` (:func:`factors.drift.process_row`)."""
+    d = dp.dim
+    F = np.zeros((2, 2))
+    Qm = np.zeros((2, 2))
+    process_row(dt, qd, dp, F, Qm)
+    L = np.zeros((d, d))
+    Pi = np.zeros((d, d))
+    chol_inverse(win.prior_info, d, Pi, L)
+    P = np.zeros((d, d))
+    m = np.zeros(d)
+    for a in range(d):
+        for b in range(d):
+            m[a] += F[a, b] * win.prior_mean[b]
+            acc = Qm[a, b]
+            for c in range(d):
+                for e in range(d):
+                    acc += F[a, c] * Pi[c, e] * F[b, e]
+            P[a, b] = acc
+    chol_inverse(P, d, win.prior_info, L)
+    for a in range(d):
+        win.prior_mean[a] = m[a]
 
-    ``tilt_ratio`` = tilt_sigma / sigma > 0 scales both projections by
-    :func:`factors.odometry.tilt_scale`.
-    """
+
+@numba.njit(cache=True)
+def _shift(win, n):  # pragma: no cover - compiled
+    """Drop state 0 of the window (all arrays one row up)."""
+    for i in range(n - 1):
+        win.t[i] = win.t[i + 1]
+        win.qd[i] = win.qd[i + 1]
+        win.var[i] = win.var[i + 1]
+        win.idx[i] = win.idx[i + 1]
+        for a in range(2):
+            win.h1[i, a] = win.h1[i + 1, a]
+            win.h2[i, a] = win.h2[i + 1, a]
+        for a in range(win.x.shape[1]):
+            win.x[i, a] = win.x[i + 1, a]
+
+
+@numba.njit(cache=True)
+def _inputs(q1, q2, j1, j2, tilt_ratio, h1, h2, raw):  # pragma: no cover - compiled
+    """Hinge inputs ``h1``, ``h2`` (:func:`factors.hinge.hinge_input_row`) and eq. (8) offset ``raw`` of each sample
+    (0 at a dropout), as the batch smoother's :func:`~estimators.graph.heading.graph_inputs`."""
     for i in range(q1.shape[0]):
-        ok = math.isfinite(q1[i, 0]) and math.isfinite(q2[i, 0])
-        valid[i] = ok
-        if not ok:
-            for a in range(4):
-                h[i, a] = 0.0
-            raw[i] = 0.0
-            continue
-        h[i, 0], h[i, 1], z1 = rotate(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], j1[0], j1[1], j1[2])
-        h[i, 2], h[i, 3], z2 = rotate(q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3], j2[0], j2[1], j2[2])
-        if tilt_ratio > 0.0:
-            sc = 1.0 / math.sqrt(1.0 + tilt_ratio * tilt_ratio * (z1 * z1 + z2 * z2))
-            for a in range(4):
-                h[i, a] *= sc
-        r = math.atan2(h[i, 3], h[i, 2]) - math.atan2(h[i, 1], h[i, 0])
-        raw[i] = wrap_mod(r)
-
-
-@numba.njit(cache=True)
-def _turn(q2, U, out):  # pragma: no cover - compiled
-    """``out[i] = Rz(-U[i]) * q2[i]``: sensor-2 orientations in the odometry frame (one code path for step and run)."""
-    for i in range(q2.shape[0]):
-        c = math.cos(0.5 * U[i])
-        s = -math.sin(0.5 * U[i])
-        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = qmul(c, 0.0, 0.0, s, q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3])
+        a0, a1, b0, b1 = hinge_input_row(q1[i], q2[i], j1, j2, tilt_ratio)
+        h1[i, 0], h1[i, 1], h2[i, 0], h2[i, 1] = a0, a1, b0, b1
+        ok = math.isfinite(a0) and math.isfinite(a1) and math.isfinite(b0) and math.isfinite(b1)
+        raw[i] = heading_offset_row(a0, a1, b0, b1) if ok else 0.0
 
 
 @numba.njit(cache=True)
 def _angles(q1, q2, r1, r2, delta, method, out):  # pragma: no cover - compiled
-    """Hinge angle of ``q_rel = (q1 r1)^-1 (Rz(-delta) q2 r2)`` (eq. 13 or eq. 11), as imujoint.angles.joint_angle."""
+    """Hinge angle of each sample (:func:`imujoint.angles.joint_angle_row`)."""
     for i in range(q1.shape[0]):
-        c = math.cos(0.5 * delta[i])
-        s = -math.sin(0.5 * delta[i])
-        b = qmul(c, 0.0, 0.0, s, q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3])
-        s1 = qmul(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], r1[0], r1[1], r1[2], r1[3])
-        s2 = qmul(b[0], b[1], b[2], b[3], r2[0], r2[1], r2[2], r2[3])
-        w, x, y, z = qmul(s1[0], -s1[1], -s1[2], -s1[3], s2[0], s2[1], s2[2], s2[3])
-        if method == 0:
-            out[i] = wrap_mod(2.0 * math.atan2(z, w))
-        else:
-            out[i] = math.atan2(2.0 * z * w - 2.0 * y * x, w * w + y * y - x * x - z * z)
+        out[i] = joint_angle_row(q1[i], q2[i], r1, r2, delta[i], method)
 
 
 @numba.njit(cache=True)
-def _shift(wt, wh, wv, wx, wvar, widx, wq, n_w):  # pragma: no cover - compiled
-    for i in range(n_w - 1):
-        wt[i] = wt[i + 1]
-        wq[i] = wq[i + 1]
-        wv[i] = wv[i + 1]
-        wvar[i] = wvar[i + 1]
-        widx[i] = widx[i + 1]
-        for a in range(4):
-            wh[i, a] = wh[i + 1, a]
-        for a in range(2):
-            wx[i, a] = wx[i + 1, a]
-
-
-@numba.njit(cache=True)
-def _fl_kernel(t, h, valid, raw0, qnew, lag, eps, par, pl0, wt, wh, wv, wx, wvar, widx, wq, st, pm, pl,
-               new_x, new_var, out_idx, out_x, out_var):  # pragma: no cover - compiled
-    """Process samples ``t`` (M,) into the window; returns the number of finalised states written to ``out_*``.
-
-    ``qnew`` (M,): ``q_delta`` of the interval ending at each sample. ``st`` = [n_w,
-    started, next index, t of the last finalised state].
-    """
-    d = int(par[7])
-    n_w = int(st[0])
-    started = st[1] != 0.0
-    nxt = int(st[2])
+def _fl_kernel(s, win, rows, out, hp, dp, wp):  # pragma: no cover - compiled
+    """Process the samples ``s`` (:class:`Samples`) into the window ``win``; returns the number of finalised
+    states written to ``out`` (:class:`Output`). ``rows``: workspace (:class:`~estimators.graph.heading.ChainRows`
+    of the window's capacity); ``hp``, ``dp``: the hinge and drift factors' parameters."""
+    d = dp.dim
+    n_w = win.n[0]
     F = np.zeros((2, 2))
-    Qi = np.zeros((2, 2))
+    Qm = np.zeros((2, 2))
     n_out = 0
-    for j in range(t.shape[0]):
-        xn = np.zeros(2)
+    for j in range(s.t.shape[0]):
+        xn = np.zeros(d)
         if n_w == 0:
-            if not started:
-                pm[0] = raw0[j]
-                pm[1] = 0.0
-                for a in range(2):
-                    for b in range(2):
-                        pl[a, b] = pl0[a, b]
-                started = True
+            if not win.started[0]:
+                win.prior_mean[:] = 0.0
+                win.prior_mean[0] = s.raw[j]
+                win.prior_info[:, :] = 0.0
+                for a in range(d):
+                    win.prior_info[a, a] = 1.0 / wp.prior_std[a] ** 2
+                win.started[0] = True
             else:
-                # predict the last final state's marginal to this sample: P = F L^-1 F^T + Q
-                _process(t[j] - st[3], d, qnew[j], par[4], F, Qi)
-                Pi = np.zeros((2, 2))
-                _inv(pl, d, Pi)
-                P = np.zeros((2, 2))
-                Q = np.zeros((2, 2))
-                _inv(Qi, d, Q)
-                m = np.zeros(2)
-                for a in range(d):
-                    for b in range(d):
-                        m[a] += F[a, b] * pm[b]
-                        acc = Q[a, b]
-                        for c in range(d):
-                            for e in range(d):
-                                acc += F[a, c] * Pi[c, e] * F[b, e]
-                        P[a, b] = acc
-                _inv(P, d, pl)
-                for a in range(d):
-                    pm[a] = m[a]
-            for a in range(d):
-                xn[a] = pm[a]
+                _predict_prior(win, s.t[j] - win.t_final[0], s.qd[j], dp)
+            xn[:] = win.prior_mean
         else:
-            _process(t[j] - wt[n_w - 1], d, qnew[j], par[4], F, Qi)
+            process_row(s.t[j] - win.t[n_w - 1], s.qd[j], dp, F, Qm)
             for a in range(d):
                 for b in range(d):
-                    xn[a] += F[a, b] * wx[n_w - 1, b]
-        wt[n_w] = t[j]
-        wq[n_w] = qnew[j]
-        wv[n_w] = valid[j]
-        widx[n_w] = nxt
-        for a in range(4):
-            wh[n_w, a] = h[j, a]
+                    xn[a] += F[a, b] * win.x[n_w - 1, b]
+        win.t[n_w] = s.t[j]
+        win.qd[n_w] = s.qd[j]
+        win.idx[n_w] = win.next[0]
         for a in range(2):
-            wx[n_w, a] = xn[a]
+            win.h1[n_w, a] = s.h1[j, a]
+            win.h2[n_w, a] = s.h2[j, a]
+        win.x[n_w, :] = xn
         n_w += 1
-        nxt += 1
-        _gauss_newton(wt, wh, wv, wx, n_w, d, par, pm, pl, True, wvar, wq)
-        new_x[j, 0] = wx[n_w - 1, 0]
-        new_x[j, 1] = wx[n_w - 1, 1]
-        new_var[j] = wvar[n_w - 1]
-        while n_w > 0 and wt[0] <= t[j] - lag + eps:
-            out_idx[n_out] = widx[0]
-            out_x[n_out, 0] = wx[0, 0]
-            out_x[n_out, 1] = wx[0, 1]
-            out_var[n_out] = wvar[0]
+        win.next[0] += 1
+        _solve_window(win, n_w, hp, dp, wp, rows)
+        out.new_x[j, :] = win.x[n_w - 1]
+        out.new_var[j] = win.var[n_w - 1]
+        while n_w > 0 and win.t[0] <= s.t[j] - wp.lag + wp.time_eps:
+            out.idx[n_out] = win.idx[0]
+            out.x[n_out, :] = win.x[0]
+            out.var[n_out] = win.var[0]
             n_out += 1
-            st[3] = wt[0]
-            _marginalize_first(wx, wh, wv, wt, wq, n_w, d, par, pm, pl)
-            _shift(wt, wh, wv, wx, wvar, widx, wq, n_w)
+            win.t_final[0] = win.t[0]
+            _marginalize_first(win, n_w, hp, dp, rows)
+            _shift(win, n_w)
             n_w -= 1
-    st[0] = n_w
-    st[1] = 1.0 if started else 0.0
-    st[2] = nxt
+    win.n[0] = n_w
     return n_out
 
 
@@ -316,7 +421,9 @@ class FixedLagSmoother:
         Keyword parameters of :class:`FixedLagSmootherParams`: ``lag`` (s, default 1)
         and the factor-graph parameters of the batch smoother (``sigma``, ``robust``,
         ``robust_k``, ``drift``, ``q_delta``, ``q_rate``, ``delta0_std``,
-        ``rate0_std``, ``max_iter``, ``tol``, ``angle_method``).
+        ``rate0_std``, ``max_iter``, ``tol``, ``angle_method``, ``gyro_odometry``,
+        ``tilt_sigma``, ``q_delta_gap``), documented in
+        :class:`~estimators.graph.heading.HeadingGraphParams`.
 
     Notes
     -----
@@ -338,49 +445,44 @@ class FixedLagSmoother:
 
     def __init__(self, **params: object) -> None:
         self.params = FixedLagSmootherParams(**params)  # type: ignore[arg-type]
-        self._configure(False)
+        self._spec = self.params.graph_spec(False)
         self._axes: tuple[Array, Array] | None = None
         self._r: tuple[Array, Array] = (np.zeros(4), np.zeros(4))
-        self._method = 0 if self.params.angle_method == "eq13" else 1
+        self._method = ANGLE_METHODS.index(self.params.angle_method)
         self._alloc(64)
+        self._configure(False)
 
     # --- state ---------------------------------------------------------------------
     def _configure(self, odometry: bool) -> None:
         """Coefficients for a run with or without gyroscope odometry (they set the default ``q_delta``)."""
         self._odometry = odometry
         self._spec = self.params.graph_spec(odometry)
-        self._par = self._spec.packed()
-        self._pl0 = np.zeros((2, 2))
-        for a in range(self._spec.dim):
-            self._pl0[a, a] = 1.0 / self._spec.prior_std[a] ** 2
+        self._wp = WindowParams(lag=float(self.params.lag), time_eps=TIME_EPS, max_iter=int(self._spec.max_iter),
+                                tol=float(self._spec.tol), prior_std=np.array(self._spec.prior_std, dtype=float))
+        self._hp, self._dp = self._spec.hinge, self._spec.drift
+        if self._win.x.shape[1] != self._spec.dim:
+            self._win = new_window(self._win.t.size, self._spec.dim)
 
     def _alloc(self, cap: int) -> None:
-        self._cap = cap
-        self._wt = np.zeros(cap)
-        self._wq = np.zeros(cap)  # q_delta of the interval ending at each window sample
-        self._wh = np.zeros((cap, 4))
-        self._wv = np.zeros(cap, dtype=np.bool_)
-        self._wx = np.zeros((cap, 2))
-        self._wvar = np.zeros(cap)
-        self._widx = np.zeros(cap, dtype=np.int64)
-        self._st = np.array([0.0, 0.0, 0.0, math.nan])
+        self._win = new_window(cap, self._spec.dim)
+        self._rows: ChainRows | None = None
         self._odo: tuple[Array, Array, float, float] | None = None  # previous q1, q2, t, U
         self._configured = False  # odometry decided (at run, or at the first step)
-        self._pm = np.zeros(2)
-        self._pl = np.zeros((2, 2))
-        self._quats: deque[tuple[float, Array, Array]] = deque()
+        self._quats: deque[tuple[float, Array, Array, float]] = deque()
 
     def _ensure(self, extra: int) -> None:
-        need = int(self._st[0]) + extra + 1
-        if need <= self._cap:
+        w = self._win
+        need = int(w.n[0]) + extra + 1
+        if need <= w.t.size:
             return
-        cap = max(need, 2 * self._cap)
-        for name in ("_wt", "_wq", "_wh", "_wv", "_wx", "_wvar", "_widx"):
-            old = getattr(self, name)
+        cap = max(need, 2 * w.t.size)
+        grown = {}
+        for name in ("t", "h1", "h2", "qd", "x", "var", "idx"):
+            old = getattr(w, name)
             new = np.zeros((cap,) + old.shape[1:], dtype=old.dtype)
             new[: old.shape[0]] = old
-            setattr(self, name, new)
-        self._cap = cap
+            grown[name] = new
+        self._win = w._replace(**grown)
 
     def reset(self, axis1: ArrayLike, axis2: ArrayLike) -> None:
         """Start afresh for joint axes ``axis1``, ``axis2`` (3,) in sensor coordinates."""
@@ -395,24 +497,19 @@ class FixedLagSmoother:
     def _process(self, t: Array, q1: Array, q2: Array, qnew: Array):
         assert self._axes is not None
         m = t.size
-        h = np.empty((m, 4))
-        valid = np.empty(m, dtype=np.bool_)
-        raw0 = np.empty(m)
-        _proj(q1, q2, self._axes[0], self._axes[1], self.params.tilt_sigma / self.params.sigma, h, valid, raw0)
+        h1, h2, raw = np.empty((m, 2)), np.empty((m, 2)), np.empty(m)
+        _inputs(q1, q2, self._axes[0], self._axes[1], self.params.tilt_sigma / self.params.sigma, h1, h2, raw)
         self._ensure(m)
-        new_x = np.zeros((m, 2))
-        new_var = np.zeros(m)
-        cap_out = int(self._st[0]) + m
-        out_idx = np.zeros(cap_out, dtype=np.int64)
-        out_x = np.zeros((cap_out, 2))
-        out_var = np.zeros(cap_out)
-        n_out = _fl_kernel(np.ascontiguousarray(t, dtype=float), h, valid, raw0,
-                           np.ascontiguousarray(qnew, dtype=float), float(self.params.lag), TIME_EPS,
-                           self._par,
-                           self._pl0, self._wt, self._wh, self._wv, self._wx, self._wvar, self._widx, self._wq,
-                           self._st,
-                           self._pm, self._pl, new_x, new_var, out_idx, out_x, out_var)
-        return new_x, new_var, out_idx[:n_out], out_x[:n_out], out_var[:n_out]
+        d = self._spec.dim
+        cap_out = int(self._win.n[0]) + m
+        out = Output(new_x=np.zeros((m, d)), new_var=np.zeros(m), idx=np.zeros(cap_out, dtype=np.int64),
+                     x=np.zeros((cap_out, d)), var=np.zeros(cap_out))
+        smp = Samples(t=np.ascontiguousarray(t, dtype=float), h1=h1, h2=h2, raw=raw,
+                      qd=np.ascontiguousarray(qnew, dtype=float))
+        if self._rows is None or self._rows.hw.size != self._win.t.size or self._rows.pr.shape[1] != d:
+            self._rows = alloc_rows(self._win.t.size, d)
+        n_out = _fl_kernel(smp, self._win, self._rows, out, self._hp, self._dp, self._wp)
+        return out.new_x, out.new_var, out.idx[:n_out], out.x[:n_out], out.var[:n_out]
 
     def _angle(self, q1: Array, q2: Array, delta: Array) -> Array:
         out = np.empty(delta.size)
@@ -461,17 +558,17 @@ class FixedLagSmoother:
         who = "FixedLagSmoother.step"
         if self._axes is None:
             raise InputError(f"{who}: call reset(axis1, axis2) before the first step")
-        n_w = int(self._st[0])
-        last = self._wt[n_w - 1] if n_w else self._st[3]
-        t = check_step_time(who, t, float(last) if self._st[1] else None)
+        w = self._win
+        n_w = int(w.n[0])
+        last = w.t[n_w - 1] if n_w else w.t_final[0]
+        t = check_step_time(who, t, float(last) if w.started[0] else None)
         q1 = step_quat(who, "quat1", quat1)
         q2 = step_quat(who, "quat2", quat2)
         gyr1 = None if gyr1 is None else step_gyr(who, "gyr1", gyr1)
         gyr2 = None if gyr2 is None else step_gyr(who, "gyr2", gyr2)
         U, qd = self._odometry_step(t, q1[0], q2[0], gyr1, gyr2)
         self._quats.append((t, q1[0], q2[0], U))
-        q2e = np.empty((1, 4))
-        _turn(q2, np.array([U]), q2e)
+        q2e = correct(q2, np.array([U]))
         new_x, new_var, idx, xs, var = self._process(np.array([t]), q1, q2e, np.array([qd]))
         finals = [self._quats.popleft() for _ in range(idx.size)]
         fq1 = np.array([f[1] for f in finals]).reshape(-1, 4)
@@ -487,13 +584,15 @@ class FixedLagSmoother:
 
     def window(self) -> dict[str, Array]:
         """Current estimates of the samples not yet final: ``t``, ``delta`` (wrapped), ``delta_std``, ``index``."""
-        n_w = int(self._st[0])
-        idx = self._widx[:n_w].copy()
+        w = self._win
+        n_w = int(w.n[0])
+        idx = w.idx[:n_w].copy()
         # the samples of the window are those still queued (run() queues its window too)
         U = np.array([f[3] for f in self._quats][-n_w:] if n_w else [], dtype=float)
-        du = self._wx[:n_w, 0] + U
-        return {"t": self._wt[:n_w].copy(), "delta": wrap_to_pi(du), "delta_unwrapped": du,
-                "rate": self._wx[:n_w, 1].copy(), "delta_std": np.sqrt(self._wvar[:n_w]), "index": idx}
+        du = w.x[:n_w, 0] + U
+        rate = w.x[:n_w, 1].copy() if w.x.shape[1] > 1 else np.full(n_w, np.nan)
+        return {"t": w.t[:n_w].copy(), "delta": wrap_to_pi(du), "delta_unwrapped": du,
+                "rate": rate, "delta_std": np.sqrt(w.var[:n_w]), "index": idx}
 
     def run(self, rec: Recording) -> Estimate:
         """Run over a whole recording (needs ``quat1, quat2, axis1, axis2``)."""
@@ -507,13 +606,12 @@ class FixedLagSmoother:
         self._configured = True
         if odo:
             U, gaps = odometry_path(q1, rec.gyr1, q2, rec.gyr2, rec.t, rec.bias1, rec.bias2)
-            q2e = np.empty_like(q2)
-            _turn(q2, U, q2e)
+            q2e = correct(q2, U)
         else:
             U, q2e, gaps = np.zeros(rec.n), q2, None
         new_x, new_var, idx, xs, var = self._process(rec.t, q1, q2e, interval_q_delta(self._spec, rec.n, gaps))
         # queue the window's samples as step() would have, so that step() can continue after run()
-        self._quats = deque((float(rec.t[i]), q1[i], q2[i], float(U[i])) for i in self._widx[: int(self._st[0])])
+        self._quats = deque((float(rec.t[i]), q1[i], q2[i], float(U[i])) for i in self._win.idx[: int(self._win.n[0])])
         if odo:
             self._odo = (q1[-1], q2[-1], float(rec.t[-1]), float(U[-1]))
         n = rec.n
@@ -522,7 +620,8 @@ class FixedLagSmoother:
         rate = np.full(n, np.nan)
         du[idx] = xs[:, 0] + U[idx]
         std[idx] = np.sqrt(var)
-        rate[idx] = xs[:, 1]
+        if self._spec.dim == 2:
+            rate[idx] = xs[:, 1]
         w = self.window()
         du[w["index"]] = w["delta_unwrapped"]
         std[w["index"]] = w["delta_std"]
@@ -530,7 +629,7 @@ class FixedLagSmoother:
         delta = wrap_to_pi(du)
         d_new = wrap_to_pi(new_x[:, 0] + U)
         info = {
-            "method": self.name, "params": self.params, "delta_unwrapped": du,
+            "method": self.name, "params": dataclasses.asdict(self.params), "delta_unwrapped": du,
             "rate": rate if self._spec.dim == 2 else None, "odometry": U,
             "delta_newest": d_new, "delta_newest_std": np.sqrt(new_var),
             "angle_newest": self._angle(q1, q2, d_new),

@@ -1,8 +1,9 @@
 """Fixed-lag smoother of the heading offset on gtsam's ``IncrementalFixedLagSmoother`` (iSAM2).
 
-The same graph as :class:`~estimators.fixed_lag.FixedLagSmoother` (hinge factor as a
-``CustomFactor``, drift as built-in factors, weak prior, gyroscope odometry and
-inclination weighting through :func:`~estimators.heading_smoother.graph_inputs`),
+The same graph as :class:`~estimators.fixed_lag.FixedLagSmoother` (the factors of
+:mod:`estimators.graph.heading_gtsam`: hinge as a ``CustomFactor`` around the compiled
+residual of the fast path, drift and prior as built-in factors; gyroscope odometry and
+inclination weighting through :func:`~estimators.graph.heading.graph_inputs`),
 handed to gtsam, which marginalises states older than the lag itself. iSAM2
 relinearises only where the estimate moved more than a threshold, so the result is
 close to, not equal to, the exact windowed optimum of ``FixedLagSmoother``
@@ -17,6 +18,7 @@ IJRR 31(2), 2012, doi:10.1177/0278364911430419; GTSAM, https://github.com/borgla
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -25,15 +27,23 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from factors.drift import constant_velocity_factor, random_walk_factor, state_prior_factor
-from factors.hinge import hinge_custom_factor, hinge_noise_model
+from factors.hinge import hinge_custom_factor
 from imujoint import Estimate, Recording
 from imujoint.angles import correct, joint_angle
 from imujoint.quat import wrap_to_pi
 
-from ._graph import interval_q_delta
-from .base import check_params_field, require_orientations
-from .heading_smoother import HeadingGraphParams, graph_inputs, initial_delta, raw_delta_first, uses_odometry
+from imujoint.checks import check_range
+
+from .base import require_orientations
+from .graph.heading import (
+    HeadingGraphParams,
+    graph_inputs,
+    initial_delta,
+    interval_q_delta,
+    raw_delta_first,
+    uses_odometry,
+)
+from .graph.heading_gtsam import drift_factor, hinge_noise, prior_factor
 
 __all__ = ["GtsamFixedLagSmoother", "GtsamFixedLagSmootherParams"]
 
@@ -57,8 +67,8 @@ class GtsamFixedLagSmootherParams(HeadingGraphParams):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        check_params_field("lag", self.lag, 0.0, math.inf)
-        check_params_field("relinearize_threshold", self.relinearize_threshold, 0.0, math.inf)
+        check_range("lag", self.lag, 0.0, math.inf, lo_open=True)
+        check_range("relinearize_threshold", self.relinearize_threshold, 0.0, math.inf, lo_open=True)
 
 
 class GtsamFixedLagSmoother:
@@ -93,7 +103,7 @@ class GtsamFixedLagSmoother:
         raw0 = raw_delta_first(h1, h2)
         init = initial_delta(rec if q2e is q2 else rec.replace(quat2=q2e), raw0)
         d = spec.dim
-        noise = hinge_noise_model(spec.sigma, spec.robust, spec.k if spec.robust != "none" else None)
+        noise = hinge_noise(spec)
         isam = gtsam.ISAM2Params()
         isam.setRelinearizeThreshold(float(self.params.relinearize_threshold))
         isam.relinearizeSkip = 1
@@ -118,13 +128,9 @@ class GtsamFixedLagSmoother:
             if valid[i]:
                 g.add(hinge_custom_factor(i, h1[i], h2[i], noise, dim=d))
             if i == 0:
-                mean = np.zeros(d)
-                mean[0] = raw0
-                g.add(state_prior_factor(0, mean, np.array(spec.prior_std[:d])))
+                g.add(prior_factor(spec, raw0))
             else:
-                dt = float(rec.t[i] - rec.t[i - 1])
-                g.add(random_walk_factor(i - 1, i, dt, float(qdi[i])) if d == 1 else
-                      constant_velocity_factor(i - 1, i, dt, float(qdi[i]), spec.q_rate))
+                g.add(drift_factor(spec, i - 1, float(rec.t[i] - rec.t[i - 1]), float(qdi[i])))
             smoother.update(g, v, stamps)
             # every state still in the window: its latest estimate; the value it had when gtsam
             # marginalised it stays (the estimate at the lag)
@@ -138,6 +144,6 @@ class GtsamFixedLagSmoother:
         du = eps + U
         delta = wrap_to_pi(du)
         angle = joint_angle(q1, q2, j1, j2, delta, method=self.params.angle_method)
-        info = {"method": self.name, "params": self.params, "delta_unwrapped": du, "odometry": U,
+        info = {"method": self.name, "params": dataclasses.asdict(self.params), "delta_unwrapped": du, "odometry": U,
                 "delta_newest": wrap_to_pi(newest + U), "solve_time": time.perf_counter() - t0}
         return Estimate(t=rec.t, angle=angle, delta=delta, quat1=np.array(q1), quat2=correct(q2, delta), info=info)

@@ -18,6 +18,7 @@ doi:10.1109/ICORR.2017.8009375.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -29,7 +30,7 @@ from imujoint import Estimate, Recording
 from imujoint.angles import axis_to_z
 from imujoint.recording import InputError
 
-from ._scalar import qmul, rotate, wrap
+from imujoint.scalar import qmul, rotate, wrap
 from .base import check_params_field, check_step_time, require_orientations, step_quat
 
 __all__ = ["HeadingFilter", "HeadingFilterParams", "HeadingFilterState", "FilterStep"]
@@ -235,6 +236,6 @@ class HeadingFilter:
         self._t_prev = float(rec.t[-1])
         return Estimate(
             t=rec.t, angle=angle, delta=delta, quat1=np.array(q1), quat2=q2c,
-            info={"method": self.name, "params": self.params, "delta_raw": raw, "rating": r},
+            info={"method": self.name, "params": dataclasses.asdict(self.params), "delta_raw": raw, "rating": r},
         )
 

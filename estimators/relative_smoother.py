@@ -260,7 +260,7 @@ class RelativeSmoother:
         C = Q.from_rotvec(eps)
         q2f = Q.mul(C, q2c)
         delta = Q.wrap_to_pi(head.delta - 2.0 * np.arctan2(C[:, 3], C[:, 0]))
-        angle = joint_angle(q1, q2f, a1, a2)
+        angle = joint_angle(q1, q2f, a1, a2, method=stage.params.angle_method)
         tilt = float(np.degrees(np.sqrt(np.mean(np.sum(eps[:, :2] ** 2, axis=1))))) if rec.n else math.nan
         info = {"method": self.name, "params": dataclasses.asdict(p), "axes": (j1, j2), "axis_samples": used,
                 "eps": eps, "tilt_correction_deg": tilt, "heading_estimate": head,

@@ -16,10 +16,15 @@ Two process models on an unwrapped scalar ``delta`` (rad):
     disturbance change); it extrapolates ``delta`` through periods in which the
     joint axis is vertical and the hinge factor carries no information.
 
-Both models are linear in the state, so their factors are exact as linear
-``JacobianFactor`` s; for nonlinear graphs they are wrapped as built-in factors
-(``BetweenFactorVector``, ``BetweenFactorRot2``, ``LinearContainerFactor``). A
-``CustomFactor`` version of each is the reference.
+Both models are linear in the state. One definition: :func:`process_row` (``F`` and
+``Q`` of one interval) and :func:`whitening_row` (the whitened residual
+``e = A0 x_k + A1 x_{k+1} = L^-1 (x_{k+1} - F x_k)``, ``Q = L L^T``), compiled; the
+heading smoothers (batch and fixed-lag) call them. The gtsam versions derive from
+the same functions: the random walk is the built-in ``BetweenFactorVector`` (the same
+residual ``x_{k+1} - x_k`` with ``sigma = sqrt(Q)``, tested equal), the constant-velocity
+model a built-in ``LinearContainerFactor`` around the ``JacobianFactor`` of
+:func:`whitening_row` (exact, the model is linear), and either model a
+``CustomFactor`` around :func:`process_row` (the reference).
 
 Default noise densities (one set for simulation and rig data, see docs/smoothers.md):
 
@@ -50,18 +55,25 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import gtsam
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from imujoint.checks import check_choice
+
 __all__ = [
+    "whitened_rows",
     "DRIFT_MODELS",
     "Q_DELTA_DEFAULT",
     "Q_RATE_DEFAULT",
     "Q_DELTA_ODOMETRY",
+    "DriftParams",
     "state_dim",
+    "process_row",
+    "whitening_row",
     "process_model",
     "whitened_process",
     "random_walk_factor",
@@ -86,23 +98,94 @@ Q_DELTA_ODOMETRY = 0.001
 Q_RATE_DEFAULT = 0.001
 
 
+class DriftParams(NamedTuple):
+    """Parameters of the drift factor as the compiled kernels take them.
+
+    ``dim``: state dimension (1 random walk, 2 constant velocity); ``q_rate``: white-noise
+    density of the rate, rad/s/sqrt(s). ``q_delta`` is given per interval.
+    """
+
+    dim: int
+    q_rate: float
+
+
 def state_dim(model: str) -> int:
     """State dimension of a drift model (1 or 2)."""
-    if model not in DRIFT_MODELS:
-        raise ValueError(f'invalid drift model "{model}" (valid: {", ".join(DRIFT_MODELS)})')
+    check_choice("drift model", model, DRIFT_MODELS)
     return DRIFT_MODELS[model]
 
 
-def process_model(dt: ArrayLike, model: str, q_delta: float, q_rate: float = 0.0) -> tuple[Array, Array]:
-    """Transition ``F`` and process covariance ``Q`` of each interval.
+@numba.njit(cache=True, inline="always")
+def _process(dt, q_delta, p):  # pragma: no cover - compiled
+    """``(F01, Q00, Q01, Q11)`` of one interval: the entries of ``F``, ``Q`` that are not 0 or 1 (the definition)."""
+    if p.dim == 1:
+        return 0.0, q_delta * q_delta * dt, 0.0, 0.0
+    qr2 = p.q_rate * p.q_rate
+    return dt, q_delta * q_delta * dt + qr2 * dt * dt * dt / 3.0, qr2 * dt * dt / 2.0, qr2 * dt
+
+
+@numba.njit(cache=True)
+def process_row(dt, q_delta, p, F, Q):  # pragma: no cover - compiled
+    """Transition ``F`` and process covariance ``Q`` of one interval ``dt`` (s) into the upper-left ``p.dim``
+    square of the (>= dim, >= dim) arrays; ``p``: :class:`DriftParams`, ``q_delta`` rad/sqrt(s)."""
+    f01, q00, q01, q11 = _process(dt, q_delta, p)
+    F[0, 0] = 1.0
+    Q[0, 0] = q00
+    if p.dim == 2:
+        F[0, 1], F[1, 0], F[1, 1] = f01, 0.0, 1.0
+        Q[0, 1] = Q[1, 0] = q01
+        Q[1, 1] = q11
+
+
+@numba.njit(cache=True)
+def whitening_row(dt, q_delta, p, A0, A1):  # pragma: no cover - compiled
+    """``A0 = -L^-1 F``, ``A1 = L^-1`` (upper-left ``p.dim`` square) of the whitened drift residual
+    ``e = A0 x_k + A1 x_{k+1}`` of one interval, ``Q = L L^T`` (Cholesky) of :func:`process_row`'s ``F``, ``Q``."""
+    f01, q00, q01, q11 = _process(dt, q_delta, p)
+    l00 = math.sqrt(q00)
+    if p.dim == 1:
+        A1[0, 0] = 1.0 / l00
+        A0[0, 0] = -1.0 / l00
+        return
+    l10 = q01 / l00
+    l11 = math.sqrt(q11 - l10 * l10)
+    i00 = 1.0 / l00
+    i11 = 1.0 / l11
+    i10 = -l10 * i00 * i11
+    A1[0, 0], A1[0, 1], A1[1, 0], A1[1, 1] = i00, 0.0, i10, i11
+    # A0 = -L^-1 F with F = [[1, F01], [0, 1]]
+    A0[0, 0], A0[0, 1] = -i00, -i00 * f01
+    A0[1, 0], A0[1, 1] = -i10, -(i10 * f01 + i11)
+
+
+@numba.njit(cache=True)
+def _whitening_rows(dt, q_delta, p, A0, A1):  # pragma: no cover - compiled
+    for i in range(dt.shape[0]):
+        whitening_row(dt[i], q_delta[i], p, A0[i], A1[i])
+
+
+@numba.njit(cache=True)
+def _process_rows(dt, q_delta, p, F, Q):  # pragma: no cover - compiled
+    for i in range(dt.shape[0]):
+        process_row(dt[i], q_delta[i], p, F[i], Q[i])
+
+
+def _rows(dt: ArrayLike, model: str, q_delta: ArrayLike, q_rate: float) -> tuple[Array, Array, DriftParams]:
+    h = np.ascontiguousarray(np.asarray(dt, dtype=float).reshape(-1))
+    q = np.ascontiguousarray(np.broadcast_to(np.asarray(q_delta, dtype=float), h.shape))
+    return h, q, DriftParams(dim=state_dim(model), q_rate=float(q_rate))
+
+
+def process_model(dt: ArrayLike, model: str, q_delta: ArrayLike, q_rate: float = 0.0) -> tuple[Array, Array]:
+    """Transition ``F`` and process covariance ``Q`` of each interval (:func:`process_row`).
 
     Parameters
     ----------
     dt : (M,) s
         Sample intervals (> 0).
     model : {"random_walk", "constant_velocity"}
-    q_delta : float, rad/sqrt(s)
-        White-noise density of ``delta``.
+    q_delta : float or (M,), rad/sqrt(s)
+        White-noise density of ``delta`` (one, or one per interval).
     q_rate : float, rad/s/sqrt(s)
         White-noise density of the rate (``constant_velocity`` only).
 
@@ -111,20 +194,18 @@ def process_model(dt: ArrayLike, model: str, q_delta: float, q_rate: float = 0.0
     F, Q : (M, d, d)
         ``x_{k+1} = F x_k + w``, ``w ~ N(0, Q)``.
     """
-    d = state_dim(model)
-    h = np.asarray(dt, dtype=float).reshape(-1)
-    m = h.size
-    if d == 1:
-        return np.ones((m, 1, 1)), (q_delta**2 * h).reshape(m, 1, 1)
-    F = np.zeros((m, 2, 2))
-    F[:, 0, 0] = 1.0
-    F[:, 0, 1] = h
-    F[:, 1, 1] = 1.0
-    Qm = np.empty((m, 2, 2))
-    Qm[:, 0, 0] = q_delta**2 * h + q_rate**2 * h**3 / 3.0
-    Qm[:, 0, 1] = Qm[:, 1, 0] = q_rate**2 * h**2 / 2.0
-    Qm[:, 1, 1] = q_rate**2 * h
-    return F, Qm
+    h, q, p = _rows(dt, model, q_delta, q_rate)
+    F, Qm = np.zeros((h.size, 2, 2)), np.zeros((h.size, 2, 2))
+    _process_rows(h, q, p, F, Qm)
+    return F[:, :p.dim, :p.dim].copy(), Qm[:, :p.dim, :p.dim].copy()
+
+
+def whitened_rows(dt: ArrayLike, model: str, q_delta: ArrayLike, q_rate: float = 0.0) -> tuple[Array, Array]:
+    """``(A0, A1)`` (M, d, d) of the whitened residual of each interval (:func:`whitening_row`)."""
+    h, q, p = _rows(dt, model, q_delta, q_rate)
+    A0, A1 = np.zeros((h.size, 2, 2)), np.zeros((h.size, 2, 2))
+    _whitening_rows(h, q, p, A0, A1)
+    return A0[:, :p.dim, :p.dim].copy(), A1[:, :p.dim, :p.dim].copy()
 
 
 def whitened_process(dt: float, model: str, q_delta: float, q_rate: float = 0.0) -> tuple[Array, Array]:
@@ -132,16 +213,16 @@ def whitened_process(dt: float, model: str, q_delta: float, q_rate: float = 0.0)
 
     ``Q = L L^T`` is the process covariance of :func:`process_model`.
     """
-    F, Qm = process_model(np.array([dt]), model, q_delta, q_rate)
-    L = np.linalg.cholesky(Qm[0])
-    Li = np.linalg.inv(L)
-    return -Li @ F[0], Li
+    A0, A1 = whitened_rows(np.array([dt]), model, q_delta, q_rate)
+    return A0[0], A1[0]
 
 
 def random_walk_factor(k0: int, k1: int, dt: float, q_delta: float) -> Any:
-    """Random walk of a Vector1 ``delta`` as the built-in ``BetweenFactorVector``, ``sigma = q sqrt(dt)``."""
+    """Random walk of a Vector1 ``delta`` as the built-in ``BetweenFactorVector``, ``sigma = sqrt(Q)`` of
+    :func:`process_model` (``q sqrt(dt)``): the residual of :func:`whitening_row` exactly."""
+    Qm = process_model(np.array([dt]), "random_walk", q_delta)[1]
     return gtsam.BetweenFactorVector(int(k0), int(k1), np.zeros(1),
-                                     gtsam.noiseModel.Isotropic.Sigma(1, q_delta * math.sqrt(dt)))
+                                     gtsam.noiseModel.Isotropic.Sigma(1, math.sqrt(Qm[0, 0, 0])))
 
 
 def random_walk_factor_rot2(k0: int, k1: int, dt: float, q_delta: float) -> Any:

@@ -29,18 +29,22 @@ component of a ``[delta, rate]`` Vector2). The residual is 2 pi periodic, so the
 scalar may be unwrapped; the drift factors (:mod:`factors.drift`) are then linear,
 which keeps the whole problem a banded least-squares problem.
 
-Implementations of the same residual:
+One definition: :func:`hinge_row` (residual and Jacobian of one sample, compiled) and
+:func:`hinge_whitened` (whitened by ``sigma``, with the robust loss and IRLS weight of
+:mod:`factors.robust`). Everything else derives from them:
 
-- :func:`hinge_custom_factor`: ``gtsam.CustomFactor`` with the analytic Jacobian (the
-  reference; a Python callback per evaluation).
+- :func:`hinge_rows`: all samples at once (compiled loop), the rows the heading
+  smoothers put into the normal equations (:mod:`estimators.graph`); the fixed-lag
+  window calls :func:`hinge_whitened` from its compiled code.
+- :func:`hinge_residual`, :func:`linearize_hinge`: the same on numpy arrays.
+- :func:`hinge_custom_factor`: ``gtsam.CustomFactor`` whose error function calls
+  :func:`hinge_row`; with :func:`hinge_noise_model` gtsam whitens and robustifies it
+  the same way (tested).
 - :func:`hinge_jacobian_factor`: its linearisation as a built-in ``gtsam.JacobianFactor``
-  (whitened and robust-reweighted like ``NoiseModelFactor::linearize``), for a
-  Gauss-Newton loop driven from Python with gtsam's sparse elimination.
-- :func:`hinge_prior_rot2`: the built-in ``gtsam.PriorFactorRot2`` with
-  ``delta_raw`` and ``sigma / sqrt(|h1| |h2|)``: the arc form, equal to the chord form
-  to second order around ``delta_raw`` (not used by the estimators).
-- :func:`linearize_hinge`: vectorised numpy linearisation of all samples at once
-  (Hessian, gradient and cost of each sample), used by the banded solver.
+  (what ``NoiseModelFactor::linearize`` produces).
+- :func:`hinge_prior_rot2`: the built-in ``gtsam.PriorFactorRot2`` with ``delta_raw``
+  and ``sigma / sqrt(|h1| |h2|)``: the arc form, equal to the chord form to second
+  order around ``delta_raw`` (not exactly the same residual, so no estimator uses it).
 
 References
 ----------
@@ -57,17 +61,28 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import gtsam
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from imujoint import quat as Q
+from imujoint.scalar import rotate
+
+from .odometry import tilt_factor
+from .robust import ROBUST_LOSSES, loss_weight, noise_model, robust_code, robust_loss, robust_weight
 
 __all__ = [
     "ROBUST_LOSSES",
+    "HingeParams",
+    "hinge_params",
     "horizontal_projections",
+    "hinge_input_row",
+    "hinge_inputs",
+    "hinge_row",
+    "hinge_whitened",
+    "hinge_rows",
     "hinge_residual",
     "hinge_noise_model",
     "robust_weight",
@@ -81,13 +96,52 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
-#: Robust losses of the hinge factor: name -> default threshold ``k`` (whitened units).
-ROBUST_LOSSES: dict[str, float] = {"none": math.inf, "huber": 1.345, "cauchy": 2.3849}
+
+class HingeParams(NamedTuple):
+    """Parameters of the hinge factor as the compiled kernels take them.
+
+    ``sigma``: residual std (unitless); ``robust``: loss code (:data:`factors.robust.ROBUST_CODES`);
+    ``k``: its threshold in whitened units (ignored without a loss).
+    """
+
+    sigma: float
+    robust: int
+    k: float
 
 
-def horizontal_projections(quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike,
-                           axis2: ArrayLike) -> tuple[Array, Array]:
-    """Horizontal parts ``h1``, ``h2`` (N, 2) of the joint axis in E1 and E2 (eqs. 6-7).
+def hinge_params(sigma: float, robust: str = "none", k: float | None = None) -> HingeParams:
+    """:class:`HingeParams` from a loss name; ``k`` None: the default threshold of :data:`ROBUST_LOSSES`."""
+    code = robust_code(robust)
+    kk = ROBUST_LOSSES[robust] if k is None or robust == "none" else float(k)
+    return HingeParams(sigma=float(sigma), robust=code, k=kk if math.isfinite(kk) else 1e300)
+
+
+@numba.njit(cache=True)
+def hinge_input_row(q1, q2, j1, j2, tilt_ratio):  # pragma: no cover - compiled
+    """``(h1x, h1y, h2x, h2y)``: horizontal parts of the joint axis in E1 and E2 (eqs. 6-7) of one sample.
+
+    ``q1``, ``q2`` (4,) wxyz, ``j1``, ``j2`` (3,). With ``tilt_ratio = tilt_sigma / sigma > 0`` both
+    are scaled by :func:`factors.odometry.tilt_factor` of the vertical parts (inclination
+    weighting). NaN quaternions give NaN.
+    """
+    h1x, h1y, z1 = rotate(q1[0], q1[1], q1[2], q1[3], j1[0], j1[1], j1[2])
+    h2x, h2y, z2 = rotate(q2[0], q2[1], q2[2], q2[3], j2[0], j2[1], j2[2])
+    if tilt_ratio > 0.0:
+        sc = tilt_factor(z1, z2, tilt_ratio)
+        return h1x * sc, h1y * sc, h2x * sc, h2y * sc
+    return h1x, h1y, h2x, h2y
+
+
+@numba.njit(cache=True)
+def hinge_inputs(q1, q2, j1, j2, tilt_ratio, h1, h2):  # pragma: no cover - compiled
+    """:func:`hinge_input_row` of every sample into ``h1``, ``h2`` (N, 2)."""
+    for i in range(q1.shape[0]):
+        h1[i, 0], h1[i, 1], h2[i, 0], h2[i, 1] = hinge_input_row(q1[i], q2[i], j1, j2, tilt_ratio)
+
+
+def horizontal_projections(quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike, axis2: ArrayLike,
+                           tilt_ratio: float = 0.0) -> tuple[Array, Array]:
+    """Horizontal parts ``h1``, ``h2`` (N, 2) of the joint axis in E1 and E2 (eqs. 6-7, :func:`hinge_input_row`).
 
     Parameters
     ----------
@@ -96,19 +150,73 @@ def horizontal_projections(quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike,
         give NaN rows.
     axis1, axis2 : (3,)
         Joint axis in sensor coordinates (unit).
+    tilt_ratio : float
+        ``tilt_sigma / sigma``: > 0 applies the inclination weighting
+        (:func:`factors.odometry.tilt_scale`). Default 0 (plain projections).
 
     Returns
     -------
     h1, h2 : (N, 2)
-        ``(jE[0], jE[1])`` of each sensor; unitless, norm in [0, 1].
+        ``(jE[0], jE[1])`` of each sensor (times the weighting); unitless, norm in [0, 1].
     """
-    j1 = Q.rotate(quat1, axis1)
-    j2 = Q.rotate(quat2, axis2)
-    return np.ascontiguousarray(j1[..., :2]), np.ascontiguousarray(j2[..., :2])
+    a = np.ascontiguousarray(np.asarray(quat1, dtype=float).reshape(-1, 4))
+    b = np.ascontiguousarray(np.asarray(quat2, dtype=float).reshape(-1, 4))
+    if a.shape != b.shape:
+        raise ValueError(f"horizontal_projections: expected quat1, quat2 of one shape, got {a.shape}, {b.shape}")
+    h1, h2 = np.empty((a.shape[0], 2)), np.empty((a.shape[0], 2))
+    hinge_inputs(a, b, np.asarray(axis1, dtype=float).reshape(3), np.asarray(axis2, dtype=float).reshape(3),
+                 float(tilt_ratio), h1, h2)
+    shape = np.shape(quat1)[:-1] + (2,)
+    return h1.reshape(shape), h2.reshape(shape)
+
+
+@numba.njit(cache=True)
+def hinge_row(delta, h1x, h1y, h2x, h2y):  # pragma: no cover - compiled
+    """Residual ``r = Rz(-delta) h2 - h1`` and ``dr/ddelta`` of one sample: ``(r0, r1, j0, j1)``."""
+    c = math.cos(delta)
+    s = math.sin(delta)
+    return (c * h2x + s * h2y - h1x, -s * h2x + c * h2y - h1y, -s * h2x + c * h2y, -c * h2x - s * h2y)
+
+
+@numba.njit(cache=True)
+def hinge_whitened(delta, h1x, h1y, h2x, h2y, p):  # pragma: no cover - compiled
+    """Whitened residual, Jacobian, loss and IRLS weight of one sample: ``(r0, r1, j0, j1, rho, w)``.
+
+    ``r / sigma``, ``J / sigma``; ``rho``, ``w`` of :func:`factors.robust.loss_weight` at
+    ``|r| / sigma`` (``p``: :class:`HingeParams`). The factor's error is ``rho``; its
+    Gauss-Newton information ``w |J|^2``, gradient ``w J.r``.
+    """
+    r0, r1, j0, j1 = hinge_row(delta, h1x, h1y, h2x, h2y)
+    si = 1.0 / p.sigma
+    r0 *= si
+    r1 *= si
+    rho, w = loss_weight(math.sqrt(r0 * r0 + r1 * r1), p.robust, p.k)
+    return r0, r1, j0 * si, j1 * si, rho, w
+
+
+@numba.njit(cache=True)
+def hinge_rows(delta, h1, h2, p, r, J, rho, w):  # pragma: no cover - compiled
+    """:func:`hinge_whitened` of every sample into ``r``, ``J`` (N, 2), ``rho``, ``w`` (N,).
+
+    ``delta`` (N,) rad, ``h1``, ``h2`` (N, 2); a row with a non-finite projection
+    (dropout) gets zeros (no factor).
+    """
+    for i in range(delta.shape[0]):
+        a0, a1, b0, b1 = h1[i, 0], h1[i, 1], h2[i, 0], h2[i, 1]
+        if not (math.isfinite(a0) and math.isfinite(a1) and math.isfinite(b0) and math.isfinite(b1)):
+            r[i, 0] = r[i, 1] = J[i, 0] = J[i, 1] = rho[i] = w[i] = 0.0
+            continue
+        r[i, 0], r[i, 1], J[i, 0], J[i, 1], rho[i], w[i] = hinge_whitened(delta[i], a0, a1, b0, b1, p)
+
+
+@numba.njit(cache=True)
+def _residuals(delta, h1, h2, r, J):  # pragma: no cover - compiled
+    for i in range(delta.shape[0]):
+        r[i, 0], r[i, 1], J[i, 0], J[i, 1] = hinge_row(delta[i], h1[i, 0], h1[i, 1], h2[i, 0], h2[i, 1])
 
 
 def hinge_residual(delta: ArrayLike, h1: ArrayLike, h2: ArrayLike) -> tuple[Array, Array]:
-    """Hinge residual ``r = Rz(-delta) h2 - h1`` and its derivative ``dr/ddelta``.
+    """Hinge residual ``r = Rz(-delta) h2 - h1`` and its derivative ``dr/ddelta`` (:func:`hinge_row`).
 
     Parameters
     ----------
@@ -124,11 +232,13 @@ def hinge_residual(delta: ArrayLike, h1: ArrayLike, h2: ArrayLike) -> tuple[Arra
     """
     d = np.asarray(delta, dtype=float)
     a, b = np.asarray(h1, dtype=float), np.asarray(h2, dtype=float)
-    c, s = np.cos(d), np.sin(d)
-    x, y = b[..., 0], b[..., 1]
-    r = np.stack([c * x + s * y - a[..., 0], -s * x + c * y - a[..., 1]], axis=-1)
-    jac = np.stack([-s * x + c * y, -c * x - s * y], axis=-1)
-    return r, jac
+    shape = np.broadcast_shapes(d.shape, a.shape[:-1], b.shape[:-1])
+    dd = np.ascontiguousarray(np.broadcast_to(d, shape).reshape(-1))
+    aa = np.ascontiguousarray(np.broadcast_to(a, shape + (2,)).reshape(-1, 2))
+    bb = np.ascontiguousarray(np.broadcast_to(b, shape + (2,)).reshape(-1, 2))
+    r, J = np.empty((dd.size, 2)), np.empty((dd.size, 2))
+    _residuals(dd, aa, bb, r, J)
+    return r.reshape(shape + (2,)), J.reshape(shape + (2,))
 
 
 def hinge_noise_model(sigma: float, robust: str = "none", k: float | None = None) -> Any:
@@ -146,57 +256,26 @@ def hinge_noise_model(sigma: float, robust: str = "none", k: float | None = None
         Threshold of the M-estimator in whitened units (default: the 95 %-efficiency
         values of :data:`ROBUST_LOSSES`).
     """
-    base = gtsam.noiseModel.Isotropic.Sigma(2, float(sigma))
-    if robust not in ROBUST_LOSSES:
-        raise ValueError(f'invalid robust "{robust}" (valid: {", ".join(ROBUST_LOSSES)})')
-    if robust == "none":
-        return base
-    kk = ROBUST_LOSSES[robust] if k is None else float(k)
-    est = gtsam.noiseModel.mEstimator.Huber.Create(kk) if robust == "huber" else \
-        gtsam.noiseModel.mEstimator.Cauchy.Create(kk)
-    return gtsam.noiseModel.Robust.Create(est, base)
-
-
-def robust_weight(e: ArrayLike, robust: str, k: float) -> Array:
-    """IRLS weight ``w(|e|)`` of the M-estimator for whitened residual norms ``e`` (as gtsam)."""
-    a = np.abs(np.asarray(e, dtype=float))
-    if robust == "none":
-        return np.ones_like(a)
-    if robust == "huber":
-        return np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
-    if robust == "cauchy":
-        return 1.0 / (1.0 + (a / k) ** 2)
-    raise ValueError(f'invalid robust "{robust}" (valid: {", ".join(ROBUST_LOSSES)})')
-
-
-def robust_loss(e: ArrayLike, robust: str, k: float) -> Array:
-    """Loss ``rho(|e|)`` of whitened residual norms ``e``; ``e^2 / 2`` without M-estimator (as gtsam)."""
-    a = np.abs(np.asarray(e, dtype=float))
-    if robust == "none":
-        return 0.5 * a * a
-    if robust == "huber":
-        return np.where(a <= k, 0.5 * a * a, k * a - 0.5 * k * k)
-    if robust == "cauchy":
-        return 0.5 * k * k * np.log1p((a / k) ** 2)
-    raise ValueError(f'invalid robust "{robust}" (valid: {", ".join(ROBUST_LOSSES)})')
+    return noise_model(sigma, 2, robust, k)
 
 
 def hinge_error(h1: Array, h2: Array, dim: int, this: Any, values: Any, jacobians: list | None) -> Array:
     """Error function of :func:`hinge_custom_factor` (bind ``h1``, ``h2``, ``dim`` with ``functools.partial``).
 
-    The variable is a Vector of dimension ``dim`` (1: ``[delta]``, 2: ``[delta, rate]``).
+    The variable is a Vector of dimension ``dim`` (1: ``[delta]``, 2: ``[delta, rate]``); the
+    residual is :func:`hinge_row`.
     """
     x = values.atVector(this.keys()[0])
-    r, jac = hinge_residual(x[0], h1, h2)
+    r0, r1, j0, j1 = hinge_row(float(x[0]), h1[0], h1[1], h2[0], h2[1])
     if jacobians is not None:
         H = np.zeros((2, dim))
-        H[:, 0] = jac
+        H[0, 0], H[1, 0] = j0, j1
         jacobians[0] = H
-    return r
+    return np.array([r0, r1])
 
 
 def hinge_custom_factor(key: int, h1: ArrayLike, h2: ArrayLike, noise: Any, dim: int = 1) -> Any:
-    """The hinge factor as a ``gtsam.CustomFactor`` with the analytic Jacobian (reference).
+    """The hinge factor as a ``gtsam.CustomFactor`` calling :func:`hinge_row`.
 
     Parameters
     ----------
@@ -215,19 +294,17 @@ def hinge_jacobian_factor(key: int, delta0: float, h1: ArrayLike, h2: ArrayLike,
                           robust: str = "none", k: float | None = None, dim: int = 1) -> Any:
     """Linearisation of the hinge factor at ``delta0`` as a built-in ``gtsam.JacobianFactor``.
 
-    The same system ``NoiseModelFactor::linearize`` produces: ``A dx = b`` with
-    ``A = dr/ddelta / sigma``, ``b = -r / sigma``, both scaled by ``sqrt(w)`` for an
-    M-estimator (``w`` from the whitened residual norm), unit noise.
+    The same system ``NoiseModelFactor::linearize`` produces: ``A dx = b`` with the
+    whitened ``A = J / sigma``, ``b = -r / sigma`` of :func:`hinge_whitened`, both scaled by
+    ``sqrt(w)`` for an M-estimator, unit noise.
     """
-    kk = ROBUST_LOSSES[robust] if k is None else float(k)
-    r, jac = hinge_residual(float(delta0), np.asarray(h1, float).reshape(2), np.asarray(h2, float).reshape(2))
-    e = float(np.linalg.norm(r)) / sigma
-    sw = math.sqrt(float(robust_weight(e, robust, kk)))
+    a = np.asarray(h1, float).reshape(2)
+    b = np.asarray(h2, float).reshape(2)
+    r0, r1, j0, j1, _, w = hinge_whitened(float(delta0), a[0], a[1], b[0], b[1], hinge_params(sigma, robust, k))
+    sw = math.sqrt(w)
     A = np.zeros((2, dim))
-    A[:, 0] = jac * (sw / sigma)
-    return gtsam.JacobianFactor(int(key), A, -r * (sw / sigma), gtsam.noiseModel.Unit.Create(2))
-
-
+    A[0, 0], A[1, 0] = j0 * sw, j1 * sw
+    return gtsam.JacobianFactor(int(key), A, -np.array([r0, r1]) * sw, gtsam.noiseModel.Unit.Create(2))
 def hinge_prior_rot2(key: int, h1: ArrayLike, h2: ArrayLike, sigma: float) -> Any:
     """Arc form of the hinge factor on a ``gtsam.Rot2``: ``PriorFactorRot2(delta_raw, sigma / sqrt(|h1||h2|))``.
 
@@ -246,7 +323,7 @@ def hinge_prior_rot2(key: int, h1: ArrayLike, h2: ArrayLike, sigma: float) -> An
 
 def linearize_hinge(delta: ArrayLike, h1: ArrayLike, h2: ArrayLike, sigma: float, robust: str = "none",
                     k: float | None = None) -> tuple[Array, Array, Array]:
-    """Vectorised Gauss-Newton linearisation of the hinge factors of all samples.
+    """Gauss-Newton linearisation of the hinge factors of all samples (:func:`hinge_rows`).
 
     Parameters
     ----------
@@ -268,14 +345,10 @@ def linearize_hinge(delta: ArrayLike, h1: ArrayLike, h2: ArrayLike, sigma: float
     cost : (N,)
         ``rho(|r| / sigma)``, the factor's error as ``gtsam`` reports it.
     """
-    kk = ROBUST_LOSSES[robust] if k is None else float(k)
-    r, jac = hinge_residual(delta, h1, h2)
-    ok = np.isfinite(r).all(axis=-1)
-    r = np.where(ok[..., None], r, 0.0)
-    jac = np.where(ok[..., None], jac, 0.0)
-    e = np.linalg.norm(r, axis=-1) / sigma
-    w = robust_weight(e, robust, kk)
-    hess = w * np.sum(jac * jac, axis=-1) / sigma**2
-    grad = w * np.sum(jac * r, axis=-1) / sigma**2
-    cost = np.where(ok, robust_loss(e, robust, kk), 0.0)
-    return hess, grad, cost
+    d = np.ascontiguousarray(np.asarray(delta, dtype=float).reshape(-1))
+    a = np.ascontiguousarray(np.asarray(h1, dtype=float).reshape(-1, 2))
+    b = np.ascontiguousarray(np.asarray(h2, dtype=float).reshape(-1, 2))
+    n = d.size
+    r, J, rho, w = np.empty((n, 2)), np.empty((n, 2)), np.empty(n), np.empty(n)
+    hinge_rows(d, a, b, hinge_params(sigma, robust, k), r, J, rho, w)
+    return w * np.sum(J * J, axis=1), w * np.sum(J * r, axis=1), rho

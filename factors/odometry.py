@@ -44,7 +44,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["increment", "heading_increments", "odometry_path", "odometry_offset", "tilt_scale"]
+__all__ = ["increment", "heading_increments", "odometry_path", "odometry_offset", "tilt_factor", "tilt_scale"]
 
 Array = NDArray[np.float64]
 
@@ -125,10 +125,26 @@ def odometry_offset(quat1: ArrayLike, gyr1: ArrayLike, quat2: ArrayLike, gyr2: A
     return odometry_path(quat1, gyr1, quat2, gyr2, t, bias1, bias2)[0]
 
 
+@numba.njit(cache=True)
+def tilt_factor(j1z, j2z, ratio):  # pragma: no cover - compiled
+    """``sigma / sigma_k = 1 / sqrt(1 + ratio^2 (j1z^2 + j2z^2))`` of one sample, ``ratio = tilt_sigma / sigma``."""
+    return 1.0 / math.sqrt(1.0 + ratio * ratio * (j1z * j1z + j2z * j2z))
+
+
+@numba.njit(cache=True)
+def _tilt_factors(a, b, ratio, out):  # pragma: no cover - compiled
+    for i in range(a.shape[0]):
+        out[i] = tilt_factor(a[i], b[i], ratio)
+
+
 def tilt_scale(j1z: ArrayLike, j2z: ArrayLike, sigma: float, tilt_sigma: float) -> Array:
-    """Per-sample factor ``sigma / sigma_k`` (N,) for the hinge projections (see the module docstring).
+    """Per-sample factor ``sigma / sigma_k`` (N,) for the hinge projections (module docstring; :func:`tilt_factor`).
 
     ``j1z``, ``j2z`` (N,): vertical components of the joint axis in E1, E2.
     """
     a, b = np.asarray(j1z, dtype=float), np.asarray(j2z, dtype=float)
-    return 1.0 / np.sqrt(1.0 + (tilt_sigma / sigma) ** 2 * (a * a + b * b))
+    shape = np.broadcast_shapes(a.shape, b.shape)
+    out = np.empty(int(np.prod(shape)))
+    _tilt_factors(np.ascontiguousarray(np.broadcast_to(a, shape).reshape(-1)),
+                  np.ascontiguousarray(np.broadcast_to(b, shape).reshape(-1)), float(tilt_sigma) / float(sigma), out)
+    return out.reshape(shape)

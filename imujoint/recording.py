@@ -265,7 +265,12 @@ class Recording:
         return dataclasses.replace(self, **changes)
 
     def slice(self, start: int | None = None, stop: int | None = None) -> Recording:
-        """The samples ``start:stop`` (truth included)."""
+        """The samples ``start:stop``: signals, truth, and the per-sample ``meta`` arrays.
+
+        A ``meta`` entry is per-sample when it is an array whose first dimension is
+        the number of samples ``N`` (and ``N > 1``); it is sliced like the signals.
+        Other entries (scalars, strings, constant vectors) are kept as they are.
+        """
         sl = slice(start, stop)
         kw: dict[str, Any] = {"t": self.t[sl]}
         for name in SIGNAL_FIELDS:
@@ -277,7 +282,13 @@ class Recording:
                 f.name: (None if getattr(self.truth, f.name) is None else getattr(self.truth, f.name)[sl])
                 for f in dataclasses.fields(Truth)
             })
-        return Recording(**kw, axis1=self.axis1, axis2=self.axis2, truth=truth, meta=dict(self.meta))
+        meta = {k: (v[sl] if _per_sample(v, self.n) else v) for k, v in self.meta.items()}
+        return Recording(**kw, axis1=self.axis1, axis2=self.axis2, truth=truth, meta=meta)
+
+
+def _per_sample(value: object, n: int) -> bool:
+    """Whether a ``meta`` entry holds one row per sample (an array of first dimension ``n > 1``)."""
+    return isinstance(value, np.ndarray) and value.ndim >= 1 and n > 1 and value.shape[0] == n
 
 
 @dataclass(frozen=True, kw_only=True)

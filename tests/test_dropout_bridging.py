@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import sim
-from estimators._graph import interval_q_delta
+from estimators.graph.heading import interval_q_delta
 from estimators.fixed_lag import FixedLagSmoother
 from estimators.heading_smoother import HeadingSmoother, HeadingSmootherParams
 from eval.metrics import rmse_deg

@@ -123,9 +123,9 @@ def test_hinge_prior_rot2_equals_chord_to_second_order(rng: np.random.Generator)
 
 
 def test_noise_model_validation() -> None:
-    with pytest.raises(ValueError, match='invalid robust "tukey"'):
+    with pytest.raises(ValueError, match='invalid robust="tukey"'):
         H.hinge_noise_model(0.1, "tukey")
-    with pytest.raises(ValueError, match="invalid drift model"):
+    with pytest.raises(ValueError, match="invalid drift model="):
         D.state_dim("jerk")
 
 

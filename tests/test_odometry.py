@@ -98,7 +98,7 @@ def test_odometry_on_without_gyroscopes_is_an_error(disturbed):
     rec = disturbed[0].replace(gyr1=None)
     with pytest.raises(InputError, match=r'HeadingSmoother\(gyro_odometry="on"\) needs Recording fields gyr1'):
         HeadingSmoother(gyro_odometry="on").run(rec)
-    with pytest.raises(ValueError, match=r'invalid gyro_odometry "yes" \(valid: auto, on, off\)'):
+    with pytest.raises(ValueError, match=r'invalid gyro_odometry="yes" \(valid: auto, on, off\)'):
         HeadingSmoother(gyro_odometry="yes")
     fl = FixedLagSmoother(gyro_odometry="on")
     fl.reset(rec.axis1, rec.axis2)

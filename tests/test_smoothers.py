@@ -179,12 +179,12 @@ def test_near_vertical_smoother_beats_filter() -> None:
     ({"sigma": 0.0}, r"invalid sigma=0.0 \(valid: \(0.0, inf\)\)"),
     ({"q_delta": -1.0}, "invalid q_delta=-1.0"),
     ({"q_rate": 0.0}, "invalid q_rate=0.0"),
-    ({"robust": "tukey"}, 'invalid robust "tukey" \\(valid: none, huber, cauchy\\)'),
-    ({"drift": "jerk"}, 'invalid drift "jerk"'),
-    ({"solver": "cg"}, 'invalid solver "cg"'),
+    ({"robust": "tukey"}, 'invalid robust="tukey" \\(valid: none, huber, cauchy\\)'),
+    ({"drift": "jerk"}, 'invalid drift="jerk"'),
+    ({"solver": "cg"}, 'invalid solver="cg"'),
     ({"max_iter": 0}, "invalid max_iter=0"),
     ({"robust_k": -1.0}, "invalid robust_k=-1.0"),
-    ({"angle_method": "eq12"}, 'invalid angle_method "eq12"'),
+    ({"angle_method": "eq12"}, 'invalid angle_method="eq12"'),
 ])
 def test_params_validation(kw: dict, msg: str) -> None:
     with pytest.raises(ValueError, match=msg):

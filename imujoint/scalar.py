@@ -1,6 +1,6 @@
-"""Scalar quaternion and angle helpers for the compiled (numba) estimator kernels.
+"""Scalar quaternion and angle helpers for compiled (numba) kernels.
 
-One definition each, shared by the filter and the fixed-lag smoother; ``(w, x, y, z)``,
+One definition each, shared by the compiled kernels of imujoint, factors and estimators; ``(w, x, y, z)``,
 Hamilton product, as :mod:`imujoint.quat`.
 """
 
@@ -40,7 +40,8 @@ def rotate(q0, q1, q2, q3, v0, v1, v2):  # pragma: no cover - compiled
 @numba.njit(cache=True, inline="always")
 def wrap_mod(x):  # pragma: no cover - compiled
     """Wrap to (-pi, pi] by the formula of :func:`imujoint.quat.wrap_to_pi`."""
-    return math.pi - ((math.pi - x) % (2.0 * math.pi))
+    r = math.pi - ((math.pi - x) % (2.0 * math.pi))
+    return r + 2.0 * math.pi if r <= -math.pi else r  # mod may round up to 2 pi just above +pi
 
 
 @numba.njit(cache=True, inline="always")

@@ -1,0 +1,414 @@
+"""The heading-offset graph shared by the heading smoothers: parameters, inputs, initial values.
+
+:class:`HeadingGraphParams` are the factor-graph parameters of the batch and fixed-lag
+heading smoothers (on the own core and on gtsam); :func:`uses_odometry`,
+:func:`graph_inputs`, :func:`initial_delta` and :func:`raw_delta_first` turn a
+:class:`~imujoint.Recording` into the inputs of the hinge, drift and prior factors
+(:mod:`factors.hinge`, :mod:`factors.drift`, :mod:`factors.odometry`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from factors.drift import DRIFT_MODELS, DriftParams, whitening_row, Q_DELTA_DEFAULT, Q_DELTA_ODOMETRY, Q_RATE_DEFAULT
+from factors.hinge import ROBUST_LOSSES, HingeParams, hinge_params, hinge_whitened, horizontal_projections
+from factors.odometry import odometry_path
+from imujoint import Recording
+from imujoint.angles import ANGLE_METHODS, correct, heading_offset_row
+from imujoint.checks import check_choice, check_range
+
+from ..base import require_orientations
+from ..heading_filter import HeadingFilter
+from .normal_equations import NormalEquations
+from .optimize import optimize
+
+__all__ = ["HeadingGraphParams", "GraphSpec", "interval_q_delta", "ChainRows", "chain_rows", "alloc_rows",
+           "HeadingProblem", "solve_heading", "SIGMA_DEFAULT", "uses_odometry", "graph_inputs", "initial_delta",
+           "raw_delta_first"]
+
+Array = NDArray[np.float64]
+_ODOMETRY = ("auto", "on", "off")
+
+#: Default hinge residual standard deviation (unitless; about rad of joint-axis direction error).
+SIGMA_DEFAULT = 0.1
+
+
+@dataclass(frozen=True, kw_only=True)
+class GraphSpec:
+    """Coefficients of the heading graph, derived once from :class:`HeadingGraphParams`.
+
+    ``dim`` 1 (random walk) or 2 (constant velocity); ``sigma`` hinge residual std;
+    ``robust``/``k`` M-estimator; ``q_delta`` rad/sqrt(s), ``q_rate`` rad/s/sqrt(s);
+    ``q_delta_gap`` rad/sqrt(s): ``q_delta`` of intervals without an odometry increment;
+    ``prior_std`` (dim,) std of the prior on the first state; ``max_iter``, ``tol`` (rad)
+    of Gauss-Newton.
+    """
+
+    dim: int
+    sigma: float
+    robust: str
+    k: float
+    q_delta: float
+    q_rate: float
+    prior_std: tuple[float, ...]
+    q_delta_gap: float = math.nan
+    max_iter: int
+    tol: float
+
+    @property
+    def model(self) -> str:
+        """Name of the drift model (:data:`factors.drift.DRIFT_MODELS`)."""
+        return "random_walk" if self.dim == 1 else "constant_velocity"
+
+    @property
+    def hinge(self) -> HingeParams:
+        """The hinge factor's parameters as the compiled kernels take them."""
+        return hinge_params(self.sigma, self.robust, self.k)
+
+    @property
+    def drift(self) -> DriftParams:
+        """The drift factor's parameters as the compiled kernels take them (``q_delta`` goes per interval)."""
+        return DriftParams(dim=self.dim, q_rate=float(self.q_rate))
+
+    def prior_information(self) -> Array:
+        """Information matrix (dim, dim) of the prior on the first state."""
+        return np.diag(1.0 / np.asarray(self.prior_std, dtype=float) ** 2)
+
+
+def interval_q_delta(spec: GraphSpec, n: int, gaps: NDArray[np.bool_] | None = None) -> Array:
+    """``q_delta`` per interval, (N,) rad/sqrt(s): entry ``i + 1`` for (t_i, t_i+1] (entry 0 unused).
+
+    ``gaps`` (N-1,) marks the intervals without an odometry increment; they get
+    ``spec.q_delta_gap`` (the orientation-only density), the others ``spec.q_delta``.
+    """
+    q = np.full(max(n, 1), spec.q_delta)
+    if gaps is not None and n > 1:
+        g = np.asarray(gaps, dtype=bool)
+        if g.shape != (n - 1,):
+            raise ValueError(f"interval_q_delta: expected gaps of shape ({n - 1},), got {g.shape}")
+        q[1:][g] = spec.q_delta_gap
+    return q
+
+
+@dataclass(frozen=True, kw_only=True)
+class HeadingGraphParams:
+    """Factor-graph parameters shared by :class:`HeadingSmoother` and the fixed-lag smoother.
+
+    Attributes
+    ----------
+    sigma : float, unitless (about rad)
+        Standard deviation of each component of the hinge residual
+        ``Rz(-delta) h2 - h1``: how far the joint axis may deviate from the
+        measured one (sensor-to-segment error, joint play, inclination error).
+        Default 0.1. The per-sample heading information is ``|h1||h2| / sigma^2``.
+    robust : {"none", "huber", "cauchy"}
+        M-estimator on the hinge residual for approximate hinges and outliers.
+        Default "huber".
+    robust_k : float or None, whitened units
+        Threshold of the M-estimator; None: 1.345 (Huber) or 2.3849 (Cauchy), the
+        95 %-efficiency values. Default None.
+    drift : {"constant_velocity", "random_walk"}
+        Process model of ``delta`` (:mod:`factors.drift`). Default "constant_velocity".
+    q_delta : float or None, rad/sqrt(s)
+        White-noise density of ``delta`` (random walk part); with gyroscope odometry,
+        of ``delta - U``. Default None: 0.001 with odometry
+        (:data:`factors.drift.Q_DELTA_ODOMETRY`), 0.05 without
+        (:data:`factors.drift.Q_DELTA_DEFAULT`).
+    q_rate : float, rad/s/sqrt(s)
+        White-noise density of the drift rate (constant-velocity model only; must be
+        > 0 there). Default 0.001 (gyroscope-bias estimate errors of a few tenths of
+        a deg/s changing over ~30 s).
+    delta0_std : float, rad
+        Standard deviation of the prior on the first ``delta`` (mean: the
+        per-sample offset of eq. 8 at the first sample, 0 if that is a dropout).
+        Default pi (weak; it only keeps the problem well posed).
+    rate0_std : float, rad/s
+        Standard deviation of the zero-mean prior on the first drift rate. Default 0.02.
+    max_iter : int
+        Gauss-Newton iteration limit. Default 50.
+    tol : float, rad
+        Convergence: largest state change of an iteration below ``tol``. Default 1e-10.
+    angle_method : {"eq13", "eq11"}
+        Hinge-angle formula (paper eq. 13 or ISB Euler eq. 11). Default "eq13".
+    gyro_odometry : {"auto", "on", "off"}
+        Use the gyroscopes' odometry of ``delta`` (:mod:`factors.odometry`): the drift
+        model then carries only the slow bias-difference term, and ``delta`` may
+        follow a disturbance as fast as the orientation estimates do. "auto"
+        (default): when the recording has ``gyr1`` and ``gyr2`` (they must be the
+        samples the orientations were computed from; ``bias1``/``bias2``, the
+        bias estimates the orientation stage subtracted, are used where present).
+    tilt_sigma : float, unitless (about rad)
+        Inclination error of the orientations, entering the hinge residual as
+        ``tilt_sigma |j_z|`` per sensor (:func:`factors.odometry.tilt_scale`); 0
+        switches the weighting off. Default 0.1.
+    q_delta_gap : float or None, rad/sqrt(s)
+        With gyroscope odometry: white-noise density of ``delta - U`` over intervals
+        without an odometry increment (a dropout of a gyroscope or an orientation),
+        where the heading offset may change unobserved. Default None: 0.05, the
+        orientation-only density (:data:`factors.drift.Q_DELTA_DEFAULT`).
+    """
+
+    sigma: float = SIGMA_DEFAULT
+    robust: str = "huber"
+    robust_k: float | None = None
+    drift: str = "constant_velocity"
+    q_delta: float | None = None
+    q_rate: float = Q_RATE_DEFAULT
+    delta0_std: float = math.pi
+    rate0_std: float = 0.02
+    max_iter: int = 50
+    tol: float = 1e-10
+    angle_method: str = "eq13"
+    gyro_odometry: str = "auto"
+    tilt_sigma: float = 0.1
+    q_delta_gap: float | None = None
+
+    def __post_init__(self) -> None:
+        check_range("sigma", self.sigma, 0.0, math.inf, lo_open=True)
+        check_choice("gyro_odometry", self.gyro_odometry, _ODOMETRY)
+        check_range("tilt_sigma", self.tilt_sigma, 0.0, math.inf)
+        check_choice("robust", self.robust, ROBUST_LOSSES)
+        if self.robust_k is not None:
+            check_range("robust_k", self.robust_k, 0.0, math.inf, lo_open=True)
+        check_choice("drift", self.drift, DRIFT_MODELS)
+        if self.q_delta is not None:
+            check_range("q_delta", self.q_delta, 0.0, math.inf, lo_open=True)
+        if self.q_delta_gap is not None:
+            check_range("q_delta_gap", self.q_delta_gap, 0.0, math.inf, lo_open=True)
+        # the constant-velocity model needs a positive rate density (its covariance is singular otherwise)
+        check_range("q_rate", self.q_rate, 0.0, math.inf, lo_open=self.drift == "constant_velocity")
+        check_range("delta0_std", self.delta0_std, 0.0, math.inf, lo_open=True)
+        check_range("rate0_std", self.rate0_std, 0.0, math.inf, lo_open=True)
+        check_range("max_iter", self.max_iter, 1, math.inf, integer=True)
+        check_range("tol", self.tol, 0.0, math.inf, lo_open=True)
+        check_choice("angle_method", self.angle_method, ANGLE_METHODS)
+
+    def graph_spec(self, odometry: bool = False) -> GraphSpec:
+        """Coefficients derived once from the parameters (``odometry``: whether gyroscope odometry is used)."""
+        dim = DRIFT_MODELS[self.drift]
+        k = ROBUST_LOSSES[self.robust] if self.robust_k is None or self.robust == "none" else float(self.robust_k)
+        qd = self.q_delta if self.q_delta is not None else (Q_DELTA_ODOMETRY if odometry else Q_DELTA_DEFAULT)
+        qg = self.q_delta_gap if self.q_delta_gap is not None else Q_DELTA_DEFAULT
+        return GraphSpec(dim=dim, sigma=float(self.sigma), robust=self.robust, k=k, q_delta=float(qd),
+                         q_rate=float(self.q_rate), prior_std=(float(self.delta0_std), float(self.rate0_std))[:dim],
+                         max_iter=int(self.max_iter), tol=float(self.tol), q_delta_gap=float(qg))
+
+
+
+def uses_odometry(rec: Recording, setting: str, who: str) -> bool:
+    """Whether gyroscope odometry applies to ``rec`` under ``setting`` ("auto", "on", "off").
+
+    "auto": when both gyroscopes are present with at least one valid (non-NaN) row each.
+    """
+    have = rec.gyr1 is not None and rec.gyr2 is not None
+    if setting == "on" and not have:
+        rec.require("gyr1", "gyr2", who=f'{who}(gyro_odometry="on")')
+    if setting == "auto" and have:
+        assert rec.gyr1 is not None and rec.gyr2 is not None
+        have = bool(np.isfinite(rec.gyr1[:, 0]).any() and np.isfinite(rec.gyr2[:, 0]).any())
+    return have and setting != "off"
+
+
+def graph_inputs(rec: Recording, params: HeadingGraphParams, who: str,
+                 odometry: bool) -> tuple[Array, Array, Array, Array, NDArray[np.bool_] | None]:
+    """``h1, h2`` (N, 2) of the hinge factor, the odometry path ``U`` (N,) rad, sensor-2 orientations in
+    the odometry frame ``Rz(-U) quat2`` (N, 4), and the odometry's gaps (N-1,) bool (None without odometry).
+
+    The graph estimates ``eps = delta - U``; with odometry off, ``U = 0``. ``h1``, ``h2``
+    carry the inclination weighting when ``tilt_sigma > 0``.
+    """
+    q1, q2, j1, j2 = require_orientations(rec, who)
+    gaps = None
+    if odometry:
+        U, gaps = odometry_path(q1, rec.gyr1, q2, rec.gyr2, rec.t, rec.bias1, rec.bias2)
+        q2e = correct(q2, U)
+    else:
+        U, q2e = np.zeros(rec.n), np.asarray(q2)
+    h1, h2 = horizontal_projections(q1, q2e, j1, j2, params.tilt_sigma / params.sigma)
+    return h1, h2, U, q2e, gaps
+
+
+def initial_delta(rec: Recording, raw_first: float) -> Array:
+    """Unwrapped initial ``delta`` (N,) rad: the paper's filter, gaps filled, unwrapped.
+
+    Samples before the filter's first update take its first value; a recording
+    without any valid sample gets ``raw_first`` (0 if NaN).
+    """
+    d = np.array(HeadingFilter().run(rec).delta, dtype=float)
+    ok = np.isfinite(d)
+    if not ok.any():
+        return np.full(rec.n, 0.0 if not math.isfinite(raw_first) else raw_first)
+    first = int(np.flatnonzero(ok)[0])
+    d[:first] = d[first]
+    idx = np.maximum.accumulate(np.where(np.isfinite(d), np.arange(d.size), 0))
+    d = d[idx]
+    return np.unwrap(d)
+
+
+def raw_delta_first(h1: Array, h2: Array) -> float:
+    """Eq. (8) at the first sample (rad), 0 if that sample is a dropout or the axis is vertical."""
+    a, b = h1[0], h2[0]
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        return 0.0
+    return float(heading_offset_row(a[0], a[1], b[0], b[1]))
+
+
+# --------------------------------------------------------------------------------------
+# the heading graph on the core: every factor's whitened rows at a state, from factors/
+# --------------------------------------------------------------------------------------
+
+class ChainRows(NamedTuple):
+    """Whitened residual rows of the heading chain (workspace of :func:`chain_rows`).
+
+    Hinge (one per sample): ``hr`` (n, 2), ``hJ`` (n, 2, d) d/dx_k, ``hw`` (n,) IRLS weight (0:
+    no factor). Drift (one per interval): ``dr`` (n-1, d), ``dJ0``, ``dJ1`` (n-1, d, d).
+    Prior on ``x_0``: ``pr`` (1, d), ``pJ`` (1, d, d).
+    """
+
+    hr: np.ndarray
+    hJ: np.ndarray
+    hw: np.ndarray
+    dr: np.ndarray
+    dJ0: np.ndarray
+    dJ1: np.ndarray
+    pr: np.ndarray
+    pJ: np.ndarray
+
+
+def alloc_rows(n: int, d: int) -> ChainRows:
+    """A :class:`ChainRows` workspace for ``n`` states of dimension ``d``."""
+    m = max(n - 1, 0)
+    return ChainRows(hr=np.zeros((n, 2)), hJ=np.zeros((n, 2, d)), hw=np.zeros(n), dr=np.zeros((m, d)),
+                     dJ0=np.zeros((m, d, d)), dJ1=np.zeros((m, d, d)), pr=np.zeros((1, d)), pJ=np.zeros((1, d, d)))
+
+
+@numba.njit(cache=True)
+def chain_rows(x, n, t, h1, h2, qd, hp, dp, prior_mean, prior_R, rows):  # pragma: no cover - compiled
+    """Fill ``rows`` (:class:`ChainRows`) with the factors of states ``x[:n]`` (n, >= d); returns the robust cost.
+
+    ``t`` (n,) s; ``h1``, ``h2`` (n, 2) hinge projections (a non-finite row: no hinge factor);
+    ``qd`` (n,) ``q_delta`` of the interval ending at each sample (entry 0 unused); ``hp``
+    :class:`factors.hinge.HingeParams`; ``dp`` :class:`factors.drift.DriftParams`; the prior
+    ``|prior_R (x_0 - prior_mean)|^2 / 2`` (``prior_R^T prior_R`` its information, (d, d)).
+    The cost is ``sum rho(hinge) + |drift|^2 / 2 + |prior|^2 / 2``, gtsam's ``graph.error``.
+    """
+    d = dp.dim
+    cost = 0.0
+    for i in range(n):
+        a0, a1, b0, b1 = h1[i, 0], h1[i, 1], h2[i, 0], h2[i, 1]
+        for c in range(d):
+            rows.hJ[i, 0, c] = 0.0
+            rows.hJ[i, 1, c] = 0.0
+        if math.isfinite(a0) and math.isfinite(a1) and math.isfinite(b0) and math.isfinite(b1):
+            r0, r1, j0, j1, rho, w = hinge_whitened(x[i, 0], a0, a1, b0, b1, hp)
+            rows.hr[i, 0], rows.hr[i, 1] = r0, r1
+            rows.hJ[i, 0, 0], rows.hJ[i, 1, 0] = j0, j1
+            rows.hw[i] = w
+            cost += rho
+        else:
+            rows.hr[i, 0] = rows.hr[i, 1] = rows.hw[i] = 0.0
+    A0 = np.zeros((2, 2))
+    A1 = np.zeros((2, 2))
+    for i in range(n - 1):
+        whitening_row(t[i + 1] - t[i], qd[i + 1], dp, A0, A1)
+        for a in range(d):
+            e = 0.0
+            for b in range(d):
+                e += A0[a, b] * x[i, b] + A1[a, b] * x[i + 1, b]
+                rows.dJ0[i, a, b] = A0[a, b]
+                rows.dJ1[i, a, b] = A1[a, b]
+            rows.dr[i, a] = e
+            cost += 0.5 * e * e
+    for a in range(d):
+        e = 0.0
+        for b in range(d):
+            e += prior_R[a, b] * (x[0, b] - prior_mean[b])
+            rows.pJ[0, a, b] = prior_R[a, b]
+        rows.pr[0, a] = e
+        cost += 0.5 * e * e
+    return cost
+
+
+class HeadingProblem:
+    """The heading graph of a recording as a :class:`~estimators.graph.optimize.GraphProblem`.
+
+    States ``x`` (n, d): ``[delta]`` or ``[delta, rate]`` (unwrapped, rad and rad/s, a vector
+    space: retract is ``x + dx``). Factors from :mod:`factors` through :func:`chain_rows`: a hinge
+    factor per valid sample, a drift factor per interval, a prior on ``x_0``.
+
+    Parameters
+    ----------
+    t : (n,) s
+    h1, h2 : (n, 2)
+        Hinge projections (NaN rows: no hinge factor).
+    prior_mean : float, rad
+        Mean of the prior on the first ``delta`` (the rate prior has mean 0).
+    spec : GraphSpec
+    gaps : (n-1,) bool, optional
+        Intervals without an odometry increment (their drift uses ``spec.q_delta_gap``).
+    """
+
+    def __init__(self, t: Array, h1: Array, h2: Array, prior_mean: float, spec: GraphSpec,
+                 gaps: NDArray[np.bool_] | None = None) -> None:
+        self.n, self.d = int(np.size(t)), spec.dim
+        self.t = np.ascontiguousarray(t, dtype=float)
+        self.h1 = np.ascontiguousarray(h1, dtype=float)
+        self.h2 = np.ascontiguousarray(h2, dtype=float)
+        self.qd = interval_q_delta(spec, self.n, gaps)
+        self.hp, self.dp = spec.hinge, spec.drift
+        self.prior_mean = np.zeros(self.d)
+        self.prior_mean[0] = prior_mean
+        self.prior_R = np.diag(1.0 / np.asarray(spec.prior_std, dtype=float))
+        self.rows = alloc_rows(self.n, self.d)
+        self._k = np.arange(self.n)
+        self._at: tuple[Array, float] | None = None  # the state the rows were last evaluated at, and the cost
+
+    def cost(self, x: Array) -> float:
+        """Robust cost at ``x`` (n, d), as gtsam's ``graph.error``."""
+        c = float(chain_rows(x, self.n, self.t, self.h1, self.h2, self.qd, self.hp, self.dp, self.prior_mean,
+                             self.prior_R, self.rows))
+        self._at = (x, c)
+        return c
+
+    def linearize(self, x: Array) -> tuple[NormalEquations, float]:
+        """Normal equations and cost at ``x``, both from the same rows (not re-evaluated at the state just costed)."""
+        c = self._at[1] if self._at is not None and self._at[0] is x else self.cost(x)
+        R = self.rows
+        ne = NormalEquations(self.n, self.d)
+        ne.add(self._k, R.hr, J0=R.hJ, w=R.hw)
+        if self.n > 1:
+            ne.add(self._k[:-1], R.dr, J0=R.dJ0, J1=R.dJ1)
+        ne.add(self._k[:1], R.pr, J0=R.pJ)
+        return ne, c
+
+    def retract(self, x: Array, dx: Array, dp: Array) -> Array:
+        return x + dx
+
+
+def solve_heading(t: Array, h1: Array, h2: Array, x0: Array, prior_mean: float, spec: GraphSpec,
+                  want_std: bool = True, gaps: NDArray[np.bool_] | None = None) -> tuple[Array, Array | None, dict]:
+    """Minimise the heading graph from ``x0`` (n, dim) by Gauss-Newton on the core (:func:`optimize`).
+
+    Returns the states (n, dim), the marginal std of ``delta`` (n,) rad (or None) and
+    ``info``: ``iterations``, ``converged``, ``reason``, ``final_error`` (the robust cost),
+    ``solve_time`` (s), ``solver`` ("banded").
+    """
+    t0 = time.perf_counter()
+    prob = HeadingProblem(t, h1, h2, prior_mean, spec, gaps)
+    x, oi = optimize(prob, np.array(x0, dtype=float).reshape(prob.n, prob.d), max_iter=spec.max_iter, tol=spec.tol,
+                     method="gn")
+    std = None
+    if want_std:
+        assert oi.normal_equations is not None
+        std = np.sqrt(oi.normal_equations.marginals().x[:, 0, 0])
+    info = {"iterations": oi.iterations, "converged": oi.converged, "reason": oi.reason,
+            "final_error": oi.cost, "solve_time": time.perf_counter() - t0, "solver": "banded"}
+    return x, std, info
