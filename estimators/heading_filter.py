@@ -30,7 +30,9 @@ from imujoint import Estimate, Recording
 from imujoint.angles import axis_to_z
 from imujoint.recording import InputError
 
-from imujoint.scalar import qmul, rotate, wrap
+from factors.hinge import hinge_input_row
+from imujoint.angles import angle_row, correct_row, heading_offset_row, rating_row, relative_row
+from imujoint.scalar import wrap
 from .base import check_params_field, check_step_time, require_orientations, step_quat
 
 __all__ = ["HeadingFilter", "HeadingFilterParams", "HeadingFilterState", "FilterStep"]
@@ -95,8 +97,7 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
     started = state[2] != 0.0
     for k in range(t.shape[0]):
         a0, a1, a2, a3 = q1[k, 0], q1[k, 1], q1[k, 2], q1[k, 3]
-        b0, b1, b2, b3 = q2[k, 0], q2[k, 1], q2[k, 2], q2[k, 3]
-        if not (math.isfinite(a0) and math.isfinite(b0)):  # dropout: hold the estimate
+        if not (math.isfinite(a0) and math.isfinite(q2[k, 0])):  # dropout: hold the estimate
             out_raw[k] = math.nan
             out_rating[k] = math.nan
             out_delta[k] = delta_f if started else math.nan
@@ -106,10 +107,9 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
             out_q2[k, 2] = math.nan
             out_q2[k, 3] = math.nan
             continue
-        e10, e11, _ = rotate(a0, a1, a2, a3, j1[0], j1[1], j1[2])
-        e20, e21, _ = rotate(b0, b1, b2, b3, j2[0], j2[1], j2[2])
-        d = wrap(math.atan2(e21, e20) - math.atan2(e11, e10))
-        r = min(math.sqrt(e10 * e10 + e11 * e11), math.sqrt(e20 * e20 + e21 * e21))
+        e10, e11, e20, e21 = hinge_input_row(q1[k], q2[k], j1, j2, 0.0)
+        d = heading_offset_row(e10, e11, e20, e21)
+        r = rating_row(e10, e11, e20, e21)
         if not started:
             delta_f = d
             started = True
@@ -122,22 +122,13 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
                 inn = -clip
             delta_f = wrap(delta_f + r * g * inn)
         t_last = t[k]
-        # corrected quat2 = Rz(-delta_f) * q2
-        c = math.cos(0.5 * delta_f)
-        s = -math.sin(0.5 * delta_f)
-        c0, c1, c2, c3 = qmul(c, 0.0, 0.0, s, b0, b1, b2, b3)
+        c0, c1, c2, c3 = correct_row(q2[k], delta_f)
         out_q2[k, 0] = c0
         out_q2[k, 1] = c1
         out_q2[k, 2] = c2
         out_q2[k, 3] = c3
-        # q_rel = (q1 r1)^-1 (q2c r2)
-        s10, s11, s12, s13 = qmul(a0, a1, a2, a3, r1[0], r1[1], r1[2], r1[3])
-        s20, s21, s22, s23 = qmul(c0, c1, c2, c3, r2[0], r2[1], r2[2], r2[3])
-        w, x, y, z = qmul(s10, -s11, -s12, -s13, s20, s21, s22, s23)
-        if angle_method == 0:
-            out_angle[k] = wrap(2.0 * math.atan2(z, w))
-        else:
-            out_angle[k] = math.atan2(2.0 * z * w - 2.0 * y * x, w * w + y * y - x * x - z * z)
+        w, x, y, z = relative_row(a0, a1, a2, a3, c0, c1, c2, c3, r1, r2)
+        out_angle[k] = angle_row(w, x, y, z, angle_method)
         out_delta[k] = delta_f
         out_raw[k] = d
         out_rating[k] = r

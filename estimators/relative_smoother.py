@@ -19,9 +19,10 @@ joint axis in E1, ``jE1 = q1 j1``, and the corrected axis of sensor 2,
 3. smooths ``eps(t)`` in one linear least-squares problem over the recording:
    the linearised hinge residual ``jE2 + eps x jE2 - jE1`` per sample (std
    ``sigma``) and a random walk of ``eps`` (densities ``tilt_q`` for the two
-   horizontal components, ``heading_q`` for the vertical one), solved as a banded
-   (block-tridiagonal) system in O(N); gtsam's elimination of the same Gaussian
-   factor graph is the cross-check (``solver="gtsam"``),
+   horizontal components, ``heading_q`` for the vertical one), the factors of
+   :mod:`factors.tilt`, solved on the core (:mod:`estimators.graph.relative`:
+   block-tridiagonal elimination of 3-D states, O(N)); gtsam's Gauss-Newton on the
+   same factors is the cross-check (``solver="gtsam"``),
 
 and corrects sensor 2 by ``exp(eps) Rz(-delta)``. The hinge angle uses the
 recording's axes, like every other estimator.
@@ -36,16 +37,18 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
+
+from factors.tilt import TiltParams
 
 from imujoint import Estimate, Recording
 from imujoint import quat as Q
 from imujoint.angles import correct, joint_angle
-from imujoint.checks import is_integer
+from imujoint.checks import check_bool, check_choice, check_range
 from imujoint.recording import InputError
 
-from .base import check_params_field, require_orientations
+from .base import require_orientations
+from .graph.relative import solve_relative, solve_relative_gtsam
 from .heading_smoother import HeadingSmoother
 
 __all__ = ["RelativeSmootherParams", "RelativeSmoother", "hinge_axes", "smooth_relative_rotation"]
@@ -53,14 +56,6 @@ __all__ = ["RelativeSmootherParams", "RelativeSmoother", "hinge_axes", "smooth_r
 Array = NDArray[np.float64]
 
 _SOLVERS = ("banded", "gtsam")
-
-
-def _skew(v: Array) -> Array:
-    s = np.zeros(v.shape[:-1] + (3, 3))
-    s[..., 0, 1], s[..., 0, 2] = -v[..., 2], v[..., 1]
-    s[..., 1, 0], s[..., 1, 2] = v[..., 2], -v[..., 0]
-    s[..., 2, 0], s[..., 2, 1] = -v[..., 1], v[..., 0]
-    return s
 
 
 def hinge_axes(quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike, axis2: ArrayLike,
@@ -94,19 +89,6 @@ def hinge_axes(quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike, axis2: Arra
     return j1, j2, int(big.sum())
 
 
-def _system(t: Array, jE1: Array, jE2: Array, sigma: float, tilt_q: float, heading_q: float,
-            prior_std: float) -> tuple[Array, Array, Array, Array]:
-    """Blocks of the linear problem: hinge rows (N, 3, 3) and targets (N, 3), drift whitening (N-1, 3), prior (3,)."""
-    valid = np.isfinite(jE1).all(axis=1) & np.isfinite(jE2).all(axis=1)
-    v = np.where(valid[:, None], jE2, 0.0)
-    M = -_skew(v) / sigma  # eps x v = -[v]x eps; zero rows where there is no measurement
-    y = np.where(valid[:, None], jE1 - v, 0.0) / sigma
-    dt = np.diff(t)
-    dens = np.array([tilt_q, tilt_q, heading_q])
-    W = 1.0 / (dens[None, :] * np.sqrt(dt)[:, None])  # (N-1, 3) whitening of eps_{k+1} - eps_k
-    return M, y, W, np.full(3, 1.0 / prior_std)
-
-
 def smooth_relative_rotation(t: ArrayLike, jE1: ArrayLike, jE2: ArrayLike, *, sigma: float = 0.1,
                              tilt_q: float = 0.01, heading_q: float = 0.0003, prior_std: float = 0.1,
                              solver: str = "banded") -> Array:
@@ -115,57 +97,20 @@ def smooth_relative_rotation(t: ArrayLike, jE1: ArrayLike, jE2: ArrayLike, *, si
     ``t`` (N,) s; ``jE1``, ``jE2`` (N, 3) the joint axis of each sensor in E1 (NaN rows:
     no measurement). Minimises ``sum |jE2 + eps x jE2 - jE1|^2 / sigma^2`` + the random
     walk of ``eps`` (``tilt_q`` for x, y, ``heading_q`` for z, rad/sqrt(s)) + a zero-mean
-    prior of std ``prior_std`` rad on ``eps_0``. ``solver``: "banded" (scipy's banded
-    Cholesky, O(N)) or "gtsam" (gtsam's sequential elimination of the same Gaussian
-    factor graph; slow, the cross-check).
+    prior of std ``prior_std`` rad on ``eps_0`` (the factors of :mod:`factors.tilt`).
+    ``solver``: "banded" (Gauss-Newton on the core, block-tridiagonal elimination, O(N))
+    or "gtsam" (gtsam's Gauss-Newton on the same factors as a NonlinearFactorGraph; slow,
+    the cross-check).
     """
-    if solver not in _SOLVERS:
-        raise ValueError(f'invalid solver "{solver}" (valid: {", ".join(_SOLVERS)})')
+    check_choice("solver", solver, _SOLVERS)
     tt = np.asarray(t, dtype=float)
     a, b = np.asarray(jE1, dtype=float), np.asarray(jE2, dtype=float)
     n = tt.size
     if a.shape != (n, 3) or b.shape != (n, 3):
         raise InputError(f"smooth_relative_rotation: expected jE1, jE2 of shape ({n}, 3), got {a.shape}, {b.shape}")
-    M, y, W, P = _system(tt, a, b, sigma, tilt_q, heading_q, prior_std)
-    if solver == "gtsam":
-        return _solve_gtsam(M, y, W, P)
-    # normal equations, block tridiagonal with 3x3 blocks: H = blkdiag(M^T M) + drift + prior
-    D = np.einsum("kia,kib->kab", M, M)
-    g = np.einsum("kia,ki->ka", M, y)
-    w2 = W * W
-    D[:-1] += np.einsum("ka,ab->kab", w2, np.eye(3))
-    D[1:] += np.einsum("ka,ab->kab", w2, np.eye(3))
-    D[0] += np.diag(P * P)
-    # lower banded storage for solveh_banded: ab[u, j] = H[j + u, j], bandwidth 5 (3x3 blocks, tridiagonal)
-    N3 = 3 * n
-    ab = np.zeros((6, N3))
-    for r in range(3):
-        for c in range(r + 1):
-            ab[r - c, np.arange(n) * 3 + c] = D[:, r, c]
-    if n > 1:
-        for c in range(3):  # off-diagonal blocks -diag(w2): H[3(k+1)+c, 3k+c]
-            ab[3, np.arange(n - 1) * 3 + c] = -w2[:, c]
-    x = scipy.linalg.solveh_banded(ab, g.reshape(-1), lower=True, check_finite=False)
-    return x.reshape(n, 3)
-
-
-def _solve_gtsam(M: Array, y: Array, W: Array, P: Array) -> Array:
-    import gtsam
-
-    n = M.shape[0]
-    g = gtsam.GaussianFactorGraph()
-    u3 = gtsam.noiseModel.Unit.Create(3)
-    g.add(gtsam.JacobianFactor(0, np.diag(P), np.zeros(3), u3))
-    for k in range(n):
-        if np.any(M[k]):
-            g.add(gtsam.JacobianFactor(k, M[k], y[k], u3))
-        if k + 1 < n:
-            g.add(gtsam.JacobianFactor(k, -np.diag(W[k]), k + 1, np.diag(W[k]), np.zeros(3), u3))
-    ordering = gtsam.Ordering()
-    for k in range(n):
-        ordering.push_back(k)
-    sol = g.eliminateSequential(ordering).optimize()
-    return np.array([sol.at(k) for k in range(n)]).reshape(n, 3)
+    p = TiltParams(sigma=float(sigma), tilt_q=float(tilt_q), heading_q=float(heading_q), prior_std=float(prior_std))
+    solve = solve_relative if solver == "banded" else solve_relative_gtsam
+    return solve(tt, a, b, p)[0]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -196,7 +141,8 @@ class RelativeSmootherParams:
     solver : {"banded", "gtsam"}
         Solver of the ``eps`` problem. Default "banded".
     heading : dict
-        Parameters of the heading-smoother stage (:class:`HeadingSmoother`). Default: its defaults.
+        Parameters of the heading-smoother stage (:class:`HeadingSmoother`); its ``angle_method``
+        also chooses the hinge-angle formula of the result. Default: its defaults.
     """
 
     tilt_q: float = 0.01
@@ -211,14 +157,10 @@ class RelativeSmootherParams:
 
     def __post_init__(self) -> None:
         for name in ("tilt_q", "heading_q", "sigma", "prior_std", "min_rotation"):
-            check_params_field(name, getattr(self, name), 0.0, math.inf)
-        if not isinstance(self.identify_axes, bool):
-            raise ValueError(f"invalid identify_axes={self.identify_axes!r} (valid: True, False)")
-        it = self.axis_iterations
-        if not is_integer(it) or it < 1:
-            raise ValueError(f"invalid axis_iterations={it!r} (valid: integer >= 1)")
-        if self.solver not in _SOLVERS:
-            raise ValueError(f'invalid solver "{self.solver}" (valid: {", ".join(_SOLVERS)})')
+            check_range(name, getattr(self, name), 0.0, math.inf, lo_open=True)
+        check_bool("identify_axes", self.identify_axes)
+        check_range("axis_iterations", self.axis_iterations, 1, math.inf, integer=True)
+        check_choice("solver", self.solver, _SOLVERS)
         if not isinstance(self.heading, dict):
             raise ValueError(f"invalid heading={self.heading!r} (valid: a dict of HeadingSmoother parameters)")
         HeadingSmoother(**self.heading)  # validates the stage's parameters now

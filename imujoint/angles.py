@@ -31,6 +31,7 @@ __all__ = [
     "heading_offset",
     "heading_offset_row",
     "rating",
+    "rating_row",
     "correct",
     "relative_segment_quat",
     "hinge_angle_eq13",
@@ -89,10 +90,27 @@ def heading_offset(j1e: ArrayLike, j2e: ArrayLike) -> Array:
     return out.reshape(shape)
 
 
+@numba.njit(cache=True)
+def rating_row(h1x, h1y, h2x, h2y):  # pragma: no cover - compiled
+    """Trust rating (eq. 14) of one sample: the smaller norm of the two horizontal projections."""
+    return min(math.sqrt(h1x * h1x + h1y * h1y), math.sqrt(h2x * h2x + h2y * h2y))
+
+
+@numba.njit(cache=True)
+def _rating_rows(a, b, out):  # pragma: no cover - compiled
+    for i in range(a.shape[0]):
+        out[i] = rating_row(a[i, 0], a[i, 1], b[i, 0], b[i, 1])
+
+
 def rating(j1e: ArrayLike, j2e: ArrayLike) -> Array:
-    """Trust rating (eq. 14): the smaller horizontal-projection norm, (N,) in [0, 1]."""
-    a, b = np.asarray(j1e), np.asarray(j2e)
-    return np.minimum(np.hypot(a[..., 0], a[..., 1]), np.hypot(b[..., 0], b[..., 1]))
+    """Trust rating (eq. 14): the smaller horizontal-projection norm, (N,) in [0, 1] (:func:`rating_row`)."""
+    a, b = np.asarray(j1e, dtype=float), np.asarray(j2e, dtype=float)
+    shape = np.broadcast_shapes(a.shape[:-1], b.shape[:-1])
+    aa = np.ascontiguousarray(np.broadcast_to(a[..., :2], shape + (2,)).reshape(-1, 2))
+    bb = np.ascontiguousarray(np.broadcast_to(b[..., :2], shape + (2,)).reshape(-1, 2))
+    out = np.empty(aa.shape[0])
+    _rating_rows(aa, bb, out)
+    return out.reshape(shape)
 
 
 @numba.njit(cache=True)

@@ -61,7 +61,7 @@ def test_relative_rotation_banded_equals_gtsam_elimination():
     x = smooth_relative_rotation(t, a, b)
     y = smooth_relative_rotation(t, a, b, solver="gtsam")
     np.testing.assert_allclose(x, y, atol=1e-10)
-    with pytest.raises(ValueError, match='invalid solver "lu"'):
+    with pytest.raises(ValueError, match='invalid solver="lu"'):
         smooth_relative_rotation(t, a, b, solver="lu")
 
 
@@ -130,7 +130,7 @@ def test_dropouts_and_validation():
     allnan = r.replace(quat1=np.full((r.n, 4), np.nan))
     assert np.isnan(RelativeSmoother().run(allnan).angle).all()
     for kw, msg in (({"tilt_q": 0.0}, "invalid tilt_q=0.0"), ({"axis_iterations": 0}, "invalid axis_iterations=0"),
-                    ({"solver": "lu"}, 'invalid solver "lu"'), ({"heading": {"sigma": -1.0}}, "invalid sigma=-1.0"),
+                    ({"solver": "lu"}, 'invalid solver="lu"'), ({"heading": {"sigma": -1.0}}, "invalid sigma=-1.0"),
                     ({"identify_axes": 1}, "invalid identify_axes=1")):
         with pytest.raises(ValueError, match=msg):
             RelativeSmoother(**kw)
