@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
 
 import gtsam
@@ -136,24 +137,33 @@ def test_dropouts_and_validation():
             RelativeSmoother(**kw)
 
 
-# Measured with `python -m eval.rig` (offset-removed RMSE, deg): RelativeSmoother per trial, and qmt.
-RIG = {"data_1D_01": (0.719, 0.825), "data_1D_02": (0.564, 0.640), "data_1D_03": (0.502, 0.548),
-       "data_1D_04": (0.927, 1.007), "data_1D_05": (1.129, 1.155)}
+# Measured with `python -m eval.rig` (offset-removed RMSE, deg, docs/realdata.md): RelativeSmoother per trial.
+# Upper bounds: the measured value + RIG_MARGIN; qmt, the peer, runs live (not written here).
+RIG = {"data_1D_01": 0.719, "data_1D_02": 0.564, "data_1D_03": 0.502, "data_1D_04": 0.927, "data_1D_05": 1.129}
+RIG_MARGIN = 0.01  # deg: platform-dependent last bits of the axis identification and the solves
+HAVE_QMT = importlib.util.find_spec("qmt") is not None
 
 
 def test_bundled_trial():
-    row = rig.evaluate_trial(rig.REPO / "tests" / "data" / "data_1D_01.mat", {"rel": rig.angle_of("smoother_rel")})
-    assert row["rmse"]["rel"]["offset_removed"] == pytest.approx(RIG["data_1D_01"][0], abs=0.005)
+    row = rig.evaluate_trial(rig.REPO / "tests" / "data" / "data_1D_01.mat", {"rel": rig.angle_of("smoother_rel"),
+                                                                            "smoother": rig.angle_of("smoother")})
+    rel = row["rmse"]["rel"]["offset_removed"]
+    assert rel < RIG["data_1D_01"] + RIG_MARGIN
+    # the tilt stage pays off against the heading smoother alone (measured 0.719 vs 0.79 deg)
+    assert rel < row["rmse"]["smoother"]["offset_removed"] - 0.05
 
 
 def test_five_shared_trials(shared):
     paths = rig.trial_paths(shared)
     if len(paths) != 5:
         pytest.skip(f"expected the five data_1D_*.mat trials in {rig.rig_dir(shared)}, found {len(paths)}")
-    rows = rig.rig_table(paths[1:], {"rel": rig.angle_of("smoother_rel")})
-    got = [RIG["data_1D_01"][0]] + [r["rmse"]["rel"]["offset_removed"] for r in rows[:-1]]
+    methods = {"rel": rig.angle_of("smoother_rel")}
+    if HAVE_QMT:
+        methods["qmt"] = rig.angle_qmt
+    rows = rig.rig_table(paths, methods)
     for r in rows[:-1]:
-        m, q = RIG[r["trial"]]
-        assert r["rmse"]["rel"]["offset_removed"] == pytest.approx(m, abs=0.005)
-        assert r["rmse"]["rel"]["offset_removed"] < q  # better than qmt on every trial
-    assert np.mean(got) <= 0.78
+        got = r["rmse"]["rel"]["offset_removed"]
+        assert got < RIG[r["trial"]] + RIG_MARGIN, r["trial"]
+        if HAVE_QMT:  # better than the live peer on every trial (measured by 0.03-0.11 deg)
+            assert got < r["rmse"]["qmt"]["offset_removed"], r["trial"]
+    assert rows[-1]["rmse"]["rel"]["offset_removed"] <= 0.78  # measured mean 0.768

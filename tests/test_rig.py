@@ -20,25 +20,22 @@ DATA = Path(__file__).resolve().parent / "data"
 FIXTURE = DATA / "data_1D_01.mat"
 HAVE_QMT = importlib.util.find_spec("qmt") is not None
 
-# Measured with `python -m eval.rig` (RMSE in deg, glitch samples excluded, offset removed).
+# Measured with `python -m eval.rig` (offset-removed RMSE in deg, glitch samples excluded; docs/realdata.md).
+# Each estimator's figure is an upper bound: the measured value plus MARGIN. qmt, the peer, is not written here:
+# the tests that compare with it run it live.
 MEASURED = {
-    "data_1D_01": {"none": 0.84, "filter": 0.94, "qmt": 0.83, "mhe": 0.82, "smoother": 0.79,
-                   "smoother_rel": 0.72, "oracle": 0.70,
-                   "n_glitch": 9, "lag_ms": -9.03},
-    "data_1D_02": {"none": 0.69, "filter": 0.77, "qmt": 0.64, "mhe": 0.65, "smoother": 0.63,
-                   "smoother_rel": 0.56, "oracle": 0.59,
-                   "n_glitch": 0, "lag_ms": -4.49},
-    "data_1D_03": {"none": 0.66, "filter": 0.76, "qmt": 0.55, "mhe": 0.58, "smoother": 0.56,
-                   "smoother_rel": 0.50, "oracle": 0.53,
-                   "n_glitch": 0, "lag_ms": -7.72},
-    "data_1D_04": {"none": 3.96, "filter": 1.13, "qmt": 1.01, "mhe": 1.00, "smoother": 0.99,
-                   "smoother_rel": 0.93, "oracle": 0.84,
-                   "n_glitch": 0, "lag_ms": -4.93},
-    "data_1D_05": {"none": 1.50, "filter": 2.22, "qmt": 1.15, "mhe": 1.17, "smoother": 1.15,
-                   "smoother_rel": 1.13, "oracle": 0.96,
-                   "n_glitch": 0, "lag_ms": -3.38},
+    "data_1D_01": {"filter": 0.94, "mhe": 0.82, "smoother": 0.79, "smoother_rel": 0.72, "n_glitch": 9,
+                   "lag_ms": -9.03},
+    "data_1D_02": {"filter": 0.77, "mhe": 0.65, "smoother": 0.63, "smoother_rel": 0.56, "n_glitch": 0,
+                   "lag_ms": -4.49},
+    "data_1D_03": {"filter": 0.76, "mhe": 0.58, "smoother": 0.56, "smoother_rel": 0.50, "n_glitch": 0,
+                   "lag_ms": -7.72},
+    "data_1D_04": {"filter": 1.13, "mhe": 1.00, "smoother": 0.99, "smoother_rel": 0.93, "n_glitch": 0,
+                   "lag_ms": -4.93},
+    "data_1D_05": {"filter": 2.22, "mhe": 1.17, "smoother": 1.15, "smoother_rel": 1.13, "n_glitch": 0,
+                   "lag_ms": -3.38},
 }
-MARGIN = 0.3  # deg
+MARGIN = 0.02  # deg above the measured (two-decimal) figure: rounding plus platform-dependent last bits
 
 
 @pytest.fixture(scope="module")
@@ -55,8 +52,9 @@ def test_fixture_counts(fixture_row):
 
 def test_fixture_filter_rmse(fixture_row):
     r = fixture_row["rmse"]
-    assert r["filter"]["offset_removed"] < MEASURED["data_1D_01"]["filter"] + MARGIN
-    assert r["filter"]["offset_removed"] <= r["none"]["offset_removed"] + MARGIN
+    assert r["filter"]["offset_removed"] < MEASURED["data_1D_01"]["filter"] + MARGIN  # measured 0.94
+    # on this trial the filter's correction does not help (measured 0.94 vs 0.84 without); bound: 0.3 deg worse
+    assert r["filter"]["offset_removed"] <= r["none"]["offset_removed"] + 0.3
     for name in ("none", "filter"):
         assert r[name]["offset_removed"] <= r[name]["raw"] + 1e-12
 
@@ -102,7 +100,8 @@ def test_qmt_sign_convention(oriented):
     good = rmse_deg(a_ours, ref, mask=mask, remove_mean=True)
     wrong = rmse_deg(joint_angle(rec.quat1, rec.quat2, rec.axis1, rec.axis2, delta=-ours), ref, mask=mask,
                      remove_mean=True)
-    assert good < MEASURED["data_1D_01"]["qmt"] + MARGIN
+    # qmt itself, run live in the same test: our sign reproduces its angle (above) and its score
+    assert good == pytest.approx(rmse_deg(a_qmt, ref, mask=mask, remove_mean=True), abs=1e-9)
     assert wrong > 10.0 * good
     # close to the paper's filter on the same data
     assert rmse_deg(a_ours, rig.angle_filter(rec), mask=mask, remove_mean=True) < 1.0
@@ -173,30 +172,36 @@ def test_all_five_shared_trials(shared):
         m = MEASURED[r["trial"]]
         assert r["n_glitch"] == m["n_glitch"], r["trial"]
         assert r["lag_ms"] == pytest.approx(m["lag_ms"], abs=1.0), r["trial"]
-        for name in methods:
-            assert r["rmse"][name]["offset_removed"] == pytest.approx(m[name], abs=MARGIN), (r["trial"], name)
+        for name in ("filter", "mhe", "smoother", "smoother_rel"):
+            assert r["rmse"][name]["offset_removed"] < m[name] + MARGIN, (r["trial"], name)
     mean = rows[-1]["rmse"]
-    # the correction pays off on average; measured means 1.53 / 1.16 / 0.83 deg
+    # the correction pays off on average (measured means 1.53 / 1.16 / 0.83 deg for none / filter / smoother)
     assert mean["filter"]["offset_removed"] < mean["none"]["offset_removed"]
-    if HAVE_QMT:
-        assert mean["qmt"]["offset_removed"] < mean["filter"]["offset_removed"]
     # the batch smoother: far better than the filter, not worse than no correction where the axis is often
-    # vertical (1D_05), within 0.03 deg of the peer on every trial, above the reference-delta oracle
+    # vertical (1D_05), above the reference-delta oracle
     assert mean["smoother"]["offset_removed"] < mean["filter"]["offset_removed"] - 0.25
     r5 = rows[4]["rmse"]
     assert r5["smoother"]["offset_removed"] < r5["none"]["offset_removed"] - 0.2
     for r in rows[:-1]:
         assert r["rmse"]["oracle"]["offset_removed"] < r["rmse"]["smoother"]["offset_removed"]
-        if HAVE_QMT:
-            assert r["rmse"]["smoother"]["offset_removed"] < r["rmse"]["qmt"]["offset_removed"] + 0.03
+    if HAVE_QMT:
+        # against the live peer: qmt better than the paper's filter on average, the batch smoother within 0.03 deg
+        # of qmt on every trial (measured: at most 0.01 above), the relative smoother better on every trial
+        # (measured by 0.03-0.11 deg)
+        assert mean["qmt"]["offset_removed"] < mean["filter"]["offset_removed"]
+        for r in rows[:-1]:
+            q = r["rmse"]["qmt"]["offset_removed"]
+            assert r["rmse"]["smoother"]["offset_removed"] < q + 0.03, r["trial"]
+            assert r["rmse"]["smoother_rel"]["offset_removed"] < q, r["trial"]
 
 
 def test_five_shared_trials_offline_orientations(shared):
-    """The offline-orientation table of docs/smoothers.md: batch smoother mean 0.757, oracle 0.651 (measured)."""
+    """The offline-orientation table (docs/realdata_offline.md): measured batch smoother mean 0.757, oracle 0.651;
+    bounds: the measured mean + 0.01 deg, and the oracle below the smoother."""
     paths = rig.trial_paths(shared)
     if len(paths) != 5:
         pytest.skip(f"expected the five data_1D_*.mat trials in {rig.rig_dir(shared)}, found {len(paths)}")
     methods = {"smoother": rig.METHODS["smoother"], "oracle": rig.angle_oracle}
     mean = rig.rig_table(paths, methods, orientation="vqf6d_offline")[-1]["rmse"]
-    assert mean["smoother"]["offset_removed"] == pytest.approx(0.757, abs=0.005)
-    assert mean["oracle"]["offset_removed"] == pytest.approx(0.651, abs=0.005)
+    assert mean["smoother"]["offset_removed"] < 0.757 + 0.01
+    assert mean["oracle"]["offset_removed"] < mean["smoother"]["offset_removed"]
