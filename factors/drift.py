@@ -64,6 +64,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from imujoint.checks import check_choice
 
+from .registry import FactorSpec, register
+
 __all__ = [
     "whitened_rows",
     "DRIFT_MODELS",
@@ -280,3 +282,29 @@ def state_prior_factor(key: int, mean: ArrayLike, std: ArrayLike) -> Any:
     m = np.atleast_1d(np.asarray(mean, dtype=float))
     s = np.atleast_1d(np.asarray(std, dtype=float))
     return gtsam.PriorFactorVector(int(key), m, gtsam.noiseModel.Diagonal.Sigmas(s))
+
+
+# --- registration (tests/test_factor_registry.py checks it against gtsam) --------------------------------------
+def _residual_of(model: str) -> Any:
+    def residual(data: tuple, x0: Array, x1: Array) -> tuple[Array, list[Array]]:
+        dt, q_delta, q_rate = data
+        A0, A1 = whitened_process(dt, model, q_delta, q_rate)
+        return A0 @ x0 + A1 @ x1, [A0, A1]
+    return residual
+
+
+def _example_of(model: str) -> Any:
+    d = DRIFT_MODELS[model]
+
+    def example(rng: np.random.Generator) -> tuple[tuple, list[Array]]:
+        return (float(rng.uniform(0.005, 0.5)), float(rng.uniform(0.001, 0.1)), 0.002), \
+            [rng.normal(size=d), rng.normal(size=d)]
+    return example
+
+
+register(FactorSpec(name="drift_random_walk", dims=(1, 1), residual=_residual_of("random_walk"),
+                    gtsam_factor=lambda data, keys: random_walk_factor(keys[0], keys[1], data[0], data[1]),
+                    example=_example_of("random_walk")))
+register(FactorSpec(name="drift_constant_velocity", dims=(2, 2), residual=_residual_of("constant_velocity"),
+                    gtsam_factor=lambda data, keys: constant_velocity_factor(keys[0], keys[1], *data),
+                    example=_example_of("constant_velocity")))

@@ -71,6 +71,7 @@ from numpy.typing import ArrayLike, NDArray
 from imujoint.scalar import rotate
 
 from .odometry import tilt_factor
+from .registry import FactorSpec, register
 from .robust import ROBUST_LOSSES, loss_weight, noise_model, robust_code, robust_loss, robust_weight
 
 __all__ = [
@@ -352,3 +353,23 @@ def linearize_hinge(delta: ArrayLike, h1: ArrayLike, h2: ArrayLike, sigma: float
     r, J, rho, w = np.empty((n, 2)), np.empty((n, 2)), np.empty(n), np.empty(n)
     hinge_rows(d, a, b, hinge_params(sigma, robust, k), r, J, rho, w)
     return w * np.sum(J * J, axis=1), w * np.sum(J * r, axis=1), rho
+
+
+# --- registration (tests/test_factor_registry.py checks it against gtsam) --------------------------------------
+def _registered_residual(data: tuple, x: Array) -> tuple[Array, list[Array]]:
+    h1, h2, p = data
+    r0, r1, j0, j1, _, _ = hinge_whitened(float(x[0]), h1[0], h1[1], h2[0], h2[1], p)
+    J = np.zeros((2, x.size))
+    J[:, 0] = j0, j1
+    return np.array([r0, r1]), [J]
+
+
+def _registered_example(rng: np.random.Generator) -> tuple[tuple, list[Array]]:
+    return (rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2), hinge_params(0.1)), [rng.uniform(-3, 3, 2)]
+
+
+register(FactorSpec(
+    name="hinge", dims=(2,), residual=_registered_residual,
+    gtsam_factor=lambda data, keys: hinge_custom_factor(keys[0], data[0], data[1],
+                                                        hinge_noise_model(data[2].sigma), dim=2),
+    example=_registered_example))

@@ -36,6 +36,8 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .registry import FactorSpec, register
+
 __all__ = ["TiltParams", "tilt_hinge_row", "tilt_walk_row", "TiltRows", "alloc_tilt_rows", "tilt_rows",
            "tilt_hinge_error", "tilt_hinge_custom_factor", "tilt_walk_factor", "tilt_prior_factor"]
 
@@ -171,3 +173,29 @@ def tilt_walk_factor(k0: int, k1: int, dt: float, p: TiltParams) -> Any:
 def tilt_prior_factor(key: int, p: TiltParams) -> Any:
     """The zero-mean prior on ``eps_0`` as a built-in ``PriorFactorVector`` (std ``p.prior_std``)."""
     return gtsam.PriorFactorVector(int(key), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, float(p.prior_std)))
+
+
+# --- registration (tests/test_factor_registry.py checks it against gtsam) --------------------------------------
+def _hinge_residual(data: tuple, eps: Array) -> tuple[Array, list[Array]]:
+    a, b, sigma = data
+    r, J = np.zeros(3), np.zeros((3, 3))
+    tilt_hinge_row(np.ascontiguousarray(eps, dtype=float), a, b, r, J)
+    return r / sigma, [J / sigma]
+
+
+def _walk_residual(data: tuple, x0: Array, x1: Array) -> tuple[Array, list[Array]]:
+    dt, p = data
+    s = np.zeros(3)
+    tilt_walk_row(dt, p, s)
+    return (x1 - x0) / s, [-np.diag(1.0 / s), np.diag(1.0 / s)]
+
+
+_P = TiltParams(sigma=0.1, tilt_q=0.01, heading_q=0.0003, prior_std=0.1)
+register(FactorSpec(
+    name="tilt_hinge", dims=(3,), residual=_hinge_residual,
+    gtsam_factor=lambda data, keys: tilt_hinge_custom_factor(keys[0], data[0], data[1], data[2]),
+    example=lambda rng: ((rng.normal(size=3), rng.normal(size=3), 0.1), [0.02 * rng.normal(size=3)])))
+register(FactorSpec(
+    name="tilt_walk", dims=(3, 3), residual=_walk_residual,
+    gtsam_factor=lambda data, keys: tilt_walk_factor(keys[0], keys[1], data[0], data[1]),
+    example=lambda rng: ((float(rng.uniform(0.005, 0.1)), _P), [0.01 * rng.normal(size=3), 0.01 * rng.normal(size=3)])))
