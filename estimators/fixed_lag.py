@@ -46,7 +46,7 @@ from factors.drift import process_row
 from factors.hinge import hinge_input_row
 from factors.odometry import increment, odometry_path
 from imujoint import Estimate, Recording
-from imujoint.angles import ANGLE_METHODS, axis_to_z, correct, heading_offset_row, joint_angle_row
+from imujoint.angles import ANGLE_METHODS, axis_to_z, correct, correct_row, heading_offset_row, joint_angle_row
 from imujoint.checks import check_range
 from imujoint.quat import wrap_to_pi
 from imujoint.recording import InputError
@@ -216,18 +216,17 @@ def _rows_at(x, win, n, hp, dp, rows):  # pragma: no cover - compiled
 @numba.njit(cache=True)
 def _solve_window(win, n, hp, dp, wp, rows):  # pragma: no cover - compiled
     """Gauss-Newton with step halving on the window (states ``win.x[:n]`` updated in place), the rule of
-    :func:`estimators.graph.optimize` (``method="gn"``); ``win.var[:n]`` the marginal variances of ``delta``."""
+    :func:`estimators.graph.optimize` (``method="gn"``); ``win.var[:n]`` the marginal variances of ``delta``
+    from the last factorisation (at the solution, or less than ``tol`` before it). Returns the iterations."""
     d = dp.dim
     x = win.x
     xt = np.zeros((n, d))
     cost = _rows_at(x, win, n, hp, dp, rows)
     it = 0
-    while it < wp.max_iter:
+    D, O, B, C, gx, gp = _system(rows, n, n, d)
+    dx, _, Sinv, W, Spinv, bad, _ = block_solve(D, O, B, C, gx, gp, 0.0, 1.0)
+    while bad < 0 and it < wp.max_iter:
         it += 1
-        D, O, B, C, gx, gp = _system(rows, n, n, d)
-        dx, _, _, _, _, bad, _ = block_solve(D, O, B, C, gx, gp, 0.0, 1.0)
-        if bad >= 0:
-            break
         frac = 1.0
         accepted = False
         c_new = cost
@@ -241,7 +240,7 @@ def _solve_window(win, n, hp, dp, wp, rows):  # pragma: no cover - compiled
                 break
             frac *= 0.5
         if not accepted:
-            cost = _rows_at(x, win, n, hp, dp, rows)
+            _rows_at(x, win, n, hp, dp, rows)
             break
         step = 0.0
         for i in range(n):
@@ -252,11 +251,16 @@ def _solve_window(win, n, hp, dp, wp, rows):  # pragma: no cover - compiled
         cost = c_new
         if step < wp.tol or rel < 1e-12:
             break
-    D, O, B, C, gx, gp = _system(rows, n, n, d)
-    _, _, Sinv, W, Spinv, bad, _ = block_solve(D, O, B, C, gx, gp, 0.0, 1.0)
-    cov = block_marginals(Sinv, O, W, Spinv)[0]
-    for i in range(n):
-        win.var[i] = cov[i, 0, 0] if bad < 0 else math.nan
+        D, O, B, C, gx, gp = _system(rows, n, n, d)
+        dx, _, Sinv, W, Spinv, bad, _ = block_solve(D, O, B, C, gx, gp, 0.0, 1.0)
+    if bad < 0:
+        cov = block_marginals(Sinv, O, W, Spinv)[0]
+        for i in range(n):
+            win.var[i] = cov[i, 0, 0]
+    else:
+        for i in range(n):
+            win.var[i] = math.nan
+    return it
 
 
 @numba.njit(cache=True)
@@ -568,7 +572,7 @@ class FixedLagSmoother:
         gyr2 = None if gyr2 is None else step_gyr(who, "gyr2", gyr2)
         U, qd = self._odometry_step(t, q1[0], q2[0], gyr1, gyr2)
         self._quats.append((t, q1[0], q2[0], U))
-        q2e = correct(q2, np.array([U]))
+        q2e = np.array([correct_row(q2[0], U)])
         new_x, new_var, idx, xs, var = self._process(np.array([t]), q1, q2e, np.array([qd]))
         finals = [self._quats.popleft() for _ in range(idx.size)]
         fq1 = np.array([f[1] for f in finals]).reshape(-1, 4)
