@@ -36,7 +36,7 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
@@ -416,6 +416,19 @@ def _fl_kernel(s, win, rows, out, hp, dp, wp):  # pragma: no cover - compiled
     return n_out
 
 
+def _entry_point(dispatcher: Any, args: tuple) -> Any:
+    """The compiled overload of ``dispatcher`` for the types of ``args`` (after a first call compiled it).
+
+    Calling it directly skips the dispatcher's per-call type resolution, which for the kernel's
+    named tuples of arrays costs more than a one-sample window solve. Falls back to the
+    dispatcher itself where numba does not expose the overload.
+    """
+    try:
+        return dispatcher.overloads[tuple(numba.typeof(a) for a in args)].entry_point
+    except (AttributeError, KeyError, TypeError):
+        return dispatcher
+
+
 class FixedLagSmoother:
     """Fixed-lag (moving-horizon) smoother of the heading offset.
 
@@ -464,6 +477,7 @@ class FixedLagSmoother:
         self._wp = WindowParams(lag=float(self.params.lag), time_eps=TIME_EPS, max_iter=int(self._spec.max_iter),
                                 tol=float(self._spec.tol), prior_std=np.array(self._spec.prior_std, dtype=float))
         self._hp, self._dp = self._spec.hinge, self._spec.drift
+        self._kernel: Any = None  # the compiled kernel for these argument types, resolved at the first call
         if self._win.x.shape[1] != self._spec.dim:
             self._win = new_window(self._win.t.size, self._spec.dim)
 
@@ -512,7 +526,12 @@ class FixedLagSmoother:
                       qd=np.ascontiguousarray(qnew, dtype=float))
         if self._rows is None or self._rows.hw.size != self._win.t.size or self._rows.pr.shape[1] != d:
             self._rows = alloc_rows(self._win.t.size, d)
-        n_out = _fl_kernel(smp, self._win, self._rows, out, self._hp, self._dp, self._wp)
+        args = (smp, self._win, self._rows, out, self._hp, self._dp, self._wp)
+        if self._kernel is None:
+            n_out = _fl_kernel(*args)
+            self._kernel = _entry_point(_fl_kernel, args)
+        else:
+            n_out = self._kernel(*args)
         return out.new_x, out.new_var, out.idx[:n_out], out.x[:n_out], out.var[:n_out]
 
     def _angle(self, q1: Array, q2: Array, delta: Array) -> Array:
