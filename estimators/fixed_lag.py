@@ -45,6 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 from factors.drift import process_row
 from factors.hinge import hinge_input_row
 from factors.odometry import increment, odometry_path
+from factors.rows import ChainRows
 from imujoint import Estimate, Recording
 from imujoint.angles import ANGLE_METHODS, axis_to_z, correct, correct_row, heading_offset_row, joint_angle_row
 from imujoint.checks import check_range
@@ -53,7 +54,7 @@ from imujoint.recording import InputError
 
 from .base import check_step_time, require_orientations, step_gyr, step_quat
 from .graph.blocks import accumulate, block_marginals, block_solve, chol_inverse
-from .graph.heading import ChainRows, HeadingGraphParams, alloc_rows, chain_rows, interval_q_delta, uses_odometry
+from .graph.heading import HeadingGraphParams, alloc_heading_rows, chain_rows, interval_q_delta, uses_odometry
 
 __all__ = ["FixedLagSmoother", "FixedLagSmootherParams", "FixedLagStep"]
 
@@ -184,10 +185,10 @@ def _sqrt_info(info, d, R):  # pragma: no cover - compiled
 
 @numba.njit(cache=True)
 def _system(rows, n, nh, d):  # pragma: no cover - compiled
-    """Normal equations (``D``, ``O``, ``gx``) of ``rows`` (:class:`~estimators.graph.heading.ChainRows`) on states
+    """Normal equations (``D``, ``Ho``, ``gx``) of ``rows`` (:class:`~factors.rows.ChainRows`) on states
     ``0..n-1``, hinge factors of the first ``nh`` states, through the core's :func:`accumulate`."""
     D = np.zeros((n, d, d))
-    O = np.zeros((max(n - 1, 0), d, d))
+    Ho = np.zeros((max(n - 1, 0), d, d))
     B = np.zeros((n, 0, d))
     C = np.zeros((0, 0))
     gx = np.zeros((n, d))
@@ -195,13 +196,13 @@ def _system(rows, n, nh, d):  # pragma: no cover - compiled
     Jp = np.zeros((0, 2, 0))
     e0 = np.zeros((0, 2, d))
     k = np.arange(n)
-    accumulate(D, O, B, C, gx, gp, k[:nh], rows.hr[:nh], rows.hJ[:nh], e0, Jp, rows.hw[:nh], True, False, False)
+    accumulate(D, Ho, B, C, gx, gp, k[:nh], rows.hr[:nh], rows.hJ[:nh], e0, Jp, rows.hw[:nh], True, False, False)
     if n > 1:
-        accumulate(D, O, B, C, gx, gp, k[:n - 1], rows.dr[:n - 1], rows.dJ0[:n - 1], rows.dJ1[:n - 1],
+        accumulate(D, Ho, B, C, gx, gp, k[:n - 1], rows.dr[:n - 1], rows.dJ0[:n - 1], rows.dJ1[:n - 1],
                    np.zeros((0, d, 0)), np.ones(n - 1), True, True, False)
-    accumulate(D, O, B, C, gx, gp, k[:1], rows.pr, rows.pJ, np.zeros((0, d, d)), np.zeros((0, d, 0)), np.ones(1),
+    accumulate(D, Ho, B, C, gx, gp, k[:1], rows.pr, rows.pJ, np.zeros((0, d, d)), np.zeros((0, d, 0)), np.ones(1),
                True, False, False)
-    return D, O, B, C, gx, gp
+    return D, Ho, B, C, gx, gp
 
 
 @numba.njit(cache=True)
@@ -223,8 +224,8 @@ def _solve_window(win, n, hp, dp, wp, rows):  # pragma: no cover - compiled
     xt = np.zeros((n, d))
     cost = _rows_at(x, win, n, hp, dp, rows)
     it = 0
-    D, O, B, C, gx, gp = _system(rows, n, n, d)
-    dx, _, Sinv, W, Spinv, bad, _ = block_solve(D, O, B, C, gx, gp, 0.0, 1.0)
+    D, Ho, B, C, gx, gp = _system(rows, n, n, d)
+    dx, _, Sinv, W, Spinv, bad, _ = block_solve(D, Ho, B, C, gx, gp, 0.0, 1.0)
     while bad < 0 and it < wp.max_iter:
         it += 1
         frac = 1.0
@@ -251,10 +252,10 @@ def _solve_window(win, n, hp, dp, wp, rows):  # pragma: no cover - compiled
         cost = c_new
         if step < wp.tol or rel < 1e-12:
             break
-        D, O, B, C, gx, gp = _system(rows, n, n, d)
-        dx, _, Sinv, W, Spinv, bad, _ = block_solve(D, O, B, C, gx, gp, 0.0, 1.0)
+        D, Ho, B, C, gx, gp = _system(rows, n, n, d)
+        dx, _, Sinv, W, Spinv, bad, _ = block_solve(D, Ho, B, C, gx, gp, 0.0, 1.0)
     if bad < 0:
-        cov = block_marginals(Sinv, O, W, Spinv)[0]
+        cov = block_marginals(Sinv, Ho, W, Spinv)[0]
         for i in range(n):
             win.var[i] = cov[i, 0, 0]
     else:
@@ -270,7 +271,7 @@ def _marginalize_first(win, n, hp, dp, rows):  # pragma: no cover - compiled
     d = dp.dim
     m = min(n, 2)
     _rows_at(win.x, win, m, hp, dp, rows)
-    D, O, _, _, gx, _ = _system(rows, m, 1, d)
+    D, Ho, _, _, gx, _ = _system(rows, m, 1, d)
     L = np.zeros((d, d))
     Ai = np.zeros((d, d))
     chol_inverse(D[0], d, Ai, L)
@@ -284,7 +285,7 @@ def _marginalize_first(win, n, hp, dp, rows):  # pragma: no cover - compiled
         for a in range(d):
             for b in range(d):
                 for c in range(d):
-                    M[a, b] += O[0, a, c] * Ai[c, b]
+                    M[a, b] += Ho[0, a, c] * Ai[c, b]
         for a in range(d):
             g[a] = gx[1, a]
             for c in range(d):
@@ -292,7 +293,7 @@ def _marginalize_first(win, n, hp, dp, rows):  # pragma: no cover - compiled
             for b in range(d):
                 info[a, b] = D[1, a, b]
                 for c in range(d):
-                    info[a, b] -= M[a, c] * O[0, b, c]
+                    info[a, b] -= M[a, c] * Ho[0, b, c]
         xl = win.x[1]
     P = np.zeros((d, d))
     chol_inverse(info, d, P, L)
@@ -366,7 +367,7 @@ def _angles(q1, q2, r1, r2, delta, method, out):  # pragma: no cover - compiled
 @numba.njit(cache=True)
 def _fl_kernel(s, win, rows, out, hp, dp, wp):  # pragma: no cover - compiled
     """Process the samples ``s`` (:class:`Samples`) into the window ``win``; returns the number of finalised
-    states written to ``out`` (:class:`Output`). ``rows``: workspace (:class:`~estimators.graph.heading.ChainRows`
+    states written to ``out`` (:class:`Output`). ``rows``: workspace (:class:`~factors.rows.ChainRows`
     of the window's capacity); ``hp``, ``dp``: the hinge and drift factors' parameters."""
     d = dp.dim
     n_w = win.n[0]
@@ -525,7 +526,7 @@ class FixedLagSmoother:
         smp = Samples(t=np.ascontiguousarray(t, dtype=float), h1=h1, h2=h2, raw=raw,
                       qd=np.ascontiguousarray(qnew, dtype=float))
         if self._rows is None or self._rows.hw.size != self._win.t.size or self._rows.pr.shape[1] != d:
-            self._rows = alloc_rows(self._win.t.size, d)
+            self._rows = alloc_heading_rows(self._win.t.size, d)
         args = (smp, self._win, self._rows, out, self._hp, self._dp, self._wp)
         if self._kernel is None:
             n_out = _fl_kernel(*args)

@@ -30,9 +30,8 @@ from numpy.typing import NDArray
 from factors.hinge import hinge_custom_factor
 from imujoint import Estimate, Recording
 from imujoint.angles import correct, joint_angle
-from imujoint.quat import wrap_to_pi
-
 from imujoint.checks import check_range
+from imujoint.quat import wrap_to_pi
 
 from .base import require_orientations
 from .graph.heading import (

@@ -26,13 +26,12 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from imujoint import Estimate, Recording
-from imujoint.angles import axis_to_z
-from imujoint.recording import InputError
-
 from factors.hinge import hinge_input_row
-from imujoint.angles import angle_row, correct_row, heading_offset_row, rating_row, relative_row
+from imujoint import Estimate, Recording
+from imujoint.angles import angle_row, axis_to_z, correct_row, heading_offset_row, rating_row, relative_row
+from imujoint.recording import InputError
 from imujoint.scalar import wrap
+
 from .base import check_params_field, check_step_time, require_orientations, step_quat
 
 __all__ = ["HeadingFilter", "HeadingFilterParams", "HeadingFilterState", "FilterStep"]

@@ -102,7 +102,8 @@ class HeadingSmoother:
     robust weights). ``info``: ``iterations``, ``solve_time`` (s, graph solve),
     ``total_time`` (s), ``final_error`` (cost as gtsam's ``graph.error``),
     ``converged`` (True only if the last Gauss-Newton step was below ``tol`` or the cost
-    stopped decreasing), ``reason`` (why it stopped), ``solver``, ``params`` (dict), ``delta_unwrapped`` (N,), ``rate`` (N,) rad/s or None,
+    stopped decreasing), ``reason`` (why it stopped), ``solver``, ``params`` (dict),
+    ``delta_unwrapped`` (N,), ``rate`` (N,) rad/s or None,
     ``information`` (N,) per-sample hinge information ``|h1||h2| / sigma^2`` (1/rad^2).
 
     Examples

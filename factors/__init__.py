@@ -8,7 +8,7 @@
     Gyroscope odometry of ``delta`` and the inclination weighting of the hinge factor.
 """
 
-from . import drift, hinge, odometry, registry, robust, tilt
+from . import drift, hinge, odometry, registry, robust, rows, tilt
 from .drift import (
     DRIFT_MODELS,
     Q_DELTA_DEFAULT,
@@ -31,11 +31,12 @@ from .hinge import (
     horizontal_projections,
     linearize_hinge,
 )
-from .registry import FACTORS
 from .odometry import heading_increments, odometry_offset, odometry_path, tilt_scale
+from .registry import FACTORS
 
 __all__ = [
-    "drift", "hinge", "registry", "robust", "tilt", "FACTORS", "DRIFT_MODELS", "Q_DELTA_DEFAULT", "Q_RATE_DEFAULT", "ROBUST_LOSSES",
+    "drift", "hinge", "registry", "robust", "rows", "tilt", "FACTORS",
+    "DRIFT_MODELS", "Q_DELTA_DEFAULT", "Q_RATE_DEFAULT", "ROBUST_LOSSES",
     "constant_velocity_factor", "constant_velocity_jacobian_factor", "drift_custom_factor", "process_model",
     "random_walk_factor", "random_walk_factor_rot2", "state_prior_factor", "hinge_custom_factor",
     "hinge_jacobian_factor", "hinge_noise_model", "hinge_prior_rot2", "hinge_residual", "horizontal_projections",

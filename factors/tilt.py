@@ -37,8 +37,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .registry import FactorSpec, register
+from .rows import ChainRows, alloc_rows
 
-__all__ = ["TiltParams", "tilt_hinge_row", "tilt_walk_row", "TiltRows", "alloc_tilt_rows", "tilt_rows",
+__all__ = ["TiltParams", "tilt_hinge_row", "tilt_walk_row", "alloc_tilt_rows", "tilt_rows",
            "tilt_hinge_error", "tilt_hinge_custom_factor", "tilt_walk_factor", "tilt_prior_factor"]
 
 Array = NDArray[np.float64]
@@ -77,31 +78,15 @@ def tilt_walk_row(dt, p, s):  # pragma: no cover - compiled
     s[2] = p.heading_q * h
 
 
-class TiltRows(NamedTuple):
-    """Whitened rows of the relative-tilt chain (workspace of :func:`tilt_rows`): hinge ``hr`` (n, 3), ``hJ``
-    (n, 3, 3), ``hw`` (n,) (0: no factor); walk ``wr`` (n-1, 3), ``wJ0``, ``wJ1`` (n-1, 3, 3); prior ``pr`` (1, 3),
-    ``pJ`` (1, 3, 3)."""
-
-    hr: np.ndarray
-    hJ: np.ndarray
-    hw: np.ndarray
-    wr: np.ndarray
-    wJ0: np.ndarray
-    wJ1: np.ndarray
-    pr: np.ndarray
-    pJ: np.ndarray
-
-
-def alloc_tilt_rows(n: int) -> TiltRows:
-    """A :class:`TiltRows` workspace for ``n`` states."""
-    m = max(n - 1, 0)
-    return TiltRows(hr=np.zeros((n, 3)), hJ=np.zeros((n, 3, 3)), hw=np.zeros(n), wr=np.zeros((m, 3)),
-                    wJ0=np.zeros((m, 3, 3)), wJ1=np.zeros((m, 3, 3)), pr=np.zeros((1, 3)), pJ=np.zeros((1, 3, 3)))
+def alloc_tilt_rows(n: int) -> ChainRows:
+    """A :class:`~factors.rows.ChainRows` workspace for ``n`` states of the tilt chain (d = 3, 3 hinge residuals)."""
+    return alloc_rows(n, 3, 3)
 
 
 @numba.njit(cache=True)
 def tilt_rows(eps, t, jE1, jE2, p, rows):  # pragma: no cover - compiled
-    """Fill ``rows`` with every factor at ``eps`` (n, 3); returns the cost ``0.5 sum |whitened r|^2`` (gtsam's error).
+    """Fill ``rows`` (:class:`~factors.rows.ChainRows`) with every factor at ``eps`` (n, 3); returns the cost
+    ``0.5 sum |whitened r|^2`` (gtsam's error).
 
     ``t`` (n,) s; ``jE1``, ``jE2`` (n, 3) (a non-finite row: no hinge factor); ``p``: :class:`TiltParams`.
     """
@@ -132,11 +117,11 @@ def tilt_rows(eps, t, jE1, jE2, p, rows):  # pragma: no cover - compiled
     for k in range(n - 1):
         tilt_walk_row(t[k + 1] - t[k], p, s)
         for a in range(3):
-            rows.wr[k, a] = (eps[k + 1, a] - eps[k, a]) / s[a]
-            cost += 0.5 * rows.wr[k, a] ** 2
+            rows.dr[k, a] = (eps[k + 1, a] - eps[k, a]) / s[a]
+            cost += 0.5 * rows.dr[k, a] ** 2
             for b in range(3):
-                rows.wJ0[k, a, b] = -1.0 / s[a] if a == b else 0.0
-                rows.wJ1[k, a, b] = 1.0 / s[a] if a == b else 0.0
+                rows.dJ0[k, a, b] = -1.0 / s[a] if a == b else 0.0
+                rows.dJ1[k, a, b] = 1.0 / s[a] if a == b else 0.0
     for a in range(3):
         rows.pr[0, a] = eps[0, a] / p.prior_std
         cost += 0.5 * rows.pr[0, a] ** 2
@@ -156,7 +141,7 @@ def tilt_hinge_error(a: Array, b: Array, this: Any, values: Any, jacobians: list
 
 
 def tilt_hinge_custom_factor(key: int, jE1: ArrayLike, jE2: ArrayLike, sigma: float) -> Any:
-    """The relative-tilt hinge factor on a Vector3 ``eps`` as a ``gtsam.CustomFactor`` calling :func:`tilt_hinge_row`."""
+    """The relative-tilt hinge factor on a Vector3 ``eps``: a ``gtsam.CustomFactor`` calling :func:`tilt_hinge_row`."""
     a = np.ascontiguousarray(jE1, dtype=float).reshape(3)
     b = np.ascontiguousarray(jE2, dtype=float).reshape(3)
     return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(3, float(sigma)), [int(key)],

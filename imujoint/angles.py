@@ -76,18 +76,23 @@ def _heading_offset_rows(a, b, out):  # pragma: no cover - compiled
         out[i] = heading_offset_row(a[i, 0], a[i, 1], b[i, 0], b[i, 1])
 
 
-def heading_offset(j1e: ArrayLike, j2e: ArrayLike) -> Array:
-    """Per-sample heading offset of E2 relative to E1 (eq. 8), (N,) rad in (-pi, pi] (:func:`heading_offset_row`).
-
-    ``j1e``, ``j2e`` (..., >= 2): the joint axis in E1, E2 (only the horizontal part is used).
-    """
+def _pairwise(rows_kernel, j1e: ArrayLike, j2e: ArrayLike) -> Array:
+    """Apply a per-sample kernel of the horizontal parts of two vectors (..., >= 2) to every sample."""
     a, b = np.asarray(j1e, dtype=float), np.asarray(j2e, dtype=float)
     shape = np.broadcast_shapes(a.shape[:-1], b.shape[:-1])
     aa = np.ascontiguousarray(np.broadcast_to(a[..., :2], shape + (2,)).reshape(-1, 2))
     bb = np.ascontiguousarray(np.broadcast_to(b[..., :2], shape + (2,)).reshape(-1, 2))
     out = np.empty(aa.shape[0])
-    _heading_offset_rows(aa, bb, out)
+    rows_kernel(aa, bb, out)
     return out.reshape(shape)
+
+
+def heading_offset(j1e: ArrayLike, j2e: ArrayLike) -> Array:
+    """Per-sample heading offset of E2 relative to E1 (eq. 8), (N,) rad in (-pi, pi] (:func:`heading_offset_row`).
+
+    ``j1e``, ``j2e`` (..., >= 2): the joint axis in E1, E2 (only the horizontal part is used).
+    """
+    return _pairwise(_heading_offset_rows, j1e, j2e)
 
 
 @numba.njit(cache=True)
@@ -104,13 +109,7 @@ def _rating_rows(a, b, out):  # pragma: no cover - compiled
 
 def rating(j1e: ArrayLike, j2e: ArrayLike) -> Array:
     """Trust rating (eq. 14): the smaller horizontal-projection norm, (N,) in [0, 1] (:func:`rating_row`)."""
-    a, b = np.asarray(j1e, dtype=float), np.asarray(j2e, dtype=float)
-    shape = np.broadcast_shapes(a.shape[:-1], b.shape[:-1])
-    aa = np.ascontiguousarray(np.broadcast_to(a[..., :2], shape + (2,)).reshape(-1, 2))
-    bb = np.ascontiguousarray(np.broadcast_to(b[..., :2], shape + (2,)).reshape(-1, 2))
-    out = np.empty(aa.shape[0])
-    _rating_rows(aa, bb, out)
-    return out.reshape(shape)
+    return _pairwise(_rating_rows, j1e, j2e)
 
 
 @numba.njit(cache=True)

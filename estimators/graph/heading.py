@@ -12,25 +12,25 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from factors.drift import DRIFT_MODELS, DriftParams, whitening_row, Q_DELTA_DEFAULT, Q_DELTA_ODOMETRY, Q_RATE_DEFAULT
+from factors.drift import DRIFT_MODELS, Q_DELTA_DEFAULT, Q_DELTA_ODOMETRY, Q_RATE_DEFAULT, DriftParams, whitening_row
 from factors.hinge import ROBUST_LOSSES, HingeParams, hinge_params, hinge_whitened, horizontal_projections
 from factors.odometry import odometry_path
+from factors.rows import ChainRows, alloc_rows
 from imujoint import Recording
 from imujoint.angles import ANGLE_METHODS, correct, heading_offset_row
 from imujoint.checks import check_choice, check_range
 
 from ..base import require_orientations
 from ..heading_filter import HeadingFilter
-from .normal_equations import NormalEquations
+from .chain import ChainProblem
 from .optimize import optimize
 
-__all__ = ["HeadingGraphParams", "GraphSpec", "interval_q_delta", "ChainRows", "chain_rows", "alloc_rows",
+__all__ = ["HeadingGraphParams", "GraphSpec", "interval_q_delta", "chain_rows", "alloc_heading_rows",
            "HeadingProblem", "solve_heading", "SIGMA_DEFAULT", "uses_odometry", "graph_inputs", "initial_delta",
            "raw_delta_first"]
 
@@ -265,34 +265,15 @@ def raw_delta_first(h1: Array, h2: Array) -> float:
 # the heading graph on the core: every factor's whitened rows at a state, from factors/
 # --------------------------------------------------------------------------------------
 
-class ChainRows(NamedTuple):
-    """Whitened residual rows of the heading chain (workspace of :func:`chain_rows`).
-
-    Hinge (one per sample): ``hr`` (n, 2), ``hJ`` (n, 2, d) d/dx_k, ``hw`` (n,) IRLS weight (0:
-    no factor). Drift (one per interval): ``dr`` (n-1, d), ``dJ0``, ``dJ1`` (n-1, d, d).
-    Prior on ``x_0``: ``pr`` (1, d), ``pJ`` (1, d, d).
-    """
-
-    hr: np.ndarray
-    hJ: np.ndarray
-    hw: np.ndarray
-    dr: np.ndarray
-    dJ0: np.ndarray
-    dJ1: np.ndarray
-    pr: np.ndarray
-    pJ: np.ndarray
-
-
-def alloc_rows(n: int, d: int) -> ChainRows:
-    """A :class:`ChainRows` workspace for ``n`` states of dimension ``d``."""
-    m = max(n - 1, 0)
-    return ChainRows(hr=np.zeros((n, 2)), hJ=np.zeros((n, 2, d)), hw=np.zeros(n), dr=np.zeros((m, d)),
-                     dJ0=np.zeros((m, d, d)), dJ1=np.zeros((m, d, d)), pr=np.zeros((1, d)), pJ=np.zeros((1, d, d)))
+def alloc_heading_rows(n: int, d: int) -> ChainRows:
+    """A :class:`~factors.rows.ChainRows` workspace: ``n`` heading states of dimension ``d``, 2 hinge residuals."""
+    return alloc_rows(n, d, 2)
 
 
 @numba.njit(cache=True)
 def chain_rows(x, n, t, h1, h2, qd, hp, dp, prior_mean, prior_R, rows):  # pragma: no cover - compiled
-    """Fill ``rows`` (:class:`ChainRows`) with the factors of states ``x[:n]`` (n, >= d); returns the robust cost.
+    """Fill ``rows`` (:class:`~factors.rows.ChainRows`) with the factors of states ``x[:n]`` (n, >= d); returns
+    the robust cost.
 
     ``t`` (n,) s; ``h1``, ``h2`` (n, 2) hinge projections (a non-finite row: no hinge factor);
     ``qd`` (n,) ``q_delta`` of the interval ending at each sample (entry 0 unused); ``hp``
@@ -337,7 +318,7 @@ def chain_rows(x, n, t, h1, h2, qd, hp, dp, prior_mean, prior_R, rows):  # pragm
     return cost
 
 
-class HeadingProblem:
+class HeadingProblem(ChainProblem):
     """The heading graph of a recording as a :class:`~estimators.graph.optimize.GraphProblem`.
 
     States ``x`` (n, d): ``[delta]`` or ``[delta, rate]`` (unwrapped, rad and rad/s, a vector
@@ -367,30 +348,11 @@ class HeadingProblem:
         self.prior_mean = np.zeros(self.d)
         self.prior_mean[0] = prior_mean
         self.prior_R = np.diag(1.0 / np.asarray(spec.prior_std, dtype=float))
-        self.rows = alloc_rows(self.n, self.d)
-        self._k = np.arange(self.n)
-        self._at: tuple[Array, float] | None = None  # the state the rows were last evaluated at, and the cost
+        self.rows = alloc_heading_rows(self.n, self.d)
 
-    def cost(self, x: Array) -> float:
-        """Robust cost at ``x`` (n, d), as gtsam's ``graph.error``."""
-        c = float(chain_rows(x, self.n, self.t, self.h1, self.h2, self.qd, self.hp, self.dp, self.prior_mean,
-                             self.prior_R, self.rows))
-        self._at = (x, c)
-        return c
-
-    def linearize(self, x: Array) -> tuple[NormalEquations, float]:
-        """Normal equations and cost at ``x``, both from the same rows (not re-evaluated at the state just costed)."""
-        c = self._at[1] if self._at is not None and self._at[0] is x else self.cost(x)
-        R = self.rows
-        ne = NormalEquations(self.n, self.d)
-        ne.add(self._k, R.hr, J0=R.hJ, w=R.hw)
-        if self.n > 1:
-            ne.add(self._k[:-1], R.dr, J0=R.dJ0, J1=R.dJ1)
-        ne.add(self._k[:1], R.pr, J0=R.pJ)
-        return ne, c
-
-    def retract(self, x: Array, dx: Array, dp: Array) -> Array:
-        return x + dx
+    def _rows(self, x: Array) -> float:
+        return chain_rows(x, self.n, self.t, self.h1, self.h2, self.qd, self.hp, self.dp, self.prior_mean,
+                          self.prior_R, self.rows)
 
 
 def solve_heading(t: Array, h1: Array, h2: Array, x0: Array, prior_mean: float, spec: GraphSpec,

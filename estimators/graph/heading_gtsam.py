@@ -22,7 +22,8 @@ from factors.hinge import hinge_custom_factor, hinge_noise_model
 
 from .heading import GraphSpec, interval_q_delta
 
-__all__ = ["GTSAM_SOLVERS", "hinge_noise", "prior_factor", "drift_factor", "heading_graph", "solve_heading_gtsam", "chain_variances"]
+__all__ = ["GTSAM_SOLVERS", "hinge_noise", "prior_factor", "drift_factor", "heading_graph", "solve_heading_gtsam",
+           "chain_variances"]
 
 Array = NDArray[np.float64]
 

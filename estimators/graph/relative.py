@@ -22,7 +22,7 @@ from factors.tilt import (
     tilt_walk_factor,
 )
 
-from .normal_equations import NormalEquations
+from .chain import ChainProblem
 from .optimize import optimize
 
 __all__ = ["RelativeProblem", "solve_relative", "relative_graph", "solve_relative_gtsam"]
@@ -30,7 +30,7 @@ __all__ = ["RelativeProblem", "solve_relative", "relative_graph", "solve_relativ
 Array = NDArray[np.float64]
 
 
-class RelativeProblem:
+class RelativeProblem(ChainProblem):
     """The relative-tilt chain as a :class:`~estimators.graph.optimize.GraphProblem` (``t`` (n,) s; ``jE1``,
     ``jE2`` (n, 3); ``p`` :class:`~factors.tilt.TiltParams`)."""
 
@@ -39,28 +39,11 @@ class RelativeProblem:
         self.jE1 = np.ascontiguousarray(jE1, dtype=float)
         self.jE2 = np.ascontiguousarray(jE2, dtype=float)
         self.p = p
-        self.n = self.t.size
+        self.n, self.d = self.t.size, 3
         self.rows = alloc_tilt_rows(self.n)
-        self._k = np.arange(self.n)
-        self._at: tuple[Array, float] | None = None
 
-    def cost(self, eps: Array) -> float:
-        c = float(tilt_rows(eps, self.t, self.jE1, self.jE2, self.p, self.rows))
-        self._at = (eps, c)
-        return c
-
-    def linearize(self, eps: Array) -> tuple[NormalEquations, float]:
-        c = self._at[1] if self._at is not None and self._at[0] is eps else self.cost(eps)
-        R = self.rows
-        ne = NormalEquations(self.n, 3)
-        ne.add(self._k, R.hr, J0=R.hJ, w=R.hw)
-        if self.n > 1:
-            ne.add(self._k[:-1], R.wr, J0=R.wJ0, J1=R.wJ1)
-        ne.add(self._k[:1], R.pr, J0=R.pJ)
-        return ne, c
-
-    def retract(self, eps: Array, dx: Array, dp: Array) -> Array:
-        return eps + dx
+    def _rows(self, eps: Array) -> float:
+        return tilt_rows(eps, self.t, self.jE1, self.jE2, self.p, self.rows)
 
 
 def solve_relative(t: Array, jE1: Array, jE2: Array, p: TiltParams) -> tuple[Array, dict]:
@@ -74,7 +57,7 @@ def solve_relative(t: Array, jE1: Array, jE2: Array, p: TiltParams) -> tuple[Arr
 
 
 def relative_graph(t: Array, jE1: Array, jE2: Array, p: TiltParams) -> gtsam.NonlinearFactorGraph:
-    """The chain as a ``gtsam.NonlinearFactorGraph`` on Vector3 keys ``0 .. n-1`` (the factors of :mod:`factors.tilt`)."""
+    """The chain as a ``gtsam.NonlinearFactorGraph`` on Vector3 keys ``0 .. n-1`` (factors of :mod:`factors.tilt`)."""
     n = int(np.size(t))
     g = gtsam.NonlinearFactorGraph()
     g.add(tilt_prior_factor(0, p))
