@@ -4,9 +4,9 @@ Run: ``python benchmarks/bench_smoother.py [--quick]``. One run on one core prin
 
 - batch smoother (default ``"banded"`` solver) samples/s at 10k, 100k and 360k samples
   (1 h at 100 Hz) and the cost growth exponent between them;
-- the ``"gtsam"`` solver (GaussianFactorGraph of built-in JacobianFactors, gtsam
-  elimination) and ``"gtsam_lm"`` (gtsam LM, hinge as CustomFactor) on shorter
-  recordings, as ratios to the banded solver;
+- the ``"gtsam"`` solver (gtsam Gauss-Newton) and ``"gtsam_lm"`` (gtsam LM), both on a
+  NonlinearFactorGraph of the same factors (hinge as a CustomFactor around the same
+  kernel), on shorter recordings, as ratios to the banded solver;
 - the relative smoother (heading and tilt, axes identified) on the 1-hour recording,
   as a ratio to the heading smoother;
 - fixed-lag smoother (lag 1 s) ``run`` and ``step`` as multiples of real time at
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
 
     n_g = sizes[0]
     tg = best_time(lambda: HeadingSmoother(solver="gtsam").run(recs[n_g]), 1)
-    print(f"\nsolver='gtsam' (GaussianFactorGraph of JacobianFactors, gtsam elimination), N={n_g}: {tg:.2f} s, "
+    print(f"\nsolver='gtsam' (gtsam Gauss-Newton, CustomFactor hinge), N={n_g}: {tg:.2f} s, "
           f"{n_g / tg:,.0f} samples/s = {tg / times[n_g]:.0f}x the banded time")
     n_l = 2_000
     r_l = recs[sizes[0]].slice(0, n_l)
@@ -92,9 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     n_q = sizes[0]
     tqb = best_time(lambda: RelativeSmoother().run(recs[n_q]), 1)
     tqg = best_time(lambda: RelativeSmoother(solver="gtsam").run(recs[n_q]), 1)
-    print(f"\nRelativeSmoother (axes identified, heading smoother x2, banded tilt solve), N={n_r}: {tr:.2f} s, "
+    print(f"\nRelativeSmoother (axes identified, heading smoother x2, tilt solve on the core), N={n_r}: {tr:.2f} s, "
           f"{n_r / tr:,.0f} samples/s = {tr / times[n_r]:.1f}x the HeadingSmoother time; with the tilt problem "
-          f"eliminated by gtsam (solver='gtsam'), N={n_q}: {tqg / tqb:.0f}x the time")
+          f"optimised by gtsam (solver='gtsam'), N={n_q}: {tqg / tqb:.0f}x the time")
 
     print("\nFixedLagSmoother (lag 1 s)")
     n_f = 60_000 if not a.quick else 6_000
