@@ -100,7 +100,7 @@ def interval_q_delta(spec: GraphSpec, n: int, gaps: NDArray[np.bool_] | None = N
 
 @dataclass(frozen=True, kw_only=True)
 class HeadingGraphParams:
-    """Factor-graph parameters shared by :class:`HeadingSmoother` and the fixed-lag smoother.
+    """Factor-graph parameters of the heading smoothers (batch, fixed-lag, fixed-lag on gtsam).
 
     Attributes
     ----------
