@@ -31,11 +31,14 @@ def _parser() -> argparse.ArgumentParser:
     e = sub.add_parser("estimate", help="estimate the joint angle of a recording")
     e.add_argument("input", help="recording: .npz, .csv or rig .mat")
     e.add_argument("--method", default="filter", help=f"estimator (valid: {', '.join(METHODS)}); default filter")
-    e.add_argument("--axis1", help="joint axis in sensor-1 coordinates, e.g. 0,1,0")
-    e.add_argument("--axis2", help="joint axis in sensor-2 coordinates, e.g. 0,1,0")
+    e.add_argument("--axis1", help="joint axis in sensor-1 coordinates, e.g. 0,1,0, or auto (identified from the "
+                                   "data; the default when the file has no axes)")
+    e.add_argument("--axis2", help="joint axis in sensor-2 coordinates, e.g. 0,1,0, or auto")
     e.add_argument("--orientation", default="auto", choices=["auto", "given", *ORIENTATIONS],
                    help="orientation source: given quaternions, or vqf fusion of the raw signals; auto = given if "
-                        "present, else vqf9d with magnetometer, else vqf6d")
+                        "present, else vqf's offline fusion for a batch estimator (vqf9d_offline with "
+                        "magnetometers, else vqf6d_offline) and the online one for a causal estimator (filter, "
+                        "mhe: vqf9d, else vqf6d)")
     e.add_argument("-o", "--output", required=True, help="output CSV: t, angle_deg, delta_deg, ...")
     e.add_argument("--plot", help="also write a PNG plot of angle and heading offset over time")
     e.add_argument("--no-align", action="store_true",
@@ -51,22 +54,31 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _orientation_method(rec, choice: str) -> str | None:
+def _orientation_method(rec, choice: str, method: str) -> tuple[str | None, str]:
+    """The orientation stage for ``--orientation choice`` and ``--method method`` (None: the given
+    orientations), and why, in words."""
+    from estimators.registry import is_causal
+    from imujoint.orientation import auto_method
+
     if choice == "given":
         if rec.quat1 is None or rec.quat2 is None:
             raise UsageError("--orientation given: the input has no quat1/quat2 columns; use vqf6d or vqf9d")
-        return None
-    if choice == "auto":
-        if rec.quat1 is not None and rec.quat2 is not None:
-            return None
-        return "vqf9d" if rec.mag1 is not None and rec.mag2 is not None else "vqf6d"
-    return choice
+        return None, "given orientations, as asked"
+    if choice != "auto":
+        return choice, "as asked"
+    causal = is_causal(method)
+    om = auto_method(rec, causal=causal)
+    if om is None:
+        return None, "auto: the input has orientations"
+    mag = "with magnetometers" if om.startswith("vqf9d") else "without magnetometers"
+    how = f"online fusion, {method} is causal" if causal else f"offline fusion, {method} is not causal"
+    return om, f"auto: raw signals {mag}, {how}"
 
 
-def _axis_option(option: str, text: str | None) -> np.ndarray | None:
-    """``--axis1``/``--axis2`` text as (3,), or a UsageError naming the option."""
-    if text is None:
-        return None
+def _axis_option(option: str, text: str | None) -> np.ndarray | str | None:
+    """``--axis1``/``--axis2`` text as (3,) (or ``"auto"``), or a UsageError naming the option."""
+    if text is None or text.strip().lower() == "auto":
+        return None if text is None else "auto"
     try:
         v = np.array([float(x) for x in text.replace(",", " ").split()])
     except ValueError:
@@ -115,20 +127,55 @@ def _output_paths(args: argparse.Namespace) -> tuple[Path, Path | None]:
     return out, _output_path("--plot", args.plot, {"the input": args.input, "the -o file": args.output})
 
 
+def _joint_axes(rec, auto: bool, out: Path):
+    """``rec`` with joint axes: identified when ``auto`` or when the file has none (printed, with warnings);
+    the axes and their quality go into the sidecar ``OUT.json``."""
+    from estimators import estimate_hinge_axes
+
+    from .sidecar import update_sidecar
+
+    if not auto and rec.axis1 is not None and rec.axis2 is not None:
+        update_sidecar(out, {"axes": {"source": "given", "axis1": rec.axis1, "axis2": rec.axis2}})
+        return rec
+    if rec.gyr1 is None and rec.quat1 is None:
+        raise UsageError("no joint axes and no gyroscopes or orientations to identify them from; give "
+                         "--axis1 x,y,z --axis2 x,y,z or '# axis1:' lines")
+    a1, a2, info = estimate_hinge_axes(rec)
+    unc = info["uncertainty_deg"]
+    quality = {k: info[k] for k in ("residual_rms", "excitation") if k in info}
+    how = "; ".join([f"residual {quality['residual_rms']:.3g} rad/s" if "residual_rms" in quality else "",
+                     f"excitation {quality['excitation']:.3g} rad/s" if "excitation" in quality else ""]).strip("; ")
+    print(f"joint axes identified ({info['method']}): axis1 {np.round(a1, 4).tolist()} +- {unc[0]:.2g} deg, "
+          f"axis2 {np.round(a2, 4).tolist()} +- {unc[1]:.2g} deg" + (f" ({how})" if how else ""))
+    for w in info["warnings"]:
+        print(f"imujoint: warning: {w}", file=sys.stderr)
+    update_sidecar(out, {"axes": {"source": "identified", "method": info["method"], "axis1": a1,
+                                               "axis2": a2, "uncertainty_deg": list(unc), **quality,
+                                               "warnings": info["warnings"]}})
+    return rec.replace(axis1=a1, axis2=a2)
+
+
 def _estimate(args: argparse.Namespace) -> int:
     import imujoint
     from estimators.registry import make
     from eval.metrics import rmse_deg
+    from imujoint_cli.sidecar import clear_sidecar, sidecar_path, update_sidecar
 
     estimator = make(args.method)  # fails fast on an invalid name
     axis1, axis2 = _axis_option("--axis1", args.axis1), _axis_option("--axis2", args.axis2)
+    auto = isinstance(axis1, str) or isinstance(axis2, str)
+    if auto and not (isinstance(axis1, str) and isinstance(axis2, str)):
+        raise UsageError("--axis1/--axis2: expected both auto or both x,y,z, got "
+                         f"{args.axis1!r} and {args.axis2!r}")
     out, plot = _output_paths(args)
-    rec = imujoint.io.load(args.input, axis1=axis1, axis2=axis2)
-    if rec.axis1 is None or rec.axis2 is None:
-        raise UsageError(f"{args.input}: no joint axes; give --axis1 x,y,z --axis2 x,y,z or '# axis1:' lines")
-    om = _orientation_method(rec, args.orientation)
+    clear_sidecar(out)  # OUT.json holds this run's choices only
+    rec = imujoint.io.load(args.input, axis1=None if auto else axis1, axis2=None if auto else axis2)
+    om, why = _orientation_method(rec, args.orientation, args.method)
     if om is not None:
         rec = imujoint.orient(rec, om)
+    orientation = {"requested": args.orientation, "used": om or "given", "why": why}
+    print(f"orientation: {orientation['used']} ({why})")
+    rec = _joint_axes(rec, auto, out)
     scored = rec
     aligned = False
     optical = rec.truth is not None and rec.truth.quat1 is not None and rec.meta.get("format") == "rig-mat"
@@ -141,6 +188,7 @@ def _estimate(args: argparse.Namespace) -> int:
         scored = scored.replace(truth=dataclasses.replace(scored.truth, delta=reference_delta(scored)))
         aligned = True
     est = estimator.run(rec)
+    est.info["orientation"] = orientation["used"]
     cols = {"t": est.t, "angle_deg": np.degrees(est.angle), "delta_deg": np.degrees(est.delta)}
     if est.delta_std is not None:
         cols["delta_std_deg"] = np.degrees(est.delta_std)
@@ -151,7 +199,12 @@ def _estimate(args: argparse.Namespace) -> int:
         w = csv.writer(fh)
         w.writerow(list(cols))
         w.writerows(np.column_stack(list(cols.values())).tolist())
-    print(f"wrote {out} ({rec.n} samples, method {args.method}, orientation {om or 'given'})")
+    params = getattr(estimator, "params", None)
+    update_sidecar(out, {"input": str(args.input), "output": str(out), "method": args.method,
+                         "parameters": dataclasses.asdict(params) if dataclasses.is_dataclass(params) else {},
+                         "orientation": orientation})
+    print(f"wrote {out} ({rec.n} samples, method {args.method}, orientation {orientation['used']}) and "
+          f"{sidecar_path(out)}")
     if truth is not None and truth.angle is not None and truth.angle.ndim == 1:
         raw = rmse_deg(est.angle, truth.angle)
         off = rmse_deg(est.angle, truth.angle, remove_mean=True)
