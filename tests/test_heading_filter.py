@@ -215,7 +215,7 @@ def test_filter_angle_method_eq11_option():
     ({"tau": 0.0}, r"invalid tau=0.0 \(valid: \(0.0, inf\)\)"),
     ({"tau": -1.0}, "invalid tau=-1.0"),
     ({"clip": 4.0}, r"invalid clip=4.0 \(valid: \(0.0, 3.14"),
-    ({"angle_method": "eq12"}, r'invalid angle_method "eq12" \(valid: eq13, eq11\)'),
+    ({"angle_method": "eq12"}, r'invalid angle_method="eq12" \(valid: eq13, eq11\)'),
 ])
 def test_params_validation(kw, msg):
     with pytest.raises(ValueError, match=msg):
