@@ -9,8 +9,9 @@ is where the two sensor frames coincide.
 
 The hinge angle of one sample is defined once, in the compiled kernels
 :func:`correct_row`, :func:`relative_row`, :func:`angle_row` and :func:`joint_angle_row`;
-the array functions below and the compiled estimators (filter, fixed-lag smoother)
-all call them.
+the array functions below and the fixed-lag smoother's compiled kernel call them.
+(The paper filter's kernel keeps its own speed-tuned form of eqs. 8, 9 and 13; its
+tests compare it with :func:`joint_angle` to 1e-14 rad.)
 """
 
 from __future__ import annotations
