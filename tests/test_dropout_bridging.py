@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import sim
-from estimators.graph.heading import interval_q_delta
 from estimators.fixed_lag import FixedLagSmoother
+from estimators.graph.heading import interval_q_delta
 from estimators.heading_smoother import HeadingSmoother, HeadingSmootherParams
 from eval.metrics import rmse_deg
 from factors.drift import Q_DELTA_DEFAULT, Q_DELTA_ODOMETRY
