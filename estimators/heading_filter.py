@@ -18,6 +18,7 @@ doi:10.1109/ICORR.2017.8009375.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -27,10 +28,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from imujoint import Estimate, Recording
 from imujoint.angles import axis_to_z
+from imujoint.checks import check_choice, check_range
 from imujoint.recording import InputError
+from imujoint.scalar import atan2, half_angle, qmul, rotate, wrap
 
-from ._scalar import atan2, half_angle, qmul, rotate, wrap
-from .base import check_params_field, check_step_time, require_orientations, step_quat
+from .base import check_step_time, require_orientations, step_quat
 
 __all__ = ["HeadingFilter", "HeadingFilterParams", "HeadingFilterState", "FilterStep"]
 
@@ -56,10 +58,9 @@ class HeadingFilterParams:
     angle_method: str = "eq13"
 
     def __post_init__(self) -> None:
-        check_params_field("tau", self.tau, 0.0, math.inf)
-        check_params_field("clip", self.clip, 0.0, math.pi)
-        if self.angle_method not in _ANGLE_METHODS:
-            raise ValueError(f'invalid angle_method "{self.angle_method}" (valid: {", ".join(_ANGLE_METHODS)})')
+        check_range("tau", self.tau, 0.0, math.inf, lo_open=True)
+        check_range("clip", self.clip, 0.0, math.pi, lo_open=True)
+        check_choice("angle_method", self.angle_method, _ANGLE_METHODS)
 
 
 @dataclass(kw_only=True)
@@ -94,12 +95,12 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
     """Run eqs. 6-15 over all samples; ``state`` = [delta_f, t_last, started] is updated in place.
 
     Transcendental calls per sample are kept to the outputs' own (``atan2`` is Cephes' rational
-    approximation, :func:`estimators._scalar.atan2`, within 2 ulp of libm's): eq. (8) as one ``atan2`` of the
+    approximation, :func:`imujoint.scalar.atan2`, within 2 ulp of libm's): eq. (8) as one ``atan2`` of the
     complex product ``e2 * conj(e1)`` of the horizontal projections (the difference of the two
     headings, already in (-pi, pi]); the rating as one ``sqrt`` of the smaller squared norm (``sqrt`` is
     monotone and correctly rounded, so this is ``min`` of the two norms exactly); the gain
     ``1 - exp(-dt / tau)`` recomputed only when ``dt`` changes; ``cos``/``sin`` of ``delta_f / 2`` by
-    :func:`estimators._scalar.half_angle` (polynomials, no libm call).
+    :func:`imujoint.scalar.half_angle` (polynomials, no libm call).
     Three passes over blocks of ``_BLOCK`` samples, so that only the recursion of eq. (15) is
     sequential: the per-sample geometry before and after it has independent iterations that the
     processor overlaps, and the block's arrays stay in cache between the passes.
@@ -266,6 +267,6 @@ class HeadingFilter:
         self._t_prev = float(rec.t[-1])
         return Estimate(
             t=rec.t, angle=angle, delta=delta, quat1=np.array(q1), quat2=q2c,
-            info={"method": self.name, "params": self.params, "delta_raw": raw, "rating": r},
+            info={"method": self.name, "params": dataclasses.asdict(self.params), "delta_raw": raw, "rating": r},
         )
 

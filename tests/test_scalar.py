@@ -6,7 +6,7 @@ import numba
 import numpy as np
 import pytest
 
-from estimators._scalar import atan2, half_angle
+from imujoint.scalar import atan2, half_angle
 
 
 @numba.njit(cache=True)
