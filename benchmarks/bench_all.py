@@ -31,7 +31,6 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import numpy as np  # noqa: E402
 from synthetic import best_time, hinge_recording  # noqa: E402
 
 from estimators.registry import METHODS, REFERENCE_ONLY, make  # noqa: E402
@@ -141,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         r = {"name": name, "time": {}, "mem": {}, "qmt_sps": qmt_sps}
         for n in sizes:
             rep = a.repeat if n <= 100_000 else max(1, a.repeat - 1)
-            r["time"][n] = best_time(lambda rr=recs[n]: make(name).run(rr), rep)
+            r["time"][n] = best_time(lambda rr=recs[n], nm=name: make(nm).run(rr), rep)
             mem = ""
             if n == sizes[-1]:
                 r["mem"][n] = peak_memory_mib(name, n)
@@ -154,7 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     text = (f"Measured {started} by `python benchmarks/bench_all.py"
             f"{' --quick' if a.quick else ''}` on one core, synthetic 100 Hz hinge recordings "
             f"(benchmarks/synthetic.py); qmt = `qmt.headingCorrection` (`1d_corr`) on the same recording in the "
-            f"same run. Peak MiB: peak resident memory of a child process while the estimator runs, over its resident memory just before (the recording already in memory). "
+            f"same run. Peak MiB: peak resident memory of a child process while the estimator runs, over its "
+            f"resident memory just before (the recording already in memory). "
             f"Last column: time per sample at {sizes[-1]:,} over that at {sizes[-2]:,} samples (1.00 = linear).\n\n"
             + tab + "\n")
     if a.out:

@@ -26,11 +26,12 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from factors.hinge import hinge_input_row
 from imujoint import Estimate, Recording
-from imujoint.angles import axis_to_z
+from imujoint.angles import angle_row, axis_to_z, correct_row, heading_offset_row, rating_row, relative_row
 from imujoint.checks import check_choice, check_range
 from imujoint.recording import InputError
-from imujoint.scalar import atan2, half_angle, qmul, rotate, wrap
+from imujoint.scalar import wrap
 
 from .base import check_step_time, require_orientations, step_quat
 
@@ -94,15 +95,10 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
             out_q2):  # pragma: no cover - compiled
     """Run eqs. 6-15 over all samples; ``state`` = [delta_f, t_last, started] is updated in place.
 
-    Transcendental calls per sample are kept to the outputs' own (``atan2`` is Cephes' rational
-    approximation, :func:`imujoint.scalar.atan2`, within 2 ulp of libm's): eq. (8) as one ``atan2`` of the
-    complex product ``e2 * conj(e1)`` of the horizontal projections (the difference of the two
-    headings, already in (-pi, pi]); the rating as one ``sqrt`` of the smaller squared norm (``sqrt`` is
-    monotone and correctly rounded, so this is ``min`` of the two norms exactly); the gain
-    ``1 - exp(-dt / tau)`` recomputed only when ``dt`` changes; ``cos``/``sin`` of ``delta_f / 2`` by
-    :func:`imujoint.scalar.half_angle` (polynomials, no libm call).
-    Three passes over blocks of ``_BLOCK`` samples, so that only the recursion of eq. (15) is
-    sequential: the per-sample geometry before and after it has independent iterations that the
+    The per-sample mathematics is the one definition in :mod:`factors.hinge` and :mod:`imujoint.angles`
+    (projections, eq. 8, rating, eq. 9, eqs. 10 and 13/11); the gain ``1 - exp(-dt / tau)`` is recomputed
+    only when ``dt`` changes. Three passes over blocks of ``_BLOCK`` samples, so that only the recursion of
+    eq. (15) is sequential: the per-sample geometry before and after it has independent iterations that the
     processor overlaps, and the block's arrays stay in cache between the passes.
     """
     n = t.shape[0]
@@ -115,16 +111,13 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
         hi = min(lo + _BLOCK, n)
         # pass 1 (independent samples): eq. (8) and the rating (eq. 14) into out_raw, out_rating
         for k in range(lo, hi):
-            a0, a1, a2, a3 = q1[k, 0], q1[k, 1], q1[k, 2], q1[k, 3]
-            b0, b1, b2, b3 = q2[k, 0], q2[k, 1], q2[k, 2], q2[k, 3]
-            if not (math.isfinite(a0) and math.isfinite(b0)):  # dropout
+            if not (math.isfinite(q1[k, 0]) and math.isfinite(q2[k, 0])):  # dropout
                 out_raw[k] = math.nan
                 out_rating[k] = math.nan
                 continue
-            e10, e11, _ = rotate(a0, a1, a2, a3, j1[0], j1[1], j1[2])
-            e20, e21, _ = rotate(b0, b1, b2, b3, j2[0], j2[1], j2[2])
-            out_raw[k] = wrap(atan2(e21 * e10 - e20 * e11, e20 * e10 + e21 * e11))
-            out_rating[k] = math.sqrt(min(e10 * e10 + e11 * e11, e20 * e20 + e21 * e21))
+            e10, e11, e20, e21 = hinge_input_row(q1[k], q2[k], j1, j2, 0.0)
+            out_raw[k] = heading_offset_row(e10, e11, e20, e21)
+            out_rating[k] = rating_row(e10, e11, e20, e21)
         # pass 2 (the recursion, eq. 15): out_delta; a dropout holds the estimate
         for k in range(lo, hi):
             d = out_raw[k]
@@ -156,22 +149,13 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
                 out_q2[k, 2] = math.nan
                 out_q2[k, 3] = math.nan
                 continue
-            a0, a1, a2, a3 = q1[k, 0], q1[k, 1], q1[k, 2], q1[k, 3]
-            b0, b1, b2, b3 = q2[k, 0], q2[k, 1], q2[k, 2], q2[k, 3]
-            c, s = half_angle(out_delta[k])
-            c0, c1, c2, c3 = qmul(c, 0.0, 0.0, -s, b0, b1, b2, b3)
+            c0, c1, c2, c3 = correct_row(q2[k], out_delta[k])
             out_q2[k, 0] = c0
             out_q2[k, 1] = c1
             out_q2[k, 2] = c2
             out_q2[k, 3] = c3
-            # q_rel = (q1 r1)^-1 (q2c r2)
-            s10, s11, s12, s13 = qmul(a0, a1, a2, a3, r1[0], r1[1], r1[2], r1[3])
-            s20, s21, s22, s23 = qmul(c0, c1, c2, c3, r2[0], r2[1], r2[2], r2[3])
-            w, x, y, z = qmul(s10, -s11, -s12, -s13, s20, s21, s22, s23)
-            if angle_method == 0:
-                out_angle[k] = wrap(2.0 * atan2(z, w))
-            else:
-                out_angle[k] = atan2(2.0 * z * w - 2.0 * y * x, w * w + y * y - x * x - z * z)
+            w, x, y, z = relative_row(q1[k, 0], q1[k, 1], q1[k, 2], q1[k, 3], c0, c1, c2, c3, r1, r2)
+            out_angle[k] = angle_row(w, x, y, z, angle_method)
     state[0] = delta_f
     state[1] = t_last
     state[2] = 1.0 if started else 0.0

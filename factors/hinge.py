@@ -117,7 +117,7 @@ def hinge_params(sigma: float, robust: str = "none", k: float | None = None) -> 
     return HingeParams(sigma=float(sigma), robust=code, k=kk if math.isfinite(kk) else 1e300)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def hinge_input_row(q1, q2, j1, j2, tilt_ratio):  # pragma: no cover - compiled
     """``(h1x, h1y, h2x, h2y)``: horizontal parts of the joint axis in E1 and E2 (eqs. 6-7) of one sample.
 

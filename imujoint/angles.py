@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import quat as Q
-from .scalar import qmul, wrap_mod
+from .scalar import atan2, half_angle, qmul, wrap
 
 __all__ = [
     "ANGLE_METHODS",
@@ -65,10 +65,19 @@ def axes_in_earth(quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike, axis2: A
     return Q.rotate(quat1, axis1), Q.rotate(quat2, axis2)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def heading_offset_row(h1x, h1y, h2x, h2y):  # pragma: no cover - compiled
-    """Heading offset (eq. 8) of one sample from the horizontal parts of the joint axis in E1, E2, rad."""
-    return wrap_mod(math.atan2(h2y, h2x) - math.atan2(h1y, h1x))
+    """Heading offset (eq. 8) of one sample from the horizontal parts of the joint axis in E1, E2, rad in (-pi, pi].
+
+    The difference of the two headings as one angle, that of ``h2 * conj(h1)`` in complex form (one ``atan2``,
+    :func:`imujoint.scalar.atan2`); a zero projection (axis exactly vertical) contributes heading 0, as in
+    ``atan2(h2) - atan2(h1)``.
+    """
+    if h1x == 0.0 and h1y == 0.0:
+        return wrap(atan2(h2y, h2x))
+    if h2x == 0.0 and h2y == 0.0:
+        return wrap(-atan2(h1y, h1x))
+    return wrap(atan2(h2y * h1x - h2x * h1y, h2x * h1x + h2y * h1y))
 
 
 @numba.njit(cache=True)
@@ -96,10 +105,11 @@ def heading_offset(j1e: ArrayLike, j2e: ArrayLike) -> Array:
     return _pairwise(_heading_offset_rows, j1e, j2e)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def rating_row(h1x, h1y, h2x, h2y):  # pragma: no cover - compiled
-    """Trust rating (eq. 14) of one sample: the smaller norm of the two horizontal projections."""
-    return min(math.sqrt(h1x * h1x + h1y * h1y), math.sqrt(h2x * h2x + h2y * h2y))
+    """Trust rating (eq. 14) of one sample: the smaller norm of the two horizontal projections (one ``sqrt`` of
+    the smaller squared norm: ``sqrt`` is monotone and correctly rounded, so this is the smaller norm exactly)."""
+    return math.sqrt(min(h1x * h1x + h1y * h1y, h2x * h2x + h2y * h2y))
 
 
 @numba.njit(cache=True)
@@ -113,15 +123,19 @@ def rating(j1e: ArrayLike, j2e: ArrayLike) -> Array:
     return _pairwise(_rating_rows, j1e, j2e)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def correct_row(q, delta):  # pragma: no cover - compiled
-    """``Rz(-delta) * q`` of one quaternion ``q`` (4,) as a 4-tuple (sensor 2 expressed in E1)."""
-    c = math.cos(0.5 * delta)
-    s = -math.sin(0.5 * delta)
-    return qmul(c, 0.0, 0.0, s, q[0], q[1], q[2], q[3])
+    """``Rz(-delta) * q`` of one quaternion ``q`` (4,) as a 4-tuple (sensor 2 expressed in E1).
+
+    ``cos``/``sin(delta / 2)`` by :func:`imujoint.scalar.half_angle` (no libm call) of ``delta`` less its
+    whole turns ``n``, the sign flipped for odd ``n``: an unwrapped offset keeps its quaternion sign."""
+    n = math.floor(delta / (2.0 * math.pi) + 0.5)
+    c, s = half_angle(delta - n * (2.0 * math.pi))
+    sign = 1.0 - 2.0 * (n - 2.0 * math.floor(0.5 * n))
+    return qmul(sign * c, 0.0, 0.0, -sign * s, q[0], q[1], q[2], q[3])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def relative_row(a0, a1, a2, a3, b0, b1, b2, b3, r1, r2):  # pragma: no cover - compiled
     """Joint orientation ``(q1 r1)^-1 (q2 r2)`` (eq. 10) of ``q1 = a``, ``q2 = b`` (E1) and the segment
     rotations ``r1``, ``r2`` (4,) of :func:`axis_to_z`, as a 4-tuple."""
@@ -130,13 +144,13 @@ def relative_row(a0, a1, a2, a3, b0, b1, b2, b3, r1, r2):  # pragma: no cover - 
     return qmul(s1[0], -s1[1], -s1[2], -s1[3], s2[0], s2[1], s2[2], s2[3])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def angle_row(w, x, y, z, method):  # pragma: no cover - compiled
     """Hinge angle (rad, (-pi, pi]) of a joint orientation: ``method`` 0 eq. (13) ``2 atan2(z, w)``,
     1 eq. (11) the first z-x'-y'' Euler angle (ISB)."""
     if method == 0:
-        return wrap_mod(2.0 * math.atan2(z, w))
-    return wrap_mod(math.atan2(2.0 * z * w - 2.0 * y * x, w * w + y * y - x * x - z * z))
+        return wrap(2.0 * atan2(z, w))
+    return wrap(atan2(2.0 * z * w - 2.0 * y * x, w * w + y * y - x * x - z * z))
 
 
 @numba.njit(cache=True)

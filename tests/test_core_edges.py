@@ -15,7 +15,9 @@ def test_wrap_to_pi_is_half_open_at_minus_pi():
     w = Q.wrap_to_pi(x)
     assert np.all(w > -np.pi) and np.all(w <= np.pi)
     assert w[0] == np.pi and w[2] == np.pi
-    assert heading_offset([1, -3e-16, 0], [-1, 0, 0]) == np.pi
+    # the offset is pi + 3e-16: wrapped into (-pi, pi] it is -pi + 3e-16 (correctly rounded) or pi, never -pi
+    v = float(heading_offset([1, -3e-16, 0], [-1, 0, 0]))
+    assert -np.pi < v <= np.pi and abs(abs(v) - np.pi) <= 4.5e-16
 
 
 def test_nan_inputs_give_all_nan_quaternion_rows():

@@ -86,12 +86,12 @@ def chol_inverse(A, d, out, L):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def block_solve(D, O, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - compiled
+def block_solve(D, Ho, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - compiled
     """Solve ``(H + damping * diag(max(diag H, min_diag))) s = -g`` for the arrowhead ``H`` above.
 
     Parameters
     ----------
-    D (n, d, d), O (max(n-1, 0), d, d), Bd (n, m, d), C (m, m), gx (n, d), gp (m,)
+    D (n, d, d), Ho (max(n-1, 0), d, d), Bd (n, m, d), C (m, m), gx (n, d), gp (m,)
         Blocks of ``H`` and the gradient ``g``.
     damping : float
         Levenberg-Marquardt damping (0: Gauss-Newton), scaled by each diagonal entry of ``H``
@@ -140,13 +140,13 @@ def block_solve(D, O, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - c
                 for b in range(d):
                     s = 0.0
                     for c in range(d):
-                        s += O[k - 1, a, c] * Sinv[k - 1, c, b]
+                        s += Ho[k - 1, a, c] * Sinv[k - 1, c, b]
                     M[a, b] = s
             for a in range(d):
                 for b in range(d):
                     s = 0.0
                     for c in range(d):
-                        s += M[a, c] * O[k - 1, b, c]
+                        s += M[a, c] * Ho[k - 1, b, c]
                     S[a, b] -= s
                 for j in range(ncol):
                     s = 0.0
@@ -167,7 +167,7 @@ def block_solve(D, O, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - c
                 s = Z[k, a, j]
                 if k < n - 1:
                     for c in range(d):
-                        s -= O[k, c, a] * Ynext[c, j]
+                        s -= Ho[k, c, a] * Ynext[c, j]
                 R[a, j] = s
         for a in range(d):
             for j in range(ncol):
@@ -221,7 +221,7 @@ def block_solve(D, O, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - c
 
 
 @numba.njit(cache=True)
-def block_marginals(Sinv, O, W, Spinv):  # pragma: no cover - compiled
+def block_marginals(Sinv, Ho, W, Spinv):  # pragma: no cover - compiled
     """Exact blocks of ``H^-1`` from the factorisation of :func:`block_solve` (undamped).
 
     Returns ``cov_x`` (n, d, d) = cov(x_k), ``cov_next`` (max(n-1, 0), d, d) = cov(x_{k+1}, x_k),
@@ -244,7 +244,7 @@ def block_marginals(Sinv, O, W, Spinv):  # pragma: no cover - compiled
             for b in range(d):
                 s = 0.0
                 for c in range(d):
-                    s += Sinv[k, a, c] * O[k, b, c]
+                    s += Sinv[k, a, c] * Ho[k, b, c]
                 G[a, b] = s
         for a in range(d):
             for b in range(d):

@@ -129,8 +129,8 @@ class NormalEquations:
         np.add.at(self.H_diag, kk, inf)
 
     def _factorise(self, damping: float) -> tuple:
-        O = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
-        dx, dp, Sinv, W, Spinv, bad, logdet = block_solve(self.H_diag, O, self.H_border, self.H_pp, self.g_x, self.g_p,
+        Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
+        dx, dp, Sinv, W, Spinv, bad, logdet = block_solve(self.H_diag, Ho, self.H_border, self.H_pp, self.g_x, self.g_p,
                                                   float(damping), _MIN_DIAG)
         if bad >= 0:
             where = "the global variables" if bad == self.n else f"step {bad}"
@@ -157,8 +157,8 @@ class NormalEquations:
         if self._factor is None:
             self._factorise(0.0)
         Sinv, W, Spinv, _ = self._factor
-        O = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
-        cx, cn, cxp, cp = block_marginals(Sinv, O, W, Spinv)
+        Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
+        cx, cn, cxp, cp = block_marginals(Sinv, Ho, W, Spinv)
         return Marginals(x=cx, x_next=cn, xp=cxp, p=cp)
 
     def logdet(self) -> float:
