@@ -1,0 +1,240 @@
+"""Raw-IMU factors on Rot3 states: gyroscope preintegration with a bias, and the gravity direction.
+
+Gyroscope model (strapdown convention, as vqf): sample ``i`` is the mean rate over
+``(t_{i-1}, t_i]``, so ``R_i = R_{i-1} Exp((w_i - b) dt_i)``. Between keyframes ``a`` and ``b``
+the preintegrated rotation ``D(b) = prod Exp((w_i - b) dt_i)`` has the bias Jacobian
+``J`` (``D(b + db) ~ D(b) Exp(J db)``), from the recursion ``J_i = Exp(phi_i)^T J_{i-1} -
+Jr(phi_i) dt_i`` (Forster et al. 2017, eq. 44, exact to first order). Every sample between
+keyframes gets its own ``D``, ``J`` from its keyframe: a per-sample factor on the orientation
+``R_i = R_k D_i(b)`` is a factor on ``(R_k, b)`` with the chain rule of :func:`attach`.
+
+Factors (each one residual with its Jacobians, whitened, defined once as a compiled row kernel;
+the fast path evaluates all rows at once, the gtsam factors call the same kernel for one row):
+
+- gyroscope between keyframes (:func:`gyro_rows`): ``r = Log(D^T R_a^T R_b) / sigma``, with
+  ``sigma^2 = gyro_density^2 T + gap_density^2 T_gap`` (``T`` the interval, ``T_gap`` its part
+  without gyroscope samples, bridged by holding the last rate). The residual of gtsam's
+  ``AHRSFactor`` at its preintegration bias, up to the sign (gtsam takes ``Log(R_b^T R_a D)``;
+  tests/test_joint_graph_factors.py checks it);
+- gravity direction (:func:`gravity_rows`): ``r = (R^T e_z - f / |f|) / sigma`` with ``f`` the
+  specific force (the accelerometer), in units of g; ``sigma^2 = acc_density^2 / dt + (|f| / g -
+  1)^2`` down-weights samples whose magnitude shows a linear acceleration (a linear
+  acceleration of ``a g`` turns the measured direction by up to ``a`` rad).
+
+References
+----------
+C. Forster, L. Carlone, F. Dellaert, D. Scaramuzza, "On-Manifold Preintegration for Real-Time
+Visual-Inertial Odometry", IEEE T-RO 33(1), 2017, doi:10.1109/TRO.2016.2597321.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import so3
+
+__all__ = [
+    "preintegrate",
+    "gyro_rows",
+    "gravity_rows",
+    "attach",
+    "gravity_sigma",
+    "segment",
+    "gyro_custom_factor",
+    "gravity_custom_factor",
+]
+
+Array = NDArray[np.float64]
+
+
+@numba.njit(cache=True)
+def preintegrate(gyr, dt, bias, stride, gyro_var, gap_var):  # pragma: no cover - compiled
+    """Per-sample and per-interval preintegration at ``bias``.
+
+    Parameters
+    ----------
+    gyr : (N, 3) rad/s, NaN rows are dropouts (the last valid rate is held)
+    dt : (N,) s, ``dt[i] = t_i - t_{i-1}`` (``dt[0]`` unused)
+    bias : (3,) rad/s
+    stride : int, keyframes at samples 0, stride, 2 stride, ...
+    gyro_var, gap_var : float, rad^2/s: squared densities of the rate noise and of a dropout
+
+    Returns
+    -------
+    dR, Jb : (N, 3, 3) rotation from sample i's keyframe to sample i, and its bias Jacobian
+    D, J : (K-1, 3, 3) the same over each keyframe interval; var : (K-1,) rad^2, its variance
+    """
+    n = gyr.shape[0]
+    K = (n - 1) // stride + 1
+    dR = np.empty((n, 3, 3))
+    Jb = np.empty((n, 3, 3))
+    D = np.empty((max(K - 1, 0), 3, 3))
+    J = np.empty((max(K - 1, 0), 3, 3))
+    var = np.empty(max(K - 1, 0))
+    R = np.eye(3)
+    B = np.zeros((3, 3))
+    v = 0.0
+    w = np.zeros(3)
+    for i in range(n):
+        if i > 0:
+            if np.isfinite(gyr[i, 0]):
+                w = gyr[i].copy()
+                v += gyro_var * dt[i]
+            else:
+                v += (gyro_var + gap_var) * dt[i]
+            phi = (w - bias) * dt[i]
+            E = so3.exp(phi)
+            B = E.T @ B - so3.jr(phi) * dt[i]
+            R = R @ E
+            if i % stride == 0:
+                k = i // stride - 1
+                D[k] = R
+                J[k] = B
+                var[k] = v
+                R = np.eye(3)
+                B = np.zeros((3, 3))
+                v = 0.0
+        dR[i] = R
+        Jb[i] = B
+    return dR, Jb, D, J, var
+
+
+@numba.njit(cache=True)
+def gyro_rows(Ra, Rb, D, J, inv_sigma):  # pragma: no cover - compiled
+    """Whitened gyroscope residuals ``Log(D^T Ra^T Rb) * inv_sigma`` (n, 3) and Jacobians.
+
+    ``Ra``, ``Rb`` (n, 3, 3) the keyframe orientations, ``D``, ``J`` (n, 3, 3) preintegrated
+    rotation and its bias Jacobian, ``inv_sigma`` (n,). Returns ``r``, ``dr/dRa``, ``dr/dRb``,
+    ``dr/db`` (each (n, 3, 3), right perturbations).
+    """
+    n = Ra.shape[0]
+    r = np.empty((n, 3))
+    Ja = np.empty((n, 3, 3))
+    Jbb = np.empty((n, 3, 3))
+    Jp = np.empty((n, 3, 3))
+    for i in range(n):
+        Rat = np.ascontiguousarray(Ra[i].T)
+        E = np.ascontiguousarray(D[i].T) @ (Rat @ Rb[i])
+        e = so3.log(E)
+        Ji = so3.jr_inv(e) * inv_sigma[i]
+        r[i] = e * inv_sigma[i]
+        Jbb[i] = Ji
+        Ja[i] = -Ji @ (np.ascontiguousarray(Rb[i].T) @ Ra[i])
+        Jp[i] = -Ji @ (np.ascontiguousarray(E.T) @ J[i])
+    return r, Ja, Jbb, Jp
+
+
+@numba.njit(cache=True)
+def gravity_rows(R, f, inv_sigma):  # pragma: no cover - compiled
+    """Whitened gravity-direction residuals ``(R^T e_z - f/|f|) * inv_sigma`` (n, 3) and ``dr/dR`` (n, 3, 3).
+
+    ``R`` (n, 3, 3) orientations, ``f`` (n, 3) specific force (any unit), ``inv_sigma`` (n,)
+    (0 for a row without a measurement: zero residual and Jacobian).
+    """
+    n = R.shape[0]
+    r = np.zeros((n, 3))
+    JR = np.zeros((n, 3, 3))
+    for i in range(n):
+        if inv_sigma[i] == 0.0:
+            continue
+        u = R[i, 2, :].copy()  # R^T e_z
+        nf = math.sqrt(f[i, 0] ** 2 + f[i, 1] ** 2 + f[i, 2] ** 2)
+        r[i] = (u - f[i] / nf) * inv_sigma[i]
+        JR[i] = so3.skew(u) * inv_sigma[i]  # (R Exp(d))^T e_z ~ u + u x d
+    return r, JR
+
+
+@numba.njit(cache=True)
+def attach(JR, dR, Jb):  # pragma: no cover - compiled
+    """Chain rule of ``R_i = R_k D_i(b)``: ``dr/dR_k = dr/dR_i D_i^T`` and ``dr/db = dr/dR_i J_i``, (n, m, 3) each."""
+    n, m = JR.shape[0], JR.shape[1]
+    Jk = np.empty((n, m, 3))
+    Jp = np.empty((n, m, 3))
+    for i in range(n):
+        Jk[i] = JR[i] @ dR[i].T
+        Jp[i] = JR[i] @ Jb[i]
+    return Jk, Jp
+
+
+def gravity_sigma(acc: ArrayLike, g: float, dt: ArrayLike, acc_density: float) -> Array:
+    """Per-sample std (N,) of the gravity-direction residual: ``sqrt(acc_density^2 / dt + (|f|/g - 1)^2)``.
+
+    ``acc`` (N, 3) m/s^2 (NaN rows: no measurement, std inf), ``g`` m/s^2 (the sensor's median
+    ``|f|``), ``dt`` (N,) s the sample interval, ``acc_density`` rad sqrt(s).
+    """
+    a = np.asarray(acc, dtype=float)
+    m = np.linalg.norm(a, axis=1) / g - 1.0
+    s = np.sqrt(acc_density**2 / np.asarray(dt, dtype=float) + m * m)
+    return np.where(np.isfinite(s), s, np.inf)
+
+
+def segment(gyr: Array, dt: Array, bias: Array, gyro_var: float, gap_var: float) -> tuple[Array, Array, float]:
+    """Preintegration over one segment (its first sample is the keyframe): ``D``, ``J`` (3, 3) and the variance."""
+    dR, Jb, D, J, var = preintegrate(gyr, dt, bias, gyr.shape[0] - 1, gyro_var, gap_var)
+    return D[0], J[0], float(var[0])
+
+
+# --- gtsam factors: thin wrappers that call the kernels above ------------------------------------------------------
+
+
+def _gyro_error(gyr: Array, dt: Array, gyro_var: float, gap_var: float, this: Any, values: Any,
+                jacobians: list | None) -> Array:
+    ka, kb, kp = this.keys()
+    Ra, Rb = values.atRot3(ka).matrix(), values.atRot3(kb).matrix()
+    b = np.asarray(values.atVector(kp), dtype=float)
+    D, J, var = segment(gyr, dt, b, gyro_var, gap_var)
+    r, Ja, Jb, Jp = gyro_rows(Ra[None], Rb[None], D[None], J[None], np.array([1.0 / math.sqrt(var)]))
+    if jacobians is not None:
+        jacobians[0], jacobians[1], jacobians[2] = Ja[0], Jb[0], Jp[0]
+    return r[0]
+
+
+def gyro_custom_factor(ka: int, kb: int, kp: int, gyr: ArrayLike, dt: ArrayLike, gyro_var: float,
+                       gap_var: float, noise: Any) -> Any:
+    """``gtsam.CustomFactor`` of :func:`gyro_rows` on ``(Rot3 ka, Rot3 kb, Vector3 bias kp)``.
+
+    ``gyr`` (s+1, 3), ``dt`` (s+1,) the samples from keyframe ``ka`` to keyframe ``kb`` (the first
+    row is the keyframe's own sample, unused); the preintegration is redone at the current bias.
+    ``noise``: a unit (optionally robust) 3-D noise model, the residual is whitened here.
+    """
+    import gtsam
+
+    err = functools.partial(_gyro_error, np.ascontiguousarray(gyr, dtype=float),
+                            np.ascontiguousarray(dt, dtype=float), float(gyro_var), float(gap_var))
+    return gtsam.CustomFactor(noise, [ka, kb, kp], err)
+
+
+def _gravity_error(gyr: Array, dt: Array, f: Array, inv_sigma: float, this: Any, values: Any,
+                   jacobians: list | None) -> Array:
+    kk, kp = this.keys()
+    Rk = values.atRot3(kk).matrix()
+    b = np.asarray(values.atVector(kp), dtype=float)
+    if gyr.shape[0] > 1:
+        D, J, _ = segment(gyr, dt, b, 0.0, 0.0)
+    else:
+        D, J = np.eye(3), np.zeros((3, 3))
+    r, JR = gravity_rows((Rk @ D)[None], f[None], np.array([inv_sigma]))
+    if jacobians is not None:
+        Jk, Jp = attach(JR, D[None], J[None])
+        jacobians[0], jacobians[1] = Jk[0], Jp[0]
+    return r[0]
+
+
+def gravity_custom_factor(kk: int, kp: int, gyr: ArrayLike, dt: ArrayLike, f: ArrayLike, sigma: float,
+                          noise: Any) -> Any:
+    """``gtsam.CustomFactor`` of :func:`gravity_rows` for one sample, on ``(Rot3 keyframe kk, Vector3 bias kp)``.
+
+    ``gyr``, ``dt`` the samples from the keyframe to this sample (one row: the sample is the
+    keyframe), ``f`` (3,) its specific force, ``sigma`` its std (:func:`gravity_sigma`).
+    """
+    import gtsam
+
+    err = functools.partial(_gravity_error, np.ascontiguousarray(gyr, dtype=float),
+                            np.ascontiguousarray(dt, dtype=float), np.asarray(f, dtype=float), 1.0 / float(sigma))
+    return gtsam.CustomFactor(noise, [kk, kp], err)

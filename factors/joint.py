@@ -1,0 +1,142 @@
+"""Joint factors between the two sensors' Rot3 states: the hinge axis and the joint-centre acceleration.
+
+Both are one residual, the agreement of two vectors seen from the two sensors in the common
+earth frame (:func:`agreement_rows`):
+
+    r = (R1 u - R2 v) / sigma          dr/dR1 = -R1 [u]x / sigma,  dr/dR2 = R2 [v]x / sigma
+
+- hinge: ``u = j1``, ``v = j2`` the joint axis in each sensor frame (unit): a hinge keeps the
+  axis common to both segments. ``sigma`` (unitless, about rad) is the joint's non-hinge motion
+  plus the model error, estimated per recording (:func:`residual_density`);
+- joint centre (Weygers & Kok 2020): ``u = f1 + w1 x (w1 x r1) + dw1 x r1`` with ``f1`` the
+  specific force, ``w1``, ``dw1`` the angular rate and acceleration and ``r1`` the lever arm from
+  sensor 1 to the joint centre (sensor frame), ``v`` the same for sensor 2
+  (:func:`joint_centre_vectors`): both equal the specific force of the joint centre in the earth
+  frame. ``sigma`` in m/s^2.
+
+References
+----------
+D. Weygers, M. Kok et al., "Drift-Free Inertial Sensor-Based Joint Kinematics for Long-Term
+Arbitrary Movements", IEEE Sensors Journal 20(14), 2020, doi:10.1109/JSEN.2020.2982459.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import so3
+from .imu import attach, segment
+
+__all__ = ["agreement_rows", "joint_centre_vectors", "residual_density", "agreement_custom_factor"]
+
+Array = NDArray[np.float64]
+
+
+@numba.njit(cache=True)
+def agreement_rows(R1, u, R2, v, inv_sigma):  # pragma: no cover - compiled
+    """Whitened residuals ``(R1 u - R2 v) * inv_sigma`` (n, 3) and ``dr/dR1``, ``dr/dR2`` (n, 3, 3).
+
+    ``R1``, ``R2`` (n, 3, 3); ``u``, ``v`` (n, 3) (rows of NaN or ``inv_sigma`` 0: no factor).
+    """
+    n = R1.shape[0]
+    r = np.zeros((n, 3))
+    J1 = np.zeros((n, 3, 3))
+    J2 = np.zeros((n, 3, 3))
+    for i in range(n):
+        s = inv_sigma[i]
+        if s == 0.0:
+            continue
+        r[i] = (R1[i] @ u[i] - R2[i] @ v[i]) * s
+        J1[i] = -(R1[i] @ so3.skew(u[i])) * s
+        J2[i] = (R2[i] @ so3.skew(v[i])) * s
+    return r, J1, J2
+
+
+def joint_centre_vectors(gyr: ArrayLike, acc: ArrayLike, lever: ArrayLike, t: ArrayLike) -> Array:
+    """``f + w x (w x r) + dw x r`` (N, 3) m/s^2: the joint centre's specific force in the sensor frame.
+
+    ``gyr`` (N, 3) rad/s, ``acc`` (N, 3) m/s^2, ``lever`` (3,) m from the sensor to the joint
+    centre (sensor frame), ``t`` (N,) s. The angular acceleration is the central difference of
+    the rate (one-sided at the ends); NaN where a sample or a neighbour is missing.
+    """
+    w = np.asarray(gyr, dtype=float)
+    r = np.asarray(lever, dtype=float)
+    tt = np.asarray(t, dtype=float)
+    dw = np.gradient(w, tt, axis=0) if w.shape[0] > 1 else np.zeros_like(w)
+    return np.asarray(acc, dtype=float) + np.cross(w, np.cross(w, r)) + np.cross(dw, r)
+
+
+def residual_density(res: ArrayLike, dt: float, dof: int = 2) -> tuple[float, float, float]:
+    """White-noise density equivalent to a correlated residual: ``(density, std, tau)``.
+
+    ``res`` (N, 3) residual vectors (NaN rows skipped) with ``dof`` effective components.
+    ``std``: robust per-component scale, ``sqrt(median |r|^2 / m)`` with ``m`` the median of
+    chi^2(dof). ``tau`` (s): the integral correlation time of the residual (autocorrelation
+    summed up to its first zero crossing, at least one sample). A residual of std ``s``
+    correlated over ``tau`` carries the information of white noise of density
+    ``s sqrt(2 tau)``: its per-sample std at sample interval ``dt`` is then
+    ``density / sqrt(dt)``, independent of the sampling rate.
+    """
+    from scipy.stats import chi2
+
+    a = np.asarray(res, dtype=float)
+    a = a[np.isfinite(a).all(axis=1)]
+    if a.shape[0] < 10:
+        raise ValueError(f"residual_density: expected at least 10 finite residual rows, got {a.shape[0]}")
+    e2 = np.sum(a * a, axis=1)
+    s = math.sqrt(float(np.median(e2)) / float(chi2.ppf(0.5, dof)))
+    x = a - np.median(a, axis=0)
+    n = x.shape[0]
+    f = np.fft.rfft(x, n=2 * n, axis=0)
+    ac = np.fft.irfft(f * np.conj(f), axis=0)[:n].sum(axis=1)
+    ac = ac / ac[0]
+    neg = np.flatnonzero(ac <= 0.0)
+    stop = int(neg[0]) if neg.size else n
+    tau = max(float(np.sum(ac[:stop])) - 0.5, 0.5) * dt  # trapezoid: the lag-0 term counts half
+    return s * math.sqrt(2.0 * tau), s, tau
+
+
+def _agreement_error(seg1: tuple[Array, Array], seg2: tuple[Array, Array], u: Array, v: Array, inv_sigma: float,
+                     this: Any, values: Any, jacobians: list | None) -> Array:
+    k1, k2, kb1, kb2 = this.keys()
+    Rs, Ds, Js = [], [], []
+    for key, kb, (gyr, dt) in ((k1, kb1, seg1), (k2, kb2, seg2)):
+        Rk = values.atRot3(key).matrix()
+        if gyr.shape[0] > 1:
+            D, J, _ = segment(gyr, dt, np.asarray(values.atVector(kb), dtype=float), 0.0, 0.0)
+        else:
+            D, J = np.eye(3), np.zeros((3, 3))
+        Rs.append(Rk @ D)
+        Ds.append(D)
+        Js.append(J)
+    r, J1, J2 = agreement_rows(Rs[0][None], u[None], Rs[1][None], v[None], np.array([inv_sigma]))
+    if jacobians is not None:
+        a1, p1 = attach(J1, Ds[0][None], Js[0][None])
+        a2, p2 = attach(J2, Ds[1][None], Js[1][None])
+        jacobians[0], jacobians[1], jacobians[2], jacobians[3] = a1[0], a2[0], p1[0], p2[0]
+    return r[0]
+
+
+def agreement_custom_factor(k1: int, k2: int, kb1: int, kb2: int, seg1: tuple[ArrayLike, ArrayLike],
+                            seg2: tuple[ArrayLike, ArrayLike], u: ArrayLike, v: ArrayLike, sigma: float,
+                            noise: Any) -> Any:
+    """``gtsam.CustomFactor`` of :func:`agreement_rows` for one sample on ``(R1_k, R2_k, b1, b2)``.
+
+    ``seg1``, ``seg2``: ``(gyr, dt)`` of each sensor from the keyframe to this sample (one row:
+    the sample is the keyframe); ``u``, ``v`` (3,); ``sigma`` the residual std; ``noise`` a unit
+    (optionally robust) 3-D noise model.
+    """
+    import gtsam
+
+    def arr(s: tuple[ArrayLike, ArrayLike]) -> tuple[Array, Array]:
+        return np.ascontiguousarray(s[0], dtype=float), np.ascontiguousarray(s[1], dtype=float)
+
+    err = functools.partial(_agreement_error, arr(seg1), arr(seg2), np.asarray(u, dtype=float),
+                            np.asarray(v, dtype=float), 1.0 / float(sigma))
+    return gtsam.CustomFactor(noise, [k1, k2, kb1, kb2], err)

@@ -1,0 +1,103 @@
+"""Rotation-group helpers for the raw-IMU factors, compiled with numba (one 3x3 matrix at a time).
+
+Convention: a rotation matrix ``R`` maps sensor coordinates to earth coordinates; a
+perturbation is on the right, ``R Exp(d)`` with ``d`` (3,) rad in the sensor frame (as gtsam's
+``Rot3.retract``). ``Jr`` is the right Jacobian of ``Exp``: ``Exp(p + d) ~ Exp(p) Exp(Jr(p) d)``,
+and ``Jr_inv`` that of ``Log``: ``Log(Exp(p) Exp(d)) ~ p + Jr_inv(p) d``.
+
+References
+----------
+C. Forster, L. Carlone, F. Dellaert, D. Scaramuzza, "On-Manifold Preintegration for Real-Time
+Visual-Inertial Odometry", IEEE T-RO 33(1), 2017, doi:10.1109/TRO.2016.2597321 (eqs. 1-9).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["skew", "exp", "log", "jr", "jr_inv", "exp_rows"]
+
+Array = NDArray[np.float64]
+
+
+@numba.njit(cache=True)
+def skew(v):  # pragma: no cover - compiled
+    """``[v]x`` (3, 3) with ``[v]x u = v x u``."""
+    s = np.zeros((3, 3))
+    s[0, 1], s[0, 2] = -v[2], v[1]
+    s[1, 0], s[1, 2] = v[2], -v[0]
+    s[2, 0], s[2, 1] = -v[1], v[0]
+    return s
+
+
+@numba.njit(cache=True)
+def exp(p):  # pragma: no cover - compiled
+    """Rotation matrix (3, 3) of the rotation vector ``p`` (3,) rad (Rodrigues, series below 1e-8)."""
+    th2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
+    th = math.sqrt(th2)
+    K = skew(p)
+    if th < 1e-8:
+        a, b = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
+    else:
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+@numba.njit(cache=True)
+def log(R):  # pragma: no cover - compiled
+    """Rotation vector (3,) rad of the rotation matrix ``R`` (angle in [0, pi])."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    c = min(1.0, max(-1.0, 0.5 * (tr - 1.0)))
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = 0.5 * math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    th = math.atan2(s, c)
+    if th < 1e-6:
+        return 0.5 * (1.0 + th * th / 6.0) * v
+    if th < math.pi - 1e-4:
+        return (0.5 * th / s) * v
+    # near pi: the axis from the symmetric part, signed by the antisymmetric part
+    B = 0.5 * (R + R.T) - c * np.eye(3)
+    i = 0
+    for j in range(1, 3):
+        if B[j, j] > B[i, i]:
+            i = j
+    ax = B[:, i] / math.sqrt(max(B[i, i], 1e-300))
+    if ax[0] * v[0] + ax[1] * v[1] + ax[2] * v[2] < 0.0:
+        ax = -ax
+    return th * ax / math.sqrt(ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2])
+
+
+@numba.njit(cache=True)
+def jr(p):  # pragma: no cover - compiled
+    """Right Jacobian (3, 3) of ``Exp`` at ``p`` (3,)."""
+    th2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
+    th = math.sqrt(th2)
+    K = skew(p)
+    if th < 1e-6:
+        return np.eye(3) - 0.5 * K + (K @ K) / 6.0
+    return np.eye(3) - ((1.0 - math.cos(th)) / th2) * K + ((th - math.sin(th)) / (th2 * th)) * (K @ K)
+
+
+@numba.njit(cache=True)
+def jr_inv(p):  # pragma: no cover - compiled
+    """Inverse right Jacobian (3, 3) of ``Exp`` at ``p`` (3,) (the right Jacobian of ``Log``)."""
+    th2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
+    th = math.sqrt(th2)
+    K = skew(p)
+    if th < 1e-6:
+        return np.eye(3) + 0.5 * K + (K @ K) / 12.0
+    return np.eye(3) + 0.5 * K + (1.0 / th2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))) * (K @ K)
+
+
+@numba.njit(cache=True)
+def exp_rows(P):  # pragma: no cover - compiled
+    """``Exp`` of every row of ``P`` (n, 3): (n, 3, 3)."""
+    out = np.empty((P.shape[0], 3, 3))
+    for i in range(P.shape[0]):
+        out[i] = exp(P[i])
+    return out
+
