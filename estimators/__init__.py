@@ -5,6 +5,7 @@ from .fixed_lag import FixedLagSmoother, FixedLagSmootherParams, FixedLagStep
 from .fixed_lag_gtsam import GtsamFixedLagSmoother, GtsamFixedLagSmootherParams
 from .heading_filter import HeadingFilter, HeadingFilterParams
 from .heading_smoother import HeadingGraphParams, HeadingSmoother, HeadingSmootherParams
+from .joint_graph import JointGraphParams, JointGraphSmoother
 from .relative_smoother import RelativeSmoother, RelativeSmootherParams
 
 __all__ = [
@@ -21,4 +22,6 @@ __all__ = [
     "GtsamFixedLagSmootherParams",
     "RelativeSmoother",
     "RelativeSmootherParams",
+    "JointGraphSmoother",
+    "JointGraphParams",
 ]

@@ -16,6 +16,7 @@ from .fixed_lag import FixedLagSmoother
 from .fixed_lag_gtsam import GtsamFixedLagSmoother
 from .heading_filter import HeadingFilter
 from .heading_smoother import HeadingSmoother
+from .joint_graph import JointGraphSmoother
 from .relative_smoother import RelativeSmoother
 
 __all__ = ["NoCorrection", "METHODS", "REFERENCE_ONLY", "make"]
@@ -45,6 +46,8 @@ METHODS: dict[str, Callable[..., Estimator]] = {
     "smoother_rel": RelativeSmoother,
     # the moving horizon on gtsam's IncrementalFixedLagSmoother (reference; ~25x slower than "mhe")
     "mhe_gtsam": GtsamFixedLagSmoother,
+    # both orientations, gyroscope biases and the hinge from the raw signals in one factor graph
+    "graph": JointGraphSmoother,
 }
 
 #: Methods left out of studies by default (slow references).

@@ -90,8 +90,8 @@ def preintegrate(gyr, dt, bias, stride, gyro_var, gap_var):  # pragma: no cover 
                 v += (gyro_var + gap_var) * dt[i]
             phi = (w - bias) * dt[i]
             E = so3.exp(phi)
-            B = E.T @ B - so3.jr(phi) * dt[i]
-            R = R @ E
+            B = so3.mtm(E, B) - so3.jr(phi) * dt[i]
+            R = so3.mm(R, E)
             if i % stride == 0:
                 k = i // stride - 1
                 D[k] = R
@@ -119,14 +119,13 @@ def gyro_rows(Ra, Rb, D, J, inv_sigma):  # pragma: no cover - compiled
     Jbb = np.empty((n, 3, 3))
     Jp = np.empty((n, 3, 3))
     for i in range(n):
-        Rat = np.ascontiguousarray(Ra[i].T)
-        E = np.ascontiguousarray(D[i].T) @ (Rat @ Rb[i])
+        E = so3.mtm(D[i], so3.mtm(Ra[i], Rb[i]))
         e = so3.log(E)
         Ji = so3.jr_inv(e) * inv_sigma[i]
         r[i] = e * inv_sigma[i]
         Jbb[i] = Ji
-        Ja[i] = -Ji @ (np.ascontiguousarray(Rb[i].T) @ Ra[i])
-        Jp[i] = -Ji @ (np.ascontiguousarray(E.T) @ J[i])
+        Ja[i] = -so3.mm(Ji, so3.mtm(Rb[i], Ra[i]))
+        Jp[i] = -so3.mm(Ji, so3.mtm(E, J[i]))
     return r, Ja, Jbb, Jp
 
 
@@ -157,8 +156,10 @@ def attach(JR, dR, Jb):  # pragma: no cover - compiled
     Jk = np.empty((n, m, 3))
     Jp = np.empty((n, m, 3))
     for i in range(n):
-        Jk[i] = JR[i] @ dR[i].T
-        Jp[i] = JR[i] @ Jb[i]
+        for a in range(m):
+            for c in range(3):
+                Jk[i, a, c] = JR[i, a, 0] * dR[i, c, 0] + JR[i, a, 1] * dR[i, c, 1] + JR[i, a, 2] * dR[i, c, 2]
+                Jp[i, a, c] = JR[i, a, 0] * Jb[i, 0, c] + JR[i, a, 1] * Jb[i, 1, c] + JR[i, a, 2] * Jb[i, 2, c]
     return Jk, Jp
 
 

@@ -52,9 +52,11 @@ def agreement_rows(R1, u, R2, v, inv_sigma):  # pragma: no cover - compiled
         s = inv_sigma[i]
         if s == 0.0:
             continue
-        r[i] = (R1[i] @ u[i] - R2[i] @ v[i]) * s
-        J1[i] = -(R1[i] @ so3.skew(u[i])) * s
-        J2[i] = (R2[i] @ so3.skew(v[i])) * s
+        for a in range(3):
+            r[i, a] = (R1[i, a, 0] * u[i, 0] + R1[i, a, 1] * u[i, 1] + R1[i, a, 2] * u[i, 2]
+                       - R2[i, a, 0] * v[i, 0] - R2[i, a, 1] * v[i, 1] - R2[i, a, 2] * v[i, 2]) * s
+        J1[i] = -so3.mm(R1[i], so3.skew(u[i])) * s
+        J2[i] = so3.mm(R2[i], so3.skew(v[i])) * s
     return r, J1, J2
 
 

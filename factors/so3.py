@@ -19,9 +19,39 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["skew", "exp", "log", "jr", "jr_inv", "exp_rows"]
+__all__ = ["skew", "exp", "log", "jr", "jr_inv", "exp_rows", "mm", "mtm", "mmt"]
 
 Array = NDArray[np.float64]
+
+
+@numba.njit(cache=True, inline="always")
+def mm(A, B):  # pragma: no cover - compiled
+    """``A @ B`` of 3x3 matrices as explicit loops (numba's ``@`` calls BLAS, slow at this size)."""
+    C = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            C[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+    return C
+
+
+@numba.njit(cache=True, inline="always")
+def mtm(A, B):  # pragma: no cover - compiled
+    """``A^T @ B`` of 3x3 matrices."""
+    C = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            C[i, j] = A[0, i] * B[0, j] + A[1, i] * B[1, j] + A[2, i] * B[2, j]
+    return C
+
+
+@numba.njit(cache=True, inline="always")
+def mmt(A, B):  # pragma: no cover - compiled
+    """``A @ B^T`` of 3x3 matrices."""
+    C = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            C[i, j] = A[i, 0] * B[j, 0] + A[i, 1] * B[j, 1] + A[i, 2] * B[j, 2]
+    return C
 
 
 @numba.njit(cache=True)
@@ -44,7 +74,7 @@ def exp(p):  # pragma: no cover - compiled
         a, b = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
     else:
         a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
-    return np.eye(3) + a * K + b * (K @ K)
+    return np.eye(3) + a * K + b * mm(K, K)
 
 
 @numba.njit(cache=True)
@@ -78,8 +108,8 @@ def jr(p):  # pragma: no cover - compiled
     th = math.sqrt(th2)
     K = skew(p)
     if th < 1e-6:
-        return np.eye(3) - 0.5 * K + (K @ K) / 6.0
-    return np.eye(3) - ((1.0 - math.cos(th)) / th2) * K + ((th - math.sin(th)) / (th2 * th)) * (K @ K)
+        return np.eye(3) - 0.5 * K + mm(K, K) / 6.0
+    return np.eye(3) - ((1.0 - math.cos(th)) / th2) * K + ((th - math.sin(th)) / (th2 * th)) * mm(K, K)
 
 
 @numba.njit(cache=True)
@@ -89,8 +119,8 @@ def jr_inv(p):  # pragma: no cover - compiled
     th = math.sqrt(th2)
     K = skew(p)
     if th < 1e-6:
-        return np.eye(3) + 0.5 * K + (K @ K) / 12.0
-    return np.eye(3) + 0.5 * K + (1.0 / th2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))) * (K @ K)
+        return np.eye(3) + 0.5 * K + mm(K, K) / 12.0
+    return np.eye(3) + 0.5 * K + (1.0 / th2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))) * mm(K, K)
 
 
 @numba.njit(cache=True)

@@ -1,0 +1,536 @@
+"""Raw-IMU joint factor graph: both orientations, both gyroscope biases and the joint in one problem.
+
+Every other estimator corrects the output of each sensor's own orientation fusion; its accuracy is
+capped by what the two fusions got wrong independently. This one estimates both orientations from
+the raw gyroscope and accelerometer signals with the joint as a factor between them.
+
+Variables: ``R1_k``, ``R2_k`` (rotation matrices, sensor -> common earth frame, z up) at keyframes
+every ``keyframe_stride`` samples (tangent dimension 6 per keyframe, right perturbations) and the
+constant gyroscope biases ``b1``, ``b2`` (6 global variables). Sample ``i`` between keyframes
+``k`` and ``k+1`` has the orientation ``R_k D_i(b)`` from the gyroscope integrated since the keyframe
+(:func:`factors.imu.preintegrate`), so every accelerometer and hinge sample is a factor on its
+keyframe and the bias. Factors (:mod:`factors.imu`, :mod:`factors.joint`):
+
+- gyroscope between consecutive keyframes, density ``gyro_density``;
+- gravity direction per sample and sensor, density ``acc_density``, down-weighted by the measured
+  linear acceleration ``||f|/g - 1|`` with ``g`` each sensor's median ``|f|``, robust (Huber);
+- hinge ``R1 j1 = R2 j2`` per sample, robust (Huber), its density estimated per recording from the
+  hinge residual of the initial orientations (:func:`factors.joint.residual_density`: robust scale
+  times the square root of twice the residual's correlation time), unless given;
+- optionally the joint-centre acceleration agreement with lever arms (``lever1``, ``lever2``);
+- a prior on the heading of ``R1_0`` (the global heading gauge) and a weak zero-mean bias prior.
+
+Noise is given as densities, so the keyframe spacing and the sampling rate do not change the weights.
+Solved by Levenberg-Marquardt on the block-tridiagonal-plus-border normal equations of
+:mod:`estimators.graph`; ``solver="gtsam"`` builds the same graph from gtsam ``CustomFactor``s that
+call the same kernels and optimises it with gtsam's ``LevenbergMarquardtOptimizer`` (slow; the
+cross-check).
+
+Initial values: the vqf orientations (computed with ``orientation`` when the recording has none)
+with sensor 2 turned by the :class:`~estimators.heading_smoother.HeadingSmoother`'s heading offset;
+the biases: the median of vqf's bias estimates.
+
+References
+----------
+D. Weygers, M. Kok et al., "Drift-Free Inertial Sensor-Based Joint Kinematics for Long-Term
+Arbitrary Movements", IEEE Sensors Journal 20(14), 2020, doi:10.1109/JSEN.2020.2982459.
+C. Forster et al., "On-Manifold Preintegration for Real-Time Visual-Inertial Odometry",
+IEEE T-RO 33(1), 2017, doi:10.1109/TRO.2016.2597321.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from factors import imu as FI
+from factors import joint as FJ
+from factors import so3
+from factors.hinge import ROBUST_LOSSES, robust_loss, robust_weight
+from imujoint import Estimate, Recording, orient
+from imujoint import quat as Q
+from imujoint.angles import correct, joint_angle
+from imujoint.checks import is_integer
+from imujoint.orientation import METHODS as ORIENTATIONS
+from imujoint.orientation import uniform_sample_time
+from imujoint.recording import InputError
+
+from .base import check_params_field
+from .graph import NormalEquations, optimize
+from .heading_smoother import HeadingSmoother
+
+__all__ = ["JointGraphParams", "JointGraphSmoother", "JointGraphProblem", "GraphState", "heading_prior_rows"]
+
+Array = NDArray[np.float64]
+SOLVERS = ("fast", "gtsam")
+_CENTRE = ("auto", "on", "off")
+
+
+@dataclass(frozen=True, kw_only=True)
+class JointGraphParams:
+    """Parameters of :class:`JointGraphSmoother`.
+
+    Attributes
+    ----------
+    gyro_density : float, rad/s/sqrt(Hz)
+        Gyroscope rate noise density of the integration factors, covering white noise and the
+        unmodelled scale and misalignment errors of a consumer MEMS gyroscope. Default 3e-3.
+    acc_density : float, rad sqrt(s)
+        Density of the gravity-direction residual (per-sample std ``acc_density / sqrt(dt)``).
+        Default 1e-2.
+    hinge_density : float or None, sqrt(s)
+        Density of the hinge residual ``R1 j1 - R2 j2``; None (default): estimated per recording
+        from the residual at the initial orientations.
+    hinge_scale : float
+        Factor on the estimated hinge density. Default 1.
+    joint_centre : {"auto", "on", "off"}
+        Joint-centre acceleration factor: "auto" (default) when lever arms are given (``lever1``,
+        ``lever2``) or the recording's ``meta`` carries them (rig files: ``r_12``, ``r_21``).
+    lever1, lever2 : (3,) m or None
+        Lever arms from each sensor to the joint centre, sensor frame.
+    centre_density : float, m/s^2 sqrt(s)
+        Density of the joint-centre residual. Default 0.05.
+    keyframe_stride : int
+        Samples per keyframe. Default 5.
+    robust : {"huber", "cauchy", "none"}
+        M-estimator of the gravity, hinge and joint-centre factors. Default "huber".
+    robust_k : float or None, whitened units
+        Its threshold; None: the 95 %-efficiency value (1.345 Huber). Default None.
+    gap_density : float, rad/sqrt(s)
+        Extra orientation random walk over gyroscope dropouts (bridged by holding the last rate).
+        Default 0.1.
+    bias_std : float, rad/s
+        Std of the zero-mean prior on each bias component. Default 0.1 (weak).
+    heading_std : float, rad
+        Std of the prior on the heading of ``R1_0`` (the gauge). Default 1e-3.
+    max_iter : int
+        Levenberg-Marquardt iteration limit. Default 50.
+    tol : float, rad
+        Convergence: largest step component below ``tol``. Default 1e-9.
+    solver : {"fast", "gtsam"}
+        The compiled block solver (default) or gtsam's LM on the same graph (slow; cross-check).
+    orientation : str
+        Orientation stage for the initial values when the recording has no ``quat1``/``quat2``.
+        Default "vqf6d".
+    heading : dict
+        Parameters of the heading-smoother stage of the initialisation. Default: its defaults.
+    """
+
+    gyro_density: float = 3e-3
+    acc_density: float = 1e-2
+    hinge_density: float | None = None
+    hinge_scale: float = 1.0
+    joint_centre: str = "auto"
+    lever1: tuple[float, float, float] | None = None
+    lever2: tuple[float, float, float] | None = None
+    centre_density: float = 0.05
+    keyframe_stride: int = 5
+    robust: str = "huber"
+    robust_k: float | None = None
+    gap_density: float = 0.1
+    bias_std: float = 0.1
+    heading_std: float = 1e-3
+    max_iter: int = 50
+    tol: float = 1e-9
+    solver: str = "fast"
+    orientation: str = "vqf6d"
+    heading: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("gyro_density", "acc_density", "hinge_scale", "centre_density", "gap_density", "bias_std",
+                     "heading_std", "tol"):
+            check_params_field(name, getattr(self, name), 0.0, math.inf)
+        if self.hinge_density is not None:
+            check_params_field("hinge_density", self.hinge_density, 0.0, math.inf)
+        if self.robust_k is not None:
+            check_params_field("robust_k", self.robust_k, 0.0, math.inf)
+        if self.robust not in ROBUST_LOSSES:
+            raise ValueError(f'invalid robust "{self.robust}" (valid: {", ".join(ROBUST_LOSSES)})')
+        if self.joint_centre not in _CENTRE:
+            raise ValueError(f'invalid joint_centre "{self.joint_centre}" (valid: {", ".join(_CENTRE)})')
+        for name in ("lever1", "lever2"):
+            v = getattr(self, name)
+            if v is not None:
+                a = np.asarray(v, dtype=float) if not isinstance(v, str) else np.zeros(0)
+                if a.shape != (3,) or not np.all(np.isfinite(a)):
+                    raise ValueError(f"invalid {name}={v!r} (valid: None or 3 finite numbers, m)")
+        if (self.lever1 is None) != (self.lever2 is None):
+            raise ValueError("invalid lever1/lever2: give both lever arms or neither")
+        for name in ("keyframe_stride", "max_iter"):
+            v = getattr(self, name)
+            if not is_integer(v) or v < 1:
+                raise ValueError(f"invalid {name}={v!r} (valid: integer >= 1)")
+        if self.solver not in SOLVERS:
+            raise ValueError(f'invalid solver "{self.solver}" (valid: {", ".join(SOLVERS)})')
+        if self.orientation not in ORIENTATIONS:
+            raise ValueError(f'invalid orientation "{self.orientation}" (valid: {", ".join(ORIENTATIONS)})')
+        if not isinstance(self.heading, dict):
+            raise ValueError(f"invalid heading={self.heading!r} (valid: a dict of HeadingSmoother parameters)")
+        HeadingSmoother(**self.heading)
+
+    @property
+    def k(self) -> float:
+        """Threshold of the M-estimator in whitened units."""
+        return ROBUST_LOSSES[self.robust] if self.robust_k is None or self.robust == "none" else float(self.robust_k)
+
+
+@dataclass(frozen=True)
+class GraphState:
+    """Keyframe orientations ``R`` (K, 2, 3, 3) and biases ``b`` (6,) rad/s (b1, b2)."""
+
+    R: Array
+    b: Array
+
+
+def heading_prior_rows(R: Array, R_ref: Array, inv_sigma: float) -> tuple[Array, Array]:
+    """Whitened heading residual of ``R`` (3, 3) against ``R_ref``, ``atan2(M10 - M01, M00 + M11) * inv_sigma`` of
+    ``M = R R_ref^T`` (the twist about earth z), and its Jacobian (3,) for ``R Exp(d)``."""
+    M = R @ R_ref.T
+    a, c = M[1, 0] - M[0, 1], M[0, 0] + M[1, 1]
+    psi = math.atan2(a, c)
+    # R Exp(d) R_ref^T = M R_ref Exp(d) R_ref^T ~ M (I + [R_ref d]x): the derivative along u = R_ref d
+    g = np.empty(3)
+    for j in range(3):
+        dM = M @ so3.skew(np.eye(3)[j])
+        da, dc = dM[1, 0] - dM[0, 1], dM[0, 0] + dM[1, 1]
+        g[j] = (c * da - a * dc) / (a * a + c * c)
+    return np.array([psi * inv_sigma]), (g @ R_ref) * inv_sigma
+
+
+class JointGraphProblem:
+    """The joint graph of one recording (constant inputs), for :func:`estimators.graph.optimize`.
+
+    Parameters
+    ----------
+    t : (N,) s
+    gyr, acc : (2, N, 3) rad/s, m/s^2 (NaN rows: dropouts)
+    axes : (2, 3) joint axis of each sensor
+    sigma_acc : (2, N) per-sample std of the gravity residuals (inf: none)
+    sigma_hinge : (N,) per-sample std of the hinge residual (inf: none)
+    centre : (2, N, 3) or None, joint-centre specific force of each sensor; ``sigma_centre`` (N,)
+    R_ref0 : (3, 3) the heading gauge (initial ``R1_0``)
+    """
+
+    def __init__(self, t: Array, gyr: Array, acc: Array, axes: Array, sigma_acc: Array, sigma_hinge: Array,
+                 centre: Array | None, sigma_centre: Array | None, R_ref0: Array, p: JointGraphParams) -> None:
+        self.t, self.gyr, self.acc, self.axes = t, gyr, acc, axes
+        self.n = t.size
+        self.s = int(p.keyframe_stride)
+        self.K = (self.n - 1) // self.s + 1
+        self.kf = np.arange(self.n) // self.s
+        self.dt = np.r_[0.0, np.diff(t)]
+        self.inv_acc = 1.0 / sigma_acc
+        self.inv_hinge = 1.0 / sigma_hinge
+        self.centre = centre
+        self.inv_centre = None if sigma_centre is None else 1.0 / sigma_centre
+        self.R_ref0 = R_ref0
+        self.p = p
+        self.kk = p.k
+        self.gvar, self.gapvar = p.gyro_density**2, p.gap_density**2
+        self.u = np.broadcast_to(axes[0], (self.n, 3)).copy()
+        self.v = np.broadcast_to(axes[1], (self.n, 3)).copy()
+
+    # --- evaluation: one list of factor batches for both cost and linearisation ---------------------------------
+
+    def preintegrate(self, b: Array) -> list[tuple[Array, ...]]:
+        return [FI.preintegrate(self.gyr[i], self.dt, b[3 * i:3 * i + 3], self.s, self.gvar, self.gapvar)
+                for i in range(2)]
+
+    def sample_rotations(self, state: GraphState, pre: list[tuple[Array, ...]]) -> list[Array]:
+        """Per-sample orientations (N, 3, 3) of both sensors."""
+        return [np.matmul(state.R[self.kf, i], pre[i][0]) for i in range(2)]
+
+    def batches(self, state: GraphState) -> list[dict[str, Any]]:
+        """Factor batches: ``k``, ``r``, ``J0``, ``J1``, ``Jp`` (6 columns each), ``robust``."""
+        pre = self.preintegrate(state.b)
+        Rs = self.sample_rotations(state, pre)
+        n, K = self.n, self.K
+        out: list[dict[str, Any]] = []
+        if K > 1:
+            ka = np.arange(K - 1)
+            for i in range(2):
+                _, _, D, J, var = pre[i]
+                r, Ja, Jb, Jp = FI.gyro_rows(np.ascontiguousarray(state.R[:-1, i]), np.ascontiguousarray(state.R[1:, i]), D, J,
+                                           1.0 / np.sqrt(var))
+                J0 = np.zeros((K - 1, 3, 6))
+                J1 = np.zeros((K - 1, 3, 6))
+                P = np.zeros((K - 1, 3, 6))
+                J0[:, :, 3 * i:3 * i + 3], J1[:, :, 3 * i:3 * i + 3], P[:, :, 3 * i:3 * i + 3] = Ja, Jb, Jp
+                out.append({"k": ka, "r": r, "J0": J0, "J1": J1, "Jp": P, "robust": False})
+        for i in range(2):
+            ok = self.inv_acc[i] > 0
+            r, JR = FI.gravity_rows(Rs[i][ok], self.acc[i][ok], self.inv_acc[i][ok])
+            Jk, Jp = FI.attach(JR, pre[i][0][ok], pre[i][1][ok])
+            J0 = np.zeros((r.shape[0], 3, 6))
+            P = np.zeros((r.shape[0], 3, 6))
+            J0[:, :, 3 * i:3 * i + 3], P[:, :, 3 * i:3 * i + 3] = Jk, Jp
+            out.append({"k": self.kf[ok], "r": r, "J0": J0, "Jp": P, "robust": True})
+        pairs = [(self.u, self.v, self.inv_hinge)]
+        if self.centre is not None:
+            pairs.append((self.centre[0], self.centre[1], self.inv_centre))
+        for u, v, inv in pairs:
+            ok = inv > 0
+            r, J1, J2 = FJ.agreement_rows(Rs[0][ok], u[ok], Rs[1][ok], v[ok], inv[ok])
+            a1, p1 = FI.attach(J1, pre[0][0][ok], pre[0][1][ok])
+            a2, p2 = FI.attach(J2, pre[1][0][ok], pre[1][1][ok])
+            out.append({"k": self.kf[ok], "r": r, "J0": np.concatenate([a1, a2], axis=2),
+                        "Jp": np.concatenate([p1, p2], axis=2), "robust": True})
+        r, J = heading_prior_rows(state.R[0, 0], self.R_ref0, 1.0 / self.p.heading_std)
+        J0 = np.zeros((1, 1, 6))
+        J0[0, 0, :3] = J
+        out.append({"k": np.zeros(1, dtype=np.int64), "r": r[None], "J0": J0, "robust": False})
+        out.append({"k": None, "r": (state.b / self.p.bias_std)[None], "Jp": np.eye(6)[None] / self.p.bias_std,
+                    "robust": False})
+        del n
+        return out
+
+    def _loss(self, bt: dict[str, Any]) -> tuple[Array, Array]:
+        e = np.sqrt(np.sum(bt["r"] ** 2, axis=1))
+        mode = self.p.robust if bt["robust"] else "none"
+        return robust_loss(e, mode, self.kk), robust_weight(e, mode, self.kk)
+
+    def cost(self, state: GraphState) -> float:
+        return float(sum(self._loss(bt)[0].sum() for bt in self.batches(state)))
+
+    def linearize(self, state: GraphState) -> tuple[NormalEquations, float]:
+        ne = NormalEquations(self.K, 6, 6)
+        total = 0.0
+        for bt in self.batches(state):
+            loss, w = self._loss(bt)
+            total += float(loss.sum())
+            ne.add(bt["k"], bt["r"], J0=bt.get("J0"), J1=bt.get("J1"), Jp=bt.get("Jp"), w=w)
+        return ne, total
+
+    def retract(self, state: GraphState, dx: Array, dp: Array) -> GraphState:
+        E = so3.exp_rows(dx.reshape(-1, 3)).reshape(self.K, 2, 3, 3)
+        return GraphState(R=np.matmul(state.R, E), b=state.b + dp)
+
+    # --- the same graph in gtsam ---------------------------------------------------------------------------------
+
+    def solve_gtsam(self, state: GraphState) -> tuple[GraphState, dict[str, Any]]:
+        """gtsam's Levenberg-Marquardt on the same graph, the factors calling the same kernels."""
+        import gtsam
+
+        X = [lambda k: gtsam.symbol("a", k), lambda k: gtsam.symbol("b", k)]
+        B = [gtsam.symbol("c", 0), gtsam.symbol("c", 1)]
+        unit = gtsam.noiseModel.Unit.Create(3)
+        est = {"huber": gtsam.noiseModel.mEstimator.Huber, "cauchy": gtsam.noiseModel.mEstimator.Cauchy}
+        robust = unit if self.p.robust == "none" else gtsam.noiseModel.Robust.Create(
+            est[self.p.robust].Create(self.kk), unit)
+        g = gtsam.NonlinearFactorGraph()
+        vals = gtsam.Values()
+        s, dt = self.s, self.dt
+        for k in range(self.K):
+            for i in range(2):
+                vals.insert(X[i](k), gtsam.Rot3(state.R[k, i]))
+        for i in range(2):
+            vals.insert(B[i], state.b[3 * i:3 * i + 3].copy())
+            g.add(gtsam.PriorFactorVector(B[i], np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, self.p.bias_std)))
+            for k in range(self.K - 1):
+                sl = slice(k * s, (k + 1) * s + 1)
+                g.add(FI.gyro_custom_factor(X[i](k), X[i](k + 1), B[i], self.gyr[i][sl], dt[sl], self.gvar,
+                                            self.gapvar, unit))
+        for j in range(self.n):
+            k = int(self.kf[j])
+            sl = slice(k * s, j + 1)
+            for i in range(2):
+                if self.inv_acc[i][j] > 0:
+                    g.add(FI.gravity_custom_factor(X[i](k), B[i], self.gyr[i][sl], dt[sl], self.acc[i][j],
+                                                   1.0 / self.inv_acc[i][j], robust))
+            pairs = [(self.u, self.v, self.inv_hinge)]
+            if self.centre is not None:
+                pairs.append((self.centre[0], self.centre[1], self.inv_centre))
+            for u, v, inv in pairs:
+                if inv[j] > 0:
+                    g.add(FJ.agreement_custom_factor(X[0](k), X[1](k), B[0], B[1], (self.gyr[0][sl], dt[sl]),
+                                                     (self.gyr[1][sl], dt[sl]), u[j], v[j], 1.0 / inv[j], robust))
+        inv_h = 1.0 / self.p.heading_std
+
+        def heading_error(this: Any, values: Any, jacobians: list | None) -> Array:
+            r, J = heading_prior_rows(np.asarray(values.atRot3(this.keys()[0]).matrix()), self.R_ref0, inv_h)
+            if jacobians is not None:
+                jacobians[0] = J[None]
+            return r
+
+        g.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(1), [X[0](0)], heading_error))
+        lp = gtsam.LevenbergMarquardtParams()
+        lp.setMaxIterations(200)
+        lp.setRelativeErrorTol(1e-14)
+        lp.setAbsoluteErrorTol(1e-14)
+        opt = gtsam.LevenbergMarquardtOptimizer(g, vals, lp)
+        res = opt.optimize()
+        R = np.array([[res.atRot3(X[i](k)).matrix() for i in range(2)] for k in range(self.K)])
+        b = np.concatenate([res.atVector(B[0]), res.atVector(B[1])])
+        return GraphState(R=R, b=b), {"iterations": int(opt.iterations()), "cost": float(g.error(res)),
+                                      "converged": True, "reason": "gtsam LevenbergMarquardtOptimizer"}
+
+
+def _fill(q: Array) -> Array:
+    """NaN rows of ``q`` (N, 4) replaced by the nearest valid row before (else after)."""
+    ok = np.isfinite(q).all(axis=1)
+    if ok.all():
+        return q
+    if not ok.any():
+        return np.tile([1.0, 0.0, 0.0, 0.0], (q.shape[0], 1))
+    idx = np.where(ok, np.arange(q.shape[0]), -1)
+    idx = np.maximum.accumulate(idx)
+    first = int(np.flatnonzero(ok)[0])
+    idx[idx < 0] = first
+    return q[idx]
+
+
+def _twist(q: Array) -> Array:
+    return 2.0 * np.arctan2(q[..., 3], q[..., 0])
+
+
+def _levers(rec: Recording, p: JointGraphParams) -> tuple[Array, Array] | None:
+    if p.joint_centre == "off":
+        return None
+    if p.lever1 is not None:
+        return np.asarray(p.lever1, dtype=float), np.asarray(p.lever2, dtype=float)
+    if "r_12" in rec.meta and "r_21" in rec.meta:
+        # rig files: r_12 / r_21 from the joint centre to each sensor (the source repository passes -r as
+        # the sensor-to-centre lever arm); the centre as seen from each sensor is their negative
+        return -np.asarray(rec.meta["r_12"], dtype=float), -np.asarray(rec.meta["r_21"], dtype=float)
+    if p.joint_centre == "on":
+        raise InputError("JointGraphSmoother(joint_centre='on') needs lever arms: give lever1 and lever2 (m), "
+                         "or a recording whose meta has r_12 and r_21; this one has neither")
+    return None
+
+
+class JointGraphSmoother:
+    """Batch smoother of both orientations, both gyroscope biases and the hinge from raw IMU signals.
+
+    ``run(rec)`` needs ``gyr1, gyr2, acc1, acc2, axis1, axis2``, uniformly sampled (NaN rows are
+    dropouts, bridged by the gyroscope model). ``quat1, quat2`` are used as initial values where
+    present (else computed with ``orientation``). The Estimate: ``quat1``, ``quat2`` the graph's
+    orientations in its common frame (heading of sensor 1's initial orientation at the first
+    sample), ``angle`` from them, ``delta`` the heading offset such that ``Rz(-delta) quat2_in``
+    has the heading the graph gives sensor 2 relative to ``quat1_in`` (as every estimator's),
+    ``delta_std`` from the marginals; ``info``: ``angle_std`` (N,) rad, ``bias1``, ``bias2`` (3,)
+    rad/s with ``bias_std`` (6,), ``hinge_density`` (and how it was chosen), ``g`` (2,) m/s^2,
+    ``iterations``, ``converged``, ``reason``, ``cost``, ``solve_time`` (s).
+    """
+
+    name = "graph"
+
+    def __init__(self, **params: Any) -> None:
+        self.params = JointGraphParams(**params)
+
+    def prepare(self, rec: Recording) -> tuple[JointGraphProblem, GraphState, Recording, dict[str, Any]]:
+        """The problem, its initial state, the oriented recording and what was chosen."""
+        p = self.params
+        if not isinstance(rec, Recording):
+            raise InputError(f"JointGraphSmoother: expected an imujoint.Recording, got {type(rec).__name__}")
+        rec.require("gyr1", "gyr2", "acc1", "acc2", "axis1", "axis2", who="JointGraphSmoother")
+        if rec.n < 2 * p.keyframe_stride:
+            raise InputError(f"JointGraphSmoother: expected at least {2 * p.keyframe_stride} samples "
+                             f"(two keyframes), got {rec.n}")
+        uniform_sample_time(rec.t)
+        oriented = rec if rec.quat1 is not None and rec.quat2 is not None else orient(rec, p.orientation)
+        gyr = np.stack([rec.gyr1, rec.gyr2])
+        acc = np.stack([rec.acc1, rec.acc2])
+        for i in range(2):
+            if not np.isfinite(acc[i]).all(axis=1).any() or not np.isfinite(gyr[i]).all(axis=1).any():
+                raise InputError(f"JointGraphSmoother: sensor {i + 1} has no valid gyroscope or accelerometer row")
+        head = HeadingSmoother(**p.heading).run(oriented)
+        q1 = _fill(np.asarray(oriented.quat1))
+        q2 = _fill(correct(oriented.quat2, np.nan_to_num(head.delta)))
+        dt = float(np.median(np.diff(rec.t)))
+        dts = np.r_[dt, np.diff(rec.t)]
+        g = np.array([float(np.nanmedian(np.linalg.norm(acc[i], axis=1))) for i in range(2)])
+        sig_acc = np.stack([FI.gravity_sigma(acc[i], g[i], dts, p.acc_density) for i in range(2)])
+        j1, j2 = np.asarray(rec.axis1), np.asarray(rec.axis2)
+        res = Q.rotate(q1, j1) - Q.rotate(q2, j2)
+        valid = np.isfinite(gyr).all(axis=2).all(axis=0) & np.isfinite(acc).all(axis=2).all(axis=0) \
+            & np.isfinite(oriented.quat1).all(axis=1) & np.isfinite(oriented.quat2).all(axis=1)
+        chosen: dict[str, Any] = {"g": g}
+        if p.hinge_density is None:
+            dens, std, tau = FJ.residual_density(np.where(valid[:, None], res, np.nan), dt)
+            chosen.update(hinge_density=dens * p.hinge_scale, hinge_residual_std=std, hinge_residual_tau=tau,
+                          hinge_density_source="estimated from the initial hinge residual")
+        else:
+            chosen.update(hinge_density=float(p.hinge_density), hinge_density_source="given")
+        raw_ok = np.isfinite(gyr).all(axis=2).all(axis=0) & np.isfinite(acc).all(axis=2).all(axis=0)
+        sig_h = np.where(raw_ok, chosen["hinge_density"] / np.sqrt(dts), np.inf)
+        levers = _levers(rec, p)
+        centre = sig_c = None
+        if levers is not None:
+            scale = g.mean() / g  # both sensors' gravity magnitudes made equal
+            centre = np.stack([FJ.joint_centre_vectors(gyr[i], acc[i] * scale[i], levers[i], rec.t) for i in range(2)])
+            ok = np.isfinite(centre).all(axis=2).all(axis=0)
+            centre = np.where(ok[None, :, None], centre, 0.0)
+            sig_c = np.where(ok, p.centre_density / np.sqrt(dts), np.inf)
+            chosen["levers"] = levers
+        acc0 = np.where(np.isfinite(acc), acc, 0.0)
+        gyr0 = np.where(np.isfinite(gyr).all(axis=2, keepdims=True), gyr, np.nan)
+        kf = np.arange(0, rec.n, p.keyframe_stride)
+        R0 = np.stack([Q.to_matrix(q1[kf]), Q.to_matrix(q2[kf])], axis=1)
+        b0 = np.zeros(6)
+        for i, bb in enumerate((oriented.bias1, oriented.bias2)):
+            if bb is not None and np.isfinite(bb).any():
+                b0[3 * i:3 * i + 3] = np.nanmedian(bb, axis=0)
+        prob = JointGraphProblem(rec.t, gyr0, acc0, np.stack([j1, j2]), sig_acc, sig_h, centre, sig_c, R0[0, 0], p)
+        chosen["heading_estimate"] = head
+        return prob, GraphState(R=R0, b=b0), oriented, chosen
+
+    def run(self, rec: Recording) -> Estimate:
+        t0 = time.perf_counter()
+        p = self.params
+        prob, x0, oriented, chosen = self.prepare(rec)
+        t_init = time.perf_counter() - t0
+        if p.solver == "gtsam":
+            x, sinfo = prob.solve_gtsam(x0)
+            ne, _ = prob.linearize(x)
+        else:
+            x, oi = optimize(prob, x0, max_iter=p.max_iter, tol=p.tol, method="lm")
+            ne = oi.normal_equations
+            sinfo = {"iterations": oi.iterations, "converged": oi.converged, "reason": oi.reason, "cost": oi.cost}
+        return self._estimate(rec, oriented, prob, x, ne, chosen, sinfo, t0, t_init)
+
+    def _estimate(self, rec: Recording, oriented: Recording, prob: JointGraphProblem, x: GraphState,
+                  ne: NormalEquations, chosen: dict[str, Any], sinfo: dict[str, Any], t0: float,
+                  t_init: float) -> Estimate:
+        pre = prob.preintegrate(x.b)
+        Rs = prob.sample_rotations(x, pre)
+        q1g, q2g = Q.from_matrix(Rs[0]), Q.from_matrix(Rs[1])
+        j1, j2 = np.asarray(rec.axis1), np.asarray(rec.axis2)
+        angle = joint_angle(q1g, q2g, j1, j2)
+        delta = Q.wrap_to_pi(_twist(Q.mul(q1g, Q.conj(oriented.quat1))) - _twist(Q.mul(q2g, Q.conj(oriented.quat2))))
+        cov = ne.marginals()
+        kf = prob.kf
+        X, XP = cov.x[kf], cov.xp[kf]
+
+        def var(v: Array) -> Array:  # v (N, 12) over [dR1_k, dR2_k, db1, db2]
+            vx, vp = v[:, :6], v[:, 6:]
+            q = np.einsum("ni,nij,nj->n", vx, X, vx) + 2.0 * np.einsum("ni,nij,nj->n", vx, XP, vp) \
+                + np.einsum("ni,ij,nj->n", vp, cov.p, vp)
+            return np.sqrt(np.maximum(q, 0.0))
+
+        ez = np.array([0.0, 0.0, 1.0])
+        # linear maps of [dR1_k, dR2_k, db1, db2] onto the relative heading and the hinge angle
+        Rk = [x.R[kf, i] for i in range(2)]
+        a = np.zeros((rec.n, 12))
+        a[:, 0:3] = -np.einsum("j,njk->nk", ez, Rk[0])
+        a[:, 3:6] = np.einsum("j,njk->nk", ez, Rk[1])
+        a[:, 6:9] = -np.einsum("j,njk,nkl->nl", ez, Rs[0], pre[0][1])
+        a[:, 9:12] = np.einsum("j,njk,nkl->nl", ez, Rs[1], pre[1][1])
+        M21 = np.einsum("nji,njk->nik", Rs[1], Rs[0])  # R2^T R1
+        c = np.zeros((rec.n, 12))
+        c[:, 0:3] = -np.einsum("j,njk,nlk->nl", j2, M21, pre[0][0])  # -j2^T R2^T R1 D1^T
+        c[:, 3:6] = np.einsum("j,nkj->nk", j2, pre[1][0])  # j2^T D2^T
+        c[:, 6:9] = -np.einsum("j,njk,nkl->nl", j2, M21, pre[0][1])
+        c[:, 9:12] = np.einsum("j,njk->nk", j2, pre[1][1])
+        delta_std, angle_std = var(a), var(c)
+        bias_std = np.sqrt(np.diag(cov.p))
+        info = {"method": self.name, "params": dataclasses.asdict(self.params), **sinfo,
+                "bias1": x.b[:3].copy(), "bias2": x.b[3:].copy(), "bias_std": bias_std, "angle_std": angle_std,
+                **{k: v for k, v in chosen.items()}, "keyframes": prob.K, "init_time": t_init,
+                "solve_time": time.perf_counter() - t0}
+        return Estimate(t=rec.t, angle=angle, delta=delta, quat1=q1g, quat2=q2g, delta_std=delta_std, info=info)
