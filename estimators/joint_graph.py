@@ -89,13 +89,17 @@ class JointGraphParams:
         from the residual at the initial orientations.
     hinge_scale : float
         Factor on the estimated hinge density. Default 1.
+    density_rounds : int
+        Rounds of re-estimating the estimated densities (hinge, joint centre) from the residuals at
+        the solution and solving again (a fixed-point estimate of the residual scale). Default 2.
     joint_centre : {"auto", "on", "off"}
         Joint-centre acceleration factor: "auto" (default) when lever arms are given (``lever1``,
         ``lever2``) or the recording's ``meta`` carries them (rig files: ``r_12``, ``r_21``).
     lever1, lever2 : (3,) m or None
         Lever arms from each sensor to the joint centre, sensor frame.
-    centre_density : float, m/s^2 sqrt(s)
-        Density of the joint-centre residual. Default 0.05.
+    centre_density : float or None, m/s^2 sqrt(s)
+        Density of the joint-centre residual; None (default): estimated per recording from the
+        residual at the initial orientations, as the hinge density.
     keyframe_stride : int
         Samples per keyframe. Default 5.
     robust : {"huber", "cauchy", "none"}
@@ -126,10 +130,11 @@ class JointGraphParams:
     acc_density: float = 1e-2
     hinge_density: float | None = None
     hinge_scale: float = 1.0
+    density_rounds: int = 2
     joint_centre: str = "auto"
     lever1: tuple[float, float, float] | None = None
     lever2: tuple[float, float, float] | None = None
-    centre_density: float = 0.05
+    centre_density: float | None = None
     keyframe_stride: int = 5
     robust: str = "huber"
     robust_k: float | None = None
@@ -143,11 +148,11 @@ class JointGraphParams:
     heading: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name in ("gyro_density", "acc_density", "hinge_scale", "centre_density", "gap_density", "bias_std",
-                     "heading_std", "tol"):
+        for name in ("gyro_density", "acc_density", "hinge_scale", "gap_density", "bias_std", "heading_std", "tol"):
             check_params_field(name, getattr(self, name), 0.0, math.inf)
-        if self.hinge_density is not None:
-            check_params_field("hinge_density", self.hinge_density, 0.0, math.inf)
+        for name in ("hinge_density", "centre_density"):
+            if getattr(self, name) is not None:
+                check_params_field(name, getattr(self, name), 0.0, math.inf)
         if self.robust_k is not None:
             check_params_field("robust_k", self.robust_k, 0.0, math.inf)
         if self.robust not in ROBUST_LOSSES:
@@ -166,6 +171,8 @@ class JointGraphParams:
             v = getattr(self, name)
             if not is_integer(v) or v < 1:
                 raise ValueError(f"invalid {name}={v!r} (valid: integer >= 1)")
+        if not is_integer(self.density_rounds) or self.density_rounds < 0:
+            raise ValueError(f"invalid density_rounds={self.density_rounds!r} (valid: integer >= 0)")
         if self.solver not in SOLVERS:
             raise ValueError(f'invalid solver "{self.solver}" (valid: {", ".join(SOLVERS)})')
         if self.orientation not in ORIENTATIONS:
@@ -395,9 +402,9 @@ def _levers(rec: Recording, p: JointGraphParams) -> tuple[Array, Array] | None:
     if p.lever1 is not None:
         return np.asarray(p.lever1, dtype=float), np.asarray(p.lever2, dtype=float)
     if "r_12" in rec.meta and "r_21" in rec.meta:
-        # rig files: r_12 / r_21 from the joint centre to each sensor (the source repository passes -r as
-        # the sensor-to-centre lever arm); the centre as seen from each sensor is their negative
-        return -np.asarray(rec.meta["r_12"], dtype=float), -np.asarray(rec.meta["r_21"], dtype=float)
+        # rig files: r_12 / r_21 from each sensor to the joint centre, sensor frame (checked on the rig's
+        # reference orientations: the joint-centre residual is 0.2 m/s^2 RMS with them, 2-3 with the negatives)
+        return np.asarray(rec.meta["r_12"], dtype=float), np.asarray(rec.meta["r_21"], dtype=float)
     if p.joint_centre == "on":
         raise InputError("JointGraphSmoother(joint_centre='on') needs lever arms: give lever1 and lever2 (m), "
                          "or a recording whose meta has r_12 and r_21; this one has neither")
@@ -465,8 +472,14 @@ class JointGraphSmoother:
             scale = g.mean() / g  # both sensors' gravity magnitudes made equal
             centre = np.stack([FJ.joint_centre_vectors(gyr[i], acc[i] * scale[i], levers[i], rec.t) for i in range(2)])
             ok = np.isfinite(centre).all(axis=2).all(axis=0)
+            if p.centre_density is None:
+                cres = Q.rotate(q1, centre[0]) - Q.rotate(q2, centre[1])
+                cd, cstd, ctau = FJ.residual_density(np.where((ok & valid)[:, None], cres, np.nan), dt, dof=3)
+                chosen.update(centre_density=cd, centre_residual_std=cstd, centre_residual_tau=ctau)
+            else:
+                chosen["centre_density"] = float(p.centre_density)
             centre = np.where(ok[None, :, None], centre, 0.0)
-            sig_c = np.where(ok, p.centre_density / np.sqrt(dts), np.inf)
+            sig_c = np.where(ok, chosen["centre_density"] / np.sqrt(dts), np.inf)
             chosen["levers"] = levers
         acc0 = np.where(np.isfinite(acc), acc, 0.0)
         gyr0 = np.where(np.isfinite(gyr).all(axis=2, keepdims=True), gyr, np.nan)
@@ -490,9 +503,35 @@ class JointGraphSmoother:
             ne, _ = prob.linearize(x)
         else:
             x, oi = optimize(prob, x0, max_iter=p.max_iter, tol=p.tol, method="lm")
+            for _ in range(p.density_rounds):
+                self._reestimate(prob, x, chosen)
+                x, oi = optimize(prob, x, max_iter=p.max_iter, tol=p.tol, method="lm")
             ne = oi.normal_equations
             sinfo = {"iterations": oi.iterations, "converged": oi.converged, "reason": oi.reason, "cost": oi.cost}
         return self._estimate(rec, oriented, prob, x, ne, chosen, sinfo, t0, t_init)
+
+    def _reestimate(self, prob: JointGraphProblem, x: GraphState, chosen: dict[str, Any]) -> None:
+        """The estimated densities again, from the residuals at ``x`` (in place on ``prob`` and ``chosen``)."""
+        p = self.params
+        Rs = prob.sample_rotations(x, prob.preintegrate(x.b))
+        dt = float(np.median(prob.dt[1:]))
+        sq = np.sqrt(np.r_[dt, prob.dt[1:]])
+        pairs = [("hinge", p.hinge_density, prob.u, prob.v, 2)]
+        if prob.centre is not None:
+            pairs.append(("centre", p.centre_density, prob.centre[0], prob.centre[1], 3))
+        for name, given, u, v, dof in pairs:
+            if given is not None:
+                continue
+            inv = prob.inv_hinge if name == "hinge" else prob.inv_centre
+            res = np.einsum("nij,nj->ni", Rs[0], u) - np.einsum("nij,nj->ni", Rs[1], v)
+            dens = FJ.residual_density(np.where((inv > 0)[:, None], res, np.nan), dt, dof=dof)[0]
+            dens *= p.hinge_scale if name == "hinge" else 1.0
+            new = np.where(inv > 0, sq / dens, 0.0)
+            if name == "hinge":
+                prob.inv_hinge = new
+            else:
+                prob.inv_centre = new
+            chosen[f"{name}_density"] = dens
 
     def _estimate(self, rec: Recording, oriented: Recording, prob: JointGraphProblem, x: GraphState,
                   ne: NormalEquations, chosen: dict[str, Any], sinfo: dict[str, Any], t0: float,
