@@ -108,7 +108,8 @@ class JointGraphParams:
         Its threshold; None: the 95 %-efficiency value (1.345 Huber). Default None.
     gap_density : float, rad/sqrt(s)
         Extra orientation random walk over gyroscope dropouts (bridged by holding the last rate).
-        Default 0.1.
+        Default 1: a held rate says little about the motion in a gap (a 0.6 s gap of a 2 rad/s
+        motion gets a std of 0.8 rad, so it does not bend the solution around it).
     bias_std : float, rad/s
         Std of the zero-mean prior on each bias component. Default 0.1 (weak).
     heading_std : float, rad
@@ -138,7 +139,7 @@ class JointGraphParams:
     keyframe_stride: int = 5
     robust: str = "huber"
     robust_k: float | None = None
-    gap_density: float = 0.1
+    gap_density: float = 1.0
     bias_std: float = 0.1
     heading_std: float = 1e-3
     max_iter: int = 50

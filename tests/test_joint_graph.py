@@ -1,0 +1,165 @@
+"""JointGraphSmoother: noise-free recovery, observability, gtsam cross-check, dropouts, the bundled rig trial."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from estimators import JointGraphSmoother, RelativeSmoother
+from estimators.joint_graph import GraphState
+from factors import so3
+from imujoint import Recording, Truth
+from imujoint import quat as Q
+from imujoint.angles import joint_angle
+
+from pathlib import Path
+
+FIXTURES = Path(__file__).resolve().parent / "data"
+
+RATE = 100.0
+B1 = np.array([0.01, -0.02, 0.015])
+B2 = np.array([-0.012, 0.008, 0.02])
+
+
+def _rows(x: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(x, dtype=float)
+
+
+def synthetic(n: int = 600, tilt_deg: float = 60.0, seed: int = 0) -> Recording:
+    """Two sensors across an exact hinge, pure rotation (no linear acceleration), exact gyroscope
+    increments plus constant biases, exact accelerometers. Axis ``tilt_deg`` from vertical on average."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / RATE
+    ph = rng.uniform(0, 2 * math.pi, 6)
+    # segment 1: heading sweep plus tilting, the hinge axis (sensor y) tilted tilt_deg from vertical
+    yaw = 1.5 * np.sin(0.7 * t + ph[0])
+    roll = math.radians(90.0 - tilt_deg) + 0.3 * np.sin(1.3 * t + ph[1])
+    pitch = 0.3 * np.sin(0.9 * t + ph[2])
+    R1 = np.array([so3.exp(np.array([0, 0, a])) @ so3.exp(np.array([r, 0, 0])) @ so3.exp(np.array([0, p, 0]))
+                   for a, r, p in zip(yaw, roll, pitch)])
+    ang = 0.8 * np.sin(2.1 * t + ph[3]) + 0.4 * np.sin(3.3 * t + ph[4])
+    j = np.array([0.0, 1.0, 0.0])
+    R2 = np.array([R1[i] @ so3.exp(j * ang[i]) for i in range(n)])
+    gyr = []
+    for R, b in ((R1, B1), (R2, B2)):
+        w = np.zeros((n, 3))
+        for i in range(1, n):
+            w[i] = so3.log(R[i - 1].T @ R[i]) * RATE
+        w[0] = w[1]
+        gyr.append(w + b)
+    g = np.array([0.0, 0.0, 9.81])
+    acc = [np.einsum("nji,j->ni", R, g) for R in (R1, R2)]
+    q1, q2 = Q.from_matrix(R1), Q.from_matrix(R2)
+    return Recording(t=t, gyr1=gyr[0], gyr2=gyr[1], acc1=acc[0], acc2=acc[1], axis1=j, axis2=j,
+                     truth=Truth(quat1=q1, quat2=q2, angle=joint_angle(q1, q2, j, j)))
+
+
+def _rel_err_deg(qa1: np.ndarray, qa2: np.ndarray, qb1: np.ndarray, qb2: np.ndarray) -> float:
+    """Largest angle (deg) between the relative orientations q1^-1 q2 of two solutions."""
+    ra, rb = Q.mul(Q.conj(qa1), qa2), Q.mul(Q.conj(qb1), qb2)
+    return float(np.degrees(np.max(Q.angle(Q.mul(Q.conj(ra), rb)))))
+
+
+def _tilt_err_deg(q: np.ndarray, qt: np.ndarray) -> float:
+    """Largest angle (deg) between the sensor-frame vertical of an estimate and of the truth."""
+    ez = np.array([0.0, 0.0, 1.0])
+    a, b = Q.rotate(Q.conj(q), ez), Q.rotate(Q.conj(qt), ez)
+    return float(np.degrees(np.max(np.arccos(np.clip(np.sum(a * b, axis=1), -1, 1)))))
+
+
+@pytest.fixture(scope="module")
+def clean() -> Recording:
+    return synthetic()
+
+
+def test_noise_free_recovers_orientations_and_biases(clean: Recording) -> None:
+    # the bias prior widened (default 0.1 rad/s pulls the biases by 2.5e-5 rad/s here)
+    est = JointGraphSmoother(hinge_density=1e-3, bias_std=10.0).run(clean)
+    tr = clean.truth
+    assert est.info["converged"]
+    # measured: biases to 2.5e-9 rad/s, relative orientation 2.5e-7 deg, tilt 1.5e-6 deg; bounds 40x or more
+    np.testing.assert_allclose(est.info["bias1"], B1, atol=1e-7)
+    np.testing.assert_allclose(est.info["bias2"], B2, atol=1e-7)
+    assert _rel_err_deg(est.quat1, est.quat2, tr.quat1, tr.quat2) < 1e-5
+    assert _tilt_err_deg(est.quat1, tr.quat1) < 1e-4 and _tilt_err_deg(est.quat2, tr.quat2) < 1e-4
+    e = Q.wrap_to_pi(est.angle - tr.angle)
+    assert np.max(np.abs(np.degrees(e))) < 1e-5
+    assert est.info["angle_std"].shape == (clean.n,) and np.all(est.delta_std > 0)
+
+
+def _relative_heading_information(rec: Recording, hinge: bool) -> tuple[float, float]:
+    """Curvature of the cost along a common heading turn of sensor 2 (all keyframes), and the smallest
+    non-zero eigenvalue scale of H, at the true solution (information matrix of the graph)."""
+    est = JointGraphSmoother(hinge_density=1e-3, max_iter=1)
+    prob, x0, _, _ = est.prepare(rec)
+    kf = np.arange(0, rec.n, prob.s)
+    R = np.stack([Q.to_matrix(rec.truth.quat1[kf]), Q.to_matrix(rec.truth.quat2[kf])], axis=1)
+    prob.R_ref0 = R[0, 0]
+    if not hinge:
+        prob.inv_hinge = np.zeros_like(prob.inv_hinge)
+    ne, _ = prob.linearize(GraphState(R=R, b=np.r_[B1, B2]))
+    H, _ = ne.dense()
+    v = np.zeros(H.shape[0])
+    for k in range(prob.K):  # turn sensor 2 about earth z: right perturbation R2^T e_z
+        v[6 * k + 3:6 * k + 6] = R[k, 1].T @ np.array([0.0, 0.0, 1.0])
+    v /= np.linalg.norm(v)
+    return float(v @ H @ v), float(np.median(np.diag(H)))
+
+
+def test_relative_heading_observable_only_with_hinge() -> None:
+    rec = synthetic(n=300, tilt_deg=60.0)
+    without, scale = _relative_heading_information(rec, hinge=False)
+    with_, _ = _relative_heading_information(rec, hinge=True)
+    # without the hinge the common turn of sensor 2 is a null direction of H: measured 8e-11 against
+    # 3.9e4 with the hinge (diagonal scale of H 4.4e6)
+    assert without < 1e-9 * scale
+    assert with_ > 1e3 * without and with_ > 1e-3 * scale
+    # an axis near vertical (swaying 0.3 rad): the hinge says far less about the relative heading
+    vert, _ = _relative_heading_information(synthetic(n=300, tilt_deg=0.0), hinge=True)
+    assert vert < 0.2 * with_  # measured 2.4e3, 0.06 of the 60-deg case
+
+
+def test_fast_path_equals_gtsam_optimiser() -> None:
+    rec = synthetic(n=80, seed=2)
+    rng = np.random.default_rng(5)
+    rec = rec.replace(acc1=rec.acc1 + rng.normal(scale=0.3, size=(rec.n, 3)),
+                      acc2=rec.acc2 + rng.normal(scale=0.3, size=(rec.n, 3)))
+    kw = dict(hinge_density=3e-3, keyframe_stride=4, density_rounds=0, tol=1e-12, max_iter=100)
+    a = JointGraphSmoother(**kw).run(rec)
+    b = JointGraphSmoother(solver="gtsam", **kw).run(rec)
+    for qa, qb in ((a.quat1, b.quat1), (a.quat2, b.quat2)):
+        assert float(np.max(Q.angle(Q.mul(Q.conj(qa), qb)))) < 1e-6  # rad; measured 1e-10
+    np.testing.assert_allclose(a.info["bias1"], b.info["bias1"], atol=1e-7)
+    assert a.info["cost"] == pytest.approx(b.info["cost"], rel=1e-8)
+
+
+def test_dropouts_bridged_and_raw_only_input(clean: Recording) -> None:
+    n = clean.n
+    gap = slice(200, 260)  # 0.6 s without any sample
+    kw = {}
+    for f in ("gyr1", "gyr2", "acc1", "acc2"):
+        a = np.array(getattr(clean, f))
+        a[gap] = np.nan
+        kw[f] = a
+    rec = clean.replace(**kw)
+    assert rec.quat1 is None
+    est = JointGraphSmoother(hinge_density=1e-3).run(rec)  # vqf6d initial values computed inside
+    assert np.all(np.isfinite(est.angle)) and est.angle.shape == (n,)
+    e = np.degrees(np.abs(Q.wrap_to_pi(est.angle - clean.truth.angle)))
+    out = np.ones(n, dtype=bool)
+    out[190:270] = False
+    assert e[out].max() < 0.05  # measured 0.01 deg outside the gap; inside up to 7.5 deg (held rate)
+    assert est.info["angle_std"][230] > 20 * est.info["angle_std"][100]  # measured 0.52 vs 0.009 rad
+
+
+def test_bundled_rig_trial_beats_relative_smoother() -> None:
+    from eval.metrics import rmse_deg
+    from eval.rig import prepare_trial
+
+    _, _, rec, ok = prepare_trial(FIXTURES / "data_1D_01.mat")
+    g = rmse_deg(JointGraphSmoother().run(rec).angle, rec.truth.angle, mask=ok, remove_mean=True)
+    r = rmse_deg(RelativeSmoother().run(rec).angle, rec.truth.angle, mask=ok, remove_mean=True)
+    # measured: graph 0.696 deg, RelativeSmoother 0.719 deg; margin 0.01 deg
+    assert g < r - 0.01
