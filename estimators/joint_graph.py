@@ -117,7 +117,12 @@ class JointGraphParams:
     max_iter : int
         Levenberg-Marquardt iteration limit. Default 50.
     tol : float, rad
-        Convergence: largest step component below ``tol``. Default 1e-9.
+        Convergence: largest step component below ``tol``. Default 1e-8 (6e-7 deg).
+    cost_rtol : float
+        Convergence also when the cost decreases by less than ``cost_rtol`` (relative) per
+        iteration, checked every 5 iterations. Default 1e-7: Gauss-Newton converges linearly on this
+        large-residual problem (motion accelerations, joint play), and past that point the angle moves
+        by less than 0.02 deg at any sample and 1e-5 deg in RMSE (rig trial 04, 15,000 samples).
     solver : {"fast", "gtsam"}
         The compiled block solver (default) or gtsam's LM on the same graph (slow; cross-check).
     orientation : str
@@ -143,13 +148,15 @@ class JointGraphParams:
     bias_std: float = 0.1
     heading_std: float = 1e-3
     max_iter: int = 50
-    tol: float = 1e-9
+    tol: float = 1e-8
+    cost_rtol: float = 1e-7
     solver: str = "fast"
     orientation: str = "vqf6d"
     heading: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name in ("gyro_density", "acc_density", "hinge_scale", "gap_density", "bias_std", "heading_std", "tol"):
+        for name in ("gyro_density", "acc_density", "hinge_scale", "gap_density", "bias_std", "heading_std", "tol",
+                     "cost_rtol"):
             check_params_field(name, getattr(self, name), 0.0, math.inf)
         for name in ("hinge_density", "centre_density"):
             if getattr(self, name) is not None:
@@ -254,11 +261,12 @@ class JointGraphProblem:
         """Per-sample orientations (N, 3, 3) of both sensors."""
         return [np.matmul(state.R[self.kf, i], pre[i][0]) for i in range(2)]
 
-    def batches(self, state: GraphState) -> list[dict[str, Any]]:
-        """Factor batches: ``k``, ``r``, ``J0``, ``J1``, ``Jp`` (6 columns each), ``robust``."""
+    def batches(self, state: GraphState, jac: bool = True) -> list[dict[str, Any]]:
+        """Factor batches: ``k``, ``r``, ``J0``, ``J1``, ``Jp`` (6 columns each; without ``jac`` residuals only),
+        ``robust``."""
         pre = self.preintegrate(state.b)
         Rs = self.sample_rotations(state, pre)
-        n, K = self.n, self.K
+        K = self.K
         out: list[dict[str, Any]] = []
         if K > 1:
             ka = np.arange(K - 1)
@@ -266,28 +274,36 @@ class JointGraphProblem:
                 _, _, D, J, var = pre[i]
                 r, Ja, Jb, Jp = FI.gyro_rows(np.ascontiguousarray(state.R[:-1, i]), np.ascontiguousarray(state.R[1:, i]), D, J,
                                            1.0 / np.sqrt(var))
+                if not jac:
+                    out.append({"r": r, "robust": False})
+                    continue
                 J0 = np.zeros((K - 1, 3, 6))
                 J1 = np.zeros((K - 1, 3, 6))
                 P = np.zeros((K - 1, 3, 6))
                 J0[:, :, 3 * i:3 * i + 3], J1[:, :, 3 * i:3 * i + 3], P[:, :, 3 * i:3 * i + 3] = Ja, Jb, Jp
                 out.append({"k": ka, "r": r, "J0": J0, "J1": J1, "Jp": P, "robust": False})
+        # rows without a measurement have inv_sigma 0: zero residual and Jacobian, no contribution
         for i in range(2):
-            ok = self.inv_acc[i] > 0
-            r, JR = FI.gravity_rows(Rs[i][ok], self.acc[i][ok], self.inv_acc[i][ok])
-            Jk, Jp = FI.attach(JR, pre[i][0][ok], pre[i][1][ok])
+            r, JR = FI.gravity_rows(Rs[i], self.acc[i], self.inv_acc[i])
+            if not jac:
+                out.append({"r": r, "robust": True})
+                continue
+            Jk, Jp = FI.attach(JR, pre[i][0], pre[i][1])
             J0 = np.zeros((r.shape[0], 3, 6))
             P = np.zeros((r.shape[0], 3, 6))
             J0[:, :, 3 * i:3 * i + 3], P[:, :, 3 * i:3 * i + 3] = Jk, Jp
-            out.append({"k": self.kf[ok], "r": r, "J0": J0, "Jp": P, "robust": True})
+            out.append({"k": self.kf, "r": r, "J0": J0, "Jp": P, "robust": True})
         pairs = [(self.u, self.v, self.inv_hinge)]
         if self.centre is not None:
             pairs.append((self.centre[0], self.centre[1], self.inv_centre))
         for u, v, inv in pairs:
-            ok = inv > 0
-            r, J1, J2 = FJ.agreement_rows(Rs[0][ok], u[ok], Rs[1][ok], v[ok], inv[ok])
-            a1, p1 = FI.attach(J1, pre[0][0][ok], pre[0][1][ok])
-            a2, p2 = FI.attach(J2, pre[1][0][ok], pre[1][1][ok])
-            out.append({"k": self.kf[ok], "r": r, "J0": np.concatenate([a1, a2], axis=2),
+            r, J1, J2 = FJ.agreement_rows(Rs[0], u, Rs[1], v, inv)
+            if not jac:
+                out.append({"r": r, "robust": True})
+                continue
+            a1, p1 = FI.attach(J1, pre[0][0], pre[0][1])
+            a2, p2 = FI.attach(J2, pre[1][0], pre[1][1])
+            out.append({"k": self.kf, "r": r, "J0": np.concatenate([a1, a2], axis=2),
                         "Jp": np.concatenate([p1, p2], axis=2), "robust": True})
         r, J = heading_prior_rows(state.R[0, 0], self.R_ref0, 1.0 / self.p.heading_std)
         J0 = np.zeros((1, 1, 6))
@@ -295,7 +311,6 @@ class JointGraphProblem:
         out.append({"k": np.zeros(1, dtype=np.int64), "r": r[None], "J0": J0, "robust": False})
         out.append({"k": None, "r": (state.b / self.p.bias_std)[None], "Jp": np.eye(6)[None] / self.p.bias_std,
                     "robust": False})
-        del n
         return out
 
     def _loss(self, bt: dict[str, Any]) -> tuple[Array, Array]:
@@ -304,7 +319,7 @@ class JointGraphProblem:
         return robust_loss(e, mode, self.kk), robust_weight(e, mode, self.kk)
 
     def cost(self, state: GraphState) -> float:
-        return float(sum(self._loss(bt)[0].sum() for bt in self.batches(state)))
+        return float(sum(self._loss(bt)[0].sum() for bt in self.batches(state, jac=False)))
 
     def linearize(self, state: GraphState) -> tuple[NormalEquations, float]:
         ne = NormalEquations(self.K, 6, 6)
@@ -503,13 +518,32 @@ class JointGraphSmoother:
             x, sinfo = prob.solve_gtsam(x0)
             ne, _ = prob.linearize(x)
         else:
-            x, oi = optimize(prob, x0, max_iter=p.max_iter, tol=p.tol, method="lm")
-            for _ in range(p.density_rounds):
+            x = x0
+            for _ in range(p.density_rounds):  # a few iterations suffice to re-estimate the densities
+                x, _ = optimize(prob, x, max_iter=min(5, p.max_iter), tol=p.tol, method="lm", initial_damping=1e-8)
                 self._reestimate(prob, x, chosen)
-                x, oi = optimize(prob, x, max_iter=p.max_iter, tol=p.tol, method="lm")
-            ne = oi.normal_equations
-            sinfo = {"iterations": oi.iterations, "converged": oi.converged, "reason": oi.reason, "cost": oi.cost}
+            x, ne, sinfo = self._solve(prob, x)
         return self._estimate(rec, oriented, prob, x, ne, chosen, sinfo, t0, t_init)
+
+    def _solve(self, prob: JointGraphProblem, x: GraphState) -> tuple[GraphState, NormalEquations, dict[str, Any]]:
+        """:func:`estimators.graph.optimize` in rounds of 5 iterations, stopped also by ``cost_rtol``."""
+        p = self.params
+        total, history = 0, []
+        while True:
+            chunk = min(5, p.max_iter - total)
+            # the full Gauss-Newton step is accepted nearly always here: start LM with little damping
+            x, oi = optimize(prob, x, max_iter=chunk, tol=p.tol, method="lm", initial_damping=1e-8)
+            total += oi.iterations
+            history += oi.cost_history if not history else oi.cost_history[1:]
+            rel = (oi.cost_history[0] - oi.cost) / max(abs(oi.cost_history[0]), 1e-300)
+            if oi.converged or total >= p.max_iter or oi.reason.startswith(("no decrease", "singular")):
+                converged, reason = oi.converged, oi.reason
+                break
+            if rel < p.cost_rtol * oi.iterations:
+                converged, reason = True, f"cost decrease below {p.cost_rtol:g} per iteration"
+                break
+        return x, oi.normal_equations, {"iterations": total, "converged": converged, "reason": reason,
+                                        "cost": oi.cost, "cost_history": history}
 
     def _reestimate(self, prob: JointGraphProblem, x: GraphState, chosen: dict[str, Any]) -> None:
         """The estimated densities again, from the residuals at ``x`` (in place on ``prob`` and ``chosen``)."""

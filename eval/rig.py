@@ -47,6 +47,9 @@ __all__ = [
     "reference_delta",
     "angle_qmt",
     "qmt_delta",
+    "dfjimu_angle",
+    "angle_dfjimu_map",
+    "angle_dfjimu_mekf",
     "shared_dir",
     "rig_dir",
     "trial_paths",
@@ -165,10 +168,51 @@ def angle_qmt(rec: Recording) -> Array:
     return joint_angle(rec.quat1, rec.quat2, rec.axis1, rec.axis2, delta=qmt_delta(rec))
 
 
+def dfjimu_angle(rec: Recording, variant: str) -> Array:
+    """Hinge angle (N,) rad of dfjimu's ``"map"`` (MAP-acc) or ``"mekf"`` (MEKF-acc), scored one sample later.
+
+    Raw signals and the rig's lever arms as the source repository passes them (``-r_12``, ``-r_21``;
+    estimated by dfjimu when the recording has none); MAP-acc with the covariances of its demo
+    (``cov_w = 0.01 I``, ``cov_i = 0.1 I``, ``cov_lnk = I``) run to convergence (package default
+    iterations and tolerance), MEKF-acc with its defaults. dfjimu integrates gyroscope sample k over
+    (t_k, t_k+1] (its orientation k+1 is reached with sample k), vqf over (t_k-1, t_k]: the
+    gyroscope convention, not the score, puts dfjimu's sample k + 1 at time t_k (the last is repeated).
+    """
+    try:
+        import dfjimu
+    except ImportError as e:
+        raise MethodUnavailable(f"dfjimu is not installed ({e}); pip install dfjimu to evaluate it as a peer") from e
+    rec.require("gyr1", "gyr2", "acc1", "acc2", "axis1", "axis2", who=f"dfjimu {variant}")
+    fs = rec.rate
+    r1 = -np.asarray(rec.meta["r_12"], dtype=float) if "r_12" in rec.meta else None
+    r2 = -np.asarray(rec.meta["r_21"], dtype=float) if "r_21" in rec.meta else None
+    args = [np.ascontiguousarray(a) for a in (rec.gyr1, rec.gyr2, rec.acc1, rec.acc2)]
+    if variant == "map":
+        q1, q2 = dfjimu.map_acc(*args, r1, r2, fs, np.array([1.0, 0.0, 0.0, 0.0]), np.eye(6) * 0.01,
+                                np.eye(3) * 0.1, np.eye(3))
+    elif variant == "mekf":
+        q1, q2 = dfjimu.mekf_acc(*args, r1, r2, fs, np.array([1.0, 0.0, 0.0, 0.0]))
+    else:
+        raise ValueError(f'invalid dfjimu variant "{variant}" (valid: map, mekf)')
+    ang = joint_angle(np.asarray(q1, dtype=float), np.asarray(q2, dtype=float), rec.axis1, rec.axis2)
+    return np.r_[ang[1:], ang[-1:]]
+
+
+def angle_dfjimu_map(rec: Recording) -> Array:
+    """Hinge angle (N,) rad of dfjimu's MAP-acc (:func:`dfjimu_angle`)."""
+    return dfjimu_angle(rec, "map")
+
+
+def angle_dfjimu_mekf(rec: Recording) -> Array:
+    """Hinge angle (N,) rad of dfjimu's MEKF-acc (:func:`dfjimu_angle`)."""
+    return dfjimu_angle(rec, "mekf")
+
+
 #: Methods evaluated by default: name -> callable(rec) -> hinge angle (N,) rad.
 METHODS: dict[str, AngleMethod] = {"none": angle_none, "filter": angle_filter, "mhe": angle_of("mhe"),
                                    "smoother": angle_of("smoother"), "smoother_rel": angle_of("smoother_rel"),
-                                   "qmt": angle_qmt, "oracle": angle_oracle}
+                                   "graph": angle_of("graph"), "qmt": angle_qmt, "dfjimu_map": angle_dfjimu_map,
+                                   "dfjimu_mekf": angle_dfjimu_mekf, "oracle": angle_oracle}
 
 #: Column labels of the default methods in the markdown table.
 METHOD_LABELS: dict[str, str] = {
@@ -177,7 +221,10 @@ METHOD_LABELS: dict[str, str] = {
     "mhe": "FixedLagSmoother (1 s)",
     "smoother": "HeadingSmoother",
     "smoother_rel": "RelativeSmoother",
+    "graph": "JointGraphSmoother",
     "qmt": "qmt 1d_corr",
+    "dfjimu_map": "dfjimu MAP-acc",
+    "dfjimu_mekf": "dfjimu MEKF-acc",
     "oracle": "oracle (reference delta)",
 }
 
@@ -430,6 +477,13 @@ Methods (hinge angle by eq. 13, sensor y as the joint axis of both IMUs):
   [smoothers.md](smoothers.md), registered defaults (`--method mhe`, `--method smoother`);
 - **RelativeSmoother**: heading and relative tilt of the two orientations, joint axes
   identified from the data (`--method smoother_rel`; the angle uses sensor y as the others);
+- **JointGraphSmoother**: both orientations, gyroscope biases and the hinge (plus the joint-centre
+  acceleration with the rig's lever arms) from the raw signals in one factor graph, initialised
+  from the orientations of the table (`--method graph`; [joint_graph.md](joint_graph.md));
+- **dfjimu MAP-acc**, **dfjimu MEKF-acc**: `dfjimu.map_acc` (covariances of its demo, run to
+  convergence) and `dfjimu.mekf_acc` (defaults) on the raw signals with the rig's lever arms as the
+  peer of Weygers & Kok (2020); their own orientations, not the table's; scored one sample later
+  (dfjimu integrates gyroscope sample k over the interval after t_k, vqf over the one before);
 - **oracle**: the orientations corrected with their own heading offset against the
   aligned reference (`eval.rig.reference_delta`), the floor of heading correction.
 

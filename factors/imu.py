@@ -89,8 +89,8 @@ def preintegrate(gyr, dt, bias, stride, gyro_var, gap_var):  # pragma: no cover 
             else:
                 v += (gyro_var + gap_var) * dt[i]
             phi = (w - bias) * dt[i]
-            E = so3.exp(phi)
-            B = so3.mtm(E, B) - so3.jr(phi) * dt[i]
+            E, Jr = so3.exp_jr(phi)
+            B = so3.mtm(E, B) - Jr * dt[i]
             R = so3.mm(R, E)
             if i % stride == 0:
                 k = i // stride - 1
@@ -142,10 +142,16 @@ def gravity_rows(R, f, inv_sigma):  # pragma: no cover - compiled
     for i in range(n):
         if inv_sigma[i] == 0.0:
             continue
-        u = R[i, 2, :].copy()  # R^T e_z
+        u0, u1, u2 = R[i, 2, 0], R[i, 2, 1], R[i, 2, 2]  # R^T e_z
+        s = inv_sigma[i]
         nf = math.sqrt(f[i, 0] ** 2 + f[i, 1] ** 2 + f[i, 2] ** 2)
-        r[i] = (u - f[i] / nf) * inv_sigma[i]
-        JR[i] = so3.skew(u) * inv_sigma[i]  # (R Exp(d))^T e_z ~ u + u x d
+        r[i, 0] = (u0 - f[i, 0] / nf) * s
+        r[i, 1] = (u1 - f[i, 1] / nf) * s
+        r[i, 2] = (u2 - f[i, 2] / nf) * s
+        # (R Exp(d))^T e_z ~ u + u x d: the Jacobian is [u]x
+        JR[i, 0, 1], JR[i, 0, 2] = -u2 * s, u1 * s
+        JR[i, 1, 0], JR[i, 1, 2] = u2 * s, -u0 * s
+        JR[i, 2, 0], JR[i, 2, 1] = -u1 * s, u0 * s
     return r, JR
 
 

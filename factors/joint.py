@@ -30,7 +30,6 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import so3
 from .imu import attach, segment
 
 __all__ = ["agreement_rows", "joint_centre_vectors", "residual_density", "agreement_custom_factor"]
@@ -52,11 +51,19 @@ def agreement_rows(R1, u, R2, v, inv_sigma):  # pragma: no cover - compiled
         s = inv_sigma[i]
         if s == 0.0:
             continue
+        u0, u1, u2 = u[i, 0], u[i, 1], u[i, 2]
+        v0, v1, v2 = v[i, 0], v[i, 1], v[i, 2]
         for a in range(3):
-            r[i, a] = (R1[i, a, 0] * u[i, 0] + R1[i, a, 1] * u[i, 1] + R1[i, a, 2] * u[i, 2]
-                       - R2[i, a, 0] * v[i, 0] - R2[i, a, 1] * v[i, 1] - R2[i, a, 2] * v[i, 2]) * s
-        J1[i] = -so3.mm(R1[i], so3.skew(u[i])) * s
-        J2[i] = so3.mm(R2[i], so3.skew(v[i])) * s
+            A0, A1, A2 = R1[i, a, 0], R1[i, a, 1], R1[i, a, 2]
+            B0, B1, B2 = R2[i, a, 0], R2[i, a, 1], R2[i, a, 2]
+            r[i, a] = (A0 * u0 + A1 * u1 + A2 * u2 - B0 * v0 - B1 * v1 - B2 * v2) * s
+            # rows of R [u]x: (A1 u2 - A2 u1, A2 u0 - A0 u2, A0 u1 - A1 u0)
+            J1[i, a, 0] = -(A1 * u2 - A2 * u1) * s
+            J1[i, a, 1] = -(A2 * u0 - A0 * u2) * s
+            J1[i, a, 2] = -(A0 * u1 - A1 * u0) * s
+            J2[i, a, 0] = (B1 * v2 - B2 * v1) * s
+            J2[i, a, 1] = (B2 * v0 - B0 * v2) * s
+            J2[i, a, 2] = (B0 * v1 - B1 * v0) * s
     return r, J1, J2
 
 

@@ -19,7 +19,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["skew", "exp", "log", "jr", "jr_inv", "exp_rows", "mm", "mtm", "mmt"]
+__all__ = ["skew", "exp", "log", "jr", "jr_inv", "exp_jr", "exp_rows", "mm", "mtm", "mmt"]
 
 Array = NDArray[np.float64]
 
@@ -99,6 +99,27 @@ def log(R):  # pragma: no cover - compiled
     if ax[0] * v[0] + ax[1] * v[1] + ax[2] * v[2] < 0.0:
         ax = -ax
     return th * ax / math.sqrt(ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2])
+
+
+@numba.njit(cache=True)
+def exp_jr(p):  # pragma: no cover - compiled
+    """``Exp(p)`` and ``Jr(p)`` (3, 3) each, sharing the work (the preintegration's inner loop)."""
+    th2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
+    th = math.sqrt(th2)
+    if th < 1e-6:
+        a, b, c = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
+    else:
+        a, b, c = math.sin(th) / th, (1.0 - math.cos(th)) / th2, (th - math.sin(th)) / (th2 * th)
+    K = skew(p)
+    K2 = mm(K, K)
+    E = np.empty((3, 3))
+    J = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            d = 1.0 if i == j else 0.0
+            E[i, j] = d + a * K[i, j] + b * K2[i, j]
+            J[i, j] = d - b * K[i, j] + c * K2[i, j]
+    return E, J
 
 
 @numba.njit(cache=True)

@@ -126,7 +126,7 @@ def test_fast_path_equals_gtsam_optimiser() -> None:
     rng = np.random.default_rng(5)
     rec = rec.replace(acc1=rec.acc1 + rng.normal(scale=0.3, size=(rec.n, 3)),
                       acc2=rec.acc2 + rng.normal(scale=0.3, size=(rec.n, 3)))
-    kw = dict(hinge_density=3e-3, keyframe_stride=4, density_rounds=0, tol=1e-12, max_iter=100)
+    kw = dict(hinge_density=3e-3, keyframe_stride=4, density_rounds=0, tol=1e-12, cost_rtol=1e-15, max_iter=100)
     a = JointGraphSmoother(**kw).run(rec)
     b = JointGraphSmoother(solver="gtsam", **kw).run(rec)
     for qa, qb in ((a.quat1, b.quat1), (a.quat2, b.quat2)):

@@ -39,6 +39,9 @@ def test_so3_exp_log_jacobians(rng: np.random.Generator) -> None:
         np.testing.assert_allclose(so3.exp(p + d), so3.exp(p) @ so3.exp(so3.jr(p) @ d), atol=1e-11)
         np.testing.assert_allclose(so3.log(so3.exp(p) @ so3.exp(d)), p + so3.jr_inv(p) @ d, atol=1e-11)
         np.testing.assert_allclose(so3.jr_inv(p) @ so3.jr(p), np.eye(3), atol=1e-9)
+        E, J = so3.exp_jr(p)
+        np.testing.assert_allclose(E, so3.exp(p), atol=1e-14)
+        np.testing.assert_allclose(J, so3.jr(p), atol=1e-14)
     R = np.asarray(gtsam.Rot3.Expmap(np.array([0.0, 3.14159, 0.0])).matrix())
     np.testing.assert_allclose(so3.exp(so3.log(R)), R, atol=1e-9)
 
