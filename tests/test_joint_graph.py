@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
 
 import numpy as np
@@ -163,3 +164,15 @@ def test_bundled_rig_trial_beats_relative_smoother() -> None:
     r = rmse_deg(RelativeSmoother().run(rec).angle, rec.truth.angle, mask=ok, remove_mean=True)
     # measured: graph 0.696 deg, RelativeSmoother 0.719 deg; margin 0.01 deg
     assert g < r - 0.01
+
+
+@pytest.mark.skipif(importlib.util.find_spec("dfjimu") is None, reason="dfjimu (pip extra bench) not installed")
+def test_bundled_rig_trial_beats_dfjimu_map_acc_live() -> None:
+    from eval.metrics import rmse_deg
+    from eval.rig import dfjimu_angle, prepare_trial
+
+    _, _, rec, ok = prepare_trial(FIXTURES / "data_1D_01.mat")
+    g = rmse_deg(JointGraphSmoother().run(rec).angle, rec.truth.angle, mask=ok, remove_mean=True)
+    d = rmse_deg(dfjimu_angle(rec, "map"), rec.truth.angle, mask=ok, remove_mean=True)
+    # measured: graph 0.696 deg, dfjimu MAP-acc 0.792 deg (scored one sample later); margin 0.05 deg
+    assert g < d - 0.05

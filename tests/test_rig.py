@@ -19,23 +19,29 @@ from imujoint.angles import joint_angle
 DATA = Path(__file__).resolve().parent / "data"
 FIXTURE = DATA / "data_1D_01.mat"
 HAVE_QMT = importlib.util.find_spec("qmt") is not None
+HAVE_DFJIMU = importlib.util.find_spec("dfjimu") is not None
 
 # Measured with `python -m eval.rig` (RMSE in deg, glitch samples excluded, offset removed).
 MEASURED = {
     "data_1D_01": {"none": 0.84, "filter": 0.94, "qmt": 0.83, "mhe": 0.82, "smoother": 0.79,
-                   "smoother_rel": 0.72, "oracle": 0.70,
+                   "smoother_rel": 0.72, "graph": 0.70, "dfjimu_map": 0.79, "dfjimu_mekf": 1.04,
+                   "oracle": 0.70,
                    "n_glitch": 9, "lag_ms": -9.03},
     "data_1D_02": {"none": 0.69, "filter": 0.77, "qmt": 0.64, "mhe": 0.65, "smoother": 0.63,
-                   "smoother_rel": 0.56, "oracle": 0.59,
+                   "smoother_rel": 0.56, "graph": 0.56, "dfjimu_map": 0.68, "dfjimu_mekf": 0.98,
+                   "oracle": 0.59,
                    "n_glitch": 0, "lag_ms": -4.49},
     "data_1D_03": {"none": 0.66, "filter": 0.76, "qmt": 0.55, "mhe": 0.58, "smoother": 0.56,
-                   "smoother_rel": 0.50, "oracle": 0.53,
+                   "smoother_rel": 0.50, "graph": 0.48, "dfjimu_map": 0.64, "dfjimu_mekf": 0.81,
+                   "oracle": 0.53,
                    "n_glitch": 0, "lag_ms": -7.72},
     "data_1D_04": {"none": 3.96, "filter": 1.13, "qmt": 1.01, "mhe": 1.00, "smoother": 0.99,
-                   "smoother_rel": 0.93, "oracle": 0.84,
+                   "smoother_rel": 0.93, "graph": 0.95, "dfjimu_map": 1.10, "dfjimu_mekf": 1.35,
+                   "oracle": 0.84,
                    "n_glitch": 0, "lag_ms": -4.93},
     "data_1D_05": {"none": 1.50, "filter": 2.22, "qmt": 1.15, "mhe": 1.17, "smoother": 1.15,
-                   "smoother_rel": 1.13, "oracle": 0.96,
+                   "smoother_rel": 1.13, "graph": 1.13, "dfjimu_map": 1.52, "dfjimu_mekf": 2.18,
+                   "oracle": 0.96,
                    "n_glitch": 0, "lag_ms": -3.38},
 }
 MARGIN = 0.3  # deg
@@ -166,7 +172,9 @@ def test_all_five_shared_trials(shared):
     paths = rig.trial_paths(shared)
     if len(paths) != 5:
         pytest.skip(f"expected the five data_1D_*.mat trials in {rig.rig_dir(shared)}, found {len(paths)}")
-    methods = rig.METHODS if HAVE_QMT else {k: v for k, v in rig.METHODS.items() if k != "qmt"}
+    absent = {"qmt"} if not HAVE_QMT else set()
+    absent |= {"dfjimu_map", "dfjimu_mekf"} if not HAVE_DFJIMU else set()
+    methods = {k: v for k, v in rig.METHODS.items() if k not in absent}
     rows = rig.rig_table(paths, methods)
     assert [r["trial"] for r in rows] == [*MEASURED, "mean"]
     for r in rows[:-1]:

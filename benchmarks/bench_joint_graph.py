@@ -1,0 +1,114 @@
+"""Speed and memory of the raw-IMU joint graph (JointGraphSmoother), against dfjimu's MAP-acc in one run.
+
+Run: ``python benchmarks/bench_joint_graph.py [--quick] [--shared PATH]``. Prints
+
+- on the five rig trials (``data_1D_*``, raw signals, orientations from vqf6d included in the time):
+  samples/s of ``JointGraphSmoother`` (defaults, joint-centre factor with the rig's lever arms) and
+  of ``dfjimu.map_acc`` (covariances of its demo, run to convergence, as in ``eval.rig``), and
+  their ratio, both timed here in the same process;
+- on synthetic raw recordings at 100 Hz (hinge motion, gyroscope bias and noise, accelerometer
+  noise; orientations from vqf6d included): time at 10k, 100k and 360k samples (1 hour), the growth
+  exponent of the time with N, and the peak resident memory of the 1-hour run (child process).
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import numpy as np  # noqa: E402
+from synthetic import hinge_recording  # noqa: E402
+
+from estimators.joint_graph import JointGraphSmoother  # noqa: E402
+from imujoint import Recording  # noqa: E402
+from imujoint import quat as Q  # noqa: E402
+
+RATE = 100.0
+
+
+def raw_recording(n: int, seed: int = 0) -> Recording:
+    """``n`` samples at 100 Hz of the benchmark hinge motion as raw signals: gyroscopes with the strapdown
+    convention (sample k over (t_k-1, t_k]), bias 0.01 rad/s and noise, accelerometers of the pure rotation
+    (no translation) with noise; no orientations (the estimator computes them)."""
+    base = hinge_recording(n, RATE, seed)
+    rng = np.random.default_rng(seed + 1)
+    q = [base.truth.quat1, base.truth.quat2]
+    out = {}
+    for i, qi in enumerate(q, start=1):
+        w = np.zeros((n, 3))
+        w[1:] = Q.to_rotvec(Q.mul(Q.conj(qi[:-1]), qi[1:])) * RATE
+        w[0] = w[1]
+        out[f"gyr{i}"] = w + 0.01 * rng.standard_normal(3) + 1e-3 * rng.standard_normal((n, 3))
+        out[f"acc{i}"] = Q.rotate(Q.conj(qi), np.array([0.0, 0.0, 9.81])) + 0.02 * rng.standard_normal((n, 3))
+    return Recording(t=base.t, axis1=base.axis1, axis2=base.axis2, **out)
+
+
+def _memory_child(n: int) -> None:
+    rec = raw_recording(n)
+    t0 = time.perf_counter()
+    JointGraphSmoother().run(rec)
+    dt = time.perf_counter() - t0
+    print(f"{dt} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}")
+
+
+def rig(shared: str | None) -> list[tuple[str, int, float, float]]:
+    """(trial, N, graph s, dfjimu s) for each rig trial."""
+    from eval.rig import dfjimu_angle, trial_paths
+    from imujoint.io import load
+
+    rows = []
+    for p in trial_paths(shared):
+        rec = load(p)
+        t0 = time.perf_counter()
+        JointGraphSmoother().run(rec)
+        tg = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        dfjimu_angle(rec, "map")
+        td = time.perf_counter() - t0
+        rows.append((p.stem, rec.n, tg, td))
+        print(f"  {p.stem}: N={rec.n}, graph {rec.n / tg:,.0f} samples/s, dfjimu MAP-acc {rec.n / td:,.0f} "
+              f"samples/s, ratio {td / tg:.1f}x", flush=True)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="skip the 1-hour recording")
+    ap.add_argument("--shared", default=None, help="shared directory (default: $IMUJOINT_SHARED or ../shared)")
+    ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child is not None:
+        _memory_child(args.child)
+        return 0
+    JointGraphSmoother().run(raw_recording(500))  # compile the kernels first
+    print("rig trials (raw signals; vqf6d initial orientations included in the time):")
+    rows = rig(args.shared)
+    if rows:
+        n = sum(r[1] for r in rows)
+        tg, td = sum(r[2] for r in rows), sum(r[3] for r in rows)
+        print(f"  all five: graph {n / tg:,.0f} samples/s, dfjimu MAP-acc {n / td:,.0f} samples/s, "
+              f"ratio {td / tg:.1f}x")
+    sizes = [10_000, 100_000] + ([] if args.quick else [360_000])
+    print("synthetic raw recordings, 100 Hz (each in a child process: time, peak memory):")
+    times = []
+    for n in sizes:
+        res = subprocess.run([sys.executable, __file__, "--child", str(n)], capture_output=True, text=True,
+                             check=True)
+        dt, mib = (float(x) for x in res.stdout.split()[-2:])
+        times.append(dt)
+        print(f"  N={n:,} ({n / RATE / 60:.1f} min): {dt:.1f} s, {n / dt:,.0f} samples/s, peak {mib:,.0f} MiB",
+              flush=True)
+    if len(times) > 1:
+        k = np.polyfit(np.log(sizes), np.log(times), 1)[0]
+        print(f"  growth: time ~ N^{k:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
