@@ -6,6 +6,7 @@ from .fixed_lag_gtsam import GtsamFixedLagSmoother, GtsamFixedLagSmootherParams
 from .heading_filter import HeadingFilter, HeadingFilterParams
 from .heading_smoother import HeadingGraphParams, HeadingSmoother, HeadingSmootherParams
 from .joint_graph import JointGraphParams, JointGraphSmoother
+from .joint_graph_fixed_lag import JointGraphFixedLag, JointGraphFixedLagParams, JointGraphStep
 from .relative_smoother import RelativeSmoother, RelativeSmootherParams
 
 __all__ = [
@@ -24,4 +25,7 @@ __all__ = [
     "RelativeSmootherParams",
     "JointGraphSmoother",
     "JointGraphParams",
+    "JointGraphFixedLag",
+    "JointGraphFixedLagParams",
+    "JointGraphStep",
 ]

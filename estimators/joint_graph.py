@@ -250,6 +250,9 @@ class JointGraphProblem:
         self.gvar, self.gapvar = p.gyro_density**2, p.gap_density**2
         self.u = np.broadcast_to(axes[0], (self.n, 3)).copy()
         self.v = np.broadcast_to(axes[1], (self.n, 3)).copy()
+        #: further factor batches, ``f(state, jac) -> list of batches`` (e.g. a fixed-lag window's priors);
+        #: with any, the heading gauge comes from them and the heading and bias priors are left out
+        self.extra: list[Any] = []
 
     # --- evaluation: one list of factor batches for both cost and linearisation ---------------------------------
 
@@ -305,6 +308,10 @@ class JointGraphProblem:
             a2, p2 = FI.attach(J2, pre[1][0], pre[1][1])
             out.append({"k": self.kf, "r": r, "J0": np.concatenate([a1, a2], axis=2),
                         "Jp": np.concatenate([p1, p2], axis=2), "robust": True})
+        if self.extra:
+            for f in self.extra:
+                out += f(state, jac)
+            return out
         r, J = heading_prior_rows(state.R[0, 0], self.R_ref0, 1.0 / self.p.heading_std)
         J0 = np.zeros((1, 1, 6))
         J0[0, 0, :3] = J

@@ -17,6 +17,7 @@ from .fixed_lag_gtsam import GtsamFixedLagSmoother
 from .heading_filter import HeadingFilter
 from .heading_smoother import HeadingSmoother
 from .joint_graph import JointGraphSmoother
+from .joint_graph_fixed_lag import JointGraphFixedLag
 from .relative_smoother import RelativeSmoother
 
 __all__ = ["NoCorrection", "METHODS", "REFERENCE_ONLY", "make"]
@@ -48,10 +49,12 @@ METHODS: dict[str, Callable[..., Estimator]] = {
     "mhe_gtsam": GtsamFixedLagSmoother,
     # both orientations, gyroscope biases and the hinge from the raw signals in one factor graph
     "graph": JointGraphSmoother,
+    # its fixed-lag (online) variant
+    "graph_mhe": JointGraphFixedLag,
 }
 
-#: Methods left out of studies by default (slow references).
-REFERENCE_ONLY: tuple[str, ...] = ("mhe_gtsam",)
+#: Methods left out of studies by default (slow references; the online raw-IMU graph runs at a few times real time).
+REFERENCE_ONLY: tuple[str, ...] = ("mhe_gtsam", "graph_mhe")
 
 
 def make(name: str, **params: Any) -> Estimator:

@@ -77,28 +77,57 @@ def preintegrate(gyr, dt, bias, stride, gyro_var, gap_var):  # pragma: no cover 
     D = np.empty((max(K - 1, 0), 3, 3))
     J = np.empty((max(K - 1, 0), 3, 3))
     var = np.empty(max(K - 1, 0))
+    # scalar inner loop without allocations: E = Exp(phi) = I + a K + b K^2, Jr(phi) = I - b K + c K^2 with
+    # K = [phi]x and K^2 = phi phi^T - |phi|^2 I (so3.exp_jr, expanded)
     R = np.eye(3)
     B = np.zeros((3, 3))
+    E = np.empty((3, 3))
+    Jr = np.empty((3, 3))
+    T = np.empty((3, 3))
+    Kx = np.empty((3, 3))
     v = 0.0
-    w = np.zeros(3)
+    w0 = w1 = w2 = 0.0
     for i in range(n):
         if i > 0:
             if np.isfinite(gyr[i, 0]):
-                w = gyr[i].copy()
+                w0, w1, w2 = gyr[i, 0], gyr[i, 1], gyr[i, 2]
                 v += gyro_var * dt[i]
             else:
                 v += (gyro_var + gap_var) * dt[i]
-            phi = (w - bias) * dt[i]
-            E, Jr = so3.exp_jr(phi)
-            B = so3.mtm(E, B) - Jr * dt[i]
-            R = so3.mm(R, E)
+            p0, p1, p2 = (w0 - bias[0]) * dt[i], (w1 - bias[1]) * dt[i], (w2 - bias[2]) * dt[i]
+            th2 = p0 * p0 + p1 * p1 + p2 * p2
+            th = math.sqrt(th2)
+            if th < 1e-6:
+                ca, cb, cc = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
+            else:
+                sn = math.sin(th)
+                ca, cb, cc = sn / th, (1.0 - math.cos(th)) / th2, (th - sn) / (th2 * th)
+            Kx[0, 0], Kx[0, 1], Kx[0, 2] = 0.0, -p2, p1
+            Kx[1, 0], Kx[1, 1], Kx[1, 2] = p2, 0.0, -p0
+            Kx[2, 0], Kx[2, 1], Kx[2, 2] = -p1, p0, 0.0
+            pp = (p0, p1, p2)
+            for r in range(3):
+                for c in range(3):
+                    k2 = pp[r] * pp[c] - (th2 if r == c else 0.0)
+                    d = 1.0 if r == c else 0.0
+                    E[r, c] = d + ca * Kx[r, c] + cb * k2
+                    Jr[r, c] = d - cb * Kx[r, c] + cc * k2
+            for r in range(3):  # B <- E^T B - Jr dt
+                for c in range(3):
+                    T[r, c] = E[0, r] * B[0, c] + E[1, r] * B[1, c] + E[2, r] * B[2, c] - Jr[r, c] * dt[i]
+            B[:, :] = T
+            for r in range(3):  # R <- R E
+                for c in range(3):
+                    T[r, c] = R[r, 0] * E[0, c] + R[r, 1] * E[1, c] + R[r, 2] * E[2, c]
+            R[:, :] = T
             if i % stride == 0:
                 k = i // stride - 1
                 D[k] = R
                 J[k] = B
                 var[k] = v
-                R = np.eye(3)
-                B = np.zeros((3, 3))
+                R[:, :] = 0.0
+                R[0, 0] = R[1, 1] = R[2, 2] = 1.0
+                B[:, :] = 0.0
                 v = 0.0
         dR[i] = R
         Jb[i] = B

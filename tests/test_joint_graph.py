@@ -176,3 +176,41 @@ def test_bundled_rig_trial_beats_dfjimu_map_acc_live() -> None:
     d = rmse_deg(dfjimu_angle(rec, "map"), rec.truth.angle, mask=ok, remove_mean=True)
     # measured: graph 0.696 deg, dfjimu MAP-acc 0.792 deg (scored one sample later); margin 0.05 deg
     assert g < d - 0.05
+
+
+def test_fixed_lag_step_equals_run_and_tracks_the_truth(clean: Recording) -> None:
+    from estimators import JointGraphFixedLag
+
+    rec = clean.slice(0, 300)
+    est = JointGraphFixedLag(lag=0.5, graph={"hinge_density": 1e-3}).run(rec)
+    f = JointGraphFixedLag(lag=0.5, graph={"hinge_density": 1e-3})
+    f.reset(rec.axis1, rec.axis2)
+    steps = [f.step(rec.t[k], rec.gyr1[k], rec.acc1[k], rec.gyr2[k], rec.acc2[k]) for k in range(rec.n)]
+    np.testing.assert_array_equal(np.array([s.angle for s in steps]), est.angle)  # bitwise
+    np.testing.assert_array_equal(np.stack([s.quat2 for s in steps]), est.quat2)
+    e = np.degrees(np.abs(Q.wrap_to_pi(est.angle - rec.truth.angle)))
+    # noise-free: the relative heading starts from the axes' horizontal agreement at the first sample
+    # and is pinned by the hinge; measured max 0.13 deg after the first second (0.32 before), bound 0.3
+    assert e[100:].max() < 0.3
+    np.testing.assert_allclose(est.info["bias1"], B1, atol=2e-3)  # measured 1e-4 rad/s after 3 s
+
+
+def test_fixed_lag_dropout_and_bad_input(clean: Recording) -> None:
+    from estimators import JointGraphFixedLag
+    from imujoint import InputError
+
+    rec = clean.slice(0, 250)
+    kw = {}
+    for name in ("gyr1", "gyr2", "acc1", "acc2"):
+        a = np.array(getattr(rec, name))
+        a[:3] = np.nan  # starts in a dropout
+        a[120:140] = np.nan
+        kw[name] = a
+    est = JointGraphFixedLag(lag=0.5, graph={"hinge_density": 1e-3}).run(rec.replace(**kw))
+    assert np.isnan(est.angle[:3]).all() and np.isfinite(est.angle[3:]).all()
+    f = JointGraphFixedLag()
+    with pytest.raises(InputError, match="reset"):
+        f.step(0.0, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+    f.reset([0, 1, 0], [0, 1, 0])
+    with pytest.raises(InputError, match="gyr1"):
+        f.step(0.0, [np.nan, 0.0, 0.0], np.ones(3), np.zeros(3), np.ones(3))
