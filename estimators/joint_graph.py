@@ -70,6 +70,8 @@ __all__ = ["JointGraphParams", "JointGraphSmoother", "JointGraphProblem", "Graph
 Array = NDArray[np.float64]
 SOLVERS = ("fast", "gtsam")
 _CENTRE = ("auto", "on", "off")
+#: Iterations before each re-estimation of the densities (rig figures identical to 5 or to a converged solve)
+_ROUND_ITERATIONS = 3
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -527,7 +529,8 @@ class JointGraphSmoother:
         else:
             x = x0
             for _ in range(p.density_rounds):  # a few iterations suffice to re-estimate the densities
-                x, _ = optimize(prob, x, max_iter=min(5, p.max_iter), tol=p.tol, method="lm", initial_damping=1e-8)
+                x, _ = optimize(prob, x, max_iter=min(_ROUND_ITERATIONS, p.max_iter), tol=p.tol, method="lm",
+                                initial_damping=1e-8)
                 self._reestimate(prob, x, chosen)
             x, ne, sinfo = self._solve(prob, x)
         return self._estimate(rec, oriented, prob, x, ne, chosen, sinfo, t0, t_init)

@@ -21,6 +21,8 @@ ideal hinge (the joint-constraint violation of :mod:`sim.errors` sets them).
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from dataclasses import dataclass, field
 
@@ -142,24 +144,40 @@ class MotionParams:
         ``U(1 - jitter, 1 + jitter)`` and frequencies by ``U(1 - jitter/4, 1 + jitter/4)``
         (drawn from the seed). Valid [0, 0.5]; up to 0.5 the axis still becomes
         vertical at least five times in 22 s.
+    axis_inclination : float or None, rad
+        None (default): the reference inclination signal (the axis sweeps through vertical).
+        A value: the joint axis stays at this angle from vertical, swaying by +-0.1 rad
+        (pi/2: horizontal, where heading errors do not move the hinge angle).
+    rate_scale : float
+        Factor on the frequencies of the orientation and hinge-angle signals (2: twice as fast,
+        four times the angular accelerations). Default 1. Valid (0, 10].
     """
 
     segment_length: float = 0.04
     imu_height: float = 0.008
     travel_scale: float = 1.0
     jitter: float = 0.0
+    axis_inclination: float | None = None
+    rate_scale: float = 1.0
 
     def __post_init__(self) -> None:
         check_range("segment_length", self.segment_length, 0.0, 10.0, lo_open=True)
         check_range("imu_height", self.imu_height, 0.0, 10.0)
         check_range("travel_scale", self.travel_scale, 0.0, 1000.0, lo_open=True)
         check_range("jitter", self.jitter, 0.0, 0.5)
+        if self.axis_inclination is not None:
+            check_range("axis_inclination", self.axis_inclination, 0.0, math.pi)
+        check_range("rate_scale", self.rate_scale, 0.0, 10.0, lo_open=True)
 
 
 FINGER = MotionParams()
 KNEE = MotionParams(segment_length=0.4, imu_height=0.08, travel_scale=10.0)
+#: Knee scale, the joint axis kept 10 deg from horizontal, twice as fast: heading correction cannot help,
+#: the two fusions' inclination errors (from the accelerations) dominate.
+HORIZONTAL = MotionParams(segment_length=0.4, imu_height=0.08, travel_scale=10.0, axis_inclination=math.radians(80.0),
+                          rate_scale=2.0)
 #: Named motion scales.
-SCENARIOS: dict[str, MotionParams] = {"finger": FINGER, "knee": KNEE}
+SCENARIOS: dict[str, MotionParams] = {"finger": FINGER, "knee": KNEE, "horizontal": HORIZONTAL}
 
 
 @dataclass(frozen=True)
@@ -292,6 +310,11 @@ def make_motion(
         sig = {k: s.jittered(rng, params.jitter) for k, s in sig.items()}
     for k in ("x", "y", "z"):
         sig[k] = _scaled(sig[k], params.travel_scale)
+    if params.axis_inclination is not None:
+        sig["b"] = Signal((0.1,), (sig["b"].freq[0],), (sig["b"].phase[0],), offset=params.axis_inclination)
+    if params.rate_scale != 1.0:
+        for k in ("a", "b", "c", "alpha"):
+            sig[k] = dataclasses.replace(sig[k], freq=tuple(f * params.rate_scale for f in sig[k].freq))
     pos = np.stack([sig[k].evaluate(tt)[0] for k in "xyz"], axis=1)
     acc = np.stack([sig[k].evaluate(tt)[2] for k in "xyz"], axis=1)
     seg1 = rotation_chain([(_EZ, sig["a"].evaluate(tt)), (_EX, sig["b"].evaluate(tt)), (_EZ, sig["c"].evaluate(tt))])

@@ -78,9 +78,11 @@ def simulate(
 
     Parameters
     ----------
-    scenario : {"finger", "knee"}
+    scenario : {"finger", "knee", "horizontal"}
         Motion scale: segments of 4 cm and about 1 m of horizontal travel in 22 s,
-        or 40 cm and about 10 m (same angles, ten times the accelerations).
+        or 40 cm and about 10 m (same angles, ten times the accelerations); "horizontal": the
+        knee scale with the joint axis kept 80 deg from vertical and the rotations twice as fast
+        (:data:`sim.motion.HORIZONTAL`).
     disturbance : {"recorded", "dipoles", None}
         Magnetic disturbance during ``window``: the replayed BROAD field (default;
         the paper-strength case with the :class:`~sim.field.RecordedField`

@@ -214,3 +214,16 @@ def test_fixed_lag_dropout_and_bad_input(clean: Recording) -> None:
     f.reset([0, 1, 0], [0, 1, 0])
     with pytest.raises(InputError, match="gyr1"):
         f.step(0.0, [np.nan, 0.0, 0.0], np.ones(3), np.zeros(3), np.ones(3))
+
+
+def test_horizontal_axis_scenario_graph_below_half_the_heading_oracle() -> None:
+    from eval.metrics import rmse_deg
+    from sim.scenario import simulate
+
+    rec = simulate("horizontal", disturbance=None, orientation="vqf6d", seed=0, duration=12.0)
+    tr = rec.truth
+    oracle = rmse_deg(joint_angle(rec.quat1, rec.quat2, rec.axis1, rec.axis2, delta=tr.delta), tr.angle,
+                      remove_mean=True)
+    graph = rmse_deg(JointGraphSmoother().run(rec).angle, tr.angle, remove_mean=True)
+    # the target: at most half the heading oracle; measured (22 s runs, seeds 0-2) 0.02 against 0.28 deg
+    assert graph < 0.5 * oracle

@@ -99,7 +99,7 @@ def test_simulate_rejects_invalid_names():
         (lambda: sim.simulate(duration=None), r"invalid duration=None \(valid: a real number in .*got NoneType\)"),
         (lambda: sim.simulate(seed=1.0), r"invalid seed=1.0 \(valid: an integer in \[0, inf\], got float\)"),
         (lambda: sim.simulate(seed=True), r"invalid seed=True \(valid: an integer in \[0, inf\], got bool\)"),
-        (lambda: sim.simulate(scenario=1), r"invalid scenario=1 \(valid: one of finger, knee, got int\)"),
+        (lambda: sim.simulate(scenario=1), r"invalid scenario=1 \(valid: one of finger, knee, horizontal, got int\)"),
         (lambda: sim.simulate(disturbance=0),
          r"invalid disturbance=0 \(valid: one of recorded, dipoles, None, got int\)"),
         (lambda: sim.simulate(imu={"bias_std": 0.0}),
