@@ -277,8 +277,8 @@ class JointGraphProblem:
             ka = np.arange(K - 1)
             for i in range(2):
                 _, _, D, J, var = pre[i]
-                r, Ja, Jb, Jp = FI.gyro_rows(np.ascontiguousarray(state.R[:-1, i]), np.ascontiguousarray(state.R[1:, i]), D, J,
-                                           1.0 / np.sqrt(var))
+                Ra, Rb = np.ascontiguousarray(state.R[:-1, i]), np.ascontiguousarray(state.R[1:, i])
+                r, Ja, Jb, Jp = FI.gyro_rows(Ra, Rb, D, J, 1.0 / np.sqrt(var))
                 if not jac:
                     out.append({"r": r, "robust": False})
                     continue

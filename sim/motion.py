@@ -22,7 +22,6 @@ ideal hinge (the joint-constraint violation of :mod:`sim.errors` sets them).
 from __future__ import annotations
 
 import dataclasses
-
 import math
 from dataclasses import dataclass, field
 

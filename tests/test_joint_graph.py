@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,8 +15,6 @@ from factors import so3
 from imujoint import Recording, Truth
 from imujoint import quat as Q
 from imujoint.angles import joint_angle
-
-from pathlib import Path
 
 FIXTURES = Path(__file__).resolve().parent / "data"
 

@@ -21,7 +21,7 @@ FIXTURE = Path(__file__).resolve().parent / "data" / "data_1D_01.mat"
 def test_causality_is_declared_by_the_estimators():
     """Online step() (or a declared ``causal``) makes an estimator causal; the batch smoothers are not."""
     causal = {m for m in METHODS if is_causal(m)}
-    assert causal == {"filter", "mhe", "mhe_ori", "mhe_gtsam"}
+    assert causal == {"filter", "mhe", "mhe_ori", "mhe_gtsam", "graph_mhe"}
     for m in causal - {"mhe_gtsam"}:
         assert callable(getattr(METHODS[m](), "step", None)), m
     with pytest.raises(ValueError, match='invalid method "nope" \\(valid: none, filter'):
