@@ -328,12 +328,18 @@ class JointGraphProblem:
         return robust_loss(e, mode, self.kk), robust_weight(e, mode, self.kk)
 
     def cost(self, state: GraphState) -> float:
-        return float(sum(self._loss(bt)[0].sum() for bt in self.batches(state, jac=False)))
+        # with the Jacobians: LM accepts nearly every step here, and linearize() then reuses them
+        bts = self.batches(state)
+        self._cache = (state, bts)
+        return float(sum(self._loss(bt)[0].sum() for bt in bts))
 
     def linearize(self, state: GraphState) -> tuple[NormalEquations, float]:
         ne = NormalEquations(self.K, 6, 6)
         total = 0.0
-        for bt in self.batches(state):
+        cached = getattr(self, "_cache", None)
+        bts = cached[1] if cached is not None and cached[0] is state else self.batches(state)
+        self._cache = None
+        for bt in bts:
             loss, w = self._loss(bt)
             total += float(loss.sum())
             ne.add(bt["k"], bt["r"], J0=bt.get("J0"), J1=bt.get("J1"), Jp=bt.get("Jp"), w=w)
