@@ -143,6 +143,11 @@ class MotionParams:
         ``U(1 - jitter, 1 + jitter)`` and frequencies by ``U(1 - jitter/4, 1 + jitter/4)``
         (drawn from the seed). Valid [0, 0.5]; up to 0.5 the axis still becomes
         vertical at least five times in 22 s.
+    rotation_scale : float
+        Factor on the amplitudes of segment 1's rotation (the z-x'-z'' angles a, b, c;
+        b is the axis inclination): the richness of the motion beyond the hinge.
+        1 (default): the reference; 0: segment 1 does not turn and the joint axis
+        stays vertical (planar motion). Valid [0, 2].
     axis_inclination : float or None, rad
         None (default): the reference inclination signal (the axis sweeps through vertical).
         A value: the joint axis stays at this angle from vertical, swaying by +-0.1 rad
@@ -156,6 +161,7 @@ class MotionParams:
     imu_height: float = 0.008
     travel_scale: float = 1.0
     jitter: float = 0.0
+    rotation_scale: float = 1.0
     axis_inclination: float | None = None
     rate_scale: float = 1.0
 
@@ -164,6 +170,7 @@ class MotionParams:
         check_range("imu_height", self.imu_height, 0.0, 10.0)
         check_range("travel_scale", self.travel_scale, 0.0, 1000.0, lo_open=True)
         check_range("jitter", self.jitter, 0.0, 0.5)
+        check_range("rotation_scale", self.rotation_scale, 0.0, 2.0)
         if self.axis_inclination is not None:
             check_range("axis_inclination", self.axis_inclination, 0.0, math.pi)
         check_range("rate_scale", self.rate_scale, 0.0, 10.0, lo_open=True)
@@ -309,6 +316,9 @@ def make_motion(
         sig = {k: s.jittered(rng, params.jitter) for k, s in sig.items()}
     for k in ("x", "y", "z"):
         sig[k] = _scaled(sig[k], params.travel_scale)
+    if params.rotation_scale != 1.0:
+        for k in ("a", "b", "c"):
+            sig[k] = _scaled(sig[k], params.rotation_scale)
     if params.axis_inclination is not None:
         sig["b"] = Signal((0.1,), (sig["b"].freq[0],), (sig["b"].phase[0],), offset=params.axis_inclination)
     if params.rate_scale != 1.0:
