@@ -6,6 +6,8 @@ from .fixed_lag import FixedLagSmoother, FixedLagSmootherParams, FixedLagStep
 from .fixed_lag_gtsam import GtsamFixedLagSmoother, GtsamFixedLagSmootherParams
 from .heading_filter import HeadingFilter, HeadingFilterParams
 from .heading_smoother import HeadingGraphParams, HeadingSmoother, HeadingSmootherParams
+from .joint_graph import JointGraphParams, JointGraphSmoother
+from .joint_graph_fixed_lag import JointGraphFixedLag, JointGraphFixedLagParams, JointGraphStep
 from .relative_smoother import RelativeSmoother, RelativeSmootherParams
 
 __all__ = [
@@ -25,4 +27,9 @@ __all__ = [
     "GtsamFixedLagSmootherParams",
     "RelativeSmoother",
     "RelativeSmootherParams",
+    "JointGraphSmoother",
+    "JointGraphParams",
+    "JointGraphFixedLag",
+    "JointGraphFixedLagParams",
+    "JointGraphStep",
 ]

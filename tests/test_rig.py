@@ -19,21 +19,22 @@ from imujoint.angles import joint_angle
 DATA = Path(__file__).resolve().parent / "data"
 FIXTURE = DATA / "data_1D_01.mat"
 HAVE_QMT = importlib.util.find_spec("qmt") is not None
+HAVE_DFJIMU = importlib.util.find_spec("dfjimu") is not None
 
 # Measured with `python -m eval.rig` (offset-removed RMSE in deg, glitch samples excluded; docs/realdata.md).
 # Each estimator's figure is an upper bound: the measured value plus MARGIN. qmt, the peer, is not written here:
 # the tests that compare with it run it live.
 MEASURED = {
-    "data_1D_01": {"filter": 0.94, "mhe": 0.82, "smoother": 0.79, "smoother_rel": 0.72, "n_glitch": 9,
-                   "lag_ms": -9.03},
-    "data_1D_02": {"filter": 0.77, "mhe": 0.65, "smoother": 0.63, "smoother_rel": 0.56, "n_glitch": 0,
-                   "lag_ms": -4.49},
-    "data_1D_03": {"filter": 0.76, "mhe": 0.58, "smoother": 0.56, "smoother_rel": 0.50, "n_glitch": 0,
-                   "lag_ms": -7.72},
-    "data_1D_04": {"filter": 1.13, "mhe": 1.00, "smoother": 0.99, "smoother_rel": 0.93, "n_glitch": 0,
-                   "lag_ms": -4.93},
-    "data_1D_05": {"filter": 2.22, "mhe": 1.17, "smoother": 1.15, "smoother_rel": 1.13, "n_glitch": 0,
-                   "lag_ms": -3.38},
+    "data_1D_01": {"filter": 0.94, "mhe": 0.82, "smoother": 0.79,
+                   "smoother_rel": 0.72, "graph": 0.70, "n_glitch": 9, "lag_ms": -9.03},
+    "data_1D_02": {"filter": 0.77, "mhe": 0.65, "smoother": 0.63,
+                   "smoother_rel": 0.56, "graph": 0.56, "n_glitch": 0, "lag_ms": -4.49},
+    "data_1D_03": {"filter": 0.76, "mhe": 0.58, "smoother": 0.56,
+                   "smoother_rel": 0.50, "graph": 0.48, "n_glitch": 0, "lag_ms": -7.72},
+    "data_1D_04": {"filter": 1.13, "mhe": 1.00, "smoother": 0.99,
+                   "smoother_rel": 0.93, "graph": 0.95, "n_glitch": 0, "lag_ms": -4.93},
+    "data_1D_05": {"filter": 2.22, "mhe": 1.17, "smoother": 1.15,
+                   "smoother_rel": 1.13, "graph": 1.13, "n_glitch": 0, "lag_ms": -3.38},
 }
 MARGIN = 0.02  # deg above the measured (two-decimal) figure: rounding plus platform-dependent last bits
 
@@ -179,7 +180,9 @@ def five():
     paths = rig.trial_paths(shared_dir())
     if len(paths) != 5:
         pytest.skip(f"expected the five data_1D_*.mat trials in {rig.rig_dir(shared_dir())}, found {len(paths)}")
-    methods = rig.METHODS if HAVE_QMT else {k: v for k, v in rig.METHODS.items() if k != "qmt"}
+    absent = {"qmt"} if not HAVE_QMT else set()
+    absent |= {"dfjimu_map", "dfjimu_mekf"} if not HAVE_DFJIMU else set()
+    methods = {k: v for k, v in rig.METHODS.items() if k not in absent}
     return rig.auto_tables(paths, methods), methods
 
 
@@ -191,8 +194,12 @@ def test_all_five_shared_trials(five):
         m = MEASURED[r["trial"]]
         assert r["n_glitch"] == m["n_glitch"], r["trial"]
         assert r["lag_ms"] == pytest.approx(m["lag_ms"], abs=1.0), r["trial"]
-        for name in ("filter", "mhe", "smoother", "smoother_rel"):
+        for name in ("filter", "mhe", "smoother", "smoother_rel", "graph"):
             assert r["rmse"][name]["offset_removed"] < m[name] + MARGIN, (r["trial"], name)
+    if HAVE_DFJIMU:
+        # the raw-IMU joint graph against the live raw-IMU peer: better on every trial (measured by 0.09-0.39 deg)
+        for r in rows[:-1]:
+            assert r["rmse"]["graph"]["offset_removed"] < r["rmse"]["dfjimu_map"]["offset_removed"], r["trial"]
     mean = rows[-1]["rmse"]
     # the correction pays off on average (measured means 1.53 / 1.16 / 0.83 deg for none / filter / smoother)
     assert mean["filter"]["offset_removed"] < mean["none"]["offset_removed"]
