@@ -222,11 +222,15 @@ def test_corrupt_and_partial_parts_are_reported_by_name(reference, tmp_path, cap
     shutil.copytree(d / "small.parquet", store_dir)
     parts = sorted(store_dir.glob("part-*.parquet"))
     bad, cut = parts[0], parts[1]
+    import pyarrow.parquet as pq
+
+    # a run left intact for the figure (part names are key hashes, so which runs are hit depends on the code)
+    intact = int(pq.read_table(parts[2], columns=["run_index"]).column("run_index")[0].as_py())
     bad.write_bytes(b"not parquet at all")
     cut.write_bytes(cut.read_bytes()[: cut.stat().st_size // 2])
     (store_dir / ".tmp-part-x.parquet-1").write_bytes(b"PAR1")  # an interrupted write
     # the report names them and leaves them out
-    assert main(["report", str(tmp_path), "--run", "1"]) == 0
+    assert main(["report", str(tmp_path), "--run", str(intact)]) == 0
     text = capsys.readouterr().out
     assert f"{bad.name}: unreadable Parquet" in text and f"{cut.name}: unreadable Parquet" in text
     assert ".tmp-part-x.parquet-1: partial write" in text
