@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from imujoint import Estimate, Recording
+from imujoint.io import atomic_write
 
 from .metrics import NEAR_VERTICAL_DEG
 
@@ -14,13 +15,19 @@ __all__ = ["plot_estimate", "shade_near_vertical", "save_figure"]
 
 
 def save_figure(fig, path: str | Path, dpi: int = 120) -> Path:
-    """Save a matplotlib figure as ``path`` (folders created) and close it."""
+    """Save a matplotlib figure as ``path`` (folders created; written whole or not at all) and close it.
+
+    The format follows the suffix (``.png`` when there is none).
+    """
     import matplotlib.pyplot as plt
 
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p, dpi=dpi)
-    plt.close(fig)
+    try:
+        with atomic_write(p, "wb") as fh:
+            fig.savefig(fh, dpi=dpi, format=p.suffix.lstrip(".").lower() or "png")
+    finally:
+        plt.close(fig)
     return p
 
 

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from imujoint.checks import is_integer
+from imujoint.io import atomic_write, atomic_write_text
 
 from .plots import save_figure
 from .study import ORACLE, RunSpec, run_study, summarize
@@ -72,7 +73,7 @@ def _write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
     keys: list[str] = []
     for r in rows:
         keys += [k for k in r if k not in keys]
-    with open(path, "w", newline="") as fh:
+    with atomic_write(path, newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
         w.writerows(rows)
@@ -113,7 +114,7 @@ def table1(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: i
                 paper = f"{PAPER[(f, 'none')]} / {PAPER[(f, 'filter')]}"
                 lines.append(f"| {o} | {f} | " + " | ".join(cells) + f" | {paper} |")
     md = "\n".join(lines) + "\n"
-    (outd / "table1.md").write_text(md)
+    atomic_write_text(outd / "table1.md", md)
     return md
 
 
@@ -180,7 +181,7 @@ def fig7_outputs(rows: Sequence[dict[str, Any]], out: str | Path, *, methods: Se
     lines.append(f"\nPaper (filter): ES = 5 deg -> {PAPER['es5']} deg, EJ = 5 deg -> {PAPER['ej5']} deg "
                  f"(from 2.6 deg at 0).")
     md = "\n".join(lines) + "\n"
-    (outd / "fig7.md").write_text(md)
+    atomic_write_text(outd / "fig7.md", md)
     return md
 
 
@@ -199,7 +200,7 @@ def knee(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int
         lines.append(f"| {s} | " + " | ".join(_fmt(_lookup(summ, scenario=s, method=m)) for m in methods) + " |")
     lines.append(f"\nPaper (filter): finger 2.6, knee {PAPER['knee']} deg.")
     md = "\n".join(lines) + "\n"
-    (outd / "knee.md").write_text(md)
+    atomic_write_text(outd / "knee.md", md)
     return md
 
 
@@ -222,5 +223,5 @@ def fig6(seed: int = 0, *, out: str | Path = "docs/reproduction", methods: Seque
         lines.append(f"| {label} | {s['rmse']:.2f} | {s.get('rmse_near', float('nan')):.2f} | "
                      f"{s.get('delta_rmse', float('nan')):.2f} |")
     md = "\n".join(lines) + "\n"
-    (outd / "fig6.md").write_text(md)
+    atomic_write_text(outd / "fig6.md", md)
     return md

@@ -35,6 +35,7 @@ from eval.metrics import NEAR_VERTICAL_DEG, rmse_deg
 from imujoint import Recording
 from imujoint import quat as Q
 from imujoint.angles import joint_angle
+from imujoint.io import atomic_write_text
 
 __all__ = [
     "METHODS",
@@ -484,7 +485,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f" --orientation {args.orientation}" if args.orientation != ORIENTATION else "") + f" --out {args.out}"
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(_DOC_HEAD.format(command=cmd, orientation_text=ORIENTATION_TEXT[args.orientation])
+        atomic_write_text(out, _DOC_HEAD.format(command=cmd, orientation_text=ORIENTATION_TEXT[args.orientation])
                        + "## Results\n\n" + table)
         print(f"wrote {out}", file=sys.stderr)
     return 0

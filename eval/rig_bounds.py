@@ -45,6 +45,7 @@ from factors.drift import Q_DELTA_ODOMETRY
 from imujoint import Recording
 from imujoint import quat as Q
 from imujoint.angles import axes_in_earth, heading_offset, joint_angle
+from imujoint.io import atomic_write_text
 
 __all__ = ["INCLINATION_BINS_DEG", "BOUND_THRESHOLDS_DEG", "oriented_trial", "inclination_bias_fit",
            "heading_estimates", "with_reference_tilt", "interpolated_reference_delta", "raw_hinge_error",
@@ -341,7 +342,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.plot and Path(args.plot).resolve().is_relative_to(out.parent.resolve()):
             rel = Path(args.plot).resolve().relative_to(out.parent.resolve())
             img = f"![hinge-angle error against axis inclination]({rel.as_posix()})\n\n"
-        out.write_text(_DOC_HEAD.format(command=cmd) + img + text)
+        atomic_write_text(out, _DOC_HEAD.format(command=cmd) + img + text)
         print(f"wrote {out}", file=sys.stderr)
     return 0
 

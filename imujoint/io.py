@@ -24,22 +24,77 @@ Formats
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
+import os
+import secrets
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
 from .angles import joint_angle
 from .recording import SIGNAL_FIELDS, InputError, Recording, Truth
 
-__all__ = ["load", "save", "load_rig_mat", "FORMATS"]
+__all__ = ["load", "save", "load_rig_mat", "atomic_write", "atomic_write_text", "FORMATS"]
 
 FORMATS = (".npz", ".csv", ".mat")
 _TRUTH = ("angle", "delta", "quat1", "quat2", "axis_inclination")
 _COMP = {4: "wxyz", 3: "xyz"}
+
+
+@contextlib.contextmanager
+def atomic_write(path: str | Path, mode: str = "w", **open_kw: Any) -> Iterator[IO[Any]]:
+    """Open ``path`` for writing so that it appears whole or not at all.
+
+    The file is written under a temporary name in the same folder, flushed to
+    disk and moved onto ``path`` with :func:`os.replace` (atomic on POSIX and
+    Windows within one file system) when the ``with`` block ends normally. If
+    the block raises, the temporary file is removed and an existing ``path`` is
+    left as it was. The new file gets the permissions of the file it replaces,
+    else the usual ``0o666 & ~umask``. Folders are not created.
+
+    Parameters
+    ----------
+    path : str or Path
+        Final file name.
+    mode : {"w", "wb"}
+        Text or binary.
+    **open_kw
+        Passed to :func:`open` (``newline=""``, ``encoding=...``).
+
+    Examples
+    --------
+    >>> with atomic_write("out.csv", newline="") as fh:   # doctest: +SKIP
+    ...     fh.write("t,angle_deg\n")
+    """
+    if mode not in ("w", "wb"):
+        raise ValueError(f'invalid mode "{mode}" (valid: w, wb)')
+    p = Path(path)
+    tmp = p.with_name(f".{p.name}.{secrets.token_hex(4)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
+    try:
+        with open(fd, mode, **open_kw) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        if p.exists():
+            os.chmod(tmp, p.stat().st_mode & 0o7777)
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` whole or not at all (:func:`atomic_write`); returns the path."""
+    with atomic_write(path, encoding="utf-8") as fh:
+        fh.write(text)
+    return Path(path)
 
 
 def _axis_arg(name: str, v: Any) -> np.ndarray | None:
@@ -112,7 +167,8 @@ def save(path: str | Path, rec: Recording) -> None:
                 v = getattr(rec.truth, f)
                 if v is not None:
                     arrays[f"true_{f}"] = v
-        np.savez_compressed(p, **arrays)
+        with atomic_write(p, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
     elif ext == ".csv":
         cols, names = [rec.t[:, None]], ["t"]
         for f, w in SIGNAL_FIELDS.items():
@@ -127,7 +183,7 @@ def save(path: str | Path, rec: Recording) -> None:
                     cols.append(v[:, None])
                     names.append(f"true_{f}")
         meta = _meta_json(p, rec.meta)
-        with open(p, "w", newline="") as fh:
+        with atomic_write(p, newline="") as fh:
             fh.write(f"# meta: {meta}\n")
             for f in ("axis1", "axis2"):
                 v = getattr(rec, f)

@@ -147,7 +147,7 @@ def _estimate(args: argparse.Namespace) -> int:
     truth = scored.truth
     if truth is not None and truth.angle is not None and truth.angle.ndim == 1:
         cols["true_angle_deg"] = np.degrees(truth.angle)
-    with open(out, "w", newline="") as fh:
+    with imujoint.io.atomic_write(out, newline="") as fh:  # whole or not at all
         w = csv.writer(fh)
         w.writerow(list(cols))
         w.writerows(np.column_stack(list(cols.values())).tolist())
