@@ -2,16 +2,25 @@
 
 from __future__ import annotations
 
+import contextvars
+import functools
 import math
-from typing import Protocol, runtime_checkable
+import warnings
+from collections.abc import Callable
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
 from imujoint import Estimate, Recording
 from imujoint.checks import is_real
+from imujoint.plausibility import UnobservableWarning, check_plausibility, observability, report, too_short
 from imujoint.recording import InputError, unit_quaternions
 
-__all__ = ["Estimator", "check_params_field", "require_orientations", "check_step_time", "step_quat", "step_gyr"]
+__all__ = ["Estimator", "checked_run", "check_params_field", "require_orientations", "check_step_time", "step_quat",
+           "step_gyr"]
+
+_F = TypeVar("_F", bound=Callable[..., Estimate])
+_IN_RUN: contextvars.ContextVar[bool] = contextvars.ContextVar("imujoint_checked_run", default=False)
 
 
 @runtime_checkable
@@ -19,6 +28,44 @@ class Estimator(Protocol):
     """Anything with ``run(rec) -> Estimate``; online ones also have ``step``."""
 
     def run(self, rec: Recording) -> Estimate: ...
+
+
+def checked_run(run: _F) -> _F:
+    """Decorator of every estimator's ``run(rec)``: the input checked before, the observability reported after.
+
+    Before: :func:`imujoint.plausibility.check_plausibility` (an
+    :class:`~imujoint.plausibility.ImplausibleInputError` where a result would be
+    meaningless, :class:`~imujoint.plausibility.ImplausibleInputWarning` warnings) and,
+    if the estimator has ``min_duration() -> (seconds, what)``, a warning when the
+    recording is shorter. After: ``info["observability"]``
+    (:func:`imujoint.plausibility.observability`: ``rating``, ``heading_observable``,
+    ``moving``, ...) and an :class:`~imujoint.plausibility.UnobservableWarning` for each
+    of its warnings. A ``run`` called inside another decorated ``run`` (a stage of a
+    larger estimator) is not checked again.
+    """
+
+    @functools.wraps(run)
+    def wrapper(self: Any, rec: Recording, *args: Any, **kwargs: Any) -> Estimate:
+        if _IN_RUN.get() or not isinstance(rec, Recording):
+            return run(self, rec, *args, **kwargs)
+        findings = check_plausibility(rec, emit=False)
+        need = getattr(self, "min_duration", None)
+        if callable(need):
+            findings += too_short(rec, *need())
+        report(findings, stacklevel=3)
+        token = _IN_RUN.set(True)
+        try:
+            est = run(self, rec, *args, **kwargs)
+        finally:
+            _IN_RUN.reset(token)
+        obs = observability(rec)
+        est.info["observability"] = obs
+        for msg in obs["warnings"]:  # type: ignore[attr-defined]
+            warnings.warn(f"{type(self).__name__}: {msg}", UnobservableWarning, stacklevel=2)
+        return est
+
+    wrapper.checked = True  # type: ignore[attr-defined]
+    return wrapper  # type: ignore[return-value]
 
 
 def require_orientations(rec: Recording, who: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -44,7 +44,7 @@ from imujoint.recording import InputError
 
 from ._graph import _gauss_newton, _hinge_lin, _inv, _process, interval_q_delta
 from ._scalar import qmul, rotate, wrap_mod
-from .base import check_params_field, check_step_time, require_orientations, step_gyr, step_quat
+from .base import check_params_field, check_step_time, checked_run, require_orientations, step_gyr, step_quat
 from .heading_smoother import HeadingGraphParams, uses_odometry
 
 __all__ = ["FixedLagSmoother", "FixedLagSmootherParams", "FixedLagStep"]
@@ -495,6 +495,11 @@ class FixedLagSmoother:
         return {"t": self._wt[:n_w].copy(), "delta": wrap_to_pi(du), "delta_unwrapped": du,
                 "rate": self._wx[:n_w, 1].copy(), "delta_std": np.sqrt(self._wvar[:n_w]), "index": idx}
 
+    def min_duration(self) -> tuple[float, str]:
+        """Duration (s) a recording needs for a fixed-lag estimate, and what needs it (see :func:`checked_run`)."""
+        return float(self.params.lag), f"the {self.params.lag:g} s window (lag) of FixedLagSmoother: every sample is then still in it"
+
+    @checked_run
     def run(self, rec: Recording) -> Estimate:
         """Run over a whole recording (needs ``quat1, quat2, axis1, axis2``)."""
         t0 = time.perf_counter()

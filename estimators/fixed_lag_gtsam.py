@@ -32,7 +32,7 @@ from imujoint.angles import correct, joint_angle
 from imujoint.quat import wrap_to_pi
 
 from ._graph import interval_q_delta
-from .base import check_params_field, require_orientations
+from .base import check_params_field, checked_run, require_orientations
 from .heading_smoother import HeadingGraphParams, graph_inputs, initial_delta, raw_delta_first, uses_odometry
 
 __all__ = ["GtsamFixedLagSmoother", "GtsamFixedLagSmootherParams"]
@@ -82,6 +82,11 @@ class GtsamFixedLagSmoother:
     def __init__(self, **params: object) -> None:
         self.params = GtsamFixedLagSmootherParams(**params)  # type: ignore[arg-type]
 
+    def min_duration(self) -> tuple[float, str]:
+        """Duration (s) a recording needs for a fixed-lag estimate, and what needs it (see :func:`checked_run`)."""
+        return float(self.params.lag), f"the {self.params.lag:g} s window (lag) of GtsamFixedLagSmoother: every sample is then still in it"
+
+    @checked_run
     def run(self, rec: Recording) -> Estimate:
         """Run over a whole recording."""
         t0 = time.perf_counter()

@@ -30,7 +30,7 @@ from imujoint.angles import axis_to_z
 from imujoint.recording import InputError
 
 from ._scalar import qmul, rotate, wrap
-from .base import check_params_field, check_step_time, require_orientations, step_quat
+from .base import check_params_field, check_step_time, checked_run, require_orientations, step_quat
 
 __all__ = ["HeadingFilter", "HeadingFilterParams", "HeadingFilterState", "FilterStep"]
 
@@ -227,6 +227,7 @@ class HeadingFilter:
         return FilterStep(angle=float(a[0]), delta=float(d[0]), delta_raw=float(raw[0]), rating=float(r[0]),
                           quat2=q2c[0])
 
+    @checked_run
     def run(self, rec: Recording) -> Estimate:
         """Filter a whole recording (needs ``quat1, quat2, axis1, axis2``)."""
         q1, q2, j1, j2 = require_orientations(rec, "HeadingFilter")

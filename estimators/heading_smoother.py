@@ -43,7 +43,7 @@ from imujoint.checks import is_integer
 from imujoint.quat import wrap_to_pi
 
 from ._graph import SOLVERS, GraphSpec, solve
-from .base import check_params_field, require_orientations
+from .base import check_params_field, checked_run, require_orientations
 from .heading_filter import HeadingFilter
 
 __all__ = ["HeadingGraphParams", "HeadingSmootherParams", "HeadingSmoother", "initial_delta", "graph_inputs",
@@ -286,6 +286,7 @@ class HeadingSmoother:
         self.params = HeadingSmootherParams(**params)  # type: ignore[arg-type]
         self._spec = self.params.graph_spec()
 
+    @checked_run
     def run(self, rec: Recording) -> Estimate:
         """Smooth a whole recording; returns an :class:`imujoint.Estimate`."""
         t_start = time.perf_counter()

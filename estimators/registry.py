@@ -11,7 +11,7 @@ import numpy as np
 from imujoint import Estimate, Recording
 from imujoint.angles import joint_angle
 
-from .base import Estimator, require_orientations
+from .base import Estimator, checked_run, require_orientations
 from .fixed_lag import FixedLagSmoother
 from .fixed_lag_gtsam import GtsamFixedLagSmoother
 from .heading_filter import HeadingFilter
@@ -26,6 +26,7 @@ class NoCorrection:
 
     name = "none"
 
+    @checked_run
     def run(self, rec: Recording) -> Estimate:
         q1, q2, j1, j2 = require_orientations(rec, "NoCorrection")
         return Estimate(t=rec.t, angle=joint_angle(q1, q2, j1, j2), delta=np.zeros(rec.n), quat1=np.array(q1),

@@ -43,9 +43,10 @@ from imujoint import Estimate, Recording
 from imujoint import quat as Q
 from imujoint.angles import correct, joint_angle
 from imujoint.checks import is_integer
+from imujoint.plausibility import Finding, report
 from imujoint.recording import InputError
 
-from .base import check_params_field, require_orientations
+from .base import check_params_field, checked_run, require_orientations
 from .heading_smoother import HeadingSmoother
 
 __all__ = ["RelativeSmootherParams", "RelativeSmoother", "hinge_axes", "smooth_relative_rotation"]
@@ -61,6 +62,10 @@ def _skew(v: Array) -> Array:
     s[..., 1, 0], s[..., 1, 2] = v[..., 2], -v[..., 0]
     s[..., 2, 0], s[..., 2, 1] = -v[..., 1], v[..., 0]
     return s
+
+
+#: Least number of samples turned beyond ``min_rotation`` that the axis identification needs.
+_AXIS_SAMPLES = 20
 
 
 def hinge_axes(quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike, axis2: ArrayLike,
@@ -79,13 +84,13 @@ def hinge_axes(quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike, axis2: Arra
     a1, a2 = np.asarray(axis1, dtype=float), np.asarray(axis2, dtype=float)
     ok = np.isfinite(q1).all(axis=1) & np.isfinite(q2).all(axis=1)
     qrel = Q.mul(Q.conj(q1[ok]), q2[ok])
-    if qrel.shape[0] < 20:
+    if qrel.shape[0] < _AXIS_SAMPLES:
         return a1 / np.linalg.norm(a1), a2 / np.linalg.norm(a2), 0
     w, v = np.linalg.eigh(qrel.T @ qrel)  # chordal mean: principal eigenvector of sum q q^T
     qm = v[:, -1]
     rv = Q.to_rotvec(Q.mul(qrel, Q.conj(qm)))  # rotations about j1 (sensor-1 frame) by the angle's deviation
     big = np.linalg.norm(rv, axis=1) > min_rotation
-    if big.sum() < 20:
+    if big.sum() < _AXIS_SAMPLES:
         return a1 / np.linalg.norm(a1), a2 / np.linalg.norm(a2), 0
     j1 = np.linalg.svd(rv[big], full_matrices=False)[2][0]
     j1 = j1 if j1 @ a1 >= 0 else -j1
@@ -241,6 +246,7 @@ class RelativeSmoother:
     def __init__(self, **params: Any) -> None:
         self.params = RelativeSmootherParams(**params)
 
+    @checked_run
     def run(self, rec: Recording) -> Estimate:
         t0 = time.perf_counter()
         q1, q2, a1, a2 = require_orientations(rec, "RelativeSmoother")
@@ -252,6 +258,11 @@ class RelativeSmoother:
             for _ in range(p.axis_iterations):
                 d = stage.run(staged).delta
                 j1, j2, used = hinge_axes(q1, correct(q2, d), a1, a2, p.min_rotation)
+                if not used:
+                    report([Finding(code="axis_identification", field="quat2", figure=0.0, threshold=_AXIS_SAMPLES,
+                                    severity="warning", message=f"RelativeSmoother: too little joint motion to "
+                                    f"identify the axes (fewer than {_AXIS_SAMPLES} samples turn more than "
+                                    f"min_rotation={p.min_rotation:g} rad from the mean); the given axes are used")])
                 staged = rec.replace(axis1=j1, axis2=j2)
         head = stage.run(staged)
         q2c = correct(q2, head.delta)

@@ -397,7 +397,7 @@ def estimate_alignment(rec: Recording, params: AlignmentParams | None = None) ->
     costs = np.array([cost(float(x)) for x in grid])
     lag, inner = _grid_minimum(grid, costs, p.lag_step)
     if not inner:
-        raise ValueError(
+        raise InputError(
             f"estimate_alignment: expected the reference lag within +-{1e3 * p.lag_max:g} ms, got the smallest rate "
             f"residual at the edge of that range ({1e3 * lag:+g} ms): the reference is further out of step; "
             "widen AlignmentParams(lag_max=...) or score without alignment"

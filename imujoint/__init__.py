@@ -7,10 +7,10 @@ joint-angle extraction (:mod:`imujoint.angles`), the orientation stage
 the project.
 """
 
-from . import angles, io, quat
+from . import angles, io, plausibility, quat
 from .orientation import orient
 from .recording import Estimate, InputError, Recording, Truth
 
-__all__ = ["Recording", "Truth", "Estimate", "InputError", "orient", "quat", "angles", "io"]
+__all__ = ["Recording", "Truth", "Estimate", "InputError", "orient", "quat", "angles", "io", "plausibility"]
 __version__ = "0.1.0"
 

@@ -61,6 +61,12 @@ def _time(t: Any, name: str = "t") -> Array:
         d = np.diff(a)
         if np.any(d <= 0):
             bad = int(np.flatnonzero(d <= 0)[0])
+            dup = int(np.count_nonzero(d == 0))
+            if d[bad] == 0:
+                raise InputError(
+                    f"{name}: expected strictly increasing times, got duplicated time stamps ({dup} in all), the "
+                    f"first {name}[{bad}] = {name}[{bad + 1}] = {float(a[bad])!r}; drop or merge the repeated rows"
+                )
             raise InputError(
                 f"{name}: expected strictly increasing times, got {name}[{bad}]={float(a[bad])!r} "
                 f"followed by {name}[{bad + 1}]={float(a[bad + 1])!r}"

@@ -1,6 +1,9 @@
 """The ``imujoint`` command line: parses arguments and calls the layers below.
 
-Exit codes: 0 success, 2 bad input (one line on stderr, no traceback).
+Exit codes: 0 success, 2 bad input (one line on stderr, no traceback); warnings about the
+input or the result as ``imujoint: warning: ...`` lines on stderr. Only input errors
+(:class:`imujoint.InputError` and its subclasses, a usage error, a file the system cannot
+read or write) exit with 2; any other exception is a bug and shows its traceback.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ import dataclasses
 import os
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +40,9 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--orientation", default="auto", choices=["auto", "given", *ORIENTATIONS],
                    help="orientation source: given quaternions, or vqf fusion of the raw signals; auto = given if "
                         "present, else vqf9d with magnetometer, else vqf6d")
+    e.add_argument("--resample", choices=["linear", "nearest"], default=None,
+                   help="resample onto a uniform grid at the median rate first (linear: vectors linear, quaternions "
+                        "slerp); default: as recorded (irregular sampling is reported, never changed silently)")
     e.add_argument("-o", "--output", required=True, help="output CSV: t, angle_deg, delta_deg, ...")
     e.add_argument("--plot", help="also write a PNG plot of angle and heading offset over time")
     e.add_argument("--no-align", action="store_true",
@@ -120,12 +127,22 @@ def _estimate(args: argparse.Namespace) -> int:
     from estimators.registry import make
     from eval.metrics import rmse_deg
 
-    estimator = make(args.method)  # fails fast on an invalid name
+    try:
+        estimator = make(args.method)  # fails fast on an invalid name
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     axis1, axis2 = _axis_option("--axis1", args.axis1), _axis_option("--axis2", args.axis2)
     out, plot = _output_paths(args)
     rec = imujoint.io.load(args.input, axis1=axis1, axis2=axis2)
     if rec.axis1 is None or rec.axis2 is None:
         raise UsageError(f"{args.input}: no joint axes; give --axis1 x,y,z --axis2 x,y,z or '# axis1:' lines")
+    if args.resample:
+        from imujoint.resample import METHODS as RESAMPLE, resample
+
+        n0, rec = rec.n, resample(rec, method=args.resample)
+        print(f"resampled {n0} samples to {rec.n} at {rec.meta['resampled']['rate']:.6g} Hz "
+              f"(method {args.resample}: {RESAMPLE[args.resample]})")
+    imujoint.plausibility.check_plausibility(rec)  # the raw signals, before any orientation stage
     om = _orientation_method(rec, args.orientation)
     if om is not None:
         rec = imujoint.orient(rec, om)
@@ -177,14 +194,25 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``imujoint`` console script."""
     from imujoint import InputError
 
+    from imujoint.plausibility import ImujointWarning
+
     args = _parser().parse_args(argv)
-    try:
-        if args.command == "estimate":
-            return _estimate(args)
-        return _reproduce(args)
-    except (UsageError, InputError, ValueError, FileNotFoundError, OSError) as e:
-        print(f"imujoint: error: {e}", file=sys.stderr)
-        return 2
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ImujointWarning)
+        try:
+            rc = _estimate(args) if args.command == "estimate" else _reproduce(args)
+        except (UsageError, InputError, OSError) as e:  # input errors only: anything else is a bug, with traceback
+            print(f"imujoint: error: {e}", file=sys.stderr)
+            return 2
+    seen = set()
+    for w in caught:  # ours as one line each (repeats once), others as Python shows them
+        if issubclass(w.category, ImujointWarning):
+            if str(w.message) not in seen:
+                seen.add(str(w.message))
+                print(f"imujoint: warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    return rc
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -192,6 +220,8 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     if args.runs < 1:
         raise UsageError(f"--runs: expected at least 1, got {args.runs}")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers: expected at least 1, got {args.workers}")
     methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else None
     if methods:
         from estimators.registry import METHODS

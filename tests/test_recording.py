@@ -27,7 +27,9 @@ def test_valid_recording_normalises_axes_and_small_quaternion_deviation():
         ({"t": [[0, 1]]}, r"t: expected shape \(N,\), got shape \(1, 2\)"),
         ({"t": []}, "t: expected at least one sample, got 0"),
         ({"t": [0, np.nan]}, "t: expected finite times, got nan at index 1"),
-        ({"t": [0, 0.1, 0.1]}, r"t: expected strictly increasing times, got t\[1\]=0.1 followed by t\[2\]=0.1"),
+        ({"t": [0, 0.1, 0.1]}, r"t: expected strictly increasing times, got duplicated time stamps \(1 in all\), "
+         r"the first t\[1\] = t\[2\] = 0.1"),
+        ({"t": [0, 0.2, 0.1]}, r"t: expected strictly increasing times, got t\[1\]=0.2 followed by t\[2\]=0.1"),
         ({"t": [0, 1], "gyr1": np.zeros((3, 3))}, r"gyr1: expected shape \(2, 3\) to match t, got shape \(3, 3\)"),
         ({"t": [0, 1], "acc2": np.zeros((2, 4))}, r"acc2: expected shape \(2, 3\) to match t, got shape \(2, 4\)"),
         ({"t": [0, 1], "gyr1": [[0, 0, np.inf], [0, 0, 0]]}, "gyr1: expected finite values or all-NaN rows, got inf at "

@@ -1,0 +1,681 @@
+"""Plausibility of a recording: the wrong-but-well-formed input real exports contain.
+
+:class:`~imujoint.Recording` checks what is malformed (shapes, partly-NaN rows,
+infinities, non-increasing time, non-unit quaternions). This module checks what
+is well formed but physically wrong: quaternions stored ``x, y, z, w``, a
+gyroscope in deg/s, an accelerometer in g, time stamps in milliseconds,
+irregular sampling, one sensor's data repeated in the other, a recording too
+short for what is asked of it. Each detector is a pure function returning
+:class:`Finding` objects that carry their evidence (the field, the figure that
+gave it away and the threshold it crossed); :func:`check_plausibility` runs
+them all, and :func:`report` turns findings into an
+:class:`ImplausibleInputError` (where a result would be meaningless) or
+:class:`ImplausibleInputWarning` warnings. The command line and every
+estimator's ``run`` call :func:`check_plausibility` once; constructing a
+``Recording`` stays cheap and checks nothing of this.
+
+Every detector looks at no more than :data:`MAX_SAMPLES` evenly spread samples
+(or sample pairs), so its cost is bounded whatever the length of the recording.
+
+Thresholds and their physical reasons are in each function's docstring and in
+docs/reliability.md.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import quat as Q
+from .recording import InputError, Recording
+
+__all__ = [
+    "Finding",
+    "ImujointWarning",
+    "ImplausibleInputWarning",
+    "ImplausibleInputError",
+    "UnobservableWarning",
+    "check_plausibility",
+    "report",
+    "time_findings",
+    "quaternion_order_findings",
+    "gyroscope_unit_findings",
+    "accelerometer_unit_findings",
+    "magnetometer_unit_findings",
+    "repeated_sensor_findings",
+    "too_short",
+    "observability",
+    "G",
+    "MAX_SAMPLES",
+]
+
+Array = NDArray[np.float64]
+
+#: Standard gravity, m/s^2.
+G = 9.80665
+#: Largest number of samples (or consecutive-sample pairs) a detector looks at.
+MAX_SAMPLES = 20_000
+
+
+class ImujointWarning(UserWarning):
+    """Base category of the warnings imujoint emits about its input or its results."""
+
+
+class ImplausibleInputWarning(ImujointWarning):
+    """The input is well formed but something in it looks physically wrong (the message gives the evidence)."""
+
+
+class UnobservableWarning(ImujointWarning):
+    """The recording does not determine what is estimated (joint axis vertical throughout, no motion)."""
+
+
+class ImplausibleInputError(InputError):
+    """Well-formed input for which a result would be meaningless (the message gives the evidence)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Finding:
+    """One piece of evidence that the input is wrong.
+
+    Attributes
+    ----------
+    code : str
+        Short identifier of the check, e.g. ``"quat_order"``, ``"gyr_unit"``.
+    field : str
+        Recording field it concerns, e.g. ``"quat1"``, ``"t"``.
+    figure : float
+        The measured figure that gave it away (its meaning is in ``message``).
+    threshold : float
+        The threshold that figure crossed.
+    severity : {"error", "warning"}
+        ``"error"`` where any result would be meaningless.
+    message : str
+        One line naming the field, the figure, what was expected and what to do.
+    """
+
+    code: str
+    field: str
+    figure: float
+    threshold: float
+    severity: str
+    message: str
+
+    def __post_init__(self) -> None:
+        if self.severity not in ("error", "warning"):
+            raise ValueError(f'invalid severity "{self.severity}" (valid: error, warning)')
+
+
+def _spread(n: int, cap: int = MAX_SAMPLES) -> NDArray[np.intp]:
+    """At most ``cap`` indices evenly spread over ``range(n)``."""
+    if n <= cap:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, cap).astype(np.intp))
+
+
+def _pairs(n: int, cap: int = MAX_SAMPLES) -> NDArray[np.intp]:
+    """At most ``cap`` indices ``k`` evenly spread over ``range(n - 1)`` (pairs ``k, k + 1``)."""
+    return _spread(max(n - 1, 0), cap)
+
+
+def _finite_rows(*arrays: Array) -> NDArray[np.bool_]:
+    ok = np.ones(arrays[0].shape[0], dtype=bool)
+    for a in arrays:
+        ok &= np.isfinite(a).all(axis=1)
+    return ok
+
+
+# --- time ------------------------------------------------------------------------
+
+#: Sampling rates of inertial sensors recording motion, Hz: below 1 Hz no body motion is resolved,
+#: above 100 kHz no MEMS IMU delivers data (their output rates end at a few tens of kHz).
+RATE_RANGE = (1.0, 100_000.0)
+#: Largest relative standard deviation of the sample interval accepted without a warning.
+JITTER_MAX = 0.05
+#: An interval longer than this many median intervals is a gap (samples missing without NaN rows).
+GAP_FACTOR = 1.5
+
+
+def time_findings(t: Array) -> list[Finding]:
+    """Time stamps in the wrong unit, irregular sampling and gaps.
+
+    - Unit: the median interval must give a rate within :data:`RATE_RANGE` (1 Hz to
+      100 kHz). Below 1 Hz no IMU records body motion, so a median interval of 10 "s"
+      is 10 ms stored as milliseconds: an error naming the unit (ms or us) whose
+      conversion gives a rate in 10 Hz - 10 kHz. Above 100 kHz: a warning.
+    - Jitter: the standard deviation of the intervals (gaps excluded) relative to
+      the median interval. Above :data:`JITTER_MAX` = 5 %: a warning. Reason: an
+      orientation fusion that assumes a fixed rate (vqf) integrates each interval's
+      timing error ``e dt`` into a rotation error ``|w| e dt``; with true interval
+      jitter this random-walks as ``|w| e dt sqrt(N)``, which at 5 % and 100 Hz reaches
+      1 deg after about 40 s of 1 rad/s motion. Resample when asked
+      (:func:`imujoint.resample.resample`), never silently.
+    - Gaps: intervals longer than :data:`GAP_FACTOR` = 1.5 median intervals (a
+      missing sample at least) are samples dropped without NaN rows: a warning with
+      their number and the longest.
+    """
+    out: list[Finding] = []
+    if t.size < 3:
+        return out
+    dt = np.diff(t)
+    med = float(np.median(dt))
+    rate = 1.0 / med
+    lo, hi = RATE_RANGE
+    if rate < lo:
+        hint = ""
+        for unit, f in (("milliseconds", 1e-3), ("microseconds", 1e-6), ("nanoseconds", 1e-9)):
+            if 10.0 <= 1.0 / (med * f) <= 10_000.0:
+                hint = f"; as {unit} they give {1.0 / (med * f):.4g} Hz: divide t by {1 / f:g}"
+                break
+        out.append(Finding(code="t_unit", field="t", figure=med, threshold=1.0 / lo, severity="error",
+                           message=f"t: median sample interval {med:.4g} s ({rate:.3g} Hz) is longer than the "
+                                   f"{1.0 / lo:g} s of the slowest IMU recording (expected seconds){hint}"))
+        return out
+    if rate > hi:
+        out.append(Finding(code="t_unit", field="t", figure=med, threshold=1.0 / hi, severity="warning",
+                           message=f"t: median sample interval {med:.3g} s ({rate:.4g} Hz) is faster than any IMU "
+                                   f"(<= {hi:g} Hz); expected seconds"))
+    regular = dt <= GAP_FACTOR * med
+    gaps = ~regular
+    if regular.sum() >= 2:
+        jitter = float(np.std(dt[regular]) / med)
+        if jitter > JITTER_MAX:
+            out.append(Finding(
+                code="t_jitter", field="t", figure=jitter, threshold=JITTER_MAX, severity="warning",
+                message=f"t: irregular sampling, interval jitter {100 * jitter:.1f} % of the median {med * 1e3:.4g} ms "
+                        f"(std {np.std(dt[regular]) * 1e3:.3g} ms, range {dt[regular].min() * 1e3:.4g}-"
+                        f"{dt[regular].max() * 1e3:.4g} ms; warned above {100 * JITTER_MAX:g} %); orientation fusion "
+                        f"assumes a fixed rate: resample if that matters (imujoint estimate --resample linear)"))
+    if gaps.any():
+        longest = float(dt[gaps].max())
+        out.append(Finding(
+            code="t_gap", field="t", figure=longest, threshold=GAP_FACTOR * med, severity="warning",
+            message=f"t: {int(gaps.sum())} gap(s) without samples, longest {longest:.4g} s = {longest / med:.1f} "
+                    f"median intervals (more than {GAP_FACTOR:g}); mark dropouts as NaN rows, or resample "
+                    f"(imujoint estimate --resample linear) for orientation fusion, which assumes a fixed rate"))
+    return out
+
+
+# --- quaternion order -----------------------------------------------------------
+
+#: Agreement (weighted mean cosine) above which a quaternion order explains the gyroscope or gravity.
+AGREE = 0.8
+#: Agreement below which the stored order does not explain them.
+DISAGREE = 0.5
+#: Least gyroscope rate, rad/s, of a sample pair used in the rate comparison (well above gyroscope noise
+#: of about 0.005 rad/s and residual bias of about 0.01 rad/s).
+MIN_RATE = 0.2
+#: Least number of sample pairs (or samples) a comparison needs to decide.
+MIN_EVIDENCE = 20
+
+_ORDERS = {
+    "x, y, z, w (scalar last)": lambda q: q[:, [3, 0, 1, 2]],
+    "earth -> sensor (conjugate)": lambda q: q * np.array([1.0, -1.0, -1.0, -1.0]),
+}
+
+
+def _rate_agreement(t: Array, q: Array, gyr: Array) -> tuple[float, int]:
+    """Weighted mean cosine between the rate implied by ``q`` and ``gyr``, and the pairs used."""
+    k = _pairs(t.size)
+    q0, q1 = q[k], q[k + 1]
+    g = 0.5 * (gyr[k] + gyr[k + 1])
+    ok = _finite_rows(q0, q1, g)
+    q0, q1, g, dt = q0[ok], q1[ok], g[ok], (t[k + 1] - t[k])[ok]
+    rv = Q.to_rotvec(Q.mul(Q.conj(q0), q1))  # sensor-frame rotation over the interval
+    ang = np.linalg.norm(rv, axis=1)
+    gn = np.linalg.norm(g, axis=1)
+    use = (gn > MIN_RATE) & (ang < 1.0)  # moving, and the interval's rotation not aliased
+    if use.sum() < MIN_EVIDENCE:
+        return math.nan, int(use.sum())
+    w = rv[use] / dt[use, None]
+    num = float(np.sum(np.einsum("ij,ij->i", w, g[use])))
+    den = float(np.sum(np.linalg.norm(w, axis=1) * gn[use]))
+    return (num / den if den > 0 else math.nan), int(use.sum())
+
+
+def _gravity_agreement(q: Array, acc: Array) -> tuple[float, int]:
+    """Weighted mean cosine between the specific force turned into the earth frame by ``q`` and up (+z)."""
+    k = _spread(q.shape[0])
+    qq, a = q[k], acc[k]
+    ok = _finite_rows(qq, a)
+    qq, a = qq[ok], a[ok]
+    n = np.linalg.norm(a, axis=1)
+    use = n > 0
+    if use.sum() < MIN_EVIDENCE:
+        return math.nan, int(use.sum())
+    up = Q.rotate(qq[use], a[use])[:, 2]
+    return float(np.sum(up) / np.sum(n[use])), int(use.sum())
+
+
+def quaternion_order_findings(rec: Recording) -> list[Finding]:
+    """Quaternions stored in another order or convention than (w, x, y, z), sensor -> earth.
+
+    For each sensor with ``quat`` and a gyroscope or an accelerometer, two figures,
+    each a weighted mean cosine in [-1, 1] (1 = perfect agreement):
+
+    - rate: the angular rate implied by consecutive orientations,
+      ``to_rotvec(q_k^-1 q_k+1) / dt`` (sensor frame), against the gyroscope, over
+      sample pairs turning faster than :data:`MIN_RATE` = 0.2 rad/s; direction only,
+      so a gyroscope in deg/s does not disturb it;
+    - gravity: the specific force turned into the earth frame, ``q a q^-1``, against
+      up (+z). During human motion the specific force stays within some 30 deg of
+      vertical on average, a cosine above 0.85.
+
+    The stored order agrees when a figure exceeds :data:`AGREE` = 0.8 (about 37 deg:
+    far outside what sensor noise, bias and fusion corrections explain when wrong,
+    far inside what they leave when right). If no figure agrees, one is below
+    :data:`DISAGREE` = 0.5 (60 deg), and the same figure for another order
+    (``x, y, z, w``, or the conjugate earth -> sensor) exceeds :data:`AGREE`: an
+    error naming that order. If the stored order disagrees and no other agrees: a
+    warning (frames of the quaternions and the raw signals differ, or a z-down earth
+    frame). Each comparison needs :data:`MIN_EVIDENCE` = 20 samples (pairs), else it
+    is not made.
+    """
+    out: list[Finding] = []
+    for i in ("1", "2"):
+        q = getattr(rec, f"quat{i}")
+        if q is None:
+            continue
+        tests = []
+        gyr, acc = getattr(rec, f"gyr{i}"), getattr(rec, f"acc{i}")
+        if gyr is not None and rec.n > 1:
+            tests.append((f"gyr{i}", "implied angular rate against", lambda qq, g=gyr: _rate_agreement(rec.t, qq, g)))
+        if acc is not None:
+            tests.append((f"acc{i}", "gravity direction against", lambda qq, a=acc: _gravity_agreement(qq, a)))
+        given = [(name, what, fn, fn(q)[0]) for name, what, fn in tests]
+        given = [g for g in given if np.isfinite(g[3])]
+        if not given or any(s > AGREE for *_, s in given):
+            continue
+        bad = [g for g in given if g[3] < DISAGREE]
+        if not bad:
+            continue
+        name, what, fn, s = bad[0]
+        for order, conv in _ORDERS.items():
+            alt = fn(conv(q))[0]
+            if np.isfinite(alt) and alt > AGREE:
+                out.append(Finding(
+                    code="quat_order", field=f"quat{i}", figure=float(s), threshold=DISAGREE, severity="error",
+                    message=f"quat{i}: {what} {name} agree to {s:.2f} as stored (w, x, y, z) but to {alt:.2f} read as "
+                            f"{order} (weighted mean cosine; expected > {AGREE:g}): store quaternions scalar first, "
+                            f"sensor -> earth"))
+                break
+        else:
+            out.append(Finding(
+                code="quat_frame", field=f"quat{i}", figure=float(s), threshold=DISAGREE, severity="warning",
+                message=f"quat{i}: {what} {name} agree only to {s:.2f} (weighted mean cosine; expected > {AGREE:g}), "
+                        f"and no other order or convention does better: are the quaternions of this sensor, in its "
+                        f"frame, sensor -> earth with z up?"))
+    return out
+
+
+# --- units -------------------------------------------------------------------------
+
+#: Largest plausible gyroscope reading in rad/s: 2000 deg/s, the widest common MEMS range.
+GYR_MAX = math.radians(2000.0)
+#: Factor of disagreement in scale between a gyroscope and the rate of its orientations that is warned about.
+SCALE_TOL = 2.0
+
+
+def _rate_scale(t: Array, q: Array, gyr: Array) -> tuple[float, int]:
+    """Least-squares scale ``s`` of ``gyr ~ s * (rate implied by q)``, and the pairs used."""
+    k = _pairs(t.size)
+    q0, q1, g = q[k], q[k + 1], 0.5 * (gyr[k] + gyr[k + 1])
+    ok = _finite_rows(q0, q1, g)
+    rv = Q.to_rotvec(Q.mul(Q.conj(q0[ok]), q1[ok]))
+    ang = np.linalg.norm(rv, axis=1)
+    use = (ang > 1e-3) & (ang < 1.0)
+    if use.sum() < MIN_EVIDENCE:
+        return math.nan, int(use.sum())
+    w = rv[use] / (t[k + 1] - t[k])[ok][use, None]
+    return float(np.sum(w * g[ok][use]) / np.sum(w * w)), int(use.sum())
+
+
+def _tilt_scale(t: Array, acc: Array, gyr: Array) -> tuple[float, float, int]:
+    """Scale ``s`` of ``gyr`` fitted to the turning of gravity in the sensor frame, its tilt evidence (rad), pairs.
+
+    Gravity fixed in the earth frame turns in the sensor frame as ``d(a/|a|)/dt = -w x a/|a|``;
+    ``s`` minimises ``|d(a/|a|) + s (g x a/|a|) dt|^2`` over sample pairs whose specific force is within
+    10 % of its median norm (little linear acceleration).
+    """
+    k = _pairs(t.size)
+    a0, a1, g = acc[k], acc[k + 1], 0.5 * (gyr[k] + gyr[k + 1])
+    ok = _finite_rows(a0, a1, g)
+    a0, a1, g, dt = a0[ok], a1[ok], g[ok], (t[k + 1] - t[k])[ok]
+    n0, n1 = np.linalg.norm(a0, axis=1), np.linalg.norm(a1, axis=1)
+    if n0.size < MIN_EVIDENCE:
+        return math.nan, 0.0, 0
+    med = float(np.median(n0))
+    use = (np.abs(n0 - med) < 0.1 * med) & (np.abs(n1 - med) < 0.1 * med) & (n0 > 0)
+    if use.sum() < MIN_EVIDENCE:
+        return math.nan, 0.0, int(use.sum())
+    u0, u1 = a0[use] / n0[use, None], a1[use] / n1[use, None]
+    m = np.cross(g[use], 0.5 * (u0 + u1)) * dt[use, None]
+    d = u1 - u0
+    mm = float(np.sum(m * m))
+    if mm == 0.0:
+        return math.nan, 0.0, int(use.sum())
+    s = -float(np.sum(d * m)) / mm
+    evidence = float(np.sum(np.linalg.norm(d, axis=1)))  # total turning of gravity seen, rad
+    return s, evidence, int(use.sum())
+
+
+def gyroscope_unit_findings(rec: Recording) -> list[Finding]:
+    """A gyroscope in deg/s (expected rad/s), by its scale against independent evidence.
+
+    In order of preference, for each sensor with ``gyr``:
+
+    1. with ``quat`` of the same sensor (in the stored order, if that agrees with the
+       gyroscope): the least-squares scale ``s`` of the gyroscope against the rate
+       implied by consecutive orientations. ``s`` near 180/pi = 57.3 (nearer it than to 1
+       on a log scale) is deg/s: an error. Other ``s`` off 1 by more than a factor
+       :data:`SCALE_TOL` = 2: a warning (units or time base of the two disagree).
+    2. else with ``acc``: the scale fitted to the turning of gravity in the sensor
+       frame (``d(a/|a|)/dt = -w x a/|a|``) over samples without much linear
+       acceleration, if gravity turned by at least 1 rad in total; near pi/180 is deg/s.
+    3. else: readings above :data:`GYR_MAX` (2000 deg/s in rad/s, the widest common
+       MEMS range, ten times the fastest human segment rotation) cannot be rad/s.
+    """
+    out: list[Finding] = []
+    deg = 180.0 / math.pi
+    for i in ("1", "2"):
+        gyr = getattr(rec, f"gyr{i}")
+        if gyr is None or rec.n < 2:
+            continue
+        q, acc = getattr(rec, f"quat{i}"), getattr(rec, f"acc{i}")
+        s, basis = math.nan, ""
+        if q is not None and not (_rate_agreement(rec.t, q, gyr)[0] < DISAGREE):
+            s, _ = _rate_scale(rec.t, q, gyr)
+            basis = f"the angular rate of quat{i}"
+        if not np.isfinite(s) and acc is not None:
+            s, evidence, _ = _tilt_scale(rec.t, acc, gyr)
+            s = s if evidence >= 1.0 else math.nan
+            s = 1.0 / s if np.isfinite(s) and s > 0 else math.nan  # as a ratio gyroscope / true rate
+            basis = f"the turning of gravity in acc{i}"
+        if np.isfinite(s) and s > 0:
+            if abs(math.log(s / deg)) < abs(math.log(s)):
+                out.append(Finding(
+                    code="gyr_unit", field=f"gyr{i}", figure=s, threshold=math.sqrt(deg), severity="error",
+                    message=f"gyr{i}: reads {s:.3g} times {basis} (expected 1 for rad/s; 57.3 is deg/s): "
+                            f"convert to rad/s (multiply by pi/180)"))
+            elif abs(math.log(s)) > math.log(SCALE_TOL):
+                out.append(Finding(
+                    code="gyr_scale", field=f"gyr{i}", figure=s, threshold=SCALE_TOL, severity="warning",
+                    message=f"gyr{i}: reads {s:.3g} times {basis} (expected 1 for rad/s, warned beyond a factor "
+                            f"{SCALE_TOL:g}): check the gyroscope unit and the time stamps"))
+            continue
+        peak = float(np.nanmax(np.abs(gyr))) if np.isfinite(gyr).any() else 0.0
+        if peak > GYR_MAX:
+            out.append(Finding(
+                code="gyr_unit", field=f"gyr{i}", figure=peak, threshold=GYR_MAX, severity="error",
+                message=f"gyr{i}: peak reading {peak:.4g} exceeds {GYR_MAX:.1f} rad/s (2000 deg/s, the widest "
+                        f"gyroscope range): deg/s? convert to rad/s (multiply by pi/180)"))
+    return out
+
+
+#: Accepted band of the median specific-force norm in m/s^2: half to twice gravity.
+ACC_BAND = (0.5 * G, 2.0 * G)
+
+
+def accelerometer_unit_findings(rec: Recording) -> list[Finding]:
+    """An accelerometer in g or mg (expected m/s^2), by the median norm.
+
+    On Earth a body in everyday motion measures a specific force whose median norm
+    is gravity, 9.81 m/s^2: linear accelerations average out and free fall is rare,
+    so the median stays within :data:`ACC_BAND` = 0.5 g - 2 g. A median norm in
+    0.5 - 2 is g (error: multiply by 9.80665), in 500 - 2000 is mg (error); elsewhere
+    a warning (an unknown unit or an uncalibrated sensor). Needs 20 finite samples.
+    """
+    out: list[Finding] = []
+    lo, hi = ACC_BAND
+    for i in ("1", "2"):
+        acc = getattr(rec, f"acc{i}")
+        if acc is None:
+            continue
+        a = acc[_spread(rec.n)]
+        a = a[np.isfinite(a).all(axis=1)]
+        if a.shape[0] < MIN_EVIDENCE:
+            continue
+        med = float(np.median(np.linalg.norm(a, axis=1)))
+        if lo <= med <= hi:
+            continue
+        for unit, f in (("g", G), ("mg", G / 1000.0)):
+            if lo <= med * f <= hi:
+                out.append(Finding(
+                    code="acc_unit", field=f"acc{i}", figure=med, threshold=lo, severity="error",
+                    message=f"acc{i}: median norm {med:.4g} (expected about {G:.2f} m/s^2, {lo:.1f}-{hi:.1f}); "
+                            f"it is in {unit}: multiply by {f:g}"))
+                break
+        else:
+            out.append(Finding(
+                code="acc_unit", field=f"acc{i}", figure=med, threshold=lo if med < lo else hi, severity="warning",
+                message=f"acc{i}: median norm {med:.4g} is outside {lo:.1f}-{hi:.1f} m/s^2 (gravity {G:.2f}) and "
+                        f"matches neither g nor mg: check the unit and the calibration"))
+    return out
+
+
+#: Bands of the Earth's field magnitude (22-67 uT at the surface) in common units, widened by a factor 2 for
+#: indoor disturbance: name -> (low, high).
+MAG_UNITS = {"uT": (10.0, 130.0), "G": (0.1, 1.3), "mG": (100.0, 1300.0), "nT": (1e4, 1.3e5)}
+#: Largest accepted ratio of the two magnetometers' median norms (both sense one field at one place).
+MAG_RATIO = 3.0
+
+
+def magnetometer_unit_findings(rec: Recording) -> list[Finding]:
+    """Magnetometer units: any unit is accepted, but the norm must be one of the Earth's field.
+
+    The Earth's field at the surface is 22-67 uT (0.22-0.67 G). A median norm
+    inside none of :data:`MAG_UNITS` (each widened by 2 for indoor disturbance) is a
+    warning, as is a ratio of the two sensors' median norms above :data:`MAG_RATIO`
+    = 3: two sensors a few centimetres apart sense one field, so their norms differ
+    by the local disturbance at most; a factor 3 is a different unit (10 for mG and
+    uT, 100 for uT and G) or an uncalibrated sensor. Vector-based fusion uses only the
+    field's direction, so these are warnings, not errors.
+    """
+    out: list[Finding] = []
+    med = {}
+    for i in ("1", "2"):
+        mag = getattr(rec, f"mag{i}")
+        if mag is None:
+            continue
+        m = mag[_spread(rec.n)]
+        m = m[np.isfinite(m).all(axis=1)]
+        if m.shape[0] < MIN_EVIDENCE:
+            continue
+        med[i] = float(np.median(np.linalg.norm(m, axis=1)))
+        if not any(lo <= med[i] <= hi for lo, hi in MAG_UNITS.values()):
+            bands = ", ".join(f"{lo:g}-{hi:g} {u}" for u, (lo, hi) in MAG_UNITS.items())
+            out.append(Finding(
+                code="mag_unit", field=f"mag{i}", figure=med[i], threshold=math.nan, severity="warning",
+                message=f"mag{i}: median norm {med[i]:.4g} matches no unit of the Earth's field ({bands}): "
+                        f"check the unit and the calibration"))
+    if len(med) == 2 and min(med.values()) > 0:
+        r = max(med.values()) / min(med.values())
+        if r > MAG_RATIO:
+            out.append(Finding(
+                code="mag_ratio", field="mag2", figure=r, threshold=MAG_RATIO, severity="warning",
+                message=f"mag1, mag2: median norms {med['1']:.4g} and {med['2']:.4g} differ by a factor {r:.3g} "
+                        f"(expected below {MAG_RATIO:g} for one field): different units or calibrations?"))
+    return out
+
+
+# --- repeated data ---------------------------------------------------------------
+
+#: Fraction of samples identical in both sensors above which one sensor's data is a copy of the other's.
+REPEATED_MAX = 0.5
+
+
+def repeated_sensor_findings(rec: Recording) -> list[Finding]:
+    """One sensor's data repeated in the other (a copy-and-paste export error).
+
+    Two physical sensors never deliver identical samples: each has its own noise
+    (about 0.005 rad/s and 0.02 m/s^2 RMS), so even at rest equal rows are rare
+    coincidences of quantisation. A field whose finite rows are bit-identical in
+    both sensors in more than :data:`REPEATED_MAX` = 50 % of the samples, with a
+    signal that varies, is a copy: an error for the raw signals (the joint would
+    seem rigid and any result meaningless), a warning for quaternions (identical
+    orientations also come from a simulation of a locked joint).
+    """
+    out: list[Finding] = []
+    for f in ("gyr", "acc", "mag", "quat"):
+        a, b = getattr(rec, f"{f}1"), getattr(rec, f"{f}2")
+        if a is None or b is None:
+            continue
+        k = _spread(rec.n)
+        a, b = a[k], b[k]
+        ok = _finite_rows(a, b)
+        if ok.sum() < 2:
+            continue
+        a, b = a[ok], b[ok]
+        same = np.all(a == b, axis=1)
+        frac = float(same.mean())
+        varies = bool(np.any(a[same] != a[same][:1]))
+        if frac > REPEATED_MAX and varies:
+            out.append(Finding(
+                code="repeated", field=f"{f}2", figure=frac, threshold=REPEATED_MAX,
+                severity="warning" if f == "quat" else "error",
+                message=f"{f}2: identical to {f}1 in {100 * frac:.0f} % of the samples (two sensors never agree "
+                        f"exactly; expected below {100 * REPEATED_MAX:g} %): one sensor's data repeated in the other"))
+    return out
+
+
+def too_short(rec: Recording, seconds: float, what: str, *, severity: str = "warning") -> list[Finding]:
+    """A finding if ``rec`` lasts less than ``seconds`` (s), the duration ``what`` needs (e.g. an estimator window).
+
+    ``what`` completes "shorter than ...", e.g. ``"the 1 s window (lag) of FixedLagSmoother"``.
+    """
+    duration = float(rec.t[-1] - rec.t[0])
+    if duration >= seconds:
+        return []
+    return [Finding(code="too_short", field="t", figure=duration, threshold=float(seconds), severity=severity,
+                    message=f"t: the recording lasts {duration:.4g} s ({rec.n} samples), shorter than {what}")]
+
+
+# --- all of them -------------------------------------------------------------------
+
+def check_plausibility(rec: Recording, *, emit: bool = True) -> list[Finding]:
+    """Run every detector on ``rec``; with ``emit``, :func:`report` the findings.
+
+    Returns the findings (errors first). With ``emit`` (default), an error raises
+    :class:`ImplausibleInputError` and warnings go through :func:`warnings.warn`
+    as :class:`ImplausibleInputWarning`.
+    """
+    if not isinstance(rec, Recording):
+        raise InputError(f"check_plausibility: expected an imujoint.Recording, got {type(rec).__name__}")
+    findings = [*time_findings(rec.t)]
+    if not any(f.code == "t_unit" and f.severity == "error" for f in findings):
+        findings += quaternion_order_findings(rec)
+        findings += gyroscope_unit_findings(rec)
+    findings += accelerometer_unit_findings(rec)
+    findings += magnetometer_unit_findings(rec)
+    findings += repeated_sensor_findings(rec)
+    findings.sort(key=lambda f: f.severity != "error")
+    if emit:
+        report(findings)
+    return findings
+
+
+def report(findings: Iterable[Finding], *, stacklevel: int = 3) -> None:
+    """Raise :class:`ImplausibleInputError` with the first error (others appended); warn for the rest."""
+    fs: Sequence[Finding] = list(findings)
+    errors = [f for f in fs if f.severity == "error"]
+    if errors:
+        more = f" (and {len(errors) - 1} more: {'; '.join(f.message for f in errors[1:])})" if len(errors) > 1 else ""
+        raise ImplausibleInputError(errors[0].message + more)
+    for f in fs:
+        warnings.warn(f.message, ImplausibleInputWarning, stacklevel=stacklevel)
+
+
+# --- observability -------------------------------------------------------------------
+
+#: Joint-axis inclination from vertical (deg) below which it carries no heading information.
+VERTICAL_DEG = 5.0
+#: Largest rotation (deg) of a sensor from its first orientation below which it has not moved.
+STILL_DEG = 2.0
+#: Gyroscope rate (rad/s) below which a sensor without orientations counts as still (99th percentile).
+STILL_RATE = 0.05
+
+
+def observability(rec: Recording) -> dict[str, object]:
+    """What the recording can determine: the heading offset (joint axis off vertical) and any motion at all.
+
+    - Heading: the hinge constraint fixes the heading offset through the horizontal
+      projection of the joint axis (eq. 14's rating ``r = min(|j1 E1 xy|, |j2 E2 xy|)``,
+      the sine of the axis inclination). Where ``r < sin(VERTICAL_DEG)`` = sin 5 deg =
+      0.087, a tilt error of 1 deg in the orientations becomes a heading error of more
+      than 11 deg: no usable information. If that holds for every sample, the heading
+      offset (and so the hinge angle) is unobservable.
+    - Motion: neither sensor turning more than :data:`STILL_DEG` = 2 deg from its first
+      orientation (above the drift of a resting fusion, below any deliberate movement)
+      is no motion: the offset rests on one pose and the joint axes can be neither
+      checked nor identified. Without orientations: the 99th percentile of the
+      gyroscope norm below :data:`STILL_RATE` = 0.05 rad/s (noise and bias stay under
+      0.02 rad/s); the inclination then comes from the accelerometer (up in the sensor
+      frame).
+
+    Orientations come from ``quat1/quat2`` where present; at most :data:`MAX_SAMPLES`
+    evenly spread samples are used.
+
+    Returns
+    -------
+    dict
+        ``rating`` (fraction of samples whose axis inclination exceeds 5 deg, in [0, 1];
+        NaN without the fields), ``heading_rating_max``, ``heading_observable`` (bool),
+        ``motion_deg`` (largest rotation from the first orientation, deg) or
+        ``motion_rate`` (rad/s, without orientations), ``moving`` (bool), ``warnings``
+        (list of messages, empty when both are fine).
+    """
+    k = _spread(rec.n)
+    thr = math.sin(math.radians(VERTICAL_DEG))
+    out: dict[str, object] = {"rating": math.nan, "heading_rating_max": math.nan, "heading_observable": None,
+                              "moving": None, "warnings": []}
+    msgs: list[str] = []
+    r = None
+    if rec.quat1 is not None and rec.quat2 is not None:
+        q1, q2 = rec.quat1[k], rec.quat2[k]
+        ok = _finite_rows(q1, q2)
+        q1, q2 = q1[ok], q2[ok]
+        if q1.shape[0]:
+            if rec.axis1 is not None and rec.axis2 is not None:
+                a, b = Q.rotate(q1, rec.axis1), Q.rotate(q2, rec.axis2)
+                r = np.minimum(np.hypot(a[:, 0], a[:, 1]), np.hypot(b[:, 0], b[:, 1]))
+            motion = max(float(np.max(Q.angle(Q.mul(Q.conj(q[:1]), q)))) for q in (q1, q2))
+            out["motion_deg"] = math.degrees(motion)
+            out["moving"] = bool(math.degrees(motion) >= STILL_DEG)
+            if not out["moving"]:
+                msgs.append(f"no motion: neither sensor turns more than {math.degrees(motion):.2g} deg (still below "
+                            f"{STILL_DEG:g} deg); the heading offset rests on one pose and the joint axes cannot be "
+                            f"checked or identified")
+    elif rec.gyr1 is not None and rec.gyr2 is not None:
+        g1, g2 = rec.gyr1[k], rec.gyr2[k]
+        ok = _finite_rows(g1, g2)
+        if ok.any():
+            rate = float(np.percentile(np.maximum(np.linalg.norm(g1[ok], axis=1), np.linalg.norm(g2[ok], axis=1)),
+                                       99))
+            out["motion_rate"] = rate
+            out["moving"] = bool(rate >= STILL_RATE)
+            if not out["moving"]:
+                msgs.append(f"no motion: the gyroscopes stay below {rate:.2g} rad/s (99th percentile; still below "
+                            f"{STILL_RATE:g}); the joint axes cannot be checked or identified")
+        if rec.acc1 is not None and rec.acc2 is not None and rec.axis1 is not None and rec.axis2 is not None:
+            a1, a2 = rec.acc1[k], rec.acc2[k]
+            ok = _finite_rows(a1, a2) & (np.linalg.norm(a1, axis=1) > 0) & (np.linalg.norm(a2, axis=1) > 0)
+            if ok.any():
+                c1 = np.abs(a1[ok] @ rec.axis1) / np.linalg.norm(a1[ok], axis=1)
+                c2 = np.abs(a2[ok] @ rec.axis2) / np.linalg.norm(a2[ok], axis=1)
+                r = np.sqrt(np.clip(1.0 - np.maximum(c1, c2) ** 2, 0.0, 1.0))
+    if r is not None and r.size:
+        rmax = float(np.max(r))
+        out["rating"] = float(np.mean(r >= thr))
+        out["heading_rating_max"] = rmax
+        out["heading_observable"] = bool(rmax >= thr)
+        if not out["heading_observable"]:
+            msgs.append(f"heading offset unobservable: the joint axis stays within "
+                        f"{math.degrees(math.asin(min(rmax, 1.0))):.2g} deg of vertical for the whole recording "
+                        f"(unobservable below {VERTICAL_DEG:g} deg); the joint angle rests on the orientations' own "
+                        f"headings and is not corrected")
+    out["warnings"] = msgs
+    return out

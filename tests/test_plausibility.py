@@ -1,0 +1,192 @@
+"""Plausible-but-wrong input: each detector on simulated recordings made wrong in one known way.
+
+The clean recordings are simulations (finger and knee scale, vqf 9D and 6D); every
+bad input is the same recording with one export mistake applied, so each test checks
+that the mistake is found, by its field and figure, and that the clean input gives
+no finding at all.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+import sim
+from imujoint import InputError, Recording
+from imujoint import quat as Q
+from imujoint.plausibility import (
+    ImplausibleInputError,
+    ImplausibleInputWarning,
+    check_plausibility,
+    gyroscope_unit_findings,
+    quaternion_order_findings,
+    too_short,
+)
+
+
+@functools.cache
+def _sim(scenario: str = "finger", orientation: str = "vqf9d_norej", seed: int = 3) -> Recording:
+    return sim.simulate(scenario, seed=seed, duration=6.0, warmup=2.0, orientation=orientation)
+
+
+def _codes(rec: Recording) -> list[tuple[str, str, str]]:
+    return [(f.code, f.field, f.severity) for f in check_plausibility(rec, emit=False)]
+
+
+@pytest.mark.parametrize("scenario, orientation, seed", [("finger", "vqf9d_norej", 3), ("knee", "vqf9d", 4),
+                                                         ("finger", "vqf6d", 5)])
+def test_clean_simulations_have_no_finding(scenario, orientation, seed):
+    rec = _sim(scenario, orientation, seed)
+    assert _codes(rec) == []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_plausibility(rec)  # neither raises nor warns
+
+
+def test_clean_figures_have_margin():
+    from imujoint.plausibility import AGREE, _gravity_agreement, _rate_agreement, _rate_scale
+
+    rec = _sim("knee", "vqf9d", 4)
+    # measured: rate agreement 0.999, gravity 0.97 (knee accelerations), scale 0.99; thresholds 0.8 and a factor 2
+    assert _rate_agreement(rec.t, rec.quat1, rec.gyr1)[0] > AGREE + 0.15
+    assert _gravity_agreement(rec.quat2, rec.acc2)[0] > AGREE + 0.1
+    assert abs(math.log(_rate_scale(rec.t, rec.quat1, rec.gyr1)[0])) < 0.1
+
+
+@pytest.mark.parametrize("keep", ["gyr", "acc", "both"])
+@pytest.mark.parametrize("order, perm", [("x, y, z, w", lambda q: q[:, [1, 2, 3, 0]]),
+                                         ("conjugate", lambda q: q * [1, -1, -1, -1])])
+def test_quaternion_order_is_an_error_with_evidence(keep, order, perm):
+    rec = _sim()
+    drop = {"gyr": {"acc1": None, "acc2": None}, "acc": {"gyr1": None, "gyr2": None}, "both": {}}[keep]
+    bad = rec.replace(quat2=perm(rec.quat2), **drop)
+    f = quaternion_order_findings(bad)
+    assert [(x.code, x.field, x.severity) for x in f] == [("quat_order", "quat2", "error")]
+    assert order in f[0].message and f[0].figure < 0.5
+    with pytest.raises(ImplausibleInputError, match=r"quat2: .* agree to -?0\.\d\d as stored"):
+        check_plausibility(bad)
+    assert isinstance(ImplausibleInputError("x"), InputError) and isinstance(ImplausibleInputError("x"), ValueError)
+
+
+def test_foreign_quaternions_are_a_warning():
+    rec = _sim()
+    rng = np.random.default_rng(0)
+    bad = rec.replace(quat1=Q.random(rec.n, rng))  # unrelated to the gyroscope in every order
+    assert ("quat_frame", "quat1", "warning") in _codes(bad)
+
+
+@pytest.mark.parametrize("drop, basis", [({}, "angular rate of quat1"),
+                                         ({"quat1": None, "quat2": None}, "turning of gravity in acc1")])
+def test_gyroscope_in_deg_per_s(drop, basis):
+    rec = _sim().replace(**drop)
+    bad = rec.replace(gyr1=np.degrees(rec.gyr1))
+    f = gyroscope_unit_findings(bad)
+    assert [(x.code, x.field, x.severity) for x in f] == [("gyr_unit", "gyr1", "error")]
+    assert basis in f[0].message and 50 < f[0].figure < 65  # measured 57.0 / 57.5 against 57.3
+    assert gyroscope_unit_findings(rec) == []
+
+
+def test_gyroscope_range_without_other_evidence():
+    rec = _sim().replace(quat1=None, quat2=None, acc1=None, acc2=None)
+    assert gyroscope_unit_findings(rec) == []
+    f = gyroscope_unit_findings(rec.replace(gyr2=np.degrees(rec.gyr2)))
+    assert [(x.code, x.field) for x in f] == [("gyr_unit", "gyr2")] and f[0].figure > math.radians(2000)
+
+
+def test_gyroscope_scale_mismatch_is_a_warning():
+    rec = _sim()
+    assert ("gyr_scale", "gyr2", "warning") in _codes(rec.replace(gyr2=3.0 * rec.gyr2))
+
+
+@pytest.mark.parametrize("factor, unit, severity", [(1 / 9.80665, "g", "error"), (1000 / 9.80665, "mg", "error"),
+                                                    (0.03, None, "warning")])
+def test_accelerometer_units(factor, unit, severity):
+    rec = _sim()
+    f = [x for x in check_plausibility(rec.replace(acc2=factor * rec.acc2), emit=False) if x.code == "acc_unit"]
+    assert [(x.field, x.severity) for x in f] == [("acc2", severity)]
+    if unit:
+        assert f"it is in {unit}: multiply by" in f[0].message
+
+
+def test_magnetometer_units():
+    rec = _sim()
+    assert 20 < np.median(np.linalg.norm(rec.mag1, axis=1)) < 70  # uT
+    for scale in (1e-2, 10.0, 1e3):  # G, mG, nT: any unit of the Earth's field is accepted in both
+        assert _codes(rec.replace(mag1=scale * rec.mag1, mag2=scale * rec.mag2)) == []
+    assert ("mag_ratio", "mag2", "warning") in _codes(rec.replace(mag2=10.0 * rec.mag2))
+    assert ("mag_unit", "mag1", "warning") in _codes(rec.replace(mag1=1e-4 * rec.mag1, mag2=1e-4 * rec.mag2))
+
+
+@pytest.mark.parametrize("factor, unit", [(1e3, "milliseconds"), (1e6, "microseconds")])
+def test_time_stamps_in_ms_or_us(factor, unit):
+    rec = _sim()
+    with pytest.raises(ImplausibleInputError, match=rf"t: median sample interval .* as {unit} they give 100 Hz"):
+        check_plausibility(rec.replace(t=rec.t * factor))
+
+
+def test_huge_rate_is_a_warning():
+    rec = _sim()
+    codes = _codes(rec.replace(t=rec.t * 1e-4))  # 1 MHz: and the gyroscopes disagree with the time base
+    assert codes == [("t_unit", "t", "warning"), ("gyr_scale", "gyr1", "warning"), ("gyr_scale", "gyr2", "warning")]
+
+
+def test_duplicated_time_stamps_are_named():
+    with pytest.raises(InputError, match=r"duplicated time stamps \(2 in all\), the first t\[1\] = t\[2\] = 0.01"):
+        Recording(t=[0.0, 0.01, 0.01, 0.02, 0.02])
+
+
+def test_jitter_and_gaps_are_reported_with_figures():
+    rec = _sim()
+    rng = np.random.default_rng(1)
+    tj = np.concatenate([[0.0], np.cumsum(rng.uniform(0.007, 0.013, rec.n - 1))])  # +-30 %: std 17 %
+    f = [x for x in check_plausibility(rec.replace(t=tj), emit=False) if x.code == "t_jitter"]
+    assert len(f) == 1 and 0.15 < f[0].figure < 0.19 and "jitter 1" in f[0].message and f[0].threshold == 0.05
+    tj = np.concatenate([[0.0], np.cumsum(rng.uniform(0.0099, 0.0101, rec.n - 1))])  # 0.6 %: fine
+    assert _codes(rec.replace(t=tj)) == []
+    keep = np.r_[0:200, 230:rec.n]
+    gap = Recording(t=rec.t[keep], gyr1=rec.gyr1[keep], quat1=rec.quat1[keep])
+    f = check_plausibility(gap, emit=False)
+    assert [(x.code, x.severity) for x in f] == [("t_gap", "warning")] and abs(f[0].figure - 0.31) < 1e-9
+    with pytest.warns(ImplausibleInputWarning, match=r"t: 1 gap\(s\) without samples, longest 0.31 s = 31.0"):
+        check_plausibility(gap)
+
+
+@pytest.mark.parametrize("f, severity", [("gyr", "error"), ("acc", "error"), ("mag", "error"), ("quat", "warning")])
+def test_one_sensor_repeated_in_the_other(f, severity):
+    rec = _sim()
+    bad = rec.replace(**{f"{f}2": getattr(rec, f"{f}1")})
+    assert ("repeated", f"{f}2", severity) in _codes(bad)
+    assert _codes(Recording(t=rec.t, gyr1=np.zeros((rec.n, 3)), gyr2=np.zeros((rec.n, 3)))) == []  # still, no copy
+
+
+def test_too_short_and_fixed_lag_window():
+    from estimators import FixedLagSmoother
+
+    rec = _sim().slice(0, 50)  # 0.49 s
+    assert too_short(rec, 0.4, "x") == []
+    f = too_short(rec, 1.0, "the window")
+    assert f[0].figure == pytest.approx(0.49) and "lasts 0.49 s (50 samples), shorter than the window" in f[0].message
+    with pytest.warns(ImplausibleInputWarning, match=r"shorter than the 1 s window \(lag\) of FixedLagSmoother"):
+        FixedLagSmoother().run(rec)
+
+
+def test_estimators_refuse_implausible_input():
+    from estimators.registry import make
+
+    rec = _sim()
+    with pytest.raises(ImplausibleInputError, match="quat1"):
+        make("smoother").run(rec.replace(quat1=rec.quat1[:, [1, 2, 3, 0]]))
+    with pytest.raises(ImplausibleInputError, match="gyr2: reads 5"):
+        make("filter").run(rec.replace(gyr2=np.degrees(rec.gyr2)))
+
+
+def test_checks_cost_is_bounded():
+    from imujoint.plausibility import MAX_SAMPLES, _pairs, _spread
+
+    assert _spread(10).tolist() == list(range(10)) and _pairs(10).tolist() == list(range(9))
+    k = _pairs(10 * MAX_SAMPLES)
+    assert k.size == MAX_SAMPLES and k[0] == 0 and k[-1] == 10 * MAX_SAMPLES - 2
