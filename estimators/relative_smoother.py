@@ -262,7 +262,8 @@ class RelativeSmoother:
                     report([Finding(code="axis_identification", field="quat2", figure=0.0, threshold=_AXIS_SAMPLES,
                                     severity="warning", message=f"RelativeSmoother: too little joint motion to "
                                     f"identify the axes (fewer than {_AXIS_SAMPLES} samples turn more than "
-                                    f"min_rotation={p.min_rotation:g} rad from the mean); the given axes are used")])
+                                    f"min_rotation={p.min_rotation:g} rad from the mean); the given axes are used")],
+                           stacklevel=4)
                 staged = rec.replace(axis1=j1, axis2=j2)
         head = stage.run(staged)
         q2c = correct(q2, head.delta)

@@ -131,9 +131,10 @@ def _finite_rows(*arrays: Array) -> NDArray[np.bool_]:
 
 # --- time ------------------------------------------------------------------------
 
-#: Sampling rates of inertial sensors recording motion, Hz: below 1 Hz no body motion is resolved,
-#: above 100 kHz no MEMS IMU delivers data (their output rates end at a few tens of kHz).
-RATE_RANGE = (1.0, 100_000.0)
+#: Sampling rates of inertial sensors recording motion, Hz: below 0.5 Hz (intervals above 2 s) no body
+#: motion is resolved (voluntary movement has content up to about 10 Hz; even slow trackers sample at 1 Hz
+#: or faster), above 100 kHz no MEMS IMU delivers data (their output rates end at a few tens of kHz).
+RATE_RANGE = (0.5, 100_000.0)
 #: Largest relative standard deviation of the sample interval accepted without a warning.
 JITTER_MAX = 0.05
 #: An interval longer than this many median intervals is a gap (samples missing without NaN rows).
@@ -143,10 +144,13 @@ GAP_FACTOR = 1.5
 def time_findings(t: Array) -> list[Finding]:
     """Time stamps in the wrong unit, irregular sampling and gaps.
 
-    - Unit: the median interval must give a rate within :data:`RATE_RANGE` (1 Hz to
-      100 kHz). Below 1 Hz no IMU records body motion, so a median interval of 10 "s"
+    - Unit: the median interval must give a rate within :data:`RATE_RANGE` (0.5 Hz to
+      100 kHz). Below 0.5 Hz no IMU records body motion, so a median interval of 10 "s"
       is 10 ms stored as milliseconds: an error naming the unit (ms or us) whose
-      conversion gives a rate in 10 Hz - 10 kHz. Above 100 kHz: a warning.
+      conversion gives a rate in 10 Hz - 10 kHz. Above 100 kHz: a warning. (Milliseconds
+      at 500 Hz or faster give 0.5 Hz or more and pass here; the gyroscope's scale
+      against the orientations, :func:`gyroscope_unit_findings`, then shows the factor
+      1000.)
     - Jitter: the standard deviation of the intervals (gaps excluded) relative to
       the median interval. Above :data:`JITTER_MAX` = 5 %: a warning. Reason: an
       orientation fusion that assumes a fixed rate (vqf) integrates each interval's
@@ -173,7 +177,7 @@ def time_findings(t: Array) -> list[Finding]:
                 break
         out.append(Finding(code="t_unit", field="t", figure=med, threshold=1.0 / lo, severity="error",
                            message=f"t: median sample interval {med:.4g} s ({rate:.3g} Hz) is longer than the "
-                                   f"{1.0 / lo:g} s of the slowest IMU recording (expected seconds){hint}"))
+                                   f"{1.0 / lo:g} s of the slowest IMU recording motion (expected seconds){hint}"))
         return out
     if rate > hi:
         out.append(Finding(code="t_unit", field="t", figure=med, threshold=1.0 / hi, severity="warning",

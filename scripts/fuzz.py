@@ -1,0 +1,77 @@
+"""The long fuzz run: every property of tests/fuzzing.py with 10,000 examples (docs/reliability.md).
+
+Run: ``python scripts/fuzz.py [--examples 10000] [--gtsam-examples 2000] [--json out.json]``.
+Prints, per property, the examples run, their outcomes (accepted, rejected with which
+documented error, ...), failures (the falsifying example hypothesis shrank to) and the
+time taken; ``--json`` also writes them. The examples are derandomised: the same
+command gives the same examples.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import traceback
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from fuzzing import OUTCOMES, corrupted, estimator_properties, recording_errors, recordings  # noqa: E402
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+
+from estimators.registry import METHODS  # noqa: E402
+
+
+def _run(name: str, prop, strategy, examples: int) -> dict:
+    s = settings(max_examples=examples, deadline=None, derandomize=True, database=None, print_blob=True,
+                 suppress_health_check=list(HealthCheck))
+    t0 = time.perf_counter()
+    failure = None
+    try:
+        s(given(strategy)(prop))()
+    except Exception as e:  # a falsified property: record it and go on with the next
+        failure = "".join(traceback.format_exception_only(type(e), e)).strip()[:2000]
+    counts = dict(OUTCOMES[name])
+    examples = sum(v for k, v in counts.items() if not k.startswith("implausible, unchecked"))
+    return {"property": name, "examples": examples, "outcomes": counts, "failure": failure,
+            "seconds": round(time.perf_counter() - t0, 1)}
+
+
+def _property_of(name: str):
+    def prop(kw: dict) -> None:
+        estimator_properties(name, kw)
+
+    prop.__name__ = f"estimator_properties_{name}"
+    return prop
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--examples", type=int, default=10_000, help="examples per property (default 10000)")
+    ap.add_argument("--gtsam-examples", type=int, default=2_000,
+                    help="examples for mhe_gtsam, the slow reference (default 2000)")
+    ap.add_argument("--methods", default=None, help="comma-separated estimator names (default: all registered)")
+    ap.add_argument("--json", default=None, help="also write the results as JSON to this file")
+    a = ap.parse_args(argv)
+    names = a.methods.split(",") if a.methods else list(METHODS)
+    results = [_run("recording_errors", recording_errors, corrupted(), a.examples)]
+    print(json.dumps(results[-1]), flush=True)
+    for name in names:
+        n = a.gtsam_examples if name == "mhe_gtsam" else a.examples
+        results.append(_run(name, _property_of(name), recordings(), n))
+        print(json.dumps(results[-1]), flush=True)
+    print("\n| property | examples | outcomes | failures | time (s) |\n|---|---|---|---|---|")
+    for r in results:
+        out = ", ".join(f"{k} {v}" for k, v in sorted(r["outcomes"].items(), key=lambda kv: -kv[1]))
+        print(f"| {r['property']} | {r['examples']} | {out} | {r['failure'] or 'none'} | {r['seconds']} |")
+    if a.json:
+        from imujoint.io import atomic_write_text
+
+        atomic_write_text(a.json, json.dumps(results, indent=1))
+    return 1 if any(r["failure"] for r in results) else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
