@@ -53,17 +53,20 @@ def _status_kib(key: str) -> int:
     raise KeyError(key)
 
 
-def _child(name: str, n: int) -> None:
+def _child(name: str, path: str) -> None:
+    import ctypes
     import warnings
 
     from synthetic import hinge_recording
 
+    import imujoint
     from estimators.registry import make
 
     warnings.simplefilter("ignore")
     make(name).run(hinge_recording(200, rate=RATE, seed=2))  # compile kernels, load libraries
-    rec = hinge_recording(n, rate=RATE, seed=1)
+    rec = imujoint.io.load(path)  # the recording's arrays only, no temporaries of its generation
     est = make(name)
+    ctypes.CDLL(None).malloc_trim(0)  # freed heap back to the system, so that reuse does not hide growth
     if not _reset_peak():
         raise SystemExit("needs Linux /proc/self/clear_refs to reset the peak resident size")
     before = _status_kib("VmRSS")
@@ -71,8 +74,8 @@ def _child(name: str, n: int) -> None:
     out = est.run(rec)
     seconds = time.perf_counter() - t0
     peak = _status_kib("VmHWM")
-    assert out.angle.shape[0] == n
-    print(json.dumps({"method": name, "samples": n, "peak": max(peak - before, 0) * 1024, "seconds": seconds}))
+    assert out.angle.shape[0] == rec.n
+    print(json.dumps({"method": name, "samples": rec.n, "peak": max(peak - before, 0) * 1024, "seconds": seconds}))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,8 +85,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
-        _child(a.child[0], int(a.child[1]))
+        _child(a.child[0], a.child[1])
         return 0
+    import tempfile
+
+    from synthetic import hinge_recording
+
+    import imujoint
     from estimators.registry import METHODS
 
     names = a.methods.split(",") if a.methods else list(METHODS)
@@ -92,8 +100,12 @@ def main(argv: list[str] | None = None) -> int:
           f"{BOUND_BYTES_PER_SAMPLE} bytes/sample = {BOUND_BYTES_PER_SAMPLE * n / 2**20:.0f} MiB\n")
     print("| method | peak (MiB) | bytes/sample | run (s) | within bound |\n|---|---|---|---|---|")
     over = False
+    tmp = tempfile.TemporaryDirectory()
+    path = str(Path(tmp.name) / "rec.npz")
+    rec = hinge_recording(n, rate=RATE, seed=1)
+    imujoint.io.save(path, rec.replace(truth=None))
     for name in names:
-        r = subprocess.run([sys.executable, __file__, "--child", name, str(n)], capture_output=True, text=True,
+        r = subprocess.run([sys.executable, __file__, "--child", name, path], capture_output=True, text=True,
                            env={**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"})
         if r.returncode != 0:
             print(f"| {name} | failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode} |")

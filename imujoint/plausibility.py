@@ -58,8 +58,9 @@ Array = NDArray[np.float64]
 
 #: Standard gravity, m/s^2.
 G = 9.80665
-#: Largest number of samples (or consecutive-sample pairs) a detector looks at.
-MAX_SAMPLES = 20_000
+#: Largest number of samples (or consecutive-sample pairs) a detector looks at: 5,000 pairs decide an
+#: agreement or a scale to about 1/sqrt(5000) = 1.4 % of its spread, far finer than any threshold here.
+MAX_SAMPLES = 5_000
 
 
 class ImujointWarning(UserWarning):
@@ -114,7 +115,7 @@ def _spread(n: int, cap: int = MAX_SAMPLES) -> NDArray[np.intp]:
     """At most ``cap`` indices evenly spread over ``range(n)``."""
     if n <= cap:
         return np.arange(n)
-    return np.unique(np.linspace(0, n - 1, cap).astype(np.intp))
+    return np.linspace(0, n - 1, cap).astype(np.intp)  # strictly increasing for n > cap
 
 
 def _pairs(n: int, cap: int = MAX_SAMPLES) -> NDArray[np.intp]:
@@ -166,7 +167,7 @@ def time_findings(t: Array) -> list[Finding]:
     if t.size < 3:
         return out
     dt = np.diff(t)
-    med = float(np.median(dt))
+    med = float(np.median(dt[_spread(dt.size)]))
     rate = 1.0 / med
     lo, hi = RATE_RANGE
     if rate < lo:
@@ -420,6 +421,15 @@ def gyroscope_unit_findings(rec: Recording) -> list[Finding]:
     return out
 
 
+def _median_norm(x: Array | None) -> float:
+    """Median row norm of ``x`` (N, 3) over at most MAX_SAMPLES finite rows; NaN if absent or < MIN_EVIDENCE rows."""
+    if x is None:
+        return math.nan
+    a = x[_spread(x.shape[0])]
+    a = a[np.isfinite(a).all(axis=1)]
+    return float(np.median(np.linalg.norm(a, axis=1))) if a.shape[0] >= MIN_EVIDENCE else math.nan
+
+
 #: Accepted band of the median specific-force norm in m/s^2: half to twice gravity.
 ACC_BAND = (0.5 * G, 2.0 * G)
 
@@ -436,15 +446,8 @@ def accelerometer_unit_findings(rec: Recording) -> list[Finding]:
     out: list[Finding] = []
     lo, hi = ACC_BAND
     for i in ("1", "2"):
-        acc = getattr(rec, f"acc{i}")
-        if acc is None:
-            continue
-        a = acc[_spread(rec.n)]
-        a = a[np.isfinite(a).all(axis=1)]
-        if a.shape[0] < MIN_EVIDENCE:
-            continue
-        med = float(np.median(np.linalg.norm(a, axis=1)))
-        if lo <= med <= hi:
+        med = _median_norm(getattr(rec, f"acc{i}"))
+        if not np.isfinite(med) or lo <= med <= hi:
             continue
         for unit, f in (("g", G), ("mg", G / 1000.0)):
             if lo <= med * f <= hi:
@@ -482,14 +485,10 @@ def magnetometer_unit_findings(rec: Recording) -> list[Finding]:
     out: list[Finding] = []
     med = {}
     for i in ("1", "2"):
-        mag = getattr(rec, f"mag{i}")
-        if mag is None:
+        m = _median_norm(getattr(rec, f"mag{i}"))
+        if not np.isfinite(m):
             continue
-        m = mag[_spread(rec.n)]
-        m = m[np.isfinite(m).all(axis=1)]
-        if m.shape[0] < MIN_EVIDENCE:
-            continue
-        med[i] = float(np.median(np.linalg.norm(m, axis=1)))
+        med[i] = m
         if not any(lo <= med[i] <= hi for lo, hi in MAG_UNITS.values()):
             bands = ", ".join(f"{lo:g}-{hi:g} {u}" for u, (lo, hi) in MAG_UNITS.items())
             out.append(Finding(

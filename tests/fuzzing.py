@@ -31,7 +31,7 @@ from imujoint import InputError, Recording, Truth
 from imujoint import quat as Q
 from imujoint.plausibility import ImplausibleInputError
 
-__all__ = ["recordings", "corrupted", "recording_errors", "estimator_properties", "OUTCOMES"]
+__all__ = ["recordings", "corrupted", "recording_errors", "estimator_properties", "vertical_axis", "OUTCOMES"]
 
 #: Outcome counts per property (filled as examples run; ``scripts/fuzz.py`` reports them).
 OUTCOMES: dict[str, collections.Counter[str]] = collections.defaultdict(collections.Counter)
@@ -39,6 +39,23 @@ OUTCOMES: dict[str, collections.Counter[str]] = collections.defaultdict(collecti
 RATES = (0.5, 1.0, 5.0, 50.0, 100.0, 400.0, 1000.0, 2e4, 1e5, 1e6)
 MOTIONS = ("hinge", "hinge", "hinge", "static", "vertical", "unrelated", "spin", "sign_flips", "huge_rate")
 DROPOUTS = ("none", "none", "random", "block", "leading", "trailing", "all", "alternate", "per_field")
+
+
+def vertical_axis(n: int = 300) -> Recording:
+    """A hinge whose axis is the earth's z throughout (both sensors turn about it): heading unobservable.
+
+    100 Hz; joint angle ``0.8 sin(2 t)``, heading offset 0.5 rad, both sensors yawing at 0.3 rad/s;
+    gyroscopes and accelerometers consistent with that.
+    """
+    t = np.arange(n) * 0.01
+    alpha = 0.8 * np.sin(2 * t)
+    yaw = 0.3 * t
+    q1 = Q.from_axis_angle([0.0, 0.0, 1.0], yaw)
+    q2 = Q.mul(Q.rot_z(np.full(n, 0.5)), Q.from_axis_angle([0.0, 0.0, 1.0], yaw + alpha))
+    w2 = np.c_[np.zeros((n, 2)), 0.3 + np.gradient(alpha, t)]
+    acc = np.tile([0.0, 0.0, 9.81], (n, 1))
+    return Recording(t=t, quat1=q1, quat2=q2, gyr1=np.tile([0.0, 0.0, 0.3], (n, 1)), gyr2=w2, acc1=acc,
+                     acc2=acc + 0.01, axis1=[0, 0, 1], axis2=[0, 0, 1])
 
 
 def _smooth_rates(rng: np.random.Generator, t: np.ndarray, amp: float) -> np.ndarray:

@@ -55,9 +55,9 @@ def test_warnings_are_lines_exit_0_and_resample_removes_them(tmp_path, capsys):
 
 
 def test_unobservable_is_a_warning_line(tmp_path, capsys):
-    from test_observability import _vertical_axis
+    from fuzzing import vertical_axis
 
-    p = _write(tmp_path, _vertical_axis())
+    p = _write(tmp_path, vertical_axis())
     assert main(["estimate", p, "--method", "smoother", "-o", str(tmp_path / "o.csv")]) == 0
     err = capsys.readouterr().err
     assert err.startswith("imujoint: warning: HeadingSmoother: heading offset unobservable") and err.count("\n") == 1

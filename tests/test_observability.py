@@ -9,23 +9,11 @@ import numpy as np
 import pytest
 
 import sim
+from fuzzing import vertical_axis as _vertical_axis
 from estimators.registry import METHODS, make
 from imujoint import Recording
 from imujoint import quat as Q
 from imujoint.plausibility import ImplausibleInputWarning, UnobservableWarning, observability
-
-
-def _vertical_axis(n: int = 300) -> Recording:
-    """A hinge whose axis is the earth's z throughout (both sensors turn about it): heading unobservable."""
-    t = np.arange(n) * 0.01
-    alpha = 0.8 * np.sin(2 * t)
-    yaw = 0.3 * t
-    q1 = Q.from_axis_angle([0.0, 0.0, 1.0], yaw)
-    q2 = Q.mul(Q.rot_z(np.full(n, 0.5)), Q.from_axis_angle([0.0, 0.0, 1.0], yaw + alpha))
-    w2 = np.c_[np.zeros((n, 2)), 0.3 + np.gradient(alpha, t)]
-    acc = np.tile([0.0, 0.0, 9.81], (n, 1))
-    return Recording(t=t, quat1=q1, quat2=q2, gyr1=np.tile([0.0, 0.0, 0.3], (n, 1)), gyr2=w2, acc1=acc,
-                     acc2=acc + 0.01, axis1=[0, 0, 1], axis2=[0, 0, 1])
 
 
 def _still(n: int = 300) -> Recording:
