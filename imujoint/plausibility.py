@@ -270,14 +270,17 @@ def quaternion_order_findings(rec: Recording) -> list[Finding]:
       up (+z). During human motion the specific force stays within some 30 deg of
       vertical on average, a cosine above 0.85.
 
-    The stored order agrees when a figure exceeds :data:`AGREE` = 0.8 (about 37 deg:
-    far outside what sensor noise, bias and fusion corrections explain when wrong,
-    far inside what they leave when right). If no figure agrees, one is below
-    :data:`DISAGREE` = 0.5 (60 deg), and the same figure for another order
-    (``x, y, z, w``, or the conjugate earth -> sensor) exceeds :data:`AGREE`: an
-    error naming that order. If the stored order disagrees and no other agrees: a
-    warning (frames of the quaternions and the raw signals differ, or a z-down earth
-    frame). Each comparison needs :data:`MIN_EVIDENCE` = 20 samples (pairs), else it
+    A figure agrees above :data:`AGREE` = 0.8 (about 37 deg) and disagrees below
+    :data:`DISAGREE` = 0.5 (60 deg). Measured on simulations (finger and knee, vqf 9D
+    and 6D): 0.94-1.00 for the stored order; -0.7 to 0.34 for the wrong orders' rate
+    figure, but up to 0.87 for the conjugate's gravity figure of a sensor that stays
+    near level (a rotation and its inverse tilt alike). Hence: a figure that disagrees
+    while the same figure of another order (``x, y, z, w``, or the conjugate earth ->
+    sensor) agrees is an error naming that order, whatever the other figure says; a
+    figure that disagrees with no alternative explaining it, and no figure agreeing, is
+    a warning (the frames of the quaternions and the raw signals differ, or a z-down
+    earth frame). Without a gyroscope, a conjugate of a near-level sensor can go
+    unnoticed. Each comparison needs :data:`MIN_EVIDENCE` = 20 samples (pairs), else it
     is not made.
     """
     out: list[Finding] = []
@@ -292,28 +295,29 @@ def quaternion_order_findings(rec: Recording) -> list[Finding]:
         if acc is not None:
             tests.append((f"acc{i}", "gravity direction against", lambda qq, a=acc: _gravity_agreement(qq, a)))
         given = [(name, what, fn, fn(q)[0]) for name, what, fn in tests]
-        given = [g for g in given if np.isfinite(g[3])]
-        if not given or any(s > AGREE for *_, s in given):
-            continue
-        bad = [g for g in given if g[3] < DISAGREE]
-        if not bad:
-            continue
-        name, what, fn, s = bad[0]
-        for order, conv in _ORDERS.items():
-            alt = fn(conv(q))[0]
-            if np.isfinite(alt) and alt > AGREE:
-                out.append(Finding(
-                    code="quat_order", field=f"quat{i}", figure=float(s), threshold=DISAGREE, severity="error",
-                    message=f"quat{i}: {what} {name} agree to {s:.2f} as stored (w, x, y, z) but to {alt:.2f} read as "
-                            f"{order} (weighted mean cosine; expected > {AGREE:g}): store quaternions scalar first, "
-                            f"sensor -> earth"))
+        bad = [g for g in given if np.isfinite(g[3]) and g[3] < DISAGREE]
+        found = None
+        for name, what, fn, s in bad:  # a figure that disagrees, explained by another order: an error
+            for order, conv in _ORDERS.items():
+                alt = fn(conv(q))[0]
+                if np.isfinite(alt) and alt > AGREE:
+                    found = Finding(
+                        code="quat_order", field=f"quat{i}", figure=float(s), threshold=DISAGREE, severity="error",
+                        message=f"quat{i}: {what} {name} agree to {s:.2f} as stored (w, x, y, z) but to {alt:.2f} "
+                                f"read as {order} (weighted mean cosine; expected > {AGREE:g}): store quaternions "
+                                f"scalar first, sensor -> earth")
+                    break
+            if found:
                 break
-        else:
-            out.append(Finding(
+        if found is None and bad and not any(g[3] > AGREE for g in given):
+            name, what, _, s = bad[0]
+            found = Finding(
                 code="quat_frame", field=f"quat{i}", figure=float(s), threshold=DISAGREE, severity="warning",
                 message=f"quat{i}: {what} {name} agree only to {s:.2f} (weighted mean cosine; expected > {AGREE:g}), "
                         f"and no other order or convention does better: are the quaternions of this sensor, in its "
-                        f"frame, sensor -> earth with z up?"))
+                        f"frame, sensor -> earth with z up?")
+        if found is not None:
+            out.append(found)
     return out
 
 
@@ -381,6 +385,9 @@ def gyroscope_unit_findings(rec: Recording) -> list[Finding]:
     2. else with ``acc``: the scale fitted to the turning of gravity in the sensor
        frame (``d(a/|a|)/dt = -w x a/|a|``) over samples without much linear
        acceleration, if gravity turned by at least 1 rad in total; near pi/180 is deg/s.
+       Linear acceleration biases this fit (measured 0.88-3.5 at knee scale against
+       1.0-1.02 at finger scale), so it only tells deg/s from rad/s (a factor 57) and
+       warns of no other scale.
     3. else: readings above :data:`GYR_MAX` (2000 deg/s in rad/s, the widest common
        MEMS range, ten times the fastest human segment rotation) cannot be rad/s.
     """
@@ -395,18 +402,19 @@ def gyroscope_unit_findings(rec: Recording) -> list[Finding]:
         if q is not None and not (_rate_agreement(rec.t, q, gyr)[0] < DISAGREE):
             s, _ = _rate_scale(rec.t, q, gyr)
             basis = f"the angular rate of quat{i}"
+        coarse = False
         if not np.isfinite(s) and acc is not None:
             s, evidence, _ = _tilt_scale(rec.t, acc, gyr)
             s = s if evidence >= 1.0 else math.nan
             s = 1.0 / s if np.isfinite(s) and s > 0 else math.nan  # as a ratio gyroscope / true rate
-            basis = f"the turning of gravity in acc{i}"
+            basis, coarse = f"the turning of gravity in acc{i}", True
         if np.isfinite(s) and s > 0:
             if abs(math.log(s / deg)) < abs(math.log(s)):
                 out.append(Finding(
                     code="gyr_unit", field=f"gyr{i}", figure=s, threshold=math.sqrt(deg), severity="error",
                     message=f"gyr{i}: reads {s:.3g} times {basis} (expected 1 for rad/s; 57.3 is deg/s): "
                             f"convert to rad/s (multiply by pi/180)"))
-            elif abs(math.log(s)) > math.log(SCALE_TOL):
+            elif abs(math.log(s)) > math.log(SCALE_TOL) and not coarse:
                 out.append(Finding(
                     code="gyr_scale", field=f"gyr{i}", figure=s, threshold=SCALE_TOL, severity="warning",
                     message=f"gyr{i}: reads {s:.3g} times {basis} (expected 1 for rad/s, warned beyond a factor "

@@ -51,7 +51,7 @@ def test_clean_figures_have_margin():
     from imujoint.plausibility import AGREE, _gravity_agreement, _rate_agreement, _rate_scale
 
     rec = _sim("knee", "vqf9d", 4)
-    # measured: rate agreement 0.999, gravity 0.97 (knee accelerations), scale 0.99; thresholds 0.8 and a factor 2
+    # measured: rate agreement 0.998, gravity 0.951 (knee accelerations), scale 0.968; thresholds 0.8, a factor 2
     assert _rate_agreement(rec.t, rec.quat1, rec.gyr1)[0] > AGREE + 0.15
     assert _gravity_agreement(rec.quat2, rec.acc2)[0] > AGREE + 0.1
     assert abs(math.log(_rate_scale(rec.t, rec.quat1, rec.gyr1)[0])) < 0.1
@@ -70,6 +70,23 @@ def test_quaternion_order_is_an_error_with_evidence(keep, order, perm):
     with pytest.raises(ImplausibleInputError, match=r"quat2: .* agree to -?0\.\d\d as stored"):
         check_plausibility(bad)
     assert isinstance(ImplausibleInputError("x"), InputError) and isinstance(ImplausibleInputError("x"), ValueError)
+
+
+def test_conjugate_is_found_by_the_rate_where_gravity_cannot_tell():
+    from imujoint.plausibility import AGREE, _gravity_agreement
+
+    rec = _sim("finger", "vqf6d", 5)
+    conj = rec.quat1 * [1, -1, -1, -1]
+    assert _gravity_agreement(conj, rec.acc1)[0] > AGREE  # measured 0.87: a near-level sensor tilts alike both ways
+    f = quaternion_order_findings(rec.replace(quat1=conj))
+    assert [(x.code, x.field) for x in f] == [("quat_order", "quat1")] and "conjugate" in f[0].message
+
+
+def test_knee_scale_raw_signals_have_no_finding():
+    rec = _sim("knee", "vqf9d", 4).replace(quat1=None, quat2=None)  # gravity-turning scale 0.9-3.4 here
+    assert _codes(rec) == []
+    f = gyroscope_unit_findings(rec.replace(gyr2=np.degrees(rec.gyr2)))
+    assert [(x.code, x.field, x.severity) for x in f] == [("gyr_unit", "gyr2", "error")]
 
 
 def test_foreign_quaternions_are_a_warning():
