@@ -209,8 +209,10 @@ def time_findings(t: Array) -> list[Finding]:
 
 #: Agreement (weighted mean cosine) above which a quaternion order explains the gyroscope or gravity.
 AGREE = 0.8
-#: Agreement below which the stored order does not explain them.
-DISAGREE = 0.5
+#: Agreement below which the stored order does not explain them (an error if another order does).
+DISAGREE = 0.7
+#: Agreement below which, with no order explaining the signals, the quaternions seem to belong elsewhere.
+FOREIGN = 0.5
 #: Least gyroscope rate, rad/s, of a sample pair used in the rate comparison (well above gyroscope noise
 #: of about 0.005 rad/s and residual bias of about 0.01 rad/s).
 MIN_RATE = 0.2
@@ -271,15 +273,17 @@ def quaternion_order_findings(rec: Recording) -> list[Finding]:
       vertical on average, a cosine above 0.85.
 
     A figure agrees above :data:`AGREE` = 0.8 (about 37 deg) and disagrees below
-    :data:`DISAGREE` = 0.5 (60 deg). Measured on simulations (finger and knee, vqf 9D
-    and 6D): 0.94-1.00 for the stored order; -0.7 to 0.34 for the wrong orders' rate
-    figure, but up to 0.87 for the conjugate's gravity figure of a sensor that stays
-    near level (a rotation and its inverse tilt alike). Hence: a figure that disagrees
-    while the same figure of another order (``x, y, z, w``, or the conjugate earth ->
-    sensor) agrees is an error naming that order, whatever the other figure says; a
-    figure that disagrees with no alternative explaining it, and no figure agreeing, is
-    a warning (the frames of the quaternions and the raw signals differ, or a z-down
-    earth frame). Without a gyroscope, a conjugate of a near-level sensor can go
+    :data:`DISAGREE` = 0.7 (46 deg). Measured for the stored order: 0.94-1.00 on
+    simulations (finger and knee, vqf 9D and 6D), on BROAD's optical orientations of a
+    hand-held IMU 0.999 (rate) and 0.83-0.88 (gravity, with translations). For wrong
+    orders: -0.7 to 0.47 for the rate figure, but up to 0.87 for the conjugate's
+    gravity figure of a sensor that stays near level (a rotation and its inverse tilt
+    alike). Hence: a figure that disagrees while the same figure of another order
+    (``x, y, z, w``, or the conjugate earth -> sensor) agrees is an error naming that
+    order, whatever the other figure says. A figure below :data:`FOREIGN` = 0.5 (60
+    deg) with no alternative explaining it and no figure agreeing is a warning (the
+    frames of the quaternions and the raw signals differ, or a z-down earth frame);
+    fast motion alone lowers the gravity figure but not that far. Without a gyroscope, a conjugate of a near-level sensor can go
     unnoticed. Each comparison needs :data:`MIN_EVIDENCE` = 20 samples (pairs), else it
     is not made.
     """
@@ -309,10 +313,11 @@ def quaternion_order_findings(rec: Recording) -> list[Finding]:
                     break
             if found:
                 break
-        if found is None and bad and not any(g[3] > AGREE for g in given):
-            name, what, _, s = bad[0]
+        foreign = [g for g in bad if g[3] < FOREIGN]
+        if found is None and foreign and not any(g[3] > AGREE for g in given):
+            name, what, _, s = foreign[0]
             found = Finding(
-                code="quat_frame", field=f"quat{i}", figure=float(s), threshold=DISAGREE, severity="warning",
+                code="quat_frame", field=f"quat{i}", figure=float(s), threshold=FOREIGN, severity="warning",
                 message=f"quat{i}: {what} {name} agree only to {s:.2f} (weighted mean cosine; expected > {AGREE:g}), "
                         f"and no other order or convention does better: are the quaternions of this sensor, in its "
                         f"frame, sensor -> earth with z up?")
@@ -323,6 +328,8 @@ def quaternion_order_findings(rec: Recording) -> list[Finding]:
 
 # --- units -------------------------------------------------------------------------
 
+#: Least correlation of the gravity-turning fit for its scale to be used (see gyroscope_unit_findings).
+TILT_FIT = 0.8
 #: Largest plausible gyroscope reading in rad/s: 2000 deg/s, the widest common MEMS range.
 GYR_MAX = math.radians(2000.0)
 #: Factor of disagreement in scale between a gyroscope and the rate of its orientations that is warned about.
@@ -343,8 +350,8 @@ def _rate_scale(t: Array, q: Array, gyr: Array) -> tuple[float, int]:
     return float(np.sum(w * g[ok][use]) / np.sum(w * w)), int(use.sum())
 
 
-def _tilt_scale(t: Array, acc: Array, gyr: Array) -> tuple[float, float, int]:
-    """Scale ``s`` of ``gyr`` fitted to the turning of gravity in the sensor frame, its tilt evidence (rad), pairs.
+def _tilt_scale(t: Array, acc: Array, gyr: Array) -> tuple[float, float, float]:
+    """Scale ``s`` of ``gyr`` fitted to the turning of gravity in the sensor frame, tilt evidence (rad), fit correlation.
 
     Gravity fixed in the earth frame turns in the sensor frame as ``d(a/|a|)/dt = -w x a/|a|``;
     ``s`` minimises ``|d(a/|a|) + s (g x a/|a|) dt|^2`` over sample pairs whose specific force is within
@@ -356,20 +363,22 @@ def _tilt_scale(t: Array, acc: Array, gyr: Array) -> tuple[float, float, int]:
     a0, a1, g, dt = a0[ok], a1[ok], g[ok], (t[k + 1] - t[k])[ok]
     n0, n1 = np.linalg.norm(a0, axis=1), np.linalg.norm(a1, axis=1)
     if n0.size < MIN_EVIDENCE:
-        return math.nan, 0.0, 0
+        return math.nan, 0.0, 0.0
     med = float(np.median(n0))
     use = (np.abs(n0 - med) < 0.1 * med) & (np.abs(n1 - med) < 0.1 * med) & (n0 > 0)
     if use.sum() < MIN_EVIDENCE:
-        return math.nan, 0.0, int(use.sum())
+        return math.nan, 0.0, 0.0
     u0, u1 = a0[use] / n0[use, None], a1[use] / n1[use, None]
     m = np.cross(g[use], 0.5 * (u0 + u1)) * dt[use, None]
     d = u1 - u0
     mm = float(np.sum(m * m))
     if mm == 0.0:
-        return math.nan, 0.0, int(use.sum())
+        return math.nan, 0.0, 0.0
+    dd = float(np.sum(d * d))
     s = -float(np.sum(d * m)) / mm
+    fit = -float(np.sum(d * m)) / math.sqrt(mm * dd) if dd > 0 else 0.0  # correlation of the fit
     evidence = float(np.sum(np.linalg.norm(d, axis=1)))  # total turning of gravity seen, rad
-    return s, evidence, int(use.sum())
+    return s, evidence, fit
 
 
 def gyroscope_unit_findings(rec: Recording) -> list[Finding]:
@@ -385,9 +394,11 @@ def gyroscope_unit_findings(rec: Recording) -> list[Finding]:
     2. else with ``acc``: the scale fitted to the turning of gravity in the sensor
        frame (``d(a/|a|)/dt = -w x a/|a|``) over samples without much linear
        acceleration, if gravity turned by at least 1 rad in total; near pi/180 is deg/s.
-       Linear acceleration biases this fit (measured 0.88-3.5 at knee scale against
-       1.0-1.02 at finger scale), so it only tells deg/s from rad/s (a factor 57) and
-       warns of no other scale.
+       Linear acceleration spoils this fit: it is used only where it explains the
+       turning well (correlation at least :data:`TILT_FIT` = 0.8; measured 0.94-0.98 at
+       finger scale, 0.16-0.59 at knee scale, 0.0-0.2 for BROAD's hand-held IMU), and
+       even then only to tell deg/s from rad/s (a factor 57), never to warn of another
+       scale.
     3. else: readings above :data:`GYR_MAX` (2000 deg/s in rad/s, the widest common
        MEMS range, ten times the fastest human segment rotation) cannot be rad/s.
     """
@@ -404,8 +415,8 @@ def gyroscope_unit_findings(rec: Recording) -> list[Finding]:
             basis = f"the angular rate of quat{i}"
         coarse = False
         if not np.isfinite(s) and acc is not None:
-            s, evidence, _ = _tilt_scale(rec.t, acc, gyr)
-            s = s if evidence >= 1.0 else math.nan
+            s, evidence, fit = _tilt_scale(rec.t, acc, gyr)
+            s = s if evidence >= 1.0 and fit >= TILT_FIT else math.nan
             s = 1.0 / s if np.isfinite(s) and s > 0 else math.nan  # as a ratio gyroscope / true rate
             basis, coarse = f"the turning of gravity in acc{i}", True
         if np.isfinite(s) and s > 0:

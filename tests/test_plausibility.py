@@ -207,3 +207,35 @@ def test_checks_cost_is_bounded():
     assert _spread(10).tolist() == list(range(10)) and _pairs(10).tolist() == list(range(9))
     k = _pairs(10 * MAX_SAMPLES)
     assert k.size == MAX_SAMPLES and k[0] == 0 and k[-1] == 10 * MAX_SAMPLES - 2
+
+
+def _broad(shared, name: str) -> Recording:
+    import h5py
+
+    with h5py.File(shared / "data" / "broad" / name) as f:
+        gyr, acc, mag, q = (np.array(f[k]) for k in ("imu_gyr", "imu_acc", "imu_mag", "opt_quat"))
+        rate = float(f.attrs["sampling_rate"])
+    ok = np.isfinite(q).all(axis=1)
+    q[ok] /= np.linalg.norm(q[ok], axis=1, keepdims=True)
+    return Recording(t=np.arange(gyr.shape[0]) / rate, quat1=q, gyr1=gyr, acc1=acc, mag1=mag)
+
+
+@pytest.mark.parametrize("name", ["30_disturbed_stationary_magnet_C.hdf5", "31_disturbed_stationary_magnet_D.hdf5"])
+def test_real_hand_held_imu(shared, name):
+    """BROAD: optical orientations of a hand-held IMU moved with translations near a magnet."""
+    from imujoint.plausibility import DISAGREE, _rate_agreement
+
+    rec = _broad(shared, name)
+    assert _codes(rec) == [] and _codes(rec.replace(quat1=None)) == []
+    bad = rec.replace(quat1=rec.quat1[:, [1, 2, 3, 0]])
+    assert _rate_agreement(rec.t, bad.quat1, rec.gyr1)[0] < DISAGREE - 0.15  # measured 0.45-0.47 against 0.7
+    assert _codes(bad) == [("quat_order", "quat1", "error")]
+    assert _codes(rec.replace(quat1=None, gyr1=np.degrees(rec.gyr1))) == [("gyr_unit", "gyr1", "error")]
+
+
+def test_real_rig_recordings_have_no_finding(shared):
+    import imujoint
+
+    for p in sorted((shared / "data" / "weygers-rig").glob("data_*D_0[13].mat")):
+        rec = imujoint.io.load(p)
+        assert _codes(rec) == [] and _codes(imujoint.orient(rec, "vqf6d")) == [], p.name
