@@ -25,7 +25,12 @@ _IN_RUN: contextvars.ContextVar[bool] = contextvars.ContextVar("imujoint_checked
 
 @runtime_checkable
 class Estimator(Protocol):
-    """Anything with ``run(rec) -> Estimate``; online ones also have ``step``."""
+    """Anything with ``run(rec) -> Estimate``; online ones also have ``step``.
+
+    Every estimator's ``run`` carries :func:`checked_run` (input plausibility before,
+    ``info["observability"]`` after); one that needs a least duration says so with
+    ``min_duration() -> (seconds, what)``.
+    """
 
     def run(self, rec: Recording) -> Estimate: ...
 

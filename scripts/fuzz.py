@@ -1,6 +1,7 @@
 """The long fuzz run: every property of tests/fuzzing.py with 10,000 examples (docs/reliability.md).
 
-Run: ``python scripts/fuzz.py [--examples 10000] [--gtsam-examples 2000] [--json out.json]``.
+Run: ``python scripts/fuzz.py [--examples 10000] [--gtsam-examples 2000] [--jobs N] [--json out.json]``
+(``--jobs``: properties run in that many processes at once).
 Prints, per property, the examples run, their outcomes (accepted, rejected with which
 documented error, ...), failures (the falsifying example hypothesis shrank to) and the
 time taken; ``--json`` also writes them. The examples are derandomised: the same
@@ -47,21 +48,34 @@ def _property_of(name: str):
     return prop
 
 
+def _job(name: str, examples: int) -> dict:
+    if name == "recording_errors":
+        return _run(name, recording_errors, corrupted(), examples)
+    return _run(name, _property_of(name), recordings(), examples)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--examples", type=int, default=10_000, help="examples per property (default 10000)")
     ap.add_argument("--gtsam-examples", type=int, default=2_000,
                     help="examples for mhe_gtsam, the slow reference (default 2000)")
     ap.add_argument("--methods", default=None, help="comma-separated estimator names (default: all registered)")
+    ap.add_argument("--jobs", type=int, default=1, help="processes running properties at once (default 1)")
     ap.add_argument("--json", default=None, help="also write the results as JSON to this file")
     a = ap.parse_args(argv)
-    names = a.methods.split(",") if a.methods else list(METHODS)
-    results = [_run("recording_errors", recording_errors, corrupted(), a.examples)]
-    print(json.dumps(results[-1]), flush=True)
-    for name in names:
-        n = a.gtsam_examples if name == "mhe_gtsam" else a.examples
-        results.append(_run(name, _property_of(name), recordings(), n))
-        print(json.dumps(results[-1]), flush=True)
+    names = ["recording_errors", *(a.methods.split(",") if a.methods else list(METHODS))]
+    todo = {name: a.gtsam_examples if name == "mhe_gtsam" else a.examples for name in names}
+    if a.jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=a.jobs) as pool:
+            # the slow reference first, so that it does not run alone at the end
+            futures = {name: pool.submit(_job, name, todo[name]) for name in sorted(todo, key=lambda k: k != "mhe_gtsam")}
+            results = [futures[name].result() for name in names]
+    else:
+        results = [_job(name, n) for name, n in todo.items()]
+    for r in results:
+        print(json.dumps(r), flush=True)
     print("\n| property | examples | outcomes | failures | time (s) |\n|---|---|---|---|---|")
     for r in results:
         out = ", ".join(f"{k} {v}" for k, v in sorted(r["outcomes"].items(), key=lambda kv: -kv[1]))
