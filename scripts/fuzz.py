@@ -70,7 +70,8 @@ def main(argv: list[str] | None = None) -> int:
 
         with ProcessPoolExecutor(max_workers=a.jobs) as pool:
             # the slow reference first, so that it does not run alone at the end
-            futures = {name: pool.submit(_job, name, todo[name]) for name in sorted(todo, key=lambda k: k != "mhe_gtsam")}
+            order = sorted(todo, key=lambda k: k != "mhe_gtsam")
+            futures = {name: pool.submit(_job, name, todo[name]) for name in order}
             results = [futures[name].result() for name in names]
     else:
         results = [_job(name, n) for name, n in todo.items()]
