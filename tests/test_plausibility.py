@@ -239,3 +239,17 @@ def test_real_rig_recordings_have_no_finding(shared):
     for p in sorted((shared / "data" / "weygers-rig").glob("data_*D_0[13].mat")):
         rec = imujoint.io.load(p)
         assert _codes(rec) == [] and _codes(imujoint.orient(rec, "vqf6d")) == [], p.name
+
+
+def test_report_joins_errors_and_warns_the_rest():
+    from imujoint.plausibility import Finding, report
+
+    e1 = Finding(code="a", field="t", figure=1.0, threshold=0.5, severity="error", message="first")
+    e2 = Finding(code="b", field="t", figure=1.0, threshold=0.5, severity="error", message="second")
+    w = Finding(code="c", field="t", figure=1.0, threshold=0.5, severity="warning", message="third")
+    with pytest.raises(ImplausibleInputError, match=r"^first \(and 1 more: second\)$"):
+        report([e1, w, e2])
+    with pytest.warns(ImplausibleInputWarning, match="^third$"):
+        report([w])
+    with pytest.raises(ValueError, match='invalid severity "fatal"'):
+        Finding(code="a", field="t", figure=1.0, threshold=0.5, severity="fatal", message="x")
