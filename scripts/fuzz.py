@@ -65,26 +65,31 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     names = ["recording_errors", *(a.methods.split(",") if a.methods else list(METHODS))]
     todo = {name: a.gtsam_examples if name == "mhe_gtsam" else a.examples for name in names}
+    done: dict[str, dict] = {}
+
+    def record(r: dict) -> None:  # each result as it comes, so that an interrupted run keeps what it has
+        done[r["property"]] = r
+        print(json.dumps(r), flush=True)
+        if a.json:
+            from imujoint.io import atomic_write_text
+
+            atomic_write_text(a.json, json.dumps([done[k] for k in names if k in done], indent=1))
+
     if a.jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures import ProcessPoolExecutor, as_completed
 
         with ProcessPoolExecutor(max_workers=a.jobs) as pool:
-            # the slow reference first, so that it does not run alone at the end
-            order = sorted(todo, key=lambda k: k != "mhe_gtsam")
-            futures = {name: pool.submit(_job, name, todo[name]) for name in order}
-            results = [futures[name].result() for name in names]
+            order = sorted(todo, key=lambda k: k != "mhe_gtsam")  # the slow reference first, not alone at the end
+            for f in as_completed([pool.submit(_job, name, todo[name]) for name in order]):
+                record(f.result())
     else:
-        results = [_job(name, n) for name, n in todo.items()]
-    for r in results:
-        print(json.dumps(r), flush=True)
+        for name, n in todo.items():
+            record(_job(name, n))
+    results = [done[k] for k in names]
     print("\n| property | examples | outcomes | failures | time (s) |\n|---|---|---|---|---|")
     for r in results:
         out = ", ".join(f"{k} {v}" for k, v in sorted(r["outcomes"].items(), key=lambda kv: -kv[1]))
         print(f"| {r['property']} | {r['examples']} | {out} | {r['failure'] or 'none'} | {r['seconds']} |")
-    if a.json:
-        from imujoint.io import atomic_write_text
-
-        atomic_write_text(a.json, json.dumps(results, indent=1))
     return 1 if any(r["failure"] for r in results) else 0
 
 
