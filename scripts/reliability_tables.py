@@ -103,7 +103,8 @@ def bad_input_table(rec: Recording) -> str:
     lines = ["| bad input | what the library does | message |", "|---|---|---|"]
     for name, fn in _cases(rec):
         what, msg = _outcome(fn)
-        lines.append(f"| {name} | {what} | {msg.replace('|', '/')} |")
+        cell = msg.replace("|", "\\|")  # a literal bar inside a table cell
+        lines.append(f"| {name} | {what} | {cell} |")
     return "\n".join(lines) + "\n"
 
 
