@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import contextvars
 import functools
 import math
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
@@ -16,7 +17,7 @@ from imujoint.checks import is_real
 from imujoint.plausibility import UnobservableWarning, check_plausibility, observability, report, too_short
 from imujoint.recording import InputError, unit_quaternions
 
-__all__ = ["Estimator", "checked_run", "check_params_field", "require_orientations", "check_step_time", "step_quat",
+__all__ = ["Estimator", "checked_run", "unchecked", "check_params_field", "require_orientations", "check_step_time", "step_quat",
            "step_gyr"]
 
 _F = TypeVar("_F", bound=Callable[..., Estimate])
@@ -71,6 +72,20 @@ def checked_run(run: _F) -> _F:
 
     wrapper.checked = True  # type: ignore[attr-defined]
     return wrapper  # type: ignore[return-value]
+
+
+@contextlib.contextmanager
+def unchecked() -> Iterator[None]:
+    """Within the block, estimators' ``run`` skip :func:`checked_run`'s checks (and ``info["observability"]``).
+
+    For a deliberate run on input the checks refuse (e.g. a simulation at a time base no
+    sensor has) and for tests of the estimators themselves.
+    """
+    token = _IN_RUN.set(True)
+    try:
+        yield
+    finally:
+        _IN_RUN.reset(token)
 
 
 def require_orientations(rec: Recording, who: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

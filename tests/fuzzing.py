@@ -295,11 +295,12 @@ def estimator_properties(name: str, kw: dict[str, Any]) -> None:
         assert type(second) is type(first) and str(second) == str(first), "not deterministic"
         counts[type(first).__name__] += 1
         if isinstance(first, ImplausibleInputError):  # the estimator itself, past the checks: no undocumented error
-            est = make(name)
-            with warnings.catch_warnings():
+            from estimators.base import unchecked
+
+            with warnings.catch_warnings(), unchecked():
                 warnings.simplefilter("ignore")
                 try:
-                    type(est).run.__wrapped__(est, rec)
+                    make(name).run(rec)
                     counts["implausible, unchecked run: returned"] += 1
                 except InputError:
                     counts["implausible, unchecked run: InputError"] += 1

@@ -91,3 +91,18 @@ def test_raw_signals_only():
     assert obs["heading_observable"] is False and obs["moving"] is True
     still = _still().replace(quat1=None, quat2=None)
     assert observability(still)["moving"] is False
+
+
+def test_unchecked_skips_the_checks():
+    from estimators.base import unchecked
+    from imujoint.plausibility import ImplausibleInputError
+
+    rec = _moving()
+    bad = rec.replace(t=rec.t * 1000)  # time in ms: refused
+    with pytest.raises(ImplausibleInputError):
+        make("smoother").run(bad)
+    with unchecked(), warnings.catch_warnings():
+        warnings.simplefilter("error")
+        est = make("smoother").run(bad)  # its filter initialisation inside is not checked either
+    assert "observability" not in est.info and np.isfinite(est.angle).all()
+    assert "observability" in make("smoother").run(rec).info  # checked again after the block
