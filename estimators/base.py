@@ -17,8 +17,8 @@ from imujoint.checks import is_real
 from imujoint.plausibility import UnobservableWarning, check_plausibility, observability, report, too_short
 from imujoint.recording import InputError, unit_quaternions
 
-__all__ = ["Estimator", "checked_run", "unchecked", "check_params_field", "require_orientations", "check_step_time", "step_quat",
-           "step_gyr"]
+__all__ = ["Estimator", "checked_run", "unchecked", "check_params_field", "require_orientations", "check_step_time",
+           "step_quat", "step_gyr"]
 
 _F = TypeVar("_F", bound=Callable[..., Estimate])
 _IN_RUN: contextvars.ContextVar[bool] = contextvars.ContextVar("imujoint_checked_run", default=False)

@@ -84,7 +84,8 @@ class GtsamFixedLagSmoother:
 
     def min_duration(self) -> tuple[float, str]:
         """Duration (s) a recording needs for a fixed-lag estimate, and what needs it (see :func:`checked_run`)."""
-        return float(self.params.lag), f"the {self.params.lag:g} s window (lag) of GtsamFixedLagSmoother: every sample is then still in it"
+        lag = float(self.params.lag)
+        return lag, f"the {lag:g} s window (lag) of GtsamFixedLagSmoother: every sample is then still in it"
 
     @checked_run
     def run(self, rec: Recording) -> Estimate:

@@ -269,8 +269,7 @@ def quaternion_order_findings(rec: Recording) -> list[Finding]:
       sample pairs turning faster than :data:`MIN_RATE` = 0.2 rad/s; direction only,
       so a gyroscope in deg/s does not disturb it;
     - gravity: the specific force turned into the earth frame, ``q a q^-1``, against
-      up (+z). During human motion the specific force stays within some 30 deg of
-      vertical on average, a cosine above 0.85.
+      up (+z); linear accelerations lower it (0.83 for BROAD's hand-held IMU).
 
     A figure agrees above :data:`AGREE` = 0.8 (about 37 deg) and disagrees below
     :data:`DISAGREE` = 0.7 (46 deg). Measured for the stored order: 0.94-1.00 on
@@ -283,9 +282,9 @@ def quaternion_order_findings(rec: Recording) -> list[Finding]:
     order, whatever the other figure says. A figure below :data:`FOREIGN` = 0.5 (60
     deg) with no alternative explaining it and no figure agreeing is a warning (the
     frames of the quaternions and the raw signals differ, or a z-down earth frame);
-    fast motion alone lowers the gravity figure but not that far. Without a gyroscope, a conjugate of a near-level sensor can go
-    unnoticed. Each comparison needs :data:`MIN_EVIDENCE` = 20 samples (pairs), else it
-    is not made.
+    fast motion alone lowers the gravity figure but not that far. Without a gyroscope,
+    a conjugate of a near-level sensor can go unnoticed. Each comparison needs
+    :data:`MIN_EVIDENCE` = 20 samples (pairs), else it is not made.
     """
     out: list[Finding] = []
     for i in ("1", "2"):
@@ -351,7 +350,7 @@ def _rate_scale(t: Array, q: Array, gyr: Array) -> tuple[float, int]:
 
 
 def _tilt_scale(t: Array, acc: Array, gyr: Array) -> tuple[float, float, float]:
-    """Scale ``s`` of ``gyr`` fitted to the turning of gravity in the sensor frame, tilt evidence (rad), fit correlation.
+    """Scale ``s`` of ``gyr`` fitted to the turning of gravity in the sensor frame, evidence (rad), fit correlation.
 
     Gravity fixed in the earth frame turns in the sensor frame as ``d(a/|a|)/dt = -w x a/|a|``;
     ``s`` minimises ``|d(a/|a|) + s (g x a/|a|) dt|^2`` over sample pairs whose specific force is within

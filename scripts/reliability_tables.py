@@ -55,7 +55,8 @@ def _cases(rec: Recording) -> list[tuple[str, Callable[[], Recording]]]:
         ("time going back", lambda: r.replace(t=t_back)),
         ("quaternion norm 1.1", lambda: r.replace(quat1=qn)),
         ("zero joint axis", lambda: r.replace(axis1=[0, 0, 0])),
-        ("time as datetime64", lambda: r.replace(t=np.datetime64("2020-01-01") + (r.t * 1e3).astype("timedelta64[ms]"))),
+        ("time as datetime64", lambda: r.replace(t=np.datetime64("2020-01-01")
+                                                  + (r.t * 1e3).astype("timedelta64[ms]"))),
         ("quaternions x, y, z, w", lambda: r.replace(quat1=r.quat1[:, [1, 2, 3, 0]])),
         ("quaternions x, y, z, w, without gyroscopes", lambda: r.replace(quat2=r.quat2[:, [1, 2, 3, 0]], gyr1=None,
                                                                          gyr2=None)),
