@@ -595,6 +595,9 @@ def _vertical_fraction(t: Array, acc: Array, j: Array, limit_deg: float) -> floa
 
 # --- the orientation method --------------------------------------------------------------------------------------
 
+#: Least number of samples turned beyond ``min_rotation`` that the principal-axis fit needs.
+MIN_TURNED_SAMPLES = 20
+
 
 def _principal_axes(quat1: ArrayLike, quat2: ArrayLike, min_rotation: float
                     ) -> tuple[Array, Array, int, tuple[float, float]] | None:
@@ -602,14 +605,14 @@ def _principal_axes(quat1: ArrayLike, quat2: ArrayLike, min_rotation: float
     q1, q2 = np.asarray(quat1, dtype=float), np.asarray(quat2, dtype=float)
     ok = np.isfinite(q1).all(axis=1) & np.isfinite(q2).all(axis=1)
     qrel = Q.mul(Q.conj(q1[ok]), q2[ok])
-    if qrel.shape[0] < 20:
+    if qrel.shape[0] < MIN_TURNED_SAMPLES:
         return None
     v = np.linalg.eigh(qrel.T @ qrel)[1]  # chordal mean: principal eigenvector of sum q q^T
     qm = v[:, -1]
     rv = Q.to_rotvec(Q.mul(qrel, Q.conj(qm)))  # rotations about j1 (sensor-1 frame) by the angle's deviation
     big = np.linalg.norm(rv, axis=1) > min_rotation
     m = int(big.sum())
-    if m < 20:
+    if m < MIN_TURNED_SAMPLES:
         return None
     _, s, vt = np.linalg.svd(rv[big], full_matrices=False)
     j1 = vt[0]

@@ -52,7 +52,7 @@ from imujoint.checks import check_range
 from imujoint.quat import wrap_to_pi
 from imujoint.recording import InputError
 
-from .base import check_step_time, require_orientations, step_gyr, step_quat
+from .base import check_step_time, checked_run, require_orientations, step_gyr, step_quat
 from .graph.blocks import accumulate, block_marginals, block_solve, chol_inverse
 from .graph.heading import HeadingGraphParams, alloc_heading_rows, chain_rows, interval_q_delta, uses_odometry
 
@@ -618,6 +618,12 @@ class FixedLagSmoother:
         return {"t": w.t[:n_w].copy(), "delta": wrap_to_pi(du), "delta_unwrapped": du,
                 "rate": rate, "delta_std": np.sqrt(w.var[:n_w]), "index": idx}
 
+    def min_duration(self) -> tuple[float, str]:
+        """Duration (s) a recording needs for a fixed-lag estimate, and what needs it (see :func:`checked_run`)."""
+        lag = float(self.params.lag)
+        return lag, f"the {lag:g} s window (lag) of FixedLagSmoother: every sample is then still in it"
+
+    @checked_run
     def run(self, rec: Recording) -> Estimate:
         """Run over a whole recording (needs ``quat1, quat2, axis1, axis2``)."""
         t0 = time.perf_counter()

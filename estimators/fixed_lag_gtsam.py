@@ -33,7 +33,7 @@ from imujoint.angles import correct, joint_angle
 from imujoint.checks import check_range
 from imujoint.quat import wrap_to_pi
 
-from .base import require_orientations
+from .base import checked_run, require_orientations
 from .graph.heading import (
     HeadingGraphParams,
     graph_inputs,
@@ -92,6 +92,12 @@ class GtsamFixedLagSmoother:
     def __init__(self, **params: object) -> None:
         self.params = GtsamFixedLagSmootherParams(**params)  # type: ignore[arg-type]
 
+    def min_duration(self) -> tuple[float, str]:
+        """Duration (s) a recording needs for a fixed-lag estimate, and what needs it (see :func:`checked_run`)."""
+        lag = float(self.params.lag)
+        return lag, f"the {lag:g} s window (lag) of GtsamFixedLagSmoother: every sample is then still in it"
+
+    @checked_run
     def run(self, rec: Recording) -> Estimate:
         """Run over a whole recording."""
         t0 = time.perf_counter()

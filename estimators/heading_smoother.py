@@ -38,7 +38,7 @@ from imujoint.angles import correct, joint_angle
 from imujoint.checks import check_choice
 from imujoint.quat import wrap_to_pi
 
-from .base import require_orientations
+from .base import checked_run, require_orientations
 from .graph.heading import (
     SIGMA_DEFAULT,
     HeadingGraphParams,
@@ -118,6 +118,7 @@ class HeadingSmoother:
         self.params = HeadingSmootherParams(**params)  # type: ignore[arg-type]
         self._spec = self.params.graph_spec()
 
+    @checked_run
     def run(self, rec: Recording) -> Estimate:
         """Smooth a whole recording; returns an :class:`imujoint.Estimate`."""
         t_start = time.perf_counter()

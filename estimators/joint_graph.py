@@ -61,7 +61,7 @@ from imujoint.orientation import METHODS as ORIENTATIONS
 from imujoint.orientation import uniform_sample_time
 from imujoint.recording import InputError
 
-from .base import check_params_field
+from .base import check_params_field, checked_run
 from .graph import NormalEquations, optimize
 from .heading_smoother import HeadingSmoother
 
@@ -457,6 +457,8 @@ class JointGraphSmoother:
     """
 
     name = "graph"
+    #: the Recording fields it estimates from (a NaN row in any of them is a dropout for it)
+    inputs = ("gyr1", "acc1", "gyr2", "acc2")
 
     def __init__(self, **params: Any) -> None:
         self.params = JointGraphParams(**params)
@@ -524,6 +526,7 @@ class JointGraphSmoother:
         chosen["heading_estimate"] = head
         return prob, GraphState(R=R0, b=b0), oriented, chosen
 
+    @checked_run
     def run(self, rec: Recording) -> Estimate:
         t0 = time.perf_counter()
         p = self.params

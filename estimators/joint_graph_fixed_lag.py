@@ -38,7 +38,7 @@ from imujoint import quat as Q
 from imujoint.angles import axis_to_z, hinge_angle_eq13
 from imujoint.recording import InputError
 
-from .base import check_params_field, check_step_time, step_gyr
+from .base import check_params_field, check_step_time, checked_run, step_gyr
 from .graph import optimize
 from .joint_graph import GraphState, JointGraphParams, JointGraphProblem, _twist
 
@@ -116,6 +116,8 @@ class JointGraphFixedLag:
     """
 
     name = "graph_mhe"
+    #: the Recording fields it estimates from (a NaN row in any of them is a dropout for it)
+    inputs = ("gyr1", "acc1", "gyr2", "acc2")
 
     def __init__(self, **params: Any) -> None:
         self.params = JointGraphFixedLagParams(**params)
@@ -307,6 +309,7 @@ class JointGraphFixedLag:
 
     # --- batch ---------------------------------------------------------------------------------------------------
 
+    @checked_run
     def run(self, rec: Recording) -> Estimate:
         t0 = time.perf_counter()
         if not isinstance(rec, Recording):

@@ -44,10 +44,11 @@ from imujoint import Estimate, Recording
 from imujoint import quat as Q
 from imujoint.angles import correct, joint_angle
 from imujoint.checks import check_bool, check_choice, check_range
+from imujoint.plausibility import Finding, report
 from imujoint.recording import InputError
 
-from .axes import hinge_axes
-from .base import require_orientations
+from .axes import MIN_TURNED_SAMPLES, hinge_axes
+from .base import checked_run, require_orientations
 from .graph.relative import solve_relative, solve_relative_gtsam
 from .heading_smoother import HeadingSmoother
 
@@ -154,6 +155,7 @@ class RelativeSmoother:
     def __init__(self, **params: Any) -> None:
         self.params = RelativeSmootherParams(**params)
 
+    @checked_run
     def run(self, rec: Recording) -> Estimate:
         t0 = time.perf_counter()
         q1, q2, a1, a2 = require_orientations(rec, "RelativeSmoother")
@@ -165,6 +167,12 @@ class RelativeSmoother:
             for _ in range(p.axis_iterations):
                 d = stage.run(staged).delta
                 j1, j2, used = hinge_axes(q1, correct(q2, d), a1, a2, p.min_rotation)
+                if not used:
+                    report([Finding(code="axis_identification", field="quat2", figure=0.0, threshold=MIN_TURNED_SAMPLES,
+                                    severity="warning", message=f"RelativeSmoother: too little joint motion to "
+                                    f"identify the axes (fewer than {MIN_TURNED_SAMPLES} samples turn more than "
+                                    f"min_rotation={p.min_rotation:g} rad from the mean); the given axes are used")],
+                           stacklevel=4)
                 staged = rec.replace(axis1=j1, axis2=j2)
         head = stage.run(staged)
         q2c = correct(q2, head.delta)

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from imujoint import InputError
+
 from .metrics import INCLINATION_BINS_DEG
 from .plots import save_figure
 from .store import MANIFEST, PART_PREFIX, ResultStore, StoreProblem, code_identity
@@ -83,7 +85,7 @@ def load_results(folder: str | Path) -> list[StudyResults]:
         raise FileNotFoundError(f"{f}: no such folder (expected a study output folder)")
     sets = _datasets(f)
     if not sets:
-        raise ValueError(f"{f}: expected a study output folder with NAME.parquet datasets, found none")
+        raise InputError(f"{f}: expected a study output folder with NAME.parquet datasets, found none")
     out = []
     for d in sets:
         store = ResultStore(d)
@@ -141,7 +143,7 @@ def summary(rows: Sequence[dict[str, Any]], by: Sequence[str] | None = None,
     groups: dict[tuple, list[float]] = {}
     for r in rows:
         if metric not in r:
-            raise ValueError(f'summary: unknown metric "{metric}" (valid: {", ".join(m for m in METRICS if m in r)})')
+            raise InputError(f'summary: unknown metric "{metric}" (valid: {", ".join(m for m in METRICS if m in r)})')
         v = r[metric]
         groups.setdefault((*(r.get(k) for k in by), r["method"]), []).append(np.nan if v is None else float(v))
     return [{**dict(zip(by, k[:-1])), "method": k[-1], **_stats(np.asarray(v))} for k, v in groups.items()]
@@ -246,7 +248,7 @@ def plot_run(rows: Sequence[dict[str, Any]], run_index: int, path: str | Path) -
     sel = [r for r in rows if r["run_index"] == run_index]
     if not sel:
         have = sorted({r["run_index"] for r in rows})
-        raise ValueError(f"--run: expected a stored run index ({have[0]}..{have[-1]}), got {run_index}")
+        raise InputError(f"--run: expected a stored run index ({have[0]}..{have[-1]}), got {run_index}")
     simkw = {k[4:]: v for k, v in sel[0].items() if k.startswith("sim_")}  # a part holds its run's arguments only
     rec = sim.simulate(**simkw)
     ests = {}

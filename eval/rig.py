@@ -37,6 +37,7 @@ from eval.metrics import NEAR_VERTICAL_DEG, rmse_deg
 from imujoint import Recording
 from imujoint import quat as Q
 from imujoint.angles import joint_angle
+from imujoint.io import atomic_write_text
 from imujoint.orientation import heading_difference
 
 __all__ = [
@@ -664,7 +665,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             f" --orientation {args.orientation}" if args.orientation != "auto" else "") + f" --out {args.out}"
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(_DOC_HEAD.format(command=cmd, orientation_text=ORIENTATION_TEXT[args.orientation]) + table)
+        atomic_write_text(out, _DOC_HEAD.format(command=cmd, orientation_text=ORIENTATION_TEXT[args.orientation])
+                       + "## Results\n\n" + table)
         print(f"wrote {out}", file=sys.stderr)
     return 0
 

@@ -19,6 +19,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from imujoint import InputError
 from imujoint.checks import is_integer
 
 from .store import ResultStore, code_identity, run_key
@@ -30,10 +31,10 @@ __all__ = ["execute", "run_stored", "StudyRun", "connect_dask", "check_workers"]
 def check_workers(workers: Any) -> int:
     """``workers`` as an int >= 1 (None: one per CPU); ValueError naming the valid values otherwise."""
     if workers is not None and not is_integer(workers):
-        raise ValueError(f"invalid workers={workers!r} (valid: an integer >= 1, or None for one per CPU)")
+        raise InputError(f"invalid workers={workers!r} (valid: an integer >= 1, or None for one per CPU)")
     n = (os.cpu_count() or 1) if workers is None else int(workers)
     if n < 1:
-        raise ValueError(f"invalid workers={workers!r} (valid: an integer >= 1, or None for one per CPU)")
+        raise InputError(f"invalid workers={workers!r} (valid: an integer >= 1, or None for one per CPU)")
     return n
 
 
@@ -175,7 +176,7 @@ def run_stored(specs: Sequence[RunSpec], store: ResultStore, *, name: str, worke
     keys = [run_key(s, code) for s in specs]
     if len(set(keys)) != len(keys):
         dup = next(k for k in keys if keys.count(k) > 1)
-        raise ValueError(f"study {name}: expected distinct runs, got run {keys.index(dup)} twice")
+        raise InputError(f"study {name}: expected distinct runs, got run {keys.index(dup)} twice")
     store.write_manifest({"name": name, "code": code, "keys": keys, "source": source})
     parts, problems = store.scan(quarantine=True)
     for p in problems:
@@ -214,7 +215,7 @@ def connect_dask(address: str, workers: int | None = None) -> tuple[Any, Any]:
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError as e:
-        raise ValueError("--dask: expected dask[distributed] installed (pip install 'imujoint[dask]')") from e
+        raise InputError("--dask: expected dask[distributed] installed (pip install 'imujoint[dask]')") from e
     cluster = None
     if address == "local":
         cluster = LocalCluster(n_workers=check_workers(workers or 2), threads_per_worker=1, processes=True,
@@ -224,8 +225,8 @@ def connect_dask(address: str, workers: int | None = None) -> tuple[Any, Any]:
         try:
             client = Client(address, timeout=10)
         except OSError as e:
-            raise ValueError(f"--dask: cannot reach the scheduler at {address} ({e})") from e
+            raise InputError(f"--dask: cannot reach the scheduler at {address} ({e})") from e
     else:
-        raise ValueError(f"--dask: expected local or tcp://HOST:PORT, got {address!r}")
+        raise InputError(f"--dask: expected local or tcp://HOST:PORT, got {address!r}")
     client.run(_init_worker)
     return client, cluster

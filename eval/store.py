@@ -45,6 +45,9 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from imujoint import InputError
+from imujoint.io import atomic_write as io_atomic_write
+
 __all__ = ["ResultStore", "StoreProblem", "code_identity", "run_key", "atomic_write", "CODE_PACKAGES", "PART_PREFIX",
            "CORRUPT_PREFIX", "MANIFEST"]
 
@@ -61,23 +64,14 @@ MANIFEST = "_study.json"
 
 
 def atomic_write(path: Path, write: Any) -> Path:
-    """Write ``path`` through ``write(fh)`` on a temporary name in the same folder, fsync, then rename into place.
+    """Write ``path`` through ``write(fh)`` (binary) whole or not at all (:func:`imujoint.io.atomic_write`).
 
-    A reader sees the old file or the whole new one, never a part; an interruption
-    leaves at most a ``.tmp-*`` file (reported and removed by :meth:`ResultStore.scan`).
+    A reader sees the old file or the whole new one, never a part; an interruption leaves at most a
+    ``.tmp-*`` file (reported and removed by :meth:`ResultStore.scan`).
     """
-    path = Path(path)
-    tmp = path.with_name(f"{_TMP_PREFIX}{path.name}-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    with io_atomic_write(path, "wb", tmp_prefix=_TMP_PREFIX) as fh:
+        write(fh)
+    return Path(path)
 
 
 @lru_cache(maxsize=1)
@@ -153,7 +147,7 @@ class ResultStore:
     def __post_init__(self) -> None:
         self.path = Path(self.path)
         if self.path.exists() and not self.path.is_dir():
-            raise ValueError(f"results store: expected a folder, got the file {self.path}")
+            raise InputError(f"results store: expected a folder, got the file {self.path}")
 
     def part_path(self, key: str) -> Path:
         return self.path / f"{PART_PREFIX}{key}.parquet"
@@ -181,9 +175,9 @@ class ResultStore:
         try:
             m = json.loads(p.read_text())
         except ValueError as e:
-            raise ValueError(f"{p}: expected the study manifest as JSON ({e})") from e
+            raise InputError(f"{p}: expected the study manifest as JSON ({e})") from e
         if not isinstance(m, dict) or not isinstance(m.get("keys"), list):
-            raise ValueError(f"{p}: expected a JSON object with a list 'keys'")
+            raise InputError(f"{p}: expected a JSON object with a list 'keys'")
         return m
 
     def _parts(self) -> list[Path]:

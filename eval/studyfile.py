@@ -44,6 +44,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from imujoint import InputError
 from imujoint.checks import is_integer
 
 from .study import ORACLE, RunSpec
@@ -80,8 +81,8 @@ class Study:
     doc: dict[str, Any] = field(default_factory=dict, repr=False)
 
 
-def _err(where: str, msg: str) -> ValueError:
-    return ValueError(f"{where}: {msg}")
+def _err(where: str, msg: str) -> InputError:
+    return InputError(f"{where}: {msg}")
 
 
 def _sim_value(where: str, key: str, v: Any) -> Any:
@@ -234,7 +235,7 @@ def load_study(path: str | Path, **kw: Any) -> Study:
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{p}: not valid TOML ({e})") from e
+        raise InputError(f"{p}: not valid TOML ({e})") from e
     return parse_study(doc, source=str(p), **kw)
 
 
@@ -248,5 +249,5 @@ def builtin_study(name: str, **kw: Any) -> Study:
     """A shipped study by name (``table1``, ``fig7``, ``knee``); keyword arguments as :func:`parse_study`."""
     known = builtin_studies()
     if name not in known:
-        raise ValueError(f'unknown study "{name}" (valid: {", ".join(sorted(known))})')
+        raise InputError(f'unknown study "{name}" (valid: {", ".join(sorted(known))})')
     return load_study(known[name], **kw)

@@ -30,6 +30,8 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from imujoint.recording import InputError
+
 from .imu import attach, segment
 
 __all__ = ["agreement_rows", "joint_centre_vectors", "residual_density", "agreement_custom_factor"]
@@ -81,6 +83,13 @@ def joint_centre_vectors(gyr: ArrayLike, acc: ArrayLike, lever: ArrayLike, t: Ar
     return np.asarray(acc, dtype=float) + np.cross(w, np.cross(w, r)) + np.cross(dw, r)
 
 
+#: Floor of an estimated joint density, rad sqrt(s): the angle random walk of a consumer MEMS gyroscope
+#: (0.1-0.3 deg/sqrt(h) = 0.5-1.5e-4 rad/sqrt(s)). No joint constraint between two fused sensors holds
+#: better than their own integrated rate noise; a smaller residual comes only from exact synthetic data,
+#: where it would make the weights infinite.
+DENSITY_FLOOR = 1e-4
+
+
 def residual_density(res: ArrayLike, dt: float, dof: int = 2) -> tuple[float, float, float]:
     """White-noise density equivalent to a correlated residual: ``(density, std, tau)``.
 
@@ -90,17 +99,21 @@ def residual_density(res: ArrayLike, dt: float, dof: int = 2) -> tuple[float, fl
     summed up to its first zero crossing, at least one sample). A residual of std ``s``
     correlated over ``tau`` carries the information of white noise of density
     ``s sqrt(2 tau)``: its per-sample std at sample interval ``dt`` is then
-    ``density / sqrt(dt)``, independent of the sampling rate.
+    ``density / sqrt(dt)``, independent of the sampling rate. The density is at least
+    :data:`DENSITY_FLOOR`.
     """
     from scipy.stats import chi2
 
     a = np.asarray(res, dtype=float)
     a = a[np.isfinite(a).all(axis=1)]
     if a.shape[0] < 10:
-        raise ValueError(f"residual_density: expected at least 10 finite residual rows, got {a.shape[0]}")
+        raise InputError(f"residual_density: expected at least 10 finite residual rows (samples with both sensors "
+                         f"present), got {a.shape[0]}: the recording is too short to estimate the joint's density")
     e2 = np.sum(a * a, axis=1)
     s = math.sqrt(float(np.median(e2)) / float(chi2.ppf(0.5, dof)))
     x = a - np.median(a, axis=0)
+    if not np.any(x):  # a constant (e.g. exactly zero) residual: no correlation time to measure
+        return DENSITY_FLOOR, s, dt
     n = x.shape[0]
     f = np.fft.rfft(x, n=2 * n, axis=0)
     ac = np.fft.irfft(f * np.conj(f), axis=0)[:n].sum(axis=1)
@@ -108,7 +121,7 @@ def residual_density(res: ArrayLike, dt: float, dof: int = 2) -> tuple[float, fl
     neg = np.flatnonzero(ac <= 0.0)
     stop = int(neg[0]) if neg.size else n
     tau = max(float(np.sum(ac[:stop])) - 0.5, 0.5) * dt  # trapezoid: the lag-0 term counts half
-    return s * math.sqrt(2.0 * tau), s, tau
+    return max(s * math.sqrt(2.0 * tau), DENSITY_FLOOR), s, tau
 
 
 def _agreement_error(seg1: tuple[Array, Array], seg2: tuple[Array, Array], u: Array, v: Array, inv_sigma: float,

@@ -188,8 +188,9 @@ def write_mot(path: str | Path, t: ArrayLike, columns_deg: Mapping[str, ArrayLik
              "\t".join(["time", *cols])]
     data = np.column_stack([tt, *cols.values()]) if cols else tt[:, None]
     lines += ["\t".join("NaN" if not np.isfinite(x) else repr(float(x)) for x in row) for row in data]
-    p.write_text("\n".join(lines) + "\n")
-    return p
+    from .io import atomic_write_text  # io reads .sto through this module: imported here, not at the top
+
+    return atomic_write_text(p, "\n".join(lines) + "\n")
 
 
 def read_mot(path: str | Path) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, str]]:

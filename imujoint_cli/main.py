@@ -1,6 +1,9 @@
 """The ``imujoint`` command line: parses arguments and calls the layers below.
 
-Exit codes: 0 success, 2 bad input (one line on stderr, no traceback).
+Exit codes: 0 success, 2 bad input (one line on stderr, no traceback); warnings about the
+input or the result as ``imujoint: warning: ...`` lines on stderr. Only input errors
+(:class:`imujoint.InputError` and its subclasses, a usage error, a file the system cannot
+read or write) exit with 2; any other exception is a bug and shows its traceback.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ import dataclasses
 import os
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +44,9 @@ def _parser() -> argparse.ArgumentParser:
                         "present, else vqf's offline fusion for a batch estimator (vqf9d_offline with "
                         "magnetometers, else vqf6d_offline) and the online one for a causal estimator (filter, "
                         "mhe: vqf9d, else vqf6d)")
+    e.add_argument("--resample", choices=["linear", "nearest"], default=None,
+                   help="resample onto a uniform grid at the median rate first (linear: vectors linear, quaternions "
+                        "slerp); default: as recorded (irregular sampling is reported, never changed silently)")
     e.add_argument("-o", "--output", required=True,
                    help="output CSV (t, angle_deg, delta_deg, ...) or OpenSim .mot (degrees); a folder for many inputs")
     e.add_argument("--sensors", default=None, metavar="NAME1,NAME2",
@@ -194,7 +201,10 @@ def _estimate(args: argparse.Namespace) -> int:
     from eval.metrics import rmse_deg
     from imujoint_cli.sidecar import clear_sidecar, sidecar_path, update_sidecar
 
-    estimator = make(args.method)  # fails fast on an invalid name
+    try:
+        estimator = make(args.method)  # fails fast on an invalid name
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     many = _many_inputs(args.input)
     if many is not None:
         return _estimate_many(args, many)
@@ -207,6 +217,14 @@ def _estimate(args: argparse.Namespace) -> int:
     clear_sidecar(out)  # OUT.json holds this run's choices only
     rec = imujoint.io.load(args.input, axis1=None if auto else axis1, axis2=None if auto else axis2,
                            sto=_sto_options(args))
+    if args.resample:
+        from imujoint.resample import METHODS as RESAMPLE
+        from imujoint.resample import resample
+
+        n0, rec = rec.n, resample(rec, method=args.resample)
+        print(f"resampled {n0} samples to {rec.n} at {rec.meta['resampled']['rate']:.6g} Hz "
+              f"(method {args.resample}: {RESAMPLE[args.resample]})")
+    imujoint.plausibility.check_plausibility(rec)  # the raw signals, before any orientation stage
     om, why = _orientation_method(rec, args.orientation, args.method)
     if om is not None:
         rec = imujoint.orient(rec, om)
@@ -237,7 +255,7 @@ def _estimate(args: argparse.Namespace) -> int:
 
         write_mot(out, est.t, {"hinge_angle": cols["angle_deg"], "heading_offset": cols["delta_deg"]})
     else:
-        with open(out, "w", newline="") as fh:
+        with imujoint.io.atomic_write(out, newline="") as fh:  # whole or not at all
             w = csv.writer(fh)
             w.writerow(list(cols))
             w.writerows(np.column_stack(list(cols.values())).tolist())
@@ -401,20 +419,33 @@ def _estimate_many(args: argparse.Namespace, files: list[Path]) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``imujoint`` console script."""
     from imujoint import InputError
+    from imujoint.plausibility import ImujointWarning
 
     args = _parser().parse_args(argv)
-    try:
-        if args.command == "estimate":
-            return _estimate(args)
-        if args.command in ("study", "report"):
-            return _study(args) if args.command == "study" else _report(args)
-        return _reproduce(args)
-    except KeyboardInterrupt:
-        print("imujoint: interrupted; finished runs are stored, the same command resumes", file=sys.stderr)
-        return 130
-    except (UsageError, InputError, ValueError, FileNotFoundError, OSError) as e:
-        print(f"imujoint: error: {e}", file=sys.stderr)
-        return 2
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ImujointWarning)
+        try:
+            if args.command == "estimate":
+                rc = _estimate(args)
+            elif args.command in ("study", "report"):
+                rc = _study(args) if args.command == "study" else _report(args)
+            else:
+                rc = _reproduce(args)
+        except KeyboardInterrupt:
+            print("imujoint: interrupted; finished runs are stored, the same command resumes", file=sys.stderr)
+            return 130
+        except (UsageError, InputError, OSError) as e:  # input errors only: anything else is a bug, with traceback
+            print(f"imujoint: error: {e}", file=sys.stderr)
+            return 2
+    seen = set()
+    for w in caught:  # ours as one line each (repeats once), others as Python shows them
+        if issubclass(w.category, ImujointWarning):
+            if str(w.message) not in seen:
+                seen.add(str(w.message))
+                print(f"imujoint: warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    return rc
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -422,6 +453,8 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     if args.runs < 1:
         raise UsageError(f"--runs: expected at least 1, got {args.runs}")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers: expected at least 1, got {args.workers}")
     methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else None
     if methods:
         from estimators.registry import METHODS
