@@ -8,8 +8,8 @@ synthetic hinge recording of :mod:`synthetic` (orientations and gyroscopes, 100 
 
 - throughput (samples/s, best of ``--repeat`` runs of a fresh estimator, one core, one BLAS thread);
 - the ratio to ``qmt.headingCorrection`` (constraint ``1d_corr``) on the same recording in the same run;
-- peak memory at the largest size: growth of the peak resident set of a child process while the estimator runs once
-  (MiB over its resident set just before; the peak mark is reset after the recording is made);
+- peak memory at the largest size, measured by :func:`bench_memory.measure` (a child process's peak resident
+  set while the estimator runs once, over its resident set just before);
 - linearity: time per sample at the largest size over that at 100 k samples.
 
 With ``--readme`` the table between the README's ``<!-- bench_all -->`` markers is replaced, so the README
@@ -19,10 +19,8 @@ quotes exactly the figures of the last run and nowhere else by hand.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -31,6 +29,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import bench_memory  # noqa: E402
 from synthetic import best_time, hinge_recording  # noqa: E402
 
 from estimators.registry import METHODS, REFERENCE_ONLY, make  # noqa: E402
@@ -55,29 +54,16 @@ def orientation_methods() -> list[str]:
     return out
 
 
-def _vm_kib(field: str) -> int:
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith(field + ":"):
-            return int(line.split()[1])
-    raise RuntimeError(f"/proc/self/status has no {field}")
+def peak_memory_mib(name: str, rec) -> float:
+    """Peak memory (MiB) of one run of ``name`` on ``rec``, measured as :mod:`bench_memory` does (child process)."""
+    import tempfile
 
+    import imujoint
 
-def _child(name: str, n: int) -> None:
-    rec = hinge_recording(n, rate=RATE, seed=1)
-    make(name).run(rec.slice(0, 500))  # load compiled kernels before the baseline
-    # reset the peak-RSS mark (Linux >= 4.0: "5" to clear_refs), so the peak of making the data is not counted
-    Path("/proc/self/clear_refs").write_text("5")
-    before = _vm_kib("VmRSS")
-    make(name).run(rec)
-    after = _vm_kib("VmHWM")
-    print(json.dumps({"before_kib": before, "after_kib": after}))
-
-
-def peak_memory_mib(name: str, n: int) -> float:
-    out = subprocess.run([sys.executable, __file__, "--child", name, str(n)], capture_output=True, text=True,
-                         check=True, env=dict(os.environ))
-    d = json.loads(out.stdout.strip().splitlines()[-1])
-    return (d["after_kib"] - d["before_kib"]) / 1024.0
+    with tempfile.TemporaryDirectory() as d:
+        path = str(Path(d) / "rec.npz")
+        imujoint.io.save(path, rec.replace(truth=None))
+        return bench_memory.measure(name, path)["peak"] / 2**20
 
 
 def qmt_time(rec, repeat: int) -> float:
@@ -114,11 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="write the results as Markdown")
     ap.add_argument("--plot", type=Path, default=None, help="write the cost-vs-N figure (PNG)")
     ap.add_argument("--readme", type=Path, default=None, help="replace the table between the bench_all markers")
-    ap.add_argument("--child", nargs=2, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
-    if a.child:
-        _child(a.child[0], int(a.child[1]))
-        return 0
     sizes = [2_000, 10_000, 36_000] if a.quick else [10_000, 100_000, 360_000]
     if a.sizes:
         sizes = [int(x) for x in a.sizes.split(",")]
@@ -143,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
             r["time"][n] = best_time(lambda rr=recs[n], nm=name: make(nm).run(rr), rep)
             mem = ""
             if n == sizes[-1]:
-                r["mem"][n] = peak_memory_mib(name, n)
+                r["mem"][n] = peak_memory_mib(name, recs[n])
                 mem = f", peak +{r['mem'][n]:.0f} MiB"
             ratio = f" = {n / r['time'][n] / qmt_sps[n]:.1f}x qmt" if n in qmt_sps else ""
             print(f"{name:>14s} N={n:>7d}: {n / r['time'][n]:>12,.0f} samples/s{ratio}{mem}", flush=True)

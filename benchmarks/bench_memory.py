@@ -78,6 +78,16 @@ def _child(name: str, path: str) -> None:
     print(json.dumps({"method": name, "samples": rec.n, "peak": max(peak - before, 0) * 1024, "seconds": seconds}))
 
 
+def measure(name: str, path: str) -> dict:
+    """Run estimator ``name`` once on the recording saved at ``path`` in a child process: its JSON result
+    (``method``, ``samples``, ``peak`` bytes, ``seconds``); RuntimeError with the child's last line on failure."""
+    r = subprocess.run([sys.executable, __file__, "--child", name, path], capture_output=True, text=True,
+                       env={**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"})
+    if r.returncode != 0:
+        raise RuntimeError(r.stderr.strip().splitlines()[-1] if r.stderr.strip() else f"exit code {r.returncode}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=60.0, help="recording length (default 60 min)")
@@ -105,13 +115,12 @@ def main(argv: list[str] | None = None) -> int:
     rec = hinge_recording(n, rate=RATE, seed=1)
     imujoint.io.save(path, rec.replace(truth=None))
     for name in names:
-        r = subprocess.run([sys.executable, __file__, "--child", name, path], capture_output=True, text=True,
-                           env={**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"})
-        if r.returncode != 0:
-            print(f"| {name} | failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode} |")
+        try:
+            d = measure(name, path)
+        except RuntimeError as e:
+            print(f"| {name} | failed: {e} |")
             over = True
             continue
-        d = json.loads(r.stdout.strip().splitlines()[-1])
         per = d["peak"] / n
         ok = per <= BOUND_BYTES_PER_SAMPLE
         over |= not ok
