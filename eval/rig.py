@@ -666,7 +666,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out, _DOC_HEAD.format(command=cmd, orientation_text=ORIENTATION_TEXT[args.orientation])
-                       + "## Results\n\n" + table)
+                          + table)
         print(f"wrote {out}", file=sys.stderr)
     return 0
 
