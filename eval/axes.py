@@ -42,6 +42,7 @@ from eval.rig import MethodUnavailable, cli_trial_paths
 from imujoint import Recording, Truth
 from imujoint import quat as Q
 from imujoint.angles import joint_angle
+from imujoint.io import atomic_write_text
 
 __all__ = [
     "remount",
@@ -399,7 +400,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.plot:
             rel = Path(os.path.relpath(Path(args.plot).resolve(), out.resolve().parent)).as_posix()
             fig = f"![axis error vs length and richness]({rel})\n"
-        out.write_text(_DOC.format(command=cmd, rig=rig, sim=simt, seeds=args.seeds, figure=fig))
+        atomic_write_text(out, _DOC.format(command=cmd, rig=rig, sim=simt, seeds=args.seeds, figure=fig))
         print(f"wrote {out}", file=sys.stderr)
     return 0
 

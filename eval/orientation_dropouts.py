@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from imujoint.io import atomic_write_text
+
 __all__ = ["CASES", "FAMILIES", "dropout", "orient_variant", "score_case", "dropout_table", "format_dropout_table",
            "plot_case", "main"]
 
@@ -188,7 +190,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f" --out {args.out}" + (f" --plot {args.plot}" if args.plot else "")
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(_DOC.format(command=cmd) + img + table)
+        atomic_write_text(out, _DOC.format(command=cmd) + img + table)
         print(f"wrote {out}", file=sys.stderr)
     return 0
 

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from imujoint import InputError
+from imujoint.io import atomic_write, atomic_write_text
 
 from .metrics import INCLINATION_BINS_DEG
 from .plots import save_figure
@@ -288,9 +289,9 @@ def write_report(folder: str | Path, *, out: str | Path | None = None, by: Seque
               + summary_markdown(summ, cells, metric))
         log(md)
         written.append(outd / f"{res.name}_summary.md")
-        written[-1].write_text(md)
+        atomic_write_text(written[-1], md)
         written.append(outd / f"{res.name}_summary.csv")
-        with open(written[-1], "w", newline="") as fh:
+        with atomic_write(written[-1], newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=list(summ[0]))
             w.writeheader()
             w.writerows(summ)

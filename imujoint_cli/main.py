@@ -371,6 +371,7 @@ def _estimate_many(args: argparse.Namespace, files: list[Path]) -> int:
 
     A failing input is reported on one line and the others go on; exit code 2 if any failed.
     """
+    import imujoint
     from eval.runner import execute
 
     outd = Path(args.output)
@@ -404,7 +405,7 @@ def _estimate_many(args: argparse.Namespace, files: list[Path]) -> int:
                        file=sys.stderr)  # above the progress bar
     summary = outd / "summary.csv"
     cols = ["input", "output", "status", "samples", "rmse_deg", "error"]
-    with open(summary, "w", newline="") as fh:
+    with imujoint.io.atomic_write(summary, newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
