@@ -128,15 +128,13 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
         rel = (cost - c_new) / max(abs(cost), 1e-300)
         state, cost = cand, c_new
         history.append(float(cost))
+        ne, cost = problem.linearize(state)  # also the final state's linearisation, for marginals
         if step < tol:
             reason, converged = "step below tol", True
-            ne, cost = problem.linearize(state)
             break
         if rel < 1e-12:
             reason, converged = "cost stopped decreasing", True
-            ne, cost = problem.linearize(state)
             break
-        ne, cost = problem.linearize(state)
     info = OptimizeInfo(iterations=it, converged=converged, reason=reason, cost=float(cost),
                         step_norm=float(step), cost_history=history, normal_equations=ne)
     return state, info
