@@ -39,16 +39,16 @@ MARK_BEGIN, MARK_END = "<!-- bench_all -->", "<!-- /bench_all -->"
 
 
 def orientation_methods() -> list[str]:
-    """Registered estimators that run on orientations (+ gyroscopes), slow references excluded."""
-    rec = hinge_recording(300, rate=RATE, seed=1)
+    """Registered estimators that run on orientations (+ gyroscopes): those whose declared ``inputs`` (default
+    the orientations) the synthetic recording has; slow references excluded."""
+    rec = hinge_recording(2, rate=RATE, seed=1)
     out = []
     for name in METHODS:
         if name in REFERENCE_ONLY:
             continue
-        try:
-            make(name).run(rec)
-        except Exception as err:  # an estimator that needs signals this recording lacks (e.g. accelerometers)
-            print(f"  {name}: left out ({type(err).__name__}: {err})", file=sys.stderr)
+        missing = [f for f in getattr(make(name).inner, "inputs", ("quat1", "quat2")) if getattr(rec, f) is None]
+        if missing:
+            print(f"  {name}: left out (needs {', '.join(missing)})", file=sys.stderr)
             continue
         out.append(name)
     return out
