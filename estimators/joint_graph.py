@@ -58,7 +58,7 @@ from imujoint import quat as Q
 from imujoint.angles import correct, joint_angle
 from imujoint.checks import is_integer
 from imujoint.orientation import METHODS as ORIENTATIONS
-from imujoint.orientation import uniform_sample_time
+from imujoint.orientation import heading_difference, uniform_sample_time
 from imujoint.recording import InputError
 
 from .base import check_params_field, checked_run
@@ -423,10 +423,6 @@ def _fill(q: Array) -> Array:
     return q[idx]
 
 
-def _twist(q: Array) -> Array:
-    return 2.0 * np.arctan2(q[..., 3], q[..., 0])
-
-
 def _levers(rec: Recording, p: JointGraphParams) -> tuple[Array, Array] | None:
     if p.joint_centre == "off":
         return None
@@ -595,7 +591,7 @@ class JointGraphSmoother:
         q1g, q2g = Q.from_matrix(Rs[0]), Q.from_matrix(Rs[1])
         j1, j2 = np.asarray(rec.axis1), np.asarray(rec.axis2)
         angle = joint_angle(q1g, q2g, j1, j2)
-        delta = Q.wrap_to_pi(_twist(Q.mul(q1g, Q.conj(oriented.quat1))) - _twist(Q.mul(q2g, Q.conj(oriented.quat2))))
+        delta = Q.wrap_to_pi(heading_difference(q1g, oriented.quat1) - heading_difference(q2g, oriented.quat2))
         cov = ne.marginals()
         kf = prob.kf
         X, XP = cov.x[kf], cov.xp[kf]

@@ -36,11 +36,12 @@ from factors.prior import rotation_prior_rows
 from imujoint import Estimate, Recording
 from imujoint import quat as Q
 from imujoint.angles import axis_to_z, hinge_angle_eq13
+from imujoint.orientation import heading_difference
 from imujoint.recording import InputError
 
 from .base import check_params_field, check_step_time, checked_run, step_gyr
 from .graph import optimize
-from .joint_graph import GraphState, JointGraphParams, JointGraphProblem, _twist
+from .joint_graph import GraphState, JointGraphParams, JointGraphProblem
 
 __all__ = ["JointGraphFixedLagParams", "JointGraphFixedLag", "JointGraphStep"]
 
@@ -327,7 +328,7 @@ class JointGraphFixedLag:
             o = self.step(rec.t[k], rec.gyr1[k], rec.acc1[k], rec.gyr2[k], rec.acc2[k])
             ang[k], q1[k], q2[k] = o.angle, o.quat1, o.quat2
         if rec.quat1 is not None and rec.quat2 is not None:
-            delta = Q.wrap_to_pi(_twist(Q.mul(q1, Q.conj(rec.quat1))) - _twist(Q.mul(q2, Q.conj(rec.quat2))))
+            delta = Q.wrap_to_pi(heading_difference(q1, rec.quat1) - heading_difference(q2, rec.quat2))
         else:
             delta = np.full(n, np.nan)
         info = {"method": self.name, "params": dataclasses.asdict(self.params), "bias1": self._b[:3].copy(),

@@ -42,7 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 from factors.tilt import TiltParams
 from imujoint import Estimate, Recording
 from imujoint import quat as Q
-from imujoint.angles import correct, joint_angle
+from imujoint.angles import correct, hinge_angle_eq13, joint_angle
 from imujoint.checks import check_bool, check_choice, check_range
 from imujoint.plausibility import Finding, report
 from imujoint.recording import InputError
@@ -180,7 +180,7 @@ class RelativeSmoother:
                                        heading_q=p.heading_q, prior_std=p.prior_std, solver=p.solver)
         C = Q.from_rotvec(eps)
         q2f = Q.mul(C, q2c)
-        delta = Q.wrap_to_pi(head.delta - 2.0 * np.arctan2(C[:, 3], C[:, 0]))
+        delta = Q.wrap_to_pi(head.delta - hinge_angle_eq13(C))  # C's twist about the vertical
         angle = joint_angle(q1, q2f, a1, a2, method=stage.params.angle_method)
         tilt = float(np.degrees(np.sqrt(np.mean(np.sum(eps[:, :2] ** 2, axis=1))))) if rec.n else math.nan
         info = {"method": self.name, "params": dataclasses.asdict(p), "axes": (j1, j2), "axis_samples": used,
