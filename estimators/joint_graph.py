@@ -52,7 +52,8 @@ from numpy.typing import NDArray
 from factors import imu as FI
 from factors import joint as FJ
 from factors import so3
-from factors.hinge import ROBUST_LOSSES, robust_loss, robust_weight
+from factors.hinge import ROBUST_LOSSES
+from factors.robust import robust_code
 from imujoint import Estimate, Recording, orient
 from imujoint import quat as Q
 from imujoint.angles import correct, joint_angle
@@ -61,6 +62,7 @@ from imujoint.orientation import METHODS as ORIENTATIONS
 from imujoint.orientation import heading_difference, uniform_sample_time
 from imujoint.recording import InputError
 
+from . import joint_graph_factors as JF
 from .base import check_params_field, checked_run
 from .graph import NormalEquations, optimize
 from .heading_smoother import HeadingSmoother
@@ -243,18 +245,51 @@ class JointGraphProblem:
         self.kf = np.arange(self.n) // self.s
         self.dt = np.r_[0.0, np.diff(t)]
         self.inv_acc = 1.0 / sigma_acc
-        self.inv_hinge = 1.0 / sigma_hinge
         self.centre = centre
-        self.inv_centre = None if sigma_centre is None else 1.0 / sigma_centre
         self.R_ref0 = R_ref0
         self.p = p
         self.kk = p.k
         self.gvar, self.gapvar = p.gyro_density**2, p.gap_density**2
         self.u = np.broadcast_to(axes[0], (self.n, 3)).copy()
         self.v = np.broadcast_to(axes[1], (self.n, 3)).copy()
-        #: further factor batches, ``f(state, jac) -> list of batches`` (e.g. a fixed-lag window's priors);
+        code = robust_code(p.robust)
+        #: the factor batches, each evaluated by its own kernel (:mod:`estimators.joint_graph_factors`); a new
+        #: factor type is one more entry (any object with ``evaluate(point, ne) -> cost``)
+        self.factors: list[JF.FactorBatch] = [JF.GyroBatch(0), JF.GyroBatch(1)]
+        self.factors += [JF.GravityBatch(i, self.kf, acc[i], self.inv_acc[i], code, self.kk) for i in range(2)]
+        self._hinge = JF.AgreementBatch("hinge", self.kf, self.u, self.v, 1.0 / sigma_hinge, code, self.kk)
+        self.factors.append(self._hinge)
+        self._centre = None
+        if centre is not None:
+            self._centre = JF.AgreementBatch("centre", self.kf, centre[0], centre[1], 1.0 / sigma_centre, code,
+                                             self.kk)
+            self.factors.append(self._centre)
+        #: further factors as rows, ``f(state, jac) -> list of batches`` (e.g. a fixed-lag window's priors);
         #: with any, the heading gauge comes from them and the heading and bias priors are left out
         self.extra: list[Any] = []
+        self._cache: tuple[GraphState, NormalEquations, float] | None = None
+
+    @property
+    def inv_hinge(self) -> Array:
+        """(N,) inverse std of each sample's hinge residual (0: no factor)."""
+        return self._hinge.inv_sigma
+
+    @inv_hinge.setter
+    def inv_hinge(self, value: Array) -> None:
+        self._hinge.inv_sigma = np.ascontiguousarray(value, dtype=float)
+        self._cache = None
+
+    @property
+    def inv_centre(self) -> Array | None:
+        """(N,) inverse std of each sample's joint-centre residual (0: no factor), None without the factor."""
+        return None if self._centre is None else self._centre.inv_sigma
+
+    @inv_centre.setter
+    def inv_centre(self, value: Array) -> None:
+        if self._centre is None:
+            raise ValueError("JointGraphProblem: no joint-centre factor (built without lever arms)")
+        self._centre.inv_sigma = np.ascontiguousarray(value, dtype=float)
+        self._cache = None
 
     # --- evaluation: one list of factor batches for both cost and linearisation ---------------------------------
 
@@ -266,88 +301,46 @@ class JointGraphProblem:
         """Per-sample orientations (N, 3, 3) of both sensors."""
         return [np.matmul(state.R[self.kf, i], pre[i][0]) for i in range(2)]
 
-    def batches(self, state: GraphState, jac: bool = True) -> list[dict[str, Any]]:
-        """Factor batches: ``k``, ``r``, ``J0``, ``J1``, ``Jp`` (6 columns each; without ``jac`` residuals only),
-        ``robust``."""
-        pre = self.preintegrate(state.b)
-        Rs = self.sample_rotations(state, pre)
-        K = self.K
-        out: list[dict[str, Any]] = []
-        if K > 1:
-            ka = np.arange(K - 1)
-            for i in range(2):
-                _, _, D, J, var = pre[i]
-                Ra, Rb = np.ascontiguousarray(state.R[:-1, i]), np.ascontiguousarray(state.R[1:, i])
-                r, Ja, Jb, Jp = FI.gyro_rows(Ra, Rb, D, J, 1.0 / np.sqrt(var))
-                if not jac:
-                    out.append({"r": r, "robust": False})
-                    continue
-                J0 = np.zeros((K - 1, 3, 6))
-                J1 = np.zeros((K - 1, 3, 6))
-                P = np.zeros((K - 1, 3, 6))
-                J0[:, :, 3 * i:3 * i + 3], J1[:, :, 3 * i:3 * i + 3], P[:, :, 3 * i:3 * i + 3] = Ja, Jb, Jp
-                out.append({"k": ka, "r": r, "J0": J0, "J1": J1, "Jp": P, "robust": False})
-        # rows without a measurement have inv_sigma 0: zero residual and Jacobian, no contribution
-        for i in range(2):
-            r, JR = FI.gravity_rows(Rs[i], self.acc[i], self.inv_acc[i])
-            if not jac:
-                out.append({"r": r, "robust": True})
-                continue
-            Jk, Jp = FI.attach(JR, pre[i][0], pre[i][1])
-            J0 = np.zeros((r.shape[0], 3, 6))
-            P = np.zeros((r.shape[0], 3, 6))
-            J0[:, :, 3 * i:3 * i + 3], P[:, :, 3 * i:3 * i + 3] = Jk, Jp
-            out.append({"k": self.kf, "r": r, "J0": J0, "Jp": P, "robust": True})
-        pairs = [(self.u, self.v, self.inv_hinge)]
-        if self.centre is not None:
-            pairs.append((self.centre[0], self.centre[1], self.inv_centre))
-        for u, v, inv in pairs:
-            r, J1, J2 = FJ.agreement_rows(Rs[0], u, Rs[1], v, inv)
-            if not jac:
-                out.append({"r": r, "robust": True})
-                continue
-            a1, p1 = FI.attach(J1, pre[0][0], pre[0][1])
-            a2, p2 = FI.attach(J2, pre[1][0], pre[1][1])
-            out.append({"k": self.kf, "r": r, "J0": np.concatenate([a1, a2], axis=2),
-                        "Jp": np.concatenate([p1, p2], axis=2), "robust": True})
-        if self.extra:
-            for f in self.extra:
-                out += f(state, jac)
-            return out
+    def _priors(self, state: GraphState, jac: bool) -> list[dict[str, Any]]:
+        """The heading gauge on ``R1_0`` and the zero-mean bias prior, as rows."""
         r, J = heading_prior_rows(state.R[0, 0], self.R_ref0, 1.0 / self.p.heading_std)
+        rb = (state.b / self.p.bias_std)[None]
+        if not jac:
+            return [{"r": r[None], "robust": False}, {"r": rb, "robust": False}]
         J0 = np.zeros((1, 1, 6))
         J0[0, 0, :3] = J
-        out.append({"k": np.zeros(1, dtype=np.int64), "r": r[None], "J0": J0, "robust": False})
-        out.append({"k": None, "r": (state.b / self.p.bias_std)[None], "Jp": np.eye(6)[None] / self.p.bias_std,
-                    "robust": False})
-        return out
+        return [{"k": np.zeros(1, dtype=np.int64), "r": r[None], "J0": J0, "robust": False},
+                {"k": None, "r": rb, "Jp": np.eye(6)[None] / self.p.bias_std, "robust": False}]
 
-    def _loss(self, bt: dict[str, Any]) -> tuple[Array, Array]:
-        e = np.sqrt(np.sum(bt["r"] ** 2, axis=1))
-        mode = self.p.robust if bt["robust"] else "none"
-        return robust_loss(e, mode, self.kk), robust_weight(e, mode, self.kk)
+    def batches(self) -> list[JF.FactorBatch]:
+        """Every factor batch of the graph: :attr:`factors`, then the priors (or the :attr:`extra` rows)."""
+        rows = self.extra if self.extra else [self._priors]
+        return self.factors + [JF.RowsBatch(f) for f in rows]
 
-    def cost(self, state: GraphState) -> float:
-        # with the Jacobians: LM accepts nearly every step here, and linearize() then reuses them
-        bts = self.batches(state)
-        self._cache = (state, bts)
-        return float(sum(self._loss(bt)[0].sum() for bt in bts))
-
-    def linearize(self, state: GraphState) -> tuple[NormalEquations, float]:
-        ne = NormalEquations(self.K, 6, 6)
+    def evaluate(self, state: GraphState, linearize: bool = True) -> tuple[NormalEquations | None, float]:
+        """The robust cost at ``state`` and, with ``linearize``, the normal equations there."""
+        point = JF.Point(state=state, pre=self.preintegrate(state.b))
+        ne = NormalEquations(self.K, 6, 6) if linearize else None
         total = 0.0
-        cached = getattr(self, "_cache", None)
-        bts = cached[1] if cached is not None and cached[0] is state else self.batches(state)
-        self._cache = None
-        for bt in bts:
-            loss, w = self._loss(bt)
-            total += float(loss.sum())
-            ne.add(bt["k"], bt["r"], J0=bt.get("J0"), J1=bt.get("J1"), Jp=bt.get("Jp"), w=w)
+        for bt in self.batches():
+            total += float(bt.evaluate(point, ne))
         return ne, total
 
+    def cost(self, state: GraphState) -> float:
+        # linearised too: LM accepts nearly every step here, and linearize() then reuses it
+        ne, c = self.evaluate(state)
+        self._cache = (state, ne, c)
+        return c
+
+    def linearize(self, state: GraphState) -> tuple[NormalEquations, float]:
+        cached = self._cache
+        self._cache = None
+        if cached is not None and cached[0] is state:
+            return cached[1], cached[2]
+        return self.evaluate(state)  # type: ignore[return-value]
+
     def retract(self, state: GraphState, dx: Array, dp: Array) -> GraphState:
-        E = so3.exp_rows(dx.reshape(-1, 3)).reshape(self.K, 2, 3, 3)
-        return GraphState(R=np.matmul(state.R, E), b=state.b + dp)
+        return GraphState(R=JF.retract_rotations(state.R, np.ascontiguousarray(dx)), b=state.b + dp)
 
     # --- the same graph in gtsam ---------------------------------------------------------------------------------
 

@@ -41,8 +41,11 @@ from . import so3
 
 __all__ = [
     "preintegrate",
+    "gyro_row",
     "gyro_rows",
+    "gravity_row",
     "gravity_rows",
+    "attach_row",
     "attach",
     "gravity_sigma",
     "segment",
@@ -135,12 +138,32 @@ def preintegrate(gyr, dt, bias, stride, gyro_var, gap_var):  # pragma: no cover 
 
 
 @numba.njit(cache=True)
-def gyro_rows(Ra, Rb, D, J, inv_sigma):  # pragma: no cover - compiled
-    """Whitened gyroscope residuals ``Log(D^T Ra^T Rb) * inv_sigma`` (n, 3) and Jacobians.
+def gyro_row(Ra, Rb, D, J, inv_sigma, r, Ja, Jb, Jp):  # pragma: no cover - compiled
+    """One gyroscope factor: ``r = Log(D^T Ra^T Rb) * inv_sigma`` (3,) and ``dr/dRa``, ``dr/dRb``, ``dr/db`` (3, 3).
 
-    ``Ra``, ``Rb`` (n, 3, 3) the keyframe orientations, ``D``, ``J`` (n, 3, 3) preintegrated
-    rotation and its bias Jacobian, ``inv_sigma`` (n,). Returns ``r``, ``dr/dRa``, ``dr/dRb``,
-    ``dr/db`` (each (n, 3, 3), right perturbations).
+    ``Ra``, ``Rb`` (3, 3) keyframe orientations, ``D``, ``J`` (3, 3) the preintegrated rotation and its
+    bias Jacobian, ``inv_sigma`` float; written into ``r``, ``Ja``, ``Jb``, ``Jp`` (right perturbations).
+    """
+    E = so3.mtm(D, so3.mtm(Ra, Rb))
+    e = so3.log(E)
+    Ji = so3.jr_inv(e)
+    A = so3.mtm(Rb, Ra)
+    B = so3.mtm(E, J)
+    for a in range(3):
+        r[a] = e[a] * inv_sigma
+        for c in range(3):
+            Jb[a, c] = Ji[a, c] * inv_sigma
+    for a in range(3):
+        for c in range(3):
+            Ja[a, c] = -(Jb[a, 0] * A[0, c] + Jb[a, 1] * A[1, c] + Jb[a, 2] * A[2, c])
+            Jp[a, c] = -(Jb[a, 0] * B[0, c] + Jb[a, 1] * B[1, c] + Jb[a, 2] * B[2, c])
+
+
+@numba.njit(cache=True)
+def gyro_rows(Ra, Rb, D, J, inv_sigma):  # pragma: no cover - compiled
+    """:func:`gyro_row` for ``n`` factors: ``Ra``, ``Rb``, ``D``, ``J`` (n, 3, 3), ``inv_sigma`` (n,).
+
+    Returns ``r`` (n, 3) and ``dr/dRa``, ``dr/dRb``, ``dr/db`` (n, 3, 3) each.
     """
     n = Ra.shape[0]
     r = np.empty((n, 3))
@@ -148,19 +171,32 @@ def gyro_rows(Ra, Rb, D, J, inv_sigma):  # pragma: no cover - compiled
     Jbb = np.empty((n, 3, 3))
     Jp = np.empty((n, 3, 3))
     for i in range(n):
-        E = so3.mtm(D[i], so3.mtm(Ra[i], Rb[i]))
-        e = so3.log(E)
-        Ji = so3.jr_inv(e) * inv_sigma[i]
-        r[i] = e * inv_sigma[i]
-        Jbb[i] = Ji
-        Ja[i] = -so3.mm(Ji, so3.mtm(Rb[i], Ra[i]))
-        Jp[i] = -so3.mm(Ji, so3.mtm(E, J[i]))
+        gyro_row(Ra[i], Rb[i], D[i], J[i], inv_sigma[i], r[i], Ja[i], Jbb[i], Jp[i])
     return r, Ja, Jbb, Jp
 
 
 @numba.njit(cache=True)
+def gravity_row(R, f, inv_sigma, r, JR):  # pragma: no cover - compiled
+    """One gravity-direction factor: ``r = (R^T e_z - f/|f|) * inv_sigma`` (3,) and ``dr/dR`` (3, 3).
+
+    ``R`` (3, 3) the orientation, ``f`` (3,) specific force (any unit), ``inv_sigma`` float (> 0);
+    written into ``r``, ``JR``.
+    """
+    u0, u1, u2 = R[2, 0], R[2, 1], R[2, 2]  # R^T e_z
+    s = inv_sigma
+    nf = math.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2)
+    r[0] = (u0 - f[0] / nf) * s
+    r[1] = (u1 - f[1] / nf) * s
+    r[2] = (u2 - f[2] / nf) * s
+    # (R Exp(d))^T e_z ~ u + u x d: the Jacobian is [u]x
+    JR[0, 0], JR[0, 1], JR[0, 2] = 0.0, -u2 * s, u1 * s
+    JR[1, 0], JR[1, 1], JR[1, 2] = u2 * s, 0.0, -u0 * s
+    JR[2, 0], JR[2, 1], JR[2, 2] = -u1 * s, u0 * s, 0.0
+
+
+@numba.njit(cache=True)
 def gravity_rows(R, f, inv_sigma):  # pragma: no cover - compiled
-    """Whitened gravity-direction residuals ``(R^T e_z - f/|f|) * inv_sigma`` (n, 3) and ``dr/dR`` (n, 3, 3).
+    """:func:`gravity_row` for ``n`` samples: residuals (n, 3) and ``dr/dR`` (n, 3, 3).
 
     ``R`` (n, 3, 3) orientations, ``f`` (n, 3) specific force (any unit), ``inv_sigma`` (n,)
     (0 for a row without a measurement: zero residual and Jacobian).
@@ -169,32 +205,31 @@ def gravity_rows(R, f, inv_sigma):  # pragma: no cover - compiled
     r = np.zeros((n, 3))
     JR = np.zeros((n, 3, 3))
     for i in range(n):
-        if inv_sigma[i] == 0.0:
-            continue
-        u0, u1, u2 = R[i, 2, 0], R[i, 2, 1], R[i, 2, 2]  # R^T e_z
-        s = inv_sigma[i]
-        nf = math.sqrt(f[i, 0] ** 2 + f[i, 1] ** 2 + f[i, 2] ** 2)
-        r[i, 0] = (u0 - f[i, 0] / nf) * s
-        r[i, 1] = (u1 - f[i, 1] / nf) * s
-        r[i, 2] = (u2 - f[i, 2] / nf) * s
-        # (R Exp(d))^T e_z ~ u + u x d: the Jacobian is [u]x
-        JR[i, 0, 1], JR[i, 0, 2] = -u2 * s, u1 * s
-        JR[i, 1, 0], JR[i, 1, 2] = u2 * s, -u0 * s
-        JR[i, 2, 0], JR[i, 2, 1] = -u1 * s, u0 * s
+        if inv_sigma[i] != 0.0:
+            gravity_row(R[i], f[i], inv_sigma[i], r[i], JR[i])
     return r, JR
 
 
 @numba.njit(cache=True)
+def attach_row(JR, dR, Jb, Jk, Jp):  # pragma: no cover - compiled
+    """Chain rule of ``R_i = R_k D_i(b)`` for one factor: ``Jk = JR D_i^T``, ``Jp = JR J_i`` ((m, 3) each, written).
+
+    ``JR`` (m, 3) the Jacobian with respect to ``R_i``; ``dR``, ``Jb`` (3, 3) ``D_i`` and its bias Jacobian.
+    """
+    for a in range(JR.shape[0]):
+        for c in range(3):
+            Jk[a, c] = JR[a, 0] * dR[c, 0] + JR[a, 1] * dR[c, 1] + JR[a, 2] * dR[c, 2]
+            Jp[a, c] = JR[a, 0] * Jb[0, c] + JR[a, 1] * Jb[1, c] + JR[a, 2] * Jb[2, c]
+
+
+@numba.njit(cache=True)
 def attach(JR, dR, Jb):  # pragma: no cover - compiled
-    """Chain rule of ``R_i = R_k D_i(b)``: ``dr/dR_k = dr/dR_i D_i^T`` and ``dr/db = dr/dR_i J_i``, (n, m, 3) each."""
+    """:func:`attach_row` for ``n`` factors: ``dr/dR_k``, ``dr/db`` (n, m, 3) each."""
     n, m = JR.shape[0], JR.shape[1]
     Jk = np.empty((n, m, 3))
     Jp = np.empty((n, m, 3))
     for i in range(n):
-        for a in range(m):
-            for c in range(3):
-                Jk[i, a, c] = JR[i, a, 0] * dR[i, c, 0] + JR[i, a, 1] * dR[i, c, 1] + JR[i, a, 2] * dR[i, c, 2]
-                Jp[i, a, c] = JR[i, a, 0] * Jb[i, 0, c] + JR[i, a, 1] * Jb[i, 1, c] + JR[i, a, 2] * Jb[i, 2, c]
+        attach_row(JR[i], dR[i], Jb[i], Jk[i], Jp[i])
     return Jk, Jp
 
 

@@ -34,14 +34,36 @@ from imujoint.recording import InputError
 
 from .imu import attach, segment
 
-__all__ = ["agreement_rows", "joint_centre_vectors", "residual_density", "agreement_custom_factor"]
+__all__ = ["agreement_row", "agreement_rows", "joint_centre_vectors", "residual_density", "agreement_custom_factor"]
 
 Array = NDArray[np.float64]
 
 
 @numba.njit(cache=True)
+def agreement_row(R1, u, R2, v, inv_sigma, r, J1, J2):  # pragma: no cover - compiled
+    """One agreement factor: ``r = (R1 u - R2 v) * inv_sigma`` (3,) and ``dr/dR1``, ``dr/dR2`` (3, 3).
+
+    ``R1``, ``R2`` (3, 3); ``u``, ``v`` (3,); ``inv_sigma`` float; written into ``r``, ``J1``, ``J2``.
+    """
+    s = inv_sigma
+    u0, u1, u2 = u[0], u[1], u[2]
+    v0, v1, v2 = v[0], v[1], v[2]
+    for a in range(3):
+        A0, A1, A2 = R1[a, 0], R1[a, 1], R1[a, 2]
+        B0, B1, B2 = R2[a, 0], R2[a, 1], R2[a, 2]
+        r[a] = (A0 * u0 + A1 * u1 + A2 * u2 - B0 * v0 - B1 * v1 - B2 * v2) * s
+        # rows of R [u]x: (A1 u2 - A2 u1, A2 u0 - A0 u2, A0 u1 - A1 u0)
+        J1[a, 0] = -(A1 * u2 - A2 * u1) * s
+        J1[a, 1] = -(A2 * u0 - A0 * u2) * s
+        J1[a, 2] = -(A0 * u1 - A1 * u0) * s
+        J2[a, 0] = (B1 * v2 - B2 * v1) * s
+        J2[a, 1] = (B2 * v0 - B0 * v2) * s
+        J2[a, 2] = (B0 * v1 - B1 * v0) * s
+
+
+@numba.njit(cache=True)
 def agreement_rows(R1, u, R2, v, inv_sigma):  # pragma: no cover - compiled
-    """Whitened residuals ``(R1 u - R2 v) * inv_sigma`` (n, 3) and ``dr/dR1``, ``dr/dR2`` (n, 3, 3).
+    """:func:`agreement_row` for ``n`` samples: residuals (n, 3) and ``dr/dR1``, ``dr/dR2`` (n, 3, 3).
 
     ``R1``, ``R2`` (n, 3, 3); ``u``, ``v`` (n, 3) (rows of NaN or ``inv_sigma`` 0: no factor).
     """
@@ -50,22 +72,8 @@ def agreement_rows(R1, u, R2, v, inv_sigma):  # pragma: no cover - compiled
     J1 = np.zeros((n, 3, 3))
     J2 = np.zeros((n, 3, 3))
     for i in range(n):
-        s = inv_sigma[i]
-        if s == 0.0:
-            continue
-        u0, u1, u2 = u[i, 0], u[i, 1], u[i, 2]
-        v0, v1, v2 = v[i, 0], v[i, 1], v[i, 2]
-        for a in range(3):
-            A0, A1, A2 = R1[i, a, 0], R1[i, a, 1], R1[i, a, 2]
-            B0, B1, B2 = R2[i, a, 0], R2[i, a, 1], R2[i, a, 2]
-            r[i, a] = (A0 * u0 + A1 * u1 + A2 * u2 - B0 * v0 - B1 * v1 - B2 * v2) * s
-            # rows of R [u]x: (A1 u2 - A2 u1, A2 u0 - A0 u2, A0 u1 - A1 u0)
-            J1[i, a, 0] = -(A1 * u2 - A2 * u1) * s
-            J1[i, a, 1] = -(A2 * u0 - A0 * u2) * s
-            J1[i, a, 2] = -(A0 * u1 - A1 * u0) * s
-            J2[i, a, 0] = (B1 * v2 - B2 * v1) * s
-            J2[i, a, 1] = (B2 * v0 - B0 * v2) * s
-            J2[i, a, 2] = (B0 * v1 - B1 * v0) * s
+        if inv_sigma[i] != 0.0:
+            agreement_row(R1[i], u[i], R2[i], v[i], inv_sigma[i], r[i], J1[i], J2[i])
     return r, J1, J2
 
 

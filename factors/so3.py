@@ -19,18 +19,24 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["skew", "exp", "log", "jr", "jr_inv", "exp_jr", "exp_rows", "mm", "mtm", "mmt"]
+__all__ = ["skew", "exp", "log", "jr", "jr_inv", "exp_jr", "exp_rows", "mm", "mm_to", "mtm", "mmt"]
 
 Array = NDArray[np.float64]
+
+
+@numba.njit(cache=True, inline="always")
+def mm_to(A, B, C):  # pragma: no cover - compiled
+    """``C = A @ B`` of 3x3 matrices, written into ``C`` (no allocation; ``C`` must not alias ``A`` or ``B``)."""
+    for i in range(3):
+        for j in range(3):
+            C[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
 
 
 @numba.njit(cache=True, inline="always")
 def mm(A, B):  # pragma: no cover - compiled
     """``A @ B`` of 3x3 matrices as explicit loops (numba's ``@`` calls BLAS, slow at this size)."""
     C = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            C[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+    mm_to(A, B, C)
     return C
 
 
