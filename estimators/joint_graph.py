@@ -74,6 +74,8 @@ SOLVERS = ("fast", "gtsam")
 _CENTRE = ("auto", "on", "off")
 #: Iterations before each re-estimation of the densities (rig figures identical to 5 or to a converged solve)
 _ROUND_ITERATIONS = 3
+#: Iterations over which the ``cost_rtol`` rule averages the cost decrease
+_COST_WINDOW = 5
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -124,7 +126,7 @@ class JointGraphParams:
         Convergence: largest step component below ``tol``. Default 1e-8 (6e-7 deg).
     cost_rtol : float
         Convergence also when the cost decreases by less than ``cost_rtol`` (relative) per
-        iteration, checked every 5 iterations. Default 1e-7: Gauss-Newton converges linearly on this
+        iteration over the last 5 iterations (:func:`estimators.graph.optimize`). Default 1e-7: Gauss-Newton converges linearly on this
         large-residual problem (motion accelerations, joint play), and past that point the angle moves
         by less than 0.02 deg at any sample and 1e-5 deg in RMSE (rig trial 04, 15,000 samples).
     solver : {"fast", "gtsam"}
@@ -534,24 +536,13 @@ class JointGraphSmoother:
         return self._estimate(rec, oriented, prob, x, ne, chosen, sinfo, t0, t_init)
 
     def _solve(self, prob: JointGraphProblem, x: GraphState) -> tuple[GraphState, NormalEquations, dict[str, Any]]:
-        """:func:`estimators.graph.optimize` in rounds of 5 iterations, stopped also by ``cost_rtol``."""
+        """:func:`estimators.graph.optimize` to convergence (``tol`` or the ``cost_rtol`` rule)."""
         p = self.params
-        total, history = 0, []
-        while True:
-            chunk = min(5, p.max_iter - total)
-            # the full Gauss-Newton step is accepted nearly always here: start LM with little damping
-            x, oi = optimize(prob, x, max_iter=chunk, tol=p.tol, method="lm", initial_damping=1e-8)
-            total += oi.iterations
-            history += oi.cost_history if not history else oi.cost_history[1:]
-            rel = (oi.cost_history[0] - oi.cost) / max(abs(oi.cost_history[0]), 1e-300)
-            if oi.converged or total >= p.max_iter or oi.reason.startswith(("no decrease", "singular")):
-                converged, reason = oi.converged, oi.reason
-                break
-            if rel < p.cost_rtol * oi.iterations:
-                converged, reason = True, f"cost decrease below {p.cost_rtol:g} per iteration"
-                break
-        return x, oi.normal_equations, {"iterations": total, "converged": converged, "reason": reason,
-                                        "cost": oi.cost, "cost_history": history}
+        # the full Gauss-Newton step is accepted nearly always here: start LM with little damping
+        x, oi = optimize(prob, x, max_iter=p.max_iter, tol=p.tol, method="lm", initial_damping=1e-8,
+                         cost_rtol=p.cost_rtol, cost_window=_COST_WINDOW)
+        return x, oi.normal_equations, {"iterations": oi.iterations, "converged": oi.converged, "reason": oi.reason,
+                                        "cost": oi.cost, "cost_history": oi.cost_history}
 
     def _reestimate(self, prob: JointGraphProblem, x: GraphState, chosen: dict[str, Any]) -> None:
         """The estimated densities again, from the residuals at ``x`` (in place on ``prob`` and ``chosen``)."""

@@ -32,9 +32,11 @@ class GraphProblem(Protocol):
 class OptimizeInfo:
     """How an optimisation ended.
 
-    ``converged`` is True only when the last accepted step was below ``tol`` (max abs entry) or the
-    cost stopped decreasing (relative change below 1e-12 at an accepted step); ``reason`` says which,
-    or why it stopped otherwise (iteration limit, no decrease found, singular system).
+    ``converged`` is True only when the last accepted step was below ``tol`` (max abs entry), the
+    cost stopped decreasing (relative change below 1e-12 at an accepted step) or, with ``cost_rtol``,
+    decreased by less than ``cost_rtol`` per iteration over the last ``cost_window`` iterations;
+    ``reason`` says which, or why it stopped otherwise (iteration limit, no decrease found, singular
+    system).
     """
 
     iterations: int
@@ -58,12 +60,20 @@ def _step_norm(dx: np.ndarray, dp: np.ndarray) -> float:
 
 
 def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: float = 1e-9, method: str = "lm",
-             initial_damping: float = 1e-4) -> tuple[Any, OptimizeInfo]:
+             initial_damping: float = 1e-4, cost_rtol: float = 0.0, cost_window: int = 5) -> tuple[Any, OptimizeInfo]:
     """Minimise ``problem``'s cost from ``state``.
 
     ``"gn"``: Gauss-Newton with step halving (up to 30 halvings). ``"lm"``: Levenberg-Marquardt with
     the diagonal of ``H`` as scaling and Nielsen's damping update from the gain ratio (H. B. Nielsen,
     "Damping parameter in Marquardt's method", IMM-REP-1999-05, DTU, 1999).
+
+    Stops (converged) when the largest step component is below ``tol``, when the cost stops
+    decreasing (relative decrease below 1e-12), or, with ``cost_rtol > 0``, when the cost decreased
+    by less than ``cost_rtol`` (relative to the cost ``cost_window`` iterations before) per iteration on
+    average over the last ``cost_window`` iterations: the rule for problems on which Gauss-Newton
+    converges only linearly (large residuals, robust losses), where the step shrinks by a constant
+    factor per iteration and reaches ``tol`` only after many iterations that no longer change the
+    solution. Checked from iteration ``cost_window`` on, at every iteration.
 
     Returns the final state and an :class:`OptimizeInfo`.
     """
@@ -71,6 +81,10 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
         raise ValueError(f'invalid method "{method}" (valid: {", ".join(METHODS)})')
     if not (isinstance(max_iter, int) and max_iter >= 1):
         raise ValueError(f"optimize: expected max_iter an integer >= 1, got {max_iter!r}")
+    if not cost_rtol >= 0.0:
+        raise ValueError(f"optimize: expected cost_rtol >= 0, got {cost_rtol!r}")
+    if not (isinstance(cost_window, int) and cost_window >= 1):
+        raise ValueError(f"optimize: expected cost_window an integer >= 1, got {cost_window!r}")
     ne, cost = problem.linearize(state)
     history = [float(cost)]
     lam, nu = float(initial_damping), 2.0
@@ -135,6 +149,11 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
         if rel < 1e-12:
             reason, converged = "cost stopped decreasing", True
             break
+        if cost_rtol > 0.0 and len(history) > cost_window:
+            before = history[-1 - cost_window]
+            if before - history[-1] < cost_rtol * cost_window * max(abs(before), 1e-300):
+                reason, converged = f"cost decrease below {cost_rtol:g} per iteration", True
+                break
     info = OptimizeInfo(iterations=it, converged=converged, reason=reason, cost=float(cost),
                         step_norm=float(step), cost_history=history, normal_equations=ne)
     return state, info

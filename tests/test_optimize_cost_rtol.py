@@ -1,0 +1,58 @@
+"""The ``cost_rtol`` stop rule of estimators.graph.optimize on a problem that converges linearly by construction."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from estimators.graph import NormalEquations, optimize
+
+
+class _Halving:
+    """Cost ``0.5 |x|^2 + c0``; its normal equations claim twice the true curvature (as IRLS weights or a
+    neglected second-order term do), so every Gauss-Newton step goes half-way: ``x_k = x_0 / 2^k``."""
+
+    def __init__(self, c0: float) -> None:
+        self.c0 = c0
+
+    def cost(self, x: np.ndarray) -> float:
+        return 0.5 * float(x @ x) + self.c0
+
+    def linearize(self, x: np.ndarray) -> tuple[NormalEquations, float]:
+        ne = NormalEquations(x.size, 1, 0)
+        k = np.arange(x.size)
+        ne.add(k, x[:, None], J0=np.ones((x.size, 1, 1)))
+        ne.add_diag(k, np.ones((x.size, 1, 1)))
+        return ne, self.cost(x)
+
+    def retract(self, x: np.ndarray, dx: np.ndarray, dp: np.ndarray) -> np.ndarray:
+        return x + dx[:, 0]
+
+
+def test_cost_rtol_stops_at_the_first_window_below_the_rate() -> None:
+    prob, x0 = _Halving(c0=1.0), np.full(4, 1.0)
+    rtol, window = 1e-6, 5
+    # closed form: c_k = 2 / 4^k + 1; the rule fires at the first k >= window with
+    # c_{k-window} - c_k < rtol * window * c_{k-window}
+    c = [prob.cost(x0 / 2.0**k) for k in range(60)]
+    expected = next(k for k in range(window, 60) if c[k - window] - c[k] < rtol * window * c[k - window])
+    x, info = optimize(prob, x0, method="gn", max_iter=100, tol=1e-300, cost_rtol=rtol, cost_window=window)
+    assert info.converged and info.reason == "cost decrease below 1e-06 per iteration"
+    assert info.iterations == expected  # 13 here
+    np.testing.assert_allclose(info.cost_history, c[:expected + 1], rtol=1e-15)
+    np.testing.assert_allclose(x, x0 / 2.0**expected, rtol=1e-13)  # the block solve: 3e-15
+    # without the rule the step rule (tol) or the 1e-12 relative-decrease rule ends it, much later
+    _, off = optimize(prob, x0, method="gn", max_iter=100, tol=1e-300)
+    assert off.iterations > expected + 5 and off.reason == "cost stopped decreasing"
+    # Levenberg-Marquardt: the same rule (damping 1e-12 changes the steps by 1e-12)
+    _, lm = optimize(prob, x0, method="lm", max_iter=100, tol=1e-300, initial_damping=1e-12, cost_rtol=rtol,
+                     cost_window=window)
+    assert lm.iterations == expected
+
+
+def test_cost_rtol_arguments_checked() -> None:
+    prob = _Halving(c0=1.0)
+    with pytest.raises(ValueError, match="cost_rtol >= 0"):
+        optimize(prob, np.ones(2), cost_rtol=-1.0)
+    with pytest.raises(ValueError, match="cost_window an integer >= 1"):
+        optimize(prob, np.ones(2), cost_rtol=1e-6, cost_window=0)
