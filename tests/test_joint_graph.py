@@ -226,3 +226,68 @@ def test_horizontal_axis_scenario_graph_below_half_the_heading_oracle() -> None:
     graph = rmse_deg(JointGraphSmoother().run(rec).angle, tr.angle, remove_mean=True)
     # the issue's target: at most half the heading oracle; measured (22 s runs, seeds 0-2) 0.02 against 0.28 deg
     assert graph < 0.5 * oracle
+
+
+def _reference_normal_equations(prob, x: GraphState):
+    """The graph's normal equations built the plain way: every factor type's batch rows (factors/ batch kernels),
+    the chain rule by factors.imu.attach, robust weights by factors.robust, accumulated by the graph core's
+    NormalEquations.add (the independent reference of the fused kernels)."""
+    from estimators.graph import NormalEquations
+    from factors import imu as FI
+    from factors import joint as FJ
+    from factors.robust import robust_loss, robust_weight
+
+    ne = NormalEquations(prob.K, 6, 6)
+    pre = prob.preintegrate(x.b)
+    Rs = prob.sample_rotations(x, pre)
+    K, total, down = prob.K, 0.0, 0
+
+    def add(k, r, robust, J0=None, J1=None, Jp=None):
+        nonlocal total, down
+        e = np.sqrt(np.sum(r**2, axis=1))
+        mode = prob.p.robust if robust else "none"
+        total += float(robust_loss(e, mode, prob.kk).sum())
+        w = robust_weight(e, mode, prob.kk)
+        down += int(np.sum(w < 1.0))
+        ne.add(k, r, J0=J0, J1=J1, Jp=Jp, w=w)
+
+    for i in range(2):
+        _, _, D, J, var = pre[i]
+        r, Ja, Jb, Jq = FI.gyro_rows(_rows(x.R[:-1, i]), _rows(x.R[1:, i]), D, J, 1.0 / np.sqrt(var))
+        J0, J1, P = (np.zeros((K - 1, 3, 6)) for _ in range(3))
+        J0[:, :, 3 * i:3 * i + 3], J1[:, :, 3 * i:3 * i + 3], P[:, :, 3 * i:3 * i + 3] = Ja, Jb, Jq
+        add(np.arange(K - 1), r, False, J0, J1, P)
+        r, JR = FI.gravity_rows(Rs[i], prob.acc[i], prob.inv_acc[i])
+        Jk, Jq = FI.attach(JR, pre[i][0], pre[i][1])
+        J0, P = np.zeros((prob.n, 3, 6)), np.zeros((prob.n, 3, 6))
+        J0[:, :, 3 * i:3 * i + 3], P[:, :, 3 * i:3 * i + 3] = Jk, Jq
+        add(prob.kf, r, True, J0, Jp=P)
+    for u, v, inv in ((prob.u, prob.v, prob.inv_hinge), (prob.centre[0], prob.centre[1], prob.inv_centre)):
+        r, J1, J2 = FJ.agreement_rows(Rs[0], u, Rs[1], v, inv)
+        a1, p1 = FI.attach(J1, pre[0][0], pre[0][1])
+        a2, p2 = FI.attach(J2, pre[1][0], pre[1][1])
+        add(prob.kf, r, True, np.concatenate([a1, a2], axis=2), Jp=np.concatenate([p1, p2], axis=2))
+    for bt in prob._priors(x, True):
+        add(bt["k"], bt["r"], False, bt.get("J0"), Jp=bt.get("Jp"))
+    return ne, total, down
+
+
+def test_fused_kernels_equal_the_graph_core_accumulation() -> None:
+    rec = synthetic(n=203, seed=4)
+    rng = np.random.default_rng(7)
+    # accelerometer noise and a lever arm, so that Huber weights below 1 occur in every robust batch
+    rec = rec.replace(acc1=rec.acc1 + rng.normal(scale=1.5, size=(rec.n, 3)),
+                      acc2=rec.acc2 + rng.normal(scale=1.5, size=(rec.n, 3)))
+    prob, x0, _, _ = JointGraphSmoother(hinge_density=1e-3, lever1=(0.1, 0.0, 0.02), lever2=(-0.1, 0.01, 0.0),
+                                        keyframe_stride=4).prepare(rec)
+    x = prob.retract(x0, 0.02 * rng.normal(size=(prob.K, 6)), 0.01 * rng.normal(size=6))
+    ne, cost = prob.evaluate(x)
+    ref, ref_cost, down = _reference_normal_equations(prob, x)
+    assert down > 10  # rows beyond the Huber threshold (weights below 1) are part of the check
+    H, g = ne.dense()
+    Hr, gr = ref.dense()
+    # measured: H and g agree to 5e-16 of their largest entry (479 down-weighted rows), the cost exactly
+    np.testing.assert_allclose(H, Hr, rtol=1e-12, atol=1e-9 * np.abs(Hr).max())
+    np.testing.assert_allclose(g, gr, rtol=1e-12, atol=1e-9 * np.abs(gr).max())
+    assert cost == pytest.approx(ref_cost, rel=1e-13)
+    assert prob.evaluate(x, linearize=False)[1] == pytest.approx(cost, rel=1e-13)
