@@ -75,7 +75,7 @@ _CENTRE = ("auto", "on", "off")
 #: Iterations before each re-estimation of the densities (rig figures identical to 5 or to a converged solve)
 _ROUND_ITERATIONS = 3
 #: Iterations over which the ``cost_rtol`` rule averages the cost decrease
-_COST_WINDOW = 5
+_COST_WINDOW = 3
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -126,9 +126,11 @@ class JointGraphParams:
         Convergence: largest step component below ``tol``. Default 1e-8 (6e-7 deg).
     cost_rtol : float
         Convergence also when the cost decreases by less than ``cost_rtol`` (relative) per
-        iteration over the last 5 iterations (:func:`estimators.graph.optimize`). Default 1e-7: Gauss-Newton converges linearly on this
-        large-residual problem (motion accelerations, joint play), and past that point the angle moves
-        by less than 0.02 deg at any sample and 1e-5 deg in RMSE (rig trial 04, 15,000 samples).
+        iteration over the last 3 iterations (:func:`estimators.graph.optimize`). Default 1e-6:
+        Gauss-Newton converges linearly on this large-residual problem (motion accelerations, joint
+        play), and past that point no sample's angle moves by more than 1.2e-4 deg (simulation:
+        horizontal-axis, knee and finger scenarios) and no rig RMSE by more than 6e-5 deg (against
+        1e-7, and a converged solve 150 iterations on).
     solver : {"fast", "gtsam"}
         The compiled block solver (default) or gtsam's LM on the same graph (slow; cross-check).
     orientation : str
@@ -155,7 +157,7 @@ class JointGraphParams:
     heading_std: float = 1e-3
     max_iter: int = 50
     tol: float = 1e-8
-    cost_rtol: float = 1e-7
+    cost_rtol: float = 1e-6
     solver: str = "fast"
     orientation: str = "vqf6d"
     heading: dict[str, Any] = field(default_factory=dict)
