@@ -110,6 +110,7 @@ def residual_density(res: ArrayLike, dt: float, dof: int = 2) -> tuple[float, fl
     ``density / sqrt(dt)``, independent of the sampling rate. The density is at least
     :data:`DENSITY_FLOOR`.
     """
+    from scipy.fft import next_fast_len
     from scipy.stats import chi2
 
     a = np.asarray(res, dtype=float)
@@ -123,8 +124,10 @@ def residual_density(res: ArrayLike, dt: float, dof: int = 2) -> tuple[float, fl
     if not np.any(x):  # a constant (e.g. exactly zero) residual: no correlation time to measure
         return DENSITY_FLOOR, s, dt
     n = x.shape[0]
-    f = np.fft.rfft(x, n=2 * n, axis=0)
-    ac = np.fft.irfft(f * np.conj(f), axis=0)[:n].sum(axis=1)
+    # zero-padded to at least 2n - 1 (no circular wrap of the lags < n), a length with small prime factors
+    m = next_fast_len(2 * n, real=True)
+    f = np.fft.rfft(x, n=m, axis=0)
+    ac = np.fft.irfft(f * np.conj(f), n=m, axis=0)[:n].sum(axis=1)
     ac = ac / ac[0]
     neg = np.flatnonzero(ac <= 0.0)
     stop = int(neg[0]) if neg.size else n
