@@ -8,12 +8,17 @@ Run: ``python benchmarks/bench_joint_graph.py [--quick] [--shared PATH]``. Print
   their ratio, both timed here in the same process;
 - on synthetic raw recordings at 100 Hz (hinge motion, gyroscope bias and noise, accelerometer
   noise; orientations from vqf6d included): time at 10k, 100k and 360k samples (1 hour), the growth
-  exponent of the time with N, and the peak resident memory of the 1-hour run (child process).
+  exponent of the time with N, and the peak resident memory of each run (child process);
+- with ``--profile N``: where the time of one run on N synthetic samples goes, per stage (cProfile,
+  cumulative time of the stage's functions; compiled kernels are one call each, so the profiler's
+  overhead stays on the Python side).
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import pstats
 import resource
 import subprocess
 import sys
@@ -57,6 +62,49 @@ def _memory_child(n: int) -> None:
     print(f"{dt} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}")
 
 
+#: stages of a run: (label, functions as (file suffix, function name)); cumulative times, so nested entries
+#: (the heading smoother calls nothing below) are listed disjointly
+STAGES = [
+    ("vqf6d orientations (initial values)", [("imujoint/orientation.py", "orient")]),
+    ("heading smoother (initial heading)", [("estimators/heading_smoother.py", "run")]),
+    ("densities (residual scale and correlation)", [("factors/joint.py", "residual_density")]),
+    ("preintegration", [("factors/imu.py", "preintegrate")]),
+    ("gyroscope factors (kernel)", [("estimators/joint_graph_factors.py", "gyro_kernel")]),
+    ("gravity factors (kernel)", [("estimators/joint_graph_factors.py", "gravity_kernel")]),
+    ("hinge and joint-centre factors (kernel)", [("estimators/joint_graph_factors.py", "agreement_kernel")]),
+    ("priors (rows through NormalEquations.add), batch wrappers", [("estimators/joint_graph_factors.py", "evaluate"),
+                                                                   ("estimators/graph/normal_equations.py", "add")]),
+    ("block solve (graph core)", [("estimators/graph/blocks.py", "block_solve")]),
+    ("retract and model change", [("estimators/joint_graph_factors.py", "retract_rotations"),
+                                  ("estimators/graph/blocks.py", "quadratic_form")]),
+    ("marginals and the Estimate", [("estimators/joint_graph.py", "_estimate")]),
+]
+
+
+def profile(n: int) -> None:
+    """Per-stage times of one run on ``n`` synthetic samples (printed)."""
+    rec = raw_recording(n)
+    pr = cProfile.Profile()
+    t0 = time.perf_counter()
+    pr.enable()
+    est = JointGraphSmoother().run(rec)
+    pr.disable()
+    total = time.perf_counter() - t0
+    stats = pstats.Stats(pr).stats  # (file, line, name) -> (cc, nc, tt, ct, callers)
+    print(f"profile, N={n:,}: {total:.2f} s, {est.info['iterations']} iterations after the density rounds "
+          f"({est.info['reason']})")
+    print("| stage | s | share |\n|---|---|---|")
+    rest = total
+    for label, funcs in STAGES:
+        t = 0.0
+        for (fname, _, name), (_, _, tt, ct, _) in stats.items():
+            if name in {f for suffix, f in funcs if fname.endswith(suffix)}:
+                t += tt if name == "evaluate" else ct  # evaluate: own time (its kernels are listed apart)
+        rest -= t
+        print(f"| {label} | {t:.2f} | {100 * t / total:.0f} % |")
+    print(f"| other (numpy glue, checks) | {rest:.2f} | {100 * rest / total:.0f} % |")
+
+
 def rig(shared: str | None) -> list[tuple[str, int, float, float]]:
     """(trial, N, graph s, dfjimu s) for each rig trial."""
     from eval.rig import dfjimu_angle, trial_paths
@@ -81,10 +129,16 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="skip the 1-hour recording")
     ap.add_argument("--shared", default=None, help="shared directory (default: $IMUJOINT_SHARED or ../shared)")
+    ap.add_argument("--profile", type=int, default=None, metavar="N",
+                    help="only the per-stage profile of one run on N synthetic samples")
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child is not None:
         _memory_child(args.child)
+        return 0
+    if args.profile is not None:
+        JointGraphSmoother().run(raw_recording(500))  # compile the kernels first
+        profile(args.profile)
         return 0
     JointGraphSmoother().run(raw_recording(500))  # compile the kernels first
     print("rig trials (raw signals; vqf6d initial orientations included in the time):")

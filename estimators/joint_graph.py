@@ -46,6 +46,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -435,6 +436,56 @@ def _levers(rec: Recording, p: JointGraphParams) -> tuple[Array, Array] | None:
     return None
 
 
+@numba.njit(cache=True)
+def _sample_stds(R, kf, Rs1, Rs2, D1, J1, D2, J2, j2, X, XP, P):  # pragma: no cover - compiled
+    """Std (N,) of each sample's relative heading and hinge angle from the marginals (rad).
+
+    Both are linear in ``v = [dR1_k, dR2_k, db1, db2]`` (12) to first order, ``std = sqrt(a^T C a)`` with
+    ``C`` the covariance of ``v`` (``X[k]``, ``XP[k]``, ``P``). Relative heading ``e_z^T (R2 - R1)`` turns:
+    ``a = [-e_z^T R1_k, e_z^T R2_k, -e_z^T R1_i J1_i, e_z^T R2_i J2_i]``; hinge angle (about ``j2``):
+    ``c = [-(D1_i y)^T, (D2_i j2)^T, -(J1_i^T y)^T, (J2_i^T j2)^T]`` with ``y = R1_i^T R2_i j2``.
+    """
+    n = kf.shape[0]
+    out_a = np.empty(n)
+    out_c = np.empty(n)
+    a = np.empty(12)
+    c = np.empty(12)
+    y = np.empty(3)
+    w = np.empty(3)
+    for i in range(n):
+        k = kf[i]
+        for m in range(3):
+            w[m] = Rs2[i, m, 0] * j2[0] + Rs2[i, m, 1] * j2[1] + Rs2[i, m, 2] * j2[2]  # R2_i j2
+        for m in range(3):
+            y[m] = Rs1[i, 0, m] * w[0] + Rs1[i, 1, m] * w[1] + Rs1[i, 2, m] * w[2]  # R1_i^T R2_i j2
+        for m in range(3):
+            a[m] = -R[k, 0, 2, m]
+            a[3 + m] = R[k, 1, 2, m]
+            a[6 + m] = -(Rs1[i, 2, 0] * J1[i, 0, m] + Rs1[i, 2, 1] * J1[i, 1, m] + Rs1[i, 2, 2] * J1[i, 2, m])
+            a[9 + m] = Rs2[i, 2, 0] * J2[i, 0, m] + Rs2[i, 2, 1] * J2[i, 1, m] + Rs2[i, 2, 2] * J2[i, 2, m]
+            c[m] = -(D1[i, m, 0] * y[0] + D1[i, m, 1] * y[1] + D1[i, m, 2] * y[2])
+            c[3 + m] = D2[i, m, 0] * j2[0] + D2[i, m, 1] * j2[1] + D2[i, m, 2] * j2[2]
+            c[6 + m] = -(J1[i, 0, m] * y[0] + J1[i, 1, m] * y[1] + J1[i, 2, m] * y[2])
+            c[9 + m] = J2[i, 0, m] * j2[0] + J2[i, 1, m] * j2[1] + J2[i, 2, m] * j2[2]
+        for v, out in ((a, out_a), (c, out_c)):
+            q = 0.0
+            for r in range(6):
+                sx = 0.0
+                for t in range(6):
+                    sx += X[k, r, t] * v[t]
+                sp = 0.0
+                for t in range(6):
+                    sp += XP[k, r, t] * v[6 + t]
+                q += v[r] * (sx + 2.0 * sp)
+            for r in range(6):
+                sp = 0.0
+                for t in range(6):
+                    sp += P[r, t] * v[6 + t]
+                q += v[6 + r] * sp
+            out[i] = math.sqrt(max(q, 0.0))
+    return out_a, out_c
+
+
 class JointGraphSmoother:
     """Batch smoother of both orientations, both gyroscope biases and the hinge from raw IMU signals.
 
@@ -579,30 +630,8 @@ class JointGraphSmoother:
         angle = joint_angle(q1g, q2g, j1, j2)
         delta = Q.wrap_to_pi(heading_difference(q1g, oriented.quat1) - heading_difference(q2g, oriented.quat2))
         cov = ne.marginals()
-        kf = prob.kf
-        X, XP = cov.x[kf], cov.xp[kf]
-
-        def var(v: Array) -> Array:  # v (N, 12) over [dR1_k, dR2_k, db1, db2]
-            vx, vp = v[:, :6], v[:, 6:]
-            q = np.einsum("ni,nij,nj->n", vx, X, vx) + 2.0 * np.einsum("ni,nij,nj->n", vx, XP, vp) \
-                + np.einsum("ni,ij,nj->n", vp, cov.p, vp)
-            return np.sqrt(np.maximum(q, 0.0))
-
-        ez = np.array([0.0, 0.0, 1.0])
-        # linear maps of [dR1_k, dR2_k, db1, db2] onto the relative heading and the hinge angle
-        Rk = [x.R[kf, i] for i in range(2)]
-        a = np.zeros((rec.n, 12))
-        a[:, 0:3] = -np.einsum("j,njk->nk", ez, Rk[0])
-        a[:, 3:6] = np.einsum("j,njk->nk", ez, Rk[1])
-        a[:, 6:9] = -np.einsum("j,njk,nkl->nl", ez, Rs[0], pre[0][1])
-        a[:, 9:12] = np.einsum("j,njk,nkl->nl", ez, Rs[1], pre[1][1])
-        M21 = np.einsum("nji,njk->nik", Rs[1], Rs[0])  # R2^T R1
-        c = np.zeros((rec.n, 12))
-        c[:, 0:3] = -np.einsum("j,njk,nlk->nl", j2, M21, pre[0][0])  # -j2^T R2^T R1 D1^T
-        c[:, 3:6] = np.einsum("j,nkj->nk", j2, pre[1][0])  # j2^T D2^T
-        c[:, 6:9] = -np.einsum("j,njk,nkl->nl", j2, M21, pre[0][1])
-        c[:, 9:12] = np.einsum("j,njk->nk", j2, pre[1][1])
-        delta_std, angle_std = var(a), var(c)
+        delta_std, angle_std = _sample_stds(x.R, prob.kf, Rs[0], Rs[1], pre[0][0], pre[0][1], pre[1][0], pre[1][1],
+                                            np.asarray(j2, dtype=float), cov.x, cov.xp, cov.p)
         bias_std = np.sqrt(np.diag(cov.p))
         info = {"method": self.name, "params": dataclasses.asdict(self.params), **sinfo,
                 "bias1": x.b[:3].copy(), "bias2": x.b[3:].copy(), "bias_std": bias_std, "angle_std": angle_std,
