@@ -144,19 +144,23 @@ def gyro_row(Ra, Rb, D, J, inv_sigma, r, Ja, Jb, Jp):  # pragma: no cover - comp
     ``Ra``, ``Rb`` (3, 3) keyframe orientations, ``D``, ``J`` (3, 3) the preintegrated rotation and its
     bias Jacobian, ``inv_sigma`` float; written into ``r``, ``Ja``, ``Jb``, ``Jp`` (right perturbations).
     """
-    E = so3.mtm(D, so3.mtm(Ra, Rb))
-    e = so3.log(E)
-    Ji = so3.jr_inv(e)
-    A = so3.mtm(Rb, Ra)
-    B = so3.mtm(E, J)
-    for a in range(3):
-        r[a] = e[a] * inv_sigma
+    T = np.empty((3, 3))
+    E = np.empty((3, 3))
+    so3.mtm_to(Ra, Rb, T)  # Ra^T Rb
+    so3.mtm_to(D, T, E)  # E = D^T Ra^T Rb
+    so3.log_to(E, r)
+    so3.jr_inv_to(r, Jb)  # Jr^-1(e); dr/dRb = Jr^-1(e) / sigma
+    for a in range(3):  # dr/dRa = -Jr^-1(e) Rb^T Ra / sigma = -Jr^-1(e) T^T / sigma
         for c in range(3):
-            Jb[a, c] = Ji[a, c] * inv_sigma
+            Ja[a, c] = -(Jb[a, 0] * T[c, 0] + Jb[a, 1] * T[c, 1] + Jb[a, 2] * T[c, 2]) * inv_sigma
+    so3.mtm_to(E, J, T)  # dr/db = -Jr^-1(e) E^T J / sigma
     for a in range(3):
         for c in range(3):
-            Ja[a, c] = -(Jb[a, 0] * A[0, c] + Jb[a, 1] * A[1, c] + Jb[a, 2] * A[2, c])
-            Jp[a, c] = -(Jb[a, 0] * B[0, c] + Jb[a, 1] * B[1, c] + Jb[a, 2] * B[2, c])
+            Jp[a, c] = -(Jb[a, 0] * T[0, c] + Jb[a, 1] * T[1, c] + Jb[a, 2] * T[2, c]) * inv_sigma
+    for a in range(3):
+        r[a] *= inv_sigma
+        for c in range(3):
+            Jb[a, c] *= inv_sigma
 
 
 @numba.njit(cache=True)

@@ -19,7 +19,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["skew", "exp", "log", "jr", "jr_inv", "exp_jr", "exp_rows", "mm", "mm_to", "mtm", "mmt"]
+__all__ = ["skew", "exp", "log", "jr", "jr_inv", "exp_jr", "exp_rows", "mm", "mm_to", "mtm", "mtm_to", "log_to", "jr_inv_to", "mmt"]
 
 Array = NDArray[np.float64]
 
@@ -41,12 +41,18 @@ def mm(A, B):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, inline="always")
-def mtm(A, B):  # pragma: no cover - compiled
-    """``A^T @ B`` of 3x3 matrices."""
-    C = np.empty((3, 3))
+def mtm_to(A, B, C):  # pragma: no cover - compiled
+    """``C = A^T @ B`` of 3x3 matrices, written into ``C`` (no allocation; ``C`` must not alias ``A`` or ``B``)."""
     for i in range(3):
         for j in range(3):
             C[i, j] = A[0, i] * B[0, j] + A[1, i] * B[1, j] + A[2, i] * B[2, j]
+
+
+@numba.njit(cache=True, inline="always")
+def mtm(A, B):  # pragma: no cover - compiled
+    """``A^T @ B`` of 3x3 matrices."""
+    C = np.empty((3, 3))
+    mtm_to(A, B, C)
     return C
 
 
@@ -84,17 +90,17 @@ def exp(p):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def log(R):  # pragma: no cover - compiled
-    """Rotation vector (3,) rad of the rotation matrix ``R`` (angle in [0, pi])."""
+def log_to(R, out):  # pragma: no cover - compiled
+    """Rotation vector of the rotation matrix ``R`` (angle in [0, pi]), written into ``out`` (3,)."""
     tr = R[0, 0] + R[1, 1] + R[2, 2]
     c = min(1.0, max(-1.0, 0.5 * (tr - 1.0)))
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    s = 0.5 * math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    v0, v1, v2 = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]
+    s = 0.5 * math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
     th = math.atan2(s, c)
-    if th < 1e-6:
-        return 0.5 * (1.0 + th * th / 6.0) * v
     if th < math.pi - 1e-4:
-        return (0.5 * th / s) * v
+        f = 0.5 * (1.0 + th * th / 6.0) if th < 1e-6 else 0.5 * th / s
+        out[0], out[1], out[2] = f * v0, f * v1, f * v2
+        return
     # near pi: the axis from the symmetric part, signed by the antisymmetric part
     B = 0.5 * (R + R.T) - c * np.eye(3)
     i = 0
@@ -102,9 +108,19 @@ def log(R):  # pragma: no cover - compiled
         if B[j, j] > B[i, i]:
             i = j
     ax = B[:, i] / math.sqrt(max(B[i, i], 1e-300))
-    if ax[0] * v[0] + ax[1] * v[1] + ax[2] * v[2] < 0.0:
+    if ax[0] * v0 + ax[1] * v1 + ax[2] * v2 < 0.0:
         ax = -ax
-    return th * ax / math.sqrt(ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2])
+    nrm = math.sqrt(ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2])
+    for j in range(3):
+        out[j] = th * ax[j] / nrm
+
+
+@numba.njit(cache=True)
+def log(R):  # pragma: no cover - compiled
+    """Rotation vector (3,) rad of the rotation matrix ``R`` (angle in [0, pi])."""
+    out = np.empty(3)
+    log_to(R, out)
+    return out
 
 
 @numba.njit(cache=True)
@@ -140,14 +156,31 @@ def jr(p):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def jr_inv(p):  # pragma: no cover - compiled
-    """Inverse right Jacobian (3, 3) of ``Exp`` at ``p`` (3,) (the right Jacobian of ``Log``)."""
+def jr_inv_to(p, out):  # pragma: no cover - compiled
+    """Inverse right Jacobian of ``Exp`` at ``p`` (3,) (the right Jacobian of ``Log``), written into ``out`` (3, 3):
+    ``I + K / 2 + (1 / th^2 - (1 + cos th) / (2 th sin th)) K^2`` with ``K = [p]x``, ``K^2 = p p^T - th^2 I``
+    (series ``1 / 12`` below 1e-6)."""
     th2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
     th = math.sqrt(th2)
-    K = skew(p)
-    if th < 1e-6:
-        return np.eye(3) + 0.5 * K + mm(K, K) / 12.0
-    return np.eye(3) + 0.5 * K + (1.0 / th2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))) * mm(K, K)
+    f = 1.0 / 12.0 if th < 1e-6 else 1.0 / th2 - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))
+    p0, p1, p2 = 0.5 * p[0], 0.5 * p[1], 0.5 * p[2]
+    for a in range(3):
+        for c in range(3):
+            out[a, c] = f * (p[a] * p[c] - (th2 if a == c else 0.0)) + (1.0 if a == c else 0.0)
+    out[0, 1] -= p2
+    out[0, 2] += p1
+    out[1, 0] += p2
+    out[1, 2] -= p0
+    out[2, 0] -= p1
+    out[2, 1] += p0
+
+
+@numba.njit(cache=True)
+def jr_inv(p):  # pragma: no cover - compiled
+    """Inverse right Jacobian (3, 3) of ``Exp`` at ``p`` (3,) (the right Jacobian of ``Log``)."""
+    out = np.empty((3, 3))
+    jr_inv_to(p, out)
+    return out
 
 
 @numba.njit(cache=True)
