@@ -22,14 +22,16 @@ factor's column groups only) while the keyframe stays the same and flushed into 
 
 A new per-sample factor type is a kernel of a dozen lines: loop over the samples, form ``R_i`` with
 :func:`factors.so3.mm_to`, call its row function, attach with :func:`factors.imu.attach_row` into the
-columns of its groups, :func:`add_rows`, and :func:`flush` at each keyframe change.
+columns of its groups, :func:`row_loss`, :func:`add_rows`, and :func:`enter_keyframe` (which flushes the
+local block at each keyframe change).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
 
 import numba
 import numpy as np
@@ -43,7 +45,7 @@ from factors.robust import loss_weight, robust_loss, robust_weight
 from .graph import NormalEquations
 
 __all__ = ["Point", "FactorBatch", "GyroBatch", "GravityBatch", "AgreementBatch", "RowsBatch", "add_rows", "flush",
-           "gyro_kernel", "gravity_kernel", "agreement_kernel", "retract_rotations"]
+           "row_loss", "enter_keyframe", "gyro_kernel", "gravity_kernel", "agreement_kernel", "retract_rotations"]
 
 Array = NDArray[np.float64]
 
@@ -72,7 +74,8 @@ def add_rows(L, lg, A, r, w, groups):  # pragma: no cover - compiled
 
 @numba.njit(cache=True)
 def flush(L, lg, k, Hd, Hb, Hpp, gx, gp):  # pragma: no cover - compiled
-    """Add the local block (upper triangle of ``L`` (12, 12), ``lg`` (12,)) of keyframe ``k`` into ``H``, ``g``; zero it."""
+    """Add the local block (upper triangle of ``L`` (12, 12), ``lg`` (12,)) of keyframe ``k`` into ``H``, ``g``;
+    zero it."""
     for a in range(NCOL):
         for b in range(a, NCOL):
             v = L[a, b]
@@ -94,6 +97,21 @@ def flush(L, lg, k, Hd, Hb, Hpp, gx, gp):  # pragma: no cover - compiled
         else:
             gp[a - 6] += lg[a]
         lg[a] = 0.0
+
+
+@numba.njit(cache=True)
+def row_loss(r, code, kk):  # pragma: no cover - compiled
+    """``(rho, w)`` of the robust loss ``code`` (threshold ``kk``) at the norm of the whitened residual ``r`` (3,)."""
+    return loss_weight(math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]), code, kk)
+
+
+@numba.njit(cache=True)
+def enter_keyframe(k, kcur, L, lg, Hd, Hb, Hpp, gx, gp):  # pragma: no cover - compiled
+    """Flush the local block of keyframe ``kcur`` (if any, :func:`flush`) when the next row is at ``k != kcur``;
+    returns ``k`` (``k = -1`` flushes at the end)."""
+    if k != kcur and kcur >= 0:
+        flush(L, lg, kcur, Hd, Hb, Hpp, gx, gp)
+    return k
 
 
 @numba.njit(cache=True)
@@ -153,31 +171,24 @@ def gravity_kernel(R, s, dR, Jb, kf, f, inv_sigma, code, kk, Hd, Hb, Hpp, gx, gp
     Ri = np.empty((3, 3))
     r = np.empty(3)
     JR = np.empty((3, 3))
-    A = np.zeros((3, NCOL))
-    L = np.zeros((NCOL, NCOL))
-    lg = np.zeros(NCOL)
+    A, L, lg = np.zeros((3, NCOL)), np.zeros((NCOL, NCOL)), np.zeros(NCOL)
     groups = np.array([s, 2 + s])
     o, op = 3 * s, 6 + 3 * s
-    cost = 0.0
-    kcur = -1
+    cost, kcur = 0.0, -1
     for i in range(n):
         if inv_sigma[i] == 0.0:
             continue
         k = kf[i]
         so3.mm_to(R[k, s], dR[i], Ri)
         gravity_row(Ri, f[i], inv_sigma[i], r, JR)
-        rho, w = loss_weight(math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]), code, kk)
+        rho, w = row_loss(r, code, kk)
         cost += rho
         if not want:
             continue
-        if k != kcur:
-            if kcur >= 0:
-                flush(L, lg, kcur, Hd, Hb, Hpp, gx, gp)
-            kcur = k
+        kcur = enter_keyframe(k, kcur, L, lg, Hd, Hb, Hpp, gx, gp)
         attach_row(JR, dR[i], Jb[i], A[:, o:o + 3], A[:, op:op + 3])
         add_rows(L, lg, A, r, w, groups)
-    if want and kcur >= 0:
-        flush(L, lg, kcur, Hd, Hb, Hpp, gx, gp)
+    enter_keyframe(-1, kcur, L, lg, Hd, Hb, Hpp, gx, gp)
     return cost
 
 
@@ -195,12 +206,9 @@ def agreement_kernel(R, dR1, Jb1, dR2, Jb2, kf, u, v, inv_sigma, code, kk, Hd, H
     r = np.empty(3)
     J1 = np.empty((3, 3))
     J2 = np.empty((3, 3))
-    A = np.zeros((3, NCOL))
-    L = np.zeros((NCOL, NCOL))
-    lg = np.zeros(NCOL)
+    A, L, lg = np.zeros((3, NCOL)), np.zeros((NCOL, NCOL)), np.zeros(NCOL)
     groups = np.array([0, 1, 2, 3])
-    cost = 0.0
-    kcur = -1
+    cost, kcur = 0.0, -1
     for i in range(n):
         if inv_sigma[i] == 0.0:
             continue
@@ -208,19 +216,15 @@ def agreement_kernel(R, dR1, Jb1, dR2, Jb2, kf, u, v, inv_sigma, code, kk, Hd, H
         so3.mm_to(R[k, 0], dR1[i], R1)
         so3.mm_to(R[k, 1], dR2[i], R2)
         agreement_row(R1, u[i], R2, v[i], inv_sigma[i], r, J1, J2)
-        rho, w = loss_weight(math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]), code, kk)
+        rho, w = row_loss(r, code, kk)
         cost += rho
         if not want:
             continue
-        if k != kcur:
-            if kcur >= 0:
-                flush(L, lg, kcur, Hd, Hb, Hpp, gx, gp)
-            kcur = k
+        kcur = enter_keyframe(k, kcur, L, lg, Hd, Hb, Hpp, gx, gp)
         attach_row(J1, dR1[i], Jb1[i], A[:, 0:3], A[:, 6:9])
         attach_row(J2, dR2[i], Jb2[i], A[:, 3:6], A[:, 9:12])
         add_rows(L, lg, A, r, w, groups)
-    if want and kcur >= 0:
-        flush(L, lg, kcur, Hd, Hb, Hpp, gx, gp)
+    enter_keyframe(-1, kcur, L, lg, Hd, Hb, Hpp, gx, gp)
     return cost
 
 
