@@ -6,9 +6,12 @@
     Process models of ``delta``: random walk and constant velocity (drift rate).
 :mod:`factors.odometry`
     Gyroscope odometry of ``delta`` and the inclination weighting of the hinge factor.
+:mod:`factors.imu`, :mod:`factors.joint`, :mod:`factors.prior`
+    Raw-IMU factors on rotations: gyroscope preintegration, gravity direction, the two sensors'
+    agreement (hinge axis, joint centre), rotation priors; registered by :mod:`factors.raw_specs`.
 """
 
-from . import drift, hinge, odometry, registry, robust, rows, tilt
+from . import drift, hinge, odometry, raw_specs, registry, robust, rows, tilt
 from .drift import (
     DRIFT_MODELS,
     Q_DELTA_DEFAULT,
@@ -35,7 +38,7 @@ from .odometry import heading_increments, odometry_offset, odometry_path, tilt_s
 from .registry import FACTORS
 
 __all__ = [
-    "drift", "hinge", "registry", "robust", "rows", "tilt", "FACTORS",
+    "drift", "hinge", "raw_specs", "registry", "robust", "rows", "tilt", "FACTORS",
     "DRIFT_MODELS", "Q_DELTA_DEFAULT", "Q_RATE_DEFAULT", "ROBUST_LOSSES",
     "constant_velocity_factor", "constant_velocity_jacobian_factor", "drift_custom_factor", "process_model",
     "random_walk_factor", "random_walk_factor_rot2", "state_prior_factor", "hinge_custom_factor",
