@@ -98,7 +98,7 @@ def check_factor(spec: FactorSpec, n: int = 5, seed: int = 0) -> None:
                     and np.linalg.det(x) > 0, f"{spec.name}: a rot3 variable must be a rotation matrix"
         r, Js = spec.residual(data, *xs)
         assert len(Js) == len(xs), f"{spec.name}: {len(Js)} Jacobians for {len(xs)} variables"
-        for i, (x, J, kind) in enumerate(zip(xs, Js, spec.kinds)):
+        for i, (J, kind) in enumerate(zip(Js, spec.kinds)):
             num = np.zeros_like(J)
             for a in range(spec.dims[i]):
                 h = np.zeros(spec.dims[i])
