@@ -8,7 +8,8 @@ Run: ``python benchmarks/bench_joint_graph.py [--quick] [--shared PATH]``. Print
   their ratio, both timed here in the same process;
 - on synthetic raw recordings at 100 Hz (hinge motion, gyroscope bias and noise, accelerometer
   noise; orientations from vqf6d included): time at 10k, 100k and 360k samples (1 hour), the growth
-  exponent of the time with N, and the peak resident memory of each run (child process);
+  exponent of the time with N, and the peak resident memory of each run (child process; the time
+  after one 500-sample run that loads the compiled kernels from numba's cache, 1-2 s);
 - with ``--profile N``: where the time of one run on N synthetic samples goes, per stage (cProfile,
   cumulative time of the stage's functions; compiled kernels are one call each, so the profiler's
   overhead stays on the Python side).
@@ -55,6 +56,7 @@ def raw_recording(n: int, seed: int = 0) -> Recording:
 
 
 def _memory_child(n: int) -> None:
+    JointGraphSmoother().run(raw_recording(500))  # load the compiled kernels from numba's cache first
     rec = raw_recording(n)
     t0 = time.perf_counter()
     JointGraphSmoother().run(rec)
