@@ -16,13 +16,13 @@ the cost alone.
 Variables of the joint graph: ``x_k = [dR1_k, dR2_k]`` (6) per keyframe, ``p = [b1, b2]`` (6). A
 per-sample factor acts on the orientation ``R_i = R_k D_i(b)`` of sample ``i`` (keyframe ``k``,
 gyroscope integrated since it, :func:`factors.imu.preintegrate`), so its Jacobian has the columns
-``[dR1_k, dR2_k, db1, db2]`` (groups 0-3 of 3 columns) by the chain rule of
+``[dR1_k, dR2_k, db1, db2]`` (columns 0-11) by the chain rule of
 :func:`factors.imu.attach_row`. Its ``J^T J`` is summed in a local 12 x 12 block (upper triangle, the
-factor's column groups only) while the keyframe stays the same and flushed into ``H`` when it changes.
+factor's columns only) while the keyframe stays the same and flushed into ``H`` when it changes.
 
 A new per-sample factor type is a kernel of a dozen lines: loop over the samples, form ``R_i`` with
 :func:`factors.so3.mm_to`, call its row function, attach with :func:`factors.imu.attach_row` into the
-columns of its groups, :func:`row_loss`, :func:`add_rows`, and :func:`enter_keyframe` (which flushes the
+columns it touches, :func:`row_loss`, :func:`add_rows`, and :func:`enter_keyframe` (which flushes the
 local block at each keyframe change).
 """
 
@@ -53,34 +53,32 @@ Array = NDArray[np.float64]
 NCOL = 12
 
 
-@numba.njit(cache=True)
-def add_rows(L, lg, A, r, w, groups):  # pragma: no cover - compiled
-    """``L += w A^T A`` (upper triangle) and ``lg += w A^T r`` over the column ``groups`` of ``A`` (nr, 12)."""
-    nr = r.shape[0]
-    ng = groups.shape[0]
-    for q in range(nr):
+@numba.njit(cache=True, inline="always")
+def add_rows(L, lg, A, r, w, cols):  # pragma: no cover - compiled
+    """``L += w A^T A`` (upper triangle) and ``lg += w A^T r`` over the columns ``cols`` (ascending) of ``A``
+    (nr, 12)."""
+    nc = cols.shape[0]
+    for q in range(A.shape[0]):
         wr = w * r[q]
-        for ia in range(ng):
-            ca0 = 3 * groups[ia]
-            for a in range(3):
-                ca = ca0 + a
-                wa = w * A[q, ca]
-                lg[ca] += A[q, ca] * wr
-                for ib in range(ia, ng):
-                    cb0 = 3 * groups[ib]
-                    for b in range(a if ib == ia else 0, 3):
-                        L[ca, cb0 + b] += wa * A[q, cb0 + b]
+        for ia in range(nc):
+            ca = cols[ia]
+            wa = w * A[q, ca]
+            lg[ca] += A[q, ca] * wr
+            for ib in range(ia, nc):
+                cb = cols[ib]
+                L[ca, cb] += wa * A[q, cb]
 
 
-@numba.njit(cache=True)
-def flush(L, lg, k, Hd, Hb, Hpp, gx, gp):  # pragma: no cover - compiled
-    """Add the local block (upper triangle of ``L`` (12, 12), ``lg`` (12,)) of keyframe ``k`` into ``H``, ``g``;
-    zero it."""
-    for a in range(NCOL):
-        for b in range(a, NCOL):
+@numba.njit(cache=True, inline="always")
+def flush(L, lg, cols, k, Hd, Hb, Hpp, gx, gp):  # pragma: no cover - compiled
+    """Add the local block (upper triangle of ``L`` (12, 12), ``lg`` (12,), nonzero in the columns ``cols`` only)
+    of keyframe ``k`` into ``H``, ``g``; zero it."""
+    nc = cols.shape[0]
+    for ia in range(nc):
+        a = cols[ia]
+        for ib in range(ia, nc):
+            b = cols[ib]
             v = L[a, b]
-            if v == 0.0:
-                continue
             L[a, b] = 0.0
             if b < 6:
                 Hd[k, a, b] += v
@@ -99,22 +97,22 @@ def flush(L, lg, k, Hd, Hb, Hpp, gx, gp):  # pragma: no cover - compiled
         lg[a] = 0.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def row_loss(r, code, kk):  # pragma: no cover - compiled
     """``(rho, w)`` of the robust loss ``code`` (threshold ``kk``) at the norm of the whitened residual ``r`` (3,)."""
     return loss_weight(math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]), code, kk)
 
 
-@numba.njit(cache=True)
-def enter_keyframe(k, kcur, L, lg, Hd, Hb, Hpp, gx, gp):  # pragma: no cover - compiled
+@numba.njit(cache=True, inline="always")
+def enter_keyframe(k, kcur, L, lg, cols, Hd, Hb, Hpp, gx, gp):  # pragma: no cover - compiled
     """Flush the local block of keyframe ``kcur`` (if any, :func:`flush`) when the next row is at ``k != kcur``;
     returns ``k`` (``k = -1`` flushes at the end)."""
     if k != kcur and kcur >= 0:
-        flush(L, lg, kcur, Hd, Hb, Hpp, gx, gp)
+        flush(L, lg, cols, kcur, Hd, Hb, Hpp, gx, gp)
     return k
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _add_atb(A, B, w, out, oi, oj):  # pragma: no cover - compiled
     """``out[oi:oi+3, oj:oj+3] += w A^T B`` (A, B (3, 3))."""
     for a in range(3):
@@ -122,7 +120,7 @@ def _add_atb(A, B, w, out, oi, oj):  # pragma: no cover - compiled
             out[oi + a, oj + b] += w * (A[0, a] * B[0, b] + A[1, a] * B[1, b] + A[2, a] * B[2, b])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _add_atr(A, r, out, oi):  # pragma: no cover - compiled
     for a in range(3):
         out[oi + a] += A[0, a] * r[0] + A[1, a] * r[1] + A[2, a] * r[2]
@@ -172,7 +170,7 @@ def gravity_kernel(R, s, dR, Jb, kf, f, inv_sigma, code, kk, Hd, Hb, Hpp, gx, gp
     r = np.empty(3)
     JR = np.empty((3, 3))
     A, L, lg = np.zeros((3, NCOL)), np.zeros((NCOL, NCOL)), np.zeros(NCOL)
-    groups = np.array([s, 2 + s])
+    cols = np.array([3 * s, 3 * s + 1, 3 * s + 2, 6 + 3 * s, 7 + 3 * s, 8 + 3 * s])
     o, op = 3 * s, 6 + 3 * s
     cost, kcur = 0.0, -1
     for i in range(n):
@@ -185,10 +183,10 @@ def gravity_kernel(R, s, dR, Jb, kf, f, inv_sigma, code, kk, Hd, Hb, Hpp, gx, gp
         cost += rho
         if not want:
             continue
-        kcur = enter_keyframe(k, kcur, L, lg, Hd, Hb, Hpp, gx, gp)
+        kcur = enter_keyframe(k, kcur, L, lg, cols, Hd, Hb, Hpp, gx, gp)
         attach_row(JR, dR[i], Jb[i], A[:, o:o + 3], A[:, op:op + 3])
-        add_rows(L, lg, A, r, w, groups)
-    enter_keyframe(-1, kcur, L, lg, Hd, Hb, Hpp, gx, gp)
+        add_rows(L, lg, A, r, w, cols)
+    enter_keyframe(-1, kcur, L, lg, cols, Hd, Hb, Hpp, gx, gp)
     return cost
 
 
@@ -207,7 +205,7 @@ def agreement_kernel(R, dR1, Jb1, dR2, Jb2, kf, u, v, inv_sigma, code, kk, Hd, H
     J1 = np.empty((3, 3))
     J2 = np.empty((3, 3))
     A, L, lg = np.zeros((3, NCOL)), np.zeros((NCOL, NCOL)), np.zeros(NCOL)
-    groups = np.array([0, 1, 2, 3])
+    cols = np.arange(NCOL)
     cost, kcur = 0.0, -1
     for i in range(n):
         if inv_sigma[i] == 0.0:
@@ -220,11 +218,11 @@ def agreement_kernel(R, dR1, Jb1, dR2, Jb2, kf, u, v, inv_sigma, code, kk, Hd, H
         cost += rho
         if not want:
             continue
-        kcur = enter_keyframe(k, kcur, L, lg, Hd, Hb, Hpp, gx, gp)
+        kcur = enter_keyframe(k, kcur, L, lg, cols, Hd, Hb, Hpp, gx, gp)
         attach_row(J1, dR1[i], Jb1[i], A[:, 0:3], A[:, 6:9])
         attach_row(J2, dR2[i], Jb2[i], A[:, 3:6], A[:, 9:12])
-        add_rows(L, lg, A, r, w, groups)
-    enter_keyframe(-1, kcur, L, lg, Hd, Hb, Hpp, gx, gp)
+        add_rows(L, lg, A, r, w, cols)
+    enter_keyframe(-1, kcur, L, lg, cols, Hd, Hb, Hpp, gx, gp)
     return cost
 
 

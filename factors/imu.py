@@ -137,7 +137,7 @@ def preintegrate(gyr, dt, bias, stride, gyro_var, gap_var):  # pragma: no cover 
     return dR, Jb, D, J, var
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def gyro_row(Ra, Rb, D, J, inv_sigma, r, Ja, Jb, Jp):  # pragma: no cover - compiled
     """One gyroscope factor: ``r = Log(D^T Ra^T Rb) * inv_sigma`` (3,) and ``dr/dRa``, ``dr/dRb``, ``dr/db`` (3, 3).
 
@@ -179,7 +179,7 @@ def gyro_rows(Ra, Rb, D, J, inv_sigma):  # pragma: no cover - compiled
     return r, Ja, Jbb, Jp
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def gravity_row(R, f, inv_sigma, r, JR):  # pragma: no cover - compiled
     """One gravity-direction factor: ``r = (R^T e_z - f/|f|) * inv_sigma`` (3,) and ``dr/dR`` (3, 3).
 
@@ -214,7 +214,7 @@ def gravity_rows(R, f, inv_sigma):  # pragma: no cover - compiled
     return r, JR
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def attach_row(JR, dR, Jb, Jk, Jp):  # pragma: no cover - compiled
     """Chain rule of ``R_i = R_k D_i(b)`` for one factor: ``Jk = JR D_i^T``, ``Jp = JR J_i`` ((m, 3) each, written).
 

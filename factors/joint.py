@@ -39,7 +39,7 @@ __all__ = ["agreement_row", "agreement_rows", "joint_centre_vectors", "residual_
 Array = NDArray[np.float64]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def agreement_row(R1, u, R2, v, inv_sigma, r, J1, J2):  # pragma: no cover - compiled
     """One agreement factor: ``r = (R1 u - R2 v) * inv_sigma`` (3,) and ``dr/dR1``, ``dr/dR2`` (3, 3).
 
