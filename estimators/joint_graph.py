@@ -77,6 +77,11 @@ _CENTRE = ("auto", "on", "off")
 _ROUND_ITERATIONS = 3
 #: Iterations over which the ``cost_rtol`` rule averages the cost decrease
 _COST_WINDOW = 3
+#: Initial Levenberg-Marquardt damping (relative to diag H). Small: the chain's low-frequency modes (many
+#: keyframes turning together) have a curvature far below each keyframe's diagonal, so a damping of 1e-8
+#: already shortened their steps and the decrease grew for 5 iterations at an hour of data (12 iterations,
+#: against 3 with 1e-12); the full Gauss-Newton step is accepted nearly always here
+_INITIAL_DAMPING = 1e-12
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -583,7 +588,7 @@ class JointGraphSmoother:
             x = x0
             for _ in range(p.density_rounds):  # a few iterations suffice to re-estimate the densities
                 x, _ = optimize(prob, x, max_iter=min(_ROUND_ITERATIONS, p.max_iter), tol=p.tol, method="lm",
-                                initial_damping=1e-8)
+                                initial_damping=_INITIAL_DAMPING)
                 self._reestimate(prob, x, chosen)
             x, ne, sinfo = self._solve(prob, x)
         return self._estimate(rec, oriented, prob, x, ne, chosen, sinfo, t0, t_init)
@@ -591,8 +596,7 @@ class JointGraphSmoother:
     def _solve(self, prob: JointGraphProblem, x: GraphState) -> tuple[GraphState, NormalEquations, dict[str, Any]]:
         """:func:`estimators.graph.optimize` to convergence (``tol`` or the ``cost_rtol`` rule)."""
         p = self.params
-        # the full Gauss-Newton step is accepted nearly always here: start LM with little damping
-        x, oi = optimize(prob, x, max_iter=p.max_iter, tol=p.tol, method="lm", initial_damping=1e-8,
+        x, oi = optimize(prob, x, max_iter=p.max_iter, tol=p.tol, method="lm", initial_damping=_INITIAL_DAMPING,
                          cost_rtol=p.cost_rtol, cost_window=_COST_WINDOW)
         return x, oi.normal_equations, {"iterations": oi.iterations, "converged": oi.converged, "reason": oi.reason,
                                         "cost": oi.cost, "cost_history": oi.cost_history}
