@@ -10,6 +10,10 @@ Run: ``python benchmarks/bench_joint_graph.py [--quick] [--shared PATH]``. Print
   noise; orientations from vqf6d included): time at 10k, 100k and 360k samples (1 hour), the growth
   exponent of the time with N, and the peak resident memory of each run (child process; the time
   after one 500-sample run that loads the compiled kernels from numba's cache, 1-2 s);
+- the load average before and after (``os.getloadavg``). dfjimu's MAP-acc runs its Gauss-Newton loop
+  on OpenMP threads (all cores by default): on a loaded machine those threads wait for each other and
+  its speed drops by up to 25x, so ratios are only comparable at a low load; ``OMP_NUM_THREADS=1``
+  runs it on one core like this project's solver;
 - with ``--profile N``: where the time of one run on N synthetic samples goes, per stage (cProfile,
   cumulative time of the stage's functions; compiled kernels are one call each, so the profiler's
   overhead stays on the Python side).
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import os
 import pstats
 import resource
 import subprocess
@@ -143,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
         profile(args.profile)
         return 0
     JointGraphSmoother().run(raw_recording(500))  # compile the kernels first
+    print(f"load average {os.getloadavg()[0]:.2f}, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}")
     print("rig trials (raw signals; vqf6d initial orientations included in the time):")
     rows = rig(args.shared)
     if rows:
@@ -163,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     if len(times) > 1:
         k = np.polyfit(np.log(sizes), np.log(times), 1)[0]
         print(f"  growth: time ~ N^{k:.2f}")
+    print(f"load average {os.getloadavg()[0]:.2f}")
     return 0
 
 
