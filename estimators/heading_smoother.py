@@ -49,6 +49,7 @@ from .graph.heading import (
     uses_odometry,
 )
 from .graph.heading_gtsam import GTSAM_SOLVERS, solve_heading_gtsam
+from .tuning import HeadingEvidence, check_tune, tune_heading
 
 __all__ = ["HeadingGraphParams", "HeadingSmootherParams", "HeadingSmoother", "initial_delta", "graph_inputs",
            "uses_odometry", "raw_delta_first", "SIGMA_DEFAULT", "SOLVERS"]
@@ -73,13 +74,19 @@ class HeadingSmootherParams(HeadingGraphParams):
         as a ``CustomFactor`` around the same kernel, built-in drift and prior factors);
         ``"gtsam_lm"``: gtsam's Levenberg-Marquardt on that graph. All give the same
         solution (tested); docs/smoothers.md, "Speed and memory", has the measured speeds.
+    tune : {"auto", "off", None}
+        ``"auto"``: the densities ``sigma``, ``tilt_sigma`` (if > 0), ``q_delta`` (and ``q_rate`` with the
+        constant-velocity model) estimated from the recording by maximum evidence, starting from the given ones
+        (:mod:`estimators.tuning`, docs/parameters.md); ``"off"`` or None (default): as given.
     """
 
     solver: str = "banded"
+    tune: str | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
         check_choice("solver", self.solver, SOLVERS)
+        check_tune(self.tune)
 
 
 class HeadingSmoother:
@@ -104,7 +111,9 @@ class HeadingSmoother:
     ``converged`` (True only if the last Gauss-Newton step was below ``tol`` or the cost
     stopped decreasing), ``reason`` (why it stopped), ``solver``, ``params`` (dict),
     ``delta_unwrapped`` (N,), ``rate`` (N,) rad/s or None,
-    ``information`` (N,) per-sample hinge information ``|h1||h2| / sigma^2`` (1/rad^2).
+    ``information`` (N,) per-sample hinge information ``|h1||h2| / sigma^2`` (1/rad^2); with
+    ``tune="auto"``: ``tuning`` (:class:`~estimators.tuning.TuneResult` as a dict: ``values``,
+    ``log_evidence``, ``evaluations``, ``at_edge``, ...) and ``params`` with the chosen densities.
 
     Examples
     --------
@@ -131,6 +140,14 @@ class HeadingSmoother:
         dim = self._spec.dim
         x0 = np.zeros((rec.n, dim))
         x0[:, 0] = init
+        tuning = None
+        if self.params.tune == "auto":
+            model = HeadingEvidence(t=rec.t, q1=np.asarray(q1, float), q2e=np.asarray(q2e, float), j1=np.asarray(j1, float),
+                                    j2=np.asarray(j2, float), gaps=gaps, params=self.params, odometry=odo, x=x0)
+            tuning = tune_heading(model)
+            self._spec = model.spec(tuning.values)
+            h1, h2, _ = model.inputs(self._spec.sigma, tuning.values.get("tilt_sigma", self.params.tilt_sigma))
+            raw0, x0 = raw_delta_first(h1, h2), model.x
         if self.params.solver == "banded":
             x, std, info = solve_heading(rec.t, h1, h2, x0, raw0, self._spec, gaps=gaps)
         else:
@@ -145,5 +162,8 @@ class HeadingSmoother:
             / self._spec.sigma**2,
             "total_time": time.perf_counter() - t_start,
         })
+        if tuning is not None:
+            info["tuning"] = tuning.as_dict()
+            info["params"].update(tuning.values)
         return Estimate(t=rec.t, angle=angle, delta=delta, quat1=np.array(q1), quat2=correct(q2, delta),
                         delta_std=std, info=info)

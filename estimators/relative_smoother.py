@@ -51,6 +51,7 @@ from .axes import MIN_TURNED_SAMPLES, hinge_axes
 from .base import checked_run, require_orientations
 from .graph.relative import solve_relative, solve_relative_gtsam
 from .heading_smoother import HeadingSmoother
+from .tuning import TILT_MODELS, check_tune, tilt_evidence, tune_tilt
 
 __all__ = ["RelativeSmootherParams", "RelativeSmoother", "hinge_axes", "smooth_relative_rotation"]
 
@@ -115,6 +116,14 @@ class RelativeSmootherParams:
     heading : dict
         Parameters of the heading-smoother stage (:class:`HeadingSmoother`); its ``angle_method``
         also chooses the hinge-angle formula of the result. Default: its defaults.
+    model : {"tilt", "heading"}
+        The correction of the ``eps`` chain: ``"tilt"`` (default) all three components,
+        ``"heading"`` the vertical one only (no tilt correction).
+    tune : {"auto", "off", None}
+        ``"auto"``: ``sigma``, ``tilt_q``, ``heading_q`` estimated from the recording by maximum
+        evidence, and ``model`` chosen by evidence (the heading-only model where the data do not
+        support a tilt correction); the heading stage is tuned too unless ``heading`` sets its
+        ``tune`` (:mod:`estimators.tuning`, docs/parameters.md). ``"off"`` or None (default): as given.
     """
 
     tilt_q: float = 0.01
@@ -126,6 +135,8 @@ class RelativeSmootherParams:
     min_rotation: float = 0.3
     solver: str = "banded"
     heading: dict[str, Any] = field(default_factory=dict)
+    model: str = "tilt"
+    tune: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("tilt_q", "heading_q", "sigma", "prior_std", "min_rotation"):
@@ -133,6 +144,10 @@ class RelativeSmootherParams:
         check_bool("identify_axes", self.identify_axes)
         check_range("axis_iterations", self.axis_iterations, 1, math.inf, integer=True)
         check_choice("solver", self.solver, _SOLVERS)
+        check_choice("model", self.model, tuple(TILT_MODELS))
+        check_tune(self.tune)
+        if self.model == "heading" and self.solver != "banded":
+            raise ValueError('model="heading" needs solver="banded"')
         if not isinstance(self.heading, dict):
             raise ValueError(f"invalid heading={self.heading!r} (valid: a dict of HeadingSmoother parameters)")
         HeadingSmoother(**self.heading)  # validates the stage's parameters now
@@ -147,7 +162,10 @@ class RelativeSmoother:
     the total correction of sensor 2, ``quat2`` the fully corrected orientation in E1;
     ``info``: ``axes`` (identified j1, j2), ``axis_samples``, ``eps`` (N, 3) rad,
     ``tilt_correction_deg`` (RMS of the tilt part), ``heading_estimate`` (the
-    heading stage's Estimate), ``solve_time`` (s).
+    heading stage's Estimate), ``solve_time`` (s), ``model`` ("tilt" or "heading": the correction
+    applied); with ``tune="auto"``: ``tuning`` (``model``, ``log_bayes_factor`` tilt vs heading-only,
+    nats, ``values`` chosen, the searches of both models ``tilt``, ``heading`` and the heading stage's
+    ``heading_stage``) and ``params`` with the chosen values.
     """
 
     name = "smoother_rel"
@@ -161,11 +179,18 @@ class RelativeSmoother:
         q1, q2, a1, a2 = require_orientations(rec, "RelativeSmoother")
         p = self.params
         j1, j2, used = np.array(a1), np.array(a2), 0
-        stage = HeadingSmoother(**p.heading)
+        auto = p.tune == "auto"
+        hp = {"tune": "auto", **p.heading} if auto else dict(p.heading)
+        stage = HeadingSmoother(**hp)
         staged = rec  # the recording the heading stage sees: with the axes identified so far
+        stage_tuning: dict[str, Any] | None = None
         if p.identify_axes:
             for _ in range(p.axis_iterations):
-                d = stage.run(staged).delta
+                first = stage.run(staged)
+                d = first.delta
+                if "tuning" in first.info:  # tuned once, on the given axes; the later runs keep those densities
+                    stage = HeadingSmoother(**{**hp, **first.info["tuning"]["values"], "tune": None})
+                    stage_tuning = first.info["tuning"]
                 j1, j2, used = hinge_axes(q1, correct(q2, d), a1, a2, p.min_rotation)
                 if not used:
                     report([Finding(code="axis_identification", field="quat2", figure=0.0, threshold=MIN_TURNED_SAMPLES,
@@ -176,8 +201,20 @@ class RelativeSmoother:
                 staged = rec.replace(axis1=j1, axis2=j2)
         head = stage.run(staged)
         q2c = correct(q2, head.delta)
-        eps = smooth_relative_rotation(rec.t, Q.rotate(q1, j1), Q.rotate(q2c, j2), sigma=p.sigma, tilt_q=p.tilt_q,
-                                       heading_q=p.heading_q, prior_std=p.prior_std, solver=p.solver)
+        jE1, jE2 = Q.rotate(q1, j1), Q.rotate(q2c, j2)
+        tp = TiltParams(sigma=p.sigma, tilt_q=p.tilt_q, heading_q=p.heading_q, prior_std=p.prior_std)
+        tuning: dict[str, Any] | None = None
+        model = p.model
+        if auto:
+            choice = tune_tilt(rec.t, jE1, jE2, tp)
+            eps, model = choice.eps, choice.model
+            tuning = {**choice.as_dict(), "values": choice.values,
+                      "heading_stage": head.info.get("tuning", stage_tuning)}
+        elif model == "heading":
+            eps = tilt_evidence(rec.t, jE1, jE2, tp, "heading")[1]
+        else:
+            eps = smooth_relative_rotation(rec.t, jE1, jE2, sigma=p.sigma, tilt_q=p.tilt_q, heading_q=p.heading_q,
+                                           prior_std=p.prior_std, solver=p.solver)
         C = Q.from_rotvec(eps)
         q2f = Q.mul(C, q2c)
         delta = Q.wrap_to_pi(head.delta - hinge_angle_eq13(C))  # C's twist about the vertical
@@ -185,6 +222,9 @@ class RelativeSmoother:
         tilt = float(np.degrees(np.sqrt(np.mean(np.sum(eps[:, :2] ** 2, axis=1))))) if rec.n else math.nan
         info = {"method": self.name, "params": dataclasses.asdict(p), "axes": (j1, j2), "axis_samples": used,
                 "eps": eps, "tilt_correction_deg": tilt, "heading_estimate": head,
-                "solve_time": time.perf_counter() - t0}
+                "solve_time": time.perf_counter() - t0, "model": model}
+        if tuning is not None:
+            info["tuning"] = tuning
+            info["params"].update({k: v for k, v in tuning["values"].items()}, model=model)
         return Estimate(t=rec.t, angle=angle, delta=delta, quat1=np.array(q1), quat2=q2f, delta_std=head.delta_std,
                         info=info)

@@ -1,0 +1,126 @@
+"""Log-evidence (type-II likelihood) of a chain graph at its solution, from the banded factorisation.
+
+Every factor ``f`` of the graph is a density of its whitened residual ``u_f = W_f r_f(x)``
+(``W_f`` the square-root information, ``nr_f`` rows) with loss ``rho_f``:
+
+    p_f(r_f) = |det W_f| / C_f * exp(-rho_f(|u_f|)),   C_f = integral over R^nr_f of exp(-rho_f(|u|)) du
+
+(Gaussian: ``rho = |u|^2 / 2``, ``C_f = (2 pi)^(nr_f / 2)``; a robust loss on ``|u|`` has its own
+``C_f``, a constant of the loss alone: the density is a scale family in each noise density). The
+evidence of the noise densities ``theta`` is the integral of the product over the ``D`` state
+variables; Laplace's approximation at the minimum ``x*`` of the cost ``c(x) = sum_f rho_f``
+(exact for a linear-Gaussian graph), with ``H`` the Gauss-Newton matrix there, gives
+
+    log Z(theta) = -c(x*) - 0.5 log det H + sum_f (log |det W_f| - log C_f) + 0.5 D log(2 pi).
+
+How each density enters: a factor block whose rows all have std ``sigma`` (the hinge rows,
+the random walk of one component) contributes ``log |det W_f| = nr_f log(1 / sigma)`` per factor;
+``c(x*)`` falls as ``1 / sigma^2`` and ``log det H`` rises with the block's information. A drift
+factor with the correlated covariance ``Q = L L^T`` of the constant-velocity model contributes
+``log |det L^-1|`` (the determinant of its Jacobian on ``x_{k+1}``, ``A1 = L^-1``). The terms
+that do not depend on ``theta`` (``C_f`` of the loss, ``2 pi``) are kept, so the evidence of
+two models with different variables (a model choice) compares directly.
+
+:func:`chain_terms` reads ``log |det W_f|`` off a chain's rows (:class:`~factors.rows.ChainRows`)
+where the whitening is the Jacobian (interval and prior factors); the unary factors, whose
+Jacobian also carries the measurement geometry, give theirs from their noise model.
+:func:`log_evidence` combines the terms with the cost and ``NormalEquations.logdet()``.
+
+References
+----------
+D. J. C. MacKay, "Information Theory, Inference, and Learning Algorithms", Cambridge 2003,
+ch. 27-28 (Laplace's method, Occam factors); C. M. Bishop, "Pattern Recognition and Machine
+Learning", Springer 2006, sec. 3.5 (the evidence approximation) and 4.4 (Laplace).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import integrate
+
+from factors.robust import ROBUST_LOSSES, loss_weight, robust_code
+from factors.rows import ChainRows
+
+from .normal_equations import NormalEquations
+
+__all__ = ["Evidence", "log_partition", "chain_terms", "log_evidence", "LOG_2PI"]
+
+Array = NDArray[np.float64]
+
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+@functools.lru_cache(maxsize=32)
+def log_partition(nr: int, robust: str = "none", k: float | None = None) -> float:
+    """``log C``: log of the integral over ``R^nr`` of ``exp(-rho(|u|))`` (whitened units).
+
+    ``robust`` one of :data:`factors.robust.ROBUST_LOSSES` with threshold ``k`` (None: its default).
+    Gaussian (``"none"``): ``nr / 2 log(2 pi)``; otherwise the radial integral
+    ``S_{nr-1} int_0^inf u^(nr-1) exp(-rho(u)) du`` by quadrature (``S`` the unit sphere's area).
+    """
+    if nr < 1:
+        raise ValueError(f"log_partition: expected nr >= 1, got {nr}")
+    if robust == "none":
+        return 0.5 * nr * LOG_2PI
+    code = robust_code(robust)
+    kk = ROBUST_LOSSES[robust] if k is None else float(k)
+    sphere = 2.0 * math.pi ** (nr / 2.0) / math.gamma(nr / 2.0)
+    val, _ = integrate.quad(lambda u: u ** (nr - 1) * math.exp(-loss_weight(u, code, kk)[0]), 0.0, math.inf,
+                            limit=200)
+    if not (val > 0.0 and math.isfinite(val)):
+        raise ValueError(f'log_partition: the loss "{robust}" (k={kk:g}) has no finite normaliser in {nr} dimensions')
+    return math.log(sphere * val)
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """The terms of a log-evidence (:func:`log_evidence`).
+
+    ``log_evidence`` (nats); ``cost`` ``c(x*)``; ``logdet`` ``log det H``; ``log_normaliser``
+    ``sum_f (log |det W_f| - log C_f)``; ``n_states`` ``D``.
+    """
+
+    log_evidence: float
+    cost: float
+    logdet: float
+    log_normaliser: float
+    n_states: int
+
+
+def chain_terms(rows: ChainRows, n: int, select: slice | NDArray[np.intp] | None = None) -> float:
+    """``sum_f (log |det W_f| - log C_f)`` of a chain's interval factors and its prior (Gaussian).
+
+    The whitening of those factors is their Jacobian on the later state (interval: ``A1 = L^-1``,
+    (n-1, d, d); prior on ``x_0``: ``pJ`` (1, d, d)). ``select``: the state components that are
+    variables (a model with fewer of them: the rows and columns of those components only).
+    """
+    sel = slice(None) if select is None else select
+
+    def term(J: Array) -> float:
+        if J.shape[0] == 0:
+            return 0.0
+        sub = J[:, sel][:, :, sel]
+        sign, ld = np.linalg.slogdet(sub)
+        if np.any(sign == 0):
+            raise ValueError("chain_terms: a factor with a singular whitening (zero noise density?)")
+        return float(np.sum(ld)) - sub.shape[0] * 0.5 * sub.shape[1] * LOG_2PI
+
+    return term(rows.dJ1[:max(n - 1, 0)]) + term(rows.pJ)
+
+
+def log_evidence(ne: NormalEquations, cost: float, log_normaliser: float) -> Evidence:
+    """``log Z = -cost - 0.5 log det H + log_normaliser + 0.5 D log(2 pi)`` (module docstring).
+
+    ``ne``: the normal equations at the solution (undamped; its factorisation gives ``log det H``);
+    ``cost``: the (robust) cost there; ``log_normaliser``: ``sum_f (log |det W_f| - log C_f)`` over
+    every factor (:func:`chain_terms` plus the unary factors' own).
+    """
+    D = ne.n * ne.d + ne.m
+    ld = ne.logdet()
+    le = -float(cost) - 0.5 * ld + float(log_normaliser) + 0.5 * D * LOG_2PI
+    return Evidence(log_evidence=le, cost=float(cost), logdet=ld, log_normaliser=float(log_normaliser), n_states=D)

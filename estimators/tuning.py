@@ -1,0 +1,369 @@
+"""Noise densities from the data: maximum marginal likelihood (type-II ML) of the smoothers' graphs.
+
+For a recording, the densities ``theta`` of a graph (the hinge residual std ``sigma``, the drift
+densities ``q_delta``, ``q_rate`` of the heading graph; ``sigma``, ``tilt_q``, ``heading_q`` of the
+relative-tilt chain) are chosen to maximise the log-evidence ``log p(data | theta)`` of the
+linearised problem at its solution (:mod:`estimators.graph.evidence`: cost, ``log det H`` of the
+same banded factorisation, and each factor's normaliser). The search is coordinate-wise Brent on
+``log theta`` within stated bounds, each solve warm-started from the last one
+(:func:`maximise`); an optimum on a bound of its range is reported with a :class:`TuningWarning`.
+
+Where two models compete, the evidence chooses: :func:`tune_tilt` compares the tilt chain (a
+relative tilt and heading correction) with the heading-only chain (the vertical component
+alone); ``RelativeSmoother(tune="auto")`` falls back to the latter where the data do not support
+a tilt correction.
+
+The causal estimators stay causal: :func:`tune_densities` is an offline step on a recording whose
+result is passed as parameters (``FixedLagSmoother(**tune_densities(rec, "fixed_lag"))``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import minimize_scalar
+
+from factors.hinge import horizontal_projections
+from factors.odometry import tilt_scale
+from factors.tilt import TiltParams
+from imujoint import Recording
+from imujoint import quat as Q
+from imujoint.checks import check_choice
+from imujoint.plausibility import ImujointWarning
+
+from .graph.evidence import Evidence, chain_terms, log_evidence, log_partition
+from .graph.heading import GraphSpec, HeadingGraphParams, HeadingProblem, raw_delta_first
+from .graph.normal_equations import NormalEquations
+from .graph.optimize import optimize
+from .graph.relative import RelativeProblem
+
+__all__ = ["TUNE_CHOICES", "TuningWarning", "TuneResult", "maximise", "HEADING_BOUNDS", "TILT_BOUNDS",
+           "HeadingEvidence", "heading_log_evidence", "tune_heading", "TiltChoice", "tilt_evidence", "tune_tilt", "tune_densities",
+           "check_tune"]
+
+Array = NDArray[np.float64]
+
+#: Values of the smoothers' ``tune`` parameter ("off" and None: the given densities).
+TUNE_CHOICES = ("auto", "off", None)
+
+#: Search ranges of the heading graph's densities (rad, rad/sqrt(s), rad/s/sqrt(s)): ``q_delta`` with and
+#: without gyroscope odometry (the density of ``delta - U`` or of ``delta``).
+HEADING_BOUNDS: dict[str, tuple[float, float]] = {
+    "sigma": (1e-3, 1.0), "q_delta_odometry": (1e-6, 0.1), "q_delta": (1e-3, 1.0), "q_rate": (1e-6, 0.1)}
+#: Search ranges of the relative-tilt chain's densities.
+TILT_BOUNDS: dict[str, tuple[float, float]] = {"sigma": (3e-3, 1.0), "tilt_q": (1e-4, 0.3),
+                                                "heading_q": (1e-5, 0.03)}
+#: Brent's tolerance on ``log theta`` in the first sweep (whole ranges) and the later ones (a density to about 5 %).
+XATOL = (0.2, 0.05)
+#: Convergence tolerance (rad) of the solves inside the search (the evidence is flat at the solution: its error is
+#: second order in the state's).
+SEARCH_TOL = 1e-7
+#: An optimum within this distance (in ``log theta``) of a bound counts as on the bound.
+EDGE = 0.1
+
+
+class TuningWarning(ImujointWarning):
+    """The evidence is largest at the edge of a density's search range (the data ask for more)."""
+
+
+def check_tune(value: object) -> None:
+    """Raise a ValueError unless ``value`` is one of :data:`TUNE_CHOICES`."""
+    if value not in TUNE_CHOICES:
+        raise ValueError(f'invalid tune={value!r} (valid: "auto", "off", None)')
+
+
+@dataclass(frozen=True)
+class TuneResult:
+    """A density search: ``values`` (name -> value), their ``log_evidence`` (nats), the evidence at the
+    starting values ``start_log_evidence``, ``evaluations`` (solves), ``at_edge`` (names whose optimum is on a
+    bound), ``bounds``."""
+
+    values: dict[str, float]
+    log_evidence: float
+    start_log_evidence: float
+    evaluations: int
+    at_edge: tuple[str, ...]
+    bounds: dict[str, tuple[float, float]]
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
+             bounds: Mapping[str, tuple[float, float]], *, sweeps: int = 3, xatol: tuple[float, float] = XATOL,
+             who: str = "tune") -> TuneResult:
+    """Maximise ``f(values)`` over positive values, coordinate-wise by bounded Brent on ``log value``.
+
+    ``start`` gives the names (searched in this order) and the first values (clipped into
+    ``bounds``). The first sweep searches each whole range to ``xatol[0]``; later sweeps a factor 2
+    either side of the current value to ``xatol[1]``, and stop once no value moved by more than ``2 xatol[1]``. Warns
+    (:class:`TuningWarning`, naming ``who``) for an optimum on a bound.
+    """
+    cur = {k: float(np.clip(v, *bounds[k])) for k, v in start.items()}
+    cache: dict[tuple, float] = {}
+
+    def value(vals: dict[str, float]) -> float:
+        key = tuple(round(math.log(vals[k]), 9) for k in cur)
+        if key not in cache:
+            cache[key] = float(f(vals))
+        return cache[key]
+
+    best = first = value(cur)
+    for sweep in range(sweeps):
+        moved = 0.0
+        for name in cur:
+            lo, hi = math.log(bounds[name][0]), math.log(bounds[name][1])
+            x0 = math.log(cur[name])
+            a, b = (lo, hi) if sweep == 0 else (max(lo, x0 - math.log(2.0)), min(hi, x0 + math.log(2.0)))
+
+            def neg(x: float, name: str = name) -> float:
+                v = value({**cur, name: math.exp(x)})
+                return -v if math.isfinite(v) else math.inf
+
+            res = minimize_scalar(neg, bounds=(a, b), method="bounded", options={"xatol": xatol[min(sweep, 1)]})
+            if -res.fun > best:
+                best = -float(res.fun)
+                moved = max(moved, abs(float(res.x) - x0))
+                cur[name] = math.exp(float(res.x))
+        if sweep > 0 and moved <= 2 * xatol[1]:
+            break
+    edge = tuple(k for k in cur if min(abs(math.log(cur[k] / bounds[k][0])), abs(math.log(cur[k] / bounds[k][1])))
+                 < EDGE)
+    for k in edge:
+        warnings.warn(f"{who}: the evidence is largest at the edge of the search range of {k} "
+                      f"({cur[k]:.3g}, range {bounds[k][0]:g}-{bounds[k][1]:g}); the data may ask for a value beyond "
+                      "it (check the recording, or give the density)", TuningWarning, stacklevel=3)
+    return TuneResult(values=dict(cur), log_evidence=best, start_log_evidence=first, evaluations=len(cache),
+                      at_edge=edge, bounds={k: tuple(bounds[k]) for k in cur})
+
+
+# --- the heading graph ------------------------------------------------------------------------------------------
+
+
+def heading_log_evidence(prob: HeadingProblem, ne: NormalEquations, cost: float, log_w: Array,
+                         log_c: float) -> Evidence:
+    """Evidence of a heading graph at its solution: ``ne``, ``cost`` there (``prob``'s rows filled at it),
+    ``log_w`` (N,) the log square-root information ``log(s_k / sigma)`` of each hinge residual row, ``log_c``
+    the hinge loss's :func:`~estimators.graph.evidence.log_partition` in 2 dimensions. Samples without a
+    hinge factor (non-finite inputs) add nothing."""
+    ok = np.isfinite(prob.h1).all(axis=1) & np.isfinite(prob.h2).all(axis=1)
+    norm = chain_terms(prob.rows, prob.n) + 2.0 * float(np.sum(log_w[ok])) - int(ok.sum()) * log_c
+    return log_evidence(ne, cost, norm)
+
+
+@dataclass
+class HeadingEvidence:
+    """The heading graph of one recording as a function of its densities, solved warm from the last solution.
+
+    ``t`` (N,) s; ``q1``, ``q2e`` (N, 4) orientations (sensor 2 in the odometry frame); ``j1``, ``j2``
+    (3,) joint axes; ``gaps`` the odometry's gaps (or None); ``params`` the other parameters;
+    ``odometry`` whether gyroscope odometry is used; ``x`` (N, dim) the starting states.
+    Calling it with ``{"sigma": .., "q_delta": .., "q_rate": ..}`` returns the log-evidence.
+    """
+
+    t: Array
+    q1: Array
+    q2e: Array
+    j1: Array
+    j2: Array
+    gaps: NDArray[np.bool_] | None
+    params: HeadingGraphParams
+    odometry: bool
+    x: Array
+    last: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.z1 = Q.rotate(self.q1, self.j1)[:, 2]
+        self.z2 = Q.rotate(self.q2e, self.j2)[:, 2]
+        p = self.params
+        self.log_c = log_partition(2, p.robust, p.robust_k)
+
+    def spec(self, values: Mapping[str, float]) -> GraphSpec:
+        """The graph spec with ``values`` replacing the densities of :attr:`params`."""
+        return dataclasses.replace(self.params, **values).graph_spec(self.odometry)
+
+    def inputs(self, sigma: float, tilt_sigma: float) -> tuple[Array, Array, Array]:
+        """``h1``, ``h2`` (N, 2) with the inclination weighting of ``sigma``, ``tilt_sigma``, and the per-sample
+        ``log(s_k / sigma)`` (the hinge residual's std is ``sigma / s_k``, :func:`factors.odometry.tilt_scale`)."""
+        ts = tilt_sigma
+        h1, h2 = horizontal_projections(self.q1, self.q2e, self.j1, self.j2, ts / sigma)
+        scale = tilt_scale(self.z1, self.z2, sigma, ts) if ts > 0 else np.ones(self.t.size)
+        return h1, h2, np.log(scale / sigma)
+
+    def evidence(self, values: Mapping[str, float]) -> Evidence:
+        """Solve at ``values`` (from the last solution) and return the evidence there; keeps the solution."""
+        spec = self.spec(values)
+        h1, h2, log_w = self.inputs(spec.sigma, values.get("tilt_sigma", self.params.tilt_sigma))
+        prob = HeadingProblem(self.t, h1, h2, raw_delta_first(h1, h2), spec, self.gaps)
+        x, oi = optimize(prob, self.x, max_iter=spec.max_iter, tol=max(spec.tol, SEARCH_TOL), method="gn")
+        assert oi.normal_equations is not None
+        ev = heading_log_evidence(prob, oi.normal_equations, oi.cost, log_w, self.log_c)
+        if oi.converged or oi.reason.startswith("iteration"):
+            self.x = x
+        self.last = {"x": x, "info": oi, "values": dict(values), "evidence": ev}
+        return ev
+
+    def __call__(self, values: Mapping[str, float]) -> float:
+        try:
+            return self.evidence(values).log_evidence
+        except np.linalg.LinAlgError:
+            return -math.inf
+
+
+def heading_start(params: HeadingGraphParams, odometry: bool) -> tuple[dict[str, float], dict[str, tuple]]:
+    """The densities searched (their values in ``params`` as the start) and their bounds."""
+    spec = params.graph_spec(odometry)
+    start = {"sigma": spec.sigma, "q_delta": spec.q_delta}
+    bounds = {"sigma": HEADING_BOUNDS["sigma"], "q_delta": HEADING_BOUNDS["q_delta_odometry" if odometry else "q_delta"]}
+    if spec.dim == 2:
+        start["q_rate"] = spec.q_rate
+        bounds["q_rate"] = HEADING_BOUNDS["q_rate"]
+    return start, bounds
+
+
+def tune_heading(model: HeadingEvidence, *, who: str = "HeadingSmoother") -> TuneResult:
+    """Densities of the heading graph maximising the evidence (:func:`maximise` over :func:`heading_start`);
+    ``model`` holds the solution at the chosen values afterwards (``model.x``)."""
+    start, bounds = heading_start(model.params, model.odometry)
+    res = maximise(model, start, bounds, who=who)
+    model.evidence(res.values)  # leave the model at the optimum (one warm solve)
+    return res
+
+
+# --- the relative-tilt chain ------------------------------------------------------------------------------------
+
+#: Log Bayes factor (nats) the tilt model needs over the heading-only one: 3, "strong" evidence on the scale of
+#: R. E. Kass, A. E. Raftery, "Bayes factors", J. Am. Stat. Assoc. 90 (1995) 773-795 (2 ln B > 6).
+MIN_LOG_BAYES_FACTOR = 3.0
+
+#: The state components of the two tilt-chain models: tilt and heading (x, y, z of ``eps``), heading only (z).
+TILT_MODELS = {"tilt": np.array([0, 1, 2]), "heading": np.array([2])}
+
+
+def tilt_evidence(t: Array, jE1: Array, jE2: Array, p: TiltParams, model: str = "tilt") -> tuple[Evidence, Array]:
+    """Evidence of the (linear) relative-tilt chain with densities ``p`` and its solution ``eps`` (N, 3) rad.
+
+    ``model``: ``"tilt"`` (all three components of ``eps``) or ``"heading"`` (only the vertical one,
+    the others fixed at 0). The chain is linear, so one factorisation gives the solution, the cost
+    there and ``log det H``.
+    """
+    check_choice("model", model, tuple(TILT_MODELS))
+    sel = TILT_MODELS[model]
+    prob = RelativeProblem(t, jE1, jE2, p)
+    n = prob.n
+    ne_full, cost0 = prob.linearize(np.zeros((n, 3)))
+    if model == "tilt":
+        ne = ne_full
+    else:
+        R = prob.rows
+        k = np.arange(n)
+        ne = NormalEquations(n, sel.size)
+        ne.add(k, R.hr, J0=R.hJ[:, :, sel], w=R.hw)
+        if n > 1:
+            ne.add(k[:-1], R.dr[:, sel], J0=R.dJ0[:, sel][:, :, sel], J1=R.dJ1[:, sel][:, :, sel])
+        ne.add(k[:1], R.pr[:, sel], J0=R.pJ[:, sel][:, :, sel])
+    dx, dp = ne.solve(0.0)
+    cost = cost0 + ne.model_change(dx, dp)
+    ok = prob.rows.hw > 0
+    norm = chain_terms(prob.rows, n, sel) + int(ok.sum()) * (3.0 * math.log(1.0 / p.sigma) - log_partition(3))
+    eps = np.zeros((n, 3))
+    eps[:, sel] = dx
+    return log_evidence(ne, cost, norm), eps
+
+
+@dataclass(frozen=True)
+class TiltChoice:
+    """:func:`tune_tilt`'s result: the chosen ``model`` ("tilt" or "heading"), its ``eps`` (N, 3) rad, and the
+    searches of both models (``tilt``, ``heading``: :class:`TuneResult`); ``log_bayes_factor`` = log-evidence of
+    the tilt model minus that of the heading-only model (nats)."""
+
+    model: str
+    eps: Array
+    tilt: TuneResult
+    heading: TuneResult
+    log_bayes_factor: float
+
+    @property
+    def values(self) -> dict[str, float]:
+        """The densities of the chosen model (the heading-only model keeps ``tilt_q`` of the search start)."""
+        return (self.tilt if self.model == "tilt" else self.heading).values
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"model": self.model, "log_bayes_factor": self.log_bayes_factor, "tilt": self.tilt.as_dict(),
+                "heading": self.heading.as_dict()}
+
+
+def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: bool = True,
+              who: str = "RelativeSmoother") -> TiltChoice:
+    """Densities of the tilt chain by maximum evidence, and the model choice tilt vs heading-only.
+
+    ``start``: the densities to start from (``prior_std`` is kept). With ``compare`` (default) the
+    heading-only chain (``sigma``, ``heading_q``) is tuned too, and the tilt model is chosen only if
+    its log Bayes factor exceeds :data:`MIN_LOG_BAYES_FACTOR` (otherwise the data do not support a
+    tilt correction); without, the tilt model is.
+    """
+    t = np.asarray(t, dtype=float)
+
+    def f(model: str) -> Callable[[dict[str, float]], float]:
+        def g(v: dict[str, float]) -> float:
+            try:
+                return tilt_evidence(t, jE1, jE2, start._replace(**v), model)[0].log_evidence
+            except np.linalg.LinAlgError:
+                return -math.inf
+        return g
+
+    s_tilt = {"tilt_q": start.tilt_q, "sigma": start.sigma, "heading_q": start.heading_q}
+    tilt = maximise(f("tilt"), s_tilt, TILT_BOUNDS, who=who)
+    if compare:
+        head = maximise(f("heading"), {"sigma": tilt.values["sigma"], "heading_q": tilt.values["heading_q"]},
+                        TILT_BOUNDS, who=f"{who} (heading-only model)")
+    else:
+        head = TuneResult(values={}, log_evidence=-math.inf, start_log_evidence=-math.inf, evaluations=0,
+                          at_edge=(), bounds={})
+    bf = tilt.log_evidence - head.log_evidence
+    model = "tilt" if bf > MIN_LOG_BAYES_FACTOR else "heading"
+    vals = tilt.values if model == "tilt" else head.values
+    eps = tilt_evidence(t, jE1, jE2, start._replace(**vals), model)[1]
+    return TiltChoice(model=model, eps=eps, tilt=tilt, heading=head, log_bayes_factor=float(bf))
+
+
+# --- the offline step for every smoother ------------------------------------------------------------------------
+
+_ESTIMATORS = ("smoother", "fixed_lag", "smoother_rel")
+
+
+def tune_densities(rec: Recording, estimator: str = "smoother", **params: Any) -> dict[str, Any]:
+    """Densities estimated from ``rec`` as keyword parameters of an estimator (an offline step).
+
+    ``estimator``: ``"smoother"`` (:class:`~estimators.HeadingSmoother`), ``"fixed_lag"``
+    (:class:`~estimators.FixedLagSmoother`: the batch graph's densities, to pass to the causal
+    smoother, which never sees the recording it tunes on) or ``"smoother_rel"``
+    (:class:`~estimators.RelativeSmoother`: ``tilt_q``, ``heading_q``, ``sigma`` and the heading stage's
+    densities in ``heading``). ``params``: the estimator's other parameters (kept in the result).
+
+    Examples
+    --------
+    >>> from estimators import FixedLagSmoother, tune_densities     # doctest: +SKIP
+    >>> est = FixedLagSmoother(**tune_densities(calibration_rec, "fixed_lag")).run(rec)  # doctest: +SKIP
+    """
+    check_choice("estimator", estimator, _ESTIMATORS)
+    from .heading_smoother import HeadingSmoother
+    from .relative_smoother import RelativeSmoother
+
+    if estimator == "smoother_rel":
+        est = RelativeSmoother(**{**params, "tune": "auto"}).run(rec)
+        tun = est.info["tuning"]
+        out = {**params, **tun["tilt"]["values"]}
+        out["heading"] = {**dict(params.get("heading", {})), **tun["heading_stage"]["values"]}
+        return out
+    keep = {k: v for k, v in params.items() if k != "lag"}
+    est = HeadingSmoother(**{**keep, "tune": "auto"}).run(rec)
+    return {**params, **est.info["tuning"]["values"]}
+
