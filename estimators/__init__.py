@@ -9,6 +9,7 @@ from .heading_smoother import HeadingGraphParams, HeadingSmoother, HeadingSmooth
 from .joint_graph import JointGraphParams, JointGraphSmoother
 from .joint_graph_fixed_lag import JointGraphFixedLag, JointGraphFixedLagParams, JointGraphStep
 from .relative_smoother import RelativeSmoother, RelativeSmootherParams
+from .tuning import tune_densities
 
 __all__ = [
     "estimate_hinge_axes",
@@ -32,4 +33,5 @@ __all__ = [
     "JointGraphFixedLag",
     "JointGraphFixedLagParams",
     "JointGraphStep",
+    "tune_densities",
 ]

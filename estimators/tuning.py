@@ -38,7 +38,7 @@ from imujoint import quat as Q
 from imujoint.checks import check_choice
 from imujoint.plausibility import ImujointWarning
 
-from .graph.evidence import Evidence, chain_terms, log_evidence, log_partition
+from .graph.evidence import Evidence, chain_terms, correlation_length, log_evidence, log_partition
 from .graph.heading import GraphSpec, HeadingGraphParams, HeadingProblem, raw_delta_first
 from .graph.normal_equations import NormalEquations
 from .graph.optimize import optimize
@@ -56,12 +56,12 @@ TUNE_CHOICES = ("auto", "off", None)
 #: Search ranges of the heading graph's densities (rad, rad/sqrt(s), rad/s/sqrt(s)): ``q_delta`` with and
 #: without gyroscope odometry (the density of ``delta - U`` or of ``delta``).
 HEADING_BOUNDS: dict[str, tuple[float, float]] = {
-    "sigma": (1e-3, 1.0), "q_delta_odometry": (1e-6, 0.1), "q_delta": (1e-3, 1.0), "q_rate": (1e-6, 0.1)}
+    "sigma": (1e-3, 1.0), "q_delta_odometry": (1e-6, 3e-3), "q_delta": (1e-3, 1.0), "q_rate": (1e-6, 0.1)}
 #: Search ranges of the relative-tilt chain's densities.
 TILT_BOUNDS: dict[str, tuple[float, float]] = {"sigma": (3e-3, 1.0), "tilt_q": (1e-4, 0.3),
                                                 "heading_q": (1e-5, 0.03)}
 #: Brent's tolerance on ``log theta`` in the first sweep (whole ranges) and the later ones (a density to about 5 %).
-XATOL = (0.2, 0.05)
+XATOL = (0.3, 0.1)
 #: Convergence tolerance (rad) of the solves inside the search (the evidence is flat at the solution: its error is
 #: second order in the state's).
 SEARCH_TOL = 1e-7
@@ -83,7 +83,8 @@ def check_tune(value: object) -> None:
 class TuneResult:
     """A density search: ``values`` (name -> value), their ``log_evidence`` (nats), the evidence at the
     starting values ``start_log_evidence``, ``evaluations`` (solves), ``at_edge`` (names whose optimum is on a
-    bound), ``bounds``."""
+    bound), ``bounds``, ``correlation_samples`` (the tempering of the unary factors,
+    :func:`~estimators.graph.evidence.correlation_length`)."""
 
     values: dict[str, float]
     log_evidence: float
@@ -91,13 +92,15 @@ class TuneResult:
     evaluations: int
     at_edge: tuple[str, ...]
     bounds: dict[str, tuple[float, float]]
+    #: integrated autocorrelation time (samples) of the unary residuals: their likelihood's tempering
+    correlation_samples: float = 1.0
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
 
 def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
-             bounds: Mapping[str, tuple[float, float]], *, sweeps: int = 3, xatol: tuple[float, float] = XATOL,
+             bounds: Mapping[str, tuple[float, float]], *, sweeps: int = 2, xatol: tuple[float, float] = XATOL,
              who: str = "tune") -> TuneResult:
     """Maximise ``f(values)`` over positive values, coordinate-wise by bounded Brent on ``log value``.
 
@@ -147,14 +150,22 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
 # --- the heading graph ------------------------------------------------------------------------------------------
 
 
+def unary_terms(log_w: Array, nr: int, log_c: float, temper: float = 1.0) -> float:
+    """``sum_f (log |det W_f| - log C_f)`` of unary factors with ``nr`` rows each, ``log_w`` (N,) the log
+    square-root information of each factor's rows, tempered by ``temper`` (:mod:`estimators.graph.evidence`:
+    ``(1/m) (nr log w + nr/2 log m - log C)`` per factor)."""
+    m = float(temper)
+    return float(np.sum(nr * log_w + 0.5 * nr * math.log(m) - log_c)) / m
+
+
 def heading_log_evidence(prob: HeadingProblem, ne: NormalEquations, cost: float, log_w: Array,
-                         log_c: float) -> Evidence:
+                         log_c: float, temper: float = 1.0) -> Evidence:
     """Evidence of a heading graph at its solution: ``ne``, ``cost`` there (``prob``'s rows filled at it),
     ``log_w`` (N,) the log square-root information ``log(s_k / sigma)`` of each hinge residual row, ``log_c``
-    the hinge loss's :func:`~estimators.graph.evidence.log_partition` in 2 dimensions. Samples without a
-    hinge factor (non-finite inputs) add nothing."""
+    the hinge loss's :func:`~estimators.graph.evidence.log_partition` in 2 dimensions, the hinge factors
+    tempered by ``temper``. Samples without a hinge factor (non-finite inputs) add nothing."""
     ok = np.isfinite(prob.h1).all(axis=1) & np.isfinite(prob.h2).all(axis=1)
-    norm = chain_terms(prob.rows, prob.n) + 2.0 * float(np.sum(log_w[ok])) - int(ok.sum()) * log_c
+    norm = chain_terms(prob.rows, prob.n) + unary_terms(log_w[ok], 2, log_c, temper)
     return log_evidence(ne, cost, norm)
 
 
@@ -177,6 +188,7 @@ class HeadingEvidence:
     params: HeadingGraphParams
     odometry: bool
     x: Array
+    temper: float = 1.0
     last: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -204,10 +216,10 @@ class HeadingEvidence:
         prob = HeadingProblem(self.t, h1, h2, raw_delta_first(h1, h2), spec, self.gaps)
         x, oi = optimize(prob, self.x, max_iter=spec.max_iter, tol=max(spec.tol, SEARCH_TOL), method="gn")
         assert oi.normal_equations is not None
-        ev = heading_log_evidence(prob, oi.normal_equations, oi.cost, log_w, self.log_c)
+        ev = heading_log_evidence(prob, oi.normal_equations, oi.cost, log_w, self.log_c, self.temper)
         if oi.converged or oi.reason.startswith("iteration"):
             self.x = x
-        self.last = {"x": x, "info": oi, "values": dict(values), "evidence": ev}
+        self.last = {"x": x, "info": oi, "values": dict(values), "evidence": ev, "problem": prob}
         return ev
 
     def __call__(self, values: Mapping[str, float]) -> float:
@@ -228,13 +240,18 @@ def heading_start(params: HeadingGraphParams, odometry: bool) -> tuple[dict[str,
     return start, bounds
 
 
-def tune_heading(model: HeadingEvidence, *, who: str = "HeadingSmoother") -> TuneResult:
+def tune_heading(model: HeadingEvidence, *, temper: bool = True, who: str = "HeadingSmoother") -> TuneResult:
     """Densities of the heading graph maximising the evidence (:func:`maximise` over :func:`heading_start`);
-    ``model`` holds the solution at the chosen values afterwards (``model.x``)."""
+    ``model`` holds the solution at the chosen values afterwards (``model.x``). ``temper``: the hinge factors'
+    likelihood tempered by the correlation length of their residuals at the starting densities."""
     start, bounds = heading_start(model.params, model.odometry)
+    if temper:
+        model.evidence(start)
+        rows = model.last["problem"].rows
+        model.temper = correlation_length(rows.hr, rows.hw > 0)
     res = maximise(model, start, bounds, who=who)
     model.evidence(res.values)  # leave the model at the optimum (one warm solve)
-    return res
+    return dataclasses.replace(res, correlation_samples=model.temper)
 
 
 # --- the relative-tilt chain ------------------------------------------------------------------------------------
@@ -247,12 +264,13 @@ MIN_LOG_BAYES_FACTOR = 3.0
 TILT_MODELS = {"tilt": np.array([0, 1, 2]), "heading": np.array([2])}
 
 
-def tilt_evidence(t: Array, jE1: Array, jE2: Array, p: TiltParams, model: str = "tilt") -> tuple[Evidence, Array]:
+def tilt_evidence(t: Array, jE1: Array, jE2: Array, p: TiltParams, model: str = "tilt",
+                  temper: float = 1.0) -> tuple[Evidence, Array]:
     """Evidence of the (linear) relative-tilt chain with densities ``p`` and its solution ``eps`` (N, 3) rad.
 
     ``model``: ``"tilt"`` (all three components of ``eps``) or ``"heading"`` (only the vertical one,
     the others fixed at 0). The chain is linear, so one factorisation gives the solution, the cost
-    there and ``log det H``.
+    there and ``log det H``. ``temper``: the hinge factors' tempering (:func:`unary_terms`).
     """
     check_choice("model", model, tuple(TILT_MODELS))
     sel = TILT_MODELS[model]
@@ -272,7 +290,8 @@ def tilt_evidence(t: Array, jE1: Array, jE2: Array, p: TiltParams, model: str = 
     dx, dp = ne.solve(0.0)
     cost = cost0 + ne.model_change(dx, dp)
     ok = prob.rows.hw > 0
-    norm = chain_terms(prob.rows, n, sel) + int(ok.sum()) * (3.0 * math.log(1.0 / p.sigma) - log_partition(3))
+    norm = chain_terms(prob.rows, n, sel) + unary_terms(np.full(int(ok.sum()), math.log(1.0 / p.sigma)), 3,
+                                                        log_partition(3), temper)
     eps = np.zeros((n, 3))
     eps[:, sel] = dx
     return log_evidence(ne, cost, norm), eps
@@ -300,30 +319,37 @@ class TiltChoice:
                 "heading": self.heading.as_dict()}
 
 
-def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: bool = True,
+def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: bool = True, temper: bool = True,
               who: str = "RelativeSmoother") -> TiltChoice:
     """Densities of the tilt chain by maximum evidence, and the model choice tilt vs heading-only.
 
     ``start``: the densities to start from (``prior_std`` is kept). With ``compare`` (default) the
     heading-only chain (``sigma``, ``heading_q``) is tuned too, and the tilt model is chosen only if
     its log Bayes factor exceeds :data:`MIN_LOG_BAYES_FACTOR` (otherwise the data do not support a
-    tilt correction); without, the tilt model is.
+    tilt correction); without, the tilt model is. ``temper``: the hinge factors' likelihood tempered by
+    the correlation length of their residuals at the starting densities (both models).
     """
     t = np.asarray(t, dtype=float)
+    m = 1.0
+    if temper:
+        eps0 = tilt_evidence(t, jE1, jE2, start, "tilt")[1]
+        r = jE2 + np.cross(eps0, jE2) - jE1
+        m = correlation_length(r, np.isfinite(r).all(axis=1))
 
     def f(model: str) -> Callable[[dict[str, float]], float]:
         def g(v: dict[str, float]) -> float:
             try:
-                return tilt_evidence(t, jE1, jE2, start._replace(**v), model)[0].log_evidence
+                return tilt_evidence(t, jE1, jE2, start._replace(**v), model, m)[0].log_evidence
             except np.linalg.LinAlgError:
                 return -math.inf
         return g
 
     s_tilt = {"tilt_q": start.tilt_q, "sigma": start.sigma, "heading_q": start.heading_q}
-    tilt = maximise(f("tilt"), s_tilt, TILT_BOUNDS, who=who)
+    tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, who=who), correlation_samples=m)
     if compare:
-        head = maximise(f("heading"), {"sigma": tilt.values["sigma"], "heading_q": tilt.values["heading_q"]},
-                        TILT_BOUNDS, who=f"{who} (heading-only model)")
+        head = dataclasses.replace(
+            maximise(f("heading"), {"sigma": tilt.values["sigma"], "heading_q": tilt.values["heading_q"]},
+                     TILT_BOUNDS, who=f"{who} (heading-only model)"), correlation_samples=m)
     else:
         head = TuneResult(values={}, log_evidence=-math.inf, start_log_evidence=-math.inf, evaluations=0,
                           at_edge=(), bounds={})

@@ -6,7 +6,17 @@ Every factor ``f`` of the graph is a density of its whitened residual ``u_f = W_
     p_f(r_f) = |det W_f| / C_f * exp(-rho_f(|u_f|)),   C_f = integral over R^nr_f of exp(-rho_f(|u|)) du
 
 (Gaussian: ``rho = |u|^2 / 2``, ``C_f = (2 pi)^(nr_f / 2)``; a robust loss on ``|u|`` has its own
-``C_f``, a constant of the loss alone: the density is a scale family in each noise density). The
+``C_f``, a constant of the loss alone: the density is a scale family in each noise density).
+
+Correlated residuals. The factors assume white residuals; the hinge residuals of orientation
+estimates are not (the fusions' tilt errors change over seconds), and with white factors the
+evidence is largest for a tiny residual std and drift densities that follow the correlated error.
+A factor block whose residuals have integrated autocorrelation time ``m`` samples
+(:func:`correlation_length`) carries about ``1/m`` of the information its ``N`` rows claim; its
+likelihood enters tempered, ``p^(1/m)`` (a composite likelihood with ``N / m`` effectively independent
+samples). With the factor's std ``sigma'`` (the one the smoother uses), the tempered Gaussian factor is
+``exp(-|r|^2 / (2 sigma'^2))`` with normaliser ``(nr / m) (log(1 / sigma') + log(m) / 2) - nr / (2m) log(2 pi)``:
+the same cost and ``H``, the normaliser scaled by ``1/m``. The
 evidence of the noise densities ``theta`` is the integral of the product over the ``D`` state
 variables; Laplace's approximation at the minimum ``x*`` of the cost ``c(x) = sum_f rho_f``
 (exact for a linear-Gaussian graph), with ``H`` the Gauss-Newton matrix there, gives
@@ -48,7 +58,7 @@ from factors.rows import ChainRows
 
 from .normal_equations import NormalEquations
 
-__all__ = ["Evidence", "log_partition", "chain_terms", "log_evidence", "LOG_2PI"]
+__all__ = ["Evidence", "log_partition", "chain_terms", "log_evidence", "correlation_length", "LOG_2PI"]
 
 Array = NDArray[np.float64]
 
@@ -124,3 +134,32 @@ def log_evidence(ne: NormalEquations, cost: float, log_normaliser: float) -> Evi
     ld = ne.logdet()
     le = -float(cost) - 0.5 * ld + float(log_normaliser) + 0.5 * D * LOG_2PI
     return Evidence(log_evidence=le, cost=float(cost), logdet=ld, log_normaliser=float(log_normaliser), n_states=D)
+
+
+def correlation_length(r: Array, valid: NDArray[np.bool_] | None = None, c: float = 5.0) -> float:
+    """Integrated autocorrelation time (samples, >= 1) of residuals ``r`` (N, k), averaged over the components.
+
+    ``tau = 1 + 2 sum_{l=1}^{W} rho(l)`` with Sokal's automatic window (the smallest ``W >= c tau(W)``);
+    rows not ``valid`` (no factor) are left out (the series is taken as contiguous). White residuals give 1;
+    ``N / tau`` is the number of effectively independent residuals (A. Sokal, "Monte Carlo methods in
+    statistical mechanics", 1997, sec. 3; the window as in emcee's ``integrated_time``).
+    """
+    x = np.asarray(r, dtype=float)
+    x = x.reshape(x.shape[0], -1)
+    if valid is not None:
+        x = x[np.asarray(valid, dtype=bool)]
+    n = x.shape[0]
+    if n < 4:
+        return 1.0
+    x = x - x.mean(axis=0)
+    size = 1 << int(math.ceil(math.log2(2 * n)))
+    f = np.fft.rfft(x, n=size, axis=0)
+    acf = np.fft.irfft(f * np.conj(f), n=size, axis=0)[:n].sum(axis=1)
+    if not acf[0] > 0:
+        return 1.0
+    rho = acf / acf[0]
+    taus = 2.0 * np.cumsum(rho) - 1.0
+    w = np.arange(n)
+    ok = w >= c * taus
+    win = int(np.argmax(ok)) if ok.any() else n - 1
+    return float(max(1.0, taus[win]))
