@@ -344,15 +344,18 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
                 return -math.inf
         return g
 
-    s_tilt = {"tilt_q": start.tilt_q, "sigma": start.sigma, "heading_q": start.heading_q}
-    tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, who=who), correlation_samples=m)
+    # the heading-only model first; the tilt model starts from its optimum (a coordinate search from
+    # the given sigma can settle where the tilt drift is taken for noise)
+    s_tilt = {"sigma": start.sigma, "tilt_q": start.tilt_q, "heading_q": start.heading_q}
     if compare:
         head = dataclasses.replace(
-            maximise(f("heading"), {"sigma": tilt.values["sigma"], "heading_q": tilt.values["heading_q"]},
-                     TILT_BOUNDS, who=f"{who} (heading-only model)"), correlation_samples=m)
+            maximise(f("heading"), {"sigma": start.sigma, "heading_q": start.heading_q}, TILT_BOUNDS,
+                     who=f"{who} (heading-only model)"), correlation_samples=m)
+        s_tilt.update(head.values)
     else:
         head = TuneResult(values={}, log_evidence=-math.inf, start_log_evidence=-math.inf, evaluations=0,
                           at_edge=(), bounds={})
+    tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, who=who), correlation_samples=m)
     bf = tilt.log_evidence - head.log_evidence
     model = "tilt" if bf > MIN_LOG_BAYES_FACTOR else "heading"
     vals = tilt.values if model == "tilt" else head.values

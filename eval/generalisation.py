@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["FAMILIES", "H_GRID", "R_GRID", "score", "run_family", "rig_rows", "rules", "format_doc", "main"]
+__all__ = ["FAMILIES", "family_recording", "H_GRID", "R_GRID", "score", "run_family", "rig_rows", "rules", "format_doc", "main"]
 
 #: Multiples of the default ``q_delta`` of HeadingSmoother on its grid.
 H_GRID = (0.1, 0.3, 1.0, 3.0, 10.0)
@@ -90,9 +90,8 @@ def _methods(rec: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     return out, extra
 
 
-def score(family: str, seed: int) -> dict[str, Any]:
-    """Errors (deg, offset-removed RMSE) of every method on one simulated run of ``family``."""
-    from eval.metrics import rmse_deg
+def family_recording(family: str, seed: int) -> Any:
+    """The simulated recording of ``family`` (:data:`FAMILIES`) with ``seed``."""
     from sim import simulate
     from sim.motion import FINGER
 
@@ -105,6 +104,14 @@ def score(family: str, seed: int) -> dict[str, Any]:
     rec = simulate(seed=seed, **kw)
     if no_gyro:
         rec = rec.replace(gyr1=None, gyr2=None, bias1=None, bias2=None)
+    return rec
+
+
+def score(family: str, seed: int) -> dict[str, Any]:
+    """Errors (deg, offset-removed RMSE) of every method on one simulated run of ``family``."""
+    from eval.metrics import rmse_deg
+
+    rec = family_recording(family, seed)
     ang, extra = _methods(rec)
     assert rec.truth is not None
     return {"family": family, "seed": seed, "err": {k: rmse_deg(a, rec.truth.angle, remove_mean=True)
