@@ -75,8 +75,8 @@ class HeadingSmootherParams(HeadingGraphParams):
         ``"gtsam_lm"``: gtsam's Levenberg-Marquardt on that graph. All give the same
         solution (tested); docs/smoothers.md, "Speed and memory", has the measured speeds.
     tune : {"auto", "off", None}
-        ``"auto"``: the densities ``sigma``, ``tilt_sigma`` (if > 0), ``q_delta`` (and ``q_rate`` with the
-        constant-velocity model) estimated from the recording by maximum evidence, starting from the given ones
+        ``"auto"``: the densities ``sigma``, ``q_delta`` (and ``q_rate`` with the constant-velocity model)
+        estimated from the recording by maximum evidence, starting from the given ones
         (:mod:`estimators.tuning`, docs/parameters.md); ``"off"`` or None (default): as given.
     """
 
@@ -142,11 +142,12 @@ class HeadingSmoother:
         x0[:, 0] = init
         tuning = None
         if self.params.tune == "auto":
-            model = HeadingEvidence(t=rec.t, q1=np.asarray(q1, float), q2e=np.asarray(q2e, float), j1=np.asarray(j1, float),
-                                    j2=np.asarray(j2, float), gaps=gaps, params=self.params, odometry=odo, x=x0)
+            model = HeadingEvidence(t=rec.t, q1=np.asarray(q1, float), q2e=np.asarray(q2e, float),
+                                    j1=np.asarray(j1, float), j2=np.asarray(j2, float), gaps=gaps, params=self.params,
+                                    odometry=odo, x=x0)
             tuning = tune_heading(model)
             self._spec = model.spec(tuning.values)
-            h1, h2, _ = model.inputs(self._spec.sigma, tuning.values.get("tilt_sigma", self.params.tilt_sigma))
+            h1, h2, _ = model.inputs(self._spec.sigma, self.params.tilt_sigma)
             raw0, x0 = raw_delta_first(h1, h2), model.x
         if self.params.solver == "banded":
             x, std, info = solve_heading(rec.t, h1, h2, x0, raw0, self._spec, gaps=gaps)

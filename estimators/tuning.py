@@ -45,8 +45,9 @@ from .graph.optimize import optimize
 from .graph.relative import RelativeProblem
 
 __all__ = ["TUNE_CHOICES", "TuningWarning", "TuneResult", "maximise", "HEADING_BOUNDS", "TILT_BOUNDS",
-           "HeadingEvidence", "heading_log_evidence", "tune_heading", "TiltChoice", "tilt_evidence", "tune_tilt", "tune_densities",
-           "check_tune"]
+           "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "unary_terms",
+           "HeadingEvidence", "heading_log_evidence", "heading_start", "tune_heading", "TiltChoice", "tilt_evidence",
+           "tune_tilt", "tune_densities", "check_tune"]
 
 Array = NDArray[np.float64]
 
@@ -212,7 +213,7 @@ class HeadingEvidence:
     def evidence(self, values: Mapping[str, float]) -> Evidence:
         """Solve at ``values`` (from the last solution) and return the evidence there; keeps the solution."""
         spec = self.spec(values)
-        h1, h2, log_w = self.inputs(spec.sigma, values.get("tilt_sigma", self.params.tilt_sigma))
+        h1, h2, log_w = self.inputs(spec.sigma, self.params.tilt_sigma)
         prob = HeadingProblem(self.t, h1, h2, raw_delta_first(h1, h2), spec, self.gaps)
         x, oi = optimize(prob, self.x, max_iter=spec.max_iter, tol=max(spec.tol, SEARCH_TOL), method="gn")
         assert oi.normal_equations is not None
@@ -233,7 +234,8 @@ def heading_start(params: HeadingGraphParams, odometry: bool) -> tuple[dict[str,
     """The densities searched (their values in ``params`` as the start) and their bounds."""
     spec = params.graph_spec(odometry)
     start = {"sigma": spec.sigma, "q_delta": spec.q_delta}
-    bounds = {"sigma": HEADING_BOUNDS["sigma"], "q_delta": HEADING_BOUNDS["q_delta_odometry" if odometry else "q_delta"]}
+    bounds = {"sigma": HEADING_BOUNDS["sigma"],
+              "q_delta": HEADING_BOUNDS["q_delta_odometry" if odometry else "q_delta"]}
     if spec.dim == 2:
         start["q_rate"] = spec.q_rate
         bounds["q_rate"] = HEADING_BOUNDS["q_rate"]
@@ -374,8 +376,8 @@ def tune_densities(rec: Recording, estimator: str = "smoother", **params: Any) -
     ``estimator``: ``"smoother"`` (:class:`~estimators.HeadingSmoother`), ``"fixed_lag"``
     (:class:`~estimators.FixedLagSmoother`: the batch graph's densities, to pass to the causal
     smoother, which never sees the recording it tunes on) or ``"smoother_rel"``
-    (:class:`~estimators.RelativeSmoother`: ``tilt_q``, ``heading_q``, ``sigma`` and the heading stage's
-    densities in ``heading``). ``params``: the estimator's other parameters (kept in the result).
+    (:class:`~estimators.RelativeSmoother`: ``sigma``, ``heading_q`` and, for the tilt model, ``tilt_q``; the
+    ``model`` chosen; the heading stage's densities in ``heading``). ``params``: the estimator's other parameters (kept in the result).
 
     Examples
     --------
@@ -389,8 +391,9 @@ def tune_densities(rec: Recording, estimator: str = "smoother", **params: Any) -
     if estimator == "smoother_rel":
         est = RelativeSmoother(**{**params, "tune": "auto"}).run(rec)
         tun = est.info["tuning"]
-        out = {**params, **tun["tilt"]["values"]}
-        out["heading"] = {**dict(params.get("heading", {})), **tun["heading_stage"]["values"]}
+        out = {**params, **tun["values"], "model": tun["model"]}
+        if tun["heading_stage"] is not None:
+            out["heading"] = {**dict(params.get("heading", {})), **tun["heading_stage"]["values"]}
         return out
     keep = {k: v for k, v in params.items() if k != "lag"}
     est = HeadingSmoother(**{**keep, "tune": "auto"}).run(rec)

@@ -34,7 +34,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["FAMILIES", "family_recording", "H_GRID", "R_GRID", "score", "run_family", "rig_rows", "rules", "format_doc", "main"]
+__all__ = ["FAMILIES", "family_recording", "H_GRID", "R_GRID", "score", "run_family", "rig_rows", "rules",
+           "format_doc", "main"]
 
 #: Multiples of the default ``q_delta`` of HeadingSmoother on its grid.
 H_GRID = (0.1, 0.3, 1.0, 3.0, 10.0)
@@ -156,6 +157,12 @@ def _best(rows: Sequence[dict[str, Any]], prefix: str, grid: Sequence[float]) ->
     return min(grid, key=lambda g: _mean(rows, f"{prefix} {g:g}"))
 
 
+def _stat(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> tuple[float, float, str]:
+    """Mean and std of ``row["err"][key]`` over the rows (one key per row), and the grid values used."""
+    vals = [r["err"][k] for r, k in zip(rows, keys)]
+    return float(np.mean(vals)), float(np.std(vals)), ", ".join(sorted({k.split(" ")[1] for k in keys}))
+
+
 def rules(data: dict[str, list[dict[str, Any]]]) -> dict[str, dict[str, dict[str, Any]]]:
     """Mean error per smoother, rule and family: ``{smoother: {rule: {family: (mean, std, value)}}}``."""
     out: dict[str, dict[str, dict[str, Any]]] = {}
@@ -166,19 +173,15 @@ def rules(data: dict[str, list[dict[str, Any]]]) -> dict[str, dict[str, dict[str
         res: dict[str, dict[str, Any]] = {"defaults": {}, "tuned on the rig": {}, "tuned on simulation": {},
                                           "auto": {}}
         for fam, rows in data.items():
-            def stat(key_of: Any) -> tuple[float, float, str]:
-                vals = [r["err"][key_of(r)] for r in rows]
-                keys = sorted({key_of(r).split(" ")[1] for r in rows})
-                return float(np.mean(vals)), float(np.std(vals)), ", ".join(keys)
-            res["defaults"][fam] = stat(lambda r: f"{prefix} {default:g}")
-            res["tuned on simulation"][fam] = stat(lambda r: f"{prefix} {on_sim:g}")
-            res["auto"][fam] = stat(lambda r: f"{prefix} auto")
+            res["defaults"][fam] = _stat(rows, [f"{prefix} {default:g}"] * len(rows))
+            res["tuned on simulation"][fam] = _stat(rows, [f"{prefix} {on_sim:g}"] * len(rows))
+            res["auto"][fam] = _stat(rows, [f"{prefix} auto"] * len(rows))
             if rig:
                 if fam == RIG:  # leave one trial out
-                    choice = {r["seed"]: _best([o for o in rig if o is not r], prefix, grid) for r in rig}
-                    res["tuned on the rig"][fam] = stat(lambda r: f"{prefix} {choice[r['seed']]:g}")
+                    keys = [f"{prefix} {_best([o for o in rig if o is not r], prefix, grid):g}" for r in rows]
                 else:
-                    res["tuned on the rig"][fam] = stat(lambda r: f"{prefix} {on_rig:g}")
+                    keys = [f"{prefix} {on_rig:g}"] * len(rows)
+                res["tuned on the rig"][fam] = _stat(rows, keys)
         if not rig:
             del res["tuned on the rig"]
         out[sm] = res
@@ -224,14 +227,10 @@ def format_doc(data: dict[str, list[dict[str, Any]]], runs: int, command: str) -
               "chain)", "", "| family | H sigma | H q_delta | H q_rate | R sigma | R tilt_q | R heading_q |",
               "|---|---|---|---|---|---|---|"]
     for f in fams:
-        rows = data[f]
-
-        def med(which: str, k: str) -> str:
-            v = [r[which].get(k, math.nan) for r in rows]
-            return f"{np.nanmedian(v):.3g}"
-        lines.append(f"| {f} | {med('H_values', 'sigma')} | {med('H_values', 'q_delta')} | "
-                     f"{med('H_values', 'q_rate')} | {med('R_values', 'sigma')} | {med('R_values', 'tilt_q')} | "
-                     f"{med('R_values', 'heading_q')} |")
+        cells = [f"{np.nanmedian([r[w].get(k, math.nan) for r in data[f]]):.3g}"
+                 for w, k in (("H_values", "sigma"), ("H_values", "q_delta"), ("H_values", "q_rate"),
+                              ("R_values", "sigma"), ("R_values", "tilt_q"), ("R_values", "heading_q"))]
+        lines.append(f"| {f} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

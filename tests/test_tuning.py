@@ -203,6 +203,10 @@ def test_tune_api_and_offline_step_for_the_fixed_lag_smoother() -> None:
         assert params["lag"] == 0.5 and params["sigma"] == tun["values"]["sigma"]
         fl = FixedLagSmoother(**params).run(rec)
         assert np.isfinite(fl.angle).all()
+        rel = RelativeSmoother(tune="auto").run(rec)
+        rp = tune_densities(rec, "smoother_rel")
+        assert rp["model"] == rel.info["model"] and set(rp["heading"]) == {"sigma", "q_delta", "q_rate"}
+        np.testing.assert_allclose(RelativeSmoother(**rp).run(rec).angle, rel.angle, atol=1e-6)
     with pytest.raises(ValueError, match="tune"):
         HeadingSmoother(tune="yes")
     with pytest.raises(ValueError, match="tune"):
