@@ -1,0 +1,64 @@
+"""The cost of ``tune="auto"``: the tuned batch smoothers against the untuned ones, in one run.
+
+Run: ``python benchmarks/bench_tuning.py [--n 2200 20000] [--repeat 3] [--out docs/parameters.md]`` (``--out``:
+the table between the file's ``<!-- bench_tuning -->`` markers is replaced).
+
+For HeadingSmoother and RelativeSmoother on the synthetic hinge recording of :mod:`synthetic` (orientations
+and gyroscopes, 100 Hz) of each size: the best of ``--repeat`` runs with the densities as given and with
+``tune="auto"``, and their ratio (the issue's target: at most 5).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import warnings
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from synthetic import best_time, hinge_recording  # noqa: E402
+
+from estimators import HeadingSmoother, RelativeSmoother  # noqa: E402
+
+MARK, END = "<!-- bench_tuning -->", "<!-- /bench_tuning -->"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--n", type=int, nargs="+", default=[2200, 20000], help="recording sizes (samples)")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--out", default=None, help="markdown file whose bench_tuning block is replaced")
+    a = ap.parse_args(argv)
+    lines = [f"Measured with `python benchmarks/bench_tuning.py --n {' '.join(map(str, a.n))} --repeat {a.repeat}`"
+             " (best of the repeats, one run, synthetic hinge recording at 100 Hz):", "",
+             "| estimator | samples | untuned (s) | tune=\"auto\" (s) | ratio |", "|---|---|---|---|---|"]
+    print("\n".join(lines), flush=True)
+    for n in a.n:
+        rec = hinge_recording(n)
+        for cls in (HeadingSmoother, RelativeSmoother):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                cls().run(rec)  # compile
+                t0 = best_time(lambda: cls().run(rec), a.repeat)
+                t1 = best_time(lambda: cls(tune="auto").run(rec), a.repeat)
+            lines.append(f"| {cls.__name__} | {n} | {t0:.4f} | {t1:.4f} | {t1 / t0:.1f} |")
+            print(lines[-1], flush=True)
+    if a.out:
+        from imujoint.io import atomic_write_text
+
+        p = Path(a.out)
+        text = p.read_text()
+        if MARK not in text or END not in text:
+            print(f"error: {p}: expected the markers {MARK} and {END}", file=sys.stderr)
+            return 2
+        head, rest = text.split(MARK, 1)
+        atomic_write_text(p, head + MARK + "\n" + "\n".join(lines) + "\n" + END + rest.split(END, 1)[1])
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
