@@ -43,8 +43,8 @@ def main(argv: list[str] | None = None) -> int:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 cls().run(rec)  # compile
-                t0 = best_time(lambda: cls().run(rec), a.repeat)
-                t1 = best_time(lambda: cls(tune="auto").run(rec), a.repeat)
+                t0 = best_time(lambda c=cls, r=rec: c().run(r), a.repeat)
+                t1 = best_time(lambda c=cls, r=rec: c(tune="auto").run(r), a.repeat)
             lines.append(f"| {cls.__name__} | {n} | {t0:.4f} | {t1:.4f} | {t1 / t0:.1f} |")
             print(lines[-1], flush=True)
     if a.out:
