@@ -211,3 +211,21 @@ def test_tune_api_and_offline_step_for_the_fixed_lag_smoother() -> None:
         HeadingSmoother(tune="yes")
     with pytest.raises(ValueError, match="tune"):
         RelativeSmoother(tune=True)
+
+
+def test_correlation_length_of_white_and_ar1_residuals() -> None:
+    # integrated autocorrelation time of an AR(1) series: (1 + phi) / (1 - phi) = 19 for phi = 0.9; white: 1.
+    # measured 16.9 (AR(1), 20,000 samples, two components; Sokal's window truncates the sum, biased low) and
+    # 1.0 (white); bounds 20 %, and [1, 1.2]
+    from estimators.graph.evidence import correlation_length
+
+    rng = np.random.default_rng(5)
+    e = rng.normal(size=(20000, 2))
+    x = np.zeros_like(e)
+    for k in range(1, e.shape[0]):
+        x[k] = 0.9 * x[k - 1] + e[k]
+    assert correlation_length(x) == pytest.approx(19.0, rel=0.2)
+    assert 1.0 <= correlation_length(e) < 1.2
+    valid = np.ones(e.shape[0], bool)
+    valid[::3] = False
+    assert 1.0 <= correlation_length(e, valid) < 1.2
