@@ -48,12 +48,13 @@ from factors.odometry import increment, odometry_path
 from factors.rows import ChainRows
 from imujoint import Estimate, Recording
 from imujoint.angles import ANGLE_METHODS, axis_to_z, correct, correct_row, heading_offset_row, joint_angle_row
-from imujoint.checks import check_range
+from imujoint.checks import check_choice, check_range
 from imujoint.quat import wrap_to_pi
 from imujoint.recording import InputError
 
 from .base import check_step_time, checked_run, require_orientations, step_gyr, step_quat
 from .graph.blocks import accumulate, block_marginals, block_solve, chol_inverse
+from .graph import heading_window as hw
 from .graph.heading import HeadingGraphParams, alloc_heading_rows, chain_rows, interval_q_delta, uses_odometry
 
 __all__ = ["FixedLagSmoother", "FixedLagSmootherParams", "FixedLagStep"]
@@ -62,6 +63,13 @@ Array = NDArray[np.float64]
 
 #: Tolerance (s) of the comparison ``t_i <= t_k - lag`` that makes a state final.
 TIME_EPS = 1e-9
+
+#: Window solvers: the incremental Kalman/RTS window (:mod:`estimators.graph.heading_window`) and the
+#: full Gauss-Newton re-solve of the window per sample on the generic core (the slow reference).
+SOLVERS = ("incremental", "reference")
+
+#: Default relinearisation threshold of the incremental window (rad).
+RELIN_TOL_DEFAULT = 1e-3
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -77,10 +85,14 @@ class FixedLagSmootherParams(HeadingGraphParams):
     """
 
     lag: float = 1.0
+    solver: str = "incremental"
+    relin_tol: float = RELIN_TOL_DEFAULT
 
     def __post_init__(self) -> None:
         super().__post_init__()
         check_range("lag", self.lag, 0.0, math.inf)
+        check_choice("solver", self.solver, SOLVERS)
+        check_range("relin_tol", self.relin_tol, 0.0, math.inf, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -478,16 +490,41 @@ class FixedLagSmoother:
         self._wp = WindowParams(lag=float(self.params.lag), time_eps=TIME_EPS, max_iter=int(self._spec.max_iter),
                                 tol=float(self._spec.tol), prior_std=np.array(self._spec.prior_std, dtype=float))
         self._hp, self._dp = self._spec.hinge, self._spec.drift
+        std = tuple(self._spec.prior_std) + (0.0,)
+        self._par = np.zeros(hw.NPAR)
+        self._par[[hw.P_SIGMA, hw.P_ROBUST, hw.P_K, hw.P_DIM, hw.P_QRATE, hw.P_LAG, hw.P_EPS, hw.P_RELIN, hw.P_SWEEPS,
+                   hw.P_STD0, hw.P_STD1]] = (self._hp.sigma, self._hp.robust, self._hp.k, self._dp.dim,
+                                             self._dp.q_rate, self.params.lag, TIME_EPS, self.params.relin_tol,
+                                             self._spec.max_iter, std[0], std[1])
         self._kernel: Any = None  # the compiled kernel for these argument types, resolved at the first call
         if self._win.x.shape[1] != self._spec.dim:
             self._win = new_window(self._win.t.size, self._spec.dim)
 
     def _alloc(self, cap: int) -> None:
-        self._win = new_window(cap, self._spec.dim)
+        self._incremental = self.params.solver == "incremental"
+        self._win = new_window(cap if not self._incremental else 1, self._spec.dim)
+        self._W, self._ctr, self._glob = hw.new_state(2 * cap + 2 if self._incremental else 1)
         self._rows: ChainRows | None = None
         self._odo: tuple[Array, Array, float, float] | None = None  # previous q1, q2, t, U
         self._configured = False  # odometry decided (at run, or at the first step)
         self._quats: deque[tuple[float, Array, Array, float]] = deque()
+
+    def _n_window(self) -> int:
+        """Number of states in the window (samples not yet final)."""
+        return int(self._ctr[hw.C_N]) if self._incremental else int(self._win.n[0])
+
+    def _last_time(self) -> float | None:
+        """Time (s) of the last sample processed, None before the first."""
+        if self._incremental:
+            if not self._ctr[hw.C_STARTED]:
+                return None
+            lo, n = int(self._ctr[hw.C_LO]), int(self._ctr[hw.C_N])
+            return float(self._W[lo + n - 1, hw.T]) if n else float(self._glob[hw.GT])
+        w = self._win
+        if not w.started[0]:
+            return None
+        n_w = int(w.n[0])
+        return float(w.t[n_w - 1] if n_w else w.t_final[0])
 
     def _ensure(self, extra: int) -> None:
         w = self._win
@@ -502,6 +539,14 @@ class FixedLagSmoother:
             new[: old.shape[0]] = old
             grown[name] = new
         self._win = w._replace(**grown)
+
+    def _grow(self) -> None:
+        """Twice the rows for the incremental window (the window's rows moved to the top)."""
+        lo, n = int(self._ctr[hw.C_LO]), int(self._ctr[hw.C_N])
+        W = np.zeros((2 * self._W.shape[0] + 2, hw.NCOL))
+        W[:n] = self._W[lo:lo + n]
+        self._W = W
+        self._ctr[hw.C_LO] = 0
 
     def reset(self, axis1: ArrayLike, axis2: ArrayLike) -> None:
         """Start afresh for joint axes ``axis1``, ``axis2`` (3,) in sensor coordinates."""
@@ -518,13 +563,29 @@ class FixedLagSmoother:
         m = t.size
         h1, h2, raw = np.empty((m, 2)), np.empty((m, 2)), np.empty(m)
         _inputs(q1, q2, self._axes[0], self._axes[1], self.params.tilt_sigma / self.params.sigma, h1, h2, raw)
-        self._ensure(m)
+        t = np.ascontiguousarray(t, dtype=float)
+        qnew = np.ascontiguousarray(qnew, dtype=float)
         d = self._spec.dim
+        if self._incremental:
+            cap_out = self._n_window() + m
+            new_x, new_var = np.zeros((m, 2)), np.zeros(m)
+            idx, xs, var = np.zeros(cap_out, dtype=np.int64), np.zeros((cap_out, 2)), np.zeros(cap_out)
+            done = n_out = 0
+            while True:
+                k, j = hw.window_kernel(t[done:], h1[done:], h2[done:], raw[done:], qnew[done:], self._W, self._ctr,
+                                        self._glob, self._par, new_x[done:], new_var[done:], idx[n_out:],
+                                        xs[n_out:], var[n_out:])
+                n_out += k
+                done += j
+                if done == m:
+                    break
+                self._grow()
+            return new_x[:, :d], new_var, idx[:n_out], xs[:n_out, :d], var[:n_out]
+        self._ensure(m)
         cap_out = int(self._win.n[0]) + m
         out = Output(new_x=np.zeros((m, d)), new_var=np.zeros(m), idx=np.zeros(cap_out, dtype=np.int64),
                      x=np.zeros((cap_out, d)), var=np.zeros(cap_out))
-        smp = Samples(t=np.ascontiguousarray(t, dtype=float), h1=h1, h2=h2, raw=raw,
-                      qd=np.ascontiguousarray(qnew, dtype=float))
+        smp = Samples(t=t, h1=h1, h2=h2, raw=raw, qd=qnew)
         if self._rows is None or self._rows.hw.size != self._win.t.size or self._rows.pr.shape[1] != d:
             self._rows = alloc_heading_rows(self._win.t.size, d)
         args = (smp, self._win, self._rows, out, self._hp, self._dp, self._wp)
@@ -582,10 +643,7 @@ class FixedLagSmoother:
         who = "FixedLagSmoother.step"
         if self._axes is None:
             raise InputError(f"{who}: call reset(axis1, axis2) before the first step")
-        w = self._win
-        n_w = int(w.n[0])
-        last = w.t[n_w - 1] if n_w else w.t_final[0]
-        t = check_step_time(who, t, float(last) if w.started[0] else None)
+        t = check_step_time(who, t, self._last_time())
         q1 = step_quat(who, "quat1", quat1)
         q2 = step_quat(who, "quat2", quat2)
         gyr1 = None if gyr1 is None else step_gyr(who, "gyr1", gyr1)
@@ -606,17 +664,37 @@ class FixedLagSmoother:
             final_angle=self._angle(fq1, fq2, fd) if idx.size else np.zeros(0),
         )
 
+    def _window_index(self) -> NDArray[np.int64]:
+        """Sample indices of the window's states, oldest first."""
+        if self._incremental:
+            lo, n_w = int(self._ctr[hw.C_LO]), int(self._ctr[hw.C_N])
+            return self._W[lo:lo + n_w, hw.IDX].astype(np.int64)
+        return self._win.idx[: int(self._win.n[0])].copy()
+
     def window(self) -> dict[str, Array]:
-        """Current estimates of the samples not yet final: ``t``, ``delta`` (wrapped), ``delta_std``, ``index``."""
-        w = self._win
-        n_w = int(w.n[0])
-        idx = w.idx[:n_w].copy()
+        """Current estimates of the samples not yet final: ``t``, ``delta`` (wrapped), ``delta_std``, ``index``.
+
+        With the incremental solver these are the window's optimum (relinearised to the Gauss-Newton
+        tolerance, on a copy: later steps are not affected).
+        """
+        if self._incremental:
+            lo, n_w = int(self._ctr[hw.C_LO]), int(self._ctr[hw.C_N])
+            W = self._W[lo:lo + n_w].copy()
+            ctr = self._ctr.copy()
+            ctr[hw.C_LO] = 0
+            hw.converge(W, ctr, self._par, float(self._spec.tol), int(self._spec.max_iter))
+            sm = hw.smoothed(W, ctr)
+            t, idx, x, var = sm["t"], sm["index"], sm["x"][:, :self._spec.dim], sm["var"]
+        else:
+            w = self._win
+            n_w = int(w.n[0])
+            t, idx, x, var = w.t[:n_w].copy(), w.idx[:n_w].copy(), w.x[:n_w], w.var[:n_w]
         # the samples of the window are those still queued (run() queues its window too)
         U = np.array([f[3] for f in self._quats][-n_w:] if n_w else [], dtype=float)
-        du = w.x[:n_w, 0] + U
-        rate = w.x[:n_w, 1].copy() if w.x.shape[1] > 1 else np.full(n_w, np.nan)
-        return {"t": w.t[:n_w].copy(), "delta": wrap_to_pi(du), "delta_unwrapped": du,
-                "rate": rate, "delta_std": np.sqrt(w.var[:n_w]), "index": idx}
+        du = x[:, 0] + U
+        rate = x[:, 1].copy() if x.shape[1] > 1 else np.full(n_w, np.nan)
+        return {"t": t, "delta": wrap_to_pi(du), "delta_unwrapped": du,
+                "rate": rate, "delta_std": np.sqrt(var), "index": idx}
 
     def min_duration(self) -> tuple[float, str]:
         """Duration (s) a recording needs for a fixed-lag estimate, and what needs it (see :func:`checked_run`)."""
@@ -641,7 +719,7 @@ class FixedLagSmoother:
             U, q2e, gaps = np.zeros(rec.n), q2, None
         new_x, new_var, idx, xs, var = self._process(rec.t, q1, q2e, interval_q_delta(self._spec, rec.n, gaps))
         # queue the window's samples as step() would have, so that step() can continue after run()
-        self._quats = deque((float(rec.t[i]), q1[i], q2[i], float(U[i])) for i in self._win.idx[: int(self._win.n[0])])
+        self._quats = deque((float(rec.t[i]), q1[i], q2[i], float(U[i])) for i in self._window_index())
         if odo:
             self._odo = (q1[-1], q2[-1], float(rec.t[-1]), float(U[-1]))
         n = rec.n

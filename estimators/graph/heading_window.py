@@ -1,0 +1,350 @@
+"""Incremental fixed-lag window of the heading chain: Kalman filter + RTS smoother of the linearised problem.
+
+The window's problem (states ``x_i = [delta]`` or ``[delta, rate]``, d <= 2; a hinge factor per valid
+sample, a drift factor per interval, a Gaussian prior on the oldest state) is a chain. Eliminated in
+time order it is a Kalman filter; the back substitution is the Rauch-Tung-Striebel (RTS) smoother.
+The window keeps, per state, its prediction, its filtered mean and covariance and the RTS gains
+``x_i = c_i + G_i x_{i+1}``, ``P_i = M_i + G_i P_{i+1} G_i^T``. Hence:
+
+- a new sample costs one prediction, one (scalar) update and the gains of the previous state: the
+  factorisation of the older part of the window is kept, not recomputed;
+- making the oldest state final costs nothing: the filter of the remaining states already holds its
+  information (the marginalisation of gtsam's fixed-lag smoothers), and its smoothed mean and
+  covariance are the RTS pass at that moment;
+- the hinge factors are nonlinear (and robust: the IRLS weight depends on the residual). Each one
+  is linearised at a point ``dbar_i`` kept with the state. After the RTS pass, the states whose
+  smoothed ``delta`` left their linearisation point by more than ``relin_tol`` are relinearised at
+  the new estimate and the filter is recomputed from the oldest of them on (a relinearisation
+  sweep, at most ``max_sweeps`` per sample; iSAM2's fluid relinearisation on a chain). The newest
+  state is first iterated alone (an iterated Kalman update). With ``relin_tol`` at the Gauss-Newton
+  tolerance every state is relinearised until the window is at its optimum: the full re-solve.
+
+The factor rows are those of :mod:`factors`: the hinge from :func:`factors.hinge.hinge_whitened`
+(its Gauss-Newton information ``w |J|^2`` and gradient ``w J.r`` become a scalar pseudo-measurement
+of ``delta``), the drift from :func:`factors.drift.process_row` (``F``, ``Q``).
+
+State arrays (plain arrays, so that numba's dispatcher types a call in its compiled fast path):
+``W`` (cap, :data:`NCOL`) one row per state (columns below); ``ctr`` (4,) int64: first row of the
+window, number of states, index of the next sample, whether a first sample was seen; ``glob``
+(:data:`NGLOB`,): posterior of the last final state (mean, covariance) and its time, for a window that
+ran empty (``lag`` shorter than a sample interval).
+
+References
+----------
+H. E. Rauch, F. Tung, C. T. Striebel, "Maximum likelihood estimates of linear dynamic systems",
+AIAA Journal 3(8), 1965, doi:10.2514/3.3166.
+
+M. Kaess, H. Johannsson, R. Roberts, V. Ila, J. Leonard, F. Dellaert, "iSAM2: Incremental smoothing
+and mapping using the Bayes tree", IJRR 31(2), 2012, doi:10.1177/0278364911430419 (fluid
+relinearisation).
+
+G. Sibley, L. Matthies, G. Sukhatme, "Sliding window filter with application to planetary landing",
+J. Field Robotics 27(5), 2010, doi:10.1002/rob.20360.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from factors.drift import DriftParams, process_row
+from factors.hinge import HingeParams, hinge_whitened
+
+__all__ = ["NCOL", "NGLOB", "NPAR", "new_state", "window_kernel", "converge", "smoothed"]
+
+# --- columns of a state row ---------------------------------------------------------------------------------------
+T, H1X, H1Y, H2X, H2Y, QD, IDX, HAS = 0, 1, 2, 3, 4, 5, 6, 38   # HAS: 1 if the row has a hinge factor
+DBAR, HA, HB = 7, 8, 9                      # linearisation point, information w|J|^2, gradient w J.r (of delta)
+F01, Q00, Q01, Q11 = 10, 11, 12, 13         # transition and process noise of the interval ending here
+XP0, XP1, PP00, PP01, PP11 = 14, 15, 16, 17, 18   # prediction
+XF0, XF1, PF00, PF01, PF11 = 19, 20, 21, 22, 23   # filtered
+G00, G01, G10, G11, C0, C1 = 24, 25, 26, 27, 28, 29   # RTS gain to the next state, offset
+M00, M01, M11 = 30, 31, 32                  # RTS covariance offset
+XS0, XS1, PS00, PS01, PS11 = 33, 34, 35, 36, 37   # smoothed
+NCOL = 39
+
+# --- ctr: counters -------------------------------------------------------------------------------------------------
+C_LO, C_N, C_NEXT, C_STARTED, C_SWEEPS, C_RELIN, C_ROWS = range(7)
+NCTR = 7
+
+# --- glob: the last final state's posterior ----------------------------------------------------------------------
+GM0, GM1, GP00, GP01, GP11, GT = 0, 1, 2, 3, 4, 5
+NGLOB = 6
+
+# --- par: the scalars of a run -------------------------------------------------------------------------------------
+P_SIGMA, P_ROBUST, P_K, P_DIM, P_QRATE, P_LAG, P_EPS, P_RELIN, P_SWEEPS, P_STD0, P_STD1 = range(11)
+NPAR = 11
+
+
+def new_state(cap: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Empty window arrays ``(W, ctr, glob)`` of capacity ``cap`` rows."""
+    return np.zeros((cap, NCOL)), np.zeros(NCTR, dtype=np.int64), np.full(NGLOB, math.nan)
+
+
+@numba.njit(cache=True)
+def _linearize(W, i, delta, hp):  # pragma: no cover - compiled
+    """Hinge factor of row ``i`` linearised at ``delta`` (:func:`factors.hinge.hinge_whitened`); no factor at a dropout."""
+    W[i, DBAR] = delta
+    if W[i, HAS] != 0.0:
+        r0, r1, j0, j1, _, w = hinge_whitened(delta, W[i, H1X], W[i, H1Y], W[i, H2X], W[i, H2Y], hp)
+        W[i, HA] = w * (j0 * j0 + j1 * j1)
+        W[i, HB] = w * (j0 * r0 + j1 * r1)
+    else:
+        W[i, HA] = 0.0
+        W[i, HB] = 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _predict(W, i, m0, m1, p00, p01, p11, d):  # pragma: no cover - compiled
+    """Prediction of row ``i`` from the posterior ``(m, P)`` of the state before: ``F m``, ``F P F^T + Q``."""
+    f = W[i, F01]
+    if d == 2:
+        W[i, XP0] = m0 + f * m1
+        W[i, XP1] = m1
+        W[i, PP00] = p00 + 2.0 * f * p01 + f * f * p11 + W[i, Q00]
+        W[i, PP01] = p01 + f * p11 + W[i, Q01]
+        W[i, PP11] = p11 + W[i, Q11]
+    else:
+        W[i, XP0] = m0
+        W[i, PP00] = p00 + W[i, Q00]
+
+
+@numba.njit(cache=True, inline="always")
+def _update(W, i, d):  # pragma: no cover - compiled
+    """Filtered row ``i``: the prediction combined with the linearised hinge ``0.5 a (delta - dbar)^2 + b (delta - dbar)``."""
+    a = W[i, HA]
+    p00 = W[i, PP00]
+    s = 1.0 + a * p00
+    u = W[i, HB] + a * (W[i, XP0] - W[i, DBAR])
+    W[i, XF0] = W[i, XP0] - p00 * u / s
+    W[i, PF00] = p00 / s
+    if d == 2:
+        p01 = W[i, PP01]
+        W[i, XF1] = W[i, XP1] - p01 * u / s
+        W[i, PF01] = p01 / s
+        W[i, PF11] = W[i, PP11] - a * p01 * p01 / s
+
+
+@numba.njit(cache=True, inline="always")
+def _gains(W, i, d):  # pragma: no cover - compiled
+    """RTS gain of row ``i`` to row ``i + 1``: ``G = Pf F^T Pp^-1``, ``c = xf - G xp``, ``M = Pf - G F Pf``."""
+    j = i + 1
+    f = W[j, F01]
+    if d == 2:
+        a00, a01, a11 = W[i, PF00], W[i, PF01], W[i, PF11]
+        # Pf F^T, F = [[1, f], [0, 1]]
+        b00, b01, b10, b11 = a00 + f * a01, a01, a01 + f * a11, a11
+        q00, q01, q11 = W[j, PP00], W[j, PP01], W[j, PP11]
+        det = q00 * q11 - q01 * q01
+        i00, i01, i11 = q11 / det, -q01 / det, q00 / det
+        g00 = b00 * i00 + b01 * i01
+        g01 = b00 * i01 + b01 * i11
+        g10 = b10 * i00 + b11 * i01
+        g11 = b10 * i01 + b11 * i11
+        W[i, G00], W[i, G01], W[i, G10], W[i, G11] = g00, g01, g10, g11
+        W[i, C0] = W[i, XF0] - g00 * W[j, XP0] - g01 * W[j, XP1]
+        W[i, C1] = W[i, XF1] - g10 * W[j, XP0] - g11 * W[j, XP1]
+        # G F Pf = G (Pf F^T)^T = G B^T
+        W[i, M00] = a00 - (g00 * b00 + g01 * b01)
+        W[i, M01] = a01 - (g00 * b10 + g01 * b11)
+        W[i, M11] = a11 - (g10 * b10 + g11 * b11)
+    else:
+        a00 = W[i, PF00]
+        g = a00 / W[j, PP00]
+        W[i, G00] = g
+        W[i, C0] = W[i, XF0] - g * W[j, XP0]
+        W[i, M00] = a00 - g * a00
+
+
+@numba.njit(cache=True)
+def _forward(W, lo, hi, d):  # pragma: no cover - compiled
+    """Filter rows ``lo..hi-1`` from the prediction stored at ``lo``, and the RTS gains of rows ``lo..hi-2``
+    (those of ``lo - 1`` depend on its filter and the prediction of ``lo`` only: unchanged)."""
+    for i in range(lo, hi):
+        if i > lo:
+            _predict(W, i, W[i - 1, XF0], W[i - 1, XF1], W[i - 1, PF00], W[i - 1, PF01], W[i - 1, PF11], d)
+            _gains(W, i - 1, d)
+        _update(W, i, d)
+
+
+@numba.njit(cache=True)
+def _back(W, lo, hi, d, tol, cov):  # pragma: no cover - compiled
+    """RTS back substitution over rows ``lo..hi-1``: smoothed means ``x_i = c_i + G_i x_{i+1}`` and, if ``cov``,
+    covariances ``P_i = M_i + G_i P_{i+1} G_i^T``. Returns the oldest row with a hinge factor whose smoothed
+    ``delta`` is more than ``tol`` from its linearisation point, -1 if none."""
+    first = -1
+    i = hi - 1
+    m0, m1 = W[i, XF0], W[i, XF1]
+    p00, p01, p11 = W[i, PF00], W[i, PF01], W[i, PF11]
+    W[i, XS0], W[i, XS1] = m0, m1
+    W[i, PS00], W[i, PS01], W[i, PS11] = p00, p01, p11
+    if W[i, HAS] != 0.0 and abs(m0 - W[i, DBAR]) > tol:
+        first = i
+    if d == 2:
+        for i in range(hi - 2, lo - 1, -1):
+            g00, g01, g10, g11 = W[i, G00], W[i, G01], W[i, G10], W[i, G11]
+            n0 = W[i, C0] + g00 * m0 + g01 * m1
+            m1 = W[i, C1] + g10 * m0 + g11 * m1
+            m0 = n0
+            W[i, XS0], W[i, XS1] = m0, m1
+            if W[i, HAS] != 0.0 and abs(m0 - W[i, DBAR]) > tol:
+                first = i
+            if cov:
+                t00 = g00 * p00 + g01 * p01
+                t01 = g00 * p01 + g01 * p11
+                t10 = g10 * p00 + g11 * p01
+                t11 = g10 * p01 + g11 * p11
+                p00 = W[i, M00] + t00 * g00 + t01 * g01
+                p01 = W[i, M01] + t00 * g10 + t01 * g11
+                p11 = W[i, M11] + t10 * g10 + t11 * g11
+                W[i, PS00], W[i, PS01], W[i, PS11] = p00, p01, p11
+    else:
+        for i in range(hi - 2, lo - 1, -1):
+            g = W[i, G00]
+            m0 = W[i, C0] + g * m0
+            W[i, XS0] = m0
+            if W[i, HAS] != 0.0 and abs(m0 - W[i, DBAR]) > tol:
+                first = i
+            if cov:
+                p00 = W[i, M00] + g * g * p00
+                W[i, PS00] = p00
+    return first
+
+
+@numba.njit(cache=True)
+def _relinearize(W, lo, hi, d, hp, tol, max_sweeps, cov, ctr):  # pragma: no cover - compiled
+    """Relinearisation sweeps over rows ``lo..hi-1``, leaving the smoothed means (and, if ``cov``, covariances)
+    up to date. The newest state is iterated alone first (an iterated Kalman update, O(1) per iteration);
+    then, while a hinge factor's smoothed ``delta`` is more than ``tol`` from its linearisation point
+    (at most ``max_sweeps`` times): those factors are relinearised at the smoothed estimate, the filter
+    recomputed from the oldest of them, the RTS pass repeated. Counts sweeps and relinearised factors in
+    ``ctr``; returns the sweeps."""
+    k = hi - 1
+    for _ in range(max_sweeps):
+        if W[k, HAS] == 0.0 or abs(W[k, XF0] - W[k, DBAR]) <= tol:
+            break
+        _linearize(W, k, W[k, XF0], hp)
+        _update(W, k, d)
+        ctr[C_RELIN] += 1
+    sweeps = 0
+    first = _back(W, lo, hi, d, tol, cov)
+    while first >= 0 and sweeps < max_sweeps:
+        sweeps += 1
+        for i in range(first, hi):
+            if W[i, HAS] != 0.0 and abs(W[i, XS0] - W[i, DBAR]) > tol:
+                _linearize(W, i, W[i, XS0], hp)
+                ctr[C_RELIN] += 1
+        _forward(W, first, hi, d)
+        ctr[C_ROWS] += hi - first
+        first = _back(W, lo, hi, d, tol, cov)
+    ctr[C_SWEEPS] += sweeps
+    return sweeps
+
+
+@numba.njit(cache=True)
+def _params(par):  # pragma: no cover - compiled
+    hp = HingeParams(par[P_SIGMA], int(par[P_ROBUST]), par[P_K])
+    dp = DriftParams(int(par[P_DIM]), par[P_QRATE])
+    return hp, dp
+
+
+@numba.njit(cache=True)
+def window_kernel(t, h1, h2, raw, qd, W, ctr, glob, par, new_x, new_var, out_idx, out_x, out_var):  # pragma: no cover
+    """Process samples ``t`` (M,) s, hinge inputs ``h1``, ``h2`` (M, 2) (NaN: dropout), eq. (8) offsets ``raw`` (M,)
+    rad (0 at a dropout), ``qd`` (M,) ``q_delta`` of the interval ending at each, into the window ``W, ctr, glob``.
+
+    Writes the newest estimate of each sample (``new_x`` (M, 2), ``new_var`` (M,)) and the states that became
+    final (``out_idx``, ``out_x`` (., 2), ``out_var``); returns their number and the number of samples
+    processed (fewer than M when the window's rows are full: grow ``W`` and call again with the rest). ``par`` (:data:`NPAR`,): the
+    scalars (hinge ``sigma``, loss code, ``k``; drift ``dim``, ``q_rate``; ``lag`` s; time tolerance s;
+    ``relin_tol`` rad; ``max_sweeps``; prior std of ``delta`` and rate). 
+    """
+    hp, dp = _params(par)
+    d = dp.dim
+    lag, eps, tol, max_sweeps = par[P_LAG], par[P_EPS], par[P_RELIN], int(par[P_SWEEPS])
+    F = np.zeros((2, 2))
+    Qm = np.zeros((2, 2))
+    cap = W.shape[0]
+    n_out = 0
+    for j in range(t.shape[0]):
+        lo, n = ctr[C_LO], ctr[C_N]
+        if lo + n + 1 > cap:  # compact: the window to the top rows
+            for i in range(n):
+                for c in range(NCOL):
+                    W[i, c] = W[lo + i, c]
+            lo = 0
+            ctr[C_LO] = 0
+            if n + 1 > cap:
+                return n_out, j  # full: the caller grows the window and calls again
+        k = lo + n
+        W[k, T], W[k, QD], W[k, IDX] = t[j], qd[j], ctr[C_NEXT]
+        W[k, H1X], W[k, H1Y], W[k, H2X], W[k, H2Y] = h1[j, 0], h1[j, 1], h2[j, 0], h2[j, 1]
+        ok = (math.isfinite(h1[j, 0]) and math.isfinite(h1[j, 1]) and math.isfinite(h2[j, 0])
+              and math.isfinite(h2[j, 1]))
+        W[k, HAS] = 1.0 if ok else 0.0
+        W[k, XP1] = W[k, PP01] = W[k, PP11] = W[k, XF1] = W[k, PF01] = W[k, PF11] = 0.0
+        W[k, F01] = W[k, Q00] = W[k, Q01] = W[k, Q11] = 0.0
+        if n == 0 and ctr[C_STARTED] == 0:
+            W[k, XP0] = raw[j]
+            W[k, PP00] = par[P_STD0] ** 2
+            if d == 2:
+                W[k, PP11] = par[P_STD1] ** 2
+            ctr[C_STARTED] = 1
+        else:
+            if n == 0:
+                tp = glob[GT]
+                m0, m1, p00, p01, p11 = glob[GM0], glob[GM1], glob[GP00], glob[GP01], glob[GP11]
+            else:
+                tp = W[k - 1, T]
+                m0, m1, p00, p01, p11 = W[k - 1, XF0], W[k - 1, XF1], W[k - 1, PF00], W[k - 1, PF01], W[k - 1, PF11]
+            process_row(t[j] - tp, qd[j], dp, F, Qm)
+            W[k, Q00] = Qm[0, 0]
+            if d == 2:
+                W[k, F01], W[k, Q01], W[k, Q11] = F[0, 1], Qm[0, 1], Qm[1, 1]
+            _predict(W, k, m0, m1, p00, p01, p11, d)
+        _linearize(W, k, W[k, XP0], hp)
+        _update(W, k, d)
+        if n > 0:
+            _gains(W, k - 1, d)
+        n += 1
+        ctr[C_N] = n
+        ctr[C_NEXT] += 1
+        final = W[lo, T] <= t[j] - lag + eps
+        _relinearize(W, lo, lo + n, d, hp, tol, max_sweeps, final, ctr)
+        new_x[j, 0], new_x[j, 1] = W[k, XF0], W[k, XF1]
+        new_var[j] = W[k, PF00]
+        if final:
+            while n > 0 and W[lo, T] <= t[j] - lag + eps:
+                out_idx[n_out] = int(W[lo, IDX])
+                out_x[n_out, 0], out_x[n_out, 1] = W[lo, XS0], W[lo, XS1]
+                out_var[n_out] = W[lo, PS00]
+                n_out += 1
+                if n == 1:
+                    glob[GM0], glob[GM1] = W[lo, XF0], W[lo, XF1]
+                    glob[GP00], glob[GP01], glob[GP11] = W[lo, PF00], W[lo, PF01], W[lo, PF11]
+                    glob[GT] = W[lo, T]
+                lo += 1
+                n -= 1
+            ctr[C_LO], ctr[C_N] = lo, n
+    return n_out, t.shape[0]
+
+
+@numba.njit(cache=True)
+def converge(W, ctr, par, tol, max_sweeps):  # pragma: no cover - compiled
+    """Relinearise the window until every smoothed ``delta`` is within ``tol`` of its linearisation point
+    (at most ``max_sweeps`` sweeps); smoothed means and covariances up to date. Returns the sweeps."""
+    hp, dp = _params(par)
+    lo, n = ctr[C_LO], ctr[C_N]
+    if n == 0:
+        return 0
+    return _relinearize(W, lo, lo + n, dp.dim, hp, tol, max_sweeps, True, ctr)
+
+
+def smoothed(W: np.ndarray, ctr: np.ndarray) -> dict[str, np.ndarray]:
+    """The window's rows as arrays: ``t``, ``index``, smoothed ``x`` (n, 2) and ``var`` of ``delta`` (n,)."""
+    lo, n = int(ctr[C_LO]), int(ctr[C_N])
+    rows = W[lo:lo + n]
+    return {"t": rows[:, T].copy(), "index": rows[:, IDX].astype(np.int64), "x": rows[:, [XS0, XS1]].copy(),
+            "var": rows[:, PS00].copy()}
