@@ -122,7 +122,7 @@ def _step_row(who: str, name: str, x: object, width: int) -> np.ndarray:
     if a.shape != (width,) and a.shape != (1, width):
         raise InputError(f"{who}: expected {name} of shape ({width},), got shape {a.shape}")
     a = a.reshape(1, width)
-    if not math.isfinite(float(a.sum())):  # the fast path: a finite sum means every entry is finite
+    if not all(map(math.isfinite, a[0].tolist())):  # on a few numbers faster than numpy's reductions
         nan = np.isnan(a)
         if not nan.all():
             raise InputError(f"{who}: expected {name} all finite or all NaN (dropout), got {a[0].tolist()}")

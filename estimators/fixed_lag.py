@@ -50,6 +50,7 @@ from imujoint import Estimate, Recording
 from imujoint.angles import ANGLE_METHODS, axis_to_z, correct, correct_row, heading_offset_row, joint_angle_row
 from imujoint.checks import check_choice, check_range
 from imujoint.quat import wrap_to_pi
+from imujoint.scalar import wrap
 from imujoint.recording import InputError
 
 from .base import check_step_time, checked_run, require_orientations, step_gyr, step_quat
@@ -429,6 +430,90 @@ def _fl_kernel(s, win, rows, out, hp, dp, wp):  # pragma: no cover - compiled
     return n_out
 
 
+@numba.njit(cache=True, inline="always")
+def _delta_angle(du, q1, q2, r1, r2, method):  # pragma: no cover - compiled
+    """``delta`` wrapped to (-pi, pi] (:func:`imujoint.scalar.wrap`) and the hinge angle
+    (:func:`imujoint.angles.joint_angle_row`) of one sample with unwrapped offset ``du`` (rad)."""
+    d = wrap(du)
+    return d, joint_angle_row(q1, q2, r1, r2, d, method)
+
+
+@numba.njit(cache=True)
+def _wrap_all(x, out):  # pragma: no cover - compiled
+    """``out = wrap(x)`` (:func:`imujoint.scalar.wrap`) of every entry of ``x`` (M,) rad."""
+    for i in range(x.shape[0]):
+        out[i] = wrap(x[i])
+
+
+@numba.njit(cache=True)
+def _outputs(du, q1, q2, r1, r2, method, d_out, a_out):  # pragma: no cover - compiled
+    """:func:`_delta_angle` of every sample: ``du`` (M,) rad, ``q1``, ``q2`` (M, 4) into ``d_out``, ``a_out`` (M,)."""
+    for i in range(du.shape[0]):
+        d_out[i], a_out[i] = _delta_angle(du[i], q1[i], q2[i], r1, r2, method)
+
+
+_NO_GYR = np.zeros(3)  # the gyroscope arguments of a step without gyroscopes (unused)
+
+# the online step's array ``st``: its scalars (S_*), the previous sample for the odometry (O_*), the newest
+# outputs (N_*) and the axes (A_*: j1, j2 (3 each), r1, r2 (4 each) of axis_to_z)
+S_TILT, S_METHOD, S_ODOMETRY, S_QD, S_QD_GAP = range(5)
+O_HAVE, O_T, O_U, O_Q1, O_Q2 = 5, 6, 7, 8, 12
+N_DELTA, N_STD, N_ANGLE = 16, 17, 18
+A_J1, A_J2, A_R1, A_R2 = 19, 22, 25, 29
+N_ST = 33
+
+
+@numba.njit(cache=True)
+def _step_kernel(t, q1, q2, g1, g2, have_gyr, W, ctr, glob, par, st, fin):  # pragma: no cover - compiled
+    """One online sample end to end: the odometry increment (:func:`factors.odometry.increment`), the hinge
+    inputs of sensor 2 in the odometry frame, :func:`~estimators.graph.heading_window.add_sample`, and the
+    outputs. ``st`` (:data:`N_ST`,): the step's scalars and axes, the previous sample for the odometry, and
+    (written) the newest ``delta``, its std and angle; ``fin`` (4, rows) (written): ``t``, ``delta``, std and
+    angle of each state made final. Returns their number, or -1 (nothing changed) when the rows are full.
+    Passing plain arrays keeps numba's dispatch of a call in its compiled fast path."""
+    lo, n = ctr[hw.C_LO], ctr[hw.C_N]
+    if n + 1 > W.shape[0] or n + 1 > fin.shape[1]:
+        return -1
+    U = 0.0
+    qd = st[S_QD]
+    if st[S_ODOMETRY] != 0.0:
+        U = st[O_U]
+        gap = True
+        if have_gyr and st[O_HAVE] != 0.0:
+            dt = t - st[O_T]
+            u = increment(st[O_Q2:O_Q2 + 4], q2, g2, dt) - increment(st[O_Q1:O_Q1 + 4], q1, g1, dt)
+            gap = not math.isfinite(u)
+            U = U + (0.0 if gap else u)
+        qd = st[S_QD_GAP] if gap else st[S_QD]
+        st[O_HAVE], st[O_T], st[O_U] = 1.0, t, U
+        for c in range(4):
+            st[O_Q1 + c] = q1[c]
+            st[O_Q2 + c] = q2[c]
+    b = correct_row(q2, U)
+    q2e = np.empty(4)
+    for c in range(4):
+        q2e[c] = b[c]
+    a0, a1, b0, b1 = hinge_input_row(q1, q2e, st[A_J1:A_J1 + 3], st[A_J2:A_J2 + 3], st[S_TILT])
+    ok = math.isfinite(a0) and math.isfinite(a1) and math.isfinite(b0) and math.isfinite(b1)
+    raw = heading_offset_row(a0, a1, b0, b1) if ok else 0.0
+    hp, dp = hw.params(par)
+    F = np.zeros((2, 2))
+    Qm = np.zeros((2, 2))
+    k, first, nf = hw.add_sample(W, ctr, glob, par, hp, dp, F, Qm, t, a0, a1, b0, b1, raw, qd)
+    hw.keep(W, k, q1, q2, U)
+    method = int(st[S_METHOD])
+    r1, r2 = st[A_R1:A_R1 + 4], st[A_R2:A_R2 + 4]
+    st[N_DELTA], st[N_ANGLE] = _delta_angle(W[k, hw.XF0] + U, q1, q2, r1, r2, method)
+    st[N_STD] = math.sqrt(W[k, hw.PF00])
+    for i in range(nf):
+        r = first + i
+        fin[0, i] = W[r, hw.T]
+        fin[1, i], fin[3, i] = _delta_angle(W[r, hw.XS0] + W[r, hw.UO], W[r, hw.Q1W:hw.Q1W + 4],
+                                            W[r, hw.Q2W:hw.Q2W + 4], r1, r2, method)
+        fin[2, i] = math.sqrt(W[r, hw.PS00])
+    return nf
+
+
 def _entry_point(dispatcher: Any, args: tuple) -> Any:
     """The compiled overload of ``dispatcher`` for the types of ``args`` (after a first call compiled it).
 
@@ -479,6 +564,7 @@ class FixedLagSmoother:
         self._axes: tuple[Array, Array] | None = None
         self._r: tuple[Array, Array] = (np.zeros(4), np.zeros(4))
         self._method = ANGLE_METHODS.index(self.params.angle_method)
+        self._st = np.zeros(N_ST)  # the online step's scalars, axes, odometry state and newest outputs
         self._alloc(64)
         self._configure(False)
 
@@ -496,6 +582,9 @@ class FixedLagSmoother:
                    hw.P_STD0, hw.P_STD1]] = (self._hp.sigma, self._hp.robust, self._hp.k, self._dp.dim,
                                              self._dp.q_rate, self.params.lag, TIME_EPS, self.params.relin_tol,
                                              self._spec.max_iter, std[0], std[1])
+        self._st[[S_TILT, S_METHOD, S_ODOMETRY, S_QD, S_QD_GAP]] = (
+            self.params.tilt_sigma / self.params.sigma, self._method, float(odometry), self._spec.q_delta,
+            self._spec.q_delta_gap)
         self._kernel: Any = None  # the compiled kernel for these argument types, resolved at the first call
         if self._win.x.shape[1] != self._spec.dim:
             self._win = new_window(self._win.t.size, self._spec.dim)
@@ -504,6 +593,9 @@ class FixedLagSmoother:
         self._incremental = self.params.solver == "incremental"
         self._win = new_window(cap if not self._incremental else 1, self._spec.dim)
         self._W, self._ctr, self._glob = hw.new_state(2 * cap + 2 if self._incremental else 1)
+        self._fin = np.zeros((4, self._W.shape[0]))  # outputs of an online step
+        self._st[O_HAVE:O_Q2 + 4] = 0.0  # no previous sample for the odometry
+        self._t_last: float | None = None
         self._rows: ChainRows | None = None
         self._odo: tuple[Array, Array, float, float] | None = None  # previous q1, q2, t, U
         self._configured = False  # odometry decided (at run, or at the first step)
@@ -512,19 +604,6 @@ class FixedLagSmoother:
     def _n_window(self) -> int:
         """Number of states in the window (samples not yet final)."""
         return int(self._ctr[hw.C_N]) if self._incremental else int(self._win.n[0])
-
-    def _last_time(self) -> float | None:
-        """Time (s) of the last sample processed, None before the first."""
-        if self._incremental:
-            if not self._ctr[hw.C_STARTED]:
-                return None
-            lo, n = int(self._ctr[hw.C_LO]), int(self._ctr[hw.C_N])
-            return float(self._W[lo + n - 1, hw.T]) if n else float(self._glob[hw.GT])
-        w = self._win
-        if not w.started[0]:
-            return None
-        n_w = int(w.n[0])
-        return float(w.t[n_w - 1] if n_w else w.t_final[0])
 
     def _ensure(self, extra: int) -> None:
         w = self._win
@@ -547,6 +626,7 @@ class FixedLagSmoother:
         W[:n] = self._W[lo:lo + n]
         self._W = W
         self._ctr[hw.C_LO] = 0
+        self._fin = np.zeros((4, W.shape[0]))
 
     def reset(self, axis1: ArrayLike, axis2: ArrayLike) -> None:
         """Start afresh for joint axes ``axis1``, ``axis2`` (3,) in sensor coordinates."""
@@ -554,15 +634,20 @@ class FixedLagSmoother:
         assert rec.axis1 is not None and rec.axis2 is not None
         self._axes = (rec.axis1, rec.axis2)
         self._r = (axis_to_z(rec.axis1), axis_to_z(rec.axis2))
+        st = self._st
+        st[A_J1:A_J1 + 3], st[A_J2:A_J2 + 3], st[A_R1:A_R1 + 4], st[A_R2:A_R2 + 4] = (rec.axis1, rec.axis2,
+                                                                                    self._r[0], self._r[1])
         n = min(int(self.params.lag * 200.0) + 4, 1 << 16) if math.isfinite(self.params.lag) else 1024
         self._alloc(max(n, 8))
 
     # --- processing ------------------------------------------------------------------
-    def _process(self, t: Array, q1: Array, q2: Array, qnew: Array):
+    def _process(self, t: Array, q1: Array, q2: Array, q2e: Array, qnew: Array, U: Array):
+        """The samples through the window's kernel: ``q2e`` sensor 2 in the odometry frame, ``q2`` as given,
+        ``U`` the odometry path; returns the newest estimates and the states made final."""
         assert self._axes is not None
         m = t.size
         h1, h2, raw = np.empty((m, 2)), np.empty((m, 2)), np.empty(m)
-        _inputs(q1, q2, self._axes[0], self._axes[1], self.params.tilt_sigma / self.params.sigma, h1, h2, raw)
+        _inputs(q1, q2e, self._axes[0], self._axes[1], self.params.tilt_sigma / self.params.sigma, h1, h2, raw)
         t = np.ascontiguousarray(t, dtype=float)
         qnew = np.ascontiguousarray(qnew, dtype=float)
         d = self._spec.dim
@@ -572,9 +657,9 @@ class FixedLagSmoother:
             idx, xs, var = np.zeros(cap_out, dtype=np.int64), np.zeros((cap_out, 2)), np.zeros(cap_out)
             done = n_out = 0
             while True:
-                k, j = hw.window_kernel(t[done:], h1[done:], h2[done:], raw[done:], qnew[done:], self._W, self._ctr,
-                                        self._glob, self._par, new_x[done:], new_var[done:], idx[n_out:],
-                                        xs[n_out:], var[n_out:])
+                k, j = hw.window_kernel(t[done:], h1[done:], h2[done:], raw[done:], qnew[done:], q1[done:],
+                                        q2[done:], U[done:], self._W, self._ctr, self._glob, self._par,
+                                        new_x[done:], new_var[done:], idx[n_out:], xs[n_out:], var[n_out:])
                 n_out += k
                 done += j
                 if done == m:
@@ -601,6 +686,15 @@ class FixedLagSmoother:
         _angles(q1, q2, self._r[0], self._r[1], np.ascontiguousarray(delta, dtype=float), self._method, out)
         return out
 
+    def _decide_odometry(self, have: bool) -> None:
+        """At the first step: odometry on when ``gyro_odometry`` is "on", or "auto" with gyroscopes given
+        (``have``); a step without gyroscopes under "on" raises."""
+        if self.params.gyro_odometry == "on" and not have:
+            raise InputError('FixedLagSmoother.step(gyro_odometry="on"): expected gyr1 and gyr2, got None')
+        if not self._configured:
+            self._configure(have and self.params.gyro_odometry != "off")
+            self._configured = True
+
     def _odometry_step(self, t: float, q1: Array, q2: Array, gyr1: ArrayLike | None,
                        gyr2: ArrayLike | None) -> tuple[float, float]:
         """The odometry path ``U`` (rad) at this sample (0 without gyroscopes or with odometry off) and the
@@ -610,11 +704,7 @@ class FixedLagSmoother:
         "auto" with gyroscopes given. A later step without them adds no increment.
         """
         have = gyr1 is not None and gyr2 is not None
-        if self.params.gyro_odometry == "on" and not have:
-            raise InputError('FixedLagSmoother.step(gyro_odometry="on"): expected gyr1 and gyr2, got None')
-        if not self._configured:
-            self._configure(have and self.params.gyro_odometry != "off")
-            self._configured = True
+        self._decide_odometry(have)
         if not self._odometry:
             return 0.0, self._spec.q_delta
         Up = self._odo[3] if self._odo is not None else 0.0
@@ -643,26 +733,50 @@ class FixedLagSmoother:
         who = "FixedLagSmoother.step"
         if self._axes is None:
             raise InputError(f"{who}: call reset(axis1, axis2) before the first step")
-        t = check_step_time(who, t, self._last_time())
-        q1 = step_quat(who, "quat1", quat1)
-        q2 = step_quat(who, "quat2", quat2)
+        t = check_step_time(who, t, self._t_last)
+        q1 = step_quat(who, "quat1", quat1)[0]
+        q2 = step_quat(who, "quat2", quat2)[0]
         gyr1 = None if gyr1 is None else step_gyr(who, "gyr1", gyr1)
         gyr2 = None if gyr2 is None else step_gyr(who, "gyr2", gyr2)
-        U, qd = self._odometry_step(t, q1[0], q2[0], gyr1, gyr2)
-        self._quats.append((t, q1[0], q2[0], U))
-        q2e = np.array([correct_row(q2[0], U)])
-        new_x, new_var, idx, xs, var = self._process(np.array([t]), q1, q2e, np.array([qd]))
+        if not self._incremental:
+            return self._step_reference(t, q1, q2, gyr1, gyr2)
+        have = gyr1 is not None and gyr2 is not None
+        if not self._configured or (not have and self.params.gyro_odometry == "on"):
+            self._decide_odometry(have)
+        g1, g2 = (gyr1, gyr2) if have else (_NO_GYR, _NO_GYR)
+        st = self._st
+        nf = _step_kernel(t, q1, q2, g1, g2, have, self._W, self._ctr, self._glob, self._par, st, self._fin)
+        if nf < 0:
+            self._grow()
+            nf = _step_kernel(t, q1, q2, g1, g2, have, self._W, self._ctr, self._glob, self._par, st, self._fin)
+        self._t_last = t
+        f = self._fin[:, :nf].copy()
+        return FixedLagStep(t=t, delta=float(st[N_DELTA]), delta_std=float(st[N_STD]), angle=float(st[N_ANGLE]),
+                            final_t=f[0], final_delta=f[1], final_delta_std=f[2], final_angle=f[3])
+
+    def _step_reference(self, t: float, q1: Array, q2: Array, gyr1: Array | None,
+                        gyr2: Array | None) -> FixedLagStep:
+        """:meth:`step` on the reference window (``solver="reference"``)."""
+        U, qd = self._odometry_step(t, q1, q2, gyr1, gyr2)
+        self._quats.append((t, q1, q2, U))
+        q1r, q2r = q1.reshape(1, 4), q2.reshape(1, 4)
+        q2e = np.array([correct_row(q2, U)])
+        new_x, new_var, idx, xs, var = self._process(np.array([t]), q1r, q2r, q2e, np.array([qd]), np.array([U]))
+        self._t_last = t
         finals = [self._quats.popleft() for _ in range(idx.size)]
         fq1 = np.array([f[1] for f in finals]).reshape(-1, 4)
         fq2 = np.array([f[2] for f in finals]).reshape(-1, 4)
-        fd = wrap_to_pi(xs[:, 0] + np.array([f[3] for f in finals]))
-        d_new = float(wrap_to_pi(new_x[0, 0] + U))
-        return FixedLagStep(
-            t=t, delta=d_new, delta_std=float(np.sqrt(new_var[0])),
-            angle=float(self._angle(q1, q2, np.array([d_new]))[0]),
-            final_t=np.array([f[0] for f in finals]), final_delta=fd, final_delta_std=np.sqrt(var),
-            final_angle=self._angle(fq1, fq2, fd) if idx.size else np.zeros(0),
-        )
+        fd, fa = self._outputs(xs[:, 0] + np.array([f[3] for f in finals]), fq1, fq2)
+        d_new, a_new = self._outputs(new_x[:, 0] + U, q1r, q2r)
+        return FixedLagStep(t=t, delta=float(d_new[0]), delta_std=float(np.sqrt(new_var[0])), angle=float(a_new[0]),
+                            final_t=np.array([f[0] for f in finals]), final_delta=fd, final_delta_std=np.sqrt(var),
+                            final_angle=fa)
+
+    def _outputs(self, du: Array, q1: Array, q2: Array) -> tuple[Array, Array]:
+        """``delta`` wrapped and the hinge angle of unwrapped offsets ``du`` (M,) (:func:`_outputs`)."""
+        d, a = np.empty(du.size), np.empty(du.size)
+        _outputs(np.ascontiguousarray(du, dtype=float), q1, q2, self._r[0], self._r[1], self._method, d, a)
+        return d, a
 
     def _window_index(self) -> NDArray[np.int64]:
         """Sample indices of the window's states, oldest first."""
@@ -684,16 +798,18 @@ class FixedLagSmoother:
             ctr[hw.C_LO] = 0
             hw.converge(W, ctr, self._par, float(self._spec.tol), int(self._spec.max_iter))
             sm = hw.smoothed(W, ctr)
-            t, idx, x, var = sm["t"], sm["index"], sm["x"][:, :self._spec.dim], sm["var"]
+            t, idx, x, var, U = sm["t"], sm["index"], sm["x"][:, :self._spec.dim], sm["var"], sm["U"]
         else:
             w = self._win
             n_w = int(w.n[0])
             t, idx, x, var = w.t[:n_w].copy(), w.idx[:n_w].copy(), w.x[:n_w], w.var[:n_w]
-        # the samples of the window are those still queued (run() queues its window too)
-        U = np.array([f[3] for f in self._quats][-n_w:] if n_w else [], dtype=float)
+            # the samples of the window are those still queued (run() queues its window too)
+            U = np.array([f[3] for f in self._quats][-n_w:] if n_w else [], dtype=float)
         du = x[:, 0] + U
         rate = x[:, 1].copy() if x.shape[1] > 1 else np.full(n_w, np.nan)
-        return {"t": t, "delta": wrap_to_pi(du), "delta_unwrapped": du,
+        delta = np.empty(n_w)
+        _wrap_all(du, delta)
+        return {"t": t, "delta": delta, "delta_unwrapped": du,
                 "rate": rate, "delta_std": np.sqrt(var), "index": idx}
 
     def min_duration(self) -> tuple[float, str]:
@@ -717,11 +833,14 @@ class FixedLagSmoother:
             q2e = correct(q2, U)
         else:
             U, q2e, gaps = np.zeros(rec.n), q2, None
-        new_x, new_var, idx, xs, var = self._process(rec.t, q1, q2e, interval_q_delta(self._spec, rec.n, gaps))
-        # queue the window's samples as step() would have, so that step() can continue after run()
+        new_x, new_var, idx, xs, var = self._process(rec.t, q1, q2, q2e, interval_q_delta(self._spec, rec.n, gaps), U)
+        # the state step() continues from: the window's samples queued, the last sample for the odometry
         self._quats = deque((float(rec.t[i]), q1[i], q2[i], float(U[i])) for i in self._window_index())
+        self._t_last = float(rec.t[-1])
         if odo:
             self._odo = (q1[-1], q2[-1], float(rec.t[-1]), float(U[-1]))
+            self._st[[O_HAVE, O_T, O_U]] = 1.0, rec.t[-1], U[-1]
+            self._st[O_Q1:O_Q1 + 4], self._st[O_Q2:O_Q2 + 4] = q1[-1], q2[-1]
         n = rec.n
         du = np.full(n, np.nan)
         std = np.full(n, np.nan)
@@ -734,14 +853,13 @@ class FixedLagSmoother:
         du[w["index"]] = w["delta_unwrapped"]
         std[w["index"]] = w["delta_std"]
         rate[w["index"]] = w["rate"]
-        delta = wrap_to_pi(du)
-        d_new = wrap_to_pi(new_x[:, 0] + U)
+        delta, angle = self._outputs(du, q1, q2)
+        d_new, a_new = self._outputs(new_x[:, 0] + U, q1, q2)
         info = {
             "method": self.name, "params": dataclasses.asdict(self.params), "delta_unwrapped": du,
             "rate": rate if self._spec.dim == 2 else None, "odometry": U,
-            "delta_newest": d_new, "delta_newest_std": np.sqrt(new_var),
-            "angle_newest": self._angle(q1, q2, d_new),
+            "delta_newest": d_new, "delta_newest_std": np.sqrt(new_var), "angle_newest": a_new,
             "n_final": int(idx.size), "solve_time": time.perf_counter() - t0,
         }
-        return Estimate(t=rec.t, angle=self._angle(q1, q2, delta),
+        return Estimate(t=rec.t, angle=angle,
                         delta=delta, quat1=np.array(q1), quat2=correct(q2, delta), delta_std=std, info=info)

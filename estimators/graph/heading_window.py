@@ -52,7 +52,7 @@ import numpy as np
 from factors.drift import DriftParams, process_row
 from factors.hinge import HingeParams, hinge_whitened
 
-__all__ = ["NCOL", "NGLOB", "NPAR", "new_state", "window_kernel", "converge", "smoothed"]
+__all__ = ["NCOL", "NGLOB", "NPAR", "NCTR", "new_state", "params", "add_sample", "keep", "window_kernel", "converge", "smoothed"]
 
 # --- columns of a state row ---------------------------------------------------------------------------------------
 T, H1X, H1Y, H2X, H2Y, QD, IDX, HAS = 0, 1, 2, 3, 4, 5, 6, 38   # HAS: 1 if the row has a hinge factor
@@ -63,7 +63,8 @@ XF0, XF1, PF00, PF01, PF11 = 19, 20, 21, 22, 23   # filtered
 G00, G01, G10, G11, C0, C1 = 24, 25, 26, 27, 28, 29   # RTS gain to the next state, offset
 M00, M01, M11 = 30, 31, 32                  # RTS covariance offset
 XS0, XS1, PS00, PS01, PS11 = 33, 34, 35, 36, 37   # smoothed
-NCOL = 39
+Q1W, Q2W, UO = 39, 43, 47                   # the sample's orientations (4 each) and odometry path (outputs)
+NCOL = 48
 
 # --- ctr: counters -------------------------------------------------------------------------------------------------
 C_LO, C_N, C_NEXT, C_STARTED, C_SWEEPS, C_RELIN, C_ROWS = range(7)
@@ -244,98 +245,129 @@ def _relinearize(W, lo, hi, d, hp, tol, max_sweeps, cov, ctr):  # pragma: no cov
 
 
 @numba.njit(cache=True)
-def _params(par):  # pragma: no cover - compiled
+def params(par):  # pragma: no cover - compiled
+    """The hinge and drift parameters (:class:`~factors.hinge.HingeParams`, :class:`~factors.drift.DriftParams`)
+    of ``par``."""
     hp = HingeParams(par[P_SIGMA], int(par[P_ROBUST]), par[P_K])
     dp = DriftParams(int(par[P_DIM]), par[P_QRATE])
     return hp, dp
 
 
 @numba.njit(cache=True)
-def window_kernel(t, h1, h2, raw, qd, W, ctr, glob, par, new_x, new_var, out_idx, out_x, out_var):  # pragma: no cover
-    """Process samples ``t`` (M,) s, hinge inputs ``h1``, ``h2`` (M, 2) (NaN: dropout), eq. (8) offsets ``raw`` (M,)
-    rad (0 at a dropout), ``qd`` (M,) ``q_delta`` of the interval ending at each, into the window ``W, ctr, glob``.
+def add_sample(W, ctr, glob, par, hp, dp, F, Qm, t, h1x, h1y, h2x, h2y, raw, qd):  # pragma: no cover - compiled
+    """Add one sample to the window ``W, ctr, glob``: time ``t`` s, hinge inputs ``h1``, ``h2`` (NaN: dropout),
+    eq. (8) offset ``raw`` rad (0 at a dropout, the mean of the very first prior), ``qd`` the ``q_delta`` of
+    the interval ending here; relinearise; make final the states with ``t_i <= t - lag``.
+
+    ``par`` (:data:`NPAR`,), ``hp``, ``dp`` its hinge and drift parameters, ``F``, ``Qm`` (2, 2) workspace.
+    Returns ``(k, first, n_final)``: the row of the new state, the first row made final and their
+    number (consecutive rows, smoothed mean and covariance up to date); ``k = -1`` (nothing changed)
+    when the rows are full: grow ``W`` and call again.
+    """
+    d = dp.dim
+    lag, eps = par[P_LAG], par[P_EPS]
+    cap = W.shape[0]
+    lo, n = ctr[C_LO], ctr[C_N]
+    if lo + n + 1 > cap:
+        if n + 1 > cap:
+            return -1, 0, 0
+        for i in range(n):  # compact: the window to the top rows
+            for c in range(NCOL):
+                W[i, c] = W[lo + i, c]
+        lo = 0
+        ctr[C_LO] = 0
+    k = lo + n
+    W[k, T], W[k, QD], W[k, IDX] = t, qd, ctr[C_NEXT]
+    W[k, H1X], W[k, H1Y], W[k, H2X], W[k, H2Y] = h1x, h1y, h2x, h2y
+    ok = math.isfinite(h1x) and math.isfinite(h1y) and math.isfinite(h2x) and math.isfinite(h2y)
+    W[k, HAS] = 1.0 if ok else 0.0
+    W[k, XP1] = W[k, PP01] = W[k, PP11] = W[k, XF1] = W[k, PF01] = W[k, PF11] = 0.0
+    W[k, F01] = W[k, Q00] = W[k, Q01] = W[k, Q11] = 0.0
+    if n == 0 and ctr[C_STARTED] == 0:
+        W[k, XP0] = raw
+        W[k, PP00] = par[P_STD0] ** 2
+        if d == 2:
+            W[k, PP11] = par[P_STD1] ** 2
+        ctr[C_STARTED] = 1
+    else:
+        if n == 0:
+            tp = glob[GT]
+            m0, m1, p00, p01, p11 = glob[GM0], glob[GM1], glob[GP00], glob[GP01], glob[GP11]
+        else:
+            tp = W[k - 1, T]
+            m0, m1, p00, p01, p11 = W[k - 1, XF0], W[k - 1, XF1], W[k - 1, PF00], W[k - 1, PF01], W[k - 1, PF11]
+        process_row(t - tp, qd, dp, F, Qm)
+        W[k, Q00] = Qm[0, 0]
+        if d == 2:
+            W[k, F01], W[k, Q01], W[k, Q11] = F[0, 1], Qm[0, 1], Qm[1, 1]
+        _predict(W, k, m0, m1, p00, p01, p11, d)
+    _linearize(W, k, W[k, XP0], hp)
+    _update(W, k, d)
+    if n > 0:
+        _gains(W, k - 1, d)
+    n += 1
+    ctr[C_N] = n
+    ctr[C_NEXT] += 1
+    final = W[lo, T] <= t - lag + eps
+    _relinearize(W, lo, lo + n, d, hp, par[P_RELIN], int(par[P_SWEEPS]), final, ctr)
+    first = lo
+    if final:
+        while n > 0 and W[lo, T] <= t - lag + eps:
+            if n == 1:  # the window runs empty: keep the posterior for the next sample's prediction
+                glob[GM0], glob[GM1] = W[lo, XF0], W[lo, XF1]
+                glob[GP00], glob[GP01], glob[GP11] = W[lo, PF00], W[lo, PF01], W[lo, PF11]
+                glob[GT] = W[lo, T]
+            lo += 1
+            n -= 1
+        ctr[C_LO], ctr[C_N] = lo, n
+    return k, first, lo - first
+
+
+@numba.njit(cache=True)
+def window_kernel(t, h1, h2, raw, qd, q1, q2, U, W, ctr, glob, par, new_x, new_var, out_idx, out_x,
+                  out_var):  # pragma: no cover - compiled
+    """:func:`add_sample` for each of the samples ``t`` (M,) s, ``h1``, ``h2`` (M, 2), ``raw``, ``qd`` (M,); the
+    orientations ``q1``, ``q2`` (M, 4) and odometry path ``U`` (M,) rad are kept with each state (for the
+    outputs of a later online step).
 
     Writes the newest estimate of each sample (``new_x`` (M, 2), ``new_var`` (M,)) and the states that became
     final (``out_idx``, ``out_x`` (., 2), ``out_var``); returns their number and the number of samples
-    processed (fewer than M when the window's rows are full: grow ``W`` and call again with the rest). ``par`` (:data:`NPAR`,): the
-    scalars (hinge ``sigma``, loss code, ``k``; drift ``dim``, ``q_rate``; ``lag`` s; time tolerance s;
-    ``relin_tol`` rad; ``max_sweeps``; prior std of ``delta`` and rate). 
+    processed (fewer than M when the window's rows are full: grow ``W`` and call again with the rest).
     """
-    hp, dp = _params(par)
-    d = dp.dim
-    lag, eps, tol, max_sweeps = par[P_LAG], par[P_EPS], par[P_RELIN], int(par[P_SWEEPS])
+    hp, dp = params(par)
     F = np.zeros((2, 2))
     Qm = np.zeros((2, 2))
-    cap = W.shape[0]
     n_out = 0
     for j in range(t.shape[0]):
-        lo, n = ctr[C_LO], ctr[C_N]
-        if lo + n + 1 > cap:  # compact: the window to the top rows
-            for i in range(n):
-                for c in range(NCOL):
-                    W[i, c] = W[lo + i, c]
-            lo = 0
-            ctr[C_LO] = 0
-            if n + 1 > cap:
-                return n_out, j  # full: the caller grows the window and calls again
-        k = lo + n
-        W[k, T], W[k, QD], W[k, IDX] = t[j], qd[j], ctr[C_NEXT]
-        W[k, H1X], W[k, H1Y], W[k, H2X], W[k, H2Y] = h1[j, 0], h1[j, 1], h2[j, 0], h2[j, 1]
-        ok = (math.isfinite(h1[j, 0]) and math.isfinite(h1[j, 1]) and math.isfinite(h2[j, 0])
-              and math.isfinite(h2[j, 1]))
-        W[k, HAS] = 1.0 if ok else 0.0
-        W[k, XP1] = W[k, PP01] = W[k, PP11] = W[k, XF1] = W[k, PF01] = W[k, PF11] = 0.0
-        W[k, F01] = W[k, Q00] = W[k, Q01] = W[k, Q11] = 0.0
-        if n == 0 and ctr[C_STARTED] == 0:
-            W[k, XP0] = raw[j]
-            W[k, PP00] = par[P_STD0] ** 2
-            if d == 2:
-                W[k, PP11] = par[P_STD1] ** 2
-            ctr[C_STARTED] = 1
-        else:
-            if n == 0:
-                tp = glob[GT]
-                m0, m1, p00, p01, p11 = glob[GM0], glob[GM1], glob[GP00], glob[GP01], glob[GP11]
-            else:
-                tp = W[k - 1, T]
-                m0, m1, p00, p01, p11 = W[k - 1, XF0], W[k - 1, XF1], W[k - 1, PF00], W[k - 1, PF01], W[k - 1, PF11]
-            process_row(t[j] - tp, qd[j], dp, F, Qm)
-            W[k, Q00] = Qm[0, 0]
-            if d == 2:
-                W[k, F01], W[k, Q01], W[k, Q11] = F[0, 1], Qm[0, 1], Qm[1, 1]
-            _predict(W, k, m0, m1, p00, p01, p11, d)
-        _linearize(W, k, W[k, XP0], hp)
-        _update(W, k, d)
-        if n > 0:
-            _gains(W, k - 1, d)
-        n += 1
-        ctr[C_N] = n
-        ctr[C_NEXT] += 1
-        final = W[lo, T] <= t[j] - lag + eps
-        _relinearize(W, lo, lo + n, d, hp, tol, max_sweeps, final, ctr)
+        k, first, nf = add_sample(W, ctr, glob, par, hp, dp, F, Qm, t[j], h1[j, 0], h1[j, 1], h2[j, 0], h2[j, 1],
+                                  raw[j], qd[j])
+        if k < 0:
+            return n_out, j
+        keep(W, k, q1[j], q2[j], U[j])
         new_x[j, 0], new_x[j, 1] = W[k, XF0], W[k, XF1]
         new_var[j] = W[k, PF00]
-        if final:
-            while n > 0 and W[lo, T] <= t[j] - lag + eps:
-                out_idx[n_out] = int(W[lo, IDX])
-                out_x[n_out, 0], out_x[n_out, 1] = W[lo, XS0], W[lo, XS1]
-                out_var[n_out] = W[lo, PS00]
-                n_out += 1
-                if n == 1:
-                    glob[GM0], glob[GM1] = W[lo, XF0], W[lo, XF1]
-                    glob[GP00], glob[GP01], glob[GP11] = W[lo, PF00], W[lo, PF01], W[lo, PF11]
-                    glob[GT] = W[lo, T]
-                lo += 1
-                n -= 1
-            ctr[C_LO], ctr[C_N] = lo, n
+        for i in range(first, first + nf):
+            out_idx[n_out] = int(W[i, IDX])
+            out_x[n_out, 0], out_x[n_out, 1] = W[i, XS0], W[i, XS1]
+            out_var[n_out] = W[i, PS00]
+            n_out += 1
     return n_out, t.shape[0]
+
+
+@numba.njit(cache=True, inline="always")
+def keep(W, k, q1, q2, u):  # pragma: no cover - compiled
+    """Keep the orientations ``q1``, ``q2`` (4,) and odometry path ``u`` (rad) of the sample of row ``k``."""
+    for c in range(4):
+        W[k, Q1W + c] = q1[c]
+        W[k, Q2W + c] = q2[c]
+    W[k, UO] = u
 
 
 @numba.njit(cache=True)
 def converge(W, ctr, par, tol, max_sweeps):  # pragma: no cover - compiled
     """Relinearise the window until every smoothed ``delta`` is within ``tol`` of its linearisation point
     (at most ``max_sweeps`` sweeps); smoothed means and covariances up to date. Returns the sweeps."""
-    hp, dp = _params(par)
+    hp, dp = params(par)
     lo, n = ctr[C_LO], ctr[C_N]
     if n == 0:
         return 0
@@ -343,8 +375,9 @@ def converge(W, ctr, par, tol, max_sweeps):  # pragma: no cover - compiled
 
 
 def smoothed(W: np.ndarray, ctr: np.ndarray) -> dict[str, np.ndarray]:
-    """The window's rows as arrays: ``t``, ``index``, smoothed ``x`` (n, 2) and ``var`` of ``delta`` (n,)."""
+    """The window's rows as arrays: ``t``, ``index``, smoothed ``x`` (n, 2), ``var`` of ``delta`` and the
+    odometry path ``U`` (n,)."""
     lo, n = int(ctr[C_LO]), int(ctr[C_N])
     rows = W[lo:lo + n]
     return {"t": rows[:, T].copy(), "index": rows[:, IDX].astype(np.int64), "x": rows[:, [XS0, XS1]].copy(),
-            "var": rows[:, PS00].copy()}
+            "var": rows[:, PS00].copy(), "U": rows[:, UO].copy()}
