@@ -1,23 +1,48 @@
 """Moving-horizon (fixed-lag) heading smoother on the same factors as the batch smoother.
 
 A window holds the states of the last ``lag`` seconds. Each new sample adds a state
-(initialised by the drift model's prediction), its hinge factor and a drift factor;
-the window's nonlinear least-squares problem is solved by Gauss-Newton (to the
-tolerance, re-linearising every hinge factor of the window in each iteration). States
-older than ``lag`` are final: they are output and marginalised into a Gaussian prior
-on the oldest remaining state (hinge linearised at the final estimate), as gtsam's
-fixed-lag smoothers do. With a lag longer than the recording nothing is
-marginalised, and the result is the batch smoother's.
+(initialised by the drift model's prediction), its hinge factor and a drift factor.
+States older than ``lag`` are final: they are output and their information stays in the
+window as a Gaussian prior on the oldest remaining state, as in gtsam's fixed-lag
+smoothers. With a lag longer than the recording nothing is marginalised, and the result
+is the batch smoother's.
 
-Everything runs in one compiled kernel on the core: the window's factor rows come from
-:func:`estimators.graph.heading.chain_rows` (the batch smoother's rows, built from the
-kernels of :mod:`factors`), its normal equations from the core's ``accumulate``, each
-step from the compiled block elimination ``block_solve`` and the marginal variances from
-``block_marginals`` (:mod:`estimators.graph.blocks`); the Gauss-Newton rule is that of
-:func:`estimators.graph.optimize` (``method="gn"``). gtsam's ``IncrementalFixedLagSmoother``
-on the same factors is :class:`~estimators.fixed_lag_gtsam.GtsamFixedLagSmoother`.
-:meth:`FixedLagSmoother.step` calls the same kernel on one sample, so online and batch
-results agree bit for bit.
+Two window solvers (``solver``):
+
+``"incremental"`` (default; :mod:`estimators.graph.heading_window`)
+    The window's chain eliminated in time order is a Kalman filter of the linearised
+    problem, its back substitution the RTS smoother. The factorisation of the older part
+    of the window is kept: a sample costs one prediction, one scalar update, the RTS gains
+    of the previous state and one RTS pass over the window (smoothed means and, for the
+    state made final, its covariance); making a state final costs nothing more. The
+    hinge factors (nonlinear, and robust through their IRLS weight) are relinearised
+    where their state's smoothed ``delta`` moved more than ``relin_tol`` from the point of
+    their last linearisation, and the filter recomputed from the oldest of them
+    (iSAM2's fluid relinearisation on a chain, at most ``max_iter`` sweeps per sample).
+    Why this form: a square-root or Schur form refactors only what changes too, but the
+    RTS recursion keeps the per-state work at a few 2x2 operations and needs no
+    marginalisation step; and the relinearisation threshold, not a fixed number of
+    sweeps over the newest states, bounds the linearisation error of *every* state
+    (states deep in the window move when the odometry's stiff drift couples them to new
+    samples), so that the result converges to the full re-solve as ``relin_tol`` goes to
+    the Gauss-Newton tolerance. Measured against the full re-solve with the default
+    ``relin_tol`` of 1e-3 rad: at most 1.2e-4 deg RMS on the rig and in simulation (the
+    error scales with ``relin_tol``), 1e-9 rad with ``relin_tol = tol``
+    (tests/test_fixed_lag_incremental.py; docs/smoothers.md).
+``"reference"``
+    The full Gauss-Newton re-solve of the window per sample (every hinge factor
+    re-linearised in each iteration, to the tolerance), on the generic core: rows from
+    :func:`estimators.graph.heading.chain_rows`, normal equations from the core's
+    ``accumulate``, steps from ``block_solve``, variances from ``block_marginals``
+    (:mod:`estimators.graph.blocks`), the Gauss-Newton rule of
+    :func:`estimators.graph.optimize` (``method="gn"``). Slow; the reference of the tests.
+
+Both take the factor rows from :mod:`factors` (the hinge from
+:func:`factors.hinge.hinge_whitened`, the drift from :mod:`factors.drift`).
+gtsam's ``IncrementalFixedLagSmoother`` on the same factors is
+:class:`~estimators.fixed_lag_gtsam.GtsamFixedLagSmoother`. :meth:`FixedLagSmoother.step`
+runs the same per-sample code as :meth:`~FixedLagSmoother.run` (one compiled call per
+sample, on plain arrays), so online and batch results agree bit for bit.
 
 References
 ----------
@@ -26,7 +51,8 @@ D. Laidig, P. Schauer, T. Seel, ICORR 2017, doi:10.1109/ICORR.2017.8009375.
 F. Dellaert and GTSAM contributors, https://github.com/borglab/gtsam
 (``BatchFixedLagSmoother``, ``IncrementalFixedLagSmoother``);
 G. Sibley, L. Matthies, G. Sukhatme, "Sliding window filter with application to
-planetary landing", J. Field Robotics 27(5), 2010, doi:10.1002/rob.20360.
+planetary landing", J. Field Robotics 27(5), 2010, doi:10.1002/rob.20360;
+M. Kaess et al., "iSAM2", IJRR 31(2), 2012, doi:10.1177/0278364911430419.
 """
 
 from __future__ import annotations
@@ -69,7 +95,9 @@ TIME_EPS = 1e-9
 #: full Gauss-Newton re-solve of the window per sample on the generic core (the slow reference).
 SOLVERS = ("incremental", "reference")
 
-#: Default relinearisation threshold of the incremental window (rad).
+#: Default relinearisation threshold of the incremental window (rad). The state error it leaves is the
+#: threshold times the hinge's Gauss-Newton curvature mismatch (radial residual over |h2|, about sigma),
+#: averaged over the window: measured 1e-4 deg RMS (0.002 deg allowed) at a few relinearisations per sample.
 RELIN_TOL_DEFAULT = 1e-3
 
 
@@ -83,6 +111,14 @@ class FixedLagSmootherParams(HeadingGraphParams):
         Length of the window: the estimate of the sample at ``t_k - lag`` is final
         when sample ``k`` arrives. 0 gives a causal iterated smoother (the newest
         estimate). Default 1.0 s.
+    solver : {"incremental", "reference"}
+        Window solver: the Kalman/RTS window with threshold relinearisation (default),
+        or the full Gauss-Newton re-solve of the window per sample (slow reference).
+    relin_tol : float, rad
+        Incremental solver: a hinge factor is relinearised when its state's smoothed
+        ``delta`` is more than this from its linearisation point. Default 1e-3 rad
+        (:data:`RELIN_TOL_DEFAULT`): the deviation from the full re-solve is then about
+        1e-4 deg RMS; ``relin_tol = tol`` gives the full re-solve (to 1e-9 rad).
     """
 
     lag: float = 1.0
@@ -533,7 +569,8 @@ class FixedLagSmoother:
     Parameters
     ----------
     **params
-        Keyword parameters of :class:`FixedLagSmootherParams`: ``lag`` (s, default 1)
+        Keyword parameters of :class:`FixedLagSmootherParams`: ``lag`` (s, default 1),
+        ``solver`` ("incremental" or "reference"), ``relin_tol`` (rad, default 1e-3)
         and the factor-graph parameters of the batch smoother (``sigma``, ``robust``,
         ``robust_k``, ``drift``, ``q_delta``, ``q_rate``, ``delta0_std``,
         ``rate0_std``, ``max_iter``, ``tol``, ``angle_method``, ``gyro_odometry``,
@@ -592,7 +629,8 @@ class FixedLagSmoother:
     def _alloc(self, cap: int) -> None:
         self._incremental = self.params.solver == "incremental"
         self._win = new_window(cap if not self._incremental else 1, self._spec.dim)
-        self._W, self._ctr, self._glob = hw.new_state(2 * cap + 2 if self._incremental else 1)
+        # rows for the window and as many again, so that it moves to the top only every cap samples (grown on demand)
+        self._W, self._ctr, self._glob = hw.new_state(min(2 * cap + 2, 4096) if self._incremental else 1)
         self._fin = np.zeros((4, self._W.shape[0]))  # outputs of an online step
         self._st[O_HAVE:O_Q2 + 4] = 0.0  # no previous sample for the odometry
         self._t_last: float | None = None
