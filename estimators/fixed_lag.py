@@ -26,8 +26,9 @@ Two window solvers (``solver``):
     (states deep in the window move when the odometry's stiff drift couples them to new
     samples), so that the result converges to the full re-solve as ``relin_tol`` goes to
     the Gauss-Newton tolerance. Measured against the full re-solve with the default
-    ``relin_tol`` of 1e-3 rad: at most 1.2e-4 deg RMS on the rig and in simulation (the
-    error scales with ``relin_tol``), 1e-9 rad with ``relin_tol = tol``
+    ``relin_tol`` of 3e-4 rad: at most 3.4e-4 deg RMS in simulation (10 deg sensor-to-
+    segment and joint errors; the error scales with ``relin_tol`` and the hinge's model
+    error), 4e-5 deg on the rig; 1e-9 rad with ``relin_tol = tol``
     (tests/test_fixed_lag_incremental.py; docs/smoothers.md).
 ``"reference"``
     The full Gauss-Newton re-solve of the window per sample (every hinge factor
@@ -96,9 +97,11 @@ TIME_EPS = 1e-9
 SOLVERS = ("incremental", "reference")
 
 #: Default relinearisation threshold of the incremental window (rad). The state error it leaves is the
-#: threshold times the hinge's Gauss-Newton curvature mismatch (radial residual over |h2|, about sigma),
-#: averaged over the window: measured 1e-4 deg RMS (0.002 deg allowed) at a few relinearisations per sample.
-RELIN_TOL_DEFAULT = 1e-3
+#: threshold times the hinge's Gauss-Newton curvature mismatch (radial residual over |h2|) and the change of
+#: its robust weight, averaged over the window: it grows with the model error of the hinge. Measured against
+#: the full re-solve (python -m eval.fixed_lag_agreement): at most 3.4e-4 deg RMS (simulation with 10 deg
+#: sensor-to-segment and joint errors; the rig: 3e-5), 0.002 deg allowed; 1e-3 rad gave 1.3e-3 deg there.
+RELIN_TOL_DEFAULT = 3e-4
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -116,9 +119,9 @@ class FixedLagSmootherParams(HeadingGraphParams):
         or the full Gauss-Newton re-solve of the window per sample (slow reference).
     relin_tol : float, rad
         Incremental solver: a hinge factor is relinearised when its state's smoothed
-        ``delta`` is more than this from its linearisation point. Default 1e-3 rad
-        (:data:`RELIN_TOL_DEFAULT`): the deviation from the full re-solve is then about
-        1e-4 deg RMS; ``relin_tol = tol`` gives the full re-solve (to 1e-9 rad).
+        ``delta`` is more than this from its linearisation point. Default 3e-4 rad
+        (:data:`RELIN_TOL_DEFAULT`): the deviation from the full re-solve is then at most
+        a few 1e-4 deg RMS; ``relin_tol = tol`` gives the full re-solve (to 1e-9 rad).
     """
 
     lag: float = 1.0
@@ -570,7 +573,7 @@ class FixedLagSmoother:
     ----------
     **params
         Keyword parameters of :class:`FixedLagSmootherParams`: ``lag`` (s, default 1),
-        ``solver`` ("incremental" or "reference"), ``relin_tol`` (rad, default 1e-3)
+        ``solver`` ("incremental" or "reference"), ``relin_tol`` (rad, default 3e-4)
         and the factor-graph parameters of the batch smoother (``sigma``, ``robust``,
         ``robust_k``, ``drift``, ``q_delta``, ``q_rate``, ``delta0_std``,
         ``rate0_std``, ``max_iter``, ``tol``, ``angle_method``, ``gyro_odometry``,

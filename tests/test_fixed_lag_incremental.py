@@ -40,6 +40,12 @@ def disturbed() -> imujoint.Recording:
 
 
 @pytest.fixture(scope="module")
+def approximate() -> imujoint.Recording:
+    """An approximate hinge: 10 deg sensor-to-segment and 10 deg joint-constraint errors (large hinge residuals)."""
+    return sim.simulate(disturbance="recorded", seed=0, es_deg=10.0, ej_deg=10.0, duration=12.0, warmup=5.0)
+
+
+@pytest.fixture(scope="module")
 def rig_trial() -> imujoint.Recording:
     """The bundled rig trial (1D_01, 50 Hz, vqf 6D orientations), first 1500 samples."""
     from eval.rig import prepare_trial
@@ -65,16 +71,17 @@ def test_relinearised_to_tolerance_equals_reference(disturbed, cfg, bound) -> No
 
 
 @pytest.mark.parametrize("cfg", [{}, LINEAR], ids=["default", "linear"])
-def test_default_relinearisation_within_bound_of_reference(disturbed, rig_trial, cfg) -> None:
+def test_default_relinearisation_within_bound_of_reference(disturbed, approximate, rig_trial, cfg) -> None:
     """The default relin_tol: within 0.002 deg RMS of the full re-solve (simulation and the rig trial)."""
-    for rec in (disturbed, rig_trial):
+    for rec in (disturbed, approximate, rig_trial):
         ref = FixedLagSmoother(solver="reference", **cfg).run(rec)
         inc = FixedLagSmoother(**cfg).run(rec)
-        # measured on these recordings: 1e-6 .. 1.2e-4 deg RMS (the rig, 5 trials: <= 1.1e-4); bound 0.002
+        # measured (python -m eval.fixed_lag_agreement and these recordings): final estimates <= 3.4e-4 deg RMS
+        # (the approximate hinge; rig and exact-hinge simulations <= 1e-4), newest <= 7.6e-4; bound 0.002
         assert _rms_deg(inc.delta, ref.delta) < 0.002
         assert _rms_deg(inc.info["delta_newest"], ref.info["delta_newest"]) < 0.002
-        # largest single deviation: measured <= 4.5e-4 deg (rig, 5 trials); bound about 10x
-        assert np.degrees(_max_rad(inc.delta, ref.delta)) < 0.005
+        # largest single deviation: measured <= 3e-3 deg (the approximate hinge); bound about 3x
+        assert np.degrees(_max_rad(inc.delta, ref.delta)) < 0.01
         np.testing.assert_allclose(inc.delta_std, ref.delta_std, rtol=1e-3)
 
 
