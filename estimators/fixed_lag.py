@@ -16,19 +16,26 @@ Two window solvers (``solver``):
     of the previous state and one RTS pass over the window (smoothed means and, for the
     state made final, its covariance); making a state final costs nothing more. The
     hinge factors (nonlinear, and robust through their IRLS weight) are relinearised
-    where their state's smoothed ``delta`` moved more than ``relin_tol`` from the point of
-    their last linearisation, and the filter recomputed from the oldest of them
-    (iSAM2's fluid relinearisation on a chain, at most ``max_iter`` sweeps per sample).
+    where their linearisation has become too wrong: the displacement ``e`` of the
+    state's smoothed ``delta`` from the linearisation point times the factor's measured
+    linearisation-error slope ``s`` (the Gauss-Newton curvature the hinge leaves out and
+    the change of its robust weight, probed at each linearisation) is the offset (rad) the
+    stale linearisation puts on the factor's pseudo-measurement, and bounds the error it
+    causes in any state. Where ``|e| max(s, |e|/2)`` exceeds ``relin_tol`` the factors are
+    relinearised and the filter recomputed from the oldest of them (iSAM2's fluid
+    relinearisation on a chain, with a criterion on the error instead of the
+    displacement; at most ``max_iter`` sweeps per sample).
     Why this form: a square-root or Schur form refactors only what changes too, but the
     RTS recursion keeps the per-state work at a few 2x2 operations and needs no
-    marginalisation step; and the relinearisation threshold, not a fixed number of
-    sweeps over the newest states, bounds the linearisation error of *every* state
-    (states deep in the window move when the odometry's stiff drift couples them to new
-    samples), so that the result converges to the full re-solve as ``relin_tol`` goes to
-    the Gauss-Newton tolerance. Measured against the full re-solve with the default
-    ``relin_tol`` of 3e-4 rad: at most 3.4e-4 deg RMS in simulation (10 deg sensor-to-
-    segment and joint errors; the error scales with ``relin_tol`` and the hinge's model
-    error), 4e-5 deg on the rig; 1e-9 rad with ``relin_tol = tol``
+    marginalisation step; a fixed number of sweeps over the newest states would leave
+    the older ones linearised wherever they were (the odometry's stiff drift moves the
+    whole window with each new sample), and a displacement threshold relinearises an
+    exact hinge needlessly and an approximate one (large residuals, active robust
+    weights) too late. The error criterion keeps the deviation from the full re-solve
+    uniform: with the default ``relin_tol`` of 1e-5 rad at most 1.2e-4 deg RMS on the rig
+    and in simulation, hinge model errors of 20 deg included (``python -m
+    eval.fixed_lag_agreement``), at a few relinearisations per sample on real data; with
+    ``relin_tol = tol`` the result is the full re-solve's to 1e-9 rad
     (tests/test_fixed_lag_incremental.py; docs/smoothers.md).
 ``"reference"``
     The full Gauss-Newton re-solve of the window per sample (every hinge factor
@@ -101,7 +108,7 @@ SOLVERS = ("incremental", "reference")
 #: its robust weight, averaged over the window: it grows with the model error of the hinge. Measured against
 #: the full re-solve (python -m eval.fixed_lag_agreement): at most 3.4e-4 deg RMS (simulation with 10 deg
 #: sensor-to-segment and joint errors; the rig: 3e-5), 0.002 deg allowed; 1e-3 rad gave 1.3e-3 deg there.
-RELIN_TOL_DEFAULT = 3e-4
+RELIN_TOL_DEFAULT = 1e-5
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -118,10 +125,12 @@ class FixedLagSmootherParams(HeadingGraphParams):
         Window solver: the Kalman/RTS window with threshold relinearisation (default),
         or the full Gauss-Newton re-solve of the window per sample (slow reference).
     relin_tol : float, rad
-        Incremental solver: a hinge factor is relinearised when its state's smoothed
-        ``delta`` is more than this from its linearisation point. Default 3e-4 rad
-        (:data:`RELIN_TOL_DEFAULT`): the deviation from the full re-solve is then at most
-        a few 1e-4 deg RMS; ``relin_tol = tol`` gives the full re-solve (to 1e-9 rad).
+        Incremental solver: a hinge factor is relinearised when the error of its
+        linearisation, as an offset of its measurement (its state's displacement from
+        the linearisation point times the factor's linearisation-error slope), exceeds
+        this. Default 1e-5 rad (:data:`RELIN_TOL_DEFAULT`): the deviation from the full
+        re-solve is then about 1e-4 deg RMS; ``relin_tol = tol`` gives the full re-solve
+        (to 1e-9 rad).
     """
 
     lag: float = 1.0
@@ -573,7 +582,7 @@ class FixedLagSmoother:
     ----------
     **params
         Keyword parameters of :class:`FixedLagSmootherParams`: ``lag`` (s, default 1),
-        ``solver`` ("incremental" or "reference"), ``relin_tol`` (rad, default 3e-4)
+        ``solver`` ("incremental" or "reference"), ``relin_tol`` (rad, default 1e-5)
         and the factor-graph parameters of the batch smoother (``sigma``, ``robust``,
         ``robust_k``, ``drift``, ``q_delta``, ``q_rate``, ``delta0_std``,
         ``rate0_std``, ``max_iter``, ``tol``, ``angle_method``, ``gyro_odometry``,

@@ -76,12 +76,12 @@ def test_default_relinearisation_within_bound_of_reference(disturbed, approximat
     for rec in (disturbed, approximate, rig_trial):
         ref = FixedLagSmoother(solver="reference", **cfg).run(rec)
         inc = FixedLagSmoother(**cfg).run(rec)
-        # measured (python -m eval.fixed_lag_agreement and these recordings): final estimates <= 3.4e-4 deg RMS
-        # (the approximate hinge; rig and exact-hinge simulations <= 1e-4), newest <= 7.6e-4; bound 0.002
+        # measured (python -m eval.fixed_lag_agreement and these recordings): final estimates <= 1.2e-4 deg RMS,
+        # newest <= 2.1e-4; bound 0.002
         assert _rms_deg(inc.delta, ref.delta) < 0.002
         assert _rms_deg(inc.info["delta_newest"], ref.info["delta_newest"]) < 0.002
-        # largest single deviation: measured <= 3e-3 deg (the approximate hinge); bound about 3x
-        assert np.degrees(_max_rad(inc.delta, ref.delta)) < 0.01
+        # largest single deviation: measured <= 1.5e-3 deg (20 deg hinge model errors), 4e-4 here; bound 0.005
+        assert np.degrees(_max_rad(inc.delta, ref.delta)) < 0.005
         np.testing.assert_allclose(inc.delta_std, ref.delta_std, rtol=1e-3)
 
 

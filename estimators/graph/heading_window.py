@@ -12,12 +12,15 @@ The window keeps, per state, its prediction, its filtered mean and covariance an
   information (the marginalisation of gtsam's fixed-lag smoothers), and its smoothed mean and
   covariance are the RTS pass at that moment;
 - the hinge factors are nonlinear (and robust: the IRLS weight depends on the residual). Each one
-  is linearised at a point ``dbar_i`` kept with the state. After the RTS pass, the states whose
-  smoothed ``delta`` left their linearisation point by more than ``relin_tol`` are relinearised at
-  the new estimate and the filter is recomputed from the oldest of them on (a relinearisation
-  sweep, at most ``max_sweeps`` per sample; iSAM2's fluid relinearisation on a chain). The newest
-  state is first iterated alone (an iterated Kalman update). With ``relin_tol`` at the Gauss-Newton
-  tolerance every state is relinearised until the window is at its optimum: the full re-solve.
+  is linearised at a point ``dbar_i`` kept with the state, together with its linearisation-error
+  slope ``s_i`` (:func:`_linearize`). After the RTS pass, the factors whose linearisation error
+  ``|e| max(s, |e| / 2)`` (``e``: the smoothed ``delta`` less ``dbar``; an offset of the factor's
+  pseudo-measurement, rad, and a bound of the error it causes in any state) exceeds ``relin_tol``
+  are relinearised at the new estimate and the filter is recomputed from the oldest of them (a
+  relinearisation sweep, at most ``max_sweeps`` per sample; iSAM2's fluid relinearisation on a
+  chain, with a criterion on the error rather than on the displacement). The newest state is
+  first iterated alone (an iterated Kalman update). With ``relin_tol`` at the Gauss-Newton
+  tolerance the window is relinearised to its optimum: the full re-solve.
 
 The factor rows are those of :mod:`factors`: the hinge from :func:`factors.hinge.hinge_whitened`
 (its Gauss-Newton information ``w |J|^2`` and gradient ``w J.r`` become a scalar pseudo-measurement
@@ -64,7 +67,8 @@ G00, G01, G10, G11, C0, C1 = 24, 25, 26, 27, 28, 29   # RTS gain to the next sta
 M00, M01, M11 = 30, 31, 32                  # RTS covariance offset
 XS0, XS1, PS00, PS01, PS11 = 33, 34, 35, 36, 37   # smoothed
 Q1W, Q2W, UO = 39, 43, 47                   # the sample's orientations (4 each) and odometry path (outputs)
-NCOL = 48
+SENS = 48                                   # linearisation error slope of the hinge factor (see _linearize)
+NCOL = 49
 
 # --- ctr: counters -------------------------------------------------------------------------------------------------
 C_LO, C_N, C_NEXT, C_STARTED, C_SWEEPS, C_RELIN, C_ROWS = range(7)
@@ -89,17 +93,43 @@ def new_state(cap: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.zeros((cap, NCOL)), np.zeros(NCTR, dtype=np.int64), np.full(NGLOB, math.nan)
 
 
+#: Step (rad) at which :func:`_linearize` probes the hinge factor's gradient.
+PROBE = 1e-3
+
+
 @numba.njit(cache=True)
 def _linearize(W, i, delta, hp):  # pragma: no cover - compiled
-    """Hinge factor of row ``i`` linearised at ``delta`` (:func:`factors.hinge.hinge_whitened`); no factor at a dropout."""
+    """Hinge factor of row ``i`` linearised at ``delta`` (:func:`factors.hinge.hinge_whitened`); no factor at a dropout.
+
+    Also its linearisation error slope ``s`` (column ``SENS``): the difference between the factor's own
+    (IRLS) gradient and the linearised one, a :data:`PROBE` away, over the information times the probe.
+    A state displaced by ``e`` from the linearisation point then carries a gradient error of about
+    ``s e`` times the information: the factor acts as a measurement offset by ``s e`` (rad). ``s`` holds
+    the Gauss-Newton curvature the hinge leaves out (its radial residual) and the change of the robust
+    weight; it is small on an exact hinge, large on an approximate one.
+    """
     W[i, DBAR] = delta
     if W[i, HAS] != 0.0:
-        r0, r1, j0, j1, _, w = hinge_whitened(delta, W[i, H1X], W[i, H1Y], W[i, H2X], W[i, H2Y], hp)
-        W[i, HA] = w * (j0 * j0 + j1 * j1)
-        W[i, HB] = w * (j0 * r0 + j1 * r1)
+        h1x, h1y, h2x, h2y = W[i, H1X], W[i, H1Y], W[i, H2X], W[i, H2Y]
+        r0, r1, j0, j1, _, w = hinge_whitened(delta, h1x, h1y, h2x, h2y, hp)
+        a = w * (j0 * j0 + j1 * j1)
+        b = w * (j0 * r0 + j1 * r1)
+        W[i, HA] = a
+        W[i, HB] = b
+        r0, r1, j0, j1, _, w = hinge_whitened(delta + PROBE, h1x, h1y, h2x, h2y, hp)
+        W[i, SENS] = abs(w * (j0 * r0 + j1 * r1) - (b + a * PROBE)) / (a * PROBE) if a > 0.0 else 0.0
     else:
         W[i, HA] = 0.0
         W[i, HB] = 0.0
+        W[i, SENS] = 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _stale(W, i, x, tol):  # pragma: no cover - compiled
+    """Whether the hinge factor of row ``i`` is to be relinearised at ``delta = x``: its linearisation error,
+    ``|e| max(s, |e| / 2)`` for the displacement ``e`` (``|e| / 2``: the second-order term), exceeds ``tol``."""
+    e = abs(x - W[i, DBAR])
+    return W[i, HAS] != 0.0 and e * max(W[i, SENS], 0.5 * e) > tol
 
 
 @numba.njit(cache=True, inline="always")
@@ -186,7 +216,7 @@ def _back(W, lo, hi, d, tol, cov):  # pragma: no cover - compiled
     p00, p01, p11 = W[i, PF00], W[i, PF01], W[i, PF11]
     W[i, XS0], W[i, XS1] = m0, m1
     W[i, PS00], W[i, PS01], W[i, PS11] = p00, p01, p11
-    if W[i, HAS] != 0.0 and abs(m0 - W[i, DBAR]) > tol:
+    if _stale(W, i, m0, tol):
         first = i
     if d == 2:
         for i in range(hi - 2, lo - 1, -1):
@@ -195,7 +225,7 @@ def _back(W, lo, hi, d, tol, cov):  # pragma: no cover - compiled
             m1 = W[i, C1] + g10 * m0 + g11 * m1
             m0 = n0
             W[i, XS0], W[i, XS1] = m0, m1
-            if W[i, HAS] != 0.0 and abs(m0 - W[i, DBAR]) > tol:
+            if _stale(W, i, m0, tol):
                 first = i
             if cov:
                 t00 = g00 * p00 + g01 * p01
@@ -211,7 +241,7 @@ def _back(W, lo, hi, d, tol, cov):  # pragma: no cover - compiled
             g = W[i, G00]
             m0 = W[i, C0] + g * m0
             W[i, XS0] = m0
-            if W[i, HAS] != 0.0 and abs(m0 - W[i, DBAR]) > tol:
+            if _stale(W, i, m0, tol):
                 first = i
             if cov:
                 p00 = W[i, M00] + g * g * p00
@@ -230,7 +260,7 @@ def _relinearize(W, lo, hi, d, hp, tol, max_sweeps, cov, ctr):  # pragma: no cov
     ``ctr``; returns the sweeps."""
     k = hi - 1
     for _ in range(max_sweeps):
-        if W[k, HAS] == 0.0 or abs(W[k, XF0] - W[k, DBAR]) <= tol:
+        if not _stale(W, k, W[k, XF0], tol):
             break
         _linearize(W, k, W[k, XF0], hp)
         _update(W, k, d)
@@ -240,7 +270,7 @@ def _relinearize(W, lo, hi, d, hp, tol, max_sweeps, cov, ctr):  # pragma: no cov
     while first >= 0 and sweeps < max_sweeps:
         sweeps += 1
         for i in range(first, hi):
-            if W[i, HAS] != 0.0 and abs(W[i, XS0] - W[i, DBAR]) > HYSTERESIS * tol:
+            if _stale(W, i, W[i, XS0], HYSTERESIS * tol):
                 _linearize(W, i, W[i, XS0], hp)
                 ctr[C_RELIN] += 1
         _forward(W, first, hi, d)
