@@ -83,13 +83,12 @@ from factors.rows import ChainRows
 from imujoint import Estimate, Recording
 from imujoint.angles import ANGLE_METHODS, axis_to_z, correct, correct_row, heading_offset_row, joint_angle_row
 from imujoint.checks import check_choice, check_range
-from imujoint.quat import wrap_to_pi
-from imujoint.scalar import wrap
 from imujoint.recording import InputError
+from imujoint.scalar import wrap
 
 from .base import check_step_time, checked_run, require_orientations, step_gyr, step_quat
-from .graph.blocks import accumulate, block_marginals, block_solve, chol_inverse
 from .graph import heading_window as hw
+from .graph.blocks import accumulate, block_marginals, block_solve, chol_inverse
 from .graph.heading import HeadingGraphParams, alloc_heading_rows, chain_rows, interval_q_delta, uses_odometry
 
 __all__ = ["FixedLagSmoother", "FixedLagSmootherParams", "FixedLagStep"]
@@ -519,7 +518,7 @@ def _step_kernel(t, q1, q2, g1, g2, have_gyr, W, ctr, glob, par, st, fin):  # pr
     (written) the newest ``delta``, its std and angle; ``fin`` (4, rows) (written): ``t``, ``delta``, std and
     angle of each state made final. Returns their number, or -1 (nothing changed) when the rows are full.
     Passing plain arrays keeps numba's dispatch of a call in its compiled fast path."""
-    lo, n = ctr[hw.C_LO], ctr[hw.C_N]
+    n = ctr[hw.C_N]
     if n + 1 > W.shape[0] or n + 1 > fin.shape[1]:
         return -1
     U = 0.0

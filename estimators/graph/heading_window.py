@@ -55,19 +55,21 @@ import numpy as np
 from factors.drift import DriftParams, process_row
 from factors.hinge import HingeParams, hinge_whitened
 
-__all__ = ["NCOL", "NGLOB", "NPAR", "NCTR", "new_state", "params", "add_sample", "keep", "window_kernel", "converge", "smoothed"]
+__all__ = ["NCOL", "NGLOB", "NPAR", "NCTR", "new_state", "params", "add_sample", "keep", "window_kernel", "converge",
+           "smoothed"]
 
 # --- columns of a state row ---------------------------------------------------------------------------------------
-T, H1X, H1Y, H2X, H2Y, QD, IDX, HAS = 0, 1, 2, 3, 4, 5, 6, 38   # HAS: 1 if the row has a hinge factor
-DBAR, HA, HB = 7, 8, 9                      # linearisation point, information w|J|^2, gradient w J.r (of delta)
-F01, Q00, Q01, Q11 = 10, 11, 12, 13         # transition and process noise of the interval ending here
-XP0, XP1, PP00, PP01, PP11 = 14, 15, 16, 17, 18   # prediction
-XF0, XF1, PF00, PF01, PF11 = 19, 20, 21, 22, 23   # filtered
-G00, G01, G10, G11, C0, C1 = 24, 25, 26, 27, 28, 29   # RTS gain to the next state, offset
-M00, M01, M11 = 30, 31, 32                  # RTS covariance offset
-XS0, XS1, PS00, PS01, PS11 = 33, 34, 35, 36, 37   # smoothed
-Q1W, Q2W, UO = 39, 43, 47                   # the sample's orientations (4 each) and odometry path (outputs)
-SENS = 48                                   # linearisation error slope of the hinge factor (see _linearize)
+# what the RTS pass reads and writes first (columns 0..17: three cache lines a row), the rest after
+G00, G01, G10, G11, C0, C1 = 0, 1, 2, 3, 4, 5         # RTS gain to the next state, offset
+M00, M01, M11 = 6, 7, 8                               # RTS covariance offset
+XS0, XS1, PS00, PS01, PS11 = 9, 10, 11, 12, 13        # smoothed
+HAS, DBAR, SENS = 14, 15, 16   # 1 if the row has a hinge factor; its linearisation point and error slope (_linearize)
+T, H1X, H1Y, H2X, H2Y, QD, IDX = 17, 18, 19, 20, 21, 22, 23
+HA, HB = 24, 25                                       # information w|J|^2 and gradient w J.r (of delta)
+F01, Q00, Q01, Q11 = 26, 27, 28, 29                   # transition and process noise of the interval ending here
+XP0, XP1, PP00, PP01, PP11 = 30, 31, 32, 33, 34       # prediction
+XF0, XF1, PF00, PF01, PF11 = 35, 36, 37, 38, 39       # filtered
+Q1W, Q2W, UO = 40, 44, 48          # the sample's orientations (4 each) and odometry path (for the outputs)
 NCOL = 49
 
 # --- ctr: counters -------------------------------------------------------------------------------------------------
@@ -125,11 +127,12 @@ def _linearize(W, i, delta, hp):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, inline="always")
-def _stale(W, i, x, tol):  # pragma: no cover - compiled
-    """Whether the hinge factor of row ``i`` is to be relinearised at ``delta = x``: its linearisation error,
-    ``|e| max(s, |e| / 2)`` for the displacement ``e`` (``|e| / 2``: the second-order term), exceeds ``tol``."""
-    e = abs(x - W[i, DBAR])
-    return W[i, HAS] != 0.0 and e * max(W[i, SENS], 0.5 * e) > tol
+def _error(x, dbar, s):  # pragma: no cover - compiled
+    """Linearisation error (rad) of a hinge factor linearised at ``dbar`` with error slope ``s`` whose state is at
+    ``x``: ``|e| max(s, |e| / 2)`` for the displacement ``e = x - dbar`` (``|e| / 2``: the second-order term)."""
+    e = abs(x - dbar)
+    h = 0.5 * e
+    return e * (s if s > h else h)
 
 
 @numba.njit(cache=True, inline="always")
@@ -149,7 +152,7 @@ def _predict(W, i, m0, m1, p00, p01, p11, d):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, inline="always")
 def _update(W, i, d):  # pragma: no cover - compiled
-    """Filtered row ``i``: the prediction combined with the linearised hinge ``0.5 a (delta - dbar)^2 + b (delta - dbar)``."""
+    """Filtered row ``i``: the prediction with the linearised hinge ``0.5 a (delta - dbar)^2 + b (delta - dbar)``."""
     a = W[i, HA]
     p00 = W[i, PP00]
     s = 1.0 + a * p00
@@ -216,7 +219,7 @@ def _back(W, lo, hi, d, tol, cov):  # pragma: no cover - compiled
     p00, p01, p11 = W[i, PF00], W[i, PF01], W[i, PF11]
     W[i, XS0], W[i, XS1] = m0, m1
     W[i, PS00], W[i, PS01], W[i, PS11] = p00, p01, p11
-    if _stale(W, i, m0, tol):
+    if W[i, HAS] != 0.0 and _error(m0, W[i, DBAR], W[i, SENS]) > tol:
         first = i
     if d == 2:
         for i in range(hi - 2, lo - 1, -1):
@@ -225,7 +228,7 @@ def _back(W, lo, hi, d, tol, cov):  # pragma: no cover - compiled
             m1 = W[i, C1] + g10 * m0 + g11 * m1
             m0 = n0
             W[i, XS0], W[i, XS1] = m0, m1
-            if _stale(W, i, m0, tol):
+            if W[i, HAS] != 0.0 and _error(m0, W[i, DBAR], W[i, SENS]) > tol:
                 first = i
             if cov:
                 t00 = g00 * p00 + g01 * p01
@@ -241,7 +244,7 @@ def _back(W, lo, hi, d, tol, cov):  # pragma: no cover - compiled
             g = W[i, G00]
             m0 = W[i, C0] + g * m0
             W[i, XS0] = m0
-            if _stale(W, i, m0, tol):
+            if W[i, HAS] != 0.0 and _error(m0, W[i, DBAR], W[i, SENS]) > tol:
                 first = i
             if cov:
                 p00 = W[i, M00] + g * g * p00
@@ -260,7 +263,7 @@ def _relinearize(W, lo, hi, d, hp, tol, max_sweeps, cov, ctr):  # pragma: no cov
     ``ctr``; returns the sweeps."""
     k = hi - 1
     for _ in range(max_sweeps):
-        if not _stale(W, k, W[k, XF0], tol):
+        if W[k, HAS] == 0.0 or _error(W[k, XF0], W[k, DBAR], W[k, SENS]) <= tol:
             break
         _linearize(W, k, W[k, XF0], hp)
         _update(W, k, d)
@@ -270,7 +273,7 @@ def _relinearize(W, lo, hi, d, hp, tol, max_sweeps, cov, ctr):  # pragma: no cov
     while first >= 0 and sweeps < max_sweeps:
         sweeps += 1
         for i in range(first, hi):
-            if _stale(W, i, W[i, XS0], HYSTERESIS * tol):
+            if W[i, HAS] != 0.0 and _error(W[i, XS0], W[i, DBAR], W[i, SENS]) > HYSTERESIS * tol:
                 _linearize(W, i, W[i, XS0], hp)
                 ctr[C_RELIN] += 1
         _forward(W, first, hi, d)
