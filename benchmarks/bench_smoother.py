@@ -118,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  run,  N={n_f}: {tf:.2f} s  {n_f / tf:,.0f} samples/s = {n_f / tf / RATE:.0f}x real time = "
           f"{tq / tf:.1f}x qmt.headingCorrection (1d_corr, same recording: {n_f / tq:,.0f} samples/s)")
     n_r = 5_000
+    FixedLagSmoother(solver="reference").run(r_f.slice(0, 300))  # load its compiled kernel
     tr_ = best_time(lambda: FixedLagSmoother(solver="reference").run(r_f.slice(0, n_r)), 1)
     ti_ = best_time(lambda: FixedLagSmoother().run(r_f.slice(0, n_r)), a.repeat)
     print(f"  run, solver='reference' (full window re-solve per sample), N={n_r}: {tr_ / n_r * 1e6:.1f} us/sample = "

@@ -70,7 +70,7 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -561,19 +561,6 @@ def _step_kernel(t, q1, q2, g1, g2, have_gyr, W, ctr, glob, par, st, fin):  # pr
     return nf
 
 
-def _entry_point(dispatcher: Any, args: tuple) -> Any:
-    """The compiled overload of ``dispatcher`` for the types of ``args`` (after a first call compiled it).
-
-    Calling it directly skips the dispatcher's per-call type resolution, which for the kernel's
-    named tuples of arrays costs more than a one-sample window solve. Falls back to the
-    dispatcher itself where numba does not expose the overload.
-    """
-    try:
-        return dispatcher.overloads[tuple(numba.typeof(a) for a in args)].entry_point
-    except (AttributeError, KeyError, TypeError):
-        return dispatcher
-
-
 class FixedLagSmoother:
     """Fixed-lag (moving-horizon) smoother of the heading offset.
 
@@ -633,7 +620,6 @@ class FixedLagSmoother:
         self._st[[S_TILT, S_METHOD, S_ODOMETRY, S_QD, S_QD_GAP]] = (
             self.params.tilt_sigma / self.params.sigma, self._method, float(odometry), self._spec.q_delta,
             self._spec.q_delta_gap)
-        self._kernel: Any = None  # the compiled kernel for these argument types, resolved at the first call
         if self._win.x.shape[1] != self._spec.dim:
             self._win = new_window(self._win.t.size, self._spec.dim)
 
@@ -722,12 +708,7 @@ class FixedLagSmoother:
         smp = Samples(t=t, h1=h1, h2=h2, raw=raw, qd=qnew)
         if self._rows is None or self._rows.hw.size != self._win.t.size or self._rows.pr.shape[1] != d:
             self._rows = alloc_heading_rows(self._win.t.size, d)
-        args = (smp, self._win, self._rows, out, self._hp, self._dp, self._wp)
-        if self._kernel is None:
-            n_out = _fl_kernel(*args)
-            self._kernel = _entry_point(_fl_kernel, args)
-        else:
-            n_out = self._kernel(*args)
+        n_out = _fl_kernel(smp, self._win, self._rows, out, self._hp, self._dp, self._wp)
         return out.new_x, out.new_var, out.idx[:n_out], out.x[:n_out], out.var[:n_out]
 
     def _angle(self, q1: Array, q2: Array, delta: Array) -> Array:
