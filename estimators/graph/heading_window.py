@@ -27,8 +27,9 @@ The factor rows are those of :mod:`factors`: the hinge from :func:`factors.hinge
 of ``delta``), the drift from :func:`factors.drift.process_row` (``F``, ``Q``).
 
 State arrays (plain arrays, so that numba's dispatcher types a call in its compiled fast path):
-``W`` (cap, :data:`NCOL`) one row per state (columns below); ``ctr`` (4,) int64: first row of the
-window, number of states, index of the next sample, whether a first sample was seen; ``glob``
+``W`` (cap, :data:`NCOL`) one row per state (columns below); ``ctr`` (:data:`NCTR`,) int64: first row
+of the window, number of states, index of the next sample, whether a first sample was seen, and the
+counts of relinearisation sweeps, relinearised factors and recomputed filter rows; ``glob``
 (:data:`NGLOB`,): posterior of the last final state (mean, covariance) and its time, for a window that
 ran empty (``lag`` shorter than a sample interval).
 
@@ -256,11 +257,10 @@ def _back(W, lo, hi, d, tol, cov):  # pragma: no cover - compiled
 def _relinearize(W, lo, hi, d, hp, tol, max_sweeps, cov, ctr):  # pragma: no cover - compiled
     """Relinearisation sweeps over rows ``lo..hi-1``, leaving the smoothed means (and, if ``cov``, covariances)
     up to date. The newest state is iterated alone first (an iterated Kalman update, O(1) per iteration);
-    then, while a hinge factor's smoothed ``delta`` is more than ``tol`` from its linearisation point
-    (at most ``max_sweeps`` times): those factors (and those displaced by more than :data:`HYSTERESIS` times
-    ``tol``) are relinearised at the smoothed estimate, the filter
-    recomputed from the oldest of them, the RTS pass repeated. Counts sweeps and relinearised factors in
-    ``ctr``; returns the sweeps."""
+    then, while a hinge factor's linearisation error (:func:`_error`) exceeds ``tol`` (at most ``max_sweeps``
+    times): those factors (and those above :data:`HYSTERESIS` times ``tol``) are relinearised at the
+    smoothed estimate, the filter recomputed from the oldest of them, the RTS pass repeated. Counts sweeps,
+    relinearised factors and recomputed filter rows in ``ctr``; returns the sweeps."""
     k = hi - 1
     for _ in range(max_sweeps):
         if W[k, HAS] == 0.0 or _error(W[k, XF0], W[k, DBAR], W[k, SENS]) <= tol:
@@ -404,8 +404,8 @@ def keep(W, k, q1, q2, u):  # pragma: no cover - compiled
 
 @numba.njit(cache=True)
 def converge(W, ctr, par, tol, max_sweeps):  # pragma: no cover - compiled
-    """Relinearise the window until every smoothed ``delta`` is within ``tol`` of its linearisation point
-    (at most ``max_sweeps`` sweeps); smoothed means and covariances up to date. Returns the sweeps."""
+    """Relinearise the window until no hinge factor's linearisation error exceeds ``tol`` (at most
+    ``max_sweeps`` sweeps); smoothed means and covariances up to date. Returns the sweeps."""
     hp, dp = params(par)
     lo, n = ctr[C_LO], ctr[C_N]
     if n == 0:
