@@ -32,8 +32,8 @@ Two window solvers (``solver``):
     whole window with each new sample), and a displacement threshold relinearises an
     exact hinge needlessly and an approximate one (large residuals, active robust
     weights) too late. The error criterion keeps the deviation from the full re-solve
-    uniform: with the default ``relin_tol`` of 1e-5 rad at most 1.2e-4 deg RMS on the rig
-    and in simulation, hinge model errors of 20 deg included (``python -m
+    uniform: with the default ``relin_tol`` of 1e-5 rad at most 1.8e-4 deg RMS on the rig
+    and in simulation (final estimates; newest 2.1e-4), hinge model errors of 20 deg included (``python -m
     eval.fixed_lag_agreement``), at a few relinearisations per sample on real data; with
     ``relin_tol = tol`` the result is the full re-solve's to 1e-9 rad
     (tests/test_fixed_lag_incremental.py; docs/smoothers.md).
@@ -102,11 +102,12 @@ TIME_EPS = 1e-9
 #: full Gauss-Newton re-solve of the window per sample on the generic core (the slow reference).
 SOLVERS = ("incremental", "reference")
 
-#: Default relinearisation threshold of the incremental window (rad). The state error it leaves is the
-#: threshold times the hinge's Gauss-Newton curvature mismatch (radial residual over |h2|) and the change of
-#: its robust weight, averaged over the window: it grows with the model error of the hinge. Measured against
-#: the full re-solve (python -m eval.fixed_lag_agreement): at most 3.4e-4 deg RMS (simulation with 10 deg
-#: sensor-to-segment and joint errors; the rig: 3e-5), 0.002 deg allowed; 1e-3 rad gave 1.3e-3 deg there.
+#: Default relinearisation tolerance of the incremental window (rad): the largest offset a stale linearisation
+#: may put on a hinge factor's measurement, a bound of the error it causes in any state (5.7e-4 deg). Measured
+#: against the full re-solve (python -m eval.fixed_lag_agreement): at most 1.8e-4 deg RMS (final estimates;
+#: newest 2.1e-4) on the rig and in simulation, hinge model errors up to 20 deg included; 0.002 deg allowed.
+#: A threshold on the displacement alone (1e-3 rad) gave 1.3e-3 to 3.2e-3 deg RMS on approximate hinges and
+#: relinearised exact ones needlessly.
 RELIN_TOL_DEFAULT = 1e-5
 
 

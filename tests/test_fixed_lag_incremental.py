@@ -76,7 +76,7 @@ def test_default_relinearisation_within_bound_of_reference(disturbed, approximat
     for rec in (disturbed, approximate, rig_trial):
         ref = FixedLagSmoother(solver="reference", **cfg).run(rec)
         inc = FixedLagSmoother(**cfg).run(rec)
-        # measured (python -m eval.fixed_lag_agreement and these recordings): final estimates <= 1.2e-4 deg RMS,
+        # measured (python -m eval.fixed_lag_agreement and these recordings): final estimates <= 1.8e-4 deg RMS,
         # newest <= 2.1e-4; bound 0.002
         assert _rms_deg(inc.delta, ref.delta) < 0.002
         assert _rms_deg(inc.info["delta_newest"], ref.info["delta_newest"]) < 0.002
