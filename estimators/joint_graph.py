@@ -46,13 +46,15 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from factors import imu as FI
 from factors import joint as FJ
 from factors import so3
-from factors.hinge import ROBUST_LOSSES, robust_loss, robust_weight
+from factors.hinge import ROBUST_LOSSES
+from factors.robust import robust_code
 from imujoint import Estimate, Recording, orient
 from imujoint import quat as Q
 from imujoint.angles import correct, joint_angle
@@ -61,6 +63,7 @@ from imujoint.orientation import METHODS as ORIENTATIONS
 from imujoint.orientation import heading_difference, uniform_sample_time
 from imujoint.recording import InputError
 
+from . import joint_graph_factors as JF
 from .base import check_params_field, checked_run
 from .graph import NormalEquations, optimize
 from .heading_smoother import HeadingSmoother
@@ -72,6 +75,13 @@ SOLVERS = ("fast", "gtsam")
 _CENTRE = ("auto", "on", "off")
 #: Iterations before each re-estimation of the densities (rig figures identical to 5 or to a converged solve)
 _ROUND_ITERATIONS = 3
+#: Iterations over which the ``cost_rtol`` rule averages the cost decrease
+_COST_WINDOW = 3
+#: Initial Levenberg-Marquardt damping (relative to diag H). Small: the chain's low-frequency modes (many
+#: keyframes turning together) have a curvature far below each keyframe's diagonal, so a damping of 1e-8
+#: already shortened their steps and the decrease grew for 5 iterations at an hour of data (12 iterations,
+#: against 3 with 1e-12); the full Gauss-Newton step is accepted nearly always here
+_INITIAL_DAMPING = 1e-12
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -122,9 +132,11 @@ class JointGraphParams:
         Convergence: largest step component below ``tol``. Default 1e-8 (6e-7 deg).
     cost_rtol : float
         Convergence also when the cost decreases by less than ``cost_rtol`` (relative) per
-        iteration, checked every 5 iterations. Default 1e-7: Gauss-Newton converges linearly on this
-        large-residual problem (motion accelerations, joint play), and past that point the angle moves
-        by less than 0.02 deg at any sample and 1e-5 deg in RMSE (rig trial 04, 15,000 samples).
+        iteration over the last 3 iterations (:func:`estimators.graph.optimize`). Default 1e-6:
+        Gauss-Newton converges linearly on this large-residual problem (motion accelerations, joint
+        play), and past that point no sample's angle moves by more than 1.2e-4 deg (simulation:
+        horizontal-axis, knee and finger scenarios) and no rig RMSE by more than 6e-5 deg (against
+        1e-7, and a converged solve 150 iterations on).
     solver : {"fast", "gtsam"}
         The compiled block solver (default) or gtsam's LM on the same graph (slow; cross-check).
     orientation : str
@@ -151,7 +163,7 @@ class JointGraphParams:
     heading_std: float = 1e-3
     max_iter: int = 50
     tol: float = 1e-8
-    cost_rtol: float = 1e-7
+    cost_rtol: float = 1e-6
     solver: str = "fast"
     orientation: str = "vqf6d"
     heading: dict[str, Any] = field(default_factory=dict)
@@ -243,18 +255,51 @@ class JointGraphProblem:
         self.kf = np.arange(self.n) // self.s
         self.dt = np.r_[0.0, np.diff(t)]
         self.inv_acc = 1.0 / sigma_acc
-        self.inv_hinge = 1.0 / sigma_hinge
         self.centre = centre
-        self.inv_centre = None if sigma_centre is None else 1.0 / sigma_centre
         self.R_ref0 = R_ref0
         self.p = p
         self.kk = p.k
         self.gvar, self.gapvar = p.gyro_density**2, p.gap_density**2
         self.u = np.broadcast_to(axes[0], (self.n, 3)).copy()
         self.v = np.broadcast_to(axes[1], (self.n, 3)).copy()
-        #: further factor batches, ``f(state, jac) -> list of batches`` (e.g. a fixed-lag window's priors);
+        code = robust_code(p.robust)
+        #: the factor batches, each evaluated by its own kernel (:mod:`estimators.joint_graph_factors`); a new
+        #: factor type is one more entry (any object with ``evaluate(point, ne) -> cost``)
+        self.factors: list[JF.FactorBatch] = [JF.GyroBatch(0), JF.GyroBatch(1)]
+        self.factors += [JF.GravityBatch(i, self.kf, acc[i], self.inv_acc[i], code, self.kk) for i in range(2)]
+        self._hinge = JF.AgreementBatch("hinge", self.kf, self.u, self.v, 1.0 / sigma_hinge, code, self.kk)
+        self.factors.append(self._hinge)
+        self._centre = None
+        if centre is not None:
+            self._centre = JF.AgreementBatch("centre", self.kf, centre[0], centre[1], 1.0 / sigma_centre, code,
+                                             self.kk)
+            self.factors.append(self._centre)
+        #: further factors as rows, ``f(state, jac) -> list of batches`` (e.g. a fixed-lag window's priors);
         #: with any, the heading gauge comes from them and the heading and bias priors are left out
         self.extra: list[Any] = []
+        self._cache: tuple[GraphState, NormalEquations, float] | None = None
+
+    @property
+    def inv_hinge(self) -> Array:
+        """(N,) inverse std of each sample's hinge residual (0: no factor)."""
+        return self._hinge.inv_sigma
+
+    @inv_hinge.setter
+    def inv_hinge(self, value: Array) -> None:
+        self._hinge.inv_sigma = np.ascontiguousarray(value, dtype=float)
+        self._cache = None
+
+    @property
+    def inv_centre(self) -> Array | None:
+        """(N,) inverse std of each sample's joint-centre residual (0: no factor), None without the factor."""
+        return None if self._centre is None else self._centre.inv_sigma
+
+    @inv_centre.setter
+    def inv_centre(self, value: Array) -> None:
+        if self._centre is None:
+            raise ValueError("JointGraphProblem: no joint-centre factor (built without lever arms)")
+        self._centre.inv_sigma = np.ascontiguousarray(value, dtype=float)
+        self._cache = None
 
     # --- evaluation: one list of factor batches for both cost and linearisation ---------------------------------
 
@@ -266,88 +311,46 @@ class JointGraphProblem:
         """Per-sample orientations (N, 3, 3) of both sensors."""
         return [np.matmul(state.R[self.kf, i], pre[i][0]) for i in range(2)]
 
-    def batches(self, state: GraphState, jac: bool = True) -> list[dict[str, Any]]:
-        """Factor batches: ``k``, ``r``, ``J0``, ``J1``, ``Jp`` (6 columns each; without ``jac`` residuals only),
-        ``robust``."""
-        pre = self.preintegrate(state.b)
-        Rs = self.sample_rotations(state, pre)
-        K = self.K
-        out: list[dict[str, Any]] = []
-        if K > 1:
-            ka = np.arange(K - 1)
-            for i in range(2):
-                _, _, D, J, var = pre[i]
-                Ra, Rb = np.ascontiguousarray(state.R[:-1, i]), np.ascontiguousarray(state.R[1:, i])
-                r, Ja, Jb, Jp = FI.gyro_rows(Ra, Rb, D, J, 1.0 / np.sqrt(var))
-                if not jac:
-                    out.append({"r": r, "robust": False})
-                    continue
-                J0 = np.zeros((K - 1, 3, 6))
-                J1 = np.zeros((K - 1, 3, 6))
-                P = np.zeros((K - 1, 3, 6))
-                J0[:, :, 3 * i:3 * i + 3], J1[:, :, 3 * i:3 * i + 3], P[:, :, 3 * i:3 * i + 3] = Ja, Jb, Jp
-                out.append({"k": ka, "r": r, "J0": J0, "J1": J1, "Jp": P, "robust": False})
-        # rows without a measurement have inv_sigma 0: zero residual and Jacobian, no contribution
-        for i in range(2):
-            r, JR = FI.gravity_rows(Rs[i], self.acc[i], self.inv_acc[i])
-            if not jac:
-                out.append({"r": r, "robust": True})
-                continue
-            Jk, Jp = FI.attach(JR, pre[i][0], pre[i][1])
-            J0 = np.zeros((r.shape[0], 3, 6))
-            P = np.zeros((r.shape[0], 3, 6))
-            J0[:, :, 3 * i:3 * i + 3], P[:, :, 3 * i:3 * i + 3] = Jk, Jp
-            out.append({"k": self.kf, "r": r, "J0": J0, "Jp": P, "robust": True})
-        pairs = [(self.u, self.v, self.inv_hinge)]
-        if self.centre is not None:
-            pairs.append((self.centre[0], self.centre[1], self.inv_centre))
-        for u, v, inv in pairs:
-            r, J1, J2 = FJ.agreement_rows(Rs[0], u, Rs[1], v, inv)
-            if not jac:
-                out.append({"r": r, "robust": True})
-                continue
-            a1, p1 = FI.attach(J1, pre[0][0], pre[0][1])
-            a2, p2 = FI.attach(J2, pre[1][0], pre[1][1])
-            out.append({"k": self.kf, "r": r, "J0": np.concatenate([a1, a2], axis=2),
-                        "Jp": np.concatenate([p1, p2], axis=2), "robust": True})
-        if self.extra:
-            for f in self.extra:
-                out += f(state, jac)
-            return out
+    def _priors(self, state: GraphState, jac: bool) -> list[dict[str, Any]]:
+        """The heading gauge on ``R1_0`` and the zero-mean bias prior, as rows."""
         r, J = heading_prior_rows(state.R[0, 0], self.R_ref0, 1.0 / self.p.heading_std)
+        rb = (state.b / self.p.bias_std)[None]
+        if not jac:
+            return [{"r": r[None], "robust": False}, {"r": rb, "robust": False}]
         J0 = np.zeros((1, 1, 6))
         J0[0, 0, :3] = J
-        out.append({"k": np.zeros(1, dtype=np.int64), "r": r[None], "J0": J0, "robust": False})
-        out.append({"k": None, "r": (state.b / self.p.bias_std)[None], "Jp": np.eye(6)[None] / self.p.bias_std,
-                    "robust": False})
-        return out
+        return [{"k": np.zeros(1, dtype=np.int64), "r": r[None], "J0": J0, "robust": False},
+                {"k": None, "r": rb, "Jp": np.eye(6)[None] / self.p.bias_std, "robust": False}]
 
-    def _loss(self, bt: dict[str, Any]) -> tuple[Array, Array]:
-        e = np.sqrt(np.sum(bt["r"] ** 2, axis=1))
-        mode = self.p.robust if bt["robust"] else "none"
-        return robust_loss(e, mode, self.kk), robust_weight(e, mode, self.kk)
+    def batches(self) -> list[JF.FactorBatch]:
+        """Every factor batch of the graph: :attr:`factors`, then the priors (or the :attr:`extra` rows)."""
+        rows = self.extra if self.extra else [self._priors]
+        return self.factors + [JF.RowsBatch(f) for f in rows]
 
-    def cost(self, state: GraphState) -> float:
-        # with the Jacobians: LM accepts nearly every step here, and linearize() then reuses them
-        bts = self.batches(state)
-        self._cache = (state, bts)
-        return float(sum(self._loss(bt)[0].sum() for bt in bts))
-
-    def linearize(self, state: GraphState) -> tuple[NormalEquations, float]:
-        ne = NormalEquations(self.K, 6, 6)
+    def evaluate(self, state: GraphState, linearize: bool = True) -> tuple[NormalEquations | None, float]:
+        """The robust cost at ``state`` and, with ``linearize``, the normal equations there."""
+        point = JF.Point(state=state, pre=self.preintegrate(state.b))
+        ne = NormalEquations(self.K, 6, 6) if linearize else None
         total = 0.0
-        cached = getattr(self, "_cache", None)
-        bts = cached[1] if cached is not None and cached[0] is state else self.batches(state)
-        self._cache = None
-        for bt in bts:
-            loss, w = self._loss(bt)
-            total += float(loss.sum())
-            ne.add(bt["k"], bt["r"], J0=bt.get("J0"), J1=bt.get("J1"), Jp=bt.get("Jp"), w=w)
+        for bt in self.batches():
+            total += float(bt.evaluate(point, ne))
         return ne, total
 
+    def cost(self, state: GraphState) -> float:
+        # linearised too: LM accepts nearly every step here, and linearize() then reuses it
+        ne, c = self.evaluate(state)
+        self._cache = (state, ne, c)
+        return c
+
+    def linearize(self, state: GraphState) -> tuple[NormalEquations, float]:
+        cached = self._cache
+        self._cache = None
+        if cached is not None and cached[0] is state:
+            return cached[1], cached[2]
+        return self.evaluate(state)  # type: ignore[return-value]
+
     def retract(self, state: GraphState, dx: Array, dp: Array) -> GraphState:
-        E = so3.exp_rows(dx.reshape(-1, 3)).reshape(self.K, 2, 3, 3)
-        return GraphState(R=np.matmul(state.R, E), b=state.b + dp)
+        return GraphState(R=JF.retract_rotations(state.R, np.ascontiguousarray(dx)), b=state.b + dp)
 
     # --- the same graph in gtsam ---------------------------------------------------------------------------------
 
@@ -436,6 +439,56 @@ def _levers(rec: Recording, p: JointGraphParams) -> tuple[Array, Array] | None:
         raise InputError("JointGraphSmoother(joint_centre='on') needs lever arms: give lever1 and lever2 (m), "
                          "or a recording whose meta has r_12 and r_21; this one has neither")
     return None
+
+
+@numba.njit(cache=True)
+def _sample_stds(R, kf, Rs1, Rs2, D1, J1, D2, J2, j2, X, XP, P):  # pragma: no cover - compiled
+    """Std (N,) of each sample's relative heading and hinge angle from the marginals (rad).
+
+    Both are linear in ``v = [dR1_k, dR2_k, db1, db2]`` (12) to first order, ``std = sqrt(a^T C a)`` with
+    ``C`` the covariance of ``v`` (``X[k]``, ``XP[k]``, ``P``). Relative heading ``e_z^T (R2 - R1)`` turns:
+    ``a = [-e_z^T R1_k, e_z^T R2_k, -e_z^T R1_i J1_i, e_z^T R2_i J2_i]``; hinge angle (about ``j2``):
+    ``c = [-(D1_i y)^T, (D2_i j2)^T, -(J1_i^T y)^T, (J2_i^T j2)^T]`` with ``y = R1_i^T R2_i j2``.
+    """
+    n = kf.shape[0]
+    out_a = np.empty(n)
+    out_c = np.empty(n)
+    a = np.empty(12)
+    c = np.empty(12)
+    y = np.empty(3)
+    w = np.empty(3)
+    for i in range(n):
+        k = kf[i]
+        for m in range(3):
+            w[m] = Rs2[i, m, 0] * j2[0] + Rs2[i, m, 1] * j2[1] + Rs2[i, m, 2] * j2[2]  # R2_i j2
+        for m in range(3):
+            y[m] = Rs1[i, 0, m] * w[0] + Rs1[i, 1, m] * w[1] + Rs1[i, 2, m] * w[2]  # R1_i^T R2_i j2
+        for m in range(3):
+            a[m] = -R[k, 0, 2, m]
+            a[3 + m] = R[k, 1, 2, m]
+            a[6 + m] = -(Rs1[i, 2, 0] * J1[i, 0, m] + Rs1[i, 2, 1] * J1[i, 1, m] + Rs1[i, 2, 2] * J1[i, 2, m])
+            a[9 + m] = Rs2[i, 2, 0] * J2[i, 0, m] + Rs2[i, 2, 1] * J2[i, 1, m] + Rs2[i, 2, 2] * J2[i, 2, m]
+            c[m] = -(D1[i, m, 0] * y[0] + D1[i, m, 1] * y[1] + D1[i, m, 2] * y[2])
+            c[3 + m] = D2[i, m, 0] * j2[0] + D2[i, m, 1] * j2[1] + D2[i, m, 2] * j2[2]
+            c[6 + m] = -(J1[i, 0, m] * y[0] + J1[i, 1, m] * y[1] + J1[i, 2, m] * y[2])
+            c[9 + m] = J2[i, 0, m] * j2[0] + J2[i, 1, m] * j2[1] + J2[i, 2, m] * j2[2]
+        for v, out in ((a, out_a), (c, out_c)):
+            q = 0.0
+            for r in range(6):
+                sx = 0.0
+                for t in range(6):
+                    sx += X[k, r, t] * v[t]
+                sp = 0.0
+                for t in range(6):
+                    sp += XP[k, r, t] * v[6 + t]
+                q += v[r] * (sx + 2.0 * sp)
+            for r in range(6):
+                sp = 0.0
+                for t in range(6):
+                    sp += P[r, t] * v[6 + t]
+                q += v[6 + r] * sp
+            out[i] = math.sqrt(max(q, 0.0))
+    return out_a, out_c
 
 
 class JointGraphSmoother:
@@ -535,30 +588,18 @@ class JointGraphSmoother:
             x = x0
             for _ in range(p.density_rounds):  # a few iterations suffice to re-estimate the densities
                 x, _ = optimize(prob, x, max_iter=min(_ROUND_ITERATIONS, p.max_iter), tol=p.tol, method="lm",
-                                initial_damping=1e-8)
+                                initial_damping=_INITIAL_DAMPING)
                 self._reestimate(prob, x, chosen)
             x, ne, sinfo = self._solve(prob, x)
         return self._estimate(rec, oriented, prob, x, ne, chosen, sinfo, t0, t_init)
 
     def _solve(self, prob: JointGraphProblem, x: GraphState) -> tuple[GraphState, NormalEquations, dict[str, Any]]:
-        """:func:`estimators.graph.optimize` in rounds of 5 iterations, stopped also by ``cost_rtol``."""
+        """:func:`estimators.graph.optimize` to convergence (``tol`` or the ``cost_rtol`` rule)."""
         p = self.params
-        total, history = 0, []
-        while True:
-            chunk = min(5, p.max_iter - total)
-            # the full Gauss-Newton step is accepted nearly always here: start LM with little damping
-            x, oi = optimize(prob, x, max_iter=chunk, tol=p.tol, method="lm", initial_damping=1e-8)
-            total += oi.iterations
-            history += oi.cost_history if not history else oi.cost_history[1:]
-            rel = (oi.cost_history[0] - oi.cost) / max(abs(oi.cost_history[0]), 1e-300)
-            if oi.converged or total >= p.max_iter or oi.reason.startswith(("no decrease", "singular")):
-                converged, reason = oi.converged, oi.reason
-                break
-            if rel < p.cost_rtol * oi.iterations:
-                converged, reason = True, f"cost decrease below {p.cost_rtol:g} per iteration"
-                break
-        return x, oi.normal_equations, {"iterations": total, "converged": converged, "reason": reason,
-                                        "cost": oi.cost, "cost_history": history}
+        x, oi = optimize(prob, x, max_iter=p.max_iter, tol=p.tol, method="lm", initial_damping=_INITIAL_DAMPING,
+                         cost_rtol=p.cost_rtol, cost_window=_COST_WINDOW)
+        return x, oi.normal_equations, {"iterations": oi.iterations, "converged": oi.converged, "reason": oi.reason,
+                                        "cost": oi.cost, "cost_history": oi.cost_history}
 
     def _reestimate(self, prob: JointGraphProblem, x: GraphState, chosen: dict[str, Any]) -> None:
         """The estimated densities again, from the residuals at ``x`` (in place on ``prob`` and ``chosen``)."""
@@ -593,30 +634,8 @@ class JointGraphSmoother:
         angle = joint_angle(q1g, q2g, j1, j2)
         delta = Q.wrap_to_pi(heading_difference(q1g, oriented.quat1) - heading_difference(q2g, oriented.quat2))
         cov = ne.marginals()
-        kf = prob.kf
-        X, XP = cov.x[kf], cov.xp[kf]
-
-        def var(v: Array) -> Array:  # v (N, 12) over [dR1_k, dR2_k, db1, db2]
-            vx, vp = v[:, :6], v[:, 6:]
-            q = np.einsum("ni,nij,nj->n", vx, X, vx) + 2.0 * np.einsum("ni,nij,nj->n", vx, XP, vp) \
-                + np.einsum("ni,ij,nj->n", vp, cov.p, vp)
-            return np.sqrt(np.maximum(q, 0.0))
-
-        ez = np.array([0.0, 0.0, 1.0])
-        # linear maps of [dR1_k, dR2_k, db1, db2] onto the relative heading and the hinge angle
-        Rk = [x.R[kf, i] for i in range(2)]
-        a = np.zeros((rec.n, 12))
-        a[:, 0:3] = -np.einsum("j,njk->nk", ez, Rk[0])
-        a[:, 3:6] = np.einsum("j,njk->nk", ez, Rk[1])
-        a[:, 6:9] = -np.einsum("j,njk,nkl->nl", ez, Rs[0], pre[0][1])
-        a[:, 9:12] = np.einsum("j,njk,nkl->nl", ez, Rs[1], pre[1][1])
-        M21 = np.einsum("nji,njk->nik", Rs[1], Rs[0])  # R2^T R1
-        c = np.zeros((rec.n, 12))
-        c[:, 0:3] = -np.einsum("j,njk,nlk->nl", j2, M21, pre[0][0])  # -j2^T R2^T R1 D1^T
-        c[:, 3:6] = np.einsum("j,nkj->nk", j2, pre[1][0])  # j2^T D2^T
-        c[:, 6:9] = -np.einsum("j,njk,nkl->nl", j2, M21, pre[0][1])
-        c[:, 9:12] = np.einsum("j,njk->nk", j2, pre[1][1])
-        delta_std, angle_std = var(a), var(c)
+        delta_std, angle_std = _sample_stds(x.R, prob.kf, Rs[0], Rs[1], pre[0][0], pre[0][1], pre[1][0], pre[1][1],
+                                            np.asarray(j2, dtype=float), cov.x, cov.xp, cov.p)
         bias_std = np.sqrt(np.diag(cov.p))
         info = {"method": self.name, "params": dataclasses.asdict(self.params), **sinfo,
                 "bias1": x.b[:3].copy(), "bias2": x.b[3:].copy(), "bias_std": bias_std, "angle_std": angle_std,
