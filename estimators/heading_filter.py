@@ -92,8 +92,11 @@ _BLOCK = 4096  # samples per block of the three passes (their arrays stay in the
 
 @numba.njit(cache=True)
 def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle, out_delta, out_raw, out_rating,
-            out_q2):  # pragma: no cover - compiled
+            out_q2, full):  # pragma: no cover - compiled
     """Run eqs. 6-15 over all samples; ``state`` = [delta_f, t_last, started] is updated in place.
+
+    ``full`` False: the offsets only (``out_delta``, ``out_raw``, ``out_rating``); pass 3 (the
+    corrected ``quat2`` and the angle) is skipped and ``out_angle``, ``out_q2`` are not touched.
 
     The per-sample mathematics is the one definition in :mod:`factors.hinge` and :mod:`imujoint.angles`
     (projections, eq. 8, rating, eq. 9, eqs. 10 and 13/11); the gain ``1 - exp(-dt / tau)`` is recomputed
@@ -141,7 +144,7 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
             t_last = t[k]
             out_delta[k] = delta_f
         # pass 3 (independent samples): corrected quat2 = Rz(-delta_f) * q2 (eq. 9) and the hinge angle
-        for k in range(lo, hi):
+        for k in range(lo, hi if full else lo):
             if not math.isfinite(out_raw[k]):
                 out_angle[k] = math.nan
                 out_q2[k, 0] = math.nan
@@ -216,14 +219,27 @@ class HeadingFilter:
         self._t_prev = None
 
     # --- processing --------------------------------------------------------------
-    def _process(self, t: NDArray[np.float64], q1: NDArray[np.float64], q2: NDArray[np.float64]):
+    def _process(self, t: NDArray[np.float64], q1: NDArray[np.float64], q2: NDArray[np.float64], full: bool = True):
         assert self._axes is not None
         j1, j2 = self._axes
         n = t.shape[0]
-        out = [np.empty(n) for _ in range(4)] + [np.empty((n, 4))]
+        m = n if full else 0
+        out = [np.empty(m)] + [np.empty(n) for _ in range(3)] + [np.empty((m, 4))]
         _kernel(t, q1, q2, j1, j2, axis_to_z(j1), axis_to_z(j2), float(self.params.tau), float(self.params.clip),
-                _ANGLE_METHODS[self.params.angle_method], self._state, *out)
+                _ANGLE_METHODS[self.params.angle_method], self._state, *out, full)
         return out
+
+    def offsets(self, t: ArrayLike, quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike,
+                axis2: ArrayLike) -> NDArray[np.float64]:
+        """The filtered heading offset ``delta`` (N,) rad of :meth:`run` alone, from arrays already checked.
+
+        ``t`` (N,) s, ``quat1``, ``quat2`` (N, 4) unit or NaN rows (as a :class:`Recording` holds
+        them), ``axis1``, ``axis2`` (3,). No plausibility checks, no angle or corrected ``quat2``
+        (the start of the smoothers, which have checked their recording already).
+        """
+        self.reset(axis1, axis2)
+        return self._process(np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(quat1, dtype=float),
+                             np.ascontiguousarray(quat2, dtype=float), full=False)[1]
 
     def step(self, t: float, quat1: ArrayLike, quat2: ArrayLike) -> FilterStep:
         """Process one sample at time ``t`` (s) with orientations ``quat1``, ``quat2`` (4,).

@@ -127,7 +127,7 @@ class HeadingSmoother:
         self._spec = self.params.graph_spec(odo)
         h1, h2, U, q2e, gaps = graph_inputs(rec, self.params, "HeadingSmoother", odo)
         raw0 = raw_delta_first(h1, h2)
-        init = initial_delta(rec if q2e is q2 else rec.replace(quat2=q2e), raw0)
+        init = initial_delta(rec, raw0, q2e)
         dim = self._spec.dim
         x0 = np.zeros((rec.n, dim))
         x0[:, 0] = init

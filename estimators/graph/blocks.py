@@ -114,6 +114,18 @@ def block_solve(D, Ho, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - 
     """
     n, d = gx.shape
     m = gp.shape[0]
+    if m == 0 and d == 2:
+        return _chain_solve_d2(D, Ho, gx, damping, min_diag)
+    if m == 0 and d == 1:
+        return _chain_solve_d1(D, Ho, gx, damping, min_diag)
+    return _arrowhead_solve(D, Ho, Bd, C, gx, gp, damping, min_diag)
+
+
+@numba.njit(cache=True)
+def _arrowhead_solve(D, Ho, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - compiled
+    """:func:`block_solve` for any ``d`` and ``m`` (loops over the block entries)."""
+    n, d = gx.shape
+    m = gp.shape[0]
     ncol = 1 + m
     Sinv = np.zeros((n, d, d))
     Z = np.zeros((n, d, ncol))
@@ -218,6 +230,123 @@ def block_solve(D, Ho, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - 
                     s += W[k, a, c] * dp[c]
                 dx[k, a] -= s
     return dx, dp, Sinv, W, Spinv, -1, logdet
+
+
+@numba.njit(cache=True)
+def _chain_solve_d2(D, Ho, gx, damping, min_diag):  # pragma: no cover - compiled
+    """:func:`block_solve` of a chain of 2-D states without global variables, the block entries as scalars.
+
+    The elimination of :func:`_arrowhead_solve` in the same order, with each 2 x 2 Schur block
+    inverted by its adjugate (one division, no square root: the recursion is sequential, so its
+    latency is the cost) and ``logdet`` from the logarithm of a running product of the blocks'
+    determinants (kept within 1e-100 .. 1e100) instead of one per block. Equal to
+    :func:`_arrowhead_solve` to rounding (tests/test_graph_core.py); the same blocks are refused
+    as not positive definite.
+    """
+    n = gx.shape[0]
+    Sinv = np.zeros((n, 2, 2))
+    Z = np.empty((n, 2))
+    dx = np.zeros((n, 2))
+    logdet = 0.0
+    prod = 1.0
+    i00 = i01 = i11 = 0.0  # Sinv_{k-1}
+    z0p = z1p = 0.0  # Z_{k-1}
+    for k in range(n):
+        s00, s10, s11 = D[k, 0, 0], D[k, 1, 0], D[k, 1, 1]  # the lower triangle, as chol_inverse reads it
+        if damping > 0.0:
+            s00 += damping * max(D[k, 0, 0], min_diag)
+            s11 += damping * max(D[k, 1, 1], min_diag)
+        z0, z1 = gx[k, 0], gx[k, 1]
+        if k > 0:
+            o00, o01, o10, o11 = Ho[k - 1, 0, 0], Ho[k - 1, 0, 1], Ho[k - 1, 1, 0], Ho[k - 1, 1, 1]
+            m00 = o00 * i00 + o01 * i01
+            m01 = o00 * i01 + o01 * i11
+            m10 = o10 * i00 + o11 * i01
+            m11 = o10 * i01 + o11 * i11
+            s00 -= m00 * o00 + m01 * o01
+            z0 -= m00 * z0p + m01 * z1p
+            s10 -= m10 * o00 + m11 * o01
+            s11 -= m10 * o10 + m11 * o11
+            z1 -= m10 * z0p + m11 * z1p
+        # the inverse of [[s00, s10], [s10, s11]] (the lower triangle, as chol_inverse reads it) by its
+        # adjugate; positive definite as chol_inverse decides it: both Cholesky pivots s00 and det / s00
+        # above 1e-13 times the largest diagonal entry
+        eps = max(abs(s00), abs(s11))
+        eps = 1e-13 * eps if eps > 0.0 else 1e-300
+        det = s00 * s11 - s10 * s10
+        if not (s00 > eps and det > eps * s00):
+            return dx, np.zeros(0), Sinv, np.zeros((n, 2, 0)), np.zeros((0, 0)), k, np.nan
+        if 1e-100 < det < 1e100:  # logdet sums log det, one logarithm per ~100 blocks
+            prod *= det
+            if not (1e-100 < prod < 1e100):
+                logdet += np.log(prod)
+                prod = 1.0
+        else:
+            logdet += np.log(det)
+        rdet = 1.0 / det
+        i00 = s11 * rdet
+        i01 = -s10 * rdet
+        i11 = s00 * rdet
+        Sinv[k, 0, 0], Sinv[k, 0, 1], Sinv[k, 1, 0], Sinv[k, 1, 1] = i00, i01, i01, i11
+        Z[k, 0], Z[k, 1] = z0, z1
+        z0p, z1p = z0, z1
+    y0 = y1 = 0.0
+    for k in range(n - 1, -1, -1):
+        r0, r1 = Z[k, 0], Z[k, 1]
+        if k < n - 1:
+            r0 = (r0 - Ho[k, 0, 0] * y0) - Ho[k, 1, 0] * y1
+            r1 = (r1 - Ho[k, 0, 1] * y0) - Ho[k, 1, 1] * y1
+        y0 = Sinv[k, 0, 0] * r0 + Sinv[k, 0, 1] * r1
+        y1 = Sinv[k, 1, 0] * r0 + Sinv[k, 1, 1] * r1
+        dx[k, 0], dx[k, 1] = -y0, -y1
+    return dx, np.zeros(0), Sinv, np.zeros((n, 2, 0)), np.zeros((0, 0)), -1, logdet + np.log(prod)
+
+
+@numba.njit(cache=True)
+def _chain_solve_d1(D, Ho, gx, damping, min_diag):  # pragma: no cover - compiled
+    """:func:`block_solve` of a chain of scalar states without global variables (as :func:`_chain_solve_d2`)."""
+    n = gx.shape[0]
+    Sinv = np.zeros((n, 1, 1))
+    Z = np.empty(n)
+    dx = np.zeros((n, 1))
+    logdet = 0.0
+    prod = 1.0
+    ip = zp = 0.0
+    for k in range(n):
+        s = D[k, 0, 0]
+        if damping > 0.0:
+            s += damping * max(D[k, 0, 0], min_diag)
+        z = gx[k, 0]
+        if k > 0:
+            o = Ho[k - 1, 0, 0]
+            mm = o * ip
+            s -= mm * o
+            z -= mm * zp
+        eps = abs(s)
+        eps = 1e-13 * eps if eps > 0.0 else 1e-300
+        if not (s > eps):
+            return dx, np.zeros(0), Sinv, np.zeros((n, 1, 0)), np.zeros((0, 0)), k, np.nan
+        l = np.sqrt(s)
+        if 1e-100 < s < 1e100:  # logdet sums log s, one logarithm per ~100 blocks
+            prod *= s
+            if not (1e-100 < prod < 1e100):
+                logdet += np.log(prod)
+                prod = 1.0
+        else:
+            logdet += np.log(s)
+        v = 1.0 / l
+        ip = v * v
+        Sinv[k, 0, 0] = ip
+        Z[k] = z
+        zp = z
+    y = 0.0
+    for k in range(n - 1, -1, -1):
+        r = Z[k]
+        if k < n - 1:
+            r = r - Ho[k, 0, 0] * y
+        y = Sinv[k, 0, 0] * r
+        dx[k, 0] = -y
+    return dx, np.zeros(0), Sinv, np.zeros((n, 1, 0)), np.zeros((0, 0)), -1, logdet + np.log(prod)
 
 
 @numba.njit(cache=True)

@@ -28,10 +28,11 @@ from imujoint.checks import check_choice, check_range
 from ..base import require_orientations
 from ..heading_filter import HeadingFilter
 from .chain import ChainProblem
+from .normal_equations import NormalEquations
 from .optimize import optimize
 
 __all__ = ["HeadingGraphParams", "GraphSpec", "interval_q_delta", "chain_rows", "alloc_heading_rows",
-           "HeadingProblem", "solve_heading", "SIGMA_DEFAULT", "uses_odometry", "graph_inputs", "initial_delta",
+           "HeadingProblem", "heading_normal_equations", "solve_heading", "SIGMA_DEFAULT", "uses_odometry", "graph_inputs", "initial_delta",
            "raw_delta_first"]
 
 Array = NDArray[np.float64]
@@ -236,13 +237,16 @@ def graph_inputs(rec: Recording, params: HeadingGraphParams, who: str,
     return h1, h2, U, q2e, gaps
 
 
-def initial_delta(rec: Recording, raw_first: float) -> Array:
+def initial_delta(rec: Recording, raw_first: float, quat2: Array | None = None) -> Array:
     """Unwrapped initial ``delta`` (N,) rad: the paper's filter, gaps filled, unwrapped.
 
     Samples before the filter's first update take its first value; a recording
-    without any valid sample gets ``raw_first`` (0 if NaN).
+    without any valid sample gets ``raw_first`` (0 if NaN). ``quat2`` (N, 4), optional:
+    sensor 2's orientations to filter in place of ``rec.quat2`` (e.g. in the odometry frame,
+    :func:`graph_inputs`), unit or NaN rows.
     """
-    d = np.array(HeadingFilter().run(rec).delta, dtype=float)
+    q2 = rec.quat2 if quat2 is None else quat2
+    d = HeadingFilter().offsets(rec.t, rec.quat1, q2, rec.axis1, rec.axis2)
     ok = np.isfinite(d)
     if not ok.any():
         return np.full(rec.n, 0.0 if not math.isfinite(raw_first) else raw_first)
@@ -318,6 +322,95 @@ def chain_rows(x, n, t, h1, h2, qd, hp, dp, prior_mean, prior_R, rows):  # pragm
     return cost
 
 
+@numba.njit(cache=True)
+def heading_normal_equations(x, n, t, h1, h2, qdelta, hp, dp, prior_mean, prior_R, Hd, Ho, gx):  # pragma: no cover
+    """The factors of :func:`chain_rows` at ``x[:n]`` accumulated straight into the normal equations, one pass.
+
+    Adds ``w J^T J`` into ``Hd`` (n, d, d) and ``Ho`` (n-1, d, d) and ``w J^T r`` into ``gx``
+    (n, d) (the arrays of :class:`~estimators.graph.normal_equations.NormalEquations`), from the
+    same row kernels (:func:`factors.hinge.hinge_whitened`, :func:`factors.drift.whitening_row`)
+    and with every entry's terms added in the order of :func:`chain_rows` followed by
+    :func:`~estimators.graph.blocks.accumulate` of its hinge, drift and prior batches, so the
+    arrays are the same to the last bit (tests/test_graph_factors.py) without the rows' arrays.
+    Returns ``(cost, quadratic_cost)``: the robust cost (as :func:`chain_rows`, equal to
+    rounding) and ``0.5 sum w |r|^2`` (:attr:`NormalEquations.quadratic_cost`).
+    """
+    d = dp.dim
+    ch = 0.0  # sum of the hinge losses
+    cd = 0.0  # sum of the drift and prior squares
+    qh = 0.0  # 0.5 sum w |r|^2 of each batch, as accumulate sums them
+    qd = 0.0
+    A0 = np.zeros((2, 2))
+    A1 = np.zeros((2, 2))
+    e = np.zeros(2)
+    for i in range(n):
+        a0, a1, b0, b1 = h1[i, 0], h1[i, 1], h2[i, 0], h2[i, 1]
+        if math.isfinite(a0) and math.isfinite(a1) and math.isfinite(b0) and math.isfinite(b1):
+            r0, r1, j0, j1, rho, w = hinge_whitened(x[i, 0], a0, a1, b0, b1, hp)
+            ch += rho
+            if w != 0.0:
+                qh += 0.5 * w * (r0 * r0 + r1 * r1)
+                gx[i, 0] += w * (j0 * r0 + j1 * r1)
+                Hd[i, 0, 0] += w * (j0 * j0 + j1 * j1)
+        if i == 0:
+            continue
+        # the drift factor of (t_{i-1}, t_i], after the hinge factor of x_i as in accumulate's batch order
+        k = i - 1
+        whitening_row(t[i] - t[k], qdelta[i], dp, A0, A1)
+        rr = 0.0
+        for a in range(d):
+            ea = 0.0
+            for b in range(d):
+                ea += A0[a, b] * x[k, b] + A1[a, b] * x[i, b]
+            e[a] = ea
+            cd += 0.5 * ea * ea
+            rr += ea * ea
+        qd += 0.5 * rr
+        for a in range(d):
+            s0 = 0.0
+            s1 = 0.0
+            for q in range(d):
+                s0 += A0[q, a] * e[q]
+                s1 += A1[q, a] * e[q]
+            gx[k, a] += s0
+            gx[i, a] += s1
+            for b in range(d):
+                u0 = 0.0
+                u1 = 0.0
+                u10 = 0.0
+                for q in range(d):
+                    u0 += A0[q, a] * A0[q, b]
+                    u1 += A1[q, a] * A1[q, b]
+                    u10 += A1[q, a] * A0[q, b]
+                Hd[k, a, b] += u0
+                Hd[i, a, b] += u1
+                Ho[k, a, b] += u10
+    cp = 0.0
+    rr = 0.0
+    for a in range(d):
+        ea = 0.0
+        for b in range(d):
+            ea += prior_R[a, b] * (x[0, b] - prior_mean[b])
+        e[a] = ea
+        cp += 0.5 * ea * ea
+        rr += ea * ea
+    for a in range(d):
+        s0 = 0.0
+        for q in range(d):
+            s0 += prior_R[q, a] * e[q]
+        gx[0, a] += s0
+        for b in range(d):
+            u0 = 0.0
+            for q in range(d):
+                u0 += prior_R[q, a] * prior_R[q, b]
+            Hd[0, a, b] += u0
+    quadratic = 0.0
+    quadratic += qh
+    quadratic += qd
+    quadratic += 0.5 * rr
+    return ch + cd + cp, quadratic
+
+
 class HeadingProblem(ChainProblem):
     """The heading graph of a recording as a :class:`~estimators.graph.optimize.GraphProblem`.
 
@@ -348,11 +441,36 @@ class HeadingProblem(ChainProblem):
         self.prior_mean = np.zeros(self.d)
         self.prior_mean[0] = prior_mean
         self.prior_R = np.diag(1.0 / np.asarray(spec.prior_std, dtype=float))
-        self.rows = alloc_heading_rows(self.n, self.d)
+        self._lin: tuple | None = None
+
+    @property
+    def rows(self) -> ChainRows:  # type: ignore[override]
+        """The factors' rows (:func:`chain_rows`), allocated on first use (the solver itself does not need them)."""
+        if getattr(self, "_rows_ws", None) is None:
+            self._rows_ws = alloc_heading_rows(self.n, self.d)
+        return self._rows_ws
 
     def _rows(self, x: Array) -> float:
         return chain_rows(x, self.n, self.t, self.h1, self.h2, self.qd, self.hp, self.dp, self.prior_mean,
                           self.prior_R, self.rows)
+
+    def cost(self, x: Array) -> float:
+        """Cost at ``x`` (n, d), as gtsam's ``graph.error``; the normal equations there come with it
+        (:func:`heading_normal_equations`, one pass), for :meth:`linearize` of the same state."""
+        ne = NormalEquations(self.n, self.d)
+        xx = np.ascontiguousarray(x, dtype=float)
+        c, qc = heading_normal_equations(xx, self.n, self.t, self.h1, self.h2, self.qd, self.hp, self.dp,
+                                         self.prior_mean, self.prior_R, ne.H_diag, ne.H_off, ne.g_x)
+        ne.quadratic_cost = qc
+        self._lin = (x, ne, float(c))
+        return float(c)
+
+    def linearize(self, x: Array) -> tuple[NormalEquations, float]:
+        """Normal equations and cost at ``x`` (from :meth:`cost`'s pass when ``x`` was the state just costed)."""
+        if self._lin is None or self._lin[0] is not x:
+            self.cost(x)
+        assert self._lin is not None
+        return self._lin[1], self._lin[2]
 
 
 def solve_heading(t: Array, h1: Array, h2: Array, x0: Array, prior_mean: float, spec: GraphSpec,
