@@ -30,7 +30,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["block_solve", "block_marginals", "chol_inverse"]
+__all__ = ["block_solve", "block_marginals", "chol_inverse", "chain_solve", "chain_variances"]
 
 
 @numba.njit(cache=True)
@@ -114,11 +114,21 @@ def block_solve(D, Ho, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - 
     """
     n, d = gx.shape
     m = gp.shape[0]
-    if m == 0 and d == 2:
-        return _chain_solve_d2(D, Ho, gx, damping, min_diag)
-    if m == 0 and d == 1:
-        return _chain_solve_d1(D, Ho, gx, damping, min_diag)
+    if m == 0 and d <= 2:
+        return chain_solve(D, Ho, gx, damping, min_diag, np.zeros((n, d, d)), np.zeros((n, d)))
     return _arrowhead_solve(D, Ho, Bd, C, gx, gp, damping, min_diag)
+
+
+@numba.njit(cache=True)
+def chain_solve(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover - compiled
+    """:func:`block_solve` of a chain of states of dimension ``d <= 2`` without global variables (``m = 0``),
+    into the caller's ``Sinv`` (n, d, d) and ``dx`` (n, d) (workspaces reused across iterations).
+
+    Returns what :func:`block_solve` returns (``dx`` and ``Sinv`` are the arrays given).
+    """
+    if gx.shape[1] == 2:
+        return _chain_solve_d2(D, Ho, gx, damping, min_diag, Sinv, dx)
+    return _chain_solve_d1(D, Ho, gx, damping, min_diag, Sinv, dx)
 
 
 @numba.njit(cache=True)
@@ -233,7 +243,7 @@ def _arrowhead_solve(D, Ho, Bd, C, gx, gp, damping, min_diag):  # pragma: no cov
 
 
 @numba.njit(cache=True)
-def _chain_solve_d2(D, Ho, gx, damping, min_diag):  # pragma: no cover - compiled
+def _chain_solve_d2(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover - compiled
     """:func:`block_solve` of a chain of 2-D states without global variables, the block entries as scalars.
 
     The elimination of :func:`_arrowhead_solve` in the same order, with each 2 x 2 Schur block
@@ -244,9 +254,7 @@ def _chain_solve_d2(D, Ho, gx, damping, min_diag):  # pragma: no cover - compile
     as not positive definite.
     """
     n = gx.shape[0]
-    Sinv = np.zeros((n, 2, 2))
-    Z = np.empty((n, 2))
-    dx = np.zeros((n, 2))
+    Z = dx  # the forward sweep's right-hand sides, overwritten by the step in the backward sweep
     logdet = 0.0
     prod = 1.0
     i00 = i01 = i11 = 0.0  # Sinv_{k-1}
@@ -303,12 +311,10 @@ def _chain_solve_d2(D, Ho, gx, damping, min_diag):  # pragma: no cover - compile
 
 
 @numba.njit(cache=True)
-def _chain_solve_d1(D, Ho, gx, damping, min_diag):  # pragma: no cover - compiled
+def _chain_solve_d1(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover - compiled
     """:func:`block_solve` of a chain of scalar states without global variables (as :func:`_chain_solve_d2`)."""
     n = gx.shape[0]
-    Sinv = np.zeros((n, 1, 1))
-    Z = np.empty(n)
-    dx = np.zeros((n, 1))
+    Z = dx[:, 0]  # the forward sweep's right-hand sides, overwritten by the step in the backward sweep
     logdet = 0.0
     prod = 1.0
     ip = zp = 0.0
@@ -410,6 +416,44 @@ def block_marginals(Sinv, Ho, W, Spinv):  # pragma: no cover - compiled
                             s -= cov_xp[k + 1, a, c] * W[k, b, c]
                         cov_next[k, a, b] += s
     return cov_x, cov_next, cov_xp, Spinv.copy()
+
+
+@numba.njit(cache=True)
+def chain_variances(Sinv, Ho, out):  # pragma: no cover - compiled
+    """The diagonal of each block ``cov(x_k)`` of ``H^-1`` into ``out`` (n, d), for a chain without global
+    variables (``m = 0``) factorised by :func:`block_solve`: the recursion of :func:`block_marginals`
+    with its sums in the same order (the same numbers to the last bit), keeping only the current block."""
+    n, d, _ = Sinv.shape
+    P = np.empty((d, d))
+    G = np.empty((d, d))
+    GP = np.empty((d, d))
+    if n == 0:
+        return out
+    for a in range(d):
+        for b in range(d):
+            P[a, b] = Sinv[n - 1, a, b]
+        out[n - 1, a] = P[a, a]
+    for k in range(n - 2, -1, -1):
+        for a in range(d):
+            for b in range(d):
+                s = 0.0
+                for c in range(d):
+                    s += Sinv[k, a, c] * Ho[k, b, c]
+                G[a, b] = s
+        for a in range(d):
+            for b in range(d):
+                s = 0.0
+                for c in range(d):
+                    s += G[a, c] * P[c, b]
+                GP[a, b] = s
+        for a in range(d):
+            for b in range(d):
+                s = Sinv[k, a, b]
+                for c in range(d):
+                    s += GP[a, c] * G[b, c]
+                P[a, b] = s
+            out[k, a] = P[a, a]
+    return out
 
 
 @numba.njit(cache=True)

@@ -336,6 +336,8 @@ def heading_normal_equations(x, n, t, h1, h2, qdelta, hp, dp, prior_mean, prior_
     rounding) and ``0.5 sum w |r|^2`` (:attr:`NormalEquations.quadratic_cost`).
     """
     d = dp.dim
+    if d != 1 and d != 2:
+        raise ValueError("heading_normal_equations: expected states of dimension 1 or 2")
     ch = 0.0  # sum of the hinge losses
     cd = 0.0  # sum of the drift and prior squares
     qh = 0.0  # 0.5 sum w |r|^2 of each batch, as accumulate sums them
@@ -343,6 +345,8 @@ def heading_normal_equations(x, n, t, h1, h2, qdelta, hp, dp, prior_mean, prior_
     A0 = np.zeros((2, 2))
     A1 = np.zeros((2, 2))
     e = np.zeros(2)
+    dt_prev = q_prev = math.nan
+    p00 = p01 = p10 = p11 = c00 = c01 = c10 = c11 = 0.0  # A0, A1 of the current interval
     for i in range(n):
         a0, a1, b0, b1 = h1[i, 0], h1[i, 1], h2[i, 0], h2[i, 1]
         if math.isfinite(a0) and math.isfinite(a1) and math.isfinite(b0) and math.isfinite(b1):
@@ -354,37 +358,48 @@ def heading_normal_equations(x, n, t, h1, h2, qdelta, hp, dp, prior_mean, prior_
                 Hd[i, 0, 0] += w * (j0 * j0 + j1 * j1)
         if i == 0:
             continue
-        # the drift factor of (t_{i-1}, t_i], after the hinge factor of x_i as in accumulate's batch order
+        # the drift factor of (t_{i-1}, t_i], after the hinge factor of x_i as in accumulate's batch order;
+        # its whitening recomputed only when the interval or its density changes
         k = i - 1
-        whitening_row(t[i] - t[k], qdelta[i], dp, A0, A1)
-        rr = 0.0
-        for a in range(d):
-            ea = 0.0
-            for b in range(d):
-                ea += A0[a, b] * x[k, b] + A1[a, b] * x[i, b]
-            e[a] = ea
-            cd += 0.5 * ea * ea
-            rr += ea * ea
-        qd += 0.5 * rr
-        for a in range(d):
-            s0 = 0.0
-            s1 = 0.0
-            for q in range(d):
-                s0 += A0[q, a] * e[q]
-                s1 += A1[q, a] * e[q]
-            gx[k, a] += s0
-            gx[i, a] += s1
-            for b in range(d):
-                u0 = 0.0
-                u1 = 0.0
-                u10 = 0.0
-                for q in range(d):
-                    u0 += A0[q, a] * A0[q, b]
-                    u1 += A1[q, a] * A1[q, b]
-                    u10 += A1[q, a] * A0[q, b]
-                Hd[k, a, b] += u0
-                Hd[i, a, b] += u1
-                Ho[k, a, b] += u10
+        dt = t[i] - t[k]
+        if dt != dt_prev or qdelta[i] != q_prev:
+            whitening_row(dt, qdelta[i], dp, A0, A1)
+            dt_prev, q_prev = dt, qdelta[i]
+            p00, p01, p10, p11 = A0[0, 0], A0[0, 1], A0[1, 0], A0[1, 1]
+            c00, c01, c10, c11 = A1[0, 0], A1[0, 1], A1[1, 0], A1[1, 1]
+        if d == 1:
+            e0 = p00 * x[k, 0] + c00 * x[i, 0]
+            cd += 0.5 * e0 * e0
+            qd += 0.5 * (e0 * e0)
+            gx[k, 0] += p00 * e0
+            gx[i, 0] += c00 * e0
+            Hd[k, 0, 0] += p00 * p00
+            Hd[i, 0, 0] += c00 * c00
+            Ho[k, 0, 0] += c00 * p00
+            continue
+        # d == 2, every sum in the order of accumulate's loops (a, b over the state, q over the rows)
+        xk0, xk1, xi0, xi1 = x[k, 0], x[k, 1], x[i, 0], x[i, 1]
+        e0 = (p00 * xk0 + c00 * xi0) + (p01 * xk1 + c01 * xi1)
+        e1 = (p10 * xk0 + c10 * xi0) + (p11 * xk1 + c11 * xi1)
+        cd += 0.5 * e0 * e0
+        cd += 0.5 * e1 * e1
+        qd += 0.5 * (e0 * e0 + e1 * e1)
+        gx[k, 0] += p00 * e0 + p10 * e1
+        gx[i, 0] += c00 * e0 + c10 * e1
+        Hd[k, 0, 0] += p00 * p00 + p10 * p10
+        Hd[i, 0, 0] += c00 * c00 + c10 * c10
+        Ho[k, 0, 0] += c00 * p00 + c10 * p10
+        Hd[k, 0, 1] += p00 * p01 + p10 * p11
+        Hd[i, 0, 1] += c00 * c01 + c10 * c11
+        Ho[k, 0, 1] += c00 * p01 + c10 * p11
+        gx[k, 1] += p01 * e0 + p11 * e1
+        gx[i, 1] += c01 * e0 + c11 * e1
+        Hd[k, 1, 0] += p01 * p00 + p11 * p10
+        Hd[i, 1, 0] += c01 * c00 + c11 * c10
+        Ho[k, 1, 0] += c01 * p00 + c11 * p10
+        Hd[k, 1, 1] += p01 * p01 + p11 * p11
+        Hd[i, 1, 1] += c01 * c01 + c11 * c11
+        Ho[k, 1, 1] += c01 * p01 + c11 * p11
     cp = 0.0
     rr = 0.0
     for a in range(d):
@@ -441,7 +456,9 @@ class HeadingProblem(ChainProblem):
         self.prior_mean = np.zeros(self.d)
         self.prior_mean[0] = prior_mean
         self.prior_R = np.diag(1.0 / np.asarray(spec.prior_std, dtype=float))
-        self._lin: tuple | None = None
+        self._lin: tuple | None = None  # (state, normal equations, cost) of the state costed last
+        self._ne: list[NormalEquations | None] = [None, None]
+        self._live: NormalEquations | None = None  # the normal equations linearize returned last
 
     @property
     def rows(self) -> ChainRows:  # type: ignore[override]
@@ -456,8 +473,17 @@ class HeadingProblem(ChainProblem):
 
     def cost(self, x: Array) -> float:
         """Cost at ``x`` (n, d), as gtsam's ``graph.error``; the normal equations there come with it
-        (:func:`heading_normal_equations`, one pass), for :meth:`linearize` of the same state."""
-        ne = NormalEquations(self.n, self.d)
+        (:func:`heading_normal_equations`, one pass), for :meth:`linearize` of the same state.
+
+        Two sets of normal equations take turns: the one :meth:`linearize` handed out last (the
+        optimiser's current linearisation) is never overwritten, the other is cleared and refilled.
+        """
+        free = 1 if self._live is not None and self._live is self._ne[0] else 0
+        ne = self._ne[free]
+        if ne is None:
+            ne = self._ne[free] = NormalEquations(self.n, self.d)
+        else:
+            ne.clear()
         xx = np.ascontiguousarray(x, dtype=float)
         c, qc = heading_normal_equations(xx, self.n, self.t, self.h1, self.h2, self.qd, self.hp, self.dp,
                                          self.prior_mean, self.prior_R, ne.H_diag, ne.H_off, ne.g_x)
@@ -470,6 +496,7 @@ class HeadingProblem(ChainProblem):
         if self._lin is None or self._lin[0] is not x:
             self.cost(x)
         assert self._lin is not None
+        self._live = self._lin[1]
         return self._lin[1], self._lin[2]
 
 
@@ -488,7 +515,7 @@ def solve_heading(t: Array, h1: Array, h2: Array, x0: Array, prior_mean: float, 
     std = None
     if want_std:
         assert oi.normal_equations is not None
-        std = np.sqrt(oi.normal_equations.marginals().x[:, 0, 0])
+        std = np.sqrt(oi.normal_equations.marginal_variances()[:, 0])
     info = {"iterations": oi.iterations, "converged": oi.converged, "reason": oi.reason,
             "final_error": oi.cost, "solve_time": time.perf_counter() - t0, "solver": "banded"}
     return x, std, info

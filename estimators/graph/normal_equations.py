@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from estimators.graph.blocks import accumulate, block_marginals, block_solve, quadratic_form
+from estimators.graph.blocks import accumulate, block_marginals, block_solve, chain_solve, chain_variances, quadratic_form
 
 __all__ = ["NormalEquations", "Marginals"]
 
@@ -68,6 +68,15 @@ class NormalEquations:
         #: 0.5 * sum of the weighted squared residuals added (the Gauss-Newton model's constant)
         self.quadratic_cost = 0.0
         self._factor: tuple | None = None
+        self._sinv: Array | None = None  # the chain solver's workspace (m = 0, d <= 2), reused by every solve
+
+    def clear(self) -> None:
+        """Zero ``H``, ``g`` and :attr:`quadratic_cost` in place, to accumulate a new linearisation into the same
+        arrays (no fresh memory per Gauss-Newton iteration)."""
+        for a in (self.H_diag, self.H_off, self.H_border, self.H_pp, self.g_x, self.g_p):
+            a.fill(0.0)
+        self.quadratic_cost = 0.0
+        self._factor = None
 
     def add(self, k: object, r: object, J0: object = None, J1: object = None, Jp: object = None,
             w: object = None) -> None:
@@ -130,8 +139,15 @@ class NormalEquations:
 
     def _factorise(self, damping: float) -> tuple:
         Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
-        dx, dp, Sinv, W, Spinv, bad, logdet = block_solve(self.H_diag, Ho, self.H_border, self.H_pp, self.g_x, self.g_p,
-                                                  float(damping), _MIN_DIAG)
+        if self.m == 0 and self.d <= 2:  # block_solve's chain path, into a workspace kept across solves
+            if self._sinv is None:
+                self._sinv = np.zeros((self.n, self.d, self.d))
+            self._factor = None  # the workspace is overwritten now
+            dx, dp, Sinv, W, Spinv, bad, logdet = chain_solve(self.H_diag, Ho, self.g_x, float(damping), _MIN_DIAG,
+                                                              self._sinv, np.empty((self.n, self.d)))
+        else:
+            dx, dp, Sinv, W, Spinv, bad, logdet = block_solve(self.H_diag, Ho, self.H_border, self.H_pp, self.g_x,
+                                                              self.g_p, float(damping), _MIN_DIAG)
         if bad >= 0:
             where = "the global variables" if bad == self.n else f"step {bad}"
             raise np.linalg.LinAlgError(f"normal equations not positive definite at {where} "
@@ -160,6 +176,17 @@ class NormalEquations:
         Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
         cx, cn, cxp, cp = block_marginals(Sinv, Ho, W, Spinv)
         return Marginals(x=cx, x_next=cn, xp=cxp, p=cp)
+
+    def marginal_variances(self) -> Array:
+        """The diagonal of every ``cov(x_k)`` block of ``H^-1`` (undamped), (n, d): ``marginals().x`` diagonals,
+        the same numbers, without the off-diagonal and border blocks when there are no global variables."""
+        if self._factor is None:
+            self._factorise(0.0)
+        Sinv, W, Spinv, _ = self._factor
+        if self.m:
+            return np.ascontiguousarray(np.diagonal(self.marginals().x, axis1=1, axis2=2))
+        Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
+        return chain_variances(Sinv, Ho, np.empty((self.n, self.d)))
 
     def logdet(self) -> float:
         """``log det H`` (undamped), from the same elimination: the log-determinant term of a

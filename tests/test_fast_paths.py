@@ -1,0 +1,132 @@
+"""The fast paths of the batch smoothers equal the general code they replace.
+
+The chain solver for 1-D and 2-D states (``block_solve`` without global variables) against the general
+arrowhead elimination; the fused accumulation of the heading and tilt graphs against the factors' rows
+(``chain_rows``, ``tilt_rows``) accumulated batch by batch; the smoothers' results through either path.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from estimators.graph import NormalEquations, optimize
+from estimators.graph.blocks import _arrowhead_solve, block_marginals, block_solve, chain_variances
+from estimators.graph.heading import HeadingGraphParams, HeadingProblem, graph_inputs, raw_delta_first
+from estimators.heading_filter import HeadingFilter
+from tests.test_smoothers import hinge_rec
+
+
+def _chain(rng: np.random.Generator, n: int, d: int) -> tuple:
+    D = np.empty((n, d, d))
+    for k in range(n):
+        A = rng.normal(size=(d, d))
+        D[k] = A @ A.T + 3.0 * d * np.eye(d)
+    return D, 0.5 * rng.normal(size=(n - 1, d, d)), rng.normal(size=(n, d))  # diagonally dominant: definite
+
+
+@pytest.mark.parametrize("d", [1, 2])
+@pytest.mark.parametrize("damping", [0.0, 1e-3])
+def test_chain_solve_equals_general_elimination(d: int, damping: float) -> None:
+    rng = np.random.default_rng(d)
+    D, O, g = _chain(rng, 300, d)
+    empty = (np.zeros((300, 0, d)), np.zeros((0, 0)))
+    fast = block_solve(D, O, empty[0], empty[1], g, np.zeros(0), damping, 1e-6)
+    ref = _arrowhead_solve(D, O, empty[0], empty[1], g, np.zeros(0), damping, 1e-6)
+    assert fast[5] == ref[5] == -1
+    # d = 1: the same operations (bitwise); d = 2: the 2 x 2 inverse by its adjugate (rounding, measured
+    # 6e-16 relative; bound 1e-13)
+    tol = 0.0 if d == 1 else 1e-13
+    for a, b in ((fast[0], ref[0]), (fast[2], ref[2])):  # the step, the inverse Schur blocks
+        np.testing.assert_allclose(a, b, rtol=tol, atol=tol * np.abs(b).max())
+    assert fast[6] == pytest.approx(ref[6], rel=1e-12)
+    # the marginal variances: block_marginals' recursion, the same numbers
+    cov = block_marginals(ref[2], O, ref[3], ref[4])[0]
+    var = chain_variances(ref[2], O, np.empty((300, d)))
+    np.testing.assert_array_equal(var, np.diagonal(cov, axis1=1, axis2=2))
+
+
+@pytest.mark.parametrize("d", [1, 2])
+def test_chain_solve_refuses_what_the_general_elimination_refuses(d: int) -> None:
+    rng = np.random.default_rng(7)
+    D, O, g = _chain(rng, 20, d)
+    D[11] = 0.0
+    D[11, 0, 0] = 1.0  # singular where d = 2, and an eliminated chain makes step 11 indefinite for d = 1
+    O[10] *= 10.0
+    args = (np.zeros((20, 0, d)), np.zeros((0, 0)), g, np.zeros(0), 0.0, 1e-6)
+    assert block_solve(D, O, args[0], args[1], *args[2:])[5] == _arrowhead_solve(D, O, *args)[5] == 11
+
+
+def _rows_reference(prob: HeadingProblem, x: np.ndarray) -> tuple[NormalEquations, float]:
+    """The heading graph's normal equations the general way: the rows of chain_rows, added batch by batch."""
+    c = prob._rows(x)
+    R, k = prob.rows, np.arange(prob.n)
+    ne = NormalEquations(prob.n, prob.d)
+    ne.add(k, R.hr, J0=R.hJ, w=R.hw)
+    ne.add(k[:-1], R.dr, J0=R.dJ0, J1=R.dJ1)
+    ne.add(k[:1], R.pr, J0=R.pJ)
+    return ne, c
+
+
+@pytest.mark.parametrize("kw", [{}, {"drift": "random_walk", "robust": "cauchy"}, {"robust": "none"}])
+@pytest.mark.parametrize("odometry", [False, True])
+def test_fused_heading_normal_equations_equal_rows(kw: dict, odometry: bool) -> None:
+    rec = hinge_rec(n=400, noise=0.02)
+    rec = rec.replace(gyr1=np.zeros((rec.n, 3)), gyr2=np.zeros((rec.n, 3)))
+    p = HeadingGraphParams(**kw)
+    spec = p.graph_spec(odometry)
+    h1, h2, _, _, gaps = graph_inputs(rec, p, "test", odometry)
+    h1[50:60] = np.nan  # a dropout: no hinge factor there
+    prob = HeadingProblem(rec.t, h1, h2, raw_delta_first(h1, h2), spec, gaps)
+    x = np.random.default_rng(1).normal(size=(rec.n, spec.dim))
+    ne, c = prob.linearize(x)
+    ref, c_ref = _rows_reference(prob, x.copy())
+    for name in ("H_diag", "H_off", "g_x"):
+        np.testing.assert_array_equal(getattr(ne, name), getattr(ref, name), err_msg=name)
+    assert ne.quadratic_cost == ref.quadratic_cost
+    assert c == pytest.approx(c_ref, rel=1e-13)  # the same terms summed in another order
+
+
+class _RowsHeadingProblem(HeadingProblem):
+    """The heading graph through the factors' rows and NormalEquations.add (the general path)."""
+
+    def cost(self, x: np.ndarray) -> float:
+        c = float(self._rows(x))
+        self._at = (x, c)
+        return c
+
+    def linearize(self, x: np.ndarray) -> tuple[NormalEquations, float]:
+        at = getattr(self, "_at", None)
+        if at is None or at[0] is not x:
+            self.cost(x)
+        return _rows_reference(self, x)
+
+
+@pytest.mark.parametrize("method", ["gn", "lm"])
+def test_heading_optimum_equals_rows_path(method: str) -> None:
+    """Through optimize (both methods: the alternating normal equations survive rejected steps), the fused
+    path and the rows path reach the same states (measured equal to 1e-15 rad; bound 1e-12 rad)."""
+    rec = hinge_rec(n=500, noise=0.05, delta=lambda t: 0.4 * np.sin(0.5 * t))
+    p = HeadingGraphParams()
+    spec = p.graph_spec(False)
+    h1, h2, _, _, gaps = graph_inputs(rec, p, "test", False)
+    raw0 = raw_delta_first(h1, h2)
+    x0 = np.zeros((rec.n, spec.dim))
+    x0[:, 0] = raw0
+    out = []
+    for cls in (HeadingProblem, _RowsHeadingProblem):
+        x, info = optimize(cls(rec.t, h1, h2, raw0, spec, gaps), x0, max_iter=50, tol=1e-10, method=method)
+        out.append((x, info.normal_equations.marginal_variances()[:, 0], info.iterations))
+    np.testing.assert_allclose(out[0][0], out[1][0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-10)
+    assert out[0][2] == out[1][2]
+
+
+def test_filter_offsets_equal_run() -> None:
+    rec = hinge_rec(n=300, noise=0.02)
+    q1 = np.array(rec.quat1)
+    q1[40:45] = np.nan
+    rec = rec.replace(quat1=q1)
+    est = HeadingFilter().run(rec)
+    d = HeadingFilter().offsets(rec.t, rec.quat1, rec.quat2, rec.axis1, rec.axis2)
+    np.testing.assert_array_equal(d, est.delta)
