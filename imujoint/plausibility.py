@@ -124,10 +124,18 @@ def _pairs(n: int, cap: int = MAX_SAMPLES) -> NDArray[np.intp]:
 
 
 def _finite_rows(*arrays: Array) -> NDArray[np.bool_]:
-    ok = np.ones(arrays[0].shape[0], dtype=bool)
-    for a in arrays:
-        ok &= np.isfinite(a).all(axis=1)
+    """Rows finite in every array. A :class:`Recording`'s rows are all finite or all NaN (it rejects
+    anything else), and so are rows computed from them row by row: the first column decides."""
+    ok = np.isfinite(arrays[0][:, 0])
+    for a in arrays[1:]:
+        ok &= np.isfinite(a[:, 0])
     return ok
+
+
+def _row_norms(a: Array) -> Array:
+    """Euclidean norm of each row of ``a`` (N, k) (as ``np.linalg.norm(a, axis=1)``, without its slow
+    reduction over a short axis)."""
+    return np.sqrt(np.einsum("ij,ij->i", a, a))
 
 
 # --- time ------------------------------------------------------------------------
@@ -225,22 +233,31 @@ _ORDERS = {
 }
 
 
-def _rate_agreement(t: Array, q: Array, gyr: Array) -> tuple[float, int]:
-    """Weighted mean cosine between the rate implied by ``q`` and ``gyr``, and the pairs used."""
+def _pair_motion(t: Array, q: Array, gyr: Array) -> tuple[Array, Array, Array, Array, Array]:
+    """Over at most MAX_SAMPLES spread sample pairs with finite data: the sensor-frame rotation vector of
+    each interval ``to_rotvec(q_k^-1 q_k+1)`` (P, 3) and its angle (P,), the mean gyroscope rate (P, 3)
+    and its norm (P,), the interval (P,) s. Shared by the rate agreement and the rate scale."""
     k = _pairs(t.size)
     q0, q1 = q[k], q[k + 1]
     g = 0.5 * (gyr[k] + gyr[k + 1])
     ok = _finite_rows(q0, q1, g)
-    q0, q1, g, dt = q0[ok], q1[ok], g[ok], (t[k + 1] - t[k])[ok]
+    if not ok.all():
+        k, q0, q1, g = k[ok], q0[ok], q1[ok], g[ok]
     rv = Q.to_rotvec(Q.mul(Q.conj(q0), q1))  # sensor-frame rotation over the interval
-    ang = np.linalg.norm(rv, axis=1)
-    gn = np.linalg.norm(g, axis=1)
+    return rv, _row_norms(rv), g, _row_norms(g), t[k + 1] - t[k]
+
+
+def _rate_agreement(t: Array, q: Array, gyr: Array,
+                    motion: tuple[Array, Array, Array, Array, Array] | None = None) -> tuple[float, int]:
+    """Weighted mean cosine between the rate implied by ``q`` and ``gyr``, and the pairs used
+    (``motion``: :func:`_pair_motion` of the same arguments, if computed already)."""
+    rv, ang, g, gn, dt = _pair_motion(t, q, gyr) if motion is None else motion
     use = (gn > MIN_RATE) & (ang < 1.0)  # moving, and the interval's rotation not aliased
     if use.sum() < MIN_EVIDENCE:
         return math.nan, int(use.sum())
     w = rv[use] / dt[use, None]
     num = float(np.sum(np.einsum("ij,ij->i", w, g[use])))
-    den = float(np.sum(np.linalg.norm(w, axis=1) * gn[use]))
+    den = float(np.sum(_row_norms(w) * gn[use]))
     return (num / den if den > 0 else math.nan), int(use.sum())
 
 
@@ -258,7 +275,7 @@ def _gravity_agreement(q: Array, acc: Array) -> tuple[float, int]:
     return float(np.sum(up) / np.sum(n[use])), int(use.sum())
 
 
-def quaternion_order_findings(rec: Recording) -> list[Finding]:
+def quaternion_order_findings(rec: Recording, *, _motion: dict | None = None) -> list[Finding]:
     """Quaternions stored in another order or convention than (w, x, y, z), sensor -> earth.
 
     For each sensor with ``quat`` and a gyroscope or an accelerometer, two figures,
@@ -294,7 +311,9 @@ def quaternion_order_findings(rec: Recording) -> list[Finding]:
         tests = []
         gyr, acc = getattr(rec, f"gyr{i}"), getattr(rec, f"acc{i}")
         if gyr is not None and rec.n > 1:
-            tests.append((f"gyr{i}", "implied angular rate against", lambda qq, g=gyr: _rate_agreement(rec.t, qq, g)))
+            def rate(qq: Array, g: Array = gyr, stored: Array = q, i: str = i) -> tuple[float, int]:
+                return _rate_agreement(rec.t, qq, g, _stored_motion(rec, i, _motion) if qq is stored else None)
+            tests.append((f"gyr{i}", "implied angular rate against", rate))
         if acc is not None:
             tests.append((f"acc{i}", "gravity direction against", lambda qq, a=acc: _gravity_agreement(qq, a)))
         given = [(name, what, fn, fn(q)[0]) for name, what, fn in tests]
@@ -335,18 +354,16 @@ GYR_MAX = math.radians(2000.0)
 SCALE_TOL = 2.0
 
 
-def _rate_scale(t: Array, q: Array, gyr: Array) -> tuple[float, int]:
-    """Least-squares scale ``s`` of ``gyr ~ s * (rate implied by q)``, and the pairs used."""
-    k = _pairs(t.size)
-    q0, q1, g = q[k], q[k + 1], 0.5 * (gyr[k] + gyr[k + 1])
-    ok = _finite_rows(q0, q1, g)
-    rv = Q.to_rotvec(Q.mul(Q.conj(q0[ok]), q1[ok]))
-    ang = np.linalg.norm(rv, axis=1)
+def _rate_scale(t: Array, q: Array, gyr: Array,
+                motion: tuple[Array, Array, Array, Array, Array] | None = None) -> tuple[float, int]:
+    """Least-squares scale ``s`` of ``gyr ~ s * (rate implied by q)``, and the pairs used
+    (``motion``: :func:`_pair_motion` of the same arguments, if computed already)."""
+    rv, ang, g, _, dt = _pair_motion(t, q, gyr) if motion is None else motion
     use = (ang > 1e-3) & (ang < 1.0)
     if use.sum() < MIN_EVIDENCE:
         return math.nan, int(use.sum())
-    w = rv[use] / (t[k + 1] - t[k])[ok][use, None]
-    return float(np.sum(w * g[ok][use]) / np.sum(w * w)), int(use.sum())
+    w = rv[use] / dt[use, None]
+    return float(np.sum(w * g[use]) / np.sum(w * w)), int(use.sum())
 
 
 def _tilt_scale(t: Array, acc: Array, gyr: Array) -> tuple[float, float, float]:
@@ -380,7 +397,16 @@ def _tilt_scale(t: Array, acc: Array, gyr: Array) -> tuple[float, float, float]:
     return s, evidence, fit
 
 
-def gyroscope_unit_findings(rec: Recording) -> list[Finding]:
+def _stored_motion(rec: Recording, i: str, cache: dict | None) -> tuple[Array, Array, Array, Array, Array]:
+    """:func:`_pair_motion` of sensor ``i``'s stored quaternions and gyroscope, computed once per ``cache``."""
+    if cache is None:
+        return _pair_motion(rec.t, getattr(rec, f"quat{i}"), getattr(rec, f"gyr{i}"))
+    if i not in cache:
+        cache[i] = _pair_motion(rec.t, getattr(rec, f"quat{i}"), getattr(rec, f"gyr{i}"))
+    return cache[i]
+
+
+def gyroscope_unit_findings(rec: Recording, *, _motion: dict | None = None) -> list[Finding]:
     """A gyroscope in deg/s (expected rad/s), by its scale against independent evidence.
 
     In order of preference, for each sensor with ``gyr``:
@@ -409,8 +435,10 @@ def gyroscope_unit_findings(rec: Recording) -> list[Finding]:
             continue
         q, acc = getattr(rec, f"quat{i}"), getattr(rec, f"acc{i}")
         s, basis = math.nan, ""
-        if q is not None and not (_rate_agreement(rec.t, q, gyr)[0] < DISAGREE):
-            s, _ = _rate_scale(rec.t, q, gyr)
+        if q is not None:
+            motion = _stored_motion(rec, i, _motion)
+        if q is not None and not (_rate_agreement(rec.t, q, gyr, motion)[0] < DISAGREE):
+            s, _ = _rate_scale(rec.t, q, gyr, motion)
             basis = f"the angular rate of quat{i}"
         coarse = False
         if not np.isfinite(s) and acc is not None:
@@ -588,8 +616,9 @@ def check_plausibility(rec: Recording, *, emit: bool = True) -> list[Finding]:
         raise InputError(f"check_plausibility: expected an imujoint.Recording, got {type(rec).__name__}")
     findings = [*time_findings(rec.t)]
     if not any(f.code == "t_unit" and f.severity == "error" for f in findings):
-        findings += quaternion_order_findings(rec)
-        findings += gyroscope_unit_findings(rec)
+        motion: dict = {}  # the pair rotations of each sensor, shared by the two detectors
+        findings += quaternion_order_findings(rec, _motion=motion)
+        findings += gyroscope_unit_findings(rec, _motion=motion)
     findings += accelerometer_unit_findings(rec)
     findings += magnetometer_unit_findings(rec)
     findings += repeated_sensor_findings(rec)
