@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import copy
 import functools
 import math
 import warnings
@@ -18,7 +19,7 @@ from imujoint.plausibility import UnobservableWarning, check_plausibility, obser
 from imujoint.recording import InputError, unit_quaternions
 
 __all__ = ["Estimator", "checked_run", "unchecked", "check_params_field", "require_orientations", "check_step_time",
-           "step_quat", "step_gyr"]
+           "step_quat", "step_gyr", "with_axes"]
 
 _F = TypeVar("_F", bound=Callable[..., Estimate])
 _IN_RUN: contextvars.ContextVar[bool] = contextvars.ContextVar("imujoint_checked_run", default=False)
@@ -95,6 +96,21 @@ def require_orientations(rec: Recording, who: str) -> tuple[np.ndarray, np.ndarr
     rec.require("quat1", "quat2", "axis1", "axis2", who=who)
     assert rec.quat1 is not None and rec.quat2 is not None and rec.axis1 is not None and rec.axis2 is not None
     return rec.quat1, rec.quat2, rec.axis1, rec.axis2
+
+
+def with_axes(rec: Recording, axis1: object, axis2: object) -> Recording:
+    """``rec.replace(axis1=axis1, axis2=axis2)`` without validating the unchanged signals again.
+
+    The axes are checked and normalised by the rule of :class:`Recording` (a one-sample recording
+    carrying them); the signals are the validated, read-only arrays of ``rec`` itself. For stages of an
+    estimator that re-run on identified axes (``replace`` re-checks every signal, O(N) each time).
+    """
+    axes = Recording(t=rec.t[:1], axis1=axis1, axis2=axis2)
+    out = copy.copy(rec)
+    object.__setattr__(out, "axis1", axes.axis1)
+    object.__setattr__(out, "axis2", axes.axis2)
+    object.__setattr__(out, "meta", dict(rec.meta))
+    return out
 
 
 def check_params_field(name: str, value: float, lo: float, hi: float, lo_open: bool = True) -> None:

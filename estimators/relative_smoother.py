@@ -48,7 +48,7 @@ from imujoint.plausibility import Finding, report
 from imujoint.recording import InputError
 
 from .axes import MIN_TURNED_SAMPLES, hinge_axes
-from .base import checked_run, require_orientations
+from .base import checked_run, require_orientations, with_axes
 from .graph.relative import solve_relative, solve_relative_gtsam
 from .heading_smoother import HeadingSmoother
 
@@ -173,7 +173,7 @@ class RelativeSmoother:
                                     f"identify the axes (fewer than {MIN_TURNED_SAMPLES} samples turn more than "
                                     f"min_rotation={p.min_rotation:g} rad from the mean); the given axes are used")],
                            stacklevel=4)
-                staged = rec.replace(axis1=j1, axis2=j2)
+                staged = with_axes(rec, j1, j2)
         head = stage.run(staged)
         q2c = correct(q2, head.delta)
         eps = smooth_relative_rotation(rec.t, Q.rotate(q1, j1), Q.rotate(q2c, j2), sigma=p.sigma, tilt_q=p.tilt_q,

@@ -10,10 +10,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import factors.tilt as T
 from estimators.graph import NormalEquations, optimize
 from estimators.graph.blocks import _arrowhead_solve, block_marginals, block_solve, chain_variances
 from estimators.graph.heading import HeadingGraphParams, HeadingProblem, graph_inputs, raw_delta_first
+from estimators.graph.relative import RelativeProblem, solve_relative
+from estimators.base import with_axes
 from estimators.heading_filter import HeadingFilter
+from imujoint.recording import InputError
 from tests.test_smoothers import hinge_rec
 
 
@@ -57,8 +61,8 @@ def test_chain_solve_refuses_what_the_general_elimination_refuses(d: int) -> Non
     assert block_solve(D, O, args[0], args[1], *args[2:])[5] == _arrowhead_solve(D, O, *args)[5] == 11
 
 
-def _rows_reference(prob: HeadingProblem, x: np.ndarray) -> tuple[NormalEquations, float]:
-    """The heading graph's normal equations the general way: the rows of chain_rows, added batch by batch."""
+def _rows_reference(prob, x: np.ndarray) -> tuple[NormalEquations, float]:
+    """A chain's normal equations the general way: the factors' rows (chain_rows, tilt_rows), added batch by batch."""
     c = prob._rows(x)
     R, k = prob.rows, np.arange(prob.n)
     ne = NormalEquations(prob.n, prob.d)
@@ -130,3 +134,47 @@ def test_filter_offsets_equal_run() -> None:
     est = HeadingFilter().run(rec)
     d = HeadingFilter().offsets(rec.t, rec.quat1, rec.quat2, rec.axis1, rec.axis2)
     np.testing.assert_array_equal(d, est.delta)
+
+
+def _tilt_case(n: int = 300) -> tuple:
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.008, 0.012, n))
+    a = rng.normal(size=(n, 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b = a + 0.02 * rng.normal(size=(n, 3))
+    a[40:47] = np.nan  # a dropout: no hinge factor there
+    return t, a, b, T.TiltParams(sigma=0.1, tilt_q=0.01, heading_q=0.0003, prior_std=0.1)
+
+
+def test_fused_tilt_normal_equations_equal_rows() -> None:
+    t, a, b, p = _tilt_case()
+    prob = RelativeProblem(t, a, b, p)
+    eps = 0.01 * np.random.default_rng(4).normal(size=(t.size, 3))
+    ne, c = prob.linearize(eps)
+    ref, c_ref = _rows_reference(prob, eps.copy())
+    for name in ("H_diag", "H_off", "g_x"):
+        np.testing.assert_array_equal(getattr(ne, name), getattr(ref, name), err_msg=name)
+    assert ne.quadratic_cost == ref.quadratic_cost
+    assert c == pytest.approx(c_ref, rel=1e-13)
+
+
+def test_relative_one_step_is_the_converged_optimum() -> None:
+    """The tilt problem is linear: its one exact step equals Gauss-Newton iterated to convergence through
+    optimize (measured 1e-17 rad apart; bound 1e-12 rad) and the cost there is the minimum."""
+    t, a, b, p = _tilt_case()
+    eps, info = solve_relative(t, a, b, p)
+    ref, oi = optimize(RelativeProblem(t, a, b, p), np.zeros((t.size, 3)), max_iter=10, tol=1e-12, method="gn")
+    assert oi.converged and info["converged"]
+    np.testing.assert_allclose(eps, ref, rtol=0, atol=1e-12)
+    assert info["final_error"] == pytest.approx(oi.cost, rel=1e-12)
+
+
+def test_with_axes_equals_replace() -> None:
+    rec = hinge_rec(n=50)
+    a = with_axes(rec, [0.0, 2.0, 0.1], [0.1, 1.0, 0.0])
+    b = rec.replace(axis1=[0.0, 2.0, 0.1], axis2=[0.1, 1.0, 0.0])
+    for f in ("t", "quat1", "quat2", "axis1", "axis2"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    assert a.meta == b.meta and a.meta is not rec.meta
+    with pytest.raises(InputError, match="axis2"):
+        with_axes(rec, [0.0, 1.0, 0.0], [np.nan, 0.0, 0.0])

@@ -114,19 +114,22 @@ def block_solve(D, Ho, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - 
     """
     n, d = gx.shape
     m = gp.shape[0]
-    if m == 0 and d <= 2:
+    if m == 0 and d <= 3:
         return chain_solve(D, Ho, gx, damping, min_diag, np.zeros((n, d, d)), np.zeros((n, d)))
     return _arrowhead_solve(D, Ho, Bd, C, gx, gp, damping, min_diag)
 
 
 @numba.njit(cache=True)
 def chain_solve(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover - compiled
-    """:func:`block_solve` of a chain of states of dimension ``d <= 2`` without global variables (``m = 0``),
+    """:func:`block_solve` of a chain of states of dimension ``d <= 3`` without global variables (``m = 0``),
     into the caller's ``Sinv`` (n, d, d) and ``dx`` (n, d) (workspaces reused across iterations).
 
     Returns what :func:`block_solve` returns (``dx`` and ``Sinv`` are the arrays given).
     """
-    if gx.shape[1] == 2:
+    d = gx.shape[1]
+    if d == 3:
+        return _chain_solve_d3(D, Ho, gx, damping, min_diag, Sinv, dx)
+    if d == 2:
         return _chain_solve_d2(D, Ho, gx, damping, min_diag, Sinv, dx)
     return _chain_solve_d1(D, Ho, gx, damping, min_diag, Sinv, dx)
 
@@ -308,6 +311,99 @@ def _chain_solve_d2(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover
         y1 = Sinv[k, 1, 0] * r0 + Sinv[k, 1, 1] * r1
         dx[k, 0], dx[k, 1] = -y0, -y1
     return dx, np.zeros(0), Sinv, np.zeros((n, 2, 0)), np.zeros((0, 0)), -1, logdet + np.log(prod)
+
+
+@numba.njit(cache=True)
+def _chain_solve_d3(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover - compiled
+    """:func:`block_solve` of a chain of 3-D states without global variables: the operations of
+    :func:`_arrowhead_solve` and :func:`chol_inverse` in the same order on fixed-size blocks (the same
+    numbers to the last bit), ``logdet`` from a running product of the blocks' determinants (kept within
+    1e-100 .. 1e100, equal to rounding)."""
+    n = gx.shape[0]
+    Z = dx  # the forward sweep's right-hand sides, overwritten by the step in the backward sweep
+    S = np.empty((3, 3))
+    M = np.empty((3, 3))
+    L = np.empty((3, 3))
+    V = np.empty((3, 3))
+    logdet = 0.0
+    prod = 1.0
+    for k in range(n):
+        for a in range(3):
+            for b in range(3):
+                S[a, b] = D[k, a, b]
+            if damping > 0.0:
+                S[a, a] += damping * max(D[k, a, a], min_diag)
+            Z[k, a] = gx[k, a]
+        if k > 0:
+            for a in range(3):
+                for b in range(3):
+                    s = 0.0
+                    for c in range(3):
+                        s += Ho[k - 1, a, c] * Sinv[k - 1, c, b]
+                    M[a, b] = s
+            for a in range(3):
+                for b in range(3):
+                    s = 0.0
+                    for c in range(3):
+                        s += M[a, c] * Ho[k - 1, b, c]
+                    S[a, b] -= s
+                s = 0.0
+                for c in range(3):
+                    s += M[a, c] * Z[k - 1, c]
+                Z[k, a] -= s
+        eps = max(abs(S[0, 0]), abs(S[1, 1]), abs(S[2, 2]))
+        eps = 1e-13 * eps if eps > 0.0 else 1e-300
+        ok = True
+        for j in range(3):
+            s = S[j, j]
+            for c in range(j):
+                s -= L[j, c] * L[j, c]
+            if not (s > eps):
+                ok = False
+                break
+            L[j, j] = np.sqrt(s)
+            for i in range(j + 1, 3):
+                s = S[i, j]
+                for c in range(j):
+                    s -= L[i, c] * L[j, c]
+                L[i, j] = s / L[j, j]
+        if not ok:
+            return dx, np.zeros(0), Sinv, np.zeros((n, 3, 0)), np.zeros((0, 0)), k, np.nan
+        f = L[0, 0] * L[1, 1] * L[2, 2]
+        f *= f
+        if 1e-100 < f < 1e100:  # logdet sums log det S_k, one logarithm per ~100 blocks
+            prod *= f
+            if not (1e-100 < prod < 1e100):
+                logdet += np.log(prod)
+                prod = 1.0
+        else:
+            logdet += 2.0 * (np.log(L[0, 0]) + np.log(L[1, 1]) + np.log(L[2, 2]))
+        for j in range(3):
+            V[j, j] = 1.0 / L[j, j]
+            for i in range(j + 1, 3):
+                s = 0.0
+                for c in range(j, i):
+                    s -= L[i, c] * V[c, j]
+                V[i, j] = s / L[i, i]
+        for i in range(3):
+            for j in range(i + 1):
+                s = 0.0
+                for c in range(i, 3):
+                    s += V[c, i] * V[c, j]
+                Sinv[k, i, j] = s
+                Sinv[k, j, i] = s
+    y0 = y1 = y2 = 0.0
+    for k in range(n - 1, -1, -1):
+        r0, r1, r2 = Z[k, 0], Z[k, 1], Z[k, 2]
+        if k < n - 1:
+            r0 = ((r0 - Ho[k, 0, 0] * y0) - Ho[k, 1, 0] * y1) - Ho[k, 2, 0] * y2
+            r1 = ((r1 - Ho[k, 0, 1] * y0) - Ho[k, 1, 1] * y1) - Ho[k, 2, 1] * y2
+            r2 = ((r2 - Ho[k, 0, 2] * y0) - Ho[k, 1, 2] * y1) - Ho[k, 2, 2] * y2
+        y0 = Sinv[k, 0, 0] * r0 + Sinv[k, 0, 1] * r1 + Sinv[k, 0, 2] * r2
+        y1 = Sinv[k, 1, 0] * r0 + Sinv[k, 1, 1] * r1 + Sinv[k, 1, 2] * r2
+        y2 = Sinv[k, 2, 0] * r0 + Sinv[k, 2, 1] * r1 + Sinv[k, 2, 2] * r2
+        dx[k, 0], dx[k, 1], dx[k, 2] = -y0, -y1, -y2
+    return dx, np.zeros(0), Sinv, np.zeros((n, 3, 0)), np.zeros((0, 0)), -1, logdet + np.log(prod)
 
 
 @numba.njit(cache=True)

@@ -28,7 +28,7 @@ from imujoint.checks import check_choice, check_range
 from ..base import require_orientations
 from ..heading_filter import HeadingFilter
 from .chain import ChainProblem
-from .normal_equations import NormalEquations
+from .normal_equations import AlternatingNormalEquations, NormalEquations
 from .optimize import optimize
 
 __all__ = ["HeadingGraphParams", "GraphSpec", "interval_q_delta", "chain_rows", "alloc_heading_rows",
@@ -456,9 +456,7 @@ class HeadingProblem(ChainProblem):
         self.prior_mean = np.zeros(self.d)
         self.prior_mean[0] = prior_mean
         self.prior_R = np.diag(1.0 / np.asarray(spec.prior_std, dtype=float))
-        self._lin: tuple | None = None  # (state, normal equations, cost) of the state costed last
-        self._ne: list[NormalEquations | None] = [None, None]
-        self._live: NormalEquations | None = None  # the normal equations linearize returned last
+        self._lin = AlternatingNormalEquations(self.n, self.d)
 
     @property
     def rows(self) -> ChainRows:  # type: ignore[override]
@@ -473,31 +471,18 @@ class HeadingProblem(ChainProblem):
 
     def cost(self, x: Array) -> float:
         """Cost at ``x`` (n, d), as gtsam's ``graph.error``; the normal equations there come with it
-        (:func:`heading_normal_equations`, one pass), for :meth:`linearize` of the same state.
-
-        Two sets of normal equations take turns: the one :meth:`linearize` handed out last (the
-        optimiser's current linearisation) is never overwritten, the other is cleared and refilled.
-        """
-        free = 1 if self._live is not None and self._live is self._ne[0] else 0
-        ne = self._ne[free]
-        if ne is None:
-            ne = self._ne[free] = NormalEquations(self.n, self.d)
-        else:
-            ne.clear()
-        xx = np.ascontiguousarray(x, dtype=float)
-        c, qc = heading_normal_equations(xx, self.n, self.t, self.h1, self.h2, self.qd, self.hp, self.dp,
-                                         self.prior_mean, self.prior_R, ne.H_diag, ne.H_off, ne.g_x)
+        (:func:`heading_normal_equations`, one pass), for :meth:`linearize` of the same state."""
+        ne = self._lin.fill()
+        c, qc = heading_normal_equations(np.ascontiguousarray(x, dtype=float), self.n, self.t, self.h1, self.h2,
+                                         self.qd, self.hp, self.dp, self.prior_mean, self.prior_R, ne.H_diag,
+                                         ne.H_off, ne.g_x)
         ne.quadratic_cost = qc
-        self._lin = (x, ne, float(c))
+        self._lin.filled(x, ne, c)
         return float(c)
 
     def linearize(self, x: Array) -> tuple[NormalEquations, float]:
         """Normal equations and cost at ``x`` (from :meth:`cost`'s pass when ``x`` was the state just costed)."""
-        if self._lin is None or self._lin[0] is not x:
-            self.cost(x)
-        assert self._lin is not None
-        self._live = self._lin[1]
-        return self._lin[1], self._lin[2]
+        return self._lin.linearize(x, self.cost)
 
 
 def solve_heading(t: Array, h1: Array, h2: Array, x0: Array, prior_mean: float, spec: GraphSpec,

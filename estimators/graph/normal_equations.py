@@ -7,6 +7,7 @@ of :mod:`estimators.graph.blocks` scatter them into the block-tridiagonal-with-b
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,7 +15,7 @@ from numpy.typing import NDArray
 
 from estimators.graph.blocks import accumulate, block_marginals, block_solve, chain_solve, chain_variances, quadratic_form
 
-__all__ = ["NormalEquations", "Marginals"]
+__all__ = ["NormalEquations", "Marginals", "AlternatingNormalEquations"]
 
 Array = NDArray[np.float64]
 
@@ -68,7 +69,7 @@ class NormalEquations:
         #: 0.5 * sum of the weighted squared residuals added (the Gauss-Newton model's constant)
         self.quadratic_cost = 0.0
         self._factor: tuple | None = None
-        self._sinv: Array | None = None  # the chain solver's workspace (m = 0, d <= 2), reused by every solve
+        self._sinv: Array | None = None  # the chain solver's workspace (m = 0, d <= 3), reused by every solve
 
     def clear(self) -> None:
         """Zero ``H``, ``g`` and :attr:`quadratic_cost` in place, to accumulate a new linearisation into the same
@@ -139,7 +140,7 @@ class NormalEquations:
 
     def _factorise(self, damping: float) -> tuple:
         Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
-        if self.m == 0 and self.d <= 2:  # block_solve's chain path, into a workspace kept across solves
+        if self.m == 0 and self.d <= 3:  # block_solve's chain path, into a workspace kept across solves
             if self._sinv is None:
                 self._sinv = np.zeros((self.n, self.d, self.d))
             self._factor = None  # the workspace is overwritten now
@@ -208,3 +209,42 @@ class NormalEquations:
             H[k * d:(k + 1) * d, n * d:] = self.H_border[k].T
         H[n * d:, n * d:] = self.H_pp
         return H, np.concatenate([self.g_x.reshape(-1), self.g_p])
+
+
+class AlternatingNormalEquations:
+    """Two :class:`NormalEquations` of one problem taking turns, for a problem whose ``cost(x)`` accumulates
+    the normal equations at ``x`` in the same pass (the state's linearisation for ``linearize(x)``).
+
+    :meth:`fill` clears and returns the set that :meth:`linearize` did not hand out last, so the
+    optimiser's current linearisation survives the costing of rejected candidates (step halving, a
+    Levenberg-Marquardt damping increase), and no fresh memory is touched per iteration.
+    """
+
+    def __init__(self, n: int, d: int) -> None:
+        self.n, self.d = int(n), int(d)
+        self._ne: list[NormalEquations | None] = [None, None]
+        self._live: NormalEquations | None = None
+        self._last: tuple | None = None  # (state, normal equations, cost) of the state costed last
+
+    def fill(self) -> NormalEquations:
+        """Cleared normal equations to accumulate into (not the ones handed out last)."""
+        i = 1 if self._live is not None and self._live is self._ne[0] else 0
+        ne = self._ne[i]
+        if ne is None:
+            ne = self._ne[i] = NormalEquations(self.n, self.d)
+        else:
+            ne.clear()
+        return ne
+
+    def filled(self, x: object, ne: NormalEquations, cost: float) -> None:
+        """Record that ``ne`` (from :meth:`fill`) holds the linearisation at ``x``, of cost ``cost``."""
+        self._last = (x, ne, float(cost))
+
+    def linearize(self, x: object, cost: Callable[[object], float]) -> tuple[NormalEquations, float]:
+        """The normal equations and cost at ``x``: those of the last :meth:`filled` if ``x`` is that state,
+        else from ``cost(x)`` (which fills them); they are handed out (kept until the next but one fill)."""
+        if self._last is None or self._last[0] is not x:
+            cost(x)
+        assert self._last is not None
+        self._live = self._last[1]
+        return self._last[1], self._last[2]

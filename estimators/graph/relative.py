@@ -2,37 +2,125 @@
 
 States ``eps_k`` (3,) rad, one per sample (a vector space: retract is ``eps + d``); a tilt hinge
 factor per valid sample, a random walk per interval, a prior on ``eps_0``. The problem is linear,
-so Gauss-Newton converges in one step (the second confirms it).
+so one Gauss-Newton step from 0 is its solution (:func:`solve_relative`).
 """
 
 from __future__ import annotations
 
+import math
 import time
 
 import gtsam
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from factors.rows import ChainRows
 from factors.tilt import (
     TiltParams,
     alloc_tilt_rows,
     tilt_hinge_custom_factor,
+    tilt_hinge_row,
     tilt_prior_factor,
     tilt_rows,
     tilt_walk_factor,
+    tilt_walk_row,
 )
 
 from .chain import ChainProblem
-from .optimize import optimize
+from .normal_equations import AlternatingNormalEquations, NormalEquations
 
-__all__ = ["RelativeProblem", "solve_relative", "relative_graph", "solve_relative_gtsam"]
+__all__ = ["RelativeProblem", "tilt_normal_equations", "solve_relative", "relative_graph", "solve_relative_gtsam"]
 
 Array = NDArray[np.float64]
 
 
+@numba.njit(cache=True)
+def tilt_normal_equations(eps, t, jE1, jE2, p, Hd, Ho, gx):  # pragma: no cover - compiled
+    """The factors of :func:`factors.tilt.tilt_rows` at ``eps`` (n, 3) accumulated straight into the normal
+    equations ``Hd`` (n, 3, 3), ``Ho`` (n-1, 3, 3), ``gx`` (n, 3), one pass.
+
+    The same row kernels (:func:`factors.tilt.tilt_hinge_row`, :func:`factors.tilt.tilt_walk_row`), and
+    every entry's terms added in the order of ``tilt_rows`` followed by
+    :func:`~estimators.graph.blocks.accumulate` of its hinge, walk and prior batches (the same arrays
+    to the last bit, tests/test_fast_paths.py). Returns ``(cost, quadratic_cost)``: gtsam's error (equal
+    to ``tilt_rows``' to rounding) and ``0.5 sum |r|^2`` as accumulate sums it.
+    """
+    n = eps.shape[0]
+    si = 1.0 / p.sigma
+    r = np.zeros(3)
+    J = np.zeros((3, 3))
+    hr = np.zeros(3)
+    hJ = np.zeros((3, 3))
+    s = np.zeros(3)
+    cost = 0.0
+    qh = 0.0
+    qw = 0.0
+    dt_prev = math.nan
+    for k in range(n):
+        ok = True
+        for c in range(3):
+            ok = ok and math.isfinite(jE1[k, c]) and math.isfinite(jE2[k, c])
+        if ok:
+            tilt_hinge_row(eps[k], jE1[k], jE2[k], r, J)
+            rr = 0.0
+            for a in range(3):
+                hr[a] = r[a] * si
+                cost += 0.5 * hr[a] ** 2
+                rr += hr[a] * hr[a]
+                for b in range(3):
+                    hJ[a, b] = J[a, b] * si
+            qh += 0.5 * rr
+            for a in range(3):
+                u = 0.0
+                for q in range(3):
+                    u += hJ[q, a] * hr[q]
+                gx[k, a] += u
+                for b in range(3):
+                    u = 0.0
+                    for q in range(3):
+                        u += hJ[q, a] * hJ[q, b]
+                    Hd[k, a, b] += u
+        if k == 0:
+            continue
+        # the walk factor of (t_{k-1}, t_k] (diagonal Jacobians -1/s, 1/s), after the hinge factor of eps_k
+        i = k - 1
+        dt = t[k] - t[i]
+        if dt != dt_prev:
+            tilt_walk_row(dt, p, s)
+            dt_prev = dt
+        rr = 0.0
+        for a in range(3):
+            e = (eps[k, a] - eps[i, a]) / s[a]
+            cost += 0.5 * e ** 2
+            rr += e * e
+            j0 = -1.0 / s[a]
+            j1 = 1.0 / s[a]
+            gx[i, a] += j0 * e
+            gx[k, a] += j1 * e
+            Hd[i, a, a] += j0 * j0
+            Hd[k, a, a] += j1 * j1
+            Ho[i, a, a] += j1 * j0
+        qw += 0.5 * rr
+    rr = 0.0
+    for a in range(3):
+        e = eps[0, a] / p.prior_std
+        cost += 0.5 * e ** 2
+        rr += e * e
+        j = 1.0 / p.prior_std
+        gx[0, a] += j * e
+        Hd[0, a, a] += j * j
+    quadratic = 0.0
+    quadratic += qh
+    quadratic += qw
+    quadratic += 0.5 * rr
+    return cost, quadratic
+
+
 class RelativeProblem(ChainProblem):
     """The relative-tilt chain as a :class:`~estimators.graph.optimize.GraphProblem` (``t`` (n,) s; ``jE1``,
-    ``jE2`` (n, 3); ``p`` :class:`~factors.tilt.TiltParams`)."""
+    ``jE2`` (n, 3); ``p`` :class:`~factors.tilt.TiltParams`); ``cost`` accumulates the normal equations
+    in the same pass (:func:`tilt_normal_equations`), ``linearize`` of the state costed last reuses them."""
 
     def __init__(self, t: Array, jE1: Array, jE2: Array, p: TiltParams) -> None:
         self.t = np.ascontiguousarray(t, dtype=float)
@@ -40,20 +128,48 @@ class RelativeProblem(ChainProblem):
         self.jE2 = np.ascontiguousarray(jE2, dtype=float)
         self.p = p
         self.n, self.d = self.t.size, 3
-        self.rows = alloc_tilt_rows(self.n)
+        self._lin = AlternatingNormalEquations(self.n, 3)
+
+    @property
+    def rows(self) -> ChainRows:  # type: ignore[override]
+        """The factors' rows (:func:`~factors.tilt.tilt_rows`), allocated on first use (the solver does not need them)."""
+        if getattr(self, "_rows_ws", None) is None:
+            self._rows_ws = alloc_tilt_rows(self.n)
+        return self._rows_ws
 
     def _rows(self, eps: Array) -> float:
         return tilt_rows(eps, self.t, self.jE1, self.jE2, self.p, self.rows)
 
+    def cost(self, eps: Array) -> float:
+        """Cost at ``eps`` (n, 3), gtsam's ``graph.error`` of the same factors."""
+        ne = self._lin.fill()
+        c, qc = tilt_normal_equations(np.ascontiguousarray(eps, dtype=float), self.t, self.jE1, self.jE2, self.p,
+                                      ne.H_diag, ne.H_off, ne.g_x)
+        ne.quadratic_cost = qc
+        self._lin.filled(eps, ne, c)
+        return float(c)
+
+    def linearize(self, eps: Array) -> tuple[NormalEquations, float]:
+        """Normal equations and cost at ``eps`` (from :meth:`cost`'s pass when ``eps`` was the state just costed)."""
+        return self._lin.linearize(eps, self.cost)
+
 
 def solve_relative(t: Array, jE1: Array, jE2: Array, p: TiltParams) -> tuple[Array, dict]:
-    """``eps`` (n, 3) minimising the chain (Gauss-Newton on the core from 0), and ``info`` (``iterations``,
-    ``converged``, ``final_error``, ``solve_time``)."""
+    """``eps`` (n, 3) minimising the chain, and ``info`` (``iterations``, ``converged``, ``reason``,
+    ``final_error``, ``solve_time``).
+
+    Every factor is linear in ``eps`` (:mod:`factors.tilt`), so the cost is exactly quadratic and the
+    Gauss-Newton step from 0 is its minimum: one linearisation, one block-tridiagonal solve, and the
+    cost at the result. (A second Gauss-Newton step changes ``eps`` by rounding only, 1e-16 rad:
+    tests/test_fast_paths.py compares with :func:`~estimators.graph.optimize` to convergence.)
+    """
     t0 = time.perf_counter()
     prob = RelativeProblem(t, jE1, jE2, p)
-    eps, oi = optimize(prob, np.zeros((prob.n, 3)), max_iter=10, tol=1e-12, method="gn")
-    return eps, {"iterations": oi.iterations, "converged": oi.converged, "final_error": oi.cost,
-                 "solve_time": time.perf_counter() - t0}
+    ne, _ = prob.linearize(np.zeros((prob.n, 3)))
+    dx, _ = ne.solve(0.0)
+    cost = prob.cost(dx)
+    return dx, {"iterations": 1, "converged": True, "reason": "linear least squares: one exact step",
+                "final_error": cost, "solve_time": time.perf_counter() - t0}
 
 
 def relative_graph(t: Array, jE1: Array, jE2: Array, p: TiltParams) -> gtsam.NonlinearFactorGraph:
