@@ -13,7 +13,7 @@ import pytest
 import factors.tilt as T
 from estimators.graph import NormalEquations, optimize
 from estimators.graph.blocks import _arrowhead_solve, block_marginals, block_solve, chain_variances
-from estimators.graph.heading import HeadingGraphParams, HeadingProblem, graph_inputs, raw_delta_first
+from estimators.graph.heading import HeadingGraphParams, HeadingProblem, _fill_unwrap, graph_inputs, raw_delta_first
 from estimators.graph.relative import RelativeProblem, solve_relative
 from estimators.base import with_axes
 from estimators.heading_filter import HeadingFilter
@@ -178,3 +178,20 @@ def test_with_axes_equals_replace() -> None:
     assert a.meta == b.meta and a.meta is not rec.meta
     with pytest.raises(InputError, match="axis2"):
         with_axes(rec, [0.0, 1.0, 0.0], [np.nan, 0.0, 0.0])
+
+
+def test_fill_unwrap_equals_numpy() -> None:
+    rng = np.random.default_rng(5)
+    d = np.angle(np.exp(1j * np.cumsum(rng.normal(0.0, 0.8, 2000))))  # wrapped, with jumps of 2 pi
+    d[[3, 4, 900, 1999]] = np.nan
+    d[0] = np.nan
+    d[500] = np.pi  # the boundary cases of np.unwrap
+    d[501] = -np.pi
+    ref = d.copy()
+    first = int(np.flatnonzero(np.isfinite(ref))[0])
+    ref[:first] = ref[first]
+    ref = np.unwrap(ref[np.maximum.accumulate(np.where(np.isfinite(ref), np.arange(ref.size), 0))])
+    out = d.copy()
+    assert _fill_unwrap(out)
+    np.testing.assert_array_equal(out, ref)
+    assert not _fill_unwrap(np.full(5, np.nan))

@@ -247,14 +247,43 @@ def initial_delta(rec: Recording, raw_first: float, quat2: Array | None = None) 
     """
     q2 = rec.quat2 if quat2 is None else quat2
     d = HeadingFilter().offsets(rec.t, rec.quat1, q2, rec.axis1, rec.axis2)
-    ok = np.isfinite(d)
-    if not ok.any():
+    if not _fill_unwrap(d):
         return np.full(rec.n, 0.0 if not math.isfinite(raw_first) else raw_first)
-    first = int(np.flatnonzero(ok)[0])
-    d[:first] = d[first]
-    idx = np.maximum.accumulate(np.where(np.isfinite(d), np.arange(d.size), 0))
-    d = d[idx]
-    return np.unwrap(d)
+    return d
+
+
+@numba.njit(cache=True)
+def _fill_unwrap(d):  # pragma: no cover - compiled
+    """In place: non-finite entries of ``d`` (N,) rad take the previous finite value (leading ones the first),
+    then ``np.unwrap`` (period 2 pi, the same operations: numpy's ``mod`` and its sequential ``cumsum``).
+    Returns False (``d`` untouched) if no entry is finite."""
+    n = d.shape[0]
+    first = -1
+    for i in range(n):
+        if math.isfinite(d[i]):
+            first = i
+            break
+    if first < 0:
+        return False
+    last = d[first]
+    for i in range(n):
+        if math.isfinite(d[i]):
+            last = d[i]
+        else:
+            d[i] = last
+    prev = d[0]
+    acc = 0.0
+    for i in range(1, n):
+        p = d[i]
+        dd = p - prev
+        prev = p
+        if not abs(dd) < math.pi:
+            ddmod = (dd + math.pi) % (2.0 * math.pi) - math.pi  # Python's float mod, as numpy's
+            if ddmod == -math.pi and dd > 0.0:
+                ddmod = math.pi
+            acc += ddmod - dd
+        d[i] = p + acc
+    return True
 
 
 def raw_delta_first(h1: Array, h2: Array) -> float:
