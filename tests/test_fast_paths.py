@@ -89,6 +89,18 @@ def test_fused_heading_normal_equations_equal_rows(kw: dict, odometry: bool) -> 
         np.testing.assert_array_equal(getattr(ne, name), getattr(ref, name), err_msg=name)
     assert ne.quadratic_cost == ref.quadratic_cost
     assert c == pytest.approx(c_ref, rel=1e-13)  # the same terms summed in another order
+    # the arrays are reused: the other set refilled twice (a rejected candidate, then another), the one
+    # handed out untouched
+    held = ne.H_diag.copy()
+    prob.cost(x + 0.3)
+    x2 = x - 0.2
+    prob.cost(x2)
+    ne2, _ = prob.linearize(x2)
+    assert ne2 is not ne
+    np.testing.assert_array_equal(ne.H_diag, held)
+    ref2, _ = _rows_reference(prob, x2.copy())
+    for name in ("H_diag", "H_off", "g_x"):
+        np.testing.assert_array_equal(getattr(ne2, name), getattr(ref2, name), err_msg=name)
 
 
 class _RowsHeadingProblem(HeadingProblem):

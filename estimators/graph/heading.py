@@ -355,8 +355,8 @@ def chain_rows(x, n, t, h1, h2, qd, hp, dp, prior_mean, prior_R, rows):  # pragm
 def heading_normal_equations(x, n, t, h1, h2, qdelta, hp, dp, prior_mean, prior_R, Hd, Ho, gx):  # pragma: no cover
     """The factors of :func:`chain_rows` at ``x[:n]`` accumulated straight into the normal equations, one pass.
 
-    Adds ``w J^T J`` into ``Hd`` (n, d, d) and ``Ho`` (n-1, d, d) and ``w J^T r`` into ``gx``
-    (n, d) (the arrays of :class:`~estimators.graph.normal_equations.NormalEquations`), from the
+    Sets ``Hd`` (n, d, d), ``Ho`` (n-1, d, d) to ``sum w J^T J`` and ``gx`` (n, d) to ``sum w J^T r``
+    (the arrays of :class:`~estimators.graph.normal_equations.NormalEquations`, overwritten), from the
     same row kernels (:func:`factors.hinge.hinge_whitened`, :func:`factors.drift.whitening_row`)
     and with every entry's terms added in the order of :func:`chain_rows` followed by
     :func:`~estimators.graph.blocks.accumulate` of its hinge, drift and prior batches, so the
@@ -377,6 +377,12 @@ def heading_normal_equations(x, n, t, h1, h2, qdelta, hp, dp, prior_mean, prior_
     dt_prev = q_prev = math.nan
     p00 = p01 = p10 = p11 = c00 = c01 = c10 = c11 = 0.0  # A0, A1 of the current interval
     for i in range(n):
+        for a in range(d):  # row i starts from zero here (no separate clearing pass over the arrays)
+            gx[i, a] = 0.0
+            for b in range(d):
+                Hd[i, a, b] = 0.0
+                if i + 1 < n:
+                    Ho[i, a, b] = 0.0
         a0, a1, b0, b1 = h1[i, 0], h1[i, 1], h2[i, 0], h2[i, 1]
         if math.isfinite(a0) and math.isfinite(a1) and math.isfinite(b0) and math.isfinite(b1):
             r0, r1, j0, j1, rho, w = hinge_whitened(x[i, 0], a0, a1, b0, b1, hp)
@@ -501,7 +507,7 @@ class HeadingProblem(ChainProblem):
     def cost(self, x: Array) -> float:
         """Cost at ``x`` (n, d), as gtsam's ``graph.error``; the normal equations there come with it
         (:func:`heading_normal_equations`, one pass), for :meth:`linearize` of the same state."""
-        ne = self._lin.fill()
+        ne = self._lin.fill(clear=False)  # the kernel overwrites H and g
         c, qc = heading_normal_equations(np.ascontiguousarray(x, dtype=float), self.n, self.t, self.h1, self.h2,
                                          self.qd, self.hp, self.dp, self.prior_mean, self.prior_R, ne.H_diag,
                                          ne.H_off, ne.g_x)

@@ -226,14 +226,18 @@ class AlternatingNormalEquations:
         self._live: NormalEquations | None = None
         self._last: tuple | None = None  # (state, normal equations, cost) of the state costed last
 
-    def fill(self) -> NormalEquations:
-        """Cleared normal equations to accumulate into (not the ones handed out last)."""
+    def fill(self, clear: bool = True) -> NormalEquations:
+        """Normal equations to accumulate into (not the ones handed out last): cleared, or with ``clear`` False
+        left as they are for a kernel that overwrites every entry (their factorisation is dropped either way)."""
         i = 1 if self._live is not None and self._live is self._ne[0] else 0
         ne = self._ne[i]
         if ne is None:
             ne = self._ne[i] = NormalEquations(self.n, self.d)
-        else:
+        elif clear:
             ne.clear()
+        else:
+            ne.quadratic_cost = 0.0
+            ne._factor = None
         return ne
 
     def filled(self, x: object, ne: NormalEquations, cost: float) -> None:

@@ -38,7 +38,7 @@ Array = NDArray[np.float64]
 @numba.njit(cache=True)
 def tilt_normal_equations(eps, t, jE1, jE2, p, Hd, Ho, gx):  # pragma: no cover - compiled
     """The factors of :func:`factors.tilt.tilt_rows` at ``eps`` (n, 3) accumulated straight into the normal
-    equations ``Hd`` (n, 3, 3), ``Ho`` (n-1, 3, 3), ``gx`` (n, 3), one pass.
+    equations ``Hd`` (n, 3, 3), ``Ho`` (n-1, 3, 3), ``gx`` (n, 3) (overwritten), one pass.
 
     The same row kernels (:func:`factors.tilt.tilt_hinge_row`, :func:`factors.tilt.tilt_walk_row`), and
     every entry's terms added in the order of ``tilt_rows`` followed by
@@ -58,6 +58,12 @@ def tilt_normal_equations(eps, t, jE1, jE2, p, Hd, Ho, gx):  # pragma: no cover 
     qw = 0.0
     dt_prev = math.nan
     for k in range(n):
+        for a in range(3):  # row k starts from zero here (no separate clearing pass over the arrays)
+            gx[k, a] = 0.0
+            for b in range(3):
+                Hd[k, a, b] = 0.0
+                if k + 1 < n:
+                    Ho[k, a, b] = 0.0
         ok = True
         for c in range(3):
             ok = ok and math.isfinite(jE1[k, c]) and math.isfinite(jE2[k, c])
@@ -142,7 +148,7 @@ class RelativeProblem(ChainProblem):
 
     def cost(self, eps: Array) -> float:
         """Cost at ``eps`` (n, 3), gtsam's ``graph.error`` of the same factors."""
-        ne = self._lin.fill()
+        ne = self._lin.fill(clear=False)  # the kernel overwrites H and g
         c, qc = tilt_normal_equations(np.ascontiguousarray(eps, dtype=float), self.t, self.jE1, self.jE2, self.p,
                                       ne.H_diag, ne.H_off, ne.g_x)
         ne.quadratic_cost = qc
