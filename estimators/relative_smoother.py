@@ -42,7 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 from factors.tilt import TiltParams
 from imujoint import Estimate, Recording
 from imujoint import quat as Q
-from imujoint.angles import correct, hinge_angle_eq13, joint_angle
+from imujoint.angles import hinge_angle_eq13, joint_angle
 from imujoint.checks import check_bool, check_choice, check_range
 from imujoint.plausibility import Finding, report
 from imujoint.recording import InputError
@@ -165,8 +165,8 @@ class RelativeSmoother:
         staged = rec  # the recording the heading stage sees: with the axes identified so far
         if p.identify_axes:
             for _ in range(p.axis_iterations):
-                d = stage.run(staged).delta
-                j1, j2, used = hinge_axes(q1, correct(q2, d), a1, a2, p.min_rotation)
+                # the stage's corrected quat2 is correct(q2, delta) (the same q2: only the axes change)
+                j1, j2, used = hinge_axes(q1, stage.run(staged).quat2, a1, a2, p.min_rotation)
                 if not used:
                     report([Finding(code="axis_identification", field="quat2", figure=0.0, threshold=MIN_TURNED_SAMPLES,
                                     severity="warning", message=f"RelativeSmoother: too little joint motion to "
@@ -175,7 +175,7 @@ class RelativeSmoother:
                            stacklevel=4)
                 staged = with_axes(rec, j1, j2)
         head = stage.run(staged)
-        q2c = correct(q2, head.delta)
+        q2c = head.quat2  # correct(q2, head.delta)
         eps = smooth_relative_rotation(rec.t, Q.rotate(q1, j1), Q.rotate(q2c, j2), sigma=p.sigma, tilt_q=p.tilt_q,
                                        heading_q=p.heading_q, prior_std=p.prior_std, solver=p.solver)
         C = Q.from_rotvec(eps)

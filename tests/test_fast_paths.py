@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 import factors.tilt as T
+from estimators.base import with_axes
 from estimators.graph import NormalEquations, optimize
 from estimators.graph.blocks import _arrowhead_solve, block_marginals, block_solve, chain_variances
 from estimators.graph.heading import HeadingGraphParams, HeadingProblem, _fill_unwrap, graph_inputs, raw_delta_first
 from estimators.graph.relative import RelativeProblem, solve_relative
-from estimators.base import with_axes
 from estimators.heading_filter import HeadingFilter
 from imujoint.recording import InputError
 from tests.test_smoothers import hinge_rec
@@ -33,10 +33,10 @@ def _chain(rng: np.random.Generator, n: int, d: int) -> tuple:
 @pytest.mark.parametrize("damping", [0.0, 1e-3])
 def test_chain_solve_equals_general_elimination(d: int, damping: float) -> None:
     rng = np.random.default_rng(d)
-    D, O, g = _chain(rng, 300, d)
+    D, Ho, g = _chain(rng, 300, d)
     empty = (np.zeros((300, 0, d)), np.zeros((0, 0)))
-    fast = block_solve(D, O, empty[0], empty[1], g, np.zeros(0), damping, 1e-6)
-    ref = _arrowhead_solve(D, O, empty[0], empty[1], g, np.zeros(0), damping, 1e-6)
+    fast = block_solve(D, Ho, empty[0], empty[1], g, np.zeros(0), damping, 1e-6)
+    ref = _arrowhead_solve(D, Ho, empty[0], empty[1], g, np.zeros(0), damping, 1e-6)
     assert fast[5] == ref[5] == -1
     # d = 1: the same operations (bitwise); d = 2: the 2 x 2 inverse by its adjugate (rounding, measured
     # 6e-16 relative; bound 1e-13)
@@ -45,20 +45,20 @@ def test_chain_solve_equals_general_elimination(d: int, damping: float) -> None:
         np.testing.assert_allclose(a, b, rtol=tol, atol=tol * np.abs(b).max())
     assert fast[6] == pytest.approx(ref[6], rel=1e-12)
     # the marginal variances: block_marginals' recursion, the same numbers
-    cov = block_marginals(ref[2], O, ref[3], ref[4])[0]
-    var = chain_variances(ref[2], O, np.empty((300, d)))
+    cov = block_marginals(ref[2], Ho, ref[3], ref[4])[0]
+    var = chain_variances(ref[2], Ho, np.empty((300, d)))
     np.testing.assert_array_equal(var, np.diagonal(cov, axis1=1, axis2=2))
 
 
 @pytest.mark.parametrize("d", [1, 2])
 def test_chain_solve_refuses_what_the_general_elimination_refuses(d: int) -> None:
     rng = np.random.default_rng(7)
-    D, O, g = _chain(rng, 20, d)
+    D, Ho, g = _chain(rng, 20, d)
     D[11] = 0.0
     D[11, 0, 0] = 1.0  # singular where d = 2, and an eliminated chain makes step 11 indefinite for d = 1
-    O[10] *= 10.0
+    Ho[10] *= 10.0
     args = (np.zeros((20, 0, d)), np.zeros((0, 0)), g, np.zeros(0), 0.0, 1e-6)
-    assert block_solve(D, O, args[0], args[1], *args[2:])[5] == _arrowhead_solve(D, O, *args)[5] == 11
+    assert block_solve(D, Ho, args[0], args[1], *args[2:])[5] == _arrowhead_solve(D, Ho, *args)[5] == 11
 
 
 def _rows_reference(prob, x: np.ndarray) -> tuple[NormalEquations, float]:

@@ -428,7 +428,7 @@ def _chain_solve_d1(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover
         eps = 1e-13 * eps if eps > 0.0 else 1e-300
         if not (s > eps):
             return dx, np.zeros(0), Sinv, np.zeros((n, 1, 0)), np.zeros((0, 0)), k, np.nan
-        l = np.sqrt(s)
+        piv = np.sqrt(s)
         if 1e-100 < s < 1e100:  # logdet sums log s, one logarithm per ~100 blocks
             prod *= s
             if not (1e-100 < prod < 1e100):
@@ -436,7 +436,7 @@ def _chain_solve_d1(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover
                 prod = 1.0
         else:
             logdet += np.log(s)
-        v = 1.0 / l
+        v = 1.0 / piv
         ip = v * v
         Sinv[k, 0, 0] = ip
         Z[k] = z

@@ -32,8 +32,8 @@ from .normal_equations import AlternatingNormalEquations, NormalEquations
 from .optimize import optimize
 
 __all__ = ["HeadingGraphParams", "GraphSpec", "interval_q_delta", "chain_rows", "alloc_heading_rows",
-           "HeadingProblem", "heading_normal_equations", "solve_heading", "SIGMA_DEFAULT", "uses_odometry", "graph_inputs", "initial_delta",
-           "raw_delta_first"]
+           "HeadingProblem", "heading_normal_equations", "solve_heading", "SIGMA_DEFAULT", "uses_odometry",
+           "graph_inputs", "initial_delta", "raw_delta_first"]
 
 Array = NDArray[np.float64]
 _ODOMETRY = ("auto", "on", "off")

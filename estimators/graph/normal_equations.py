@@ -13,7 +13,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from estimators.graph.blocks import accumulate, block_marginals, block_solve, chain_solve, chain_variances, quadratic_form
+from estimators.graph.blocks import (
+    accumulate,
+    block_marginals,
+    block_solve,
+    chain_solve,
+    chain_variances,
+    quadratic_form,
+)
 
 __all__ = ["NormalEquations", "Marginals", "AlternatingNormalEquations"]
 

@@ -138,7 +138,7 @@ class RelativeProblem(ChainProblem):
 
     @property
     def rows(self) -> ChainRows:  # type: ignore[override]
-        """The factors' rows (:func:`~factors.tilt.tilt_rows`), allocated on first use (the solver does not need them)."""
+        """The factors' rows (:func:`~factors.tilt.tilt_rows`), allocated on first use (the solver needs none)."""
         if getattr(self, "_rows_ws", None) is None:
             self._rows_ws = alloc_tilt_rows(self.n)
         return self._rows_ws
