@@ -312,7 +312,7 @@ def quaternion_order_findings(rec: Recording, *, _motion: dict | None = None) ->
         gyr, acc = getattr(rec, f"gyr{i}"), getattr(rec, f"acc{i}")
         if gyr is not None and rec.n > 1:
             def rate(qq: Array, g: Array = gyr, stored: Array = q, i: str = i) -> tuple[float, int]:
-                return _rate_agreement(rec.t, qq, g, _stored_motion(rec, i, _motion) if qq is stored else None)
+                return _stored_agreement(rec, i, _motion) if qq is stored else _rate_agreement(rec.t, qq, g)
             tests.append((f"gyr{i}", "implied angular rate against", rate))
         if acc is not None:
             tests.append((f"acc{i}", "gravity direction against", lambda qq, a=acc: _gravity_agreement(qq, a)))
@@ -406,6 +406,17 @@ def _stored_motion(rec: Recording, i: str, cache: dict | None) -> tuple[Array, A
     return cache[i]
 
 
+def _stored_agreement(rec: Recording, i: str, cache: dict | None) -> tuple[float, int]:
+    """:func:`_rate_agreement` of sensor ``i``'s stored quaternions and gyroscope, computed once per ``cache``."""
+    if cache is None:
+        return _rate_agreement(rec.t, getattr(rec, f"quat{i}"), getattr(rec, f"gyr{i}"))
+    key = ("agreement", i)
+    if key not in cache:
+        cache[key] = _rate_agreement(rec.t, getattr(rec, f"quat{i}"), getattr(rec, f"gyr{i}"),
+                                     _stored_motion(rec, i, cache))
+    return cache[key]
+
+
 def gyroscope_unit_findings(rec: Recording, *, _motion: dict | None = None) -> list[Finding]:
     """A gyroscope in deg/s (expected rad/s), by its scale against independent evidence.
 
@@ -429,16 +440,15 @@ def gyroscope_unit_findings(rec: Recording, *, _motion: dict | None = None) -> l
     """
     out: list[Finding] = []
     deg = 180.0 / math.pi
+    _motion = {} if _motion is None else _motion
     for i in ("1", "2"):
         gyr = getattr(rec, f"gyr{i}")
         if gyr is None or rec.n < 2:
             continue
         q, acc = getattr(rec, f"quat{i}"), getattr(rec, f"acc{i}")
         s, basis = math.nan, ""
-        if q is not None:
-            motion = _stored_motion(rec, i, _motion)
-        if q is not None and not (_rate_agreement(rec.t, q, gyr, motion)[0] < DISAGREE):
-            s, _ = _rate_scale(rec.t, q, gyr, motion)
+        if q is not None and not (_stored_agreement(rec, i, _motion)[0] < DISAGREE):
+            s, _ = _rate_scale(rec.t, q, gyr, _stored_motion(rec, i, _motion))
             basis = f"the angular rate of quat{i}"
         coarse = False
         if not np.isfinite(s) and acc is not None:
@@ -578,11 +588,13 @@ def repeated_sensor_findings(rec: Recording) -> list[Finding]:
         ok = _finite_rows(a, b)
         if ok.sum() < 2:
             continue
-        a, b = a[ok], b[ok]
-        same = np.all(a == b, axis=1)
-        frac = float(same.mean())
-        varies = bool(np.any(a[same] != a[same][:1]))
-        if frac > REPEATED_MAX and varies:
+        if not ok.all():
+            a, b = a[ok], b[ok]
+        same = a[:, 0] == b[:, 0]  # rows equal in every column (column by column: numpy's row reduction is slow)
+        for c in range(1, a.shape[1]):
+            same &= a[:, c] == b[:, c]
+        frac = float(np.count_nonzero(same)) / same.size
+        if frac > REPEATED_MAX and bool(np.any(a[same] != a[same][:1])):  # ... and the signal varies
             out.append(Finding(
                 code="repeated", field=f"{f}2", figure=frac, threshold=REPEATED_MAX,
                 severity="warning" if f == "quat" else "error",
