@@ -28,11 +28,13 @@ import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from . import quat as Q
 from .recording import InputError, Recording
+from .scalar import qmul, rotate
 
 __all__ = [
     "Finding",
@@ -238,13 +240,30 @@ def _pair_motion(t: Array, q: Array, gyr: Array) -> tuple[Array, Array, Array, A
     each interval ``to_rotvec(q_k^-1 q_k+1)`` (P, 3) and its angle (P,), the mean gyroscope rate (P, 3)
     and its norm (P,), the interval (P,) s. Shared by the rate agreement and the rate scale."""
     k = _pairs(t.size)
-    q0, q1 = q[k], q[k + 1]
-    g = 0.5 * (gyr[k] + gyr[k + 1])
-    ok = _finite_rows(q0, q1, g)
-    if not ok.all():
-        k, q0, q1, g = k[ok], q0[ok], q1[ok], g[ok]
-    rv = Q.to_rotvec(Q.mul(Q.conj(q0), q1))  # sensor-frame rotation over the interval
-    return rv, _row_norms(rv), g, _row_norms(g), t[k + 1] - t[k]
+    dq, g, dt = np.empty((k.size, 4)), np.empty((k.size, 3)), np.empty(k.size)
+    m = _pair_rows(np.ascontiguousarray(t), np.ascontiguousarray(q), np.ascontiguousarray(gyr), k, dq, g, dt)
+    rv = Q.to_rotvec(dq[:m])  # sensor-frame rotation over the interval
+    return rv, _row_norms(rv), g[:m], _row_norms(g[:m]), dt[:m]
+
+
+@numba.njit(cache=True)
+def _pair_rows(t, q, gyr, k, dq, g, dt):  # pragma: no cover - compiled
+    """For the pairs ``k_i, k_i + 1`` with finite data (in order): ``q_k^-1 q_k+1`` into ``dq``, the mean
+    gyroscope rate into ``g``, the interval into ``dt``. Returns their number."""
+    m = 0
+    for i in range(k.size):
+        a, b = k[i], k[i] + 1
+        g0 = 0.5 * (gyr[a, 0] + gyr[b, 0])
+        if not (math.isfinite(q[a, 0]) and math.isfinite(q[b, 0]) and math.isfinite(g0)):
+            continue  # rows are all finite or all NaN (a Recording's rule)
+        dq[m, 0], dq[m, 1], dq[m, 2], dq[m, 3] = qmul(q[a, 0], -q[a, 1], -q[a, 2], -q[a, 3],
+                                                      q[b, 0], q[b, 1], q[b, 2], q[b, 3])
+        g[m, 0] = g0
+        g[m, 1] = 0.5 * (gyr[a, 1] + gyr[b, 1])
+        g[m, 2] = 0.5 * (gyr[a, 2] + gyr[b, 2])
+        dt[m] = t[b] - t[a]
+        m += 1
+    return m
 
 
 def _rate_agreement(t: Array, q: Array, gyr: Array,
@@ -661,6 +680,30 @@ STILL_DEG = 2.0
 STILL_RATE = 0.05
 
 
+@numba.njit(cache=True)
+def _pose_rows(q1, q2, k, j1, j2, axes, dq, r):  # pragma: no cover - compiled
+    """Over the samples ``k`` where both orientations are finite (in order): each sensor's rotation from its
+    first such sample, ``q_first^-1 q``, into ``dq[0]``, ``dq[1]``, and (``axes``) the rating
+    ``min(|(q1 j1)_xy|, |(q2 j2)_xy|)`` into ``r``. Returns their number."""
+    m = 0
+    f1 = f2 = -1
+    for i in range(k.size):
+        c = k[i]
+        if not (math.isfinite(q1[c, 0]) and math.isfinite(q2[c, 0])):
+            continue  # rows are all finite or all NaN (a Recording's rule)
+        if f1 < 0:
+            f1, f2 = c, c
+        for s, q, f in ((0, q1, f1), (1, q2, f2)):
+            dq[s, m, 0], dq[s, m, 1], dq[s, m, 2], dq[s, m, 3] = qmul(q[f, 0], -q[f, 1], -q[f, 2], -q[f, 3],
+                                                                      q[c, 0], q[c, 1], q[c, 2], q[c, 3])
+        if axes:
+            a0, a1, _ = rotate(q1[c, 0], q1[c, 1], q1[c, 2], q1[c, 3], j1[0], j1[1], j1[2])
+            b0, b1, _ = rotate(q2[c, 0], q2[c, 1], q2[c, 2], q2[c, 3], j2[0], j2[1], j2[2])
+            r[m] = min(math.hypot(a0, a1), math.hypot(b0, b1))
+        m += 1
+    return m
+
+
 def observability(rec: Recording) -> dict[str, object]:
     """What the recording can determine: the heading offset (joint axis off vertical) and any motion at all.
 
@@ -697,14 +740,14 @@ def observability(rec: Recording) -> dict[str, object]:
     msgs: list[str] = []
     r = None
     if rec.quat1 is not None and rec.quat2 is not None:
-        q1, q2 = rec.quat1[k], rec.quat2[k]
-        ok = _finite_rows(q1, q2)
-        q1, q2 = q1[ok], q2[ok]
-        if q1.shape[0]:
-            if rec.axis1 is not None and rec.axis2 is not None:
-                a, b = Q.rotate(q1, rec.axis1), Q.rotate(q2, rec.axis2)
-                r = np.minimum(np.hypot(a[:, 0], a[:, 1]), np.hypot(b[:, 0], b[:, 1]))
-            motion = max(float(np.max(Q.angle(Q.mul(Q.conj(q[:1]), q)))) for q in (q1, q2))
+        axes = rec.axis1 is not None and rec.axis2 is not None
+        dq, rr = np.empty((2, k.size, 4)), np.empty(k.size)
+        m = _pose_rows(np.ascontiguousarray(rec.quat1), np.ascontiguousarray(rec.quat2), k,
+                       rec.axis1 if axes else np.zeros(3), rec.axis2 if axes else np.zeros(3), axes, dq, rr)
+        if m:
+            if axes:
+                r = rr[:m]
+            motion = float(np.max(Q.angle(dq[:, :m])))
             out["motion_deg"] = math.degrees(motion)
             out["moving"] = bool(math.degrees(motion) >= STILL_DEG)
             if not out["moving"]:

@@ -207,3 +207,32 @@ def test_fill_unwrap_equals_numpy() -> None:
     assert _fill_unwrap(out)
     np.testing.assert_array_equal(out, ref)
     assert not _fill_unwrap(np.full(5, np.nan))
+
+
+def test_plausibility_pair_rows_equal_numpy() -> None:
+    """The compiled gathering of sample pairs and poses gives the numbers of the numpy expressions it replaced."""
+    from imujoint import plausibility as P
+    from imujoint import quat as Q
+
+    rec = hinge_rec(n=12000, noise=0.02)
+    q = np.array(rec.quat1)
+    q[100:130] = np.nan
+    g = np.zeros((rec.n, 3)) + 0.3
+    g[7000:7010] = np.nan
+    rv, ang, gg, gn, dt = P._pair_motion(rec.t, q, g)
+    k = P._pairs(rec.n)
+    ok = np.isfinite(q[k, 0]) & np.isfinite(q[k + 1, 0]) & np.isfinite(g[k, 0]) & np.isfinite(g[k + 1, 0])
+    np.testing.assert_array_equal(rv, Q.to_rotvec(Q.mul(Q.conj(q[k][ok]), q[k + 1][ok])))
+    np.testing.assert_array_equal(gg, (0.5 * (g[k] + g[k + 1]))[ok])
+    np.testing.assert_array_equal(dt, (rec.t[k + 1] - rec.t[k])[ok])
+    rec2 = rec.replace(quat1=q)
+    obs = P.observability(rec2)
+    s = P._spread(rec.n)
+    q1, q2 = rec2.quat1[s], rec2.quat2[s]
+    fin = np.isfinite(q1[:, 0]) & np.isfinite(q2[:, 0])
+    q1, q2 = q1[fin], q2[fin]
+    a, b = Q.rotate(q1, rec.axis1), Q.rotate(q2, rec.axis2)
+    r = np.minimum(np.hypot(a[:, 0], a[:, 1]), np.hypot(b[:, 0], b[:, 1]))
+    motion = max(float(np.max(Q.angle(Q.mul(Q.conj(x[:1]), x)))) for x in (q1, q2))
+    assert obs["heading_rating_max"] == float(np.max(r)) and obs["rating"] == float(np.mean(r >= np.sin(np.radians(5))))
+    assert obs["motion_deg"] == np.degrees(motion)
