@@ -36,7 +36,7 @@ Array = NDArray[np.float64]
 
 
 @numba.njit(cache=True)
-def tilt_normal_equations(eps, t, jE1, jE2, p, Hd, Ho, gx):  # pragma: no cover - compiled
+def tilt_normal_equations(eps, t, jE1, jE2, p, Hd, Ho, gx, accumulate=True):  # pragma: no cover - compiled
     """The factors of :func:`factors.tilt.tilt_rows` at ``eps`` (n, 3) accumulated straight into the normal
     equations ``Hd`` (n, 3, 3), ``Ho`` (n-1, 3, 3), ``gx`` (n, 3) (overwritten), one pass.
 
@@ -44,7 +44,8 @@ def tilt_normal_equations(eps, t, jE1, jE2, p, Hd, Ho, gx):  # pragma: no cover 
     every entry's terms added in the order of ``tilt_rows`` followed by
     :func:`~estimators.graph.blocks.accumulate` of its hinge, walk and prior batches (the same arrays
     to the last bit, tests/test_fast_paths.py). Returns ``(cost, quadratic_cost)``: gtsam's error (equal
-    to ``tilt_rows``' to rounding) and ``0.5 sum |r|^2`` as accumulate sums it.
+    to ``tilt_rows``' to rounding) and ``0.5 sum |r|^2`` as accumulate sums it. ``accumulate`` False: the
+    cost alone (``Hd``, ``Ho``, ``gx`` untouched, may be empty).
     """
     n = eps.shape[0]
     si = 1.0 / p.sigma
@@ -58,7 +59,7 @@ def tilt_normal_equations(eps, t, jE1, jE2, p, Hd, Ho, gx):  # pragma: no cover 
     qw = 0.0
     dt_prev = math.nan
     for k in range(n):
-        for a in range(3):  # row k starts from zero here (no separate clearing pass over the arrays)
+        for a in range(3 if accumulate else 0):  # row k starts from zero here (no separate clearing pass)
             gx[k, a] = 0.0
             for b in range(3):
                 Hd[k, a, b] = 0.0
@@ -77,7 +78,7 @@ def tilt_normal_equations(eps, t, jE1, jE2, p, Hd, Ho, gx):  # pragma: no cover 
                 for b in range(3):
                     hJ[a, b] = J[a, b] * si
             qh += 0.5 * rr
-            for a in range(3):
+            for a in range(3 if accumulate else 0):
                 u = 0.0
                 for q in range(3):
                     u += hJ[q, a] * hr[q]
@@ -100,6 +101,8 @@ def tilt_normal_equations(eps, t, jE1, jE2, p, Hd, Ho, gx):  # pragma: no cover 
             e = (eps[k, a] - eps[i, a]) / s[a]
             cost += 0.5 * e ** 2
             rr += e * e
+            if not accumulate:
+                continue
             j0 = -1.0 / s[a]
             j1 = 1.0 / s[a]
             gx[i, a] += j0 * e
@@ -113,9 +116,10 @@ def tilt_normal_equations(eps, t, jE1, jE2, p, Hd, Ho, gx):  # pragma: no cover 
         e = eps[0, a] / p.prior_std
         cost += 0.5 * e ** 2
         rr += e * e
-        j = 1.0 / p.prior_std
-        gx[0, a] += j * e
-        Hd[0, a, a] += j * j
+        if accumulate:
+            j = 1.0 / p.prior_std
+            gx[0, a] += j * e
+            Hd[0, a, a] += j * j
     quadratic = 0.0
     quadratic += qh
     quadratic += qw
@@ -173,7 +177,8 @@ def solve_relative(t: Array, jE1: Array, jE2: Array, p: TiltParams) -> tuple[Arr
     prob = RelativeProblem(t, jE1, jE2, p)
     ne, _ = prob.linearize(np.zeros((prob.n, 3)))
     dx, _ = ne.solve(0.0)
-    cost = prob.cost(dx)
+    empty = np.zeros((0, 3, 3))
+    cost, _ = tilt_normal_equations(dx, prob.t, prob.jE1, prob.jE2, p, empty, empty, np.zeros((0, 3)), False)
     return dx, {"iterations": 1, "converged": True, "reason": "linear least squares: one exact step",
                 "final_error": cost, "solve_time": time.perf_counter() - t0}
 
