@@ -34,7 +34,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from imujoint import Estimate, Recording
-from imujoint.angles import correct, joint_angle
 from imujoint.checks import check_choice
 from imujoint.quat import wrap_to_pi
 
@@ -43,6 +42,7 @@ from .graph.heading import (
     SIGMA_DEFAULT,
     HeadingGraphParams,
     graph_inputs,
+    heading_outputs,
     initial_delta,
     raw_delta_first,
     solve_heading,
@@ -137,13 +137,11 @@ class HeadingSmoother:
             x, std, info = solve_heading_gtsam(rec.t, h1, h2, x0, raw0, self._spec, self.params.solver, gaps=gaps)
         du = x[:, 0] + U
         delta = wrap_to_pi(du)
-        angle = joint_angle(q1, q2, j1, j2, delta, method=self.params.angle_method)
+        angle, q2c, information = heading_outputs(q1, q2, j1, j2, delta, h1, h2, self._spec.sigma,
+                                                  self.params.angle_method)
         info.update({
             "method": self.name, "params": dataclasses.asdict(self.params), "delta_unwrapped": du,
-            "rate": x[:, 1].copy() if dim == 2 else None, "odometry": U,
-            "information": np.nan_to_num(np.hypot(h1[:, 0], h1[:, 1]) * np.hypot(h2[:, 0], h2[:, 1]))
-            / self._spec.sigma**2,
+            "rate": x[:, 1].copy() if dim == 2 else None, "odometry": U, "information": information,
             "total_time": time.perf_counter() - t_start,
         })
-        return Estimate(t=rec.t, angle=angle, delta=delta, quat1=np.array(q1), quat2=correct(q2, delta),
-                        delta_std=std, info=info)
+        return Estimate(t=rec.t, angle=angle, delta=delta, quat1=np.array(q1), quat2=q2c, delta_std=std, info=info)

@@ -14,7 +14,14 @@ import factors.tilt as T
 from estimators.base import with_axes
 from estimators.graph import NormalEquations, optimize
 from estimators.graph.blocks import _arrowhead_solve, block_marginals, block_solve, chain_variances
-from estimators.graph.heading import HeadingGraphParams, HeadingProblem, _fill_unwrap, graph_inputs, raw_delta_first
+from estimators.graph.heading import (
+    HeadingGraphParams,
+    HeadingProblem,
+    _fill_unwrap,
+    graph_inputs,
+    heading_outputs,
+    raw_delta_first,
+)
 from estimators.graph.relative import RelativeProblem, solve_relative
 from estimators.heading_filter import HeadingFilter
 from imujoint.recording import InputError
@@ -236,3 +243,20 @@ def test_plausibility_pair_rows_equal_numpy() -> None:
     motion = max(float(np.max(Q.angle(Q.mul(Q.conj(x[:1]), x)))) for x in (q1, q2))
     assert obs["heading_rating_max"] == float(np.max(r)) and obs["rating"] == float(np.mean(r >= np.sin(np.radians(5))))
     assert obs["motion_deg"] == np.degrees(motion)
+
+
+@pytest.mark.parametrize("method", ["eq13", "eq11"])
+def test_heading_outputs_equal_angles_module(method: str) -> None:
+    from imujoint.angles import correct, joint_angle
+
+    rec = hinge_rec(n=400, noise=0.02)
+    delta = np.random.default_rng(6).uniform(-9.0, 9.0, rec.n)  # unwrapped offsets too
+    q2 = np.array(rec.quat2)
+    q2[20:25] = np.nan
+    p = HeadingGraphParams()
+    h1, h2, _, _, _ = graph_inputs(rec.replace(quat2=q2), p, "test", False)
+    angle, q2c, info = heading_outputs(rec.quat1, q2, rec.axis1, rec.axis2, delta, h1, h2, 0.1, method)
+    np.testing.assert_array_equal(angle, joint_angle(rec.quat1, q2, rec.axis1, rec.axis2, delta, method=method))
+    np.testing.assert_array_equal(q2c, correct(q2, delta))
+    ref = np.nan_to_num(np.hypot(h1[:, 0], h1[:, 1]) * np.hypot(h2[:, 0], h2[:, 1])) / 0.1**2
+    np.testing.assert_array_equal(info, ref)

@@ -22,7 +22,7 @@ from factors.hinge import ROBUST_LOSSES, HingeParams, hinge_params, hinge_whiten
 from factors.odometry import odometry_path
 from factors.rows import ChainRows, alloc_rows
 from imujoint import Recording
-from imujoint.angles import ANGLE_METHODS, correct, heading_offset_row
+from imujoint.angles import ANGLE_METHODS, angle_row, axis_to_z, correct, correct_row, heading_offset_row, relative_row
 from imujoint.checks import check_choice, check_range
 
 from ..base import require_orientations
@@ -33,7 +33,7 @@ from .optimize import optimize
 
 __all__ = ["HeadingGraphParams", "GraphSpec", "interval_q_delta", "chain_rows", "alloc_heading_rows",
            "HeadingProblem", "heading_normal_equations", "solve_heading", "SIGMA_DEFAULT", "uses_odometry",
-           "graph_inputs", "initial_delta", "raw_delta_first"]
+           "graph_inputs", "initial_delta", "raw_delta_first", "heading_outputs"]
 
 Array = NDArray[np.float64]
 _ODOMETRY = ("auto", "on", "off")
@@ -284,6 +284,37 @@ def _fill_unwrap(d):  # pragma: no cover - compiled
             acc += ddmod - dd
         d[i] = p + acc
     return True
+
+
+def heading_outputs(q1: Array, q2: Array, axis1: Array, axis2: Array, delta: Array, h1: Array, h2: Array,
+                    sigma: float, angle_method: str) -> tuple[Array, Array, Array]:
+    """The outputs of a heading estimate in one compiled pass: the hinge angle (N,) rad
+    (:func:`imujoint.angles.joint_angle`), sensor 2 in E1 ``Rz(-delta) q2`` (N, 4)
+    (:func:`imujoint.angles.correct`) and the per-sample hinge information ``|h1||h2| / sigma^2``
+    (N,) 1/rad^2, 0 where a projection is missing; the same row functions, the same numbers."""
+    n = np.shape(delta)[0]
+    angle, q2c, info = np.empty(n), np.empty((n, 4)), np.empty(n)
+    _outputs(np.ascontiguousarray(q1, dtype=float), np.ascontiguousarray(q2, dtype=float), axis_to_z(axis1),
+             axis_to_z(axis2), np.ascontiguousarray(delta, dtype=float), ANGLE_METHODS.index(angle_method),
+             np.ascontiguousarray(h1, dtype=float), np.ascontiguousarray(h2, dtype=float), float(sigma) ** 2,
+             angle, q2c, info)
+    return angle, q2c, info
+
+
+@numba.njit(cache=True)
+def _outputs(q1, q2, r1, r2, delta, method, h1, h2, s2, angle, q2c, info):  # pragma: no cover - compiled
+    big = np.finfo(np.float64).max
+    for i in range(delta.shape[0]):
+        b0, b1, b2, b3 = correct_row(q2[i], delta[i])  # joint_angle_row's steps, keeping the corrected quat2
+        q2c[i, 0], q2c[i, 1], q2c[i, 2], q2c[i, 3] = b0, b1, b2, b3
+        w, x, y, z = relative_row(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], b0, b1, b2, b3, r1, r2)
+        angle[i] = angle_row(w, x, y, z, method)
+        v = math.hypot(h1[i, 0], h1[i, 1]) * math.hypot(h2[i, 0], h2[i, 1])
+        if math.isnan(v):  # np.nan_to_num
+            v = 0.0
+        elif v == math.inf:
+            v = big
+        info[i] = v / s2
 
 
 def raw_delta_first(h1: Array, h2: Array) -> float:
