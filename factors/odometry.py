@@ -44,12 +44,14 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from imujoint.scalar import atan2, half_angle
+
 __all__ = ["increment", "heading_increments", "odometry_path", "odometry_offset", "tilt_factor", "tilt_scale"]
 
 Array = NDArray[np.float64]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def increment(qa, qb, w, dt):  # pragma: no cover - compiled
     """Twist about earth z (rad) of ``qb (qa exp(w dt))^-1`` for one interval; NaN if an input is NaN.
 
@@ -58,11 +60,15 @@ def increment(qa, qb, w, dt):  # pragma: no cover - compiled
     """
     rx, ry, rz = w[0] * dt, w[1] * dt, w[2] * dt
     ang = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if ang <= math.pi:  # cos, sin of ang / 2 without a libm call (imujoint.scalar, within 4e-16)
+        c, sh = half_angle(ang)
+    else:
+        c, sh = math.cos(0.5 * ang), math.sin(0.5 * ang)
     if ang > 1e-8:
-        k = math.sin(0.5 * ang) / ang
+        k = sh / ang
     else:
         k = 0.5 - ang * ang / 48.0
-    e0, e1, e2, e3 = math.cos(0.5 * ang), k * rx, k * ry, k * rz
+    e0, e1, e2, e3 = c, k * rx, k * ry, k * rz
     a0, a1, a2, a3 = qa[0], qa[1], qa[2], qa[3]
     # p = qa * e
     p0 = a0 * e0 - a1 * e1 - a2 * e2 - a3 * e3
@@ -73,7 +79,7 @@ def increment(qa, qb, w, dt):  # pragma: no cover - compiled
     b0, b1, b2, b3 = qb[0], qb[1], qb[2], qb[3]
     d0 = b0 * p0 + b1 * p1 + b2 * p2 + b3 * p3
     d3 = -b0 * p3 - b1 * p2 + b2 * p1 + b3 * p0
-    u = 2.0 * math.atan2(d3, d0)
+    u = 2.0 * atan2(d3, d0)  # imujoint.scalar's (within 2 ulp of libm; NaN in, NaN out)
     if u > math.pi:
         u -= 2.0 * math.pi
     elif u <= -math.pi:
@@ -113,10 +119,27 @@ def odometry_path(quat1: ArrayLike, gyr1: ArrayLike, quat2: ArrayLike, gyr2: Arr
     """
     w1 = np.asarray(gyr1, dtype=float) if bias1 is None else np.asarray(gyr1, dtype=float) - np.asarray(bias1)
     w2 = np.asarray(gyr2, dtype=float) if bias2 is None else np.asarray(gyr2, dtype=float) - np.asarray(bias2)
-    u = heading_increments(quat2, w2, t) - heading_increments(quat1, w1, t)
-    gaps = ~np.isfinite(u)
-    u = np.where(gaps, 0.0, u)
-    return np.concatenate([[0.0], np.cumsum(u)]), gaps
+    q1, q2 = np.ascontiguousarray(quat1, dtype=float), np.ascontiguousarray(quat2, dtype=float)
+    n = q1.shape[0]
+    U, gaps = np.empty(n), np.empty(max(n - 1, 0), dtype=np.bool_)
+    _path(q1, np.ascontiguousarray(w1), q2, np.ascontiguousarray(w2), np.ascontiguousarray(t, dtype=float), U, gaps)
+    return U, gaps
+
+
+@numba.njit(cache=True)
+def _path(q1, w1, q2, w2, t, U, gaps):  # pragma: no cover - compiled
+    """``U``, ``gaps`` of :func:`odometry_path` in one pass: per interval ``u = increment_2 - increment_1``,
+    0 and a gap where that is not finite, summed in order from ``U_0 = 0`` (as ``np.cumsum`` sums)."""
+    acc = 0.0
+    if U.shape[0]:
+        U[0] = 0.0
+    for k in range(q1.shape[0] - 1):
+        dt = t[k + 1] - t[k]
+        u = increment(q2[k], q2[k + 1], w2[k + 1], dt) - increment(q1[k], q1[k + 1], w1[k + 1], dt)
+        gaps[k] = not math.isfinite(u)
+        if not gaps[k]:
+            acc += u
+        U[k + 1] = acc
 
 
 def odometry_offset(quat1: ArrayLike, gyr1: ArrayLike, quat2: ArrayLike, gyr2: ArrayLike, t: ArrayLike,

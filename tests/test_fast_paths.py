@@ -260,3 +260,29 @@ def test_heading_outputs_equal_angles_module(method: str) -> None:
     np.testing.assert_array_equal(q2c, correct(q2, delta))
     ref = np.nan_to_num(np.hypot(h1[:, 0], h1[:, 1]) * np.hypot(h2[:, 0], h2[:, 1])) / 0.1**2
     np.testing.assert_array_equal(info, ref)
+
+
+def test_odometry_path_equals_numpy_reference() -> None:
+    """The one-pass odometry path against the increments computed with imujoint.quat (libm) and summed by
+    numpy: within 1e-12 rad over 6,000 samples (measured 1.3e-14), gaps identical."""
+    from factors.odometry import odometry_path
+    from imujoint import quat as Q
+
+    rec = hinge_rec(n=6000, noise=0.02)
+    rng = np.random.default_rng(8)
+    g1, g2 = rng.normal(0.0, 1.0, (rec.n, 3)), rng.normal(0.0, 1.0, (rec.n, 3))
+    q1 = np.array(rec.quat1)
+    q1[300:305] = np.nan
+    g2[900] = np.nan
+    U, gaps = odometry_path(q1, g1, rec.quat2, g2, rec.t)
+
+    def inc(q: np.ndarray, w: np.ndarray) -> np.ndarray:
+        dt = np.diff(rec.t)[:, None]
+        d = Q.mul(q[1:], Q.conj(Q.mul(q[:-1], Q.from_rotvec(w[1:] * dt))))
+        return Q.wrap_to_pi(2.0 * np.arctan2(d[:, 3], d[:, 0]))
+
+    u = inc(rec.quat2, g2) - inc(q1, g1)
+    ref_gaps = ~np.isfinite(u)
+    np.testing.assert_array_equal(gaps, ref_gaps)
+    ref = np.concatenate([[0.0], np.cumsum(np.where(ref_gaps, 0.0, u))])
+    np.testing.assert_allclose(U, ref, rtol=0, atol=1e-12)
