@@ -13,7 +13,8 @@ synthetic hinge recording of :mod:`synthetic` (orientations and gyroscopes, 100 
 - linearity: time per sample at the largest size over that at 100 k samples.
 
 With ``--readme`` the table between the README's ``<!-- bench_all -->`` markers is replaced, so the README
-quotes exactly the figures of the last run and nowhere else by hand.
+quotes exactly the figures of the last run and nowhere else by hand; ``--out`` likewise replaces only the
+marked table of a file that has the markers (other sections of it stay).
 """
 
 from __future__ import annotations
@@ -142,7 +143,12 @@ def main(argv: list[str] | None = None) -> int:
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
         tmp = a.out.with_name(a.out.name + ".tmp")
-        tmp.write_text("# Speed and memory of every estimator\n\n" + text)
+        old = a.out.read_text() if a.out.exists() else ""
+        pat = re.compile(re.escape(MARK_BEGIN) + ".*?" + re.escape(MARK_END), re.S)
+        if pat.search(old):  # replace the marked table only: other sections of the file stay
+            tmp.write_text(pat.sub(lambda _: MARK_BEGIN + "\n" + text + MARK_END, old))
+        else:
+            tmp.write_text("# Speed and memory of every estimator\n\n" + MARK_BEGIN + "\n" + text + MARK_END + "\n")
         os.replace(tmp, a.out)
     if a.readme:
         src = a.readme.read_text()
