@@ -451,6 +451,32 @@ def _chain_solve_d1(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover
     return dx, np.zeros(0), Sinv, np.zeros((n, 1, 0)), np.zeros((0, 0)), -1, logdet + np.log(prod)
 
 
+@numba.njit(cache=True, inline="always")
+def _covariance_step(Sk, Ok, Pn, G, GP, P):  # pragma: no cover - compiled
+    """One step of the backward covariance recursion of a chain: ``G = S_k^-1 O_k^T`` (into ``G``),
+    ``GP = G P_{k+1}`` (into ``GP``; ``cov(x_{k+1}, x_k) = -GP^T``) and ``P_k = S_k^-1 + GP G^T`` into ``P``
+    (``Sk`` = Sinv_k, ``Ok`` = O_k, ``Pn`` = P_{k+1}, (d, d) each; ``P`` may be ``Pn`` itself)."""
+    d = Sk.shape[0]
+    for a in range(d):
+        for b in range(d):
+            s = 0.0
+            for c in range(d):
+                s += Sk[a, c] * Ok[b, c]
+            G[a, b] = s
+    for a in range(d):
+        for b in range(d):
+            s = 0.0
+            for c in range(d):
+                s += G[a, c] * Pn[c, b]
+            GP[a, b] = s
+    for a in range(d):
+        for b in range(d):
+            s = Sk[a, b]
+            for c in range(d):
+                s += GP[a, c] * G[b, c]
+            P[a, b] = s
+
+
 @numba.njit(cache=True)
 def block_marginals(Sinv, Ho, W, Spinv):  # pragma: no cover - compiled
     """Exact blocks of ``H^-1`` from the factorisation of :func:`block_solve` (undamped).
@@ -470,25 +496,9 @@ def block_marginals(Sinv, Ho, W, Spinv):  # pragma: no cover - compiled
             for b in range(d):
                 cov_x[n - 1, a, b] = Sinv[n - 1, a, b]
     for k in range(n - 2, -1, -1):
-        # G_k = Sinv_k O_k^T ; P_k = Sinv_k + G_k P_{k+1} G_k^T ; cov(x_{k+1}, x_k) = -P_{k+1} G_k^T
+        _covariance_step(Sinv[k], Ho[k], cov_x[k + 1], G, GP, cov_x[k])
         for a in range(d):
             for b in range(d):
-                s = 0.0
-                for c in range(d):
-                    s += Sinv[k, a, c] * Ho[k, b, c]
-                G[a, b] = s
-        for a in range(d):
-            for b in range(d):
-                s = 0.0
-                for c in range(d):
-                    s += G[a, c] * cov_x[k + 1, c, b]
-                GP[a, b] = s
-        for a in range(d):
-            for b in range(d):
-                s = Sinv[k, a, b]
-                for c in range(d):
-                    s += GP[a, c] * G[b, c]
-                cov_x[k, a, b] = s
                 cov_next[k, b, a] = -GP[a, b]
     if m > 0:
         # border: cov_x += W Spinv W^T, cov_next += W_{k+1} Spinv W_k^T, cov_xp = -W Spinv
@@ -530,24 +540,8 @@ def chain_variances(Sinv, Ho, out):  # pragma: no cover - compiled
             P[a, b] = Sinv[n - 1, a, b]
         out[n - 1, a] = P[a, a]
     for k in range(n - 2, -1, -1):
+        _covariance_step(Sinv[k], Ho[k], P, G, GP, P)
         for a in range(d):
-            for b in range(d):
-                s = 0.0
-                for c in range(d):
-                    s += Sinv[k, a, c] * Ho[k, b, c]
-                G[a, b] = s
-        for a in range(d):
-            for b in range(d):
-                s = 0.0
-                for c in range(d):
-                    s += G[a, c] * P[c, b]
-                GP[a, b] = s
-        for a in range(d):
-            for b in range(d):
-                s = Sinv[k, a, b]
-                for c in range(d):
-                    s += GP[a, c] * G[b, c]
-                P[a, b] = s
             out[k, a] = P[a, a]
     return out
 
