@@ -245,6 +245,19 @@ def _arrowhead_solve(D, Ho, Bd, C, gx, gp, damping, min_diag):  # pragma: no cov
     return dx, dp, Sinv, W, Spinv, -1, logdet
 
 
+@numba.njit(cache=True, inline="always")
+def _log_det_add(f, prod, logdet):  # pragma: no cover - compiled
+    """Add ``log f`` (``f > 0``, a Schur block's determinant) to ``logdet`` through the running product
+    ``prod`` (kept within 1e-100 .. 1e100, one logarithm per ~100 blocks); returns ``(prod, logdet)``."""
+    if 1e-100 < f < 1e100:
+        prod *= f
+        if not (1e-100 < prod < 1e100):
+            logdet += np.log(prod)
+            prod = 1.0
+        return prod, logdet
+    return prod, logdet + np.log(f)
+
+
 @numba.njit(cache=True)
 def _chain_solve_d2(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover - compiled
     """:func:`block_solve` of a chain of 2-D states without global variables, the block entries as scalars.
@@ -287,13 +300,7 @@ def _chain_solve_d2(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover
         det = s00 * s11 - s10 * s10
         if not (s00 > eps and det > eps * s00):
             return dx, np.zeros(0), Sinv, np.zeros((n, 2, 0)), np.zeros((0, 0)), k, np.nan
-        if 1e-100 < det < 1e100:  # logdet sums log det, one logarithm per ~100 blocks
-            prod *= det
-            if not (1e-100 < prod < 1e100):
-                logdet += np.log(prod)
-                prod = 1.0
-        else:
-            logdet += np.log(det)
+        prod, logdet = _log_det_add(det, prod, logdet)
         rdet = 1.0 / det
         i00 = s11 * rdet
         i01 = -s10 * rdet
@@ -370,14 +377,7 @@ def _chain_solve_d3(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover
         if not ok:
             return dx, np.zeros(0), Sinv, np.zeros((n, 3, 0)), np.zeros((0, 0)), k, np.nan
         f = L[0, 0] * L[1, 1] * L[2, 2]
-        f *= f
-        if 1e-100 < f < 1e100:  # logdet sums log det S_k, one logarithm per ~100 blocks
-            prod *= f
-            if not (1e-100 < prod < 1e100):
-                logdet += np.log(prod)
-                prod = 1.0
-        else:
-            logdet += 2.0 * (np.log(L[0, 0]) + np.log(L[1, 1]) + np.log(L[2, 2]))
+        prod, logdet = _log_det_add(f * f, prod, logdet)
         for j in range(3):
             V[j, j] = 1.0 / L[j, j]
             for i in range(j + 1, 3):
@@ -429,13 +429,7 @@ def _chain_solve_d1(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover
         if not (s > eps):
             return dx, np.zeros(0), Sinv, np.zeros((n, 1, 0)), np.zeros((0, 0)), k, np.nan
         piv = np.sqrt(s)
-        if 1e-100 < s < 1e100:  # logdet sums log s, one logarithm per ~100 blocks
-            prod *= s
-            if not (1e-100 < prod < 1e100):
-                logdet += np.log(prod)
-                prod = 1.0
-        else:
-            logdet += np.log(s)
+        prod, logdet = _log_det_add(s, prod, logdet)
         v = 1.0 / piv
         ip = v * v
         Sinv[k, 0, 0] = ip
