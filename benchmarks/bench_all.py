@@ -67,11 +67,14 @@ def peak_memory_mib(name: str, rec) -> float:
         return bench_memory.measure(name, path)["peak"] / 2**20
 
 
-def qmt_time(rec, repeat: int) -> float:
+CLOCKS = {"wall": time.perf_counter, "thread": time.thread_time}
+
+
+def qmt_time(rec, repeat: int, clock=time.perf_counter) -> float:
     import qmt
 
     return best_time(lambda: qmt.headingCorrection(rec.gyr1, rec.gyr2, rec.quat1, rec.quat2, rec.t, rec.axis1, None,
-                                                   estSettings={"constraint": "1d_corr"}), repeat)
+                                                   estSettings={"constraint": "1d_corr"}), repeat, clock)
 
 
 def table(rows: list[dict], sizes: list[int]) -> str:
@@ -101,7 +104,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="write the results as Markdown")
     ap.add_argument("--plot", type=Path, default=None, help="write the cost-vs-N figure (PNG)")
     ap.add_argument("--readme", type=Path, default=None, help="replace the table between the bench_all markers")
+    ap.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                    help="wall clock (default) or this thread's processor time (steadier on a shared machine)")
     a = ap.parse_args(argv)
+    clock = CLOCKS[a.clock]
     sizes = [2_000, 10_000, 36_000] if a.quick else [10_000, 100_000, 360_000]
     if a.sizes:
         sizes = [int(x) for x in a.sizes.split(",")]
@@ -113,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     qmt_sps: dict[int, float] = {}
     try:
         for n in sizes:
-            qmt_sps[n] = n / qmt_time(recs[n], 1 if n > 50_000 else 2)
+            qmt_sps[n] = n / qmt_time(recs[n], 1 if n > 50_000 else 2, clock)
             print(f"qmt.headingCorrection N={n}: {qmt_sps[n]:,.0f} samples/s", flush=True)
     except ImportError:
         print("qmt not installed (pip install -e '.[bench]'): no ratios", file=sys.stderr)
@@ -123,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         r = {"name": name, "time": {}, "mem": {}, "qmt_sps": qmt_sps}
         for n in sizes:
             rep = a.repeat if n <= 100_000 else max(1, a.repeat - 1)
-            r["time"][n] = best_time(lambda rr=recs[n], nm=name: make(nm).run(rr), rep)
+            r["time"][n] = best_time(lambda rr=recs[n], nm=name: make(nm).run(rr), rep, clock)
             mem = ""
             if n == sizes[-1]:
                 r["mem"][n] = peak_memory_mib(name, recs[n])
@@ -134,7 +140,9 @@ def main(argv: list[str] | None = None) -> int:
     tab = table(rows, sizes)
     print("\n" + tab)
     text = (f"Measured {started} by `python benchmarks/bench_all.py"
-            f"{' --quick' if a.quick else ''}` on one core, synthetic 100 Hz hinge recordings "
+            f"{' --quick' if a.quick else ''}{' --clock thread' if a.clock == 'thread' else ''}` on one core"
+            f"{' (processor time of the running thread)' if a.clock == 'thread' else ''}, synthetic 100 Hz hinge "
+            f"recordings "
             f"(benchmarks/synthetic.py); qmt = `qmt.headingCorrection` (`1d_corr`) on the same recording in the "
             f"same run. Peak MiB: peak resident memory of a child process while the estimator runs, over its "
             f"resident memory just before (the recording already in memory). "

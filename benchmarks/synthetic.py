@@ -37,11 +37,12 @@ def hinge_recording(n: int, rate: float = 100.0, seed: int = 0) -> Recording:
                      truth=Truth(angle=alpha, delta=Q.wrap_to_pi(delta), quat1=q1, quat2=q2_true))
 
 
-def best_time(fn: Callable[[], object], repeat: int) -> float:
-    """Shortest wall-clock time (s) of ``repeat`` calls of ``fn``."""
+def best_time(fn: Callable[[], object], repeat: int, clock: Callable[[], float] = time.perf_counter) -> float:
+    """Shortest time (s) of ``repeat`` calls of ``fn`` by ``clock`` (default wall clock; ``time.thread_time``
+    counts this thread's processor time only, steadier on a machine shared with other jobs)."""
     best = np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best
