@@ -95,8 +95,9 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
             out_q2, full):  # pragma: no cover - compiled
     """Run eqs. 6-15 over all samples; ``state`` = [delta_f, t_last, started] is updated in place.
 
-    ``full`` False: the offsets only (``out_delta``, ``out_raw``, ``out_rating``); pass 3 (the
-    corrected ``quat2`` and the angle) is skipped and ``out_angle``, ``out_q2`` are not touched.
+    ``full`` False: the offsets only (``out_delta``); pass 3 (the corrected ``quat2`` and the angle) is
+    skipped, ``out_angle``, ``out_q2`` are not touched, and ``out_raw``, ``out_rating`` may be scratch of
+    ``_BLOCK`` entries (each block's values, at ``k - lo``).
 
     The per-sample mathematics is the one definition in :mod:`factors.hinge` and :mod:`imujoint.angles`
     (projections, eq. 8, rating, eq. 9, eqs. 10 and 13/11); the gain ``1 - exp(-dt / tau)`` is recomputed
@@ -112,18 +113,19 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
     g = 0.0
     for lo in range(0, n, _BLOCK):
         hi = min(lo + _BLOCK, n)
+        o = lo if out_raw.shape[0] < n else 0  # scratch: the block's entries at k - lo
         # pass 1 (independent samples): eq. (8) and the rating (eq. 14) into out_raw, out_rating
         for k in range(lo, hi):
             if not (math.isfinite(q1[k, 0]) and math.isfinite(q2[k, 0])):  # dropout
-                out_raw[k] = math.nan
-                out_rating[k] = math.nan
+                out_raw[k - o] = math.nan
+                out_rating[k - o] = math.nan
                 continue
             e10, e11, e20, e21 = hinge_input_row(q1[k], q2[k], j1, j2, 0.0)
-            out_raw[k] = heading_offset_row(e10, e11, e20, e21)
-            out_rating[k] = rating_row(e10, e11, e20, e21)
+            out_raw[k - o] = heading_offset_row(e10, e11, e20, e21)
+            out_rating[k - o] = rating_row(e10, e11, e20, e21)
         # pass 2 (the recursion, eq. 15): out_delta; a dropout holds the estimate
         for k in range(lo, hi):
-            d = out_raw[k]
+            d = out_raw[k - o]
             if not math.isfinite(d):
                 out_delta[k] = delta_f if started else math.nan
                 continue
@@ -140,12 +142,12 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
                     inn = clip
                 elif inn < -clip:
                     inn = -clip
-                delta_f = wrap(delta_f + out_rating[k] * g * inn)
+                delta_f = wrap(delta_f + out_rating[k - o] * g * inn)
             t_last = t[k]
             out_delta[k] = delta_f
         # pass 3 (independent samples): corrected quat2 = Rz(-delta_f) * q2 (eq. 9) and the hinge angle
         for k in range(lo, hi if full else lo):
-            if not math.isfinite(out_raw[k]):
+            if not math.isfinite(out_raw[k - o]):
                 out_angle[k] = math.nan
                 out_q2[k, 0] = math.nan
                 out_q2[k, 1] = math.nan
@@ -224,7 +226,8 @@ class HeadingFilter:
         j1, j2 = self._axes
         n = t.shape[0]
         m = n if full else 0
-        out = [np.empty(m)] + [np.empty(n) for _ in range(3)] + [np.empty((m, 4))]
+        w = n if full else min(n, _BLOCK)  # delta_raw, rating: per-block scratch when not returned
+        out = [np.empty(m), np.empty(n), np.empty(w), np.empty(w), np.empty((m, 4))]
         _kernel(t, q1, q2, j1, j2, axis_to_z(j1), axis_to_z(j2), float(self.params.tau), float(self.params.clip),
                 _ANGLE_METHODS[self.params.angle_method], self._state, *out, full)
         return out

@@ -146,9 +146,10 @@ def test_heading_optimum_equals_rows_path(method: str) -> None:
 
 
 def test_filter_offsets_equal_run() -> None:
-    rec = hinge_rec(n=300, noise=0.02)
+    rec = hinge_rec(n=9000, noise=0.02)  # more than one block of the kernel (its scratch rows reused)
     q1 = np.array(rec.quat1)
     q1[40:45] = np.nan
+    q1[4090:4100] = np.nan
     rec = rec.replace(quat1=q1)
     est = HeadingFilter().run(rec)
     d = HeadingFilter().offsets(rec.t, rec.quat1, rec.quat2, rec.axis1, rec.axis2)
