@@ -49,7 +49,7 @@ from imujoint.recording import InputError
 
 from .axes import MIN_TURNED_SAMPLES, hinge_axes
 from .base import checked_run, require_orientations, with_axes
-from .graph.relative import solve_relative, solve_relative_gtsam
+from .graph.relative import axes_in_e1, compose, solve_relative, solve_relative_gtsam
 from .heading_smoother import HeadingSmoother
 
 __all__ = ["RelativeSmootherParams", "RelativeSmoother", "hinge_axes", "smooth_relative_rotation"]
@@ -176,10 +176,10 @@ class RelativeSmoother:
                 staged = with_axes(rec, j1, j2)
         head = stage.run(staged)
         q2c = head.quat2  # correct(q2, head.delta)
-        eps = smooth_relative_rotation(rec.t, Q.rotate(q1, j1), Q.rotate(q2c, j2), sigma=p.sigma, tilt_q=p.tilt_q,
+        eps = smooth_relative_rotation(rec.t, *axes_in_e1(q1, q2c, j1, j2), sigma=p.sigma, tilt_q=p.tilt_q,
                                        heading_q=p.heading_q, prior_std=p.prior_std, solver=p.solver)
         C = Q.from_rotvec(eps)
-        q2f = Q.mul(C, q2c)
+        q2f = compose(C, q2c)
         delta = Q.wrap_to_pi(head.delta - hinge_angle_eq13(C))  # C's twist about the vertical
         angle = joint_angle(q1, q2f, a1, a2, method=stage.params.angle_method)
         tilt = float(np.degrees(np.sqrt(np.mean(np.sum(eps[:, :2] ** 2, axis=1))))) if rec.n else math.nan

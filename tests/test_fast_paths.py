@@ -287,3 +287,17 @@ def test_odometry_path_equals_numpy_reference() -> None:
     np.testing.assert_array_equal(gaps, ref_gaps)
     ref = np.concatenate([[0.0], np.cumsum(np.where(ref_gaps, 0.0, u))])
     np.testing.assert_allclose(U, ref, rtol=0, atol=1e-12)
+
+
+def test_relative_row_helpers_equal_quat_module() -> None:
+    from estimators.graph.relative import axes_in_e1, compose
+    from imujoint import quat as Q
+
+    rec = hinge_rec(n=500, noise=0.02)
+    q2 = np.array(rec.quat2)
+    q2[10:14] = np.nan
+    a, b = axes_in_e1(rec.quat1, q2, rec.axis1, [0.0, 0.6, 0.8])
+    np.testing.assert_array_equal(a, Q.rotate(rec.quat1, rec.axis1))
+    np.testing.assert_array_equal(b, Q.rotate(q2, [0.0, 0.6, 0.8]))
+    C = Q.from_rotvec(0.01 * np.random.default_rng(9).normal(size=(rec.n, 3)))
+    np.testing.assert_array_equal(compose(C, q2), Q.mul(C, q2))

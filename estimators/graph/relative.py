@@ -26,11 +26,13 @@ from factors.tilt import (
     tilt_walk_factor,
     tilt_walk_row,
 )
+from imujoint.scalar import qmul, rotate
 
 from .chain import ChainProblem
 from .normal_equations import AlternatingNormalEquations, NormalEquations
 
-__all__ = ["RelativeProblem", "tilt_normal_equations", "solve_relative", "relative_graph", "solve_relative_gtsam"]
+__all__ = ["RelativeProblem", "tilt_normal_equations", "solve_relative", "relative_graph", "solve_relative_gtsam",
+           "axes_in_e1", "compose"]
 
 Array = NDArray[np.float64]
 
@@ -162,6 +164,38 @@ class RelativeProblem(ChainProblem):
     def linearize(self, eps: Array) -> tuple[NormalEquations, float]:
         """Normal equations and cost at ``eps`` (from :meth:`cost`'s pass when ``eps`` was the state just costed)."""
         return self._lin.linearize(eps, self.cost)
+
+
+def axes_in_e1(q1: Array, q2: Array, axis1: Array, axis2: Array) -> tuple[Array, Array]:
+    """``q1 axis1`` and ``q2 axis2`` (N, 3) for orientations (N, 4) in E1: the tilt chain's inputs, in one
+    compiled pass of :func:`imujoint.scalar.rotate` (the numbers of :func:`imujoint.quat.rotate`, tested)."""
+    a, b = np.ascontiguousarray(q1, dtype=float), np.ascontiguousarray(q2, dtype=float)
+    out1, out2 = np.empty((a.shape[0], 3)), np.empty((a.shape[0], 3))
+    _rotate_rows(a, b, np.asarray(axis1, dtype=float), np.asarray(axis2, dtype=float), out1, out2)
+    return out1, out2
+
+
+@numba.njit(cache=True)
+def _rotate_rows(q1, q2, j1, j2, out1, out2):  # pragma: no cover - compiled
+    for i in range(q1.shape[0]):
+        out1[i, 0], out1[i, 1], out1[i, 2] = rotate(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], j1[0], j1[1], j1[2])
+        out2[i, 0], out2[i, 1], out2[i, 2] = rotate(q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3], j2[0], j2[1], j2[2])
+
+
+def compose(c: Array, q: Array) -> Array:
+    """The products ``c q`` (N, 4) of two quaternion arrays (N, 4), one compiled pass of
+    :func:`imujoint.scalar.qmul` (the numbers of :func:`imujoint.quat.mul`, tested)."""
+    a, b = np.ascontiguousarray(c, dtype=float), np.ascontiguousarray(q, dtype=float)
+    out = np.empty((a.shape[0], 4))
+    _mul_rows(a, b, out)
+    return out
+
+
+@numba.njit(cache=True)
+def _mul_rows(a, b, out):  # pragma: no cover - compiled
+    for i in range(a.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = qmul(a[i, 0], a[i, 1], a[i, 2], a[i, 3],
+                                                          b[i, 0], b[i, 1], b[i, 2], b[i, 3])
 
 
 def solve_relative(t: Array, jE1: Array, jE2: Array, p: TiltParams) -> tuple[Array, dict]:
