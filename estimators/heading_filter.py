@@ -92,8 +92,12 @@ _BLOCK = 4096  # samples per block of the three passes (their arrays stay in the
 
 @numba.njit(cache=True)
 def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle, out_delta, out_raw, out_rating,
-            out_q2):  # pragma: no cover - compiled
+            out_q2, full):  # pragma: no cover - compiled
     """Run eqs. 6-15 over all samples; ``state`` = [delta_f, t_last, started] is updated in place.
+
+    ``full`` False: the offsets only (``out_delta``); pass 3 (the corrected ``quat2`` and the angle) is
+    skipped, ``out_angle``, ``out_q2`` are not touched, and ``out_raw``, ``out_rating`` may be scratch of
+    ``_BLOCK`` entries (each block's values, at ``k - lo``).
 
     The per-sample mathematics is the one definition in :mod:`factors.hinge` and :mod:`imujoint.angles`
     (projections, eq. 8, rating, eq. 9, eqs. 10 and 13/11); the gain ``1 - exp(-dt / tau)`` is recomputed
@@ -109,18 +113,19 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
     g = 0.0
     for lo in range(0, n, _BLOCK):
         hi = min(lo + _BLOCK, n)
+        o = lo if out_raw.shape[0] < n else 0  # scratch: the block's entries at k - lo
         # pass 1 (independent samples): eq. (8) and the rating (eq. 14) into out_raw, out_rating
         for k in range(lo, hi):
             if not (math.isfinite(q1[k, 0]) and math.isfinite(q2[k, 0])):  # dropout
-                out_raw[k] = math.nan
-                out_rating[k] = math.nan
+                out_raw[k - o] = math.nan
+                out_rating[k - o] = math.nan
                 continue
             e10, e11, e20, e21 = hinge_input_row(q1[k], q2[k], j1, j2, 0.0)
-            out_raw[k] = heading_offset_row(e10, e11, e20, e21)
-            out_rating[k] = rating_row(e10, e11, e20, e21)
+            out_raw[k - o] = heading_offset_row(e10, e11, e20, e21)
+            out_rating[k - o] = rating_row(e10, e11, e20, e21)
         # pass 2 (the recursion, eq. 15): out_delta; a dropout holds the estimate
         for k in range(lo, hi):
-            d = out_raw[k]
+            d = out_raw[k - o]
             if not math.isfinite(d):
                 out_delta[k] = delta_f if started else math.nan
                 continue
@@ -137,12 +142,12 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
                     inn = clip
                 elif inn < -clip:
                     inn = -clip
-                delta_f = wrap(delta_f + out_rating[k] * g * inn)
+                delta_f = wrap(delta_f + out_rating[k - o] * g * inn)
             t_last = t[k]
             out_delta[k] = delta_f
         # pass 3 (independent samples): corrected quat2 = Rz(-delta_f) * q2 (eq. 9) and the hinge angle
-        for k in range(lo, hi):
-            if not math.isfinite(out_raw[k]):
+        for k in range(lo, hi if full else lo):
+            if not math.isfinite(out_raw[k - o]):
                 out_angle[k] = math.nan
                 out_q2[k, 0] = math.nan
                 out_q2[k, 1] = math.nan
@@ -216,14 +221,28 @@ class HeadingFilter:
         self._t_prev = None
 
     # --- processing --------------------------------------------------------------
-    def _process(self, t: NDArray[np.float64], q1: NDArray[np.float64], q2: NDArray[np.float64]):
+    def _process(self, t: NDArray[np.float64], q1: NDArray[np.float64], q2: NDArray[np.float64], full: bool = True):
         assert self._axes is not None
         j1, j2 = self._axes
         n = t.shape[0]
-        out = [np.empty(n) for _ in range(4)] + [np.empty((n, 4))]
+        m = n if full else 0
+        w = n if full else min(n, _BLOCK)  # delta_raw, rating: per-block scratch when not returned
+        out = [np.empty(m), np.empty(n), np.empty(w), np.empty(w), np.empty((m, 4))]
         _kernel(t, q1, q2, j1, j2, axis_to_z(j1), axis_to_z(j2), float(self.params.tau), float(self.params.clip),
-                _ANGLE_METHODS[self.params.angle_method], self._state, *out)
+                _ANGLE_METHODS[self.params.angle_method], self._state, *out, full)
         return out
+
+    def offsets(self, t: ArrayLike, quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike,
+                axis2: ArrayLike) -> NDArray[np.float64]:
+        """The filtered heading offset ``delta`` (N,) rad of :meth:`run` alone, from arrays already checked.
+
+        ``t`` (N,) s, ``quat1``, ``quat2`` (N, 4) unit or NaN rows (as a :class:`Recording` holds
+        them), ``axis1``, ``axis2`` (3,). No plausibility checks, no angle or corrected ``quat2``
+        (the start of the smoothers, which have checked their recording already).
+        """
+        self.reset(axis1, axis2)
+        return self._process(np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(quat1, dtype=float),
+                             np.ascontiguousarray(quat2, dtype=float), full=False)[1]
 
     def step(self, t: float, quat1: ArrayLike, quat2: ArrayLike) -> FilterStep:
         """Process one sample at time ``t`` (s) with orientations ``quat1``, ``quat2`` (4,).

@@ -42,14 +42,14 @@ from numpy.typing import ArrayLike, NDArray
 from factors.tilt import TiltParams
 from imujoint import Estimate, Recording
 from imujoint import quat as Q
-from imujoint.angles import correct, hinge_angle_eq13, joint_angle
+from imujoint.angles import hinge_angle_eq13, joint_angle
 from imujoint.checks import check_bool, check_choice, check_range
 from imujoint.plausibility import Finding, report
 from imujoint.recording import InputError
 
 from .axes import MIN_TURNED_SAMPLES, hinge_axes
-from .base import checked_run, require_orientations
-from .graph.relative import solve_relative, solve_relative_gtsam
+from .base import checked_run, require_orientations, with_axes
+from .graph.relative import axes_in_e1, compose, solve_relative, solve_relative_gtsam
 from .heading_smoother import HeadingSmoother
 from .tuning import TILT_MODELS, check_tune, tilt_evidence, tune_tilt
 
@@ -187,21 +187,21 @@ class RelativeSmoother:
         if p.identify_axes:
             for _ in range(p.axis_iterations):
                 first = stage.run(staged)
-                d = first.delta
                 if "tuning" in first.info:  # tuned once, on the given axes; the later runs keep those densities
                     stage = HeadingSmoother(**{**hp, **first.info["tuning"]["values"], "tune": None})
                     stage_tuning = first.info["tuning"]
-                j1, j2, used = hinge_axes(q1, correct(q2, d), a1, a2, p.min_rotation)
+                # the stage's corrected quat2 is correct(q2, delta) (the same q2: only the axes change)
+                j1, j2, used = hinge_axes(q1, first.quat2, a1, a2, p.min_rotation)
                 if not used:
                     report([Finding(code="axis_identification", field="quat2", figure=0.0, threshold=MIN_TURNED_SAMPLES,
                                     severity="warning", message=f"RelativeSmoother: too little joint motion to "
                                     f"identify the axes (fewer than {MIN_TURNED_SAMPLES} samples turn more than "
                                     f"min_rotation={p.min_rotation:g} rad from the mean); the given axes are used")],
                            stacklevel=4)
-                staged = rec.replace(axis1=j1, axis2=j2)
+                staged = with_axes(rec, j1, j2)
         head = stage.run(staged)
-        q2c = correct(q2, head.delta)
-        jE1, jE2 = Q.rotate(q1, j1), Q.rotate(q2c, j2)
+        q2c = head.quat2  # correct(q2, head.delta)
+        jE1, jE2 = axes_in_e1(q1, q2c, j1, j2)
         tp = TiltParams(sigma=p.sigma, tilt_q=p.tilt_q, heading_q=p.heading_q, prior_std=p.prior_std)
         tuning: dict[str, Any] | None = None
         model = p.model
@@ -216,7 +216,7 @@ class RelativeSmoother:
             eps = smooth_relative_rotation(rec.t, jE1, jE2, sigma=p.sigma, tilt_q=p.tilt_q, heading_q=p.heading_q,
                                            prior_std=p.prior_std, solver=p.solver)
         C = Q.from_rotvec(eps)
-        q2f = Q.mul(C, q2c)
+        q2f = compose(C, q2c)
         delta = Q.wrap_to_pi(head.delta - hinge_angle_eq13(C))  # C's twist about the vertical
         angle = joint_angle(q1, q2f, a1, a2, method=stage.params.angle_method)
         tilt = float(np.degrees(np.sqrt(np.mean(np.sum(eps[:, :2] ** 2, axis=1))))) if rec.n else math.nan

@@ -28,11 +28,13 @@ import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from . import quat as Q
 from .recording import InputError, Recording
+from .scalar import qmul, rotate
 
 __all__ = [
     "Finding",
@@ -124,10 +126,18 @@ def _pairs(n: int, cap: int = MAX_SAMPLES) -> NDArray[np.intp]:
 
 
 def _finite_rows(*arrays: Array) -> NDArray[np.bool_]:
-    ok = np.ones(arrays[0].shape[0], dtype=bool)
-    for a in arrays:
-        ok &= np.isfinite(a).all(axis=1)
+    """Rows finite in every array. A :class:`Recording`'s rows are all finite or all NaN (it rejects
+    anything else), and so are rows computed from them row by row: the first column decides."""
+    ok = np.isfinite(arrays[0][:, 0])
+    for a in arrays[1:]:
+        ok &= np.isfinite(a[:, 0])
     return ok
+
+
+def _row_norms(a: Array) -> Array:
+    """Euclidean norm of each row of ``a`` (N, k) (as ``np.linalg.norm(a, axis=1)``, without its slow
+    reduction over a short axis)."""
+    return np.sqrt(np.einsum("ij,ij->i", a, a))
 
 
 # --- time ------------------------------------------------------------------------
@@ -225,22 +235,48 @@ _ORDERS = {
 }
 
 
-def _rate_agreement(t: Array, q: Array, gyr: Array) -> tuple[float, int]:
-    """Weighted mean cosine between the rate implied by ``q`` and ``gyr``, and the pairs used."""
+def _pair_motion(t: Array, q: Array, gyr: Array) -> tuple[Array, Array, Array, Array, Array]:
+    """Over at most MAX_SAMPLES spread sample pairs with finite data: the sensor-frame rotation vector of
+    each interval ``to_rotvec(q_k^-1 q_k+1)`` (P, 3) and its angle (P,), the mean gyroscope rate (P, 3)
+    and its norm (P,), the interval (P,) s. Shared by the rate agreement and the rate scale."""
     k = _pairs(t.size)
-    q0, q1 = q[k], q[k + 1]
-    g = 0.5 * (gyr[k] + gyr[k + 1])
-    ok = _finite_rows(q0, q1, g)
-    q0, q1, g, dt = q0[ok], q1[ok], g[ok], (t[k + 1] - t[k])[ok]
-    rv = Q.to_rotvec(Q.mul(Q.conj(q0), q1))  # sensor-frame rotation over the interval
-    ang = np.linalg.norm(rv, axis=1)
-    gn = np.linalg.norm(g, axis=1)
+    dq, g, dt = np.empty((k.size, 4)), np.empty((k.size, 3)), np.empty(k.size)
+    m = _pair_rows(np.ascontiguousarray(t), np.ascontiguousarray(q), np.ascontiguousarray(gyr), k, dq, g, dt)
+    rv = Q.to_rotvec(dq[:m])  # sensor-frame rotation over the interval
+    return rv, _row_norms(rv), g[:m], _row_norms(g[:m]), dt[:m]
+
+
+@numba.njit(cache=True)
+def _pair_rows(t, q, gyr, k, dq, g, dt):  # pragma: no cover - compiled
+    """For the pairs ``k_i, k_i + 1`` with finite data (in order): ``q_k^-1 q_k+1`` into ``dq``, the mean
+    gyroscope rate into ``g``, the interval into ``dt``. Returns their number."""
+    m = 0
+    for i in range(k.size):
+        a, b = k[i], k[i] + 1
+        g0 = 0.5 * (gyr[a, 0] + gyr[b, 0])
+        if not (math.isfinite(q[a, 0]) and math.isfinite(q[b, 0]) and math.isfinite(g0)):
+            continue  # rows are all finite or all NaN (a Recording's rule)
+        dq[m, 0], dq[m, 1], dq[m, 2], dq[m, 3] = qmul(q[a, 0], -q[a, 1], -q[a, 2], -q[a, 3],
+                                                      q[b, 0], q[b, 1], q[b, 2], q[b, 3])
+        g[m, 0] = g0
+        g[m, 1] = 0.5 * (gyr[a, 1] + gyr[b, 1])
+        g[m, 2] = 0.5 * (gyr[a, 2] + gyr[b, 2])
+        dt[m] = t[b] - t[a]
+        m += 1
+    return m
+
+
+def _rate_agreement(t: Array, q: Array, gyr: Array,
+                    motion: tuple[Array, Array, Array, Array, Array] | None = None) -> tuple[float, int]:
+    """Weighted mean cosine between the rate implied by ``q`` and ``gyr``, and the pairs used
+    (``motion``: :func:`_pair_motion` of the same arguments, if computed already)."""
+    rv, ang, g, gn, dt = _pair_motion(t, q, gyr) if motion is None else motion
     use = (gn > MIN_RATE) & (ang < 1.0)  # moving, and the interval's rotation not aliased
     if use.sum() < MIN_EVIDENCE:
         return math.nan, int(use.sum())
     w = rv[use] / dt[use, None]
     num = float(np.sum(np.einsum("ij,ij->i", w, g[use])))
-    den = float(np.sum(np.linalg.norm(w, axis=1) * gn[use]))
+    den = float(np.sum(_row_norms(w) * gn[use]))
     return (num / den if den > 0 else math.nan), int(use.sum())
 
 
@@ -258,7 +294,7 @@ def _gravity_agreement(q: Array, acc: Array) -> tuple[float, int]:
     return float(np.sum(up) / np.sum(n[use])), int(use.sum())
 
 
-def quaternion_order_findings(rec: Recording) -> list[Finding]:
+def quaternion_order_findings(rec: Recording, *, _motion: dict | None = None) -> list[Finding]:
     """Quaternions stored in another order or convention than (w, x, y, z), sensor -> earth.
 
     For each sensor with ``quat`` and a gyroscope or an accelerometer, two figures,
@@ -294,7 +330,9 @@ def quaternion_order_findings(rec: Recording) -> list[Finding]:
         tests = []
         gyr, acc = getattr(rec, f"gyr{i}"), getattr(rec, f"acc{i}")
         if gyr is not None and rec.n > 1:
-            tests.append((f"gyr{i}", "implied angular rate against", lambda qq, g=gyr: _rate_agreement(rec.t, qq, g)))
+            def rate(qq: Array, g: Array = gyr, stored: Array = q, i: str = i) -> tuple[float, int]:
+                return _stored_agreement(rec, i, _motion) if qq is stored else _rate_agreement(rec.t, qq, g)
+            tests.append((f"gyr{i}", "implied angular rate against", rate))
         if acc is not None:
             tests.append((f"acc{i}", "gravity direction against", lambda qq, a=acc: _gravity_agreement(qq, a)))
         given = [(name, what, fn, fn(q)[0]) for name, what, fn in tests]
@@ -335,18 +373,16 @@ GYR_MAX = math.radians(2000.0)
 SCALE_TOL = 2.0
 
 
-def _rate_scale(t: Array, q: Array, gyr: Array) -> tuple[float, int]:
-    """Least-squares scale ``s`` of ``gyr ~ s * (rate implied by q)``, and the pairs used."""
-    k = _pairs(t.size)
-    q0, q1, g = q[k], q[k + 1], 0.5 * (gyr[k] + gyr[k + 1])
-    ok = _finite_rows(q0, q1, g)
-    rv = Q.to_rotvec(Q.mul(Q.conj(q0[ok]), q1[ok]))
-    ang = np.linalg.norm(rv, axis=1)
+def _rate_scale(t: Array, q: Array, gyr: Array,
+                motion: tuple[Array, Array, Array, Array, Array] | None = None) -> tuple[float, int]:
+    """Least-squares scale ``s`` of ``gyr ~ s * (rate implied by q)``, and the pairs used
+    (``motion``: :func:`_pair_motion` of the same arguments, if computed already)."""
+    rv, ang, g, _, dt = _pair_motion(t, q, gyr) if motion is None else motion
     use = (ang > 1e-3) & (ang < 1.0)
     if use.sum() < MIN_EVIDENCE:
         return math.nan, int(use.sum())
-    w = rv[use] / (t[k + 1] - t[k])[ok][use, None]
-    return float(np.sum(w * g[ok][use]) / np.sum(w * w)), int(use.sum())
+    w = rv[use] / dt[use, None]
+    return float(np.sum(w * g[use]) / np.sum(w * w)), int(use.sum())
 
 
 def _tilt_scale(t: Array, acc: Array, gyr: Array) -> tuple[float, float, float]:
@@ -380,7 +416,27 @@ def _tilt_scale(t: Array, acc: Array, gyr: Array) -> tuple[float, float, float]:
     return s, evidence, fit
 
 
-def gyroscope_unit_findings(rec: Recording) -> list[Finding]:
+def _stored_motion(rec: Recording, i: str, cache: dict | None) -> tuple[Array, Array, Array, Array, Array]:
+    """:func:`_pair_motion` of sensor ``i``'s stored quaternions and gyroscope, computed once per ``cache``."""
+    if cache is None:
+        return _pair_motion(rec.t, getattr(rec, f"quat{i}"), getattr(rec, f"gyr{i}"))
+    if i not in cache:
+        cache[i] = _pair_motion(rec.t, getattr(rec, f"quat{i}"), getattr(rec, f"gyr{i}"))
+    return cache[i]
+
+
+def _stored_agreement(rec: Recording, i: str, cache: dict | None) -> tuple[float, int]:
+    """:func:`_rate_agreement` of sensor ``i``'s stored quaternions and gyroscope, computed once per ``cache``."""
+    if cache is None:
+        return _rate_agreement(rec.t, getattr(rec, f"quat{i}"), getattr(rec, f"gyr{i}"))
+    key = ("agreement", i)
+    if key not in cache:
+        cache[key] = _rate_agreement(rec.t, getattr(rec, f"quat{i}"), getattr(rec, f"gyr{i}"),
+                                     _stored_motion(rec, i, cache))
+    return cache[key]
+
+
+def gyroscope_unit_findings(rec: Recording, *, _motion: dict | None = None) -> list[Finding]:
     """A gyroscope in deg/s (expected rad/s), by its scale against independent evidence.
 
     In order of preference, for each sensor with ``gyr``:
@@ -403,14 +459,15 @@ def gyroscope_unit_findings(rec: Recording) -> list[Finding]:
     """
     out: list[Finding] = []
     deg = 180.0 / math.pi
+    _motion = {} if _motion is None else _motion
     for i in ("1", "2"):
         gyr = getattr(rec, f"gyr{i}")
         if gyr is None or rec.n < 2:
             continue
         q, acc = getattr(rec, f"quat{i}"), getattr(rec, f"acc{i}")
         s, basis = math.nan, ""
-        if q is not None and not (_rate_agreement(rec.t, q, gyr)[0] < DISAGREE):
-            s, _ = _rate_scale(rec.t, q, gyr)
+        if q is not None and not (_stored_agreement(rec, i, _motion)[0] < DISAGREE):
+            s, _ = _rate_scale(rec.t, q, gyr, _stored_motion(rec, i, _motion))
             basis = f"the angular rate of quat{i}"
         coarse = False
         if not np.isfinite(s) and acc is not None:
@@ -550,11 +607,13 @@ def repeated_sensor_findings(rec: Recording) -> list[Finding]:
         ok = _finite_rows(a, b)
         if ok.sum() < 2:
             continue
-        a, b = a[ok], b[ok]
-        same = np.all(a == b, axis=1)
-        frac = float(same.mean())
-        varies = bool(np.any(a[same] != a[same][:1]))
-        if frac > REPEATED_MAX and varies:
+        if not ok.all():
+            a, b = a[ok], b[ok]
+        same = a[:, 0] == b[:, 0]  # rows equal in every column (column by column: numpy's row reduction is slow)
+        for c in range(1, a.shape[1]):
+            same &= a[:, c] == b[:, c]
+        frac = float(np.count_nonzero(same)) / same.size
+        if frac > REPEATED_MAX and bool(np.any(a[same] != a[same][:1])):  # ... and the signal varies
             out.append(Finding(
                 code="repeated", field=f"{f}2", figure=frac, threshold=REPEATED_MAX,
                 severity="warning" if f == "quat" else "error",
@@ -588,8 +647,9 @@ def check_plausibility(rec: Recording, *, emit: bool = True) -> list[Finding]:
         raise InputError(f"check_plausibility: expected an imujoint.Recording, got {type(rec).__name__}")
     findings = [*time_findings(rec.t)]
     if not any(f.code == "t_unit" and f.severity == "error" for f in findings):
-        findings += quaternion_order_findings(rec)
-        findings += gyroscope_unit_findings(rec)
+        motion: dict = {}  # the pair rotations of each sensor, shared by the two detectors
+        findings += quaternion_order_findings(rec, _motion=motion)
+        findings += gyroscope_unit_findings(rec, _motion=motion)
     findings += accelerometer_unit_findings(rec)
     findings += magnetometer_unit_findings(rec)
     findings += repeated_sensor_findings(rec)
@@ -618,6 +678,30 @@ VERTICAL_DEG = 5.0
 STILL_DEG = 2.0
 #: Gyroscope rate (rad/s) below which a sensor without orientations counts as still (99th percentile).
 STILL_RATE = 0.05
+
+
+@numba.njit(cache=True)
+def _pose_rows(q1, q2, k, j1, j2, axes, dq, r):  # pragma: no cover - compiled
+    """Over the samples ``k`` where both orientations are finite (in order): each sensor's rotation from its
+    first such sample, ``q_first^-1 q``, into ``dq[0]``, ``dq[1]``, and (``axes``) the rating
+    ``min(|(q1 j1)_xy|, |(q2 j2)_xy|)`` into ``r``. Returns their number."""
+    m = 0
+    f1 = f2 = -1
+    for i in range(k.size):
+        c = k[i]
+        if not (math.isfinite(q1[c, 0]) and math.isfinite(q2[c, 0])):
+            continue  # rows are all finite or all NaN (a Recording's rule)
+        if f1 < 0:
+            f1, f2 = c, c
+        for s, q, f in ((0, q1, f1), (1, q2, f2)):
+            dq[s, m, 0], dq[s, m, 1], dq[s, m, 2], dq[s, m, 3] = qmul(q[f, 0], -q[f, 1], -q[f, 2], -q[f, 3],
+                                                                      q[c, 0], q[c, 1], q[c, 2], q[c, 3])
+        if axes:
+            a0, a1, _ = rotate(q1[c, 0], q1[c, 1], q1[c, 2], q1[c, 3], j1[0], j1[1], j1[2])
+            b0, b1, _ = rotate(q2[c, 0], q2[c, 1], q2[c, 2], q2[c, 3], j2[0], j2[1], j2[2])
+            r[m] = min(math.hypot(a0, a1), math.hypot(b0, b1))
+        m += 1
+    return m
 
 
 def observability(rec: Recording) -> dict[str, object]:
@@ -656,14 +740,14 @@ def observability(rec: Recording) -> dict[str, object]:
     msgs: list[str] = []
     r = None
     if rec.quat1 is not None and rec.quat2 is not None:
-        q1, q2 = rec.quat1[k], rec.quat2[k]
-        ok = _finite_rows(q1, q2)
-        q1, q2 = q1[ok], q2[ok]
-        if q1.shape[0]:
-            if rec.axis1 is not None and rec.axis2 is not None:
-                a, b = Q.rotate(q1, rec.axis1), Q.rotate(q2, rec.axis2)
-                r = np.minimum(np.hypot(a[:, 0], a[:, 1]), np.hypot(b[:, 0], b[:, 1]))
-            motion = max(float(np.max(Q.angle(Q.mul(Q.conj(q[:1]), q)))) for q in (q1, q2))
+        axes = rec.axis1 is not None and rec.axis2 is not None
+        dq, rr = np.empty((2, k.size, 4)), np.empty(k.size)
+        m = _pose_rows(np.ascontiguousarray(rec.quat1), np.ascontiguousarray(rec.quat2), k,
+                       rec.axis1 if axes else np.zeros(3), rec.axis2 if axes else np.zeros(3), axes, dq, rr)
+        if m:
+            if axes:
+                r = rr[:m]
+            motion = float(np.max(Q.angle(dq[:, :m])))
             out["motion_deg"] = math.degrees(motion)
             out["moving"] = bool(math.degrees(motion) >= STILL_DEG)
             if not out["moving"]:

@@ -30,7 +30,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["block_solve", "block_marginals", "chol_inverse"]
+__all__ = ["block_solve", "block_marginals", "chol_inverse", "chain_solve", "chain_variances"]
 
 
 @numba.njit(cache=True)
@@ -112,6 +112,31 @@ def block_solve(D, Ho, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - 
     logdet : float
         ``log det`` of the (damped) matrix: the sum over the Schur blocks (NaN unless ``bad == -1``).
     """
+    n, d = gx.shape
+    m = gp.shape[0]
+    if m == 0 and d <= 3:
+        return chain_solve(D, Ho, gx, damping, min_diag, np.zeros((n, d, d)), np.zeros((n, d)))
+    return _arrowhead_solve(D, Ho, Bd, C, gx, gp, damping, min_diag)
+
+
+@numba.njit(cache=True)
+def chain_solve(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover - compiled
+    """:func:`block_solve` of a chain of states of dimension ``d <= 3`` without global variables (``m = 0``),
+    into the caller's ``Sinv`` (n, d, d) and ``dx`` (n, d) (workspaces reused across iterations).
+
+    Returns what :func:`block_solve` returns (``dx`` and ``Sinv`` are the arrays given).
+    """
+    d = gx.shape[1]
+    if d == 3:
+        return _chain_solve_d3(D, Ho, gx, damping, min_diag, Sinv, dx)
+    if d == 2:
+        return _chain_solve_d2(D, Ho, gx, damping, min_diag, Sinv, dx)
+    return _chain_solve_d1(D, Ho, gx, damping, min_diag, Sinv, dx)
+
+
+@numba.njit(cache=True)
+def _arrowhead_solve(D, Ho, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - compiled
+    """:func:`block_solve` for any ``d`` and ``m`` (loops over the block entries)."""
     n, d = gx.shape
     m = gp.shape[0]
     ncol = 1 + m
@@ -220,6 +245,232 @@ def block_solve(D, Ho, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - 
     return dx, dp, Sinv, W, Spinv, -1, logdet
 
 
+@numba.njit(cache=True, inline="always")
+def _log_det_add(f, prod, logdet):  # pragma: no cover - compiled
+    """Add ``log f`` (``f > 0``, a Schur block's determinant) to ``logdet`` through the running product
+    ``prod`` (kept within 1e-100 .. 1e100, one logarithm per ~100 blocks); returns ``(prod, logdet)``."""
+    if 1e-100 < f < 1e100:
+        prod *= f
+        if not (1e-100 < prod < 1e100):
+            logdet += np.log(prod)
+            prod = 1.0
+        return prod, logdet
+    return prod, logdet + np.log(f)
+
+
+@numba.njit(cache=True)
+def _chain_solve_d2(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover - compiled
+    """:func:`block_solve` of a chain of 2-D states without global variables, the block entries as scalars.
+
+    The elimination of :func:`_arrowhead_solve` in the same order, with each 2 x 2 Schur block
+    inverted by its adjugate (one division, no square root: the recursion is sequential, so its
+    latency is the cost) and ``logdet`` from the logarithm of a running product of the blocks'
+    determinants (kept within 1e-100 .. 1e100) instead of one per block. Equal to
+    :func:`_arrowhead_solve` to rounding (tests/test_graph_core.py); the same blocks are refused
+    as not positive definite.
+    """
+    n = gx.shape[0]
+    Z = dx  # the forward sweep's right-hand sides, overwritten by the step in the backward sweep
+    logdet = 0.0
+    prod = 1.0
+    i00 = i01 = i11 = 0.0  # Sinv_{k-1}
+    z0p = z1p = 0.0  # Z_{k-1}
+    for k in range(n):
+        s00, s10, s11 = D[k, 0, 0], D[k, 1, 0], D[k, 1, 1]  # the lower triangle, as chol_inverse reads it
+        if damping > 0.0:
+            s00 += damping * max(D[k, 0, 0], min_diag)
+            s11 += damping * max(D[k, 1, 1], min_diag)
+        z0, z1 = gx[k, 0], gx[k, 1]
+        if k > 0:
+            o00, o01, o10, o11 = Ho[k - 1, 0, 0], Ho[k - 1, 0, 1], Ho[k - 1, 1, 0], Ho[k - 1, 1, 1]
+            m00 = o00 * i00 + o01 * i01
+            m01 = o00 * i01 + o01 * i11
+            m10 = o10 * i00 + o11 * i01
+            m11 = o10 * i01 + o11 * i11
+            s00 -= m00 * o00 + m01 * o01
+            z0 -= m00 * z0p + m01 * z1p
+            s10 -= m10 * o00 + m11 * o01
+            s11 -= m10 * o10 + m11 * o11
+            z1 -= m10 * z0p + m11 * z1p
+        # the inverse of [[s00, s10], [s10, s11]] (the lower triangle, as chol_inverse reads it) by its
+        # adjugate; positive definite as chol_inverse decides it: both Cholesky pivots s00 and det / s00
+        # above 1e-13 times the largest diagonal entry
+        eps = max(abs(s00), abs(s11))
+        eps = 1e-13 * eps if eps > 0.0 else 1e-300
+        det = s00 * s11 - s10 * s10
+        if not (s00 > eps and det > eps * s00):
+            return dx, np.zeros(0), Sinv, np.zeros((n, 2, 0)), np.zeros((0, 0)), k, np.nan
+        prod, logdet = _log_det_add(det, prod, logdet)
+        rdet = 1.0 / det
+        i00 = s11 * rdet
+        i01 = -s10 * rdet
+        i11 = s00 * rdet
+        Sinv[k, 0, 0], Sinv[k, 0, 1], Sinv[k, 1, 0], Sinv[k, 1, 1] = i00, i01, i01, i11
+        Z[k, 0], Z[k, 1] = z0, z1
+        z0p, z1p = z0, z1
+    y0 = y1 = 0.0
+    for k in range(n - 1, -1, -1):
+        r0, r1 = Z[k, 0], Z[k, 1]
+        if k < n - 1:
+            r0 = (r0 - Ho[k, 0, 0] * y0) - Ho[k, 1, 0] * y1
+            r1 = (r1 - Ho[k, 0, 1] * y0) - Ho[k, 1, 1] * y1
+        y0 = Sinv[k, 0, 0] * r0 + Sinv[k, 0, 1] * r1
+        y1 = Sinv[k, 1, 0] * r0 + Sinv[k, 1, 1] * r1
+        dx[k, 0], dx[k, 1] = -y0, -y1
+    return dx, np.zeros(0), Sinv, np.zeros((n, 2, 0)), np.zeros((0, 0)), -1, logdet + np.log(prod)
+
+
+@numba.njit(cache=True)
+def _chain_solve_d3(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover - compiled
+    """:func:`block_solve` of a chain of 3-D states without global variables: the operations of
+    :func:`_arrowhead_solve` and :func:`chol_inverse` in the same order on fixed-size blocks (the same
+    numbers to the last bit), ``logdet`` from a running product of the blocks' determinants (kept within
+    1e-100 .. 1e100, equal to rounding)."""
+    n = gx.shape[0]
+    Z = dx  # the forward sweep's right-hand sides, overwritten by the step in the backward sweep
+    S = np.empty((3, 3))
+    M = np.empty((3, 3))
+    L = np.empty((3, 3))
+    V = np.empty((3, 3))
+    logdet = 0.0
+    prod = 1.0
+    for k in range(n):
+        for a in range(3):
+            for b in range(3):
+                S[a, b] = D[k, a, b]
+            if damping > 0.0:
+                S[a, a] += damping * max(D[k, a, a], min_diag)
+            Z[k, a] = gx[k, a]
+        if k > 0:
+            for a in range(3):
+                for b in range(3):
+                    s = 0.0
+                    for c in range(3):
+                        s += Ho[k - 1, a, c] * Sinv[k - 1, c, b]
+                    M[a, b] = s
+            for a in range(3):
+                for b in range(3):
+                    s = 0.0
+                    for c in range(3):
+                        s += M[a, c] * Ho[k - 1, b, c]
+                    S[a, b] -= s
+                s = 0.0
+                for c in range(3):
+                    s += M[a, c] * Z[k - 1, c]
+                Z[k, a] -= s
+        eps = max(abs(S[0, 0]), abs(S[1, 1]), abs(S[2, 2]))
+        eps = 1e-13 * eps if eps > 0.0 else 1e-300
+        ok = True
+        for j in range(3):
+            s = S[j, j]
+            for c in range(j):
+                s -= L[j, c] * L[j, c]
+            if not (s > eps):
+                ok = False
+                break
+            L[j, j] = np.sqrt(s)
+            for i in range(j + 1, 3):
+                s = S[i, j]
+                for c in range(j):
+                    s -= L[i, c] * L[j, c]
+                L[i, j] = s / L[j, j]
+        if not ok:
+            return dx, np.zeros(0), Sinv, np.zeros((n, 3, 0)), np.zeros((0, 0)), k, np.nan
+        f = L[0, 0] * L[1, 1] * L[2, 2]
+        prod, logdet = _log_det_add(f * f, prod, logdet)
+        for j in range(3):
+            V[j, j] = 1.0 / L[j, j]
+            for i in range(j + 1, 3):
+                s = 0.0
+                for c in range(j, i):
+                    s -= L[i, c] * V[c, j]
+                V[i, j] = s / L[i, i]
+        for i in range(3):
+            for j in range(i + 1):
+                s = 0.0
+                for c in range(i, 3):
+                    s += V[c, i] * V[c, j]
+                Sinv[k, i, j] = s
+                Sinv[k, j, i] = s
+    y0 = y1 = y2 = 0.0
+    for k in range(n - 1, -1, -1):
+        r0, r1, r2 = Z[k, 0], Z[k, 1], Z[k, 2]
+        if k < n - 1:
+            r0 = ((r0 - Ho[k, 0, 0] * y0) - Ho[k, 1, 0] * y1) - Ho[k, 2, 0] * y2
+            r1 = ((r1 - Ho[k, 0, 1] * y0) - Ho[k, 1, 1] * y1) - Ho[k, 2, 1] * y2
+            r2 = ((r2 - Ho[k, 0, 2] * y0) - Ho[k, 1, 2] * y1) - Ho[k, 2, 2] * y2
+        y0 = Sinv[k, 0, 0] * r0 + Sinv[k, 0, 1] * r1 + Sinv[k, 0, 2] * r2
+        y1 = Sinv[k, 1, 0] * r0 + Sinv[k, 1, 1] * r1 + Sinv[k, 1, 2] * r2
+        y2 = Sinv[k, 2, 0] * r0 + Sinv[k, 2, 1] * r1 + Sinv[k, 2, 2] * r2
+        dx[k, 0], dx[k, 1], dx[k, 2] = -y0, -y1, -y2
+    return dx, np.zeros(0), Sinv, np.zeros((n, 3, 0)), np.zeros((0, 0)), -1, logdet + np.log(prod)
+
+
+@numba.njit(cache=True)
+def _chain_solve_d1(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover - compiled
+    """:func:`block_solve` of a chain of scalar states without global variables (as :func:`_chain_solve_d2`)."""
+    n = gx.shape[0]
+    Z = dx[:, 0]  # the forward sweep's right-hand sides, overwritten by the step in the backward sweep
+    logdet = 0.0
+    prod = 1.0
+    ip = zp = 0.0
+    for k in range(n):
+        s = D[k, 0, 0]
+        if damping > 0.0:
+            s += damping * max(D[k, 0, 0], min_diag)
+        z = gx[k, 0]
+        if k > 0:
+            o = Ho[k - 1, 0, 0]
+            mm = o * ip
+            s -= mm * o
+            z -= mm * zp
+        eps = abs(s)
+        eps = 1e-13 * eps if eps > 0.0 else 1e-300
+        if not (s > eps):
+            return dx, np.zeros(0), Sinv, np.zeros((n, 1, 0)), np.zeros((0, 0)), k, np.nan
+        piv = np.sqrt(s)
+        prod, logdet = _log_det_add(s, prod, logdet)
+        v = 1.0 / piv
+        ip = v * v
+        Sinv[k, 0, 0] = ip
+        Z[k] = z
+        zp = z
+    y = 0.0
+    for k in range(n - 1, -1, -1):
+        r = Z[k]
+        if k < n - 1:
+            r = r - Ho[k, 0, 0] * y
+        y = Sinv[k, 0, 0] * r
+        dx[k, 0] = -y
+    return dx, np.zeros(0), Sinv, np.zeros((n, 1, 0)), np.zeros((0, 0)), -1, logdet + np.log(prod)
+
+
+@numba.njit(cache=True, inline="always")
+def _covariance_step(Sk, Ok, Pn, G, GP, P):  # pragma: no cover - compiled
+    """One step of the backward covariance recursion of a chain: ``G = S_k^-1 O_k^T`` (into ``G``),
+    ``GP = G P_{k+1}`` (into ``GP``; ``cov(x_{k+1}, x_k) = -GP^T``) and ``P_k = S_k^-1 + GP G^T`` into ``P``
+    (``Sk`` = Sinv_k, ``Ok`` = O_k, ``Pn`` = P_{k+1}, (d, d) each; ``P`` may be ``Pn`` itself)."""
+    d = Sk.shape[0]
+    for a in range(d):
+        for b in range(d):
+            s = 0.0
+            for c in range(d):
+                s += Sk[a, c] * Ok[b, c]
+            G[a, b] = s
+    for a in range(d):
+        for b in range(d):
+            s = 0.0
+            for c in range(d):
+                s += G[a, c] * Pn[c, b]
+            GP[a, b] = s
+    for a in range(d):
+        for b in range(d):
+            s = Sk[a, b]
+            for c in range(d):
+                s += GP[a, c] * G[b, c]
+            P[a, b] = s
+
+
 @numba.njit(cache=True)
 def block_marginals(Sinv, Ho, W, Spinv):  # pragma: no cover - compiled
     """Exact blocks of ``H^-1`` from the factorisation of :func:`block_solve` (undamped).
@@ -239,25 +490,9 @@ def block_marginals(Sinv, Ho, W, Spinv):  # pragma: no cover - compiled
             for b in range(d):
                 cov_x[n - 1, a, b] = Sinv[n - 1, a, b]
     for k in range(n - 2, -1, -1):
-        # G_k = Sinv_k O_k^T ; P_k = Sinv_k + G_k P_{k+1} G_k^T ; cov(x_{k+1}, x_k) = -P_{k+1} G_k^T
+        _covariance_step(Sinv[k], Ho[k], cov_x[k + 1], G, GP, cov_x[k])
         for a in range(d):
             for b in range(d):
-                s = 0.0
-                for c in range(d):
-                    s += Sinv[k, a, c] * Ho[k, b, c]
-                G[a, b] = s
-        for a in range(d):
-            for b in range(d):
-                s = 0.0
-                for c in range(d):
-                    s += G[a, c] * cov_x[k + 1, c, b]
-                GP[a, b] = s
-        for a in range(d):
-            for b in range(d):
-                s = Sinv[k, a, b]
-                for c in range(d):
-                    s += GP[a, c] * G[b, c]
-                cov_x[k, a, b] = s
                 cov_next[k, b, a] = -GP[a, b]
     if m > 0:
         # border: cov_x += W Spinv W^T, cov_next += W_{k+1} Spinv W_k^T, cov_xp = -W Spinv
@@ -281,6 +516,28 @@ def block_marginals(Sinv, Ho, W, Spinv):  # pragma: no cover - compiled
                             s -= cov_xp[k + 1, a, c] * W[k, b, c]
                         cov_next[k, a, b] += s
     return cov_x, cov_next, cov_xp, Spinv.copy()
+
+
+@numba.njit(cache=True)
+def chain_variances(Sinv, Ho, out):  # pragma: no cover - compiled
+    """The diagonal of each block ``cov(x_k)`` of ``H^-1`` into ``out`` (n, d), for a chain without global
+    variables (``m = 0``) factorised by :func:`block_solve`: the recursion of :func:`block_marginals`
+    with its sums in the same order (the same numbers to the last bit), keeping only the current block."""
+    n, d, _ = Sinv.shape
+    P = np.empty((d, d))
+    G = np.empty((d, d))
+    GP = np.empty((d, d))
+    if n == 0:
+        return out
+    for a in range(d):
+        for b in range(d):
+            P[a, b] = Sinv[n - 1, a, b]
+        out[n - 1, a] = P[a, a]
+    for k in range(n - 2, -1, -1):
+        _covariance_step(Sinv[k], Ho[k], P, G, GP, P)
+        for a in range(d):
+            out[k, a] = P[a, a]
+    return out
 
 
 @numba.njit(cache=True)

@@ -22,17 +22,18 @@ from factors.hinge import ROBUST_LOSSES, HingeParams, hinge_params, hinge_whiten
 from factors.odometry import odometry_path
 from factors.rows import ChainRows, alloc_rows
 from imujoint import Recording
-from imujoint.angles import ANGLE_METHODS, correct, heading_offset_row
+from imujoint.angles import ANGLE_METHODS, angle_row, axis_to_z, correct, correct_row, heading_offset_row, relative_row
 from imujoint.checks import check_choice, check_range
 
 from ..base import require_orientations
 from ..heading_filter import HeadingFilter
 from .chain import ChainProblem
+from .normal_equations import AlternatingNormalEquations, NormalEquations
 from .optimize import optimize
 
 __all__ = ["HeadingGraphParams", "GraphSpec", "interval_q_delta", "chain_rows", "alloc_heading_rows",
-           "HeadingProblem", "solve_heading", "SIGMA_DEFAULT", "uses_odometry", "graph_inputs", "initial_delta",
-           "raw_delta_first"]
+           "HeadingProblem", "heading_normal_equations", "solve_heading", "SIGMA_DEFAULT", "uses_odometry",
+           "graph_inputs", "initial_delta", "raw_delta_first", "heading_outputs"]
 
 Array = NDArray[np.float64]
 _ODOMETRY = ("auto", "on", "off")
@@ -236,21 +237,84 @@ def graph_inputs(rec: Recording, params: HeadingGraphParams, who: str,
     return h1, h2, U, q2e, gaps
 
 
-def initial_delta(rec: Recording, raw_first: float) -> Array:
+def initial_delta(rec: Recording, raw_first: float, quat2: Array | None = None) -> Array:
     """Unwrapped initial ``delta`` (N,) rad: the paper's filter, gaps filled, unwrapped.
 
     Samples before the filter's first update take its first value; a recording
-    without any valid sample gets ``raw_first`` (0 if NaN).
+    without any valid sample gets ``raw_first`` (0 if NaN). ``quat2`` (N, 4), optional:
+    sensor 2's orientations to filter in place of ``rec.quat2`` (e.g. in the odometry frame,
+    :func:`graph_inputs`), unit or NaN rows.
     """
-    d = np.array(HeadingFilter().run(rec).delta, dtype=float)
-    ok = np.isfinite(d)
-    if not ok.any():
+    q2 = rec.quat2 if quat2 is None else quat2
+    d = HeadingFilter().offsets(rec.t, rec.quat1, q2, rec.axis1, rec.axis2)
+    if not _fill_unwrap(d):
         return np.full(rec.n, 0.0 if not math.isfinite(raw_first) else raw_first)
-    first = int(np.flatnonzero(ok)[0])
-    d[:first] = d[first]
-    idx = np.maximum.accumulate(np.where(np.isfinite(d), np.arange(d.size), 0))
-    d = d[idx]
-    return np.unwrap(d)
+    return d
+
+
+@numba.njit(cache=True)
+def _fill_unwrap(d):  # pragma: no cover - compiled
+    """In place: non-finite entries of ``d`` (N,) rad take the previous finite value (leading ones the first),
+    then ``np.unwrap`` (period 2 pi, the same operations: numpy's ``mod`` and its sequential ``cumsum``).
+    Returns False (``d`` untouched) if no entry is finite."""
+    n = d.shape[0]
+    first = -1
+    for i in range(n):
+        if math.isfinite(d[i]):
+            first = i
+            break
+    if first < 0:
+        return False
+    last = d[first]
+    for i in range(n):
+        if math.isfinite(d[i]):
+            last = d[i]
+        else:
+            d[i] = last
+    prev = d[0]
+    acc = 0.0
+    for i in range(1, n):
+        p = d[i]
+        dd = p - prev
+        prev = p
+        if not abs(dd) < math.pi:
+            ddmod = (dd + math.pi) % (2.0 * math.pi) - math.pi  # Python's float mod, as numpy's
+            if ddmod == -math.pi and dd > 0.0:
+                ddmod = math.pi
+            acc += ddmod - dd
+        d[i] = p + acc
+    return True
+
+
+def heading_outputs(q1: Array, q2: Array, axis1: Array, axis2: Array, delta: Array, h1: Array, h2: Array,
+                    sigma: float, angle_method: str) -> tuple[Array, Array, Array]:
+    """The outputs of a heading estimate in one compiled pass: the hinge angle (N,) rad
+    (:func:`imujoint.angles.joint_angle`), sensor 2 in E1 ``Rz(-delta) q2`` (N, 4)
+    (:func:`imujoint.angles.correct`) and the per-sample hinge information ``|h1||h2| / sigma^2``
+    (N,) 1/rad^2, 0 where a projection is missing; the same row functions, the same numbers."""
+    n = np.shape(delta)[0]
+    angle, q2c, info = np.empty(n), np.empty((n, 4)), np.empty(n)
+    _outputs(np.ascontiguousarray(q1, dtype=float), np.ascontiguousarray(q2, dtype=float), axis_to_z(axis1),
+             axis_to_z(axis2), np.ascontiguousarray(delta, dtype=float), ANGLE_METHODS.index(angle_method),
+             np.ascontiguousarray(h1, dtype=float), np.ascontiguousarray(h2, dtype=float), float(sigma) ** 2,
+             angle, q2c, info)
+    return angle, q2c, info
+
+
+@numba.njit(cache=True)
+def _outputs(q1, q2, r1, r2, delta, method, h1, h2, s2, angle, q2c, info):  # pragma: no cover - compiled
+    big = np.finfo(np.float64).max
+    for i in range(delta.shape[0]):
+        b0, b1, b2, b3 = correct_row(q2[i], delta[i])  # joint_angle_row's steps, keeping the corrected quat2
+        q2c[i, 0], q2c[i, 1], q2c[i, 2], q2c[i, 3] = b0, b1, b2, b3
+        w, x, y, z = relative_row(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], b0, b1, b2, b3, r1, r2)
+        angle[i] = angle_row(w, x, y, z, method)
+        v = math.hypot(h1[i, 0], h1[i, 1]) * math.hypot(h2[i, 0], h2[i, 1])
+        if math.isnan(v):  # np.nan_to_num
+            v = 0.0
+        elif v == math.inf:
+            v = big
+        info[i] = v / s2
 
 
 def raw_delta_first(h1: Array, h2: Array) -> float:
@@ -318,6 +382,116 @@ def chain_rows(x, n, t, h1, h2, qd, hp, dp, prior_mean, prior_R, rows):  # pragm
     return cost
 
 
+@numba.njit(cache=True)
+def heading_normal_equations(x, n, t, h1, h2, qdelta, hp, dp, prior_mean, prior_R, Hd, Ho, gx):  # pragma: no cover
+    """The factors of :func:`chain_rows` at ``x[:n]`` accumulated straight into the normal equations, one pass.
+
+    Sets ``Hd`` (n, d, d), ``Ho`` (n-1, d, d) to ``sum w J^T J`` and ``gx`` (n, d) to ``sum w J^T r``
+    (the arrays of :class:`~estimators.graph.normal_equations.NormalEquations`, overwritten), from the
+    same row kernels (:func:`factors.hinge.hinge_whitened`, :func:`factors.drift.whitening_row`)
+    and with every entry's terms added in the order of :func:`chain_rows` followed by
+    :func:`~estimators.graph.blocks.accumulate` of its hinge, drift and prior batches, so the
+    arrays are the same to the last bit (tests/test_graph_factors.py) without the rows' arrays.
+    Returns ``(cost, quadratic_cost)``: the robust cost (as :func:`chain_rows`, equal to
+    rounding) and ``0.5 sum w |r|^2`` (:attr:`NormalEquations.quadratic_cost`).
+    """
+    d = dp.dim
+    if d != 1 and d != 2:
+        raise ValueError("heading_normal_equations: expected states of dimension 1 or 2")
+    ch = 0.0  # sum of the hinge losses
+    cd = 0.0  # sum of the drift and prior squares
+    qh = 0.0  # 0.5 sum w |r|^2 of each batch, as accumulate sums them
+    qd = 0.0
+    A0 = np.zeros((2, 2))
+    A1 = np.zeros((2, 2))
+    e = np.zeros(2)
+    dt_prev = q_prev = math.nan
+    p00 = p01 = p10 = p11 = c00 = c01 = c10 = c11 = 0.0  # A0, A1 of the current interval
+    for i in range(n):
+        for a in range(d):  # row i starts from zero here (no separate clearing pass over the arrays)
+            gx[i, a] = 0.0
+            for b in range(d):
+                Hd[i, a, b] = 0.0
+                if i + 1 < n:
+                    Ho[i, a, b] = 0.0
+        a0, a1, b0, b1 = h1[i, 0], h1[i, 1], h2[i, 0], h2[i, 1]
+        if math.isfinite(a0) and math.isfinite(a1) and math.isfinite(b0) and math.isfinite(b1):
+            r0, r1, j0, j1, rho, w = hinge_whitened(x[i, 0], a0, a1, b0, b1, hp)
+            ch += rho
+            if w != 0.0:
+                qh += 0.5 * w * (r0 * r0 + r1 * r1)
+                gx[i, 0] += w * (j0 * r0 + j1 * r1)
+                Hd[i, 0, 0] += w * (j0 * j0 + j1 * j1)
+        if i == 0:
+            continue
+        # the drift factor of (t_{i-1}, t_i], after the hinge factor of x_i as in accumulate's batch order;
+        # its whitening recomputed only when the interval or its density changes
+        k = i - 1
+        dt = t[i] - t[k]
+        if dt != dt_prev or qdelta[i] != q_prev:
+            whitening_row(dt, qdelta[i], dp, A0, A1)
+            dt_prev, q_prev = dt, qdelta[i]
+            p00, p01, p10, p11 = A0[0, 0], A0[0, 1], A0[1, 0], A0[1, 1]
+            c00, c01, c10, c11 = A1[0, 0], A1[0, 1], A1[1, 0], A1[1, 1]
+        if d == 1:
+            e0 = p00 * x[k, 0] + c00 * x[i, 0]
+            cd += 0.5 * e0 * e0
+            qd += 0.5 * (e0 * e0)
+            gx[k, 0] += p00 * e0
+            gx[i, 0] += c00 * e0
+            Hd[k, 0, 0] += p00 * p00
+            Hd[i, 0, 0] += c00 * c00
+            Ho[k, 0, 0] += c00 * p00
+            continue
+        # d == 2, every sum in the order of accumulate's loops (a, b over the state, q over the rows)
+        xk0, xk1, xi0, xi1 = x[k, 0], x[k, 1], x[i, 0], x[i, 1]
+        e0 = (p00 * xk0 + c00 * xi0) + (p01 * xk1 + c01 * xi1)
+        e1 = (p10 * xk0 + c10 * xi0) + (p11 * xk1 + c11 * xi1)
+        cd += 0.5 * e0 * e0
+        cd += 0.5 * e1 * e1
+        qd += 0.5 * (e0 * e0 + e1 * e1)
+        gx[k, 0] += p00 * e0 + p10 * e1
+        gx[i, 0] += c00 * e0 + c10 * e1
+        Hd[k, 0, 0] += p00 * p00 + p10 * p10
+        Hd[i, 0, 0] += c00 * c00 + c10 * c10
+        Ho[k, 0, 0] += c00 * p00 + c10 * p10
+        Hd[k, 0, 1] += p00 * p01 + p10 * p11
+        Hd[i, 0, 1] += c00 * c01 + c10 * c11
+        Ho[k, 0, 1] += c00 * p01 + c10 * p11
+        gx[k, 1] += p01 * e0 + p11 * e1
+        gx[i, 1] += c01 * e0 + c11 * e1
+        Hd[k, 1, 0] += p01 * p00 + p11 * p10
+        Hd[i, 1, 0] += c01 * c00 + c11 * c10
+        Ho[k, 1, 0] += c01 * p00 + c11 * p10
+        Hd[k, 1, 1] += p01 * p01 + p11 * p11
+        Hd[i, 1, 1] += c01 * c01 + c11 * c11
+        Ho[k, 1, 1] += c01 * p01 + c11 * p11
+    cp = 0.0
+    rr = 0.0
+    for a in range(d):
+        ea = 0.0
+        for b in range(d):
+            ea += prior_R[a, b] * (x[0, b] - prior_mean[b])
+        e[a] = ea
+        cp += 0.5 * ea * ea
+        rr += ea * ea
+    for a in range(d):
+        s0 = 0.0
+        for q in range(d):
+            s0 += prior_R[q, a] * e[q]
+        gx[0, a] += s0
+        for b in range(d):
+            u0 = 0.0
+            for q in range(d):
+                u0 += prior_R[q, a] * prior_R[q, b]
+            Hd[0, a, b] += u0
+    quadratic = 0.0
+    quadratic += qh
+    quadratic += qd
+    quadratic += 0.5 * rr
+    return ch + cd + cp, quadratic
+
+
 class HeadingProblem(ChainProblem):
     """The heading graph of a recording as a :class:`~estimators.graph.optimize.GraphProblem`.
 
@@ -348,11 +522,33 @@ class HeadingProblem(ChainProblem):
         self.prior_mean = np.zeros(self.d)
         self.prior_mean[0] = prior_mean
         self.prior_R = np.diag(1.0 / np.asarray(spec.prior_std, dtype=float))
-        self.rows = alloc_heading_rows(self.n, self.d)
+        self._lin = AlternatingNormalEquations(self.n, self.d)
+
+    @property
+    def rows(self) -> ChainRows:  # type: ignore[override]
+        """The factors' rows (:func:`chain_rows`), allocated on first use (the solver itself does not need them)."""
+        if getattr(self, "_rows_ws", None) is None:
+            self._rows_ws = alloc_heading_rows(self.n, self.d)
+        return self._rows_ws
 
     def _rows(self, x: Array) -> float:
         return chain_rows(x, self.n, self.t, self.h1, self.h2, self.qd, self.hp, self.dp, self.prior_mean,
                           self.prior_R, self.rows)
+
+    def cost(self, x: Array) -> float:
+        """Cost at ``x`` (n, d), as gtsam's ``graph.error``; the normal equations there come with it
+        (:func:`heading_normal_equations`, one pass), for :meth:`linearize` of the same state."""
+        ne = self._lin.fill(clear=False)  # the kernel overwrites H and g
+        c, qc = heading_normal_equations(np.ascontiguousarray(x, dtype=float), self.n, self.t, self.h1, self.h2,
+                                         self.qd, self.hp, self.dp, self.prior_mean, self.prior_R, ne.H_diag,
+                                         ne.H_off, ne.g_x)
+        ne.quadratic_cost = qc
+        self._lin.filled(x, ne, c)
+        return float(c)
+
+    def linearize(self, x: Array) -> tuple[NormalEquations, float]:
+        """Normal equations and cost at ``x`` (from :meth:`cost`'s pass when ``x`` was the state just costed)."""
+        return self._lin.linearize(x, self.cost)
 
 
 def solve_heading(t: Array, h1: Array, h2: Array, x0: Array, prior_mean: float, spec: GraphSpec,
@@ -370,7 +566,7 @@ def solve_heading(t: Array, h1: Array, h2: Array, x0: Array, prior_mean: float, 
     std = None
     if want_std:
         assert oi.normal_equations is not None
-        std = np.sqrt(oi.normal_equations.marginals().x[:, 0, 0])
+        std = np.sqrt(oi.normal_equations.marginal_variances()[:, 0])
     info = {"iterations": oi.iterations, "converged": oi.converged, "reason": oi.reason,
             "final_error": oi.cost, "solve_time": time.perf_counter() - t0, "solver": "banded"}
     return x, std, info

@@ -7,14 +7,22 @@ of :mod:`estimators.graph.blocks` scatter them into the block-tridiagonal-with-b
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from estimators.graph.blocks import accumulate, block_marginals, block_solve, quadratic_form
+from estimators.graph.blocks import (
+    accumulate,
+    block_marginals,
+    block_solve,
+    chain_solve,
+    chain_variances,
+    quadratic_form,
+)
 
-__all__ = ["NormalEquations", "Marginals"]
+__all__ = ["NormalEquations", "Marginals", "AlternatingNormalEquations"]
 
 Array = NDArray[np.float64]
 
@@ -68,6 +76,15 @@ class NormalEquations:
         #: 0.5 * sum of the weighted squared residuals added (the Gauss-Newton model's constant)
         self.quadratic_cost = 0.0
         self._factor: tuple | None = None
+        self._sinv: Array | None = None  # the chain solver's workspace (m = 0, d <= 3), reused by every solve
+
+    def clear(self) -> None:
+        """Zero ``H``, ``g`` and :attr:`quadratic_cost` in place, to accumulate a new linearisation into the same
+        arrays (no fresh memory per Gauss-Newton iteration)."""
+        for a in (self.H_diag, self.H_off, self.H_border, self.H_pp, self.g_x, self.g_p):
+            a.fill(0.0)
+        self.quadratic_cost = 0.0
+        self._factor = None
 
     def add(self, k: object, r: object, J0: object = None, J1: object = None, Jp: object = None,
             w: object = None) -> None:
@@ -130,8 +147,15 @@ class NormalEquations:
 
     def _factorise(self, damping: float) -> tuple:
         Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
-        dx, dp, Sinv, W, Spinv, bad, logdet = block_solve(self.H_diag, Ho, self.H_border, self.H_pp, self.g_x, self.g_p,
-                                                  float(damping), _MIN_DIAG)
+        if self.m == 0 and self.d <= 3:  # block_solve's chain path, into a workspace kept across solves
+            if self._sinv is None:
+                self._sinv = np.zeros((self.n, self.d, self.d))
+            self._factor = None  # the workspace is overwritten now
+            dx, dp, Sinv, W, Spinv, bad, logdet = chain_solve(self.H_diag, Ho, self.g_x, float(damping), _MIN_DIAG,
+                                                              self._sinv, np.empty((self.n, self.d)))
+        else:
+            dx, dp, Sinv, W, Spinv, bad, logdet = block_solve(self.H_diag, Ho, self.H_border, self.H_pp, self.g_x,
+                                                              self.g_p, float(damping), _MIN_DIAG)
         if bad >= 0:
             where = "the global variables" if bad == self.n else f"step {bad}"
             raise np.linalg.LinAlgError(f"normal equations not positive definite at {where} "
@@ -161,6 +185,17 @@ class NormalEquations:
         cx, cn, cxp, cp = block_marginals(Sinv, Ho, W, Spinv)
         return Marginals(x=cx, x_next=cn, xp=cxp, p=cp)
 
+    def marginal_variances(self) -> Array:
+        """The diagonal of every ``cov(x_k)`` block of ``H^-1`` (undamped), (n, d): ``marginals().x`` diagonals,
+        the same numbers, without the off-diagonal and border blocks when there are no global variables."""
+        if self._factor is None:
+            self._factorise(0.0)
+        Sinv, W, Spinv, _ = self._factor
+        if self.m:
+            return np.ascontiguousarray(np.diagonal(self.marginals().x, axis1=1, axis2=2))
+        Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
+        return chain_variances(Sinv, Ho, np.empty((self.n, self.d)))
+
     def logdet(self) -> float:
         """``log det H`` (undamped), from the same elimination: the log-determinant term of a
         linear-Gaussian model's evidence."""
@@ -181,3 +216,46 @@ class NormalEquations:
             H[k * d:(k + 1) * d, n * d:] = self.H_border[k].T
         H[n * d:, n * d:] = self.H_pp
         return H, np.concatenate([self.g_x.reshape(-1), self.g_p])
+
+
+class AlternatingNormalEquations:
+    """Two :class:`NormalEquations` of one problem taking turns, for a problem whose ``cost(x)`` accumulates
+    the normal equations at ``x`` in the same pass (the state's linearisation for ``linearize(x)``).
+
+    :meth:`fill` clears and returns the set that :meth:`linearize` did not hand out last, so the
+    optimiser's current linearisation survives the costing of rejected candidates (step halving, a
+    Levenberg-Marquardt damping increase), and no fresh memory is touched per iteration.
+    """
+
+    def __init__(self, n: int, d: int) -> None:
+        self.n, self.d = int(n), int(d)
+        self._ne: list[NormalEquations | None] = [None, None]
+        self._live: NormalEquations | None = None
+        self._last: tuple | None = None  # (state, normal equations, cost) of the state costed last
+
+    def fill(self, clear: bool = True) -> NormalEquations:
+        """Normal equations to accumulate into (not the ones handed out last): cleared, or with ``clear`` False
+        left as they are for a kernel that overwrites every entry (their factorisation is dropped either way)."""
+        i = 1 if self._live is not None and self._live is self._ne[0] else 0
+        ne = self._ne[i]
+        if ne is None:
+            ne = self._ne[i] = NormalEquations(self.n, self.d)
+        elif clear:
+            ne.clear()
+        else:
+            ne.quadratic_cost = 0.0
+            ne._factor = None
+        return ne
+
+    def filled(self, x: object, ne: NormalEquations, cost: float) -> None:
+        """Record that ``ne`` (from :meth:`fill`) holds the linearisation at ``x``, of cost ``cost``."""
+        self._last = (x, ne, float(cost))
+
+    def linearize(self, x: object, cost: Callable[[object], float]) -> tuple[NormalEquations, float]:
+        """The normal equations and cost at ``x``: those of the last :meth:`filled` if ``x`` is that state,
+        else from ``cost(x)`` (which fills them); they are handed out (kept until the next but one fill)."""
+        if self._last is None or self._last[0] is not x:
+            cost(x)
+        assert self._last is not None
+        self._live = self._last[1]
+        return self._last[1], self._last[2]
