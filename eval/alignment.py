@@ -13,16 +13,17 @@ orientations alone (no estimator output is used):
 2. one common sub-sample time lag of the reference (both rigid bodies share
    the optical system's clock), by minimising the rate residual of both IMUs
    over a lag grid with parabolic refinement, the reference being resampled at
-   the shifted times by slerp;
+   the shifted times by slerp; then the clock-rate difference (drift) of the
+   optical clock against the IMUs', the lag growing linearly over the recording;
 3. glitch samples: jumps of the reference that the gyroscope does not show,
    where the rate residual (as an orientation jump per sample interval)
    exceeds ``max(median + k * 1.4826 * MAD, glitch_min)``.
 
 The aligned reference orientation of sensor i is
 
-    q_ref_imu(t_k) = q_ref_body(t_k + lag) * q_body_imu
+    q_ref_imu(t_k) = q_ref_body(t_k + lag + drift (t_k - t_mid)) * q_body_imu
 
-(the reference body orientation resampled at ``t_k + lag`` and carried from S
+(the reference body orientation resampled at the reference time of ``t_k`` and carried from S
 to B by the fixed rotation), so ``lag > 0`` means the reference is late.
 
 Timing convention
@@ -99,6 +100,13 @@ class AlignmentParams:
         glitch episode; the samples inside an episode are excluded. Default 5.
     fit_bias : bool
         Fit a constant gyroscope bias jointly with the rotation. Default True.
+    fit_drift : bool
+        Also fit a clock-rate difference between the reference and the IMUs (the lag then grows
+        linearly in time, :attr:`ReferenceAlignment.drift`). Default True: the rig's optical clock runs
+        85-150 ppm apart from the IMUs' (windowed lags), 10-25 ms over a trial, which a constant lag
+        leaves as a time error of up to +-12 ms at the ends of the trial.
+    drift_max : float
+        Largest clock-rate difference searched (s/s). Default 1e-3 (1000 ppm).
     """
 
     lag_max: float = 0.06
@@ -110,6 +118,8 @@ class AlignmentParams:
     glitch_min: float = 0.04
     glitch_gap: int = 5
     fit_bias: bool = True
+    fit_drift: bool = True
+    drift_max: float = 1e-3
 
     def __post_init__(self) -> None:
         for name, lo in (("lag_max", 0.0), ("lag_step", 0.0), ("lag_tol", 0.0), ("outlier_k", 0.0),
@@ -117,7 +127,7 @@ class AlignmentParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > lo):
                 raise ValueError(f"invalid {name}={v!r} (valid: ({lo}, inf))")
-        for name in ("min_rate", "glitch_min"):
+        for name in ("min_rate", "glitch_min", "drift_max"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"invalid {name}={v!r} (valid: [0, inf))")
@@ -137,8 +147,9 @@ class ReferenceAlignment:
         Fixed rotation from sensor i's frame to its reference body frame
         (w, x, y, z): ``q_ref_imu = q_ref_body * q_body_imu``.
     lag : float, s
-        Common lag of the reference: the aligned reference at IMU time ``t`` is
-        the reference resampled at ``t + lag``.
+        Common lag of the reference at the middle of the recording: the aligned reference at IMU
+        time ``t`` is the reference resampled at ``t + lag + drift (t - t_mid)``
+        (:meth:`reference_time`), ``t_mid`` the midpoint of the recording.
     glitch : (N,) bool
         Samples of the aligned reference excluded from scoring (reference glitches).
     bias1, bias2 : (3,) rad/s
@@ -153,6 +164,8 @@ class ReferenceAlignment:
         one sample interval (rate residual times the interval).
     lag_grid, lag_cost : (M,) s, (M,) (rad/s)^2
         The coarse lag grid and its mean squared rate residual (diagnostics).
+    drift : float, s/s
+        Clock-rate difference of the reference against the IMUs (0: a constant lag).
     """
 
     q_body_imu1: Array
@@ -166,6 +179,12 @@ class ReferenceAlignment:
     glitch_threshold: Array
     lag_grid: Array = field(repr=False)
     lag_cost: Array = field(repr=False)
+    drift: float = 0.0
+
+    def reference_time(self, t: ArrayLike) -> Array:
+        """Reference time (N,) s of the IMU sample times ``t`` (N,): ``t + lag + drift (t - t_mid)``."""
+        tt = np.asarray(t, dtype=float)
+        return tt + self.lag + self.drift * (tt - 0.5 * (tt[0] + tt[-1]))
 
     @property
     def n_glitch(self) -> int:
@@ -354,8 +373,10 @@ def estimate_alignment(rec: Recording, params: AlignmentParams | None = None) ->
     gyr = (g1[1:], g2[1:])  # g_k is the mean rate over (t_{k-1}, t_k]: pairs with interval k-1
     refs = (r1, r2)
 
-    def rates(lag: float) -> tuple[Array, Array]:
-        tn = t + lag
+    t_mid = 0.5 * (t[0] + t[-1])
+
+    def rates(lag: float, drift: float = 0.0) -> tuple[Array, Array]:
+        tn = t + lag + drift * (t - t_mid)
         return tuple(interval_rates(resample_quat(t, r, tn), t) for r in refs)  # type: ignore[return-value]
 
     # 1) rotations at zero lag, robust: moving samples, iteratively dropping outliers
@@ -380,8 +401,8 @@ def estimate_alignment(rec: Recording, params: AlignmentParams | None = None) ->
         bad[:-1] |= bad[1:].copy()
         use.append(ok & ~bad)
 
-    def cost(lag: float) -> float:
-        w = rates(lag)
+    def cost(lag: float, drift: float = 0.0) -> float:
+        w = rates(lag, drift)
         tot, cnt = 0.0, 0
         for wi, g, u in zip(w, gyr, use):
             u = u & np.isfinite(wi).all(1)
@@ -402,12 +423,26 @@ def estimate_alignment(rec: Recording, params: AlignmentParams | None = None) ->
             f"residual at the edge of that range ({1e3 * lag:+g} ms): the reference is further out of step; "
             "widen AlignmentParams(lag_max=...) or score without alignment"
         )
-    if inner:
-        fine = lag + np.arange(-10, 11) * p.lag_tol
-        lag, _ = _grid_minimum(fine, np.array([cost(float(x)) for x in fine]), p.lag_tol)
+    fine = lag + np.arange(-10, 11) * p.lag_tol
+    lag, _ = _grid_minimum(fine, np.array([cost(float(x)) for x in fine]), p.lag_tol)
+    drift = 0.0
+    if p.fit_drift:
+        # clock-rate difference: a coarse grid whose step moves the ends of the recording by lag_step, a fine
+        # one (ends by lag_tol), then the lag again at that drift (they barely interact: the drift turns about
+        # the middle)
+        half = max(0.5 * float(t[-1] - t[0]), 1e-9)
+        step = p.lag_step / half
+        md = max(int(math.ceil(p.drift_max / step)), 1)
+        dgrid = np.arange(-md, md + 1) * step
+        drift, _ = _grid_minimum(dgrid, np.array([cost(lag, float(d)) for d in dgrid]), step)
+        fstep = p.lag_tol / half
+        nf = int(math.ceil(step / fstep))
+        dgrid = drift + np.arange(-nf, nf + 1) * fstep
+        drift, _ = _grid_minimum(dgrid, np.array([cost(lag, float(d)) for d in dgrid]), fstep)
+        lag, _ = _grid_minimum(fine, np.array([cost(float(x), drift) for x in fine]), p.lag_tol)
 
     # 3) final rotations at the lag, residuals and glitches
-    w_lag = rates(lag)
+    w_lag = rates(lag, drift)
     qs, cs, rms, rms_raw, thrs = [], [], [], [], []
     glitch = np.zeros(n, dtype=bool)
     for w, g, u, w_raw in zip(w_lag, gyr, use, w0):
@@ -427,7 +462,7 @@ def estimate_alignment(rec: Recording, params: AlignmentParams | None = None) ->
     return ReferenceAlignment(
         q_body_imu1=qs[0], q_body_imu2=qs[1], lag=lag, glitch=glitch, bias1=cs[0], bias2=cs[1],
         residual_rms=np.array(rms), residual_rms_raw=np.array(rms_raw), glitch_threshold=np.array(thrs),
-        lag_grid=grid, lag_cost=costs,
+        lag_grid=grid, lag_cost=costs, drift=drift,
     )
 
 
@@ -444,7 +479,8 @@ def axis_inclination(quat: ArrayLike, axis: ArrayLike) -> Array:
 def aligned_recording(rec: Recording, alignment: ReferenceAlignment, *, nan_glitches: bool = True) -> Recording:
     """A copy of ``rec`` whose truth is the aligned reference.
 
-    ``truth.quat_i`` becomes ``q_ref_body_i(t + lag) * q_body_imu_i`` (slerp
+    ``truth.quat_i`` becomes ``q_ref_body_i(t') * q_body_imu_i``, ``t'`` the reference time
+    (:meth:`ReferenceAlignment.reference_time`: ``t + lag`` with the clock drift) (slerp
     resampling; NaN rows where ``t + lag`` leaves the recording), ``truth.angle``
     is recomputed with :func:`imujoint.angles.joint_angle` and the recording's
     axes, ``truth.axis_inclination`` is the inclination of sensor 1's joint axis
@@ -459,8 +495,9 @@ def aligned_recording(rec: Recording, alignment: ReferenceAlignment, *, nan_glit
             f"{alignment.glitch.shape}"
         )
     rec.require("axis1", "axis2", who="aligned_recording")
-    q1 = Q.mul(resample_quat(t, r1, t + alignment.lag), alignment.q_body_imu1)
-    q2 = Q.mul(resample_quat(t, r2, t + alignment.lag), alignment.q_body_imu2)
+    tr = alignment.reference_time(t)
+    q1 = Q.mul(resample_quat(t, r1, tr), alignment.q_body_imu1)
+    q2 = Q.mul(resample_quat(t, r2, tr), alignment.q_body_imu2)
     if nan_glitches:
         q1[alignment.glitch] = np.nan
         q2[alignment.glitch] = np.nan

@@ -5,8 +5,8 @@ Each trial: raw gyroscope/accelerometer of two IMUs across a mechanical hinge
 6D mode, so the two headings drift apart freely. Every method maps the
 oriented :class:`~imujoint.Recording` to a hinge angle (N,) rad; the angles are
 scored against the optical reference after the estimator-independent alignment
-of :mod:`eval.alignment` (fixed marker-to-IMU rotations, common sub-sample lag,
-glitch samples excluded).
+of :mod:`eval.alignment` (fixed marker-to-IMU rotations, common sub-sample lag with the
+clock drift, glitch samples excluded).
 
 Run ``python -m eval.rig [--shared PATH] [--orientation auto|vqf6d|vqf6d_offline] [--out docs/realdata.md]``
 to print the tables and write them into the given markdown file. ``auto`` (default) scores every
@@ -610,7 +610,13 @@ which uses only the gyroscopes and the reference, never an estimator's output:
    shows the state of time t_k + |lag|. With the gyroscope read as an
    instantaneous rate at t_k instead, the lag would be about half a sample
    (10 ms) larger, i.e. positive: the reference lags the gyroscope by a
-   fraction of a sample;
+   fraction of a sample. The optical clock runs 85-150 ppm apart from the
+   IMUs' (lags in 30 s windows grow linearly, e.g. -14.8 ms to +6.7 ms over
+   the 300 s of data_1D_04), so the lag is fitted as a linear function of time
+   (lag at mid-recording plus a clock drift, both from the gyroscope rates and
+   the reference alone); with one constant lag the reference was up to 12 ms
+   out of step at the ends of a trial, +-4 deg at the rig's rates, for every
+   method alike;
 3. reference glitches: sample intervals whose rate residual, as an orientation
    jump, exceeds max(median + 12 * 1.4826 * MAD, 0.04 rad) are flagged; flagged
    intervals at most 5 samples apart form one episode and its inner samples are

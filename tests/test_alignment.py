@@ -168,7 +168,7 @@ def test_input_errors_say_what_was_expected():
         estimate_alignment(rec)
 
 
-# --- the bundled rig trial (measured: lag -9.03 ms, 9 glitch samples) --------------------------------------------
+# --- the bundled rig trial (measured: lag -9.04 ms, drift 140 ppm, 8 glitch samples) --------------------------------------------
 
 
 @pytest.fixture(scope="module")
@@ -179,10 +179,12 @@ def rig():
 
 def test_rig_glitches_and_lag(rig):
     rec, _, al = rig
-    assert al.n_glitch == 9
-    # one episode around samples 745-749 (jumps of up to 80 deg), one around 800-803
-    np.testing.assert_array_equal(np.flatnonzero(al.glitch), [745, 746, 747, 748, 749, 800, 801, 802, 803])
-    assert al.lag == pytest.approx(-0.00903, abs=1e-3)
+    assert al.n_glitch == 8
+    # one episode around samples 745-749 (jumps of up to 80 deg), one around 801-803 (800 too with a constant lag)
+    np.testing.assert_array_equal(np.flatnonzero(al.glitch), [745, 746, 747, 748, 749, 801, 802, 803])
+    assert al.lag == pytest.approx(-0.00904, abs=1e-3)
+    # the optical clock runs 140 ppm apart from the IMUs' (windowed lags: -11.1 ms at 15 s, -7.0 ms at 45 s)
+    assert al.drift == pytest.approx(140e-6, abs=20e-6)
     assert np.all(al.residual_rms < 0.6 * al.residual_rms_raw)
     # marker frames are close to the IMU frames (below 1 deg)
     assert max(al.rotation_deg()) < 1.0
@@ -204,3 +206,30 @@ def test_lag_outside_the_search_range_is_an_error(synthetic):
     rec, _, _ = synthetic
     with pytest.raises(ValueError, match=r"expected the reference lag within \+-4 ms, got .* at the edge"):
         estimate_alignment(rec, AlignmentParams(lag_max=0.004, lag_step=0.002))
+
+
+def test_recovers_clock_drift():
+    """A reference whose clock runs 150 ppm apart (the rig: 85-150 ppm): lag and drift recovered; the constant-lag
+    fit leaves a larger rate residual."""
+    n, drift = 3000, 150e-6
+    t = np.arange(n) / RATE
+    tm = 0.5 * (t[0] + t[-1])
+    rng = np.random.default_rng(3)
+    kw = {}
+    for i, seed in ((1, 1), (2, 2)):
+        g = np.empty((n, 3))
+        g[1:] = interval_rates(_motion(t, seed), t)
+        g[0] = g[1]
+        kw[f"gyr{i}"] = g + 0.005 * rng.standard_normal((n, 3))
+        # the reference at IMU time t shows the motion of IMU time t - LAG - drift (t - tm)
+        kw[f"ref{i}"] = _motion(t - LAG - drift * (t - tm), seed)
+    rec = Recording(t=t, gyr1=kw["gyr1"], gyr2=kw["gyr2"], axis1=[0, 1, 0], axis2=[0, 1, 0],
+                    truth=Truth(quat1=kw["ref1"], quat2=kw["ref2"]))
+    al = estimate_alignment(rec)
+    # measured: drift within 0.3 ppm, lag within 0.01 ms; bounds with a margin of 10x
+    assert al.drift == pytest.approx(drift, abs=3e-6)
+    assert al.lag == pytest.approx(LAG, abs=1e-4)
+    const = estimate_alignment(rec, AlignmentParams(fit_drift=False))
+    assert const.drift == 0.0
+    assert np.all(al.residual_rms < 0.8 * const.residual_rms)
+    np.testing.assert_allclose(al.reference_time(t), t + LAG + drift * (t - tm), atol=1e-4)

@@ -25,16 +25,16 @@ HAVE_DFJIMU = importlib.util.find_spec("dfjimu") is not None
 # Each estimator's figure is an upper bound: the measured value plus MARGIN. qmt, the peer, is not written here:
 # the tests that compare with it run it live.
 MEASURED = {
-    "data_1D_01": {"filter": 0.94, "mhe": 0.82, "smoother": 0.79,
-                   "smoother_rel": 0.72, "graph": 0.70, "n_glitch": 9, "lag_ms": -9.03},
-    "data_1D_02": {"filter": 0.77, "mhe": 0.65, "smoother": 0.63,
-                   "smoother_rel": 0.56, "graph": 0.56, "n_glitch": 0, "lag_ms": -4.49},
-    "data_1D_03": {"filter": 0.76, "mhe": 0.58, "smoother": 0.56,
-                   "smoother_rel": 0.50, "graph": 0.48, "n_glitch": 0, "lag_ms": -7.72},
-    "data_1D_04": {"filter": 1.13, "mhe": 1.00, "smoother": 0.99,
-                   "smoother_rel": 0.93, "graph": 0.95, "n_glitch": 0, "lag_ms": -4.93},
-    "data_1D_05": {"filter": 2.22, "mhe": 1.17, "smoother": 1.15,
-                   "smoother_rel": 1.13, "graph": 1.13, "n_glitch": 0, "lag_ms": -3.38},
+    "data_1D_01": {"filter": 0.88, "mhe": 0.67, "smoother": 0.64,
+                   "smoother_rel": 0.55, "graph": 0.50, "n_glitch": 8, "lag_ms": -9.04},
+    "data_1D_02": {"filter": 0.64, "mhe": 0.48, "smoother": 0.45,
+                   "smoother_rel": 0.35, "graph": 0.33, "n_glitch": 0, "lag_ms": -4.64},
+    "data_1D_03": {"filter": 0.64, "mhe": 0.41, "smoother": 0.39,
+                   "smoother_rel": 0.32, "graph": 0.32, "n_glitch": 0, "lag_ms": -7.22},
+    "data_1D_04": {"filter": 0.75, "mhe": 0.55, "smoother": 0.52,
+                   "smoother_rel": 0.39, "graph": 0.41, "n_glitch": 0, "lag_ms": -4.63},
+    "data_1D_05": {"filter": 1.93, "mhe": 0.42, "smoother": 0.34,
+                   "smoother_rel": 0.29, "graph": 0.31, "n_glitch": 0, "lag_ms": -2.53},
 }
 MARGIN = 0.02  # deg above the measured (two-decimal) figure: rounding plus platform-dependent last bits
 
@@ -53,8 +53,8 @@ def test_fixture_counts(fixture_row):
 
 def test_fixture_filter_rmse(fixture_row):
     r = fixture_row["rmse"]
-    assert r["filter"]["offset_removed"] < MEASURED["data_1D_01"]["filter"] + MARGIN  # measured 0.94
-    # on this trial the filter's correction does not help (measured 0.94 vs 0.84 without); bound: 0.3 deg worse
+    assert r["filter"]["offset_removed"] < MEASURED["data_1D_01"]["filter"] + MARGIN  # measured 0.88
+    # on this trial the filter's correction does not help (measured 0.88 vs 0.68 without); bound: 0.3 deg worse
     assert r["filter"]["offset_removed"] <= r["none"]["offset_removed"] + 0.3
     for name in ("none", "filter"):
         assert r[name]["offset_removed"] <= r[name]["raw"] + 1e-12
@@ -153,7 +153,7 @@ def test_offline_orientation_document(tmp_path):
     methods = {"none": rig.angle_none, "smoother": rig.METHODS["smoother"]}
     rows = rig.rig_table([FIXTURE], methods, orientation="vqf6d_offline")
     online = rig.rig_table([FIXTURE], methods)
-    # offline orientations are better for both (measured 0.75 / 0.69 vs 0.84 / 0.79 deg)
+    # offline orientations are better for both (measured 0.59 / 0.51 vs 0.68 / 0.64 deg)
     for m in methods:
         assert rows[0]["rmse"][m]["offset_removed"] < online[0]["rmse"][m]["offset_removed"]
     assert rig.main(["--shared", str(DATA), "--orientation", "vqf6d_offline", "--out", str(out)]) == 0
@@ -165,9 +165,9 @@ def test_offline_orientation_document(tmp_path):
 # Measured with `python -m eval.rig --out docs/realdata.md` (orientations vqf6d_offline, what --orientation auto
 # picks for the batch smoothers; offset-removed RMSE, deg, three decimals). Bound: measured + OFFLINE_MARGIN.
 MEASURED_OFFLINE = {
-    "smoother": [0.690, 0.548, 0.484, 0.930, 1.132],  # mean 0.757
-    "smoother_rel": [0.677, 0.533, 0.469, 0.921, 1.120],  # mean 0.744
-    "oracle": [0.584, 0.488, 0.443, 0.799, 0.944],  # mean 0.651
+    "smoother": [0.507, 0.320, 0.297, 0.392, 0.312],  # mean 0.366
+    "smoother_rel": [0.485, 0.300, 0.286, 0.367, 0.267],  # mean 0.341
+    "oracle": [0.454, 0.284, 0.270, 0.339, 0.237],  # mean 0.317
 }
 OFFLINE_MARGIN = 0.01  # deg: rounding of the three decimals plus platform differences of the solvers
 
@@ -197,11 +197,11 @@ def test_all_five_shared_trials(five):
         for name in ("filter", "mhe", "smoother", "smoother_rel", "graph"):
             assert r["rmse"][name]["offset_removed"] < m[name] + MARGIN, (r["trial"], name)
     if HAVE_DFJIMU:
-        # the raw-IMU joint graph against the live raw-IMU peer: better on every trial (measured by 0.09-0.39 deg)
+        # the raw-IMU joint graph against the live raw-IMU peer: better on every trial (measured by 0.14-0.78 deg)
         for r in rows[:-1]:
             assert r["rmse"]["graph"]["offset_removed"] < r["rmse"]["dfjimu_map"]["offset_removed"], r["trial"]
     mean = rows[-1]["rmse"]
-    # the correction pays off on average (measured means 1.53 / 1.16 / 0.83 deg for none / filter / smoother)
+    # the correction pays off on average (measured means 1.33 / 0.97 / 0.47 deg for none / filter / smoother)
     assert mean["filter"]["offset_removed"] < mean["none"]["offset_removed"]
     # the batch smoother: far better than the filter, not worse than no correction where the axis is often
     # vertical (1D_05), above the reference-delta oracle
@@ -212,8 +212,8 @@ def test_all_five_shared_trials(five):
         assert r["rmse"]["oracle"]["offset_removed"] < r["rmse"]["smoother"]["offset_removed"]
     if HAVE_QMT:
         # against the live peer: qmt better than the paper's filter on average, the batch smoother within 0.03 deg
-        # of qmt on every trial (measured: at most 0.01 above), the relative smoother better on every trial
-        # (measured by 0.03-0.11 deg)
+        # of qmt on every trial (measured: below it on every trial), the relative smoother better on every trial
+        # (measured by 0.04-0.16 deg)
         assert mean["qmt"]["offset_removed"] < mean["filter"]["offset_removed"]
         for r in rows[:-1]:
             q = r["rmse"]["qmt"]["offset_removed"]
@@ -233,7 +233,7 @@ def test_five_shared_trials_offline_orientations(five):
     for name in ("smoother", "smoother_rel", "filter", "mhe"):
         for a, b in zip(off[:-1], on[:-1]):
             assert a["rmse"][name]["offset_removed"] < b["rmse"][name]["offset_removed"], (name, a["trial"])
-    # the best result of the table (README): the relative smoother, offline, mean 0.744 deg
+    # the best result of the table (README): the relative smoother, offline, mean 0.341 deg
     best = min((r for r in off[-1]["rmse"] if r != "oracle"), key=lambda m: off[-1]["rmse"][m]["offset_removed"])
     assert best == "smoother_rel"
     text = rig.format_auto_summary(tables)
@@ -261,7 +261,7 @@ def test_auto_document_on_the_fixture(tmp_path):
     tables = rig.auto_tables([FIXTURE], methods)
     cmp = rig.format_fusion_comparison(tables)
     on, off = (tables[o][0]["rmse"] for o in (rig.ORIENTATION, rig.OFFLINE_ORIENTATION))
-    # measured 0.944 / 0.690 (filter), 0.789 / 0.690 (smoother): bold where auto picks
+    # measured 0.882 / 0.591 (filter), 0.635 / 0.507 (smoother): bold where auto picks
     assert (f"| data_1D_01 | **{on['filter']['offset_removed']:.3f}** | {off['filter']['offset_removed']:.3f} | "
             f"{on['smoother']['offset_removed']:.3f} | **{off['smoother']['offset_removed']:.3f}** |") in cmp
     assert off["oracle"]["offset_removed"] < on["oracle"]["offset_removed"]  # the baseline with each stage
