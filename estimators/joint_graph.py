@@ -69,7 +69,7 @@ __all__ = ["JointGraphParams", "JointGraphSmoother", "JointGraphProblem", "Graph
 
 Array = NDArray[np.float64]
 SOLVERS = ("fast", "gtsam")
-_CENTRE = ("auto", "on", "off")
+_CENTRE = ("auto", "on", "estimate", "off")
 #: Iterations before each re-estimation of the densities (rig figures identical to 5 or to a converged solve)
 _ROUND_ITERATIONS = 3
 
@@ -94,9 +94,18 @@ class JointGraphParams:
     density_rounds : int
         Rounds of re-estimating the estimated densities (hinge, joint centre) from the residuals at
         the solution and solving again (a fixed-point estimate of the residual scale). Default 2.
-    joint_centre : {"auto", "on", "off"}
-        Joint-centre acceleration factor: "auto" (default) when lever arms are given (``lever1``,
-        ``lever2``) or the recording's ``meta`` carries them (rig files: ``r_12``, ``r_21``).
+    joint_centre : {"auto", "on", "estimate", "off"}
+        Joint-centre acceleration factor: "auto" (default) with the lever arms given (``lever1``,
+        ``lever2``) or carried by the recording's ``meta`` (rig files: ``r_12``, ``r_21``), else with
+        lever arms identified from the raw signals (:func:`estimators.joint_centre.estimate_joint_centre`)
+        where that is well determined (relative uncertainty below ``centre_max_uncertainty``); "on" only
+        with given lever arms (an error without); "estimate" always identified (given ones ignored).
+    centre_max_uncertainty : float
+        Largest uncertainty of identified lever arms, relative to their length (either sensor), that
+        "auto" uses. Default 0.1: beyond it the rotational part of the transported acceleration
+        (``w x (w x r) + dw x r``) is wrong by more than 10 %. Measured: rig 0.01, simulated knee 0.02-0.06,
+        finger 0.26 with a true hinge (too little excitation for 2 cm lever arms; the factor then cost
+        0.03 deg) and 0.08 with joint play.
     lever1, lever2 : (3,) m or None
         Lever arms from each sensor to the joint centre, sensor frame.
     centre_density : float or None, m/s^2 sqrt(s)
@@ -143,6 +152,7 @@ class JointGraphParams:
     lever1: tuple[float, float, float] | None = None
     lever2: tuple[float, float, float] | None = None
     centre_density: float | None = None
+    centre_max_uncertainty: float = 0.1
     keyframe_stride: int = 5
     robust: str = "huber"
     robust_k: float | None = None
@@ -158,7 +168,7 @@ class JointGraphParams:
 
     def __post_init__(self) -> None:
         for name in ("gyro_density", "acc_density", "hinge_scale", "gap_density", "bias_std", "heading_std", "tol",
-                     "cost_rtol"):
+                     "cost_rtol", "centre_max_uncertainty"):
             check_params_field(name, getattr(self, name), 0.0, math.inf)
         for name in ("hinge_density", "centre_density"):
             if getattr(self, name) is not None:
@@ -423,19 +433,33 @@ def _fill(q: Array) -> Array:
     return q[idx]
 
 
-def _levers(rec: Recording, p: JointGraphParams) -> tuple[Array, Array] | None:
+def _levers(rec: Recording, p: JointGraphParams) -> tuple[tuple[Array, Array] | None, dict[str, Any]]:
+    """The lever arms of the joint-centre factor (or None) and how they were chosen."""
     if p.joint_centre == "off":
-        return None
-    if p.lever1 is not None:
-        return np.asarray(p.lever1, dtype=float), np.asarray(p.lever2, dtype=float)
-    if "r_12" in rec.meta and "r_21" in rec.meta:
-        # rig files: r_12 / r_21 from each sensor to the joint centre, sensor frame (checked on the rig's
-        # reference orientations: the joint-centre residual is 0.2 m/s^2 RMS with them, 2-3 with the negatives)
-        return np.asarray(rec.meta["r_12"], dtype=float), np.asarray(rec.meta["r_21"], dtype=float)
+        return None, {"levers_source": "off"}
+    if p.joint_centre != "estimate":
+        if p.lever1 is not None:
+            return (np.asarray(p.lever1, dtype=float), np.asarray(p.lever2, dtype=float)), {"levers_source": "given"}
+        if "r_12" in rec.meta and "r_21" in rec.meta:
+            # rig files: r_12 / r_21 from each sensor to the joint centre, sensor frame (checked on the rig's
+            # reference orientations: the joint-centre residual is 0.2 m/s^2 RMS with them, 2-3 with the negatives)
+            return (np.asarray(rec.meta["r_12"], dtype=float), np.asarray(rec.meta["r_21"], dtype=float)), \
+                {"levers_source": "recording meta r_12, r_21"}
     if p.joint_centre == "on":
         raise InputError("JointGraphSmoother(joint_centre='on') needs lever arms: give lever1 and lever2 (m), "
                          "or a recording whose meta has r_12 and r_21; this one has neither")
-    return None
+    from .joint_centre import estimate_joint_centre
+
+    r1, r2, jinfo = estimate_joint_centre(rec)
+    rel = jinfo["uncertainty"] / np.maximum([np.linalg.norm(r1), np.linalg.norm(r2)], 1e-12)
+    worst = float(np.max(rel))
+    chosen = {"levers_estimate": (r1, r2), "levers_uncertainty": jinfo["uncertainty"]}
+    if p.joint_centre == "auto" and not (worst <= p.centre_max_uncertainty):
+        chosen["levers_source"] = (f"off: identified lever arms too uncertain (relative uncertainty {worst:.3g} > "
+                                   f"centre_max_uncertainty {p.centre_max_uncertainty:g})")
+        return None, chosen
+    chosen["levers_source"] = "identified from the raw signals (estimators.joint_centre)"
+    return (r1, r2), chosen
 
 
 class JointGraphSmoother:
@@ -495,7 +519,8 @@ class JointGraphSmoother:
             chosen.update(hinge_density=float(p.hinge_density), hinge_density_source="given")
         raw_ok = np.isfinite(gyr).all(axis=2).all(axis=0) & np.isfinite(acc).all(axis=2).all(axis=0)
         sig_h = np.where(raw_ok, chosen["hinge_density"] / np.sqrt(dts), np.inf)
-        levers = _levers(rec, p)
+        levers, how = _levers(rec, p)
+        chosen.update(how)
         centre = sig_c = None
         if levers is not None:
             scale = g.mean() / g  # both sensors' gravity magnitudes made equal

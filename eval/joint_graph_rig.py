@@ -1,0 +1,154 @@
+"""The raw-IMU joint graph on the five rig 1-DOF trials: identified lever arms and the gyroscope bias.
+
+Two studies, each a markdown table (reference alignment of :mod:`eval.alignment`, online fusion
+``vqf6d`` as initial values, hinge-angle RMSE in deg with the offset removed):
+
+- lever arms withheld: the graph with the rig's lever arms, with lever arms identified from the raw
+  signals (:func:`estimators.joint_centre.estimate_joint_centre`, ``joint_centre="estimate"``) and without
+  the joint-centre factor; the distance of the identified joint centre (and of dfjimu's
+  ``estimate_lever_arms``, the peer, run live) from the rig's lever arms, up to the free shift along the
+  hinge axis (:func:`estimators.joint_centre.centre_shift_error`);
+- gyroscope bias constant or slowly varying: the graph run on consecutive segments of ``--segment``
+  seconds (a piecewise-constant bias, every segment its own constant bias), each segment's bias estimate
+  against the whole trial's, in units of the segments' own bias std, and the angle RMSE of the
+  segment-wise solution against the whole-trial one.
+
+Run ``python -m eval.joint_graph_rig [--shared PATH] [--segment 60] [--out docs/joint_graph_rig.md]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from estimators import JointGraphSmoother
+from estimators.joint_centre import centre_shift_error, estimate_joint_centre
+from eval.metrics import rmse_deg
+from eval.rig import cli_trial_paths, prepare_trial
+from imujoint.io import atomic_write_text
+
+__all__ = ["lever_row", "bias_row", "main"]
+
+
+def lever_row(path: str | Path) -> dict[str, Any]:
+    """Lever-arm study of one trial: RMSE (deg) per variant, joint-centre errors (m)."""
+    rec, _, o, ok = prepare_trial(path)
+    ref = (np.asarray(rec.meta["r_12"], dtype=float), np.asarray(rec.meta["r_21"], dtype=float))
+    ax = (np.asarray(rec.axis1), np.asarray(rec.axis2))
+    row: dict[str, Any] = {"trial": Path(path).stem}
+    for name, kw in (("given", {}), ("estimate", {"joint_centre": "estimate"}), ("off", {"joint_centre": "off"})):
+        est = JointGraphSmoother(**kw).run(o)
+        row[name] = rmse_deg(est.angle, o.truth.angle, mask=ok, remove_mean=True)
+    r1, r2, info = estimate_joint_centre(rec)
+    row["err"] = centre_shift_error((r1, r2), ref, ax)
+    row["unc"] = float(np.max(info["uncertainty"]))
+    try:
+        import dfjimu
+
+        # dfjimu's lever arms point from the joint centre to the sensor (the source repository passes -r_12)
+        d1, d2 = dfjimu.estimate_lever_arms(rec.gyr1, rec.gyr2, rec.acc1, rec.acc2, 1.0 / float(np.median(np.diff(rec.t))))
+        row["err_dfjimu"] = centre_shift_error((-np.asarray(d1), -np.asarray(d2)), ref, ax)
+    except ImportError:
+        row["err_dfjimu"] = float("nan")
+    return row
+
+
+def bias_row(path: str | Path, segment: float) -> dict[str, Any]:
+    """Bias study of one trial: segment biases against the whole trial's, and the segment-wise RMSE."""
+    _, _, o, ok = prepare_trial(path)
+    whole = JointGraphSmoother().run(o)
+    b_all = np.r_[whole.info["bias1"], whole.info["bias2"]]
+    n_seg = max(int(round((o.t[-1] - o.t[0]) / segment)), 1)
+    edges = np.linspace(0, o.n, n_seg + 1).astype(int)
+    angle = np.full(o.n, np.nan)
+    z, spread = [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        est = JointGraphSmoother().run(o.slice(int(a), int(b)))
+        bb = np.r_[est.info["bias1"], est.info["bias2"]]
+        z.append(np.abs(bb - b_all) / est.info["bias_std"])
+        spread.append(bb)
+        # each segment's own hinge-angle offset is removed, as a separate recording's would be
+        seg = est.angle - o.truth.angle[a:b]
+        m = ok[a:b] & np.isfinite(seg)
+        angle[a:b] = est.angle - np.mean(seg[m]) + np.mean((whole.angle - o.truth.angle)[ok])
+    zz = np.array(z)
+    sp = np.array(spread)
+    return {"trial": Path(path).stem, "segments": n_seg, "std_all": float(np.max(whole.info["bias_std"])),
+            "range": float(np.max(np.ptp(sp, axis=0))) if n_seg > 1 else 0.0, "z_median": float(np.median(zz)),
+            "z_max": float(np.max(zz)), "whole": rmse_deg(whole.angle, o.truth.angle, mask=ok, remove_mean=True),
+            "segmented": rmse_deg(angle, o.truth.angle, mask=ok & np.isfinite(angle), remove_mean=True)}
+
+
+def _mean(rows: list[dict[str, Any]], keys: Sequence[str]) -> dict[str, Any]:
+    return {"trial": "**mean**", **{k: float(np.mean([r[k] for r in rows])) for k in keys}}
+
+
+def lever_table(paths: Sequence[Path]) -> str:
+    rows = []
+    for p in paths:
+        print(f"lever arms: {p.name} ...", file=sys.stderr, flush=True)
+        rows.append(lever_row(p))
+    rows.append(_mean(rows, ("given", "estimate", "off", "err", "unc", "err_dfjimu")))
+    out = ["| trial | graph, rig lever arms | graph, identified lever arms | graph, no joint-centre factor | "
+           "identified centre - rig's (mm) | its uncertainty (mm) | dfjimu `estimate_lever_arms` - rig's (mm) |",
+           "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['trial']} | {r['given']:.3f} | {r['estimate']:.3f} | {r['off']:.3f} | {1e3 * r['err']:.1f} | "
+                   f"{1e3 * r['unc']:.1f} | {1e3 * r['err_dfjimu']:.1f} |")
+    return "\n".join(out) + "\n"
+
+
+def bias_table(paths: Sequence[Path], segment: float) -> str:
+    rows = []
+    for p in paths:
+        print(f"bias segments: {p.name} ...", file=sys.stderr, flush=True)
+        rows.append(bias_row(p, segment))
+    out = ["| trial | segments | bias std, whole trial (deg/s) | largest spread of the segment biases (deg/s) | "
+           "segment - whole, median / max (in segment std) | RMSE whole trial | RMSE segment-wise |",
+           "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['trial']} | {r['segments']} | {np.degrees(r['std_all']):.4f} | {np.degrees(r['range']):.3f} | "
+                   f"{r['z_median']:.1f} / {r['z_max']:.1f} | {r['whole']:.3f} | {r['segmented']:.3f} |")
+    m = _mean(rows, ("whole", "segmented"))
+    out.append(f"| **mean** | | | | | {m['whole']:.3f} | {m['segmented']:.3f} |")
+    return "\n".join(out) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m eval.joint_graph_rig", description=__doc__.splitlines()[0])
+    ap.add_argument("--shared", default=None, help="shared directory (default: $IMUJOINT_SHARED or ../shared)")
+    ap.add_argument("--segment", type=float, default=60.0, help="segment length of the bias study, s (default 60)")
+    ap.add_argument("--out", default=None, help="markdown file to write")
+    args = ap.parse_args(argv)
+    if not args.segment > 0:
+        print(f"error: expected --segment > 0 s, got {args.segment}", file=sys.stderr)
+        return 2
+    paths = cli_trial_paths(args.shared)
+    if not paths:
+        return 2
+    lev = lever_table(paths)
+    bias = bias_table(paths, args.segment)
+    print(lev + "\n" + bias)
+    if args.out:
+        cmd = "python -m eval.joint_graph_rig" + (f" --shared {args.shared}" if args.shared else "") + (
+            f" --segment {args.segment:g}" if args.segment != 60.0 else "") + f" --out {args.out}"
+        atomic_write_text(args.out,
+            "# The joint graph on the rig: identified lever arms, constant or varying bias\n\n"
+            f"Generated by `{cmd}`; do not edit by hand.\n\n"
+            + __doc__.split("\n\n")[1].replace("\n", " ").replace("``", "`") + "\n\n"
+            "## Lever arms withheld\n\nHinge-angle RMSE (deg, offset removed); joint-centre distance up to the "
+            "shift along the axis:\n\n" + lev
+            + f"\n## Gyroscope bias: one constant per trial or per {args.segment:g} s segment\n\n"
+            "Segment-wise: every segment solved as its own recording (its own constant biases and hinge offset); "
+            "`segment - whole`: the difference of the bias estimates per component in units of the segment's bias "
+            "std from the marginals.\n\n" + bias)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
