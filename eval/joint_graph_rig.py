@@ -1,8 +1,15 @@
-"""The raw-IMU joint graph on the five rig 1-DOF trials: identified lever arms and the gyroscope bias.
+"""The raw-IMU joint graph on the five rig 1-DOF trials: timing, gyroscope scale, lever arms, gyroscope bias.
 
-Two studies, each a markdown table (reference alignment of :mod:`eval.alignment`, online fusion
+Four studies, each a markdown table (reference alignment of :mod:`eval.alignment`, online fusion
 ``vqf6d`` as initial values, hinge-angle RMSE in deg with the offset removed):
 
+- timing: the reference's lag in 30 s windows (a constant lag per window, :func:`eval.alignment.estimate_alignment`
+  with ``fit_drift=False``) at the start and end of each trial, the clock drift fitted over the whole
+  trial, the graph scored against the reference aligned with a constant lag and with the drift, and the
+  inter-sensor time offset from the gyroscopes alone (:func:`inter_sensor_offset`);
+- gyroscope scale: the graph with both gyroscopes scaled by 0.99-1.005 (the rig's reference rates are
+  0.4-0.9 % below the gyroscopes'), scored against the reference, and the scale that minimises the graph's
+  own cost (densities fixed; a parabola through the four costs): what the IMU data alone say;
 - lever arms withheld: the graph with the rig's lever arms, with lever arms identified from the raw
   signals (:func:`estimators.joint_centre.estimate_joint_centre`, ``joint_centre="estimate"``) and without
   the joint-centre factor; the distance of the identified joint centre (and of dfjimu's
@@ -13,12 +20,13 @@ Two studies, each a markdown table (reference alignment of :mod:`eval.alignment`
   against the whole trial's, in units of the segments' own bias std, and the angle RMSE of the
   segment-wise solution against the whole-trial one.
 
-Run ``python -m eval.joint_graph_rig [--shared PATH] [--segment 60] [--out docs/joint_graph_rig.md]``.
+Run ``python -m eval.joint_graph_rig [--shared PATH] [--segment 30] [--out docs/joint_graph_rig.md]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,7 +40,72 @@ from eval.metrics import rmse_deg
 from eval.rig import cli_trial_paths, prepare_trial
 from imujoint.io import atomic_write_text
 
-__all__ = ["lever_row", "bias_row", "main"]
+__all__ = ["inter_sensor_offset", "timing_row", "scale_row", "lever_row", "bias_row", "main"]
+
+#: Gyroscope scales of the scale study
+SCALES = (0.99, 0.995, 1.0, 1.005)
+
+
+def inter_sensor_offset(rec: Any, max_shift: float = 0.02, step: float = 5e-4) -> float:
+    """Time offset (s) of sensor 2's gyroscope against sensor 1's from the gyroscopes alone.
+
+    For a hinge the rate components perpendicular to the axis have equal norms at every instant,
+    ``|j1 x w1(t)| = |j2 x w2(t + tau)|`` (Seel et al. 2012); ``tau`` minimises the mean squared difference
+    over a grid of shifts (sensor 2 linearly interpolated), refined by a parabola. Positive: sensor 2's
+    samples show the motion ``tau`` later than sensor 1's.
+    """
+    t = np.asarray(rec.t, dtype=float)
+    a = np.linalg.norm(np.cross(rec.gyr1, rec.axis1), axis=1)
+    taus = np.arange(-max_shift, max_shift + 0.5 * step, step)
+    cost = []
+    for tau in taus:
+        g2 = np.stack([np.interp(t + tau, t, rec.gyr2[:, k]) for k in range(3)], axis=1)
+        b = np.linalg.norm(np.cross(g2, rec.axis2), axis=1)
+        m = (t + tau > t[0]) & (t + tau < t[-1]) & np.isfinite(a) & np.isfinite(b)
+        cost.append(float(np.mean((a[m] - b[m]) ** 2)))
+    c = np.array(cost)
+    i = int(np.clip(np.argmin(c), 1, c.size - 2))
+    den = c[i - 1] - 2 * c[i] + c[i + 1]
+    return float(taus[i] + (0.5 * step * (c[i - 1] - c[i + 1]) / den if den > 0 else 0.0))
+
+
+def timing_row(path: str | Path) -> dict[str, Any]:
+    """Timing study of one trial."""
+    import dataclasses
+
+    import imujoint
+    from eval.alignment import AlignmentParams, align_reference, aligned_recording
+
+    raw = imujoint.io.load(Path(path))
+    win = int(round(30.0 / float(np.median(np.diff(raw.t)))))
+    lags = [1e3 * align_reference(raw.slice(a, a + win), AlignmentParams(fit_drift=False))[1].lag
+            for a in range(0, raw.n - win + 1, win)]
+    rec, al, o, ok = prepare_trial(path)
+    est = JointGraphSmoother().run(o)
+    const = align_reference(raw, AlignmentParams(fit_drift=False))[1]
+    tr_const = aligned_recording(raw, dataclasses.replace(al, lag=const.lag, drift=0.0)).truth
+    return {"trial": Path(path).stem, "lag_first": lags[0], "lag_last": lags[-1], "windows": len(lags),
+            "drift_ppm": 1e6 * al.drift, "rmse_const": rmse_deg(est.angle, tr_const.angle, mask=ok, remove_mean=True),
+            "rmse_drift": rmse_deg(est.angle, o.truth.angle, mask=ok, remove_mean=True),
+            "offset_ms": 1e3 * inter_sensor_offset(rec)}
+
+
+def scale_row(path: str | Path) -> dict[str, Any]:
+    """Gyroscope-scale study of one trial."""
+    _, _, o, ok = prepare_trial(path)
+    base = JointGraphSmoother().run(o)
+    kw = {"hinge_density": base.info["hinge_density"], "density_rounds": 0}
+    if "centre_density" in base.info:
+        kw["centre_density"] = base.info["centre_density"]
+    row: dict[str, Any] = {"trial": Path(path).stem}
+    costs = []
+    for sc in SCALES:
+        est = JointGraphSmoother(**kw).run(o.replace(gyr1=o.gyr1 * sc, gyr2=o.gyr2 * sc))
+        row[sc] = rmse_deg(est.angle, o.truth.angle, mask=ok, remove_mean=True)
+        costs.append(est.info["cost"])
+    a = np.polyfit(np.array(SCALES), np.array(costs), 2)
+    row["cost_min"] = float(-a[1] / (2 * a[0])) if a[0] > 0 else float("nan")
+    return row
 
 
 def lever_row(path: str | Path) -> dict[str, Any]:
@@ -88,6 +161,36 @@ def _mean(rows: list[dict[str, Any]], keys: Sequence[str]) -> dict[str, Any]:
     return {"trial": "**mean**", **{k: float(np.mean([r[k] for r in rows])) for k in keys}}
 
 
+def timing_table(paths: Sequence[Path]) -> str:
+    rows = []
+    for p in paths:
+        print(f"timing: {p.name} ...", file=sys.stderr, flush=True)
+        rows.append(timing_row(p))
+    rows.append(_mean(rows, ("rmse_const", "rmse_drift")))
+    out = ["| trial | reference lag, first / last 30 s window (ms) | clock drift fitted (ppm) | graph, constant lag | "
+           "graph, lag with drift | inter-sensor offset from the gyroscopes (ms) |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        if r["trial"] == "**mean**":
+            out.append(f"| **mean** | | | {r['rmse_const']:.3f} | {r['rmse_drift']:.3f} | |")
+        else:
+            out.append(f"| {r['trial']} | {r['lag_first']:+.1f} / {r['lag_last']:+.1f} ({r['windows']} windows) | "
+                       f"{r['drift_ppm']:.0f} | {r['rmse_const']:.3f} | {r['rmse_drift']:.3f} | {r['offset_ms']:+.2f} |")
+    return "\n".join(out) + "\n"
+
+
+def scale_table(paths: Sequence[Path]) -> str:
+    rows = []
+    for p in paths:
+        print(f"gyroscope scale: {p.name} ...", file=sys.stderr, flush=True)
+        rows.append(scale_row(p))
+    rows.append(_mean(rows, (*SCALES, "cost_min")))
+    out = ["| trial | " + " | ".join(f"gyroscopes x {s:g}" for s in SCALES) + " | scale of least graph cost |",
+           "|---|" + "---|" * (len(SCALES) + 1)]
+    for r in rows:
+        out.append(f"| {r['trial']} | " + " | ".join(f"{r[s]:.3f}" for s in SCALES) + f" | {r['cost_min']:.4f} |")
+    return "\n".join(out) + "\n"
+
+
 def lever_table(paths: Sequence[Path]) -> str:
     rows = []
     for p in paths:
@@ -122,7 +225,7 @@ def bias_table(paths: Sequence[Path], segment: float) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m eval.joint_graph_rig", description=__doc__.splitlines()[0])
     ap.add_argument("--shared", default=None, help="shared directory (default: $IMUJOINT_SHARED or ../shared)")
-    ap.add_argument("--segment", type=float, default=60.0, help="segment length of the bias study, s (default 60)")
+    ap.add_argument("--segment", type=float, default=30.0, help="segment length of the bias study, s (default 30)")
     ap.add_argument("--out", default=None, help="markdown file to write")
     args = ap.parse_args(argv)
     if not args.segment > 0:
@@ -131,17 +234,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     paths = cli_trial_paths(args.shared)
     if not paths:
         return 2
+    timing = timing_table(paths)
+    scale = scale_table(paths)
     lev = lever_table(paths)
     bias = bias_table(paths, args.segment)
-    print(lev + "\n" + bias)
+    print(timing + "\n" + scale + "\n" + lev + "\n" + bias)
     if args.out:
         cmd = "python -m eval.joint_graph_rig" + (f" --shared {args.shared}" if args.shared else "") + (
-            f" --segment {args.segment:g}" if args.segment != 60.0 else "") + f" --out {args.out}"
+            f" --segment {args.segment:g}" if args.segment != 30.0 else "") + f" --out {args.out}"
         atomic_write_text(args.out,
-            "# The joint graph on the rig: identified lever arms, constant or varying bias\n\n"
+            "# The joint graph on the rig: timing, gyroscope scale, lever arms, bias\n\n"
             f"Generated by `{cmd}`; do not edit by hand.\n\n"
-            + __doc__.split("\n\n")[1].replace("\n", " ").replace("``", "`") + "\n\n"
-            "## Lever arms withheld\n\nHinge-angle RMSE (deg, offset removed); joint-centre distance up to the "
+            + re.sub(r":\w+:`", "`", __doc__.split("\n\n")[1].replace("``", "`")) + "\n\n"
+            "## Timing: the reference's clock and the two IMUs\n\nHinge-angle RMSE (deg, offset removed) of the "
+            "graph against the reference aligned with one constant lag and with the lag growing linearly (the "
+            "default of `eval.alignment`):\n\n" + timing
+            + "\n## Gyroscope scale\n\nHinge-angle RMSE (deg, offset removed) with both gyroscopes scaled:\n\n"
+            + scale + "\n## Lever arms withheld\n\nHinge-angle RMSE (deg, offset removed); joint-centre distance up to the "
             "shift along the axis:\n\n" + lev
             + f"\n## Gyroscope bias: one constant per trial or per {args.segment:g} s segment\n\n"
             "Segment-wise: every segment solved as its own recording (its own constant biases and hinge offset); "

@@ -19,11 +19,11 @@ FIXTURE = DATA / "data_1D_01.mat"
 # interpolation bounds with the reference offset known where the axis is > 75 / 60 / 45 deg from vertical,
 # and (rt) the smoother on the orientations' headings with the reference's tilt.
 MEASURED = {
-    "data_1D_01": {"smoother": 0.789, "oracle": 0.704, 75.0: 0.768, 60.0: 0.745, 45.0: 0.716, "rt": 0.235},
-    "data_1D_02": {"smoother": 0.634, "oracle": 0.588, 75.0: 0.619, 60.0: 0.603, 45.0: 0.589, "rt": 0.122},
-    "data_1D_03": {"smoother": 0.562, "oracle": 0.533, 75.0: 0.551, 60.0: 0.536, 45.0: 0.533, "rt": 0.111},
-    "data_1D_04": {"smoother": 0.986, "oracle": 0.842, 75.0: 0.966, 60.0: 0.899, 45.0: 0.867, "rt": 0.265},
-    "data_1D_05": {"smoother": 1.147, "oracle": 0.960, 75.0: 1.139, 60.0: 1.061, 45.0: 1.020, "rt": 0.372},
+    "data_1D_01": {"smoother": 0.635, "oracle": 0.596, 75.0: 0.621, 60.0: 0.620, 45.0: 0.604, "rt": 0.161},
+    "data_1D_02": {"smoother": 0.453, "oracle": 0.435, 75.0: 0.450, 60.0: 0.439, 45.0: 0.437, "rt": 0.096},
+    "data_1D_03": {"smoother": 0.386, "oracle": 0.374, 75.0: 0.383, 60.0: 0.375, 45.0: 0.374, "rt": 0.097},
+    "data_1D_04": {"smoother": 0.517, "oracle": 0.449, 75.0: 0.473, 60.0: 0.459, 45.0: 0.456, "rt": 0.153},
+    "data_1D_05": {"smoother": 0.337, "oracle": 0.261, 75.0: 0.354, 60.0: 0.326, 45.0: 0.330, "rt": 0.161},
 }
 
 
@@ -123,7 +123,7 @@ def test_reference_tilt_leaves_only_the_heading_problem(trial, fixture_row):
     ok = mask & np.isfinite(rig.reference_delta(rec))
     np.testing.assert_allclose(Q.wrap_to_pi(rig.reference_delta(rt)[ok] - rig.reference_delta(rec)[ok]), 0,
                                atol=1e-9)
-    assert fixture_row["reference_tilt_smoother"] == pytest.approx(0.235, abs=0.01)
+    assert fixture_row["reference_tilt_smoother"] == pytest.approx(0.161, abs=0.01)
 
 
 def test_format_and_main(tmp_path, fixture_row):
@@ -151,10 +151,12 @@ def test_all_five_shared_trials(shared, fixture_row):
         for thr in (75.0, 60.0, 45.0):
             assert r["bound"][thr] == pytest.approx(m[thr], abs=0.01)
         assert r["reference_tilt_smoother"] == pytest.approx(m["rt"], abs=0.01)
-    # the claim of docs/smoothers.md: knowing the offset exactly wherever the axis is > 75 deg from
-    # vertical is not enough for a mean of 0.78 deg; > 60 deg is
+    # knowing the heading offset exactly wherever the axis is > 60 deg from vertical (measured mean 0.444 deg,
+    # > 75 deg: 0.456) still leaves the relative smoother, which also corrects the relative tilt, ahead (0.380):
+    # once the reference's clock drift is aligned (eval.alignment) the rig's error is a tilt problem
     every = [fixture_row, *rows]
     mean = {thr: np.mean([r["bound"][thr] for r in every]) for thr in (75.0, 60.0)}
-    assert mean[75.0] > 0.78 > mean[60.0]
+    rel = np.mean([r["rmse"]["smoother_rel"] for r in every])
+    assert mean[75.0] > mean[60.0] > rel + 0.03
     # and removing eq. (8)'s inclination bias (fitted to the reference) makes the smoother worse, not better
     assert np.mean([r["rmse"]["smoother_debiased"] for r in every]) > np.mean([r["rmse"]["smoother"] for r in every])
