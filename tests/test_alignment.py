@@ -168,7 +168,7 @@ def test_input_errors_say_what_was_expected():
         estimate_alignment(rec)
 
 
-# --- the bundled rig trial (measured: lag -9.04 ms, drift 140 ppm, 8 glitch samples) --------------------------------------------
+# --- the bundled rig trial (measured: lag -9.04 ms, drift 140 ppm, 8 glitch samples) -----------------------------
 
 
 @pytest.fixture(scope="module")

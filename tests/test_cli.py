@@ -152,7 +152,7 @@ def test_bundled_rig_trial_rmse(tmp_path, capsys, method, bound):
     out = tmp_path / "o.csv"
     assert main(["estimate", str(FIXTURE), "--method", method, "-o", str(out)]) == 0
     line = [s for s in capsys.readouterr().out.splitlines() if "RMSE" in s][0]
-    assert "aligned reference" in line and "9 glitch samples excluded" in line
+    assert "aligned reference" in line and "8 glitch samples excluded" in line
     offset_removed = float(line.split("(")[-1].split()[0])
     assert offset_removed < bound
     header = next(csv.reader(open(out)))

@@ -11,13 +11,13 @@ import pytest
 
 import imujoint
 from estimators import JointGraphSmoother
-from estimators.joint_graph import JointGraphParams, _levers
 from estimators.joint_centre import (
     JointCentreParams,
     centre_shift_error,
     estimate_joint_centre,
     joint_centre_residual,
 )
+from estimators.joint_graph import JointGraphParams, _levers
 from eval.alignment import align_reference
 from eval.metrics import rmse_deg
 from imujoint import Recording
@@ -141,8 +141,8 @@ def test_rig_fixture_against_the_rig_lever_arms(rig):
         import dfjimu
 
         d1, d2 = dfjimu.estimate_lever_arms(rec.gyr1, rec.gyr2, rec.acc1, rec.acc2, 50.0)
-        # the peer, live: measured 4.0 mm from the rig's, 3.9 mm from ours; bound 8 mm
-        assert centre_shift_error((r1, r2), (-d1, -d2), (rec.axis1, rec.axis2)) < 0.008
+        # the peer, live: measured 4.0 mm from the rig's, 2.7 mm from ours; bound 6 mm
+        assert centre_shift_error((r1, r2), (-d1, -d2), (rec.axis1, rec.axis2)) < 0.006
 
 
 def test_graph_with_identified_lever_arms_on_the_rig_fixture(rig):
