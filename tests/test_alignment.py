@@ -87,6 +87,8 @@ def test_recovers_rotation(synthetic):
 def test_recovers_lag(synthetic):
     _, _, al = synthetic
     assert al.lag == pytest.approx(LAG, abs=1e-3)
+    # no clock drift where there is none: measured 1.2 ppm (0.03 ms at the ends of the 30 s); bound 5 ppm
+    assert abs(al.drift) < 5e-6
 
 
 def test_finds_all_glitches_without_false_positives(synthetic):
