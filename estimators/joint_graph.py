@@ -450,7 +450,12 @@ def _levers(rec: Recording, p: JointGraphParams) -> tuple[tuple[Array, Array] | 
                          "or a recording whose meta has r_12 and r_21; this one has neither")
     from .joint_centre import estimate_joint_centre
 
-    r1, r2, jinfo = estimate_joint_centre(rec)
+    try:
+        r1, r2, jinfo = estimate_joint_centre(rec)
+    except InputError as e:
+        if p.joint_centre == "estimate":
+            raise
+        return None, {"levers_source": f"off: lever arms not identifiable ({e})"}
     rel = jinfo["uncertainty"] / np.maximum([np.linalg.norm(r1), np.linalg.norm(r2)], 1e-12)
     worst = float(np.max(rel))
     chosen = {"levers_estimate": (r1, r2), "levers_uncertainty": jinfo["uncertainty"]}
@@ -472,7 +477,8 @@ class JointGraphSmoother:
     sample), ``angle`` from them, ``delta`` the heading offset such that ``Rz(-delta) quat2_in``
     has the heading the graph gives sensor 2 relative to ``quat1_in`` (as every estimator's),
     ``delta_std`` from the marginals; ``info``: ``angle_std`` (N,) rad, ``bias1``, ``bias2`` (3,)
-    rad/s with ``bias_std`` (6,), ``hinge_density`` (and how it was chosen), ``g`` (2,) m/s^2,
+    rad/s with ``bias_std`` (6,), ``hinge_density`` (and how it was chosen), ``levers_source`` (and
+    ``levers_estimate``, ``levers_uncertainty`` when identified), ``g`` (2,) m/s^2,
     ``iterations``, ``converged``, ``reason``, ``cost``, ``solve_time`` (s).
     """
 

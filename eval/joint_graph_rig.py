@@ -36,7 +36,7 @@ import numpy as np
 
 from estimators import JointGraphSmoother
 from estimators.joint_centre import centre_shift_error, estimate_joint_centre
-from eval.metrics import rmse_deg
+from eval.metrics import angle_error, rmse_deg
 from eval.rig import cli_trial_paths, prepare_trial
 from imujoint.io import atomic_write_text
 
@@ -84,9 +84,15 @@ def timing_row(path: str | Path) -> dict[str, Any]:
     est = JointGraphSmoother().run(o)
     const = align_reference(raw, AlignmentParams(fit_drift=False))[1]
     tr_const = aligned_recording(raw, dataclasses.replace(al, lag=const.lag, drift=0.0)).truth
+    def big(ref: np.ndarray) -> float:  # percent of scored samples with an offset-removed error above 2 deg
+        e = np.degrees(angle_error(est.angle, ref))
+        m = ok & np.isfinite(e)
+        return 100.0 * float(np.mean(np.abs(e[m] - np.mean(e[m])) > 2.0))
+
     return {"trial": Path(path).stem, "lag_first": lags[0], "lag_last": lags[-1], "windows": len(lags),
             "drift_ppm": 1e6 * al.drift, "rmse_const": rmse_deg(est.angle, tr_const.angle, mask=ok, remove_mean=True),
             "rmse_drift": rmse_deg(est.angle, o.truth.angle, mask=ok, remove_mean=True),
+            "big_const": big(tr_const.angle), "big_drift": big(o.truth.angle),
             "offset_ms": 1e3 * inter_sensor_offset(rec)}
 
 
@@ -167,16 +173,18 @@ def timing_table(paths: Sequence[Path]) -> str:
     for p in paths:
         print(f"timing: {p.name} ...", file=sys.stderr, flush=True)
         rows.append(timing_row(p))
-    rows.append(_mean(rows, ("rmse_const", "rmse_drift")))
+    rows.append(_mean(rows, ("rmse_const", "rmse_drift", "big_const", "big_drift")))
     out = ["| trial | reference lag, first / last 30 s window (ms) | clock drift fitted (ppm) | graph, constant lag | "
-           "graph, lag with drift | inter-sensor offset from the gyroscopes (ms) |", "|---|---|---|---|---|---|"]
+           "graph, lag with drift | samples with error > 2 deg, constant lag / drift (%) | "
+           "inter-sensor offset from the gyroscopes (ms) |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["trial"] == "**mean**":
-            out.append(f"| **mean** | | | {r['rmse_const']:.3f} | {r['rmse_drift']:.3f} | |")
+            out.append(f"| **mean** | | | {r['rmse_const']:.3f} | {r['rmse_drift']:.3f} | "
+                       f"{r['big_const']:.2f} / {r['big_drift']:.2f} | |")
         else:
             out.append(f"| {r['trial']} | {r['lag_first']:+.1f} / {r['lag_last']:+.1f} ({r['windows']} windows) | "
                        f"{r['drift_ppm']:.0f} | {r['rmse_const']:.3f} | {r['rmse_drift']:.3f} | "
-                       f"{r['offset_ms']:+.2f} |")
+                       f"{r['big_const']:.2f} / {r['big_drift']:.2f} | {r['offset_ms']:+.2f} |")
     return "\n".join(out) + "\n"
 
 

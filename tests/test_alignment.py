@@ -228,7 +228,7 @@ def test_recovers_clock_drift():
     rec = Recording(t=t, gyr1=kw["gyr1"], gyr2=kw["gyr2"], axis1=[0, 1, 0], axis2=[0, 1, 0],
                     truth=Truth(quat1=kw["ref1"], quat2=kw["ref2"]))
     al = estimate_alignment(rec)
-    # measured: drift within 0.3 ppm, lag within 0.01 ms; bounds with a margin of 10x
+    # measured: drift within 0.12 ppm, lag within 0.001 ms; bounds 3 ppm and 0.1 ms
     assert al.drift == pytest.approx(drift, abs=3e-6)
     assert al.lag == pytest.approx(LAG, abs=1e-4)
     const = estimate_alignment(rec, AlignmentParams(fit_drift=False))

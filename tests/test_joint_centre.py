@@ -167,6 +167,12 @@ def test_graph_with_identified_lever_arms_on_the_rig_fixture(rig):
     assert _levers(o, JointGraphParams(joint_centre="estimate"))[1]["levers_source"].startswith("identified")
     with pytest.raises(InputError, match="needs lever arms"):
         _levers(bare, JointGraphParams(joint_centre="on"))
+    # too short to identify: "auto" leaves the factor off and says why, "estimate" is an error
+    short = bare.slice(0, 12)
+    levers, how = _levers(short, JointGraphParams())
+    assert levers is None and how["levers_source"].startswith("off: lever arms not identifiable")
+    with pytest.raises(InputError, match="at least 20 samples"):
+        _levers(short, JointGraphParams(joint_centre="estimate"))
 
 
 def test_input_errors(hinge):
