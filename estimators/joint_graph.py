@@ -70,6 +70,7 @@ __all__ = ["JointGraphParams", "JointGraphSmoother", "JointGraphProblem", "Graph
 Array = NDArray[np.float64]
 SOLVERS = ("fast", "gtsam")
 _CENTRE = ("auto", "on", "estimate", "off")
+_AXES = ("identify", "given")
 #: Iterations before each re-estimation of the densities (rig figures identical to 5 or to a converged solve)
 _ROUND_ITERATIONS = 3
 
@@ -106,6 +107,14 @@ class JointGraphParams:
         (``w x (w x r) + dw x r``) is wrong by more than 10 %. Measured: rig 0.01, simulated knee 0.02-0.06,
         finger 0.26 with a true hinge (too little excitation for 2 cm lever arms; the factor then cost
         0.03 deg) and 0.08 with joint play.
+    axes : {"identify", "given"}
+        Joint axes of the hinge factor: "identify" (default) from the gyroscopes
+        (:func:`estimators.axes.estimate_hinge_axes`, method "gyro", Seel et al. 2012), falling back to
+        the recording's axes when that fit warns (too little excitation, an undetermined sign), as
+        :class:`~estimators.relative_smoother.RelativeSmoother` identifies them; "given": the recording's
+        ``axis1``, ``axis2``. The angle is always computed with the recording's axes (which define it).
+        Measured on the rig: the nominal sensor-y axes are 0.5-0.8 deg off, identified axes bring the
+        mean from 0.374 to 0.337 deg.
     lever1, lever2 : (3,) m or None
         Lever arms from each sensor to the joint centre, sensor frame.
     centre_density : float or None, m/s^2 sqrt(s)
@@ -153,6 +162,7 @@ class JointGraphParams:
     lever2: tuple[float, float, float] | None = None
     centre_density: float | None = None
     centre_max_uncertainty: float = 0.1
+    axes: str = "identify"
     keyframe_stride: int = 5
     robust: str = "huber"
     robust_k: float | None = None
@@ -177,6 +187,8 @@ class JointGraphParams:
             check_params_field("robust_k", self.robust_k, 0.0, math.inf)
         if self.robust not in ROBUST_LOSSES:
             raise ValueError(f'invalid robust "{self.robust}" (valid: {", ".join(ROBUST_LOSSES)})')
+        if self.axes not in _AXES:
+            raise ValueError(f'invalid axes "{self.axes}" (valid: {", ".join(_AXES)})')
         if self.joint_centre not in _CENTRE:
             raise ValueError(f'invalid joint_centre "{self.joint_centre}" (valid: {", ".join(_CENTRE)})')
         for name in ("lever1", "lever2"):
@@ -433,6 +445,26 @@ def _fill(q: Array) -> Array:
     return q[idx]
 
 
+def _hinge_axes(rec: Recording, p: JointGraphParams) -> tuple[Array, Array, dict[str, Any]]:
+    """The axes of the hinge factor (identified or the recording's) and how they were chosen."""
+    j1, j2 = np.asarray(rec.axis1, dtype=float), np.asarray(rec.axis2, dtype=float)
+    if p.axes == "given":
+        return j1, j2, {"axes_source": "given"}
+    from .axes import estimate_hinge_axes
+
+    try:
+        a1, a2, ainfo = estimate_hinge_axes(rec, "gyro")
+    except InputError as e:
+        return j1, j2, {"axes_source": f"given: the axes are not identifiable ({e})"}
+    if ainfo["warnings"]:
+        return j1, j2, {"axes_source": "given: the identification warns: " + "; ".join(ainfo["warnings"]),
+                        "axes_identified": (a1, a2)}
+    if float(a1 @ j1) < 0.0:  # the recording's axes define the angle's sign; the factor is the same either way
+        a1, a2 = -a1, -a2
+    return a1, a2, {"axes_source": "identified from the gyroscopes (estimators.axes, gyro)",
+                    "axes_identified": (a1, a2), "axes_uncertainty_deg": ainfo["uncertainty_deg"]}
+
+
 def _levers(rec: Recording, p: JointGraphParams) -> tuple[tuple[Array, Array] | None, dict[str, Any]]:
     """The lever arms of the joint-centre factor (or None) and how they were chosen."""
     if p.joint_centre == "off":
@@ -505,18 +537,19 @@ class JointGraphSmoother:
         for i in range(2):
             if not np.isfinite(acc[i]).all(axis=1).any() or not np.isfinite(gyr[i]).all(axis=1).any():
                 raise InputError(f"JointGraphSmoother: sensor {i + 1} has no valid gyroscope or accelerometer row")
-        head = HeadingSmoother(**p.heading).run(oriented)
+        j1, j2, how = _hinge_axes(rec, p)
+        # the heading stage of the initial values with the hinge factor's axes
+        head = HeadingSmoother(**p.heading).run(oriented.replace(axis1=j1, axis2=j2))
         q1 = _fill(np.asarray(oriented.quat1))
         q2 = _fill(correct(oriented.quat2, np.nan_to_num(head.delta)))
         dt = float(np.median(np.diff(rec.t)))
         dts = np.r_[dt, np.diff(rec.t)]
         g = np.array([float(np.nanmedian(np.linalg.norm(acc[i], axis=1))) for i in range(2)])
         sig_acc = np.stack([FI.gravity_sigma(acc[i], g[i], dts, p.acc_density) for i in range(2)])
-        j1, j2 = np.asarray(rec.axis1), np.asarray(rec.axis2)
         res = Q.rotate(q1, j1) - Q.rotate(q2, j2)
         valid = np.isfinite(gyr).all(axis=2).all(axis=0) & np.isfinite(acc).all(axis=2).all(axis=0) \
             & np.isfinite(oriented.quat1).all(axis=1) & np.isfinite(oriented.quat2).all(axis=1)
-        chosen: dict[str, Any] = {"g": g}
+        chosen: dict[str, Any] = {"g": g, **how}
         if p.hinge_density is None:
             dens, std, tau = FJ.residual_density(np.where(valid[:, None], res, np.nan), dt)
             chosen.update(hinge_density=dens * p.hinge_scale, hinge_residual_std=std, hinge_residual_tau=tau,
