@@ -109,12 +109,17 @@ class JointGraphParams:
         0.03 deg) and 0.08 with joint play.
     axes : {"identify", "given"}
         Joint axes of the hinge factor: "identify" (default) from the gyroscopes
-        (:func:`estimators.axes.estimate_hinge_axes`, method "gyro", Seel et al. 2012), falling back to
-        the recording's axes when that fit warns (too little excitation, an undetermined sign), as
-        :class:`~estimators.relative_smoother.RelativeSmoother` identifies them; "given": the recording's
-        ``axis1``, ``axis2``. The angle is always computed with the recording's axes (which define it).
+        (:func:`estimators.axes.estimate_hinge_axes`, method "gyro", Seel et al. 2012) where their
+        uncertainty is below ``axes_max_uncertainty``, else (or when that fit warns: too little
+        excitation, an undetermined sign) the recording's axes; "given": the recording's ``axis1``,
+        ``axis2``. The angle is always computed with the recording's axes (which define it).
         Measured on the rig: the nominal sensor-y axes are 0.5-0.8 deg off, identified axes bring the
         mean from 0.374 to 0.337 deg.
+    axes_max_uncertainty : float, deg
+        Largest uncertainty (either axis) of identified axes that replace the given ones. Default 0.5
+        deg: below the typical misplacement of a mounted sensor (the rig's nominal axes are 0.5-0.8 deg
+        off), so identified axes within it carry more information than the given ones. Measured: rig
+        0.03-0.08 deg, simulated hinges 0.01-0.08, simulated joint play (EJ = 5 deg) 0.6-1.6.
     lever1, lever2 : (3,) m or None
         Lever arms from each sensor to the joint centre, sensor frame.
     centre_density : float or None, m/s^2 sqrt(s)
@@ -163,6 +168,7 @@ class JointGraphParams:
     centre_density: float | None = None
     centre_max_uncertainty: float = 0.1
     axes: str = "identify"
+    axes_max_uncertainty: float = 0.5
     keyframe_stride: int = 5
     robust: str = "huber"
     robust_k: float | None = None
@@ -178,7 +184,7 @@ class JointGraphParams:
 
     def __post_init__(self) -> None:
         for name in ("gyro_density", "acc_density", "hinge_scale", "gap_density", "bias_std", "heading_std", "tol",
-                     "cost_rtol", "centre_max_uncertainty"):
+                     "cost_rtol", "centre_max_uncertainty", "axes_max_uncertainty"):
             check_params_field(name, getattr(self, name), 0.0, math.inf)
         for name in ("hinge_density", "centre_density"):
             if getattr(self, name) is not None:
@@ -459,6 +465,11 @@ def _hinge_axes(rec: Recording, p: JointGraphParams) -> tuple[Array, Array, dict
     if ainfo["warnings"]:
         return j1, j2, {"axes_source": "given: the identification warns: " + "; ".join(ainfo["warnings"]),
                         "axes_identified": (a1, a2)}
+    unc = float(np.max(ainfo["uncertainty_deg"]))
+    if not unc <= p.axes_max_uncertainty:
+        return j1, j2, {"axes_source": f"given: the identified axes are too uncertain ({unc:.3g} deg > "
+                                       f"axes_max_uncertainty {p.axes_max_uncertainty:g} deg)",
+                        "axes_identified": (a1, a2), "axes_uncertainty_deg": ainfo["uncertainty_deg"]}
     if float(a1 @ j1) < 0.0:  # the recording's axes define the angle's sign; the factor is the same either way
         a1, a2 = -a1, -a2
     return a1, a2, {"axes_source": "identified from the gyroscopes (estimators.axes, gyro)",

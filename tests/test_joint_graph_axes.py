@@ -38,5 +38,9 @@ def test_fallback_and_validation(misaligned):
     j1, j2, how = _hinge_axes(still, JointGraphParams())
     assert how["axes_source"].startswith("given: the ")
     np.testing.assert_array_equal(j1, rec.axis1)
+    # too uncertain for the limit: the recording's axes, and the reason (measured uncertainty 0.04 deg here)
+    j1, _, how = _hinge_axes(rec, JointGraphParams(axes_max_uncertainty=0.01))
+    assert how["axes_source"].startswith("given: the identified axes are too uncertain")
+    np.testing.assert_array_equal(j1, rec.axis1)
     with pytest.raises(ValueError, match='invalid axes "sensor"'):
         JointGraphParams(axes="sensor")

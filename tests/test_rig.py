@@ -26,15 +26,15 @@ HAVE_DFJIMU = importlib.util.find_spec("dfjimu") is not None
 # the tests that compare with it run it live.
 MEASURED = {
     "data_1D_01": {"filter": 0.88, "mhe": 0.67, "smoother": 0.64,
-                   "smoother_rel": 0.55, "graph": 0.50, "n_glitch": 8, "lag_ms": -9.04},
+                   "smoother_rel": 0.55, "graph": 0.47, "n_glitch": 8, "lag_ms": -9.04},
     "data_1D_02": {"filter": 0.64, "mhe": 0.48, "smoother": 0.45,
-                   "smoother_rel": 0.35, "graph": 0.33, "n_glitch": 0, "lag_ms": -4.64},
+                   "smoother_rel": 0.35, "graph": 0.28, "n_glitch": 0, "lag_ms": -4.64},
     "data_1D_03": {"filter": 0.64, "mhe": 0.41, "smoother": 0.39,
-                   "smoother_rel": 0.32, "graph": 0.32, "n_glitch": 0, "lag_ms": -7.22},
+                   "smoother_rel": 0.32, "graph": 0.26, "n_glitch": 0, "lag_ms": -7.22},
     "data_1D_04": {"filter": 0.75, "mhe": 0.55, "smoother": 0.52,
-                   "smoother_rel": 0.39, "graph": 0.41, "n_glitch": 0, "lag_ms": -4.63},
+                   "smoother_rel": 0.39, "graph": 0.40, "n_glitch": 0, "lag_ms": -4.63},
     "data_1D_05": {"filter": 1.93, "mhe": 0.42, "smoother": 0.34,
-                   "smoother_rel": 0.29, "graph": 0.31, "n_glitch": 0, "lag_ms": -2.53},
+                   "smoother_rel": 0.29, "graph": 0.28, "n_glitch": 0, "lag_ms": -2.53},
 }
 MARGIN = 0.02  # deg above the measured (two-decimal) figure: rounding plus platform-dependent last bits
 
@@ -197,7 +197,7 @@ def test_all_five_shared_trials(five):
         for name in ("filter", "mhe", "smoother", "smoother_rel", "graph"):
             assert r["rmse"][name]["offset_removed"] < m[name] + MARGIN, (r["trial"], name)
     if HAVE_DFJIMU:
-        # the raw-IMU joint graph against the live raw-IMU peer: better on every trial (measured by 0.14-0.78 deg)
+        # the raw-IMU joint graph against the live raw-IMU peer: better on every trial (measured by 0.17-0.81 deg)
         for r in rows[:-1]:
             assert r["rmse"]["graph"]["offset_removed"] < r["rmse"]["dfjimu_map"]["offset_removed"], r["trial"]
     mean = rows[-1]["rmse"]
@@ -233,9 +233,10 @@ def test_five_shared_trials_offline_orientations(five):
     for name in ("smoother", "smoother_rel", "filter", "mhe"):
         for a, b in zip(off[:-1], on[:-1]):
             assert a["rmse"][name]["offset_removed"] < b["rmse"][name]["offset_removed"], (name, a["trial"])
-    # the best result of the table (README): the relative smoother, offline, mean 0.341 deg
+    # the best result of the table (README): the raw-IMU joint graph, offline initial values, mean 0.332 deg
+    # (the relative smoother 0.341)
     best = min((r for r in off[-1]["rmse"] if r != "oracle"), key=lambda m: off[-1]["rmse"][m]["offset_removed"])
-    assert best == "smoother_rel"
+    assert best == "graph"
     text = rig.format_auto_summary(tables)
     assert "| **HeadingSmoother** | `vqf6d_offline` (offline, auto) |" in text
     assert "| HeadingSmoother, online, for comparison | `vqf6d` (online) |" in text
