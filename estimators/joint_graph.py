@@ -14,10 +14,12 @@ keyframe and the bias. Factors (:mod:`factors.imu`, :mod:`factors.joint`):
 - gyroscope between consecutive keyframes, density ``gyro_density``;
 - gravity direction per sample and sensor, density ``acc_density``, down-weighted by the measured
   linear acceleration ``||f|/g - 1|`` with ``g`` each sensor's median ``|f|``, robust (Huber);
-- hinge ``R1 j1 = R2 j2`` per sample, robust (Huber), its density estimated per recording from the
+- hinge ``R1 j1 = R2 j2`` per sample (axes identified from the gyroscopes where well determined,
+  :func:`estimators.axes.estimate_hinge_axes`), robust (Huber), its density estimated per recording from the
   hinge residual of the initial orientations (:func:`factors.joint.residual_density`: robust scale
   times the square root of twice the residual's correlation time), unless given;
-- optionally the joint-centre acceleration agreement with lever arms (``lever1``, ``lever2``);
+- the joint-centre acceleration agreement with lever arms (``lever1``, ``lever2``, the recording's, or
+  identified from the raw signals: :func:`estimators.joint_centre.estimate_joint_centre`);
 - a prior on the heading of ``R1_0`` (the global heading gauge) and a weak zero-mean bias prior.
 
 Noise is given as densities, so the keyframe spacing and the sampling rate do not change the weights.
@@ -520,8 +522,9 @@ class JointGraphSmoother:
     sample), ``angle`` from them, ``delta`` the heading offset such that ``Rz(-delta) quat2_in``
     has the heading the graph gives sensor 2 relative to ``quat1_in`` (as every estimator's),
     ``delta_std`` from the marginals; ``info``: ``angle_std`` (N,) rad, ``bias1``, ``bias2`` (3,)
-    rad/s with ``bias_std`` (6,), ``hinge_density`` (and how it was chosen), ``levers_source`` (and
-    ``levers_estimate``, ``levers_uncertainty`` when identified), ``g`` (2,) m/s^2,
+    rad/s with ``bias_std`` (6,), ``hinge_density`` (and how it was chosen), ``axes_source`` (and
+    ``axes_identified``), ``levers_source`` (and ``levers_estimate``, ``levers_uncertainty`` when
+    identified), ``g`` (2,) m/s^2,
     ``iterations``, ``converged``, ``reason``, ``cost``, ``solve_time`` (s).
     """
 
