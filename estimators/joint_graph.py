@@ -14,10 +14,12 @@ keyframe and the bias. Factors (:mod:`factors.imu`, :mod:`factors.joint`):
 - gyroscope between consecutive keyframes, density ``gyro_density``;
 - gravity direction per sample and sensor, density ``acc_density``, down-weighted by the measured
   linear acceleration ``||f|/g - 1|`` with ``g`` each sensor's median ``|f|``, robust (Huber);
-- hinge ``R1 j1 = R2 j2`` per sample, robust (Huber), its density estimated per recording from the
+- hinge ``R1 j1 = R2 j2`` per sample (axes identified from the gyroscopes where well determined,
+  :func:`estimators.axes.estimate_hinge_axes`), robust (Huber), its density estimated per recording from the
   hinge residual of the initial orientations (:func:`factors.joint.residual_density`: robust scale
   times the square root of twice the residual's correlation time), unless given;
-- optionally the joint-centre acceleration agreement with lever arms (``lever1``, ``lever2``);
+- the joint-centre acceleration agreement with lever arms (``lever1``, ``lever2``, the recording's, or
+  identified from the raw signals: :func:`estimators.joint_centre.estimate_joint_centre`);
 - a prior on the heading of ``R1_0`` (the global heading gauge) and a weak zero-mean bias prior.
 
 Noise is given as densities, so the keyframe spacing and the sampling rate do not change the weights.
@@ -72,7 +74,8 @@ __all__ = ["JointGraphParams", "JointGraphSmoother", "JointGraphProblem", "Graph
 
 Array = NDArray[np.float64]
 SOLVERS = ("fast", "gtsam")
-_CENTRE = ("auto", "on", "off")
+_CENTRE = ("auto", "on", "estimate", "off")
+_AXES = ("identify", "given")
 #: Iterations before each re-estimation of the densities (rig figures identical to 5 or to a converged solve)
 _ROUND_ITERATIONS = 3
 #: Iterations over which the ``cost_rtol`` rule averages the cost decrease
@@ -104,9 +107,31 @@ class JointGraphParams:
     density_rounds : int
         Rounds of re-estimating the estimated densities (hinge, joint centre) from the residuals at
         the solution and solving again (a fixed-point estimate of the residual scale). Default 2.
-    joint_centre : {"auto", "on", "off"}
-        Joint-centre acceleration factor: "auto" (default) when lever arms are given (``lever1``,
-        ``lever2``) or the recording's ``meta`` carries them (rig files: ``r_12``, ``r_21``).
+    joint_centre : {"auto", "on", "estimate", "off"}
+        Joint-centre acceleration factor: "auto" (default) with the lever arms given (``lever1``,
+        ``lever2``) or carried by the recording's ``meta`` (rig files: ``r_12``, ``r_21``), else with
+        lever arms identified from the raw signals (:func:`estimators.joint_centre.estimate_joint_centre`)
+        where that is well determined (relative uncertainty below ``centre_max_uncertainty``); "on" only
+        with given lever arms (an error without); "estimate" always identified (given ones ignored).
+    centre_max_uncertainty : float
+        Largest uncertainty of identified lever arms, relative to their length (either sensor), that
+        "auto" uses. Default 0.1: beyond it the rotational part of the transported acceleration
+        (``w x (w x r) + dw x r``) is wrong by more than 10 %. Measured: rig 0.01, simulated knee 0.02-0.06,
+        finger 0.26 with a true hinge (too little excitation for 2 cm lever arms; the factor then cost
+        0.03 deg) and 0.08 with joint play.
+    axes : {"identify", "given"}
+        Joint axes of the hinge factor: "identify" (default) from the gyroscopes
+        (:func:`estimators.axes.estimate_hinge_axes`, method "gyro", Seel et al. 2012) where their
+        uncertainty is below ``axes_max_uncertainty``, else (or when that fit warns: too little
+        excitation, an undetermined sign) the recording's axes; "given": the recording's ``axis1``,
+        ``axis2``. The angle is always computed with the recording's axes (which define it).
+        Measured on the rig: the nominal sensor-y axes are 0.5-0.8 deg off, identified axes bring the
+        mean from 0.374 to 0.337 deg.
+    axes_max_uncertainty : float, deg
+        Largest uncertainty (either axis) of identified axes that replace the given ones. Default 0.5
+        deg: below the typical misplacement of a mounted sensor (the rig's nominal axes are 0.5-0.8 deg
+        off), so identified axes within it carry more information than the given ones. Measured: rig
+        0.03-0.08 deg, simulated hinges 0.01-0.08, simulated joint play (EJ = 5 deg) 0.6-1.6.
     lever1, lever2 : (3,) m or None
         Lever arms from each sensor to the joint centre, sensor frame.
     centre_density : float or None, m/s^2 sqrt(s)
@@ -155,6 +180,9 @@ class JointGraphParams:
     lever1: tuple[float, float, float] | None = None
     lever2: tuple[float, float, float] | None = None
     centre_density: float | None = None
+    centre_max_uncertainty: float = 0.1
+    axes: str = "identify"
+    axes_max_uncertainty: float = 0.5
     keyframe_stride: int = 5
     robust: str = "huber"
     robust_k: float | None = None
@@ -170,7 +198,7 @@ class JointGraphParams:
 
     def __post_init__(self) -> None:
         for name in ("gyro_density", "acc_density", "hinge_scale", "gap_density", "bias_std", "heading_std", "tol",
-                     "cost_rtol"):
+                     "cost_rtol", "centre_max_uncertainty", "axes_max_uncertainty"):
             check_params_field(name, getattr(self, name), 0.0, math.inf)
         for name in ("hinge_density", "centre_density"):
             if getattr(self, name) is not None:
@@ -179,6 +207,8 @@ class JointGraphParams:
             check_params_field("robust_k", self.robust_k, 0.0, math.inf)
         if self.robust not in ROBUST_LOSSES:
             raise ValueError(f'invalid robust "{self.robust}" (valid: {", ".join(ROBUST_LOSSES)})')
+        if self.axes not in _AXES:
+            raise ValueError(f'invalid axes "{self.axes}" (valid: {", ".join(_AXES)})')
         if self.joint_centre not in _CENTRE:
             raise ValueError(f'invalid joint_centre "{self.joint_centre}" (valid: {", ".join(_CENTRE)})')
         for name in ("lever1", "lever2"):
@@ -426,19 +456,63 @@ def _fill(q: Array) -> Array:
     return q[idx]
 
 
-def _levers(rec: Recording, p: JointGraphParams) -> tuple[Array, Array] | None:
+def _hinge_axes(rec: Recording, p: JointGraphParams) -> tuple[Array, Array, dict[str, Any]]:
+    """The axes of the hinge factor (identified or the recording's) and how they were chosen."""
+    j1, j2 = np.asarray(rec.axis1, dtype=float), np.asarray(rec.axis2, dtype=float)
+    if p.axes == "given":
+        return j1, j2, {"axes_source": "given"}
+    from .axes import estimate_hinge_axes
+
+    try:
+        a1, a2, ainfo = estimate_hinge_axes(rec, "gyro")
+    except InputError as e:
+        return j1, j2, {"axes_source": f"given: the axes are not identifiable ({e})"}
+    if ainfo["warnings"]:
+        return j1, j2, {"axes_source": "given: the identification warns: " + "; ".join(ainfo["warnings"]),
+                        "axes_identified": (a1, a2)}
+    unc = float(np.max(ainfo["uncertainty_deg"]))
+    if not unc <= p.axes_max_uncertainty:
+        return j1, j2, {"axes_source": f"given: the identified axes are too uncertain ({unc:.3g} deg > "
+                                       f"axes_max_uncertainty {p.axes_max_uncertainty:g} deg)",
+                        "axes_identified": (a1, a2), "axes_uncertainty_deg": ainfo["uncertainty_deg"]}
+    if float(a1 @ j1) < 0.0:  # the recording's axes define the angle's sign; the factor is the same either way
+        a1, a2 = -a1, -a2
+    return a1, a2, {"axes_source": "identified from the gyroscopes (estimators.axes, gyro)",
+                    "axes_identified": (a1, a2), "axes_uncertainty_deg": ainfo["uncertainty_deg"]}
+
+
+def _levers(rec: Recording, p: JointGraphParams) -> tuple[tuple[Array, Array] | None, dict[str, Any]]:
+    """The lever arms of the joint-centre factor (or None) and how they were chosen."""
     if p.joint_centre == "off":
-        return None
-    if p.lever1 is not None:
-        return np.asarray(p.lever1, dtype=float), np.asarray(p.lever2, dtype=float)
-    if "r_12" in rec.meta and "r_21" in rec.meta:
-        # rig files: r_12 / r_21 from each sensor to the joint centre, sensor frame (checked on the rig's
-        # reference orientations: the joint-centre residual is 0.2 m/s^2 RMS with them, 2-3 with the negatives)
-        return np.asarray(rec.meta["r_12"], dtype=float), np.asarray(rec.meta["r_21"], dtype=float)
+        return None, {"levers_source": "off"}
+    if p.joint_centre != "estimate":
+        if p.lever1 is not None:
+            return (np.asarray(p.lever1, dtype=float), np.asarray(p.lever2, dtype=float)), {"levers_source": "given"}
+        if "r_12" in rec.meta and "r_21" in rec.meta:
+            # rig files: r_12 / r_21 from each sensor to the joint centre, sensor frame (checked on the rig's
+            # reference orientations: the joint-centre residual is 0.2 m/s^2 RMS with them, 2-3 with the negatives)
+            return (np.asarray(rec.meta["r_12"], dtype=float), np.asarray(rec.meta["r_21"], dtype=float)), \
+                {"levers_source": "recording meta r_12, r_21"}
     if p.joint_centre == "on":
         raise InputError("JointGraphSmoother(joint_centre='on') needs lever arms: give lever1 and lever2 (m), "
                          "or a recording whose meta has r_12 and r_21; this one has neither")
-    return None
+    from .joint_centre import estimate_joint_centre
+
+    try:
+        r1, r2, jinfo = estimate_joint_centre(rec)
+    except InputError as e:
+        if p.joint_centre == "estimate":
+            raise
+        return None, {"levers_source": f"off: lever arms not identifiable ({e})"}
+    rel = jinfo["uncertainty"] / np.maximum([np.linalg.norm(r1), np.linalg.norm(r2)], 1e-12)
+    worst = float(np.max(rel))
+    chosen = {"levers_estimate": (r1, r2), "levers_uncertainty": jinfo["uncertainty"]}
+    if p.joint_centre == "auto" and not (worst <= p.centre_max_uncertainty):
+        chosen["levers_source"] = (f"off: identified lever arms too uncertain (relative uncertainty {worst:.3g} > "
+                                   f"centre_max_uncertainty {p.centre_max_uncertainty:g})")
+        return None, chosen
+    chosen["levers_source"] = "identified from the raw signals (estimators.joint_centre)"
+    return (r1, r2), chosen
 
 
 @numba.njit(cache=True)
@@ -501,7 +575,9 @@ class JointGraphSmoother:
     sample), ``angle`` from them, ``delta`` the heading offset such that ``Rz(-delta) quat2_in``
     has the heading the graph gives sensor 2 relative to ``quat1_in`` (as every estimator's),
     ``delta_std`` from the marginals; ``info``: ``angle_std`` (N,) rad, ``bias1``, ``bias2`` (3,)
-    rad/s with ``bias_std`` (6,), ``hinge_density`` (and how it was chosen), ``g`` (2,) m/s^2,
+    rad/s with ``bias_std`` (6,), ``hinge_density`` (and how it was chosen), ``axes_source`` (and
+    ``axes_identified``), ``levers_source`` (and ``levers_estimate``, ``levers_uncertainty`` when
+    identified), ``g`` (2,) m/s^2,
     ``iterations``, ``converged``, ``reason``, ``cost``, ``solve_time`` (s).
     """
 
@@ -528,18 +604,19 @@ class JointGraphSmoother:
         for i in range(2):
             if not np.isfinite(acc[i]).all(axis=1).any() or not np.isfinite(gyr[i]).all(axis=1).any():
                 raise InputError(f"JointGraphSmoother: sensor {i + 1} has no valid gyroscope or accelerometer row")
-        head = HeadingSmoother(**p.heading).run(oriented)
+        j1, j2, how = _hinge_axes(rec, p)
+        # the heading stage of the initial values with the hinge factor's axes
+        head = HeadingSmoother(**p.heading).run(oriented.replace(axis1=j1, axis2=j2))
         q1 = _fill(np.asarray(oriented.quat1))
         q2 = _fill(correct(oriented.quat2, np.nan_to_num(head.delta)))
         dt = float(np.median(np.diff(rec.t)))
         dts = np.r_[dt, np.diff(rec.t)]
         g = np.array([float(np.nanmedian(np.linalg.norm(acc[i], axis=1))) for i in range(2)])
         sig_acc = np.stack([FI.gravity_sigma(acc[i], g[i], dts, p.acc_density) for i in range(2)])
-        j1, j2 = np.asarray(rec.axis1), np.asarray(rec.axis2)
         res = Q.rotate(q1, j1) - Q.rotate(q2, j2)
         valid = np.isfinite(gyr).all(axis=2).all(axis=0) & np.isfinite(acc).all(axis=2).all(axis=0) \
             & np.isfinite(oriented.quat1).all(axis=1) & np.isfinite(oriented.quat2).all(axis=1)
-        chosen: dict[str, Any] = {"g": g}
+        chosen: dict[str, Any] = {"g": g, **how}
         if p.hinge_density is None:
             dens, std, tau = FJ.residual_density(np.where(valid[:, None], res, np.nan), dt)
             chosen.update(hinge_density=dens * p.hinge_scale, hinge_residual_std=std, hinge_residual_tau=tau,
@@ -548,7 +625,8 @@ class JointGraphSmoother:
             chosen.update(hinge_density=float(p.hinge_density), hinge_density_source="given")
         raw_ok = np.isfinite(gyr).all(axis=2).all(axis=0) & np.isfinite(acc).all(axis=2).all(axis=0)
         sig_h = np.where(raw_ok, chosen["hinge_density"] / np.sqrt(dts), np.inf)
-        levers = _levers(rec, p)
+        levers, how = _levers(rec, p)
+        chosen.update(how)
         centre = sig_c = None
         if levers is not None:
             scale = g.mean() / g  # both sensors' gravity magnitudes made equal
