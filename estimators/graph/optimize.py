@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import numba
 import numpy as np
 
 from estimators.graph.normal_equations import NormalEquations
@@ -53,10 +54,19 @@ class OptimizeInfo:
                 "final_error": self.cost, "step_norm": self.step_norm}
 
 
+@numba.njit(cache=True)
+def _max_abs(a):  # pragma: no cover - compiled
+    m = 0.0
+    for v in a.ravel():
+        if v != v:  # NaN propagates, as in np.max
+            return v
+        m = max(m, abs(v))
+    return m
+
+
 def _step_norm(dx: np.ndarray, dp: np.ndarray) -> float:
-    a = float(np.max(np.abs(dx))) if dx.size else 0.0
-    b = float(np.max(np.abs(dp))) if dp.size else 0.0
-    return max(a, b)
+    """Largest ``|component|`` of the step (one compiled pass, no temporaries)."""
+    return max(_max_abs(np.ascontiguousarray(dx)), _max_abs(np.ascontiguousarray(dp)))
 
 
 def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: float = 1e-9, method: str = "lm",
@@ -100,7 +110,7 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
                 break
             frac, accepted = 1.0, False
             for _ in range(30):
-                cand = problem.retract(state, frac * dx, frac * dp)
+                cand = problem.retract(state, dx, dp) if frac == 1.0 else problem.retract(state, frac * dx, frac * dp)
                 c_new = problem.cost(cand)
                 if c_new <= cost:
                     accepted = True
@@ -109,7 +119,7 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
             if not accepted:
                 reason = "no decrease along the Gauss-Newton step"
                 break
-            step = _step_norm(frac * dx, frac * dp)
+            step = frac * _step_norm(dx, dp)  # frac a power of 2: exactly max |frac dx|
         else:
             accepted = False
             while not accepted:
