@@ -159,14 +159,14 @@ def unary_terms(log_w: Array, nr: int, log_c: float, temper: float = 1.0) -> flo
     return float(np.sum(nr * log_w + 0.5 * nr * math.log(m) - log_c)) / m
 
 
-def heading_log_evidence(prob: HeadingProblem, ne: NormalEquations, cost: float, log_w: Array,
+def heading_log_evidence(prob: HeadingProblem, x: Array, ne: NormalEquations, cost: float, log_w: Array,
                          log_c: float, temper: float = 1.0) -> Evidence:
-    """Evidence of a heading graph at its solution: ``ne``, ``cost`` there (``prob``'s rows filled at it),
+    """Evidence of a heading graph at its solution ``x`` (n, d): ``ne``, ``cost`` there,
     ``log_w`` (N,) the log square-root information ``log(s_k / sigma)`` of each hinge residual row, ``log_c``
     the hinge loss's :func:`~estimators.graph.evidence.log_partition` in 2 dimensions, the hinge factors
     tempered by ``temper``. Samples without a hinge factor (non-finite inputs) add nothing."""
     ok = np.isfinite(prob.h1).all(axis=1) & np.isfinite(prob.h2).all(axis=1)
-    norm = chain_terms(prob.rows, prob.n) + unary_terms(log_w[ok], 2, log_c, temper)
+    norm = chain_terms(prob.rows_at(x), prob.n) + unary_terms(log_w[ok], 2, log_c, temper)
     return log_evidence(ne, cost, norm)
 
 
@@ -217,7 +217,7 @@ class HeadingEvidence:
         prob = HeadingProblem(self.t, h1, h2, raw_delta_first(h1, h2), spec, self.gaps)
         x, oi = optimize(prob, self.x, max_iter=spec.max_iter, tol=max(spec.tol, SEARCH_TOL), method="gn")
         assert oi.normal_equations is not None
-        ev = heading_log_evidence(prob, oi.normal_equations, oi.cost, log_w, self.log_c, self.temper)
+        ev = heading_log_evidence(prob, x, oi.normal_equations, oi.cost, log_w, self.log_c, self.temper)
         if oi.converged or oi.reason.startswith("iteration"):
             self.x = x
         self.last = {"x": x, "info": oi, "values": dict(values), "evidence": ev, "problem": prob}
@@ -279,10 +279,10 @@ def tilt_evidence(t: Array, jE1: Array, jE2: Array, p: TiltParams, model: str = 
     prob = RelativeProblem(t, jE1, jE2, p)
     n = prob.n
     ne_full, cost0 = prob.linearize(np.zeros((n, 3)))
+    R = prob.rows_at(np.zeros((n, 3)))
     if model == "tilt":
         ne = ne_full
     else:
-        R = prob.rows
         k = np.arange(n)
         ne = NormalEquations(n, sel.size)
         ne.add(k, R.hr, J0=R.hJ[:, :, sel], w=R.hw)
@@ -291,8 +291,8 @@ def tilt_evidence(t: Array, jE1: Array, jE2: Array, p: TiltParams, model: str = 
         ne.add(k[:1], R.pr[:, sel], J0=R.pJ[:, sel][:, :, sel])
     dx, dp = ne.solve(0.0)
     cost = cost0 + ne.model_change(dx, dp)
-    ok = prob.rows.hw > 0
-    norm = chain_terms(prob.rows, n, sel) + unary_terms(np.full(int(ok.sum()), math.log(1.0 / p.sigma)), 3,
+    ok = R.hw > 0
+    norm = chain_terms(R, n, sel) + unary_terms(np.full(int(ok.sum()), math.log(1.0 / p.sigma)), 3,
                                                         log_partition(3), temper)
     eps = np.zeros((n, 3))
     eps[:, sel] = dx

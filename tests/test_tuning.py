@@ -94,7 +94,7 @@ def test_heading_evidence_against_quadrature() -> None:
     spec = par.graph_spec()
     prob = HeadingProblem(t, h1, h2, 0.2, spec)
     x, oi = optimize(prob, np.array([[0.3], [0.3]]), method="gn", tol=1e-12)
-    ev = heading_log_evidence(prob, oi.normal_equations, oi.cost, np.full(2, math.log(1 / par.sigma)),
+    ev = heading_log_evidence(prob, x, oi.normal_equations, oi.cost, np.full(2, math.log(1 / par.sigma)),
                               log_partition(2))
     lognorm = ev.log_normaliser
 

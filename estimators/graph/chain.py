@@ -34,6 +34,12 @@ class ChainProblem:
     def _rows(self, x: Array) -> float:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def rows_at(self, x: Array) -> Any:
+        """The factors' rows evaluated at ``x`` (n, d) (a fused solver path need not fill them; the
+        evidence and the tempering read them at the solution)."""
+        self._rows(np.ascontiguousarray(x, dtype=float))
+        return self.rows
+
     def cost(self, x: Array) -> float:
         """Cost at ``x`` (n, d), as gtsam's ``graph.error`` of the same factors."""
         c = float(self._rows(x))
