@@ -377,7 +377,8 @@ def tune_densities(rec: Recording, estimator: str = "smoother", **params: Any) -
     (:class:`~estimators.FixedLagSmoother`: the batch graph's densities, to pass to the causal
     smoother, which never sees the recording it tunes on) or ``"smoother_rel"``
     (:class:`~estimators.RelativeSmoother`: ``sigma``, ``heading_q`` and, for the tilt model, ``tilt_q``; the
-    ``model`` chosen; the heading stage's densities in ``heading``). ``params``: the estimator's other parameters (kept in the result).
+    ``model`` chosen; the heading stage's densities in ``heading``). ``params``: the estimator's other
+    parameters (kept in the result).
 
     Examples
     --------
