@@ -58,8 +58,13 @@ TUNE_CHOICES = ("auto", "off", None)
 #: without gyroscope odometry (the density of ``delta - U`` or of ``delta``).
 HEADING_BOUNDS: dict[str, tuple[float, float]] = {
     "sigma": (1e-3, 1.0), "q_delta_odometry": (1e-6, 3e-3), "q_delta": (1e-3, 1.0), "q_rate": (1e-6, 0.1)}
-#: Search ranges of the relative-tilt chain's densities.
-TILT_BOUNDS: dict[str, tuple[float, float]] = {"sigma": (3e-3, 1.0), "tilt_q": (1e-4, 0.3),
+#: Search ranges of the relative-tilt chain's densities. ``tilt_q`` is capped by physics, as ``q_delta`` with
+#: odometry is: the relative tilt of two fusions cannot wander faster than an inclination error of their accuracy
+#: (about 1 deg, 0.017 rad, for vqf) decorrelating over their accelerometer time constant (vqf: 3 s),
+#: 0.017 / sqrt(3 s) = 0.01 rad/sqrt(s). Where the evidence asks for more, the residual is not the fusions'
+#: tilt but a joint that is not a hinge (EJ = 5 deg in simulation: 0.046 uncapped, and the tilt chain then
+#: follows the joint's play; docs/parameters.md); the search stops at the cap and warns.
+TILT_BOUNDS: dict[str, tuple[float, float]] = {"sigma": (3e-3, 1.0), "tilt_q": (1e-4, 0.01),
                                                 "heading_q": (1e-5, 0.03)}
 #: Brent's tolerance on ``log theta`` in the first sweep (whole ranges) and the later ones (a density to about 5 %).
 XATOL = (0.3, 0.1)
