@@ -48,15 +48,14 @@ def main(argv: list[str] | None = None) -> int:
             lines.append(f"| {cls.__name__} | {n} | {t0:.4f} | {t1:.4f} | {t1 / t0:.1f} |")
             print(lines[-1], flush=True)
     if a.out:
-        from imujoint.io import atomic_write_text
+        from imujoint.io import replace_marked
+        from imujoint.recording import InputError
 
-        p = Path(a.out)
-        text = p.read_text()
-        if MARK not in text or END not in text:
-            print(f"error: {p}: expected the markers {MARK} and {END}", file=sys.stderr)
+        try:
+            replace_marked(a.out, MARK, END, "\n".join(lines))
+        except InputError as e:
+            print(f"error: {e}", file=sys.stderr)
             return 2
-        head, rest = text.split(MARK, 1)
-        atomic_write_text(p, head + MARK + "\n" + "\n".join(lines) + "\n" + END + rest.split(END, 1)[1])
     return 0
 
 

@@ -262,14 +262,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     text = format_doc(data, a.runs, cmd)
     print(text)
     if a.out:
-        from imujoint.io import atomic_write_text
+        from imujoint.io import atomic_write_text, replace_marked
 
         p = Path(a.out)
-        old = p.read_text() if p.exists() else f"{BEGIN}\n{END}\n"
-        if BEGIN not in old or END not in old:
-            raise SystemExit(f"{p}: expected the markers {BEGIN} and {END}")
-        head, rest = old.split(BEGIN, 1)
-        atomic_write_text(p, head + BEGIN + "\n" + text + END + rest.split(END, 1)[1])
+        if not p.exists():
+            atomic_write_text(p, f"{BEGIN}\n{END}\n")
+        replace_marked(p, BEGIN, END, text)
     return 0
 
 

@@ -131,15 +131,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if a.plot:
         plot(data, a.plot)
     if a.out:
-        from imujoint.io import atomic_write_text
+        from imujoint.io import replace_marked
+        from imujoint.recording import InputError
 
-        p = Path(a.out)
-        old = p.read_text()
-        if BEGIN not in old or END not in old:
-            print(f"error: {p}: expected the markers {BEGIN} and {END}", file=sys.stderr)
+        try:
+            replace_marked(a.out, BEGIN, END, text)
+        except InputError as e:
+            print(f"error: {e}", file=sys.stderr)
             return 2
-        head, rest = old.split(BEGIN, 1)
-        atomic_write_text(p, head + BEGIN + "\n" + text + END + rest.split(END, 1)[1])
     return 0
 
 

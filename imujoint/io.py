@@ -39,7 +39,7 @@ import numpy as np
 from .angles import joint_angle
 from .recording import SIGNAL_FIELDS, InputError, Recording, Truth
 
-__all__ = ["load", "save", "load_rig_mat", "atomic_write", "atomic_write_text", "FORMATS"]
+__all__ = ["load", "save", "load_rig_mat", "atomic_write", "atomic_write_text", "replace_marked", "FORMATS"]
 
 FORMATS = (".npz", ".csv", ".mat", ".sto")
 _TRUTH = ("angle", "delta", "quat1", "quat2", "axis_inclination")
@@ -98,6 +98,19 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     with atomic_write(path, encoding="utf-8") as fh:
         fh.write(text)
     return Path(path)
+
+
+def replace_marked(path: str | Path, begin: str, end: str, text: str) -> Path:
+    """Replace what lies between the markers ``begin`` and ``end`` of the text file ``path`` by ``text``
+    (atomically; the markers and everything around them stay); :class:`InputError` naming the markers
+    when the file lacks them. For generated tables inside hand-written documents."""
+    p = Path(path)
+    old = p.read_text(encoding="utf-8")
+    if begin not in old or end not in old.split(begin, 1)[1]:
+        raise InputError(f"{p}: expected the markers {begin} and {end} (in that order) around the generated part")
+    head, rest = old.split(begin, 1)
+    body = text if text.endswith("\n") else text + "\n"
+    return atomic_write_text(p, head + begin + "\n" + body + end + rest.split(end, 1)[1])
 
 
 def _axis_arg(name: str, v: Any) -> np.ndarray | None:

@@ -90,3 +90,17 @@ def test_save_figure_failure_leaves_nothing(tmp_path):
     with pytest.raises(ValueError):
         save_figure(fig, tmp_path / "f.notaformat")
     assert not (tmp_path / "f.notaformat").exists() and _leftovers(tmp_path) == []
+
+
+def test_replace_marked_keeps_the_rest_and_names_missing_markers(tmp_path) -> None:
+    from imujoint.io import replace_marked
+    from imujoint.recording import InputError
+
+    p = tmp_path / "doc.md"
+    p.write_text("# title\n<!-- a -->\nold\n<!-- /a -->\n\nafter\n")
+    replace_marked(p, "<!-- a -->", "<!-- /a -->", "new table")
+    assert p.read_text() == "# title\n<!-- a -->\nnew table\n<!-- /a -->\n\nafter\n"
+    p.write_text("no markers\n")
+    with pytest.raises(InputError, match="expected the markers <!-- a --> and <!-- /a -->"):
+        replace_marked(p, "<!-- a -->", "<!-- /a -->", "x")
+    assert p.read_text() == "no markers\n"
