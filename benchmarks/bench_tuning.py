@@ -49,13 +49,8 @@ def main(argv: list[str] | None = None) -> int:
             print(lines[-1], flush=True)
     if a.out:
         from imujoint.io import replace_marked
-        from imujoint.recording import InputError
 
-        try:
-            replace_marked(a.out, MARK, END, "\n".join(lines))
-        except InputError as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
+        replace_marked(a.out, MARK, END, "\n".join(lines))  # InputError naming the markers when the file lacks them
     return 0
 
 

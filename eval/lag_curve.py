@@ -11,7 +11,6 @@ Run ``python -m eval.lag_curve --runs 20 [--jobs 2] [--out docs/parameters.md] [
 from __future__ import annotations
 
 import argparse
-import sys
 import warnings
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -132,13 +131,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         plot(data, a.plot)
     if a.out:
         from imujoint.io import replace_marked
-        from imujoint.recording import InputError
 
-        try:
-            replace_marked(a.out, BEGIN, END, text)
-        except InputError as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
+        replace_marked(a.out, BEGIN, END, text)  # InputError naming the markers when the file lacks them
     return 0
 
 
