@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import sys
 import time
 from pathlib import Path
@@ -34,6 +33,7 @@ import bench_memory  # noqa: E402
 from synthetic import best_time, hinge_recording  # noqa: E402
 
 from estimators.registry import METHODS, REFERENCE_ONLY, make  # noqa: E402
+from imujoint.io import atomic_write_text, replace_marked  # noqa: E402
 
 RATE = 100.0
 MARK_BEGIN, MARK_END = "<!-- bench_all -->", "<!-- /bench_all -->"
@@ -148,24 +148,14 @@ def main(argv: list[str] | None = None) -> int:
             f"resident memory just before (the recording already in memory). "
             f"Last column: time per sample at {sizes[-1]:,} over that at {sizes[-2]:,} samples (1.00 = linear).\n\n"
             + tab + "\n")
-    if a.out:
+    if a.out:  # the marked table only: other sections of the file stay; a file without the markers is new
         a.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = a.out.with_name(a.out.name + ".tmp")
         old = a.out.read_text() if a.out.exists() else ""
-        pat = re.compile(re.escape(MARK_BEGIN) + ".*?" + re.escape(MARK_END), re.S)
-        if pat.search(old):  # replace the marked table only: other sections of the file stay
-            tmp.write_text(pat.sub(lambda _: MARK_BEGIN + "\n" + text + MARK_END, old))
-        else:
-            tmp.write_text("# Speed and memory of every estimator\n\n" + MARK_BEGIN + "\n" + text + MARK_END + "\n")
-        os.replace(tmp, a.out)
+        if MARK_BEGIN not in old or MARK_END not in old:
+            atomic_write_text(a.out, "# Speed and memory of every estimator\n\n" + MARK_BEGIN + "\n" + MARK_END + "\n")
+        replace_marked(a.out, MARK_BEGIN, MARK_END, text)
     if a.readme:
-        src = a.readme.read_text()
-        pat = re.compile(re.escape(MARK_BEGIN) + ".*?" + re.escape(MARK_END), re.S)
-        if not pat.search(src):
-            raise SystemExit(f"{a.readme}: no {MARK_BEGIN} ... {MARK_END} section to replace")
-        tmp = a.readme.with_name(a.readme.name + ".tmp")
-        tmp.write_text(pat.sub(lambda _: MARK_BEGIN + "\n" + text + MARK_END, src))
-        os.replace(tmp, a.readme)
+        replace_marked(a.readme, MARK_BEGIN, MARK_END, text)  # InputError naming the markers without them
     if a.plot:
         import matplotlib
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import subprocess
 import sys
 import time
@@ -185,14 +184,13 @@ def main(argv: list[str] | None = None) -> int:
             f"estimator, one core; load average {load:.1f} on the machine's {os.cpu_count()} cores while it ran)."
             + (" `before`: the checkout in DIR." if a.base_tree else "") + "\n\n" + table(results, list(trees)))
     print("\n" + text)
-    if a.out:
+    if a.out:  # the marked block replaced, or appended to a file without it
+        from imujoint.io import atomic_write_text, replace_marked
+
         src = a.out.read_text() if a.out.exists() else ""
-        block = MARK_BEGIN + "\n" + text + MARK_END
-        pat = re.compile(re.escape(MARK_BEGIN) + ".*?" + re.escape(MARK_END), re.S)
-        new = pat.sub(lambda _: block, src) if pat.search(src) else src.rstrip("\n") + "\n\n" + block + "\n"
-        tmp = a.out.with_name(a.out.name + ".tmp")
-        tmp.write_text(new)
-        os.replace(tmp, a.out)
+        if MARK_BEGIN not in src or MARK_END not in src:
+            atomic_write_text(a.out, src.rstrip("\n") + "\n\n" + MARK_BEGIN + "\n" + MARK_END + "\n")
+        replace_marked(a.out, MARK_BEGIN, MARK_END, text)
     return 0
 
 
