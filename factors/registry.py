@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from . import so3
+
 __all__ = ["FactorSpec", "FACTORS", "VARIABLE_KINDS", "register", "check_factor"]
 
 #: Kinds of variable a factor may touch: ``"vector"`` (R^d, gtsam ``Vector``) and ``"rot3"`` (a rotation
@@ -123,10 +125,5 @@ def check_factor(spec: FactorSpec, n: int = 5, seed: int = 0) -> None:
 
 
 def _perturbed(x: np.ndarray, h: np.ndarray, kind: str) -> np.ndarray:
-    """``x + h`` for a vector, ``x Exp(h)`` for a rotation (Rodrigues)."""
-    if kind == "vector":
-        return x + h
-    a = float(np.linalg.norm(h))
-    K = np.array([[0.0, -h[2], h[1]], [h[2], 0.0, -h[0]], [-h[1], h[0], 0.0]])
-    E = np.eye(3) + (np.sin(a) / a) * K + ((1.0 - np.cos(a)) / a**2) * (K @ K) if a > 0 else np.eye(3)
-    return x @ E
+    """``x + h`` for a vector, ``x Exp(h)`` for a rotation (:func:`factors.so3.exp`)."""
+    return x + h if kind == "vector" else x @ so3.exp(h)
