@@ -99,12 +99,14 @@ from imujoint.angles import correct
 from imujoint.checks import is_real
 from imujoint.recording import InputError
 
+from . import axes_kernels as K
 from .base import check_params_field
 
 __all__ = [
     "AxesFirst",
     "AxisParams",
     "METHODS",
+    "SOLVERS",
     "estimate_hinge_axes",
     "gyro_hinge_axes",
     "hinge_axes",
@@ -117,8 +119,17 @@ Array = NDArray[np.float64]
 #: Valid ``method`` values of :func:`estimate_hinge_axes`.
 METHODS = ("auto", "gyro", "orientation")
 
+#: Valid ``solver`` values of :class:`AxisParams`.
+SOLVERS = ("compiled", "reference")
+
 #: Samples (evenly spread) on which every start is fitted before the full-data refinement from the best.
 MULTISTART_SAMPLES = 2000
+
+#: Compiled solver: samples (evenly spread among those) on which the starts are first screened into their basins.
+SCREEN_SAMPLES = 500
+
+#: Step (rad) below which a screening solve stops.
+SCREEN_XTOL = 1e-6
 
 _MAD = 1.4826  # MAD -> standard deviation for normal data
 
@@ -175,6 +186,12 @@ class AxisParams:
     min_rotation : float, rad
         ``orientation`` method: samples turned by more than this from the mean
         relative orientation enter the principal-axis fit. Default 0.3.
+    solver : {"compiled", "reference"}
+        ``gyro`` method: ``compiled`` (default) fits with the compiled Levenberg-Marquardt of
+        :mod:`estimators.axes_kernels` and sums the covariance's few lags directly;
+        ``reference`` with ``scipy.optimize.least_squares`` and FFTs. Both evaluate the
+        same residual and Jacobian (:func:`estimators.axes_kernels.residual_rows`) and
+        agree to 1e-6 rad (tested); ``reference`` is about 20-40x slower.
     """
 
     rest_rate: float = 0.1
@@ -189,6 +206,7 @@ class AxisParams:
     robust_rounds: int = 2
     orientation_rounds: int = 1
     min_rotation: float = 0.3
+    solver: str = "compiled"
 
     def __post_init__(self) -> None:
         for name in ("rest_rate", "min_joint_rate", "min_perpendicular", "max_uncertainty_deg", "min_rotation"):
@@ -200,6 +218,8 @@ class AxisParams:
         k = self.huber_k
         if not isinstance(k, tuple) or not k or not all(is_real(x) and x > 0 for x in k):
             raise ValueError(f"invalid huber_k={k!r} (valid: a non-empty tuple of numbers > 0, inf allowed)")
+        if self.solver not in SOLVERS:
+            raise ValueError(f'invalid solver="{self.solver}" (valid: {", ".join(SOLVERS)})')
         for name in ("robust_rounds", "orientation_rounds"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -215,10 +235,9 @@ def _unit(v: ArrayLike) -> Array:
 
 
 def _tangent(b: Array) -> Array:
-    """Orthonormal basis (3, 2) of the plane perpendicular to unit ``b``, right-handed about ``b``."""
-    ref = np.eye(3)[int(np.argmin(np.abs(b)))]
-    e1 = _unit(np.cross(b, ref))
-    return np.column_stack([e1, np.cross(b, e1)])
+    """Orthonormal basis (3, 2) of the plane perpendicular to unit ``b``, right-handed about ``b``
+    (:func:`estimators.axes_kernels.tangent`)."""
+    return K.tangent(np.ascontiguousarray(b, dtype=float))
 
 
 def angle_between_deg(a: ArrayLike, b: ArrayLike) -> float:
@@ -237,15 +256,7 @@ def sign_convention(axis1: ArrayLike, axis2: ArrayLike) -> tuple[Array, Array]:
 # --- the gyroscope constraint --------------------------------------------------------------------------------------
 
 
-def _perp_norm(j: Array, w: Array) -> tuple[Array, Array]:
-    """``|j x w|`` (n,) and its gradient with respect to ``j`` (n, 3)."""
-    jw = w @ j
-    ww = np.einsum("ij,ij->i", w, w)
-    n = np.sqrt(np.maximum(ww - jw * jw, 0.0))  # |j x w| for unit j
-    safe = np.where(n > 1e-12, n, np.inf)
-    # d|j x w| / dj = w x (j x w) / |j x w| = (|w|^2 j - (j.w) w) / |j x w|
-    g = (ww[:, None] * j[None, :] - jw[:, None] * w) / safe[:, None]
-    return n, g
+_NO_D = np.zeros((3, 2))
 
 
 def _chord(w: Array, dt: Array) -> Array:
@@ -255,7 +266,9 @@ def _chord(w: Array, dt: Array) -> Array:
 
 
 def _residual(j1: Array, j2: Array, w1: Array, w2: Array) -> Array:
-    return _perp_norm(j1, w1)[0] - _perp_norm(j2, w2)[0]
+    """``|j1 x w1| - |j2 x w2|`` (n,) (:func:`estimators.axes_kernels.residual_rows`)."""
+    return K.residual_rows(np.ascontiguousarray(j1, dtype=float), np.ascontiguousarray(j2, dtype=float), _NO_D,
+                           _NO_D, w1, w2, False)[0]
 
 
 class _Chart:
@@ -285,9 +298,7 @@ class _Chart:
     def jac(self, x: Array, w1: Array, w2: Array) -> Array:
         j1, j2 = self.axes(x)
         D1, D2 = self.jac_axes(x)
-        g1 = _perp_norm(j1, w1)[1]
-        g2 = _perp_norm(j2, w2)[1]
-        return np.hstack([g1 @ D1, -(g2 @ D2)])
+        return K.residual_rows(j1, j2, np.ascontiguousarray(D1), np.ascontiguousarray(D2), w1, w2, True)[1]
 
 
 def _linear_start(w1: Array, w2: Array) -> tuple[Array, Array]:
@@ -318,9 +329,18 @@ def _starts(w1: Array, w2: Array) -> list[tuple[Array, Array]]:
     return out
 
 
-def _solve(j1: Array, j2: Array, w1: Array, w2: Array, f_scale: float | None) -> tuple[Array, Array, int]:
-    """Huber least squares (plain with ``f_scale=None``) from ``(j1, j2)``; re-charted at the solution until it
-    stays near the chart's base."""
+def _solve(j1: Array, j2: Array, w1: Array, w2: Array, f_scale: float | None, solver: str = "compiled"
+           ) -> tuple[Array, Array, int]:
+    """Huber least squares (plain with ``f_scale=None``) from ``(j1, j2)``: the axes and the residual evaluations.
+
+    ``solver="compiled"``: :func:`estimators.axes_kernels.solve`. ``"reference"``:
+    ``scipy.optimize.least_squares`` (trf, analytic Jacobian) in the chart about the start,
+    re-charted at the solution until it stays near the chart's base.
+    """
+    if solver == "compiled":
+        a, b, nfev = K.solve(np.ascontiguousarray(j1, dtype=float), np.ascontiguousarray(j2, dtype=float), w1, w2,
+                             math.inf if f_scale is None else float(f_scale), K.XTOL)
+        return a, b, int(nfev)
     nfev = 0
     for _ in range(4):
         ch = _Chart(j1, j2)
@@ -335,8 +355,16 @@ def _solve(j1: Array, j2: Array, w1: Array, w2: Array, f_scale: float | None) ->
     return j1, j2, nfev
 
 
-def _bartlett_lags(psi: Array) -> int:
-    """Correlation length (samples) of the residual sequence: first lag with autocorrelation <= 0.05."""
+def _bartlett_lags(psi: Array, solver: str = "compiled") -> int:
+    """Correlation length (samples) of the residual sequence: first lag with autocorrelation <= 0.05.
+
+    ``compiled``: direct sums over the lags up to :data:`~estimators.axes_kernels.MAX_DIRECT_LAGS`
+    (the FFT beyond); ``reference``: the autocorrelation of every lag by FFT.
+    """
+    if solver == "compiled":
+        L = int(K.lag_correlation_length(np.ascontiguousarray(psi, dtype=float), K.MAX_DIRECT_LAGS))
+        if L >= 0:
+            return L
     n = psi.size
     x = psi - psi.mean()
     v = float(x @ x)
@@ -349,25 +377,78 @@ def _bartlett_lags(psi: Array) -> int:
     return int(below[0]) + 1 if below.size else m
 
 
-def _covariance(J: Array, r: Array, f_scale: float) -> tuple[Array, Array, int]:
+def _bartlett_cross(s: Array, m: int, solver: str = "compiled") -> Array:
+    """``sum_{l=1..m} (1 - l / (m + 1)) C_l`` (4, 4) with ``C_l[a, b] = sum_k s[k + l, a] s[k, b]``, ``s`` (n, 4).
+
+    ``compiled``: running sums, O(n) for any ``m`` (:func:`estimators.axes_kernels.bartlett_cross`);
+    ``reference``: every lag by FFT.
+    """
+    if solver == "compiled":
+        return K.bartlett_cross(np.ascontiguousarray(s), m)
+    n2 = 1 << int(math.ceil(math.log2(2 * s.shape[0])))
+    F = np.fft.rfft(s, n2, axis=0)
+    C = np.fft.irfft(F[:, :, None] * np.conj(F[:, None, :]), n2, axis=0)[1:m + 1]  # every lag at once
+    wgt = 1.0 - np.arange(1, m + 1) / (m + 1)
+    return np.einsum("l,lab->ab", wgt, C)
+
+
+def _covariance(J: Array, r: Array, f_scale: float, solver: str = "compiled") -> tuple[Array, Array, int]:
     """Sandwich covariance (4, 4) of the chart coordinates, the information matrix (4, 4), the lag window."""
     inl = np.abs(r) <= f_scale
     psi = np.clip(r, -f_scale, f_scale)
     H = (J[inl].T @ J[inl])
     s = J * psi[:, None]
-    L = _bartlett_lags(psi)
+    L = _bartlett_lags(psi, solver)
     S = s.T @ s
     m = min(2 * L, s.shape[0] - 1)  # Bartlett window of width twice the correlation length
     if m > 0:
-        n2 = 1 << int(math.ceil(math.log2(2 * s.shape[0])))
-        F = np.fft.rfft(s, n2, axis=0)
-        # C[l, a, b] = sum_k s[k + l, a] s[k, b], every lag at once
-        C = np.fft.irfft(F[:, :, None] * np.conj(F[:, None, :]), n2, axis=0)[1:m + 1]
-        wgt = 1.0 - np.arange(1, m + 1) / (m + 1)
-        Cw = np.einsum("l,lab->ab", wgt, C)
+        Cw = _bartlett_cross(s, m, solver)
         S = S + Cw + Cw.T
     Hi = np.linalg.pinv(H)
     return Hi @ S @ Hi, H, L
+
+
+def _same(a1: Array, a2: Array, b1: Array, b2: Array) -> bool:
+    """Whether two solutions are the same minimum (both axes within 1e-3 rad, up to sign)."""
+    return abs(a1 @ b1) >= math.cos(1e-3) and abs(a2 @ b2) >= math.cos(1e-3)
+
+
+def _multistart(starts: list[tuple[Array, Array]], v1: Array, v2: Array, solver: str
+                ) -> tuple[Array, Array, int, int]:
+    """Plain least squares from every start on ``v1, v2``: the best solution, ``minima`` and the evaluations.
+
+    ``minima`` is 1 plus the number of starts that end elsewhere than the best solution.
+    ``reference``: every start solved on ``v1, v2``. ``compiled``: every start first
+    converged (to 1e-6 rad) on every ``len(v1) // SCREEN_SAMPLES``-th sample, the starts
+    that end together counted as one, and only those distinct screened solutions solved
+    on ``v1, v2``; the same solution and count wherever two starts that share a basin on
+    the screen share it on ``v1, v2``.
+    """
+    groups: list[tuple[Array, Array, int]] = [(a, b, 1) for a, b in starts]
+    nfev = 0
+    step = v1.shape[0] // SCREEN_SAMPLES
+    if solver == "compiled" and step > 1:
+        s1, s2 = np.ascontiguousarray(v1[::step]), np.ascontiguousarray(v2[::step])
+        groups = []
+        for a, b in starts:
+            c1, c2, k = K.solve(a, b, s1, s2, math.inf, SCREEN_XTOL)
+            nfev += int(k)
+            for i, (g1, g2, cnt) in enumerate(groups):
+                if _same(c1, c2, g1, g2):
+                    groups[i] = (g1, g2, cnt + 1)
+                    break
+            else:
+                groups.append((c1, c2, 1))
+    sols = []
+    for a, b, cnt in groups:
+        s1, s2, k = _solve(a, b, v1, v2, None, solver)
+        nfev += k
+        r = _residual(s1, s2, v1, v2)
+        sols.append((float(r @ r), s1, s2, cnt))
+    sols.sort(key=lambda s: s[0])
+    j1, j2 = sols[0][1], sols[0][2]
+    minima = 1 + sum(cnt for _, a, b, cnt in sols[1:] if not _same(a, b, j1, j2))
+    return j1, j2, minima, nfev
 
 
 def _relative_sign(j1: Array, j2: Array, w1: Array, w2: Array, dt: Array, pair: NDArray[np.bool_]
@@ -423,7 +504,7 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     info : dict
         ``method``, ``residual_rms`` rad/s, ``excitation`` rad/s, ``uncertainty_deg`` (2,),
         ``covariance`` (4, 4) rad^2 (tangent coordinates of both axes), ``samples``,
-        ``starts``, ``minima`` (distinct local minima among the starts), ``sign_margin``,
+        ``starts``, ``minima`` (1 + the starts that end away from the best solution), ``sign_margin``,
         ``sign_samples``, ``sign_source``, ``acc_correlation``, ``correlation_lags``,
         ``huber_k`` (the threshold chosen, robust stds), ``huber_scale`` rad/s,
         ``joint_rate_rms`` rad/s, ``rate_rms`` (2,) rad/s, ``nfev``, ``warnings``
@@ -446,19 +527,9 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     # plain least squares from every start on at most MULTISTART_SAMPLES evenly spread samples (fast Gauss-Newton
     # convergence into the basins), then Huber rounds on all samples from the best
     sub = slice(None, None, max(1, n // MULTISTART_SAMPLES))
-    v1, v2 = w1[sub], w2[sub]
+    v1, v2 = np.ascontiguousarray(w1[sub]), np.ascontiguousarray(w2[sub])
     starts = _starts(v1, v2)
-    sols = []
-    nfev = 0
-    for a, b in starts:
-        s1, s2, k = _solve(a, b, v1, v2, None)
-        nfev += k
-        r = _residual(s1, s2, v1, v2)
-        sols.append((float(r @ r), s1, s2))
-    sols.sort(key=lambda s: s[0])
-    j1, j2 = sols[0][1], sols[0][2]
-    minima = 1 + sum(1 for c, a, b in sols[1:]
-                     if abs(a @ j1) < math.cos(1e-3) or abs(b @ j2) < math.cos(1e-3))
+    j1, j2, minima, nfev = _multistart(starts, v1, v2, p.solver)
     # the Huber threshold from the data: of ``huber_k`` (units of the residuals' robust std), the one whose
     # sandwich covariance has the smallest trace (adaptive M-estimation)
     best: tuple[float, Array, Array, float, float] | None = None
@@ -468,10 +539,10 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
         for _ in range(p.robust_rounds if math.isfinite(kk) else 1):
             r = _residual(a, b, w1, w2)
             fs = max(kk * _MAD * float(np.median(np.abs(r - np.median(r)))), 1e-12) if math.isfinite(kk) else math.inf
-            a, b, k = _solve(a, b, w1, w2, fs if math.isfinite(fs) else None)
+            a, b, k = _solve(a, b, w1, w2, fs if math.isfinite(fs) else None, p.solver)
             nfev += k
         r = _residual(a, b, w1, w2)
-        tr = float(np.trace(_covariance(_Chart(a, b).jac(np.zeros(4), w1, w2), r, fs)[0]))
+        tr = float(np.trace(_covariance(_Chart(a, b).jac(np.zeros(4), w1, w2), r, fs, p.solver)[0]))
         if best is None or tr < best[0]:
             best = (tr, a, b, fs, kk)
     assert best is not None
@@ -512,7 +583,7 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     ch = _Chart(j1, j2)
     r = _residual(j1, j2, w1, w2)
     J = ch.jac(np.zeros(4), w1, w2)
-    cov, H, lags = _covariance(J, r, f_scale)
+    cov, H, lags = _covariance(J, r, f_scale, p.solver)
     unc = tuple(float(np.degrees(np.sqrt(max(np.trace(cov[2 * i:2 * i + 2, 2 * i:2 * i + 2]), 0.0))))
                 for i in (0, 1))
     excitation = float(np.sqrt(max(np.linalg.eigvalsh(J.T @ J / n)[0], 0.0)))
