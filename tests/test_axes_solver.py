@@ -1,0 +1,145 @@
+"""The compiled gyroscope axis fit against its scipy reference, and the compiled kernels against numpy/FFT."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sim
+from estimators import axes as A
+from estimators import axes_kernels as K
+from estimators.axes import estimate_hinge_axes
+from eval import rig
+from eval.axes import random_mounting, remount
+from imujoint import io
+from sim.imu import IDEAL
+
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def _remounted(seed, ideal=False, duration=10.0):
+    rec = sim.simulate(seed=seed, orientation=None, disturbance=None, duration=duration, warmup=0.0,
+                       motion=sim.MotionParams(jitter=0.3), imu=IDEAL if ideal else None)
+    return remount(rec, *random_mounting(seed)).replace(axis1=None, axis2=None)
+
+
+def _assert_same_fit(rec, ideal=False):
+    c1, c2, ci = estimate_hinge_axes(rec, "gyro")
+    r1, r2, ri = estimate_hinge_axes(rec, "gyro", solver="reference")
+    assert ci["params"]["solver"] == "compiled" and ri["params"]["solver"] == "reference"
+    # measured at most 4e-10 rad (simulation) and 3e-11 rad (rig) between the two; bound 1e-6 rad
+    assert math.radians(A.angle_between_deg(c1, r1)) < 1e-6
+    assert math.radians(A.angle_between_deg(c2, r2)) < 1e-6
+    assert ci["sign_source"] == ri["sign_source"] and ci["minima"] == ri["minima"]
+    assert ci["warnings"] == ri["warnings"]
+    if not ideal:  # noise-free data: every threshold fits to rounding, the choice among them is arbitrary
+        assert ci["huber_k"] == ri["huber_k"] and ci["correlation_lags"] == ri["correlation_lags"]
+        # measured relative difference at most 6e-8 (simulation), 1e-9 (rig); bound 1e-6
+        np.testing.assert_allclose(ci["uncertainty_deg"], ri["uncertainty_deg"], rtol=1e-6)
+        np.testing.assert_allclose(ci["residual_rms"], ri["residual_rms"], rtol=1e-6)
+        np.testing.assert_allclose(ci["excitation"], ri["excitation"], rtol=1e-6)
+    return ci, ri
+
+
+@pytest.mark.parametrize("seed,ideal", [(0, False), (1, False), (2, True)])
+def test_compiled_fit_equals_the_scipy_reference_in_simulation(seed, ideal):
+    ci, ri = _assert_same_fit(_remounted(seed, ideal=ideal), ideal)
+    assert ci["nfev"] < ri["nfev"]  # the screened starts: measured 114-144 against 203-356
+
+
+def test_compiled_fit_equals_the_reference_with_dropouts_and_on_the_bundled_trial():
+    rec = _remounted(3)
+    g1 = np.array(rec.gyr1)
+    g1[100:160] = np.nan
+    _assert_same_fit(rec.replace(gyr1=g1))
+    _assert_same_fit(io.load(DATA / "data_1D_01.mat"))
+
+
+def test_compiled_fit_equals_the_reference_on_the_rig_trials(shared):
+    paths = rig.trial_paths(shared)
+    if not paths:
+        pytest.skip(f"no data_1D_*.mat trials in {rig.rig_dir(shared)}")
+    for p in paths:
+        _assert_same_fit(io.load(p))
+
+
+def test_invalid_solver():
+    with pytest.raises(ValueError, match='invalid solver="scipy" .valid: compiled, reference'):
+        estimate_hinge_axes(_remounted(0, duration=2.0), solver="scipy")
+
+
+def _rates(n=400, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+
+
+def test_residual_jacobian_against_numerical_derivatives():
+    w1, w2 = _rates()
+    ch = A._Chart(A._unit([0.3, -0.8, 0.5]), A._unit([-0.1, 0.2, 0.97]))
+    x = np.array([0.05, -0.02, 0.03, 0.01])  # away from the chart's base: D1, D2 are not the tangent bases
+    J = ch.jac(x, w1, w2)
+    eps = 1e-6
+    num = np.column_stack([(ch.fun(x + eps * e, w1, w2) - ch.fun(x - eps * e, w1, w2)) / (2 * eps)
+                           for e in np.eye(4)])
+    # central differences: error O(eps^2) ~ 1e-11 plus rounding 1e-10; bound 1e-7
+    np.testing.assert_allclose(J, num, atol=1e-7)
+    # the residual itself against the plain cross-product formula
+    j1, j2 = ch.axes(x)
+    ref = np.linalg.norm(np.cross(j1, w1), axis=1) - np.linalg.norm(np.cross(j2, w2), axis=1)
+    np.testing.assert_allclose(ch.fun(x, w1, w2), ref, atol=1e-14)
+
+
+@pytest.mark.parametrize("b", [[0.0, 0.0, 1.0], [0.6, 0.0, 0.8], [1.0, 1.0, 1.0], [-0.2, 0.9, -0.3]])
+def test_tangent_basis_is_orthonormal_and_right_handed(b):
+    u = A._unit(b)
+    T = A._tangent(u)
+    np.testing.assert_allclose(T.T @ T, np.eye(2), atol=1e-15)
+    np.testing.assert_allclose(u @ T, 0.0, atol=1e-15)
+    np.testing.assert_allclose(np.cross(T[:, 0], T[:, 1]), u, atol=1e-15)
+    ref = np.eye(3)[int(np.argmin(np.abs(u)))]  # the first column's construction, in numpy
+    e1 = np.cross(u, ref)
+    np.testing.assert_allclose(T[:, 0], e1 / np.linalg.norm(e1), atol=1e-15)
+
+
+def test_lag_sums_equal_the_fft_reference():
+    rng = np.random.default_rng(1)
+    for n, m in ((10, 3), (1000, 1), (1000, 30), (5000, 200)):
+        s = np.cumsum(rng.normal(size=(n, 4)), axis=0) * 0.1 + rng.normal(size=(n, 4))
+        ref = A._bartlett_cross(s, m, "reference")
+        # measured relative 1e-15-1e-13 (running sums); bound 1e-10
+        np.testing.assert_allclose(A._bartlett_cross(s, m, "compiled"), ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+    for n, rho in ((3, 0.0), (2000, 0.0), (2000, 0.9), (2000, 0.995), (40000, 0.9995)):
+        e = rng.normal(size=n)
+        x = np.empty(n)
+        x[0] = e[0]
+        for k in range(1, n):
+            x[k] = rho * x[k - 1] + e[k]
+        assert A._bartlett_lags(x, "compiled") == A._bartlett_lags(x, "reference")
+    # beyond the directly searched lags the kernel hands over (-1) to the FFT search
+    assert K.lag_correlation_length(x, 5) == -1
+    assert K.lag_correlation_length(np.ones(50), 5) == 0
+
+
+def test_compiled_huber_solve_reaches_the_reference_minimum_with_outliers():
+    rng = np.random.default_rng(2)
+    j1, j2 = A._unit([0.2, 0.9, -0.3]), A._unit([0.0, 1.0, 0.1])
+    # rates of a hinge: w2 = R w1 + rate j2 with a random mounting R (j1 = R^T j2)
+    w1 = rng.normal(size=(1500, 3))
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    R *= np.sign(np.linalg.det(R))
+    j1 = R.T @ j2
+    w2 = w1 @ R.T + rng.normal(size=(1500, 1)) * j2 + 0.01 * rng.normal(size=(1500, 3))
+    w2[::50] += rng.normal(size=(30, 3))  # 2 % gross outliers
+    a1, a2 = A._unit(j1 + [0.05, -0.03, 0.02]), A._unit(j2 + [-0.04, 0.0, 0.05])
+    for fs in (None, 0.01, 0.03):
+        c1, c2, kc = A._solve(a1, a2, w1, w2, fs, "compiled")
+        r1, r2, kr = A._solve(a1, a2, w1, w2, fs, "reference")
+        # measured at most 2e-10 rad; bound 1e-8 rad
+        assert math.radians(A.angle_between_deg(c1, r1)) < 1e-8
+        assert math.radians(A.angle_between_deg(c2, r2)) < 1e-8
+        assert kc <= kr + 5  # measured 11-18 against 12-19 evaluations
+    # Huber near the truth despite the outliers: measured 0.036 / 0.014 deg (plain least squares 0.84 deg); bound 0.2
+    assert A.angle_between_deg(c1, j1) < 0.2 and A.angle_between_deg(c2, j2) < 0.2
