@@ -1,27 +1,38 @@
-"""Hinge-axis identification against qmt.jointAxisEstHingeOlsson: time and accuracy on the same data, one run.
+"""Hinge-axis identification: the compiled fit against its scipy reference and against qmt, one run.
 
-Data: remounted simulations (``sim.simulate``, finger, the paper's noise, ``eval.axes.random_mounting``) of
-10, 60 and 300 s at 100 Hz, and the bundled rig trial ``tests/data/data_1D_01.mat`` remounted (reference axes
-from the optical relative rotation). Both methods get the raw gyroscopes and accelerometers, no axes.
+Two tables:
 
-Run: ``python benchmarks/bench_axes.py [--repeat 3] [--out docs/axes_speed.md]``. Prints a markdown table:
-best-of-``repeat`` wall time of each, their ratio, and the axis errors (deg; ours signed, qmt up to sign).
+1. Solver: ``estimate_hinge_axes(rec)`` (``solver="compiled"``, the default) against
+   ``estimate_hinge_axes(rec, solver="reference")`` (``scipy.optimize.least_squares``, FFT lag sums) on the
+   five rig trials (``eval.rig.prepare_trial(path)[2]``, from ``--shared``; skipped when absent) and the
+   bundled ``tests/data/data_1D_01.mat``: best-of-``repeat`` wall time of each, their ratio, the largest
+   angle between their axes (rad), and the run time of the raw-IMU joint graph (``JointGraphSmoother``,
+   default ``axes="identify"``, so the identification runs inside it) with the identification's share.
+2. Peer: remounted simulations (``sim.simulate``, finger, the paper's noise, ``eval.axes.random_mounting``)
+   of 10, 60 and 300 s at 100 Hz, and the bundled rig trial remounted (reference axes from the optical
+   relative rotation), ours against ``qmt.jointAxisEstHingeOlsson``. Both methods get the raw gyroscopes
+   and accelerometers, no axes.
+
+Run: ``python benchmarks/bench_axes.py [--repeat 5] [--shared PATH] [--out docs/axes_speed.md]``. Prints
+markdown tables; axis errors in deg (ours signed, qmt up to sign).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
 
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # before numpy: one core, as every benchmark here
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from synthetic import best_time  # noqa: E402
 
 import sim  # noqa: E402
-from estimators import estimate_hinge_axes  # noqa: E402
-from estimators.axes import sign_convention  # noqa: E402
+from estimators import JointGraphSmoother, estimate_hinge_axes  # noqa: E402
+from estimators.axes import angle_between_deg, sign_convention  # noqa: E402
 from eval.axes import axis_error_deg, qmt_axes, random_mounting, remount, remounted_trial  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
@@ -41,33 +52,72 @@ def cases() -> list[tuple[str, object, object, object]]:
     return out
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--out", default=None, help="markdown file to write (e.g. docs/axes_speed.md)")
-    a = ap.parse_args(argv)
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+def solver_rows(shared: str | None, repeat: int) -> list[str]:
+    """Table 1 (module docstring): compiled against reference identification, and the graph run around it."""
+    from eval.rig import prepare_trial, trial_paths
+    from imujoint import io
+
+    recs = [(p.stem, prepare_trial(p)[2]) for p in trial_paths(shared)]
+    recs.append(("bundled data_1D_01 (as loaded)", io.load(REPO / "tests" / "data" / "data_1D_01.mat")))
+    lines = ["| data | samples | compiled (s) | reference (s) | time ratio reference / compiled | "
+             "largest axis difference (rad) | graph run (s) | identification share of the graph run |",
+             "|---|---|---|---|---|---|---|---|"]
+    for label, rec in recs:
+        c1, c2, _ = estimate_hinge_axes(rec)
+        r1, r2, _ = estimate_hinge_axes(rec, solver="reference")
+        diff = math.radians(max(angle_between_deg(c1, r1), angle_between_deg(c2, r2)))
+        t_c = best_time(lambda rec=rec: estimate_hinge_axes(rec), repeat)
+        t_r = best_time(lambda rec=rec: estimate_hinge_axes(rec, solver="reference"), repeat)
+        graph = JointGraphSmoother()
+        t_g = best_time(lambda rec=rec, graph=graph: graph.run(rec), max(1, repeat // 2))
+        lines.append(f"| {label} | {rec.n} | {t_c:.4f} | {t_r:.3f} | {t_r / t_c:.1f} | {diff:.1e} | {t_g:.3f} | "
+                     f"{100 * t_c / t_g:.1f} % |")
+        print(lines[-1], flush=True)
+    return lines
+
+
+def peer_rows(repeat: int) -> list[str]:
+    """Table 2 (module docstring): ours against qmt."""
     lines = ["| data | samples | ours (s) | qmt (s) | time ratio ours / qmt | ours axis1 / axis2 error (deg) | "
              "qmt axis1 / axis2 error (deg) |", "|---|---|---|---|---|---|---|"]
     for label, rec, t1, t2 in cases():
         a1, a2, _ = estimate_hinge_axes(rec)
         p1, p2 = qmt_axes(rec)
-        t_ours = best_time(lambda rec=rec: estimate_hinge_axes(rec), a.repeat)
-        t_qmt = best_time(lambda rec=rec: qmt_axes(rec), a.repeat)
-        lines.append(f"| {label} | {rec.n} | {t_ours:.3f} | {t_qmt:.3f} | {t_ours / t_qmt:.1f} | "
+        t_ours = best_time(lambda rec=rec: estimate_hinge_axes(rec), repeat)
+        t_qmt = best_time(lambda rec=rec: qmt_axes(rec), repeat)
+        lines.append(f"| {label} | {rec.n} | {t_ours:.4f} | {t_qmt:.3f} | {t_ours / t_qmt:.2f} | "
                      f"{axis_error_deg(a1, t1, True):.3f} / {axis_error_deg(a2, t2, True):.3f} | "
                      f"{axis_error_deg(p1, t1):.3f} / {axis_error_deg(p2, t2):.3f} |")
         print(lines[-1], flush=True)
-    table = "\n".join(lines)
+    return lines
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--shared", default=None, help="shared directory (default: $IMUJOINT_SHARED or ../shared)")
+    ap.add_argument("--out", default=None, help="markdown file to write (e.g. docs/axes_speed.md)")
+    a = ap.parse_args(argv)
+    solver = "\n".join(solver_rows(a.shared, a.repeat))
+    peer = "\n".join(peer_rows(a.repeat))
     if a.out:
-        cmd = "python benchmarks/bench_axes.py" + (f" --repeat {a.repeat}" if a.repeat != 3 else "") + f" --out {a.out}"
+        cmd = ("python benchmarks/bench_axes.py" + (f" --repeat {a.repeat}" if a.repeat != 5 else "")
+               + (f" --shared {a.shared}" if a.shared else "") + f" --out {a.out}")
         Path(a.out).write_text(
-            "# Joint-axis identification: speed against the peer\n\n"
-            f"Generated by `{cmd}` (one run, best of {a.repeat}); do not edit by hand. Accuracy on more data: "
-            "[axes.md](axes.md).\n\n"
+            "# Joint-axis identification: speed against the reference solver and the peer\n\n"
+            f"Generated by `{cmd}` (one run, best of {a.repeat} wall times, one thread); do not edit by hand. "
+            "Accuracy on more data: [axes.md](axes.md).\n\n"
+            "## Compiled fit against the scipy reference\n\n"
+            "`estimate_hinge_axes(rec)` (gyro method, `solver=\"compiled\"`: compiled Levenberg-Marquardt, the ten "
+            "starts screened on 500 samples) against `estimate_hinge_axes(rec, solver=\"reference\")` "
+            "(`scipy.optimize.least_squares` from every start on the multistart subsample, FFT lag sums), the "
+            "same recording, the same residual and Jacobian. Rig trials as `eval.rig.prepare_trial` aligns them. "
+            "Graph run: `JointGraphSmoother().run(rec)` (default `axes=\"identify\"`, best of "
+            f"{max(1, a.repeat // 2)}), which includes the compiled identification.\n\n"
+            + solver + "\n\n## Against the peer\n\n"
             "Ours: `estimate_hinge_axes(rec)` (gyro method, ten starts, Huber refinement, uncertainty and checks). "
             "qmt: `qmt.jointAxisEstHingeOlsson(acc1, acc2, gyr1, gyr2)`, default settings (Gauss-Newton from one "
-            "start and its sign flip).\n\n" + table + "\n")
+            "start and its sign flip).\n\n" + peer + "\n")
         print(f"wrote {a.out}")
 
 

@@ -8,10 +8,14 @@ Two methods, one result type ``(axis1, axis2, info)``:
     the rate components perpendicular to the axis have equal norms,
     ``|j1 x w1| = |j2 x w2|`` (Seel, Schauer, Raisch 2012). The axes are the
     robust (Huber, threshold chosen from the data) nonlinear least-squares solution of
-    that residual on the unit spheres (``scipy.optimize.least_squares``, analytic
-    Jacobian, each axis in a tangent chart around its current value), started from a
-    linear relaxation (below) and from the pairs of sensor coordinate axes; the best
-    cost wins.
+    that residual on the unit spheres (analytic Jacobian, each axis in a tangent chart
+    around its current value), started from a linear relaxation (below) and from the
+    pairs of sensor coordinate axes; the best cost wins. Two solvers of the same
+    residual (:mod:`estimators.axes_kernels` holds it once): ``solver="compiled"``
+    (default; Levenberg-Marquardt compiled with numba, the starts first screened into
+    their basins on a subsample) and ``solver="reference"``
+    (``scipy.optimize.least_squares`` from every start); they agree to 1e-6 rad (tested;
+    measured 4e-10 rad or less), speed in ``benchmarks/bench_axes.py``.
     The residual cannot tell either axis from its negative:
 
     - *relative sign* (both axes pointing the same way across the joint), from the
@@ -191,7 +195,7 @@ class AxisParams:
         :mod:`estimators.axes_kernels` and sums the covariance's few lags directly;
         ``reference`` with ``scipy.optimize.least_squares`` and FFTs. Both evaluate the
         same residual and Jacobian (:func:`estimators.axes_kernels.residual_rows`) and
-        agree to 1e-6 rad (tested); ``reference`` is about 20-40x slower.
+        agree to 1e-6 rad (tested; speed: ``benchmarks/bench_axes.py``).
     """
 
     rest_rate: float = 0.1

@@ -8,7 +8,7 @@ One definition of the mathematics, used by both solvers of :mod:`estimators.axes
 - :func:`tangent`: the right-handed tangent basis about an axis that every chart uses;
 - :func:`residual_rows`: residuals (n,) and Jacobian rows (n, 4) in a chart with given
   axis derivatives ``D1, D2`` (3, 2): what ``scipy.optimize.least_squares`` calls in the
-  reference solver and what :func:`covariance` takes.
+  reference solver and what the covariance (``estimators.axes._covariance``) takes.
 
 The compiled solver :func:`solve` (Levenberg-Marquardt on the two unit spheres, re-charted
 at every accepted step, Huber loss or plain least squares) accumulates the normal
@@ -19,8 +19,9 @@ tolerances (tested: within 1e-6 rad).
 
 :func:`lag_correlation_length` and :func:`bartlett_cross` compute the serial-correlation
 terms of the sandwich covariance by direct sums (the correlation length, usually a few
-lags) and running sums (the Bartlett-weighted lag sum, O(n)), where the reference uses FFTs of the whole sequence (``estimators.axes._bartlett_lags``,
-``_covariance_reference``); they agree to rounding.
+lags) and running sums (the Bartlett-weighted lag sum, O(n)), where the reference uses
+FFTs of the whole sequence (``estimators.axes._bartlett_lags``, ``_bartlett_cross``);
+they agree to rounding (tested).
 """
 
 from __future__ import annotations

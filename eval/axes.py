@@ -297,8 +297,10 @@ mathematics):
 
 - **gyro** (the default of `auto` when both gyroscopes are present): the constraint
   `|j1 x w1| = |j2 x w2|` on the raw gyroscopes, in chord form (exact for delta-angle samples), solved
-  by Huber-robust nonlinear least squares (`scipy.optimize.least_squares`) on the unit spheres from ten
-  deterministic starts (a linear relaxation and the pairs of sensor axes), no guess needed. The relative
+  by Huber-robust nonlinear least squares on the unit spheres from ten deterministic starts (a linear
+  relaxation and the pairs of sensor axes), no guess needed: a compiled Levenberg-Marquardt
+  (`estimators/axes_kernels.py`), or with `solver="reference"` the same residual and Jacobian through
+  `scipy.optimize.least_squares` (the two agree to 1e-6 rad, tested). The relative
   sign comes from the data (the phase of the perpendicular rates turns at the hinge rate only with
   consistent signs; in planar motion the accelerometers decide), the global sign by convention: the
   component of largest magnitude of `axis1` is positive.
@@ -319,7 +321,8 @@ Peer: `qmt.jointAxisEstHingeOlsson(acc1, acc2, gyr1, gyr2)` (Olsson et al. 2020:
 residual plus an accelerometer residual, Gauss-Newton from one start and its sign flip), default settings,
 on the same data. Its axes have no sign convention, so its errors are up to sign; ours are signed (a
 wrong relative or global sign would count as an error near 180 deg). Speed: `benchmarks/bench_axes.py`
-([axes_speed.md](axes_speed.md)).
+([axes_speed.md](axes_speed.md): the compiled fit against the scipy reference, its share of a joint-graph
+run, and against the peer).
 
 ## Rig, every sensor remounted
 
