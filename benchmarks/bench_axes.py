@@ -5,7 +5,7 @@ Two tables:
 1. Solver: ``estimate_hinge_axes(rec)`` (``solver="compiled"``, the default) against
    ``estimate_hinge_axes(rec, solver="reference")`` (``scipy.optimize.least_squares``, FFT lag sums) on the
    five rig trials (``eval.rig.prepare_trial(path)[2]``, from ``--shared``; skipped when absent) and the
-   bundled ``tests/data/data_1D_01.mat``: best-of-``repeat`` wall time of each, their ratio, the largest
+   bundled ``tests/data/data_1D_01.mat``: best-of-``repeat`` time of each, their ratio, the largest
    angle between their axes (rad), and the run time of the raw-IMU joint graph (``JointGraphSmoother``,
    default ``axes="identify"``, so the identification runs inside it) with the identification's share.
 2. Peer: remounted simulations (``sim.simulate``, finger, the paper's noise, ``eval.axes.random_mounting``)
@@ -13,8 +13,9 @@ Two tables:
    relative rotation), ours against ``qmt.jointAxisEstHingeOlsson``. Both methods get the raw gyroscopes
    and accelerometers, no axes.
 
-Run: ``python benchmarks/bench_axes.py [--repeat 5] [--shared PATH] [--out docs/axes_speed.md]``. Prints
-markdown tables; axis errors in deg (ours signed, qmt up to sign).
+Run: ``python benchmarks/bench_axes.py [--repeat 5] [--shared PATH] [--clock wall|thread]
+[--out docs/axes_speed.md]``. Prints markdown tables; axis errors in deg (ours signed, qmt up to sign).
+``--clock thread``: the running thread's processor time, steadier on a shared machine.
 """
 
 from __future__ import annotations
@@ -28,12 +29,14 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # before numpy: one core, as every benchmark here
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from bench_all import CLOCKS  # noqa: E402
 from synthetic import best_time  # noqa: E402
 
 import sim  # noqa: E402
 from estimators import JointGraphSmoother, estimate_hinge_axes  # noqa: E402
 from estimators.axes import angle_between_deg, sign_convention  # noqa: E402
 from eval.axes import axis_error_deg, qmt_axes, random_mounting, remount, remounted_trial  # noqa: E402
+from imujoint.io import atomic_write_text  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -52,7 +55,7 @@ def cases() -> list[tuple[str, object, object, object]]:
     return out
 
 
-def solver_rows(shared: str | None, repeat: int) -> list[str]:
+def solver_rows(shared: str | None, repeat: int, clock=CLOCKS["wall"]) -> list[str]:
     """Table 1 (module docstring): compiled against reference identification, and the graph run around it."""
     from eval.rig import prepare_trial, trial_paths
     from imujoint import io
@@ -66,25 +69,25 @@ def solver_rows(shared: str | None, repeat: int) -> list[str]:
         c1, c2, _ = estimate_hinge_axes(rec)
         r1, r2, _ = estimate_hinge_axes(rec, solver="reference")
         diff = math.radians(max(angle_between_deg(c1, r1), angle_between_deg(c2, r2)))
-        t_c = best_time(lambda rec=rec: estimate_hinge_axes(rec), repeat)
-        t_r = best_time(lambda rec=rec: estimate_hinge_axes(rec, solver="reference"), repeat)
+        t_c = best_time(lambda rec=rec: estimate_hinge_axes(rec), repeat, clock)
+        t_r = best_time(lambda rec=rec: estimate_hinge_axes(rec, solver="reference"), repeat, clock)
         graph = JointGraphSmoother()
-        t_g = best_time(lambda rec=rec, graph=graph: graph.run(rec), max(1, repeat // 2))
+        t_g = best_time(lambda rec=rec, graph=graph: graph.run(rec), max(1, repeat // 2), clock)
         lines.append(f"| {label} | {rec.n} | {t_c:.4f} | {t_r:.3f} | {t_r / t_c:.1f} | {diff:.1e} | {t_g:.3f} | "
                      f"{100 * t_c / t_g:.1f} % |")
         print(lines[-1], flush=True)
     return lines
 
 
-def peer_rows(repeat: int) -> list[str]:
+def peer_rows(repeat: int, clock=CLOCKS["wall"]) -> list[str]:
     """Table 2 (module docstring): ours against qmt."""
     lines = ["| data | samples | ours (s) | qmt (s) | time ratio ours / qmt | ours axis1 / axis2 error (deg) | "
              "qmt axis1 / axis2 error (deg) |", "|---|---|---|---|---|---|---|"]
     for label, rec, t1, t2 in cases():
         a1, a2, _ = estimate_hinge_axes(rec)
         p1, p2 = qmt_axes(rec)
-        t_ours = best_time(lambda rec=rec: estimate_hinge_axes(rec), repeat)
-        t_qmt = best_time(lambda rec=rec: qmt_axes(rec), repeat)
+        t_ours = best_time(lambda rec=rec: estimate_hinge_axes(rec), repeat, clock)
+        t_qmt = best_time(lambda rec=rec: qmt_axes(rec), repeat, clock)
         lines.append(f"| {label} | {rec.n} | {t_ours:.4f} | {t_qmt:.3f} | {t_ours / t_qmt:.2f} | "
                      f"{axis_error_deg(a1, t1, True):.3f} / {axis_error_deg(a2, t2, True):.3f} | "
                      f"{axis_error_deg(p1, t1):.3f} / {axis_error_deg(p2, t2):.3f} |")
@@ -96,16 +99,21 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--shared", default=None, help="shared directory (default: $IMUJOINT_SHARED or ../shared)")
+    ap.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                    help="wall clock (default) or this thread's processor time (steadier on a shared machine)")
     ap.add_argument("--out", default=None, help="markdown file to write (e.g. docs/axes_speed.md)")
     a = ap.parse_args(argv)
-    solver = "\n".join(solver_rows(a.shared, a.repeat))
-    peer = "\n".join(peer_rows(a.repeat))
+    clock = CLOCKS[a.clock]
+    solver = "\n".join(solver_rows(a.shared, a.repeat, clock))
+    peer = "\n".join(peer_rows(a.repeat, clock))
     if a.out:
         cmd = ("python benchmarks/bench_axes.py" + (f" --repeat {a.repeat}" if a.repeat != 5 else "")
-               + (f" --shared {a.shared}" if a.shared else "") + f" --out {a.out}")
-        Path(a.out).write_text(
+               + (f" --shared {a.shared}" if a.shared else "") + (" --clock thread" if a.clock == "thread" else "")
+               + f" --out {a.out}")
+        timing = "processor time of the running thread" if a.clock == "thread" else "wall times"
+        atomic_write_text(Path(a.out),
             "# Joint-axis identification: speed against the reference solver and the peer\n\n"
-            f"Generated by `{cmd}` (one run, best of {a.repeat} wall times, one thread); do not edit by hand. "
+            f"Generated by `{cmd}` (one run, best of {a.repeat}, {timing}, one thread); do not edit by hand. "
             "Accuracy on more data: [axes.md](axes.md).\n\n"
             "## Compiled fit against the scipy reference\n\n"
             "`estimate_hinge_axes(rec)` (gyro method, `solver=\"compiled\"`: compiled Levenberg-Marquardt, the ten "
@@ -114,6 +122,19 @@ def main(argv: list[str] | None = None) -> None:
             "same recording, the same residual and Jacobian. Rig trials as `eval.rig.prepare_trial` aligns them. "
             "Graph run: `JointGraphSmoother().run(rec)` (default `axes=\"identify\"`, best of "
             f"{max(1, a.repeat // 2)}), which includes the compiled identification.\n\n"
+            "Where the time went and what the compiled path does: the reference spends it in Python around "
+            "`least_squares` (19 solves, several hundred residual and Jacobian evaluations, each allocating "
+            "(n, 4) rows) and in FFTs of the whole residual sequence for the serial-correlation terms of the "
+            "covariance (five candidate Huber thresholds and the final one). The compiled solver "
+            "(`estimators/axes_kernels.py`) accumulates the 4x4 normal equations of the same residual in one "
+            "pass per evaluation without storing rows, screens the ten starts on 500 evenly spread samples "
+            "and refines only the distinct solutions on the multistart subsample, warm-starts every Huber round "
+            "on all samples from the previous one (3-5 evaluations each), finds the correlation length by direct "
+            "lag sums and the Bartlett-weighted lag sum by running sums (O(n) for any window). The axes, "
+            "`uncertainty_deg` and the other quality fields of `info` (all but `nfev` and `solve_time`) agree with the "
+            "reference (tests/test_axes_solver.py). "
+            "The first call in a process also loads the compiled kernels from numba's cache (a few tenths of a "
+            "second, not in the table).\n\n"
             + solver + "\n\n## Against the peer\n\n"
             "Ours: `estimate_hinge_axes(rec)` (gyro method, ten starts, Huber refinement, uncertainty and checks). "
             "qmt: `qmt.jointAxisEstHingeOlsson(acc1, acc2, gyr1, gyr2)`, default settings (Gauss-Newton from one "

@@ -15,7 +15,9 @@ Two methods, one result type ``(axis1, axis2, info)``:
     (default; Levenberg-Marquardt compiled with numba, the starts first screened into
     their basins on a subsample) and ``solver="reference"``
     (``scipy.optimize.least_squares`` from every start); they agree to 1e-6 rad (tested;
-    measured 4e-10 rad or less), speed in ``benchmarks/bench_axes.py``.
+    measured 4e-10 rad or less) wherever the axes are identifiable (an axis with
+    ``uncertainty_deg`` inf lies in a flat valley of the cost, where the two may stop at
+    different points), speed in ``benchmarks/bench_axes.py``.
     The residual cannot tell either axis from its negative:
 
     - *relative sign* (both axes pointing the same way across the joint), from the
@@ -195,7 +197,8 @@ class AxisParams:
         :mod:`estimators.axes_kernels` and sums the covariance's few lags directly;
         ``reference`` with ``scipy.optimize.least_squares`` and FFTs. Both evaluate the
         same residual and Jacobian (:func:`estimators.axes_kernels.residual_rows`) and
-        agree to 1e-6 rad (tested; speed: ``benchmarks/bench_axes.py``).
+        agree to 1e-6 rad where the axes are identifiable (tested; speed:
+        ``benchmarks/bench_axes.py``).
     """
 
     rest_rate: float = 0.1

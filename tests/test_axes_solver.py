@@ -143,3 +143,17 @@ def test_compiled_huber_solve_reaches_the_reference_minimum_with_outliers():
         assert kc <= kr + 5  # measured 11-18 against 12-19 evaluations
     # Huber near the truth despite the outliers: measured 0.036 / 0.014 deg (plain least squares 0.84 deg); bound 0.2
     assert A.angle_between_deg(c1, j1) < 0.2 and A.angle_between_deg(c2, j2) < 0.2
+
+
+def test_an_unidentifiable_axis_may_differ_but_the_identifiable_one_agrees():
+    """Sensor 1 at rest: its axis lies in a flat valley of the cost (uncertainty inf, a warning), so the two solvers
+    may stop at different points of it; sensor 2's axis is determined and agrees."""
+    rec = sim.simulate(seed=5, orientation=None, disturbance=None, duration=22.0, warmup=0.0,
+                       motion=sim.MotionParams(rotation_scale=0.0, jitter=0.3))
+    rec = remount(rec, *random_mounting(5)).replace(axis1=None, axis2=None)
+    c1, c2, ci = estimate_hinge_axes(rec)
+    r1, r2, ri = estimate_hinge_axes(rec, solver="reference")
+    assert ci["uncertainty_deg"][0] == math.inf and ri["uncertainty_deg"][0] == math.inf
+    assert any("sensor 1 is at rest" in w for w in ci["warnings"])
+    # seeds 0-9: axis2 agrees to at most 8e-5 rad (this seed, axis1 then 2.7 deg apart); bound 1e-3 rad
+    assert math.radians(A.angle_between_deg(c2, r2)) < 1e-3
