@@ -247,9 +247,9 @@ def test_rig_trials_remounted_within_the_targets_and_better_than_the_peer(shared
         q1, q2 = qmt_axes(rec)
         peer.append((axis_error_deg(q1, r1), axis_error_deg(q2, r2)))
     ours, peer = np.array(ours), np.array(peer)
-    # measured mean 0.09 / 0.20 deg, max 0.15 / 0.27 deg (targets: mean 0.7, max 2); bounds: mean 0.35, max 0.6
+    # measured mean 0.06 / 0.17 deg, max 0.10 / 0.21 deg (targets: mean 0.7, max 2); bounds: mean 0.35, max 0.6
     assert (ours.mean(axis=0) < 0.35).all() and (ours.max(axis=0) < 0.6).all()
-    # the peer, live: measured mean 0.17 / 0.34 deg; ours better on the mean of each sensor
+    # the peer, live: measured mean 0.15 / 0.29 deg; ours better on the mean of each sensor
     assert (ours.mean(axis=0) < peer.mean(axis=0)).all()
 
 
@@ -260,5 +260,5 @@ def test_rig_end_to_end_with_estimated_axes(shared):
     if not paths:
         pytest.skip(f"no data_1D_*.mat trials in {rig.rig_dir(shared)}")
     row = rig_trial(paths[1], seed=1)
-    # measured 0.642 vs 0.638 deg (loss 0.004 deg); target loss <= 0.05 deg, bound 0.03 deg for this trial
+    # measured 0.465 vs 0.460 deg (loss 0.005 deg); target loss <= 0.05 deg, bound 0.03 deg for this trial
     assert row["rmse_gyro"] - row["rmse_reference"] < 0.03
