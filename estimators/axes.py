@@ -303,9 +303,13 @@ class _Chart:
         return _residual(j1, j2, w1, w2)
 
     def jac(self, x: Array, w1: Array, w2: Array) -> Array:
+        return self.rows(x, w1, w2)[1]
+
+    def rows(self, x: Array, w1: Array, w2: Array) -> tuple[Array, Array]:
+        """Residuals (n,) and Jacobian (n, 4) at ``x`` in one pass."""
         j1, j2 = self.axes(x)
         D1, D2 = self.jac_axes(x)
-        return K.residual_rows(j1, j2, np.ascontiguousarray(D1), np.ascontiguousarray(D2), w1, w2, True)[1]
+        return K.residual_rows(j1, j2, np.ascontiguousarray(D1), np.ascontiguousarray(D2), w1, w2, True)
 
 
 def _linear_start(w1: Array, w2: Array) -> tuple[Array, Array]:
@@ -401,12 +405,15 @@ def _bartlett_cross(s: Array, m: int, solver: str = "compiled") -> Array:
 
 def _covariance(J: Array, r: Array, f_scale: float, solver: str = "compiled") -> tuple[Array, Array, int]:
     """Sandwich covariance (4, 4) of the chart coordinates, the information matrix (4, 4), the lag window."""
-    inl = np.abs(r) <= f_scale
-    psi = np.clip(r, -f_scale, f_scale)
-    H = (J[inl].T @ J[inl])
-    s = J * psi[:, None]
+    if solver == "compiled":
+        H, S, psi, s = K.sandwich_terms(np.ascontiguousarray(J), np.ascontiguousarray(r), float(f_scale))
+    else:
+        inl = np.abs(r) <= f_scale
+        psi = np.clip(r, -f_scale, f_scale)
+        H = (J[inl].T @ J[inl])
+        s = J * psi[:, None]
+        S = s.T @ s
     L = _bartlett_lags(psi, solver)
-    S = s.T @ s
     m = min(2 * L, s.shape[0] - 1)  # Bartlett window of width twice the correlation length
     if m > 0:
         Cw = _bartlett_cross(s, m, solver)
@@ -548,8 +555,8 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
             fs = max(kk * _MAD * float(np.median(np.abs(r - np.median(r)))), 1e-12) if math.isfinite(kk) else math.inf
             a, b, k = _solve(a, b, w1, w2, fs if math.isfinite(fs) else None, p.solver)
             nfev += k
-        r = _residual(a, b, w1, w2)
-        tr = float(np.trace(_covariance(_Chart(a, b).jac(np.zeros(4), w1, w2), r, fs, p.solver)[0]))
+        r, J = _Chart(a, b).rows(np.zeros(4), w1, w2)
+        tr = float(np.trace(_covariance(J, r, fs, p.solver)[0]))
         if best is None or tr < best[0]:
             best = (tr, a, b, fs, kk)
     assert best is not None
@@ -587,9 +594,7 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     j1, j2 = sign_convention(j1, sign * j2)
 
     # quality
-    ch = _Chart(j1, j2)
-    r = _residual(j1, j2, w1, w2)
-    J = ch.jac(np.zeros(4), w1, w2)
+    r, J = _Chart(j1, j2).rows(np.zeros(4), w1, w2)
     cov, H, lags = _covariance(J, r, f_scale, p.solver)
     unc = tuple(float(np.degrees(np.sqrt(max(np.trace(cov[2 * i:2 * i + 2, 2 * i:2 * i + 2]), 0.0))))
                 for i in (0, 1))

@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ["XTOL", "FTOL", "MAX_ITER", "MAX_DIRECT_LAGS", "perp_norm_row", "tangent", "residual_rows", "solve",
-           "lag_correlation_length", "bartlett_cross"]
+           "lag_correlation_length", "bartlett_cross", "sandwich_terms"]
 
 Array = NDArray[np.float64]
 
@@ -305,3 +305,26 @@ def bartlett_cross(s, m):  # pragma: no cover - compiled
             B[b] += A[b] + s[k, b] - (m + 1.0) * old
             A[b] += s[k, b] - old
     return out
+
+
+@numba.njit(cache=True)
+def sandwich_terms(J, r, f_scale):  # pragma: no cover - compiled
+    """Huber terms of the sandwich covariance: ``H = sum_inliers J_k^T J_k`` (d, d), ``psi = clip(r, -f, f)`` (n,),
+    the score rows ``s = J * psi`` (n, d) and ``S0 = s^T s`` (d, d); ``J`` (n, d), ``r`` (n,)."""
+    n, d = J.shape
+    H = np.zeros((d, d))
+    S0 = np.zeros((d, d))
+    psi = np.empty(n)
+    s = np.empty((n, d))
+    for k in range(n):
+        inl = abs(r[k]) <= f_scale
+        ps = min(max(r[k], -f_scale), f_scale)
+        psi[k] = ps
+        for a in range(d):
+            s[k, a] = J[k, a] * ps
+        for a in range(d):
+            for b in range(d):
+                S0[a, b] += s[k, a] * s[k, b]
+                if inl:
+                    H[a, b] += J[k, a] * J[k, b]
+    return H, S0, psi, s

@@ -118,6 +118,12 @@ def test_lag_sums_equal_the_fft_reference():
         for k in range(1, n):
             x[k] = rho * x[k - 1] + e[k]
         assert A._bartlett_lags(x, "compiled") == A._bartlett_lags(x, "reference")
+    J, r = rng.normal(size=(500, 4)), 0.1 * rng.standard_t(3, size=500)
+    for fs in (0.05, math.inf):
+        c, ref = A._covariance(J, r, fs, "compiled"), A._covariance(J, r, fs, "reference")
+        np.testing.assert_allclose(c[0], ref[0], rtol=1e-12, atol=0)  # measured 1e-15 relative
+        np.testing.assert_allclose(c[1], ref[1], rtol=1e-12, atol=0)
+        assert c[2] == ref[2]
     # beyond the directly searched lags the kernel hands over (-1) to the FFT search
     assert K.lag_correlation_length(x, 5) == -1
     assert K.lag_correlation_length(np.ones(50), 5) == 0
