@@ -66,6 +66,7 @@ from imujoint.orientation import heading_difference, uniform_sample_time
 from imujoint.recording import InputError
 
 from . import joint_graph_factors as JF
+from .acc_bias import fit_acc_bias
 from .base import check_params_field, checked_run
 from .graph import NormalEquations, optimize
 from .heading_smoother import HeadingSmoother
@@ -76,6 +77,7 @@ Array = NDArray[np.float64]
 SOLVERS = ("fast", "gtsam")
 _CENTRE = ("auto", "on", "estimate", "off")
 _AXES = ("identify", "given")
+_ACC_BIAS = ("off", "estimate")
 #: Iterations before each re-estimation of the densities (rig figures identical to 5 or to a converged solve)
 _ROUND_ITERATIONS = 3
 #: Iterations over which the ``cost_rtol`` rule averages the cost decrease
@@ -132,6 +134,18 @@ class JointGraphParams:
         deg: below the typical misplacement of a mounted sensor (the rig's nominal axes are 0.5-0.8 deg
         off), so identified axes within it carry more information than the given ones. Measured: rig
         0.03-0.08 deg, simulated hinges 0.01-0.08, simulated joint play (EJ = 5 deg) 0.6-1.6.
+    acc_bias : {"off", "estimate"}
+        Constant accelerometer biases: "off" (default) none; "estimate" from the joint-centre residual at each
+        re-estimation of the densities (:func:`estimators.acc_bias.fit_acc_bias`, a closed-form weighted
+        least-squares step at the current orientations; its prior, 0.5 m/s^2 per component, is the
+        zero-g offset of an uncalibrated consumer MEMS accelerometer) and removed from both the gravity
+        and the joint-centre factors' specific forces; only with the joint-centre factor (without it
+        the biases are left at zero). Measured (docs/joint_graph.md, "Accelerometer bias"): on the rig
+        every trial better (mean 0.337 -> 0.315 deg; 0.09-0.14 m/s^2 on the sensors' z axes, the same
+        within 0.03 on every trial); in simulation with biases of 0.15 m/s^2 (horizontal axis) 0.25 ->
+        0.07 deg; but without biases and with 5 deg of joint play the estimate takes up the play
+        (0.29 -> 0.38 deg), so it is not the default until the biases are variables of the graph with
+        every factor.
     lever1, lever2 : (3,) m or None
         Lever arms from each sensor to the joint centre, sensor frame.
     centre_density : float or None, m/s^2 sqrt(s)
@@ -181,6 +195,7 @@ class JointGraphParams:
     lever2: tuple[float, float, float] | None = None
     centre_density: float | None = None
     centre_max_uncertainty: float = 0.1
+    acc_bias: str = "off"
     axes: str = "identify"
     axes_max_uncertainty: float = 0.5
     keyframe_stride: int = 5
@@ -209,6 +224,8 @@ class JointGraphParams:
             raise ValueError(f'invalid robust "{self.robust}" (valid: {", ".join(ROBUST_LOSSES)})')
         if self.axes not in _AXES:
             raise ValueError(f'invalid axes "{self.axes}" (valid: {", ".join(_AXES)})')
+        if self.acc_bias not in _ACC_BIAS:
+            raise ValueError(f'invalid acc_bias "{self.acc_bias}" (valid: {", ".join(_ACC_BIAS)})')
         if self.joint_centre not in _CENTRE:
             raise ValueError(f'invalid joint_centre "{self.joint_centre}" (valid: {", ".join(_CENTRE)})')
         for name in ("lever1", "lever2"):
@@ -308,6 +325,25 @@ class JointGraphProblem:
         #: with any, the heading gauge comes from them and the heading and bias priors are left out
         self.extra: list[Any] = []
         self._cache: tuple[GraphState, NormalEquations, float] | None = None
+        #: factor on each sensor's specific force in the joint-centre vectors (gravity magnitudes made equal)
+        self.centre_scale = np.ones(2)
+        #: accelerometer biases (2, 3) m/s^2 removed from ``acc`` and ``centre`` (:meth:`remove_acc_bias`)
+        self.acc_bias = np.zeros((2, 3))
+
+    def remove_acc_bias(self, db: Array) -> None:
+        """Subtract accelerometer bias increments ``db`` (2, 3) m/s^2 from both sensors' specific forces, in the
+        gravity and the joint-centre factors (the latter scaled by :attr:`centre_scale`)."""
+        db = np.asarray(db, dtype=float).reshape(2, 3)
+        self.acc -= db[:, None, :]
+        if self.centre is not None:
+            self.centre -= (self.centre_scale[:, None] * db)[:, None, :]
+        for b in self.factors:  # the batches hold views or copies: point them at the shifted arrays
+            if isinstance(b, JF.GravityBatch):
+                b.f = np.ascontiguousarray(self.acc[b.sensor])
+            elif b is self._centre:
+                b.u, b.v = np.ascontiguousarray(self.centre[0]), np.ascontiguousarray(self.centre[1])
+        self.acc_bias += db
+        self._cache = None
 
     @property
     def inv_hinge(self) -> Array:
@@ -575,7 +611,8 @@ class JointGraphSmoother:
     sample), ``angle`` from them, ``delta`` the heading offset such that ``Rz(-delta) quat2_in``
     has the heading the graph gives sensor 2 relative to ``quat1_in`` (as every estimator's),
     ``delta_std`` from the marginals; ``info``: ``angle_std`` (N,) rad, ``bias1``, ``bias2`` (3,)
-    rad/s with ``bias_std`` (6,), ``hinge_density`` (and how it was chosen), ``axes_source`` (and
+    rad/s with ``bias_std`` (6,), ``acc_bias1``, ``acc_bias2`` (3,) m/s^2 (with ``acc_bias_std`` (6,) and
+    ``acc_bias_source``), ``hinge_density`` (and how it was chosen), ``axes_source`` (and
     ``axes_identified``), ``levers_source`` (and ``levers_estimate``, ``levers_uncertainty`` when
     identified), ``g`` (2,) m/s^2,
     ``iterations``, ``converged``, ``reason``, ``cost``, ``solve_time`` (s).
@@ -627,6 +664,9 @@ class JointGraphSmoother:
         sig_h = np.where(raw_ok, chosen["hinge_density"] / np.sqrt(dts), np.inf)
         levers, how = _levers(rec, p)
         chosen.update(how)
+        chosen.update(acc_bias1=np.zeros(3), acc_bias2=np.zeros(3), acc_bias_source=(
+            "off" if p.acc_bias == "off" else "off: no joint-centre factor" if levers is None
+            else "estimated from the joint-centre residual (estimators.acc_bias)"))
         centre = sig_c = None
         if levers is not None:
             scale = g.mean() / g  # both sensors' gravity magnitudes made equal
@@ -650,6 +690,8 @@ class JointGraphSmoother:
             if bb is not None and np.isfinite(bb).any():
                 b0[3 * i:3 * i + 3] = np.nanmedian(bb, axis=0)
         prob = JointGraphProblem(rec.t, gyr0, acc0, np.stack([j1, j2]), sig_acc, sig_h, centre, sig_c, R0[0, 0], p)
+        if levers is not None:
+            prob.centre_scale = scale
         chosen["heading_estimate"] = head
         return prob, GraphState(R=R0, b=b0), oriented, chosen
 
@@ -683,6 +725,13 @@ class JointGraphSmoother:
         """The estimated densities again, from the residuals at ``x`` (in place on ``prob`` and ``chosen``)."""
         p = self.params
         Rs = prob.sample_rotations(x, prob.preintegrate(x.b))
+        if prob.centre is not None and p.acc_bias == "estimate":
+            db1, db2, cov = fit_acc_bias(Rs[0], prob.centre[0], Rs[1], prob.centre[1], prob.inv_centre,
+                                         prob.centre_scale, axes=prob.axes, current=prob.acc_bias.ravel(),
+                                         robust=p.robust, k=p.k)
+            prob.remove_acc_bias(np.stack([db1, db2]))
+            chosen.update(acc_bias1=prob.acc_bias[0].copy(), acc_bias2=prob.acc_bias[1].copy(),
+                          acc_bias_std=np.sqrt(np.diag(cov)))
         dt = float(np.median(prob.dt[1:]))
         sq = np.sqrt(np.r_[dt, prob.dt[1:]])
         pairs = [("hinge", p.hinge_density, prob.u, prob.v, 2)]

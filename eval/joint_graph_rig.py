@@ -120,7 +120,8 @@ def lever_row(path: str | Path) -> dict[str, Any]:
     ref = (np.asarray(rec.meta["r_12"], dtype=float), np.asarray(rec.meta["r_21"], dtype=float))
     ax = (np.asarray(rec.axis1), np.asarray(rec.axis2))
     row: dict[str, Any] = {"trial": Path(path).stem}
-    for name, kw in (("given", {}), ("estimate", {"joint_centre": "estimate"}), ("off", {"joint_centre": "off"})):
+    for name, kw in (("given", {}), ("estimate", {"joint_centre": "estimate"}), ("off", {"joint_centre": "off"}),
+                     ("acc", {"acc_bias": "estimate"})):
         est = JointGraphSmoother(**kw).run(o)
         row[name] = rmse_deg(est.angle, o.truth.angle, mask=ok, remove_mean=True)
     r1, r2, info = estimate_joint_centre(rec)
@@ -206,12 +207,14 @@ def lever_table(paths: Sequence[Path]) -> str:
     for p in paths:
         print(f"lever arms: {p.name} ...", file=sys.stderr, flush=True)
         rows.append(lever_row(p))
-    rows.append(_mean(rows, ("given", "estimate", "off", "err", "unc", "err_dfjimu")))
+    rows.append(_mean(rows, ("given", "estimate", "off", "acc", "err", "unc", "err_dfjimu")))
     out = ["| trial | graph, rig lever arms | graph, identified lever arms | graph, no joint-centre factor | "
+           "graph, rig lever arms and accelerometer biases (`acc_bias=\"estimate\"`) | "
            "identified centre - rig's (mm) | its uncertainty (mm) | dfjimu `estimate_lever_arms` - rig's (mm) |",
-           "|---|---|---|---|---|---|---|"]
+           "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        out.append(f"| {r['trial']} | {r['given']:.3f} | {r['estimate']:.3f} | {r['off']:.3f} | {1e3 * r['err']:.1f} | "
+        out.append(f"| {r['trial']} | {r['given']:.3f} | {r['estimate']:.3f} | {r['off']:.3f} | {r['acc']:.3f} | "
+                   f"{1e3 * r['err']:.1f} | "
                    f"{1e3 * r['unc']:.1f} | {1e3 * r['err_dfjimu']:.1f} |")
     return "\n".join(out) + "\n"
 

@@ -60,6 +60,11 @@ class ImuParams:
         Correlation time of the slowly varying part. Default 30 s.
     gravity : float, m/s^2
         Magnitude of gravity. Default 9.81.
+    acc_bias_std : float, m/s^2
+        Standard deviation of a constant accelerometer bias, per axis. Default 0 (off, and then
+        no draw is made, so the other draws are those of a model without it). Consumer MEMS
+        accelerometers have zero-g offsets of 20-60 mg (0.2-0.6 m/s^2) before calibration and
+        about 0.05-0.2 m/s^2 after it; the rig recordings show 0.1-0.19 m/s^2.
     """
 
     gyr_noise_density: float = math.radians(0.01)
@@ -69,6 +74,7 @@ class ImuParams:
     bias_drift_std: float = math.radians(0.07)
     bias_drift_tau: float = 30.0
     gravity: float = GRAVITY
+    acc_bias_std: float = 0.0
 
     def __post_init__(self) -> None:
         check_range("gyr_noise_density", self.gyr_noise_density, 0.0, 1.0)
@@ -78,6 +84,7 @@ class ImuParams:
         check_range("bias_drift_std", self.bias_drift_std, 0.0, 1.0)
         check_range("bias_drift_tau", self.bias_drift_tau, 0.0, math.inf, lo_open=True)
         check_range("gravity", self.gravity, 0.0, 100.0)
+        check_range("acc_bias_std", self.acc_bias_std, 0.0, 10.0)
 
     def scaled(self, noise: float = 1.0, bias: float = 1.0) -> ImuParams:
         """A copy with all noise terms multiplied by ``noise`` and both bias terms by ``bias``."""
@@ -87,6 +94,7 @@ class ImuParams:
             gyr_noise_density=noise * self.gyr_noise_density, acc_noise_density=noise * self.acc_noise_density,
             mag_noise_std=noise * self.mag_noise_std, bias_std=bias * self.bias_std,
             bias_drift_std=bias * self.bias_drift_std, bias_drift_tau=self.bias_drift_tau, gravity=self.gravity,
+            acc_bias_std=bias * self.acc_bias_std,
         )
 
 
@@ -96,12 +104,14 @@ IDEAL = ImuParams().scaled(noise=0.0, bias=0.0)
 
 @dataclass(frozen=True)
 class ImuSignals:
-    """Raw signals of one IMU, each (N, 3): gyr rad/s, acc m/s^2, mag uT; and the true gyro bias rad/s."""
+    """Raw signals of one IMU, each (N, 3): gyr rad/s, acc m/s^2, mag uT; the true gyro bias (N, 3) rad/s
+    and the true accelerometer bias (3,) m/s^2."""
 
     gyr: Array
     acc: Array
     mag: Array
     gyr_bias: Array
+    acc_bias: Array
 
 
 def gyro_bias(n: int, rate: float, params: ImuParams, rng: np.random.Generator) -> Array:
@@ -144,12 +154,13 @@ def measure(
         Sampling rate (sets the discrete noise standard deviations).
     params : ImuParams
     rng : numpy.random.Generator
-        Source of the bias and noise draws (bias first, then gyr, acc, mag noise).
+        Source of the bias and noise draws (bias first, then gyr, acc, mag noise, then the
+        accelerometer bias when ``acc_bias_std`` > 0).
 
     Returns
     -------
     ImuSignals
-        ``gyr = w_k + bias + noise``, ``acc = R^T (a + g e_z) + noise`` (specific
+        ``gyr = w_k + bias + noise``, ``acc = R^T (a + g e_z) + acc_bias + noise`` (specific
         force; at rest ``(0, 0, 9.81)`` for a level sensor), ``mag = R^T B + noise``.
 
     Notes
@@ -173,4 +184,5 @@ def measure(
     g = np.array([0.0, 0.0, params.gravity])
     acc = Q.rotate(inv, acc_earth + g) + rng.normal(0.0, params.acc_noise_density * sq, (n, 3))
     mag = Q.rotate(inv, field_earth) + rng.normal(0.0, params.mag_noise_std, (n, 3))
-    return ImuSignals(gyr, acc, mag, bias)
+    acc_bias = rng.normal(0.0, params.acc_bias_std, 3) if params.acc_bias_std > 0 else np.zeros(3)
+    return ImuSignals(gyr, acc + acc_bias, mag, bias, acc_bias)

@@ -214,6 +214,8 @@ def simulate(
         "warmup": float(warmup),
         "gyr_bias1": sig[0].gyr_bias[sl],
         "gyr_bias2": sig[1].gyr_bias[sl],
+        "acc_bias1": sig[0].acc_bias,
+        "acc_bias2": sig[1].acc_bias,
         "heading_error1": herr[0],
         "heading_error2": herr[1],
         "field1": fields[0][sl],
