@@ -77,7 +77,7 @@ Array = NDArray[np.float64]
 SOLVERS = ("fast", "gtsam")
 _CENTRE = ("auto", "on", "estimate", "off")
 _AXES = ("identify", "given")
-_ACC_BIAS = ("off", "estimate")
+_ACC_BIAS = ("estimate", "off")
 #: Iterations before each re-estimation of the densities (rig figures identical to 5 or to a converged solve)
 _ROUND_ITERATIONS = 3
 #: Iterations over which the ``cost_rtol`` rule averages the cost decrease
@@ -134,18 +134,18 @@ class JointGraphParams:
         deg: below the typical misplacement of a mounted sensor (the rig's nominal axes are 0.5-0.8 deg
         off), so identified axes within it carry more information than the given ones. Measured: rig
         0.03-0.08 deg, simulated hinges 0.01-0.08, simulated joint play (EJ = 5 deg) 0.6-1.6.
-    acc_bias : {"off", "estimate"}
-        Constant accelerometer biases: "off" (default) none; "estimate" from the joint-centre residual at each
-        re-estimation of the densities (:func:`estimators.acc_bias.fit_acc_bias`, a closed-form weighted
-        least-squares step at the current orientations; its prior, 0.5 m/s^2 per component, is the
-        zero-g offset of an uncalibrated consumer MEMS accelerometer) and removed from both the gravity
-        and the joint-centre factors' specific forces; only with the joint-centre factor (without it
-        the biases are left at zero). Measured (docs/joint_graph.md, "Accelerometer bias"): on the rig
-        every trial better (mean 0.337 -> 0.315 deg; 0.09-0.14 m/s^2 on the sensors' z axes, the same
-        within 0.03 on every trial); in simulation with biases of 0.15 m/s^2 (horizontal axis) 0.25 ->
-        0.07 deg; but without biases and with 5 deg of joint play the estimate takes up the play
-        (0.29 -> 0.38 deg), so it is not the default until the biases are variables of the graph with
-        every factor.
+    acc_bias : {"estimate", "off"}
+        Constant accelerometer biases: "estimate" (default) from the joint-centre residual at each
+        re-estimation of the densities (:func:`estimators.acc_bias.fit_acc_bias`: a closed-form robust
+        least-squares step at the current orientations, the combination a hinge cannot see held at zero,
+        a zero-mean prior of 0.5 m/s^2 per component, the zero-g offset of an uncalibrated consumer MEMS
+        accelerometer), removed from both the gravity and the joint-centre factors' specific forces; only
+        with the joint-centre factor (without it they stay zero). "off": none. Every real accelerometer
+        has a bias (0.05-0.2 m/s^2 after calibration), and one of 0.1 m/s^2 tilts a gravity direction by
+        0.6 deg. Measured (docs/joint_graph.md, "Accelerometer bias"): rig, every trial better (mean
+        0.337 -> 0.315 deg; the biases the same on every trial); simulated biases of 0.15 m/s^2: 0.10 ->
+        0.05 deg (horizontal axis), 0.80 -> 0.59 (knee, joint play); simulation without biases: at most
+        0.02 deg worse.
     lever1, lever2 : (3,) m or None
         Lever arms from each sensor to the joint centre, sensor frame.
     centre_density : float or None, m/s^2 sqrt(s)
@@ -195,7 +195,7 @@ class JointGraphParams:
     lever2: tuple[float, float, float] | None = None
     centre_density: float | None = None
     centre_max_uncertainty: float = 0.1
-    acc_bias: str = "off"
+    acc_bias: str = "estimate"
     axes: str = "identify"
     axes_max_uncertainty: float = 0.5
     keyframe_stride: int = 5

@@ -121,7 +121,7 @@ def lever_row(path: str | Path) -> dict[str, Any]:
     ax = (np.asarray(rec.axis1), np.asarray(rec.axis2))
     row: dict[str, Any] = {"trial": Path(path).stem}
     for name, kw in (("given", {}), ("estimate", {"joint_centre": "estimate"}), ("off", {"joint_centre": "off"}),
-                     ("acc", {"acc_bias": "estimate"})):
+                     ("acc", {"acc_bias": "off"})):
         est = JointGraphSmoother(**kw).run(o)
         row[name] = rmse_deg(est.angle, o.truth.angle, mask=ok, remove_mean=True)
     r1, r2, info = estimate_joint_centre(rec)
@@ -209,7 +209,7 @@ def lever_table(paths: Sequence[Path]) -> str:
         rows.append(lever_row(p))
     rows.append(_mean(rows, ("given", "estimate", "off", "acc", "err", "unc", "err_dfjimu")))
     out = ["| trial | graph, rig lever arms | graph, identified lever arms | graph, no joint-centre factor | "
-           "graph, rig lever arms and accelerometer biases (`acc_bias=\"estimate\"`) | "
+           "graph, rig lever arms, no accelerometer biases (`acc_bias=\"off\"`) | "
            "identified centre - rig's (mm) | its uncertainty (mm) | dfjimu `estimate_lever_arms` - rig's (mm) |",
            "|---|---|---|---|---|---|---|---|"]
     for r in rows:

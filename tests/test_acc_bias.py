@@ -60,8 +60,8 @@ def test_graph_estimates_simulated_accelerometer_biases() -> None:
     rec = simulate("horizontal", disturbance=None, orientation="vqf6d", seed=1, duration=12.0,
                    imu=ImuParams(acc_bias_std=0.15))
     tr = rec.truth
-    on = JointGraphSmoother(acc_bias="estimate").run(rec)
-    off = JointGraphSmoother().run(rec)
+    on = JointGraphSmoother().run(rec)
+    off = JointGraphSmoother(acc_bias="off").run(rec)
     assert on.info["acc_bias_source"].startswith("estimated")
     assert off.info["acc_bias_source"] == "off" and not np.any(off.info["acc_bias1"])
     e_on = rmse_deg(on.angle, tr.angle, remove_mean=True)
