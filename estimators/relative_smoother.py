@@ -51,7 +51,7 @@ from .axes import MIN_TURNED_SAMPLES, hinge_axes
 from .base import checked_run, require_orientations, with_axes
 from .graph.relative import axes_in_e1, compose, solve_relative, solve_relative_gtsam
 from .heading_smoother import HeadingSmoother
-from .tuning import TILT_MODELS, check_tune, tilt_evidence, tune_tilt
+from .tuning import TILT_MODELS, TiltChain, check_tune, tune_tilt
 
 __all__ = ["RelativeSmootherParams", "RelativeSmoother", "hinge_axes", "smooth_relative_rotation"]
 
@@ -211,7 +211,7 @@ class RelativeSmoother:
             tuning = {**choice.as_dict(), "values": choice.values,
                       "heading_stage": head.info.get("tuning", stage_tuning)}
         elif model == "heading":
-            eps = tilt_evidence(rec.t, jE1, jE2, tp, "heading")[1]
+            eps = TiltChain(rec.t, jE1, jE2, p.prior_std).solve(tp, "heading")[1]
         else:
             eps = smooth_relative_rotation(rec.t, jE1, jE2, sigma=p.sigma, tilt_q=p.tilt_q, heading_q=p.heading_q,
                                            prior_std=p.prior_std, solver=p.solver)

@@ -45,7 +45,7 @@ from .graph.optimize import optimize
 from .graph.relative import RelativeProblem
 
 __all__ = ["TUNE_CHOICES", "TuningWarning", "TuneResult", "maximise", "HEADING_BOUNDS", "TILT_BOUNDS",
-           "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "unary_terms",
+           "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "HEADING_CAPS", "TILT_CAPS", "on_cap", "TiltChain", "unary_terms",
            "HeadingEvidence", "heading_log_evidence", "heading_start", "tune_heading", "TiltChoice", "tilt_evidence",
            "tune_tilt", "tune_densities", "check_tune"]
 
@@ -66,6 +66,11 @@ HEADING_BOUNDS: dict[str, tuple[float, float]] = {
 #: follows the joint's play; docs/parameters.md); the search stops at the cap and warns.
 TILT_BOUNDS: dict[str, tuple[float, float]] = {"sigma": (3e-3, 1.0), "tilt_q": (1e-4, 0.01),
                                                 "heading_q": (1e-5, 0.03)}
+#: The physical caps among the bounds (name -> upper bound): an optimum there means the evidence asks for a
+#: drift the sensors cannot have, so the model (not the density) is wrong for the recording and is rejected
+#: (:func:`tune_heading`: the given densities are kept; :func:`tune_tilt`: the heading-only model is used).
+HEADING_CAPS: dict[str, float] = {"q_delta": HEADING_BOUNDS["q_delta_odometry"][1]}
+TILT_CAPS: dict[str, float] = {"tilt_q": TILT_BOUNDS["tilt_q"][1]}
 #: Brent's tolerance on ``log theta`` in the first sweep (whole ranges) and the later ones (a density to about 5 %).
 XATOL = (0.3, 0.1)
 #: Convergence tolerance (rad) of the solves inside the search (the evidence is flat at the solution: its error is
@@ -100,6 +105,11 @@ class TuneResult:
     bounds: dict[str, tuple[float, float]]
     #: integrated autocorrelation time (samples) of the unary residuals: their likelihood's tempering
     correlation_samples: float = 1.0
+    #: densities whose optimum sits on a physical cap: the search's result is rejected (``optimum``), ``values``
+    #: are then the given ones
+    rejected: tuple[str, ...] = ()
+    #: the evidence's optimum (equal to ``values`` unless rejected)
+    optimum: dict[str, float] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -257,8 +267,17 @@ def tune_heading(model: HeadingEvidence, *, temper: bool = True, who: str = "Hea
         rows = model.last["problem"].rows
         model.temper = correlation_length(rows.hr, rows.hw > 0)
     res = maximise(model, start, bounds, who=who)
-    model.evidence(res.values)  # leave the model at the optimum (one warm solve)
-    return dataclasses.replace(res, correlation_samples=model.temper)
+    res = dataclasses.replace(res, correlation_samples=model.temper, optimum=dict(res.values))
+    rejected = on_cap(res, HEADING_CAPS) if model.odometry else ()
+    if rejected:
+        # the evidence asks for a drift of delta - U the gyroscopes' bias estimates cannot leave: the residual is
+        # not what the heading graph describes (a joint that is not a hinge), so its densities are not estimated
+        warnings.warn(f"{who}: the evidence asks for {', '.join(rejected)} on its physical cap; the heading graph does "
+                      "not describe the hinge residual of this recording (a joint that is not a hinge?): the given "
+                      "densities are kept", TuningWarning, stacklevel=3)
+        res = dataclasses.replace(res, values=dict(start), log_evidence=res.start_log_evidence, rejected=rejected)
+    model.evidence(res.values)  # leave the model at the values used (one warm solve)
+    return res
 
 
 # --- the relative-tilt chain ------------------------------------------------------------------------------------
@@ -271,6 +290,62 @@ MIN_LOG_BAYES_FACTOR = 3.0
 TILT_MODELS = {"tilt": np.array([0, 1, 2]), "heading": np.array([2])}
 
 
+def on_cap(res: TuneResult, caps: Mapping[str, float]) -> tuple[str, ...]:
+    """The densities of ``res`` whose optimum sits on a physical cap (``caps``: name -> upper bound), within
+    :data:`EDGE` in ``log theta``."""
+    return tuple(k for k, c in caps.items() if k in res.values and math.log(c / res.values[k]) < EDGE)
+
+
+class TiltChain:
+    """The relative-tilt chain of one recording as a function of its densities and model.
+
+    ``t`` (N,) s; ``jE1``, ``jE2`` (N, 3) the axes in E1; ``prior_std`` rad. The factors' rows
+    (:func:`factors.tilt.tilt_rows`) are evaluated once, at ``eps = 0`` with unit densities: the chain is
+    linear and each block's rows scale with its inverse density (hinge ``1 / sigma``, random walk
+    ``1 / q`` per component), so every evaluation of the evidence only rescales them and factorises.
+    ``model``: "tilt" (all three components of ``eps``) or "heading" (the vertical one, the others 0).
+    """
+
+    def __init__(self, t: Array, jE1: Array, jE2: Array, prior_std: float) -> None:
+        self.t = np.asarray(t, dtype=float)
+        self.n = n = self.t.size
+        prob = RelativeProblem(self.t, jE1, jE2, TiltParams(sigma=1.0, tilt_q=1.0, heading_q=1.0,
+                                                              prior_std=float(prior_std)))
+        self.rows = prob.rows_at(np.zeros((n, 3)))
+        self.ok = self.rows.hw > 0
+        self.cost0 = 0.5 * float(np.sum(self.rows.hr[self.ok] ** 2))  # unit sigma; the other rows are 0 at eps = 0
+
+    def solve(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> tuple[Evidence, Array]:
+        """Evidence and ``eps`` (N, 3) rad at the densities ``p`` (its ``prior_std`` is the one given at
+        construction); ``temper``: the hinge factors' tempering (:func:`unary_terms`)."""
+        check_choice("model", model, tuple(TILT_MODELS))
+        sel = TILT_MODELS[model]
+        R, n = self.rows, self.n
+        si = 1.0 / p.sigma
+        qs = np.array([p.tilt_q, p.tilt_q, p.heading_q])[sel]
+        J1 = R.dJ1[:, sel][:, :, sel] / qs[None, :, None]
+        pJ = R.pJ[:, sel][:, :, sel]
+        k = np.arange(n)
+        ne = NormalEquations(n, sel.size)
+        ne.add(k, R.hr * si, J0=R.hJ[:, :, sel] * si, w=R.hw)
+        if n > 1:
+            ne.add(k[:-1], R.dr[:, sel], J0=R.dJ0[:, sel][:, :, sel] / qs[None, :, None], J1=J1)
+        ne.add(k[:1], R.pr[:, sel], J0=pJ)
+        dx, dp = ne.solve(0.0)
+        cost = self.cost0 * si * si + ne.model_change(dx, dp)
+        norm = (chain_terms(R._replace(dJ1=J1, pJ=pJ), n)
+                + unary_terms(np.full(int(self.ok.sum()), math.log(si)), 3, log_partition(3), temper))
+        eps = np.zeros((n, 3))
+        eps[:, sel] = dx
+        return log_evidence(ne, cost, norm), eps
+
+    def residual(self, eps: Array) -> Array:
+        """The hinge residual ``jE2 + eps x jE2 - jE1`` (N, 3) (NaN where there is no factor)."""
+        r = np.einsum("nij,nj->ni", self.rows.hJ, eps) + self.rows.hr
+        r[~self.ok] = np.nan
+        return r
+
+
 def tilt_evidence(t: Array, jE1: Array, jE2: Array, p: TiltParams, model: str = "tilt",
                   temper: float = 1.0) -> tuple[Evidence, Array]:
     """Evidence of the (linear) relative-tilt chain with densities ``p`` and its solution ``eps`` (N, 3) rad.
@@ -278,43 +353,24 @@ def tilt_evidence(t: Array, jE1: Array, jE2: Array, p: TiltParams, model: str = 
     ``model``: ``"tilt"`` (all three components of ``eps``) or ``"heading"`` (only the vertical one,
     the others fixed at 0). The chain is linear, so one factorisation gives the solution, the cost
     there and ``log det H``. ``temper``: the hinge factors' tempering (:func:`unary_terms`).
+    (One evaluation of :class:`TiltChain`, which a search reuses.)
     """
-    check_choice("model", model, tuple(TILT_MODELS))
-    sel = TILT_MODELS[model]
-    prob = RelativeProblem(t, jE1, jE2, p)
-    n = prob.n
-    ne_full, cost0 = prob.linearize(np.zeros((n, 3)))
-    R = prob.rows_at(np.zeros((n, 3)))
-    if model == "tilt":
-        ne = ne_full
-    else:
-        k = np.arange(n)
-        ne = NormalEquations(n, sel.size)
-        ne.add(k, R.hr, J0=R.hJ[:, :, sel], w=R.hw)
-        if n > 1:
-            ne.add(k[:-1], R.dr[:, sel], J0=R.dJ0[:, sel][:, :, sel], J1=R.dJ1[:, sel][:, :, sel])
-        ne.add(k[:1], R.pr[:, sel], J0=R.pJ[:, sel][:, :, sel])
-    dx, dp = ne.solve(0.0)
-    cost = cost0 + ne.model_change(dx, dp)
-    ok = R.hw > 0
-    norm = chain_terms(R, n, sel) + unary_terms(np.full(int(ok.sum()), math.log(1.0 / p.sigma)), 3,
-                                                        log_partition(3), temper)
-    eps = np.zeros((n, 3))
-    eps[:, sel] = dx
-    return log_evidence(ne, cost, norm), eps
+    return TiltChain(t, jE1, jE2, p.prior_std).solve(p, model, temper)
 
 
 @dataclass(frozen=True)
 class TiltChoice:
     """:func:`tune_tilt`'s result: the chosen ``model`` ("tilt" or "heading"), its ``eps`` (N, 3) rad, and the
     searches of both models (``tilt``, ``heading``: :class:`TuneResult`); ``log_bayes_factor`` = log-evidence of
-    the tilt model minus that of the heading-only model (nats)."""
+    the tilt model minus that of the heading-only model (nats); ``rejected``: the tilt model's densities on a
+    physical cap (:data:`TILT_CAPS`; the tilt model is then not a candidate)."""
 
     model: str
     eps: Array
     tilt: TuneResult
     heading: TuneResult
     log_bayes_factor: float
+    rejected: tuple[str, ...] = ()
 
     @property
     def values(self) -> dict[str, float]:
@@ -322,8 +378,8 @@ class TiltChoice:
         return (self.tilt if self.model == "tilt" else self.heading).values
 
     def as_dict(self) -> dict[str, Any]:
-        return {"model": self.model, "log_bayes_factor": self.log_bayes_factor, "tilt": self.tilt.as_dict(),
-                "heading": self.heading.as_dict()}
+        return {"model": self.model, "log_bayes_factor": self.log_bayes_factor, "rejected": self.rejected,
+                "tilt": self.tilt.as_dict(), "heading": self.heading.as_dict()}
 
 
 def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: bool = True, temper: bool = True,
@@ -332,21 +388,23 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
 
     ``start``: the densities to start from (``prior_std`` is kept). With ``compare`` (default) the
     heading-only chain (``sigma``, ``heading_q``) is tuned too, and the tilt model is chosen only if
-    its log Bayes factor exceeds :data:`MIN_LOG_BAYES_FACTOR` (otherwise the data do not support a
-    tilt correction); without, the tilt model is. ``temper``: the hinge factors' likelihood tempered by
-    the correlation length of their residuals at the starting densities (both models).
+    its log Bayes factor exceeds :data:`MIN_LOG_BAYES_FACTOR` and its ``tilt_q`` is not on the physical
+    cap (:data:`TILT_CAPS`: the evidence then asks for a relative tilt faster than the fusions' can
+    wander, a residual the tilt model does not describe, such as a joint that is not a hinge); otherwise
+    the data do not support a tilt correction. Without ``compare``, the tilt model is used. ``temper``: the
+    hinge factors' likelihood tempered by the correlation length of their residuals at the starting
+    densities (both models).
     """
-    t = np.asarray(t, dtype=float)
+    chain = TiltChain(t, jE1, jE2, start.prior_std)
     m = 1.0
     if temper:
-        eps0 = tilt_evidence(t, jE1, jE2, start, "tilt")[1]
-        r = jE2 + np.cross(eps0, jE2) - jE1
-        m = correlation_length(r, np.isfinite(r).all(axis=1))
+        r = chain.residual(chain.solve(start, "tilt")[1])
+        m = correlation_length(r, chain.ok)
 
     def f(model: str) -> Callable[[dict[str, float]], float]:
         def g(v: dict[str, float]) -> float:
             try:
-                return tilt_evidence(t, jE1, jE2, start._replace(**v), model, m)[0].log_evidence
+                return chain.solve(start._replace(**v), model, m)[0].log_evidence
             except np.linalg.LinAlgError:
                 return -math.inf
         return g
@@ -364,10 +422,11 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
                           at_edge=(), bounds={})
     tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, who=who), correlation_samples=m)
     bf = tilt.log_evidence - head.log_evidence
-    model = "tilt" if bf > MIN_LOG_BAYES_FACTOR else "heading"
+    rejected = on_cap(tilt, TILT_CAPS) if compare else ()
+    model = "tilt" if bf > MIN_LOG_BAYES_FACTOR and not rejected else "heading"
     vals = tilt.values if model == "tilt" else head.values
-    eps = tilt_evidence(t, jE1, jE2, start._replace(**vals), model)[1]
-    return TiltChoice(model=model, eps=eps, tilt=tilt, heading=head, log_bayes_factor=float(bf))
+    eps = chain.solve(start._replace(**vals), model)[1]
+    return TiltChoice(model=model, eps=eps, tilt=tilt, heading=head, log_bayes_factor=float(bf), rejected=rejected)
 
 
 # --- the offline step for every smoother ------------------------------------------------------------------------
