@@ -71,8 +71,12 @@ TILT_BOUNDS: dict[str, tuple[float, float]] = {"sigma": (3e-3, 1.0), "tilt_q": (
 #: (:func:`tune_heading`: the given densities are kept; :func:`tune_tilt`: the heading-only model is used).
 HEADING_CAPS: dict[str, float] = {"q_delta": HEADING_BOUNDS["q_delta_odometry"][1]}
 TILT_CAPS: dict[str, float] = {"tilt_q": TILT_BOUNDS["tilt_q"][1]}
-#: Brent's tolerance on ``log theta`` in the first sweep (whole ranges) and the later ones (a density to about 5 %).
-XATOL = (0.3, 0.1)
+#: Brent's tolerance on ``log theta`` in the first sweep (whole ranges) and the later ones (a density to about 25 %;
+#: the hinge-angle error is flat in the densities at that scale, docs/parameters.md).
+XATOL = (0.7, 0.25)
+#: Sweeps of the heading graph's search (each evaluation is a nonlinear solve; the chain's linear ones take
+#: two): one sweep finds each density to a factor 2 (XATOL), where the hinge-angle error no longer changes.
+HEADING_SWEEPS = 1
 #: Convergence tolerance (rad) of the solves inside the search (the evidence is flat at the solution: its error is
 #: second order in the state's).
 SEARCH_TOL = 1e-7
@@ -110,6 +114,8 @@ class TuneResult:
     rejected: tuple[str, ...] = ()
     #: the evidence's optimum (equal to ``values`` unless rejected)
     optimum: dict[str, float] = field(default_factory=dict)
+    #: distance (in ``log theta``) within which an optimum counts as on a bound: the last sweep's tolerance
+    tolerance: float = EDGE
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -153,14 +159,15 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
                 cur[name] = math.exp(float(res.x))
         if sweep > 0 and moved <= 2 * xatol[1]:
             break
+    tol = max(EDGE, xatol[min(sweep, 1)])  # an optimum within the last sweep's tolerance of a bound is on it
     edge = tuple(k for k in cur if min(abs(math.log(cur[k] / bounds[k][0])), abs(math.log(cur[k] / bounds[k][1])))
-                 < EDGE)
+                 < tol)
     for k in edge:
         warnings.warn(f"{who}: the evidence is largest at the edge of the search range of {k} "
                       f"({cur[k]:.3g}, range {bounds[k][0]:g}-{bounds[k][1]:g}); the data may ask for a value beyond "
                       "it (check the recording, or give the density)", TuningWarning, stacklevel=3)
     return TuneResult(values=dict(cur), log_evidence=best, start_log_evidence=first, evaluations=len(cache),
-                      at_edge=edge, bounds={k: tuple(bounds[k]) for k in cur})
+                      at_edge=edge, bounds={k: tuple(bounds[k]) for k in cur}, tolerance=tol)
 
 
 # --- the heading graph ------------------------------------------------------------------------------------------
@@ -266,9 +273,9 @@ def tune_heading(model: HeadingEvidence, *, temper: bool = True, who: str = "Hea
         model.evidence(start)
         rows = model.last["problem"].rows
         model.temper = correlation_length(rows.hr, rows.hw > 0)
-    res = maximise(model, start, bounds, who=who)
+    res = maximise(model, start, bounds, sweeps=HEADING_SWEEPS, who=who)
     res = dataclasses.replace(res, correlation_samples=model.temper, optimum=dict(res.values))
-    rejected = on_cap(res, HEADING_CAPS) if model.odometry else ()
+    rejected = on_cap(model, res, HEADING_CAPS) if model.odometry else ()
     if rejected:
         # the evidence asks for a drift of delta - U the gyroscopes' bias estimates cannot leave: the residual is
         # not what the heading graph describes (a joint that is not a hinge), so its densities are not estimated
@@ -290,10 +297,16 @@ MIN_LOG_BAYES_FACTOR = 3.0
 TILT_MODELS = {"tilt": np.array([0, 1, 2]), "heading": np.array([2])}
 
 
-def on_cap(res: TuneResult, caps: Mapping[str, float]) -> tuple[str, ...]:
-    """The densities of ``res`` whose optimum sits on a physical cap (``caps``: name -> upper bound), within
-    :data:`EDGE` in ``log theta``."""
-    return tuple(k for k, c in caps.items() if k in res.values and math.log(c / res.values[k]) < EDGE)
+def on_cap(f: Callable[[dict[str, float]], float], res: TuneResult, caps: Mapping[str, float]) -> tuple[str, ...]:
+    """The densities of ``res`` (a search of ``f``) whose optimum sits on a physical cap (``caps``: name -> upper
+    bound): the evidence at the cap is at least that at the value found (it still rises towards the cap; one
+    evaluation per density searched near its cap, within the search's tolerance)."""
+    out = []
+    for k, c in caps.items():
+        if k in res.values and math.log(c / res.values[k]) < res.tolerance and f({**res.values, k: c}) >= \
+                res.log_evidence:
+            out.append(k)
+    return tuple(out)
 
 
 class TiltChain:
@@ -311,9 +324,12 @@ class TiltChain:
         self.n = n = self.t.size
         prob = RelativeProblem(self.t, jE1, jE2, TiltParams(sigma=1.0, tilt_q=1.0, heading_q=1.0,
                                                               prior_std=float(prior_std)))
-        self.rows = prob.rows_at(np.zeros((n, 3)))
-        self.ok = self.rows.hw > 0
-        self.cost0 = 0.5 * float(np.sum(self.rows.hr[self.ok] ** 2))  # unit sigma; the other rows are 0 at eps = 0
+        self.rows = R = prob.rows_at(np.zeros((n, 3)))
+        self.ok = R.hw > 0
+        self.cost0 = 0.5 * float(np.sum(R.hr[self.ok] ** 2))  # unit sigma; the other rows are 0 at eps = 0
+        # the interval and prior factors' log |det W| - log C at unit densities, per model: a density q of a
+        # component scales its whitening by 1 / q, adding -(n - 1) log q (:func:`chain_terms` once, not per density)
+        self._terms = {m: chain_terms(R, n, sel) for m, sel in TILT_MODELS.items()}
 
     def solve(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> tuple[Evidence, Array]:
         """Evidence and ``eps`` (N, 3) rad at the densities ``p`` (its ``prior_std`` is the one given at
@@ -333,7 +349,7 @@ class TiltChain:
         ne.add(k[:1], R.pr[:, sel], J0=pJ)
         dx, dp = ne.solve(0.0)
         cost = self.cost0 * si * si + ne.model_change(dx, dp)
-        norm = (chain_terms(R._replace(dJ1=J1, pJ=pJ), n)
+        norm = (self._terms[model] - max(n - 1, 0) * float(np.sum(np.log(qs)))
                 + unary_terms(np.full(int(self.ok.sum()), math.log(si)), 3, log_partition(3), temper))
         eps = np.zeros((n, 3))
         eps[:, sel] = dx
@@ -422,7 +438,7 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
                           at_edge=(), bounds={})
     tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, who=who), correlation_samples=m)
     bf = tilt.log_evidence - head.log_evidence
-    rejected = on_cap(tilt, TILT_CAPS) if compare else ()
+    rejected = on_cap(f("tilt"), tilt, TILT_CAPS) if compare else ()
     model = "tilt" if bf > MIN_LOG_BAYES_FACTOR and not rejected else "heading"
     vals = tilt.values if model == "tilt" else head.values
     eps = chain.solve(start._replace(**vals), model)[1]

@@ -82,6 +82,7 @@ def _methods(rec: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         extra["t_Ha"] = time.perf_counter() - t0
         out["H auto"] = e.angle
         extra["H_values"] = e.info["tuning"]["values"]
+        extra["H_rejected"] = bool(e.info["tuning"]["rejected"])
         t0 = time.perf_counter()
         e = RelativeSmoother(tune="auto").run(rec)
         extra["t_Ra"] = time.perf_counter() - t0
@@ -208,15 +209,16 @@ def format_doc(data: dict[str, list[dict[str, Any]]], runs: int, command: str) -
     # targets
     lines += ["#### Targets", "", "| family | HeadingSmoother defaults | HeadingSmoother auto | RelativeSmoother "
               "defaults | RelativeSmoother auto | RelativeSmoother auto vs the better of the two defaults | "
-              "HeadingSmoother auto vs its defaults | RelativeSmoother auto: tilt model chosen |",
-              "|---|---|---|---|---|---|---|---|"]
+              "HeadingSmoother auto vs its defaults | RelativeSmoother auto: tilt model chosen | HeadingSmoother auto: "
+              "densities rejected (on a physical cap) |", "|---|---|---|---|---|---|---|---|---|"]
     for f in fams:
         rows = data[f]
         hd, ha = _mean(rows, "H 1"), _mean(rows, "H auto")
         rd, ra = _mean(rows, "R 0.01"), _mean(rows, "R auto")
         tilt = sum(r["R_model"] == "tilt" for r in rows)
+        rej = sum(bool(r.get("H_rejected", False)) for r in rows)
         lines.append(f"| {f} | {hd:.3f} | {ha:.3f} | {rd:.3f} | {ra:.3f} | {ra - min(hd, rd):+.3f} | "
-                     f"{ha - hd:+.3f} | {tilt}/{len(rows)} |")
+                     f"{ha - hd:+.3f} | {tilt}/{len(rows)} | {rej}/{len(rows)} |")
     allrows = [r for rows in data.values() for r in rows]
     rh = np.median([r["t_Ha"] / r["t_H"] for r in allrows])
     rr = np.median([r["t_Ra"] / r["t_R"] for r in allrows])
