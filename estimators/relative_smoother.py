@@ -184,9 +184,11 @@ class RelativeSmoother:
         stage = HeadingSmoother(**hp)
         staged = rec  # the recording the heading stage sees: with the axes identified so far
         stage_tuning: dict[str, Any] | None = None
+        given: Estimate | None = None  # the heading stage on the recording's axes
         if p.identify_axes:
             for _ in range(p.axis_iterations):
                 first = stage.run(staged)
+                given = first if given is None else given
                 if "tuning" in first.info:  # tuned once, on the given axes; the later runs keep those densities
                     stage = HeadingSmoother(**{**hp, **first.info["tuning"]["values"], "tune": None})
                     stage_tuning = first.info["tuning"]
@@ -209,7 +211,18 @@ class RelativeSmoother:
             choice = tune_tilt(rec.t, jE1, jE2, tp)
             eps, model = choice.eps, choice.model
             tuning = {**choice.as_dict(), "values": choice.values,
-                      "heading_stage": head.info.get("tuning", stage_tuning)}
+                      "heading_stage": head.info.get("tuning", stage_tuning), "fallback": None}
+            if choice.rejected:
+                # the tilt density on its physical cap: the recording is not a hinge the chain describes, so
+                # nothing of the hinge model is estimated from it (the axis identification fits a hinge's rotation
+                # axis too): the heading-only model with the given densities, on the recording's axes
+                if given is not None:
+                    head, j1, j2, used = given, np.array(a1), np.array(a2), 0
+                    q2c = head.quat2
+                    jE1, jE2 = axes_in_e1(q1, q2c, j1, j2)
+                model = "heading"
+                eps = TiltChain(rec.t, jE1, jE2, p.prior_std).solve(tp, model)[1]
+                tuning.update(fallback="given", values={"sigma": p.sigma, "heading_q": p.heading_q})
         elif model == "heading":
             eps = TiltChain(rec.t, jE1, jE2, p.prior_std).solve(tp, "heading")[1]
         else:

@@ -80,6 +80,9 @@ HEADING_SWEEPS = 1
 #: Convergence tolerance (rad) of the solves inside the search (the evidence is flat at the solution: its error is
 #: second order in the state's).
 SEARCH_TOL = 1e-7
+#: Gauss-Newton iterations of each solve inside the heading graph's search, warm-started from the last solution:
+#: from there one step converges quadratically, and the evidence's error is second order in the state's.
+SEARCH_ITER = 1
 #: An optimum within this distance (in ``log theta``) of a bound counts as on the bound.
 EDGE = 0.1
 
@@ -213,6 +216,7 @@ class HeadingEvidence:
     x: Array
     temper: float = 1.0
     last: dict[str, Any] = field(default_factory=dict)
+    _inputs: tuple | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.z1 = Q.rotate(self.q1, self.j1)[:, 2]
@@ -232,12 +236,18 @@ class HeadingEvidence:
         scale = tilt_scale(self.z1, self.z2, sigma, ts) if ts > 0 else np.ones(self.t.size)
         return h1, h2, np.log(scale / sigma)
 
-    def evidence(self, values: Mapping[str, float]) -> Evidence:
-        """Solve at ``values`` (from the last solution) and return the evidence there; keeps the solution."""
+    def evidence(self, values: Mapping[str, float], max_iter: int | None = None) -> Evidence:
+        """Solve at ``values`` (from the last solution; at most ``max_iter`` Gauss-Newton iterations, None: the
+        params') and return the evidence there; keeps the solution."""
         spec = self.spec(values)
-        h1, h2, log_w = self.inputs(spec.sigma, self.params.tilt_sigma)
-        prob = HeadingProblem(self.t, h1, h2, raw_delta_first(h1, h2), spec, self.gaps)
-        x, oi = optimize(prob, self.x, max_iter=spec.max_iter, tol=max(spec.tol, SEARCH_TOL), method="gn")
+        key = (spec.sigma, self.params.tilt_sigma)
+        if self._inputs is None or self._inputs[0] != key:  # the hinge inputs depend on sigma alone
+            h1, h2, log_w = self.inputs(*key)
+            self._inputs = (key, h1, h2, log_w, raw_delta_first(h1, h2))
+        _, h1, h2, log_w, raw = self._inputs
+        prob = HeadingProblem(self.t, h1, h2, raw, spec, self.gaps)
+        x, oi = optimize(prob, self.x, max_iter=spec.max_iter if max_iter is None else max_iter,
+                         tol=max(spec.tol, SEARCH_TOL), method="gn")
         assert oi.normal_equations is not None
         ev = heading_log_evidence(prob, x, oi.normal_equations, oi.cost, log_w, self.log_c, self.temper)
         if oi.converged or oi.reason.startswith("iteration"):
@@ -246,8 +256,9 @@ class HeadingEvidence:
         return ev
 
     def __call__(self, values: Mapping[str, float]) -> float:
+        """The log-evidence at ``values`` after :data:`SEARCH_ITER` warm Gauss-Newton iterations (-inf if singular)."""
         try:
-            return self.evidence(values).log_evidence
+            return self.evidence(values, SEARCH_ITER).log_evidence
         except np.linalg.LinAlgError:
             return -math.inf
 
@@ -313,11 +324,15 @@ class TiltChain:
     """The relative-tilt chain of one recording as a function of its densities and model.
 
     ``t`` (N,) s; ``jE1``, ``jE2`` (N, 3) the axes in E1; ``prior_std`` rad. The factors' rows
-    (:func:`factors.tilt.tilt_rows`) are evaluated once, at ``eps = 0`` with unit densities: the chain is
-    linear and each block's rows scale with its inverse density (hinge ``1 / sigma``, random walk
-    ``1 / q`` per component), so every evaluation of the evidence only rescales them and factorises.
+    (:func:`factors.tilt.tilt_rows`) are evaluated once, at ``eps = 0`` with unit densities. The chain is
+    linear and each block's rows scale with its inverse density (hinge ``1 / sigma``, random walk ``1 / q``
+    per component), so its normal equations are a sum of blocks, each accumulated once at unit density
+    and scaled by ``1 / density^2``: every evaluation of the evidence is that sum and one factorisation.
     ``model``: "tilt" (all three components of ``eps``) or "heading" (the vertical one, the others 0).
     """
+
+    #: the density scaling each block of the chain, per state component (x, y, z of ``eps``)
+    WALK_DENSITY = ("tilt_q", "tilt_q", "heading_q")
 
     def __init__(self, t: Array, jE1: Array, jE2: Array, prior_std: float) -> None:
         self.t = np.asarray(t, dtype=float)
@@ -327,28 +342,45 @@ class TiltChain:
         self.rows = R = prob.rows_at(np.zeros((n, 3)))
         self.ok = R.hw > 0
         self.cost0 = 0.5 * float(np.sum(R.hr[self.ok] ** 2))  # unit sigma; the other rows are 0 at eps = 0
+        self._blocks: dict[str, dict[str, NormalEquations]] = {}
         # the interval and prior factors' log |det W| - log C at unit densities, per model: a density q of a
-        # component scales its whitening by 1 / q, adding -(n - 1) log q (:func:`chain_terms` once, not per density)
+        # component scales its whitening by 1 / q, adding -(n - 1) log q (:func:`chain_terms` once per model)
         self._terms = {m: chain_terms(R, n, sel) for m, sel in TILT_MODELS.items()}
+
+    def blocks(self, model: str) -> dict[str, NormalEquations]:
+        """The normal equations of each block at unit density (name -> ``NormalEquations``; "sigma": the hinge
+        factors, "tilt_q" / "heading_q": the random walk of those components, "prior": the prior), cached."""
+        if model not in self._blocks:
+            R, n, sel = self.rows, self.n, TILT_MODELS[model]
+            k = np.arange(n)
+            out = {name: NormalEquations(n, sel.size) for name in ("sigma", "prior", *{self.WALK_DENSITY[c] for c in sel})}
+            out["sigma"].add(k, R.hr, J0=R.hJ[:, :, sel], w=R.hw)
+            out["prior"].add(k[:1], R.pr[:, sel], J0=R.pJ[:, sel][:, :, sel])
+            if n > 1:
+                for name in {self.WALK_DENSITY[c] for c in sel}:
+                    rows = np.array([self.WALK_DENSITY[c] == name for c in sel])
+                    J0, J1 = R.dJ0[:, sel][:, :, sel][:, rows], R.dJ1[:, sel][:, :, sel][:, rows]
+                    out[name].add(k[:-1], R.dr[:, sel][:, rows], J0=J0, J1=J1)
+            self._blocks[model] = out
+        return self._blocks[model]
 
     def solve(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> tuple[Evidence, Array]:
         """Evidence and ``eps`` (N, 3) rad at the densities ``p`` (its ``prior_std`` is the one given at
         construction); ``temper``: the hinge factors' tempering (:func:`unary_terms`)."""
         check_choice("model", model, tuple(TILT_MODELS))
         sel = TILT_MODELS[model]
-        R, n = self.rows, self.n
-        si = 1.0 / p.sigma
-        qs = np.array([p.tilt_q, p.tilt_q, p.heading_q])[sel]
-        J1 = R.dJ1[:, sel][:, :, sel] / qs[None, :, None]
-        pJ = R.pJ[:, sel][:, :, sel]
-        k = np.arange(n)
+        n = self.n
+        dens = p._asdict()
         ne = NormalEquations(n, sel.size)
-        ne.add(k, R.hr * si, J0=R.hJ[:, :, sel] * si, w=R.hw)
-        if n > 1:
-            ne.add(k[:-1], R.dr[:, sel], J0=R.dJ0[:, sel][:, :, sel] / qs[None, :, None], J1=J1)
-        ne.add(k[:1], R.pr[:, sel], J0=pJ)
+        for name, blk in self.blocks(model).items():
+            w = 1.0 if name == "prior" else dens[name] ** -2.0
+            ne.H_diag += w * blk.H_diag
+            ne.H_off += w * blk.H_off
+            ne.g_x += w * blk.g_x
         dx, dp = ne.solve(0.0)
+        si = 1.0 / p.sigma
         cost = self.cost0 * si * si + ne.model_change(dx, dp)
+        qs = np.array([dens[self.WALK_DENSITY[c]] for c in sel])
         norm = (self._terms[model] - max(n - 1, 0) * float(np.sum(np.log(qs)))
                 + unary_terms(np.full(int(self.ok.sum()), math.log(si)), 3, log_partition(3), temper))
         eps = np.zeros((n, 3))
@@ -473,6 +505,8 @@ def tune_densities(rec: Recording, estimator: str = "smoother", **params: Any) -
         est = RelativeSmoother(**{**params, "tune": "auto"}).run(rec)
         tun = est.info["tuning"]
         out = {**params, **tun["values"], "model": tun["model"]}
+        if tun.get("fallback"):  # not a hinge: the given densities on the recording's axes
+            out["identify_axes"] = False
         if tun["heading_stage"] is not None:
             out["heading"] = {**dict(params.get("heading", {})), **tun["heading_stage"]["values"]}
         return out
