@@ -1,7 +1,8 @@
 """The cost of ``tune="auto"``: the tuned batch smoothers against the untuned ones, in one run.
 
-Run: ``python benchmarks/bench_tuning.py [--n 2200 20000] [--repeat 3] [--out docs/parameters.md]`` (``--out``:
-the table between the file's ``<!-- bench_tuning -->`` markers is replaced).
+Run: ``python benchmarks/bench_tuning.py [--n 2200 20000] [--repeat 3] [--clock wall|thread] [--out docs/parameters.md]``
+(``--out``: the table between the file's ``<!-- bench_tuning -->`` markers is replaced; ``--clock thread``: this
+thread's processor time, steadier on a shared machine).
 
 For HeadingSmoother and RelativeSmoother on the synthetic hinge recording of :mod:`synthetic` (orientations
 and gyroscopes, 100 Hz) of each size: the best of ``--repeat`` runs with the densities as given and with
@@ -20,6 +21,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from bench_all import CLOCKS  # noqa: E402
 from synthetic import best_time, hinge_recording  # noqa: E402
 
 from estimators import HeadingSmoother, RelativeSmoother  # noqa: E402
@@ -31,10 +33,16 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, nargs="+", default=[2200, 20000], help="recording sizes (samples)")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                    help="wall clock (default) or this thread's processor time (steadier on a shared machine)")
     ap.add_argument("--out", default=None, help="markdown file whose bench_tuning block is replaced")
     a = ap.parse_args(argv)
-    lines = [f"Measured with `python benchmarks/bench_tuning.py --n {' '.join(map(str, a.n))} --repeat {a.repeat}`"
-             " (best of the repeats, one run, synthetic hinge recording at 100 Hz):", "",
+    clock = CLOCKS[a.clock]
+    thread = a.clock == "thread"
+    lines = [f"Measured with `python benchmarks/bench_tuning.py --n {' '.join(map(str, a.n))} --repeat {a.repeat}"
+             f"{' --clock thread' if thread else ''}` (best of the repeats"
+             f"{', processor time of the running thread' if thread else ''}, one run, synthetic hinge recording "
+             "at 100 Hz):", "",
              "| estimator | samples | untuned (s) | tune=\"auto\" (s) | ratio |", "|---|---|---|---|---|"]
     print("\n".join(lines), flush=True)
     for n in a.n:
@@ -43,8 +51,8 @@ def main(argv: list[str] | None = None) -> int:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 cls().run(rec)  # compile
-                t0 = best_time(lambda c=cls, r=rec: c().run(r), a.repeat)
-                t1 = best_time(lambda c=cls, r=rec: c(tune="auto").run(r), a.repeat)
+                t0 = best_time(lambda c=cls, r=rec: c().run(r), a.repeat, clock)
+                t1 = best_time(lambda c=cls, r=rec: c(tune="auto").run(r), a.repeat, clock)
             lines.append(f"| {cls.__name__} | {n} | {t0:.4f} | {t1:.4f} | {t1 / t0:.1f} |")
             print(lines[-1], flush=True)
     if a.out:

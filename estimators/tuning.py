@@ -80,9 +80,6 @@ HEADING_SWEEPS = 1
 #: Convergence tolerance (rad) of the solves inside the search (the evidence is flat at the solution: its error is
 #: second order in the state's).
 SEARCH_TOL = 1e-7
-#: Gauss-Newton iterations of each solve inside the heading graph's search, warm-started from the last solution:
-#: from there one step converges quadratically, and the evidence's error is second order in the state's.
-SEARCH_ITER = 1
 #: An optimum within this distance (in ``log theta``) of a bound counts as on the bound.
 EDGE = 0.1
 
@@ -185,14 +182,46 @@ def unary_terms(log_w: Array, nr: int, log_c: float, temper: float = 1.0) -> flo
 
 
 def heading_log_evidence(prob: HeadingProblem, x: Array, ne: NormalEquations, cost: float, log_w: Array,
-                         log_c: float, temper: float = 1.0) -> Evidence:
+                         log_c: float, temper: float = 1.0, intervals: "Intervals | None" = None) -> Evidence:
     """Evidence of a heading graph at its solution ``x`` (n, d): ``ne``, ``cost`` there,
     ``log_w`` (N,) the log square-root information ``log(s_k / sigma)`` of each hinge residual row, ``log_c``
     the hinge loss's :func:`~estimators.graph.evidence.log_partition` in 2 dimensions, the hinge factors
-    tempered by ``temper``. Samples without a hinge factor (non-finite inputs) add nothing."""
+    tempered by ``temper``. Samples without a hinge factor (non-finite inputs) add nothing. The drift and
+    prior factors' terms from their rows at ``x`` (``prob.rows_at``) or, with ``intervals``
+    (:class:`Intervals` of ``prob``), from one whitening per distinct interval (the same numbers, no rows)."""
     ok = np.isfinite(prob.h1).all(axis=1) & np.isfinite(prob.h2).all(axis=1)
-    norm = chain_terms(prob.rows_at(x), prob.n) + unary_terms(log_w[ok], 2, log_c, temper)
-    return log_evidence(ne, cost, norm)
+    drift = chain_terms(prob.rows_at(x), prob.n) if intervals is None else intervals.terms(prob)
+    return log_evidence(ne, cost, drift + unary_terms(log_w[ok], 2, log_c, temper))
+
+
+@dataclass(frozen=True)
+class Intervals:
+    """The distinct intervals of a heading graph (length rounded to 1e-12 s, odometry gap or not): ``first``
+    (M,) the index of one interval of each kind, ``counts`` (M,) how many there are. Their drift factors'
+    whitening depends on the interval and the densities alone (:func:`factors.drift.whitened_rows`)."""
+
+    first: NDArray[np.intp]
+    counts: NDArray[np.intp]
+
+    @classmethod
+    def of(cls, t: Array, gaps: NDArray[np.bool_] | None) -> "Intervals":
+        dt = np.round(np.diff(np.asarray(t, dtype=float)), 12)
+        g = np.zeros(dt.size) if gaps is None else np.asarray(gaps, dtype=float)
+        _, first, counts = np.unique(np.stack([dt, g], axis=1), axis=0, return_index=True, return_counts=True)
+        return cls(first=first, counts=counts)
+
+    def terms(self, prob: HeadingProblem) -> float:
+        """:func:`~estimators.graph.evidence.chain_terms` of ``prob``'s drift and prior factors."""
+        from factors.drift import whitened_rows
+        from factors.rows import ChainRows
+
+        i = self.first
+        dt = prob.t[i + 1] - prob.t[i]
+        _, A1 = whitened_rows(dt, "random_walk" if prob.d == 1 else "constant_velocity", prob.qd[i + 1],
+                              prob.dp.q_rate)
+        e = np.zeros((0,))
+        rows = ChainRows(hr=e, hJ=e, hw=e, dr=e, dJ0=e, dJ1=A1, pr=e, pJ=prob.prior_R[None])
+        return chain_terms(rows, i.size + 1, counts=self.counts)
 
 
 @dataclass
@@ -219,6 +248,7 @@ class HeadingEvidence:
     _inputs: tuple | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
+        self.intervals = Intervals.of(self.t, self.gaps)
         self.z1 = Q.rotate(self.q1, self.j1)[:, 2]
         self.z2 = Q.rotate(self.q2e, self.j2)[:, 2]
         p = self.params
@@ -236,29 +266,49 @@ class HeadingEvidence:
         scale = tilt_scale(self.z1, self.z2, sigma, ts) if ts > 0 else np.ones(self.t.size)
         return h1, h2, np.log(scale / sigma)
 
-    def evidence(self, values: Mapping[str, float], max_iter: int | None = None) -> Evidence:
-        """Solve at ``values`` (from the last solution; at most ``max_iter`` Gauss-Newton iterations, None: the
-        params') and return the evidence there; keeps the solution."""
+    def problem(self, values: Mapping[str, float]) -> tuple[HeadingProblem, Array]:
+        """The heading graph at ``values`` and the per-sample ``log(s_k / sigma)`` of its hinge rows."""
         spec = self.spec(values)
         key = (spec.sigma, self.params.tilt_sigma)
         if self._inputs is None or self._inputs[0] != key:  # the hinge inputs depend on sigma alone
             h1, h2, log_w = self.inputs(*key)
             self._inputs = (key, h1, h2, log_w, raw_delta_first(h1, h2))
         _, h1, h2, log_w, raw = self._inputs
-        prob = HeadingProblem(self.t, h1, h2, raw, spec, self.gaps)
-        x, oi = optimize(prob, self.x, max_iter=spec.max_iter if max_iter is None else max_iter,
-                         tol=max(spec.tol, SEARCH_TOL), method="gn")
+        return HeadingProblem(self.t, h1, h2, raw, spec, self.gaps), log_w
+
+    def evidence(self, values: Mapping[str, float]) -> Evidence:
+        """Solve at ``values`` (from the last solution) and return the evidence there; keeps the solution."""
+        prob, log_w = self.problem(values)
+        spec = self.spec(values)
+        x, oi = optimize(prob, self.x, max_iter=spec.max_iter, tol=max(spec.tol, SEARCH_TOL), method="gn")
         assert oi.normal_equations is not None
-        ev = heading_log_evidence(prob, x, oi.normal_equations, oi.cost, log_w, self.log_c, self.temper)
+        ev = heading_log_evidence(prob, x, oi.normal_equations, oi.cost, log_w, self.log_c, self.temper,
+                                  self.intervals)
         if oi.converged or oi.reason.startswith("iteration"):
             self.x = x
         self.last = {"x": x, "info": oi, "values": dict(values), "evidence": ev, "problem": prob}
         return ev
 
+    def step(self, values: Mapping[str, float]) -> Evidence:
+        """The evidence at ``values`` from one Gauss-Newton step from the last state (the search's evaluation):
+        the normal equations there give the step, the model's minimum ``c(x) + g^T s + s^T H s / 2`` stands for
+        the cost at the solution and ``log det H`` for that at the solution (errors second order in the
+        distance of the last state from the solution, which warm starts keep small); the state moves by the step.
+        One pass of the factors and one factorisation."""
+        prob, log_w = self.problem(values)
+        ne, cost = prob.linearize(self.x)
+        dx, dp = ne.solve(0.0)
+        ev = heading_log_evidence(prob, self.x, ne, cost + ne.model_change(dx, dp), log_w, self.log_c, self.temper,
+                                  self.intervals)
+        if np.isfinite(dx).all():
+            self.x = prob.retract(self.x, dx, dp)
+        self.last = {"x": self.x, "values": dict(values), "evidence": ev, "problem": prob}
+        return ev
+
     def __call__(self, values: Mapping[str, float]) -> float:
-        """The log-evidence at ``values`` after :data:`SEARCH_ITER` warm Gauss-Newton iterations (-inf if singular)."""
+        """The log-evidence at ``values`` by :meth:`step` (-inf if singular)."""
         try:
-            return self.evidence(values, SEARCH_ITER).log_evidence
+            return self.step(values).log_evidence
         except np.linalg.LinAlgError:
             return -math.inf
 
@@ -277,12 +327,13 @@ def heading_start(params: HeadingGraphParams, odometry: bool) -> tuple[dict[str,
 
 def tune_heading(model: HeadingEvidence, *, temper: bool = True, who: str = "HeadingSmoother") -> TuneResult:
     """Densities of the heading graph maximising the evidence (:func:`maximise` over :func:`heading_start`);
-    ``model`` holds the solution at the chosen values afterwards (``model.x``). ``temper``: the hinge factors'
-    likelihood tempered by the correlation length of their residuals at the starting densities."""
+    ``temper``: the hinge factors' likelihood tempered by the correlation length of their residuals at the
+    starting densities. ``model.x`` is left one warm Gauss-Newton step from the solution at the values
+    returned (the smoother's solve finishes it)."""
     start, bounds = heading_start(model.params, model.odometry)
     if temper:
-        model.evidence(start)
-        rows = model.last["problem"].rows
+        model.evidence(start)  # a full solve: the search's single steps start from its solution
+        rows = model.last["problem"].rows_at(model.x)
         model.temper = correlation_length(rows.hr, rows.hw > 0)
     res = maximise(model, start, bounds, sweeps=HEADING_SWEEPS, who=who)
     res = dataclasses.replace(res, correlation_samples=model.temper, optimum=dict(res.values))
@@ -294,7 +345,8 @@ def tune_heading(model: HeadingEvidence, *, temper: bool = True, who: str = "Hea
                       "not describe the hinge residual of this recording (a joint that is not a hinge?): the given "
                       "densities are kept", TuningWarning, stacklevel=3)
         res = dataclasses.replace(res, values=dict(start), log_evidence=res.start_log_evidence, rejected=rejected)
-    model.evidence(res.values)  # leave the model at the values used (one warm solve)
+    if rejected or model.last.get("values") != res.values:
+        model(res.values)  # leave the model's state near the values used (one warm step)
     return res
 
 
@@ -320,6 +372,17 @@ def on_cap(f: Callable[[dict[str, float]], float], res: TuneResult, caps: Mappin
     return tuple(out)
 
 
+def _weighted_sum(w: Array, blocks: Array) -> Array:
+    """``sum_b w[b] blocks[b]`` (B,) x (B, M) -> (M,), elementwise into one buffer (no BLAS threads, no temporaries
+    per block)."""
+    out = blocks[0] * w[0]
+    tmp = np.empty_like(out)
+    for b in range(1, blocks.shape[0]):
+        np.multiply(blocks[b], w[b], out=tmp)
+        out += tmp
+    return out
+
+
 class TiltChain:
     """The relative-tilt chain of one recording as a function of its densities and model.
 
@@ -341,27 +404,34 @@ class TiltChain:
                                                               prior_std=float(prior_std)))
         self.rows = R = prob.rows_at(np.zeros((n, 3)))
         self.ok = R.hw > 0
+        self.n_ok = int(self.ok.sum())
         self.cost0 = 0.5 * float(np.sum(R.hr[self.ok] ** 2))  # unit sigma; the other rows are 0 at eps = 0
-        self._blocks: dict[str, dict[str, NormalEquations]] = {}
+        self._blocks: dict[str, tuple[tuple[str, ...], Array, Array, Array]] = {}
         # the interval and prior factors' log |det W| - log C at unit densities, per model: a density q of a
         # component scales its whitening by 1 / q, adding -(n - 1) log q (:func:`chain_terms` once per model)
         self._terms = {m: chain_terms(R, n, sel) for m, sel in TILT_MODELS.items()}
 
-    def blocks(self, model: str) -> dict[str, NormalEquations]:
-        """The normal equations of each block at unit density (name -> ``NormalEquations``; "sigma": the hinge
-        factors, "tilt_q" / "heading_q": the random walk of those components, "prior": the prior), cached."""
+    def blocks(self, model: str) -> tuple[tuple[str, ...], Array, Array, Array]:
+        """The normal equations of each block of ``model`` at unit density, cached: the blocks' names ("sigma": the
+        hinge factors, "prior", and the random walk of the components of each density, "tilt_q", "heading_q"), their
+        ``H_diag`` and ``H_off`` stacked and flattened, (B, n d d) and (B, (n-1) d d), and the hinge block's
+        ``g_x`` (n, d) (the other blocks' gradients are 0 at ``eps = 0``)."""
         if model not in self._blocks:
             R, n, sel = self.rows, self.n, TILT_MODELS[model]
             k = np.arange(n)
-            out = {name: NormalEquations(n, sel.size) for name in ("sigma", "prior", *{self.WALK_DENSITY[c] for c in sel})}
-            out["sigma"].add(k, R.hr, J0=R.hJ[:, :, sel], w=R.hw)
-            out["prior"].add(k[:1], R.pr[:, sel], J0=R.pJ[:, sel][:, :, sel])
+            walks = tuple(dict.fromkeys(self.WALK_DENSITY[c] for c in sel))
+            names = ("sigma", "prior", *walks)
+            nes = {name: NormalEquations(n, sel.size) for name in names}
+            nes["sigma"].add(k, R.hr, J0=R.hJ[:, :, sel], w=R.hw)
+            nes["prior"].add(k[:1], R.pr[:, sel], J0=R.pJ[:, sel][:, :, sel])
             if n > 1:
-                for name in {self.WALK_DENSITY[c] for c in sel}:
+                for name in walks:
                     rows = np.array([self.WALK_DENSITY[c] == name for c in sel])
                     J0, J1 = R.dJ0[:, sel][:, :, sel][:, rows], R.dJ1[:, sel][:, :, sel][:, rows]
-                    out[name].add(k[:-1], R.dr[:, sel][:, rows], J0=J0, J1=J1)
-            self._blocks[model] = out
+                    nes[name].add(k[:-1], R.dr[:, sel][:, rows], J0=J0, J1=J1)
+            Hd = np.stack([nes[m].H_diag.reshape(-1) for m in names])
+            Ho = np.stack([nes[m].H_off.reshape(-1) for m in names])
+            self._blocks[model] = (names, Hd, Ho, nes["sigma"].g_x.copy())
         return self._blocks[model]
 
     def solve(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> tuple[Evidence, Array]:
@@ -369,20 +439,20 @@ class TiltChain:
         construction); ``temper``: the hinge factors' tempering (:func:`unary_terms`)."""
         check_choice("model", model, tuple(TILT_MODELS))
         sel = TILT_MODELS[model]
-        n = self.n
+        n, d = self.n, sel.size
         dens = p._asdict()
-        ne = NormalEquations(n, sel.size)
-        for name, blk in self.blocks(model).items():
-            w = 1.0 if name == "prior" else dens[name] ** -2.0
-            ne.H_diag += w * blk.H_diag
-            ne.H_off += w * blk.H_off
-            ne.g_x += w * blk.g_x
-        dx, dp = ne.solve(0.0)
+        names, Hd, Ho, gh = self.blocks(model)
+        w = np.array([1.0 if m == "prior" else dens[m] ** -2.0 for m in names])
+        ne = NormalEquations(n, d)
+        ne.H_diag, ne.H_off = (_weighted_sum(w, Hd).reshape(n, d, d),
+                               _weighted_sum(w, Ho).reshape(max(n - 1, 0), d, d))
         si = 1.0 / p.sigma
-        cost = self.cost0 * si * si + ne.model_change(dx, dp)
+        ne.g_x = gh * (si * si)
+        dx, dp = ne.solve(0.0)
+        cost = self.cost0 * si * si + 0.5 * float(np.vdot(ne.g_x, dx))  # the model change at the exact minimum
         qs = np.array([dens[self.WALK_DENSITY[c]] for c in sel])
         norm = (self._terms[model] - max(n - 1, 0) * float(np.sum(np.log(qs)))
-                + unary_terms(np.full(int(self.ok.sum()), math.log(si)), 3, log_partition(3), temper))
+                + self.n_ok * unary_terms(np.array([math.log(si)]), 3, log_partition(3), temper))
         eps = np.zeros((n, 3))
         eps[:, sel] = dx
         return log_evidence(ne, cost, norm), eps

@@ -102,25 +102,29 @@ class Evidence:
     n_states: int
 
 
-def chain_terms(rows: ChainRows, n: int, select: slice | NDArray[np.intp] | None = None) -> float:
+def chain_terms(rows: ChainRows, n: int, select: slice | NDArray[np.intp] | None = None,
+                counts: NDArray[np.intp] | None = None) -> float:
     """``sum_f (log |det W_f| - log C_f)`` of a chain's interval factors and its prior (Gaussian).
 
     The whitening of those factors is their Jacobian on the later state (interval: ``A1 = L^-1``,
     (n-1, d, d); prior on ``x_0``: ``pJ`` (1, d, d)). ``select``: the state components that are
     variables (a model with fewer of them: the rows and columns of those components only).
+    ``counts`` (n-1,): the number of intervals each row of ``dJ1`` stands for (intervals of equal length and
+    density have the same whitening, so a long chain's term needs one row per distinct interval).
     """
     sel = slice(None) if select is None else select
 
-    def term(J: Array) -> float:
+    def term(J: Array, w: NDArray[np.intp] | None) -> float:
         if J.shape[0] == 0:
             return 0.0
         sub = J[:, sel][:, :, sel]
         sign, ld = np.linalg.slogdet(sub)
         if np.any(sign == 0):
             raise ValueError("chain_terms: a factor with a singular whitening (zero noise density?)")
-        return float(np.sum(ld)) - sub.shape[0] * 0.5 * sub.shape[1] * LOG_2PI
+        m = sub.shape[0] if w is None else int(np.sum(w))
+        return float(np.sum(ld if w is None else ld * w)) - m * 0.5 * sub.shape[1] * LOG_2PI
 
-    return term(rows.dJ1[:max(n - 1, 0)]) + term(rows.pJ)
+    return term(rows.dJ1[:max(n - 1, 0)], counts) + term(rows.pJ, None)
 
 
 def log_evidence(ne: NormalEquations, cost: float, log_normaliser: float) -> Evidence:
