@@ -22,7 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -73,7 +73,7 @@ HEADING_CAPS: dict[str, float] = {"q_delta": HEADING_BOUNDS["q_delta_odometry"][
 TILT_CAPS: dict[str, float] = {"tilt_q": TILT_BOUNDS["tilt_q"][1]}
 #: Brent's tolerance on ``log theta`` in the first sweep (whole ranges) and the later ones (a density to about 25 %;
 #: the hinge-angle error is flat in the densities at that scale, docs/parameters.md).
-XATOL = (0.7, 0.25)
+XATOL = (1.0, 0.3)
 #: Sweeps of the heading graph's search (each evaluation is a nonlinear solve; the chain's linear ones take
 #: two): one sweep finds each density to a factor 2 (XATOL), where the hinge-angle error no longer changes.
 HEADING_SWEEPS = 1
@@ -123,11 +123,13 @@ class TuneResult:
 
 def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
              bounds: Mapping[str, tuple[float, float]], *, sweeps: int = 2, xatol: tuple[float, float] = XATOL,
-             who: str = "tune") -> TuneResult:
+             known: Collection[str] = (), who: str = "tune") -> TuneResult:
     """Maximise ``f(values)`` over positive values, coordinate-wise by bounded Brent on ``log value``.
 
     ``start`` gives the names (searched in this order) and the first values (clipped into
-    ``bounds``). The first sweep searches each whole range to ``xatol[0]``; later sweeps a factor 2
+    ``bounds``). The first sweep searches each whole range to ``xatol[0]``, except for the ``known`` names
+    (a start from a nested model's optimum): a factor 4 either side of the start to ``xatol[1]``, and the whole
+    range only if the optimum lands on that bracket's edge; later sweeps a factor 2
     either side of the current value to ``xatol[1]``, and stop once no value moved by more than ``2 xatol[1]``. Warns
     (:class:`TuningWarning`, naming ``who``) for an optimum on a bound.
     """
@@ -146,13 +148,18 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
         for name in cur:
             lo, hi = math.log(bounds[name][0]), math.log(bounds[name][1])
             x0 = math.log(cur[name])
-            a, b = (lo, hi) if sweep == 0 else (max(lo, x0 - math.log(2.0)), min(hi, x0 + math.log(2.0)))
+            local = sweep > 0 or name in known
+            w = math.log(2.0 if sweep > 0 else 4.0)
+            a, b = (max(lo, x0 - w), min(hi, x0 + w)) if local else (lo, hi)
+            tol = xatol[1 if local else 0]
 
             def neg(x: float, name: str = name) -> float:
                 v = value({**cur, name: math.exp(x)})
                 return -v if math.isfinite(v) else math.inf
 
-            res = minimize_scalar(neg, bounds=(a, b), method="bounded", options={"xatol": xatol[min(sweep, 1)]})
+            res = minimize_scalar(neg, bounds=(a, b), method="bounded", options={"xatol": tol})
+            if sweep == 0 and local and any(abs(float(res.x) - e) < tol and lo < e < hi for e in (a, b)):
+                res = minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": xatol[0]})
             if -res.fun > best:
                 best = -float(res.fun)
                 moved = max(moved, abs(float(res.x) - x0))
@@ -182,14 +189,17 @@ def unary_terms(log_w: Array, nr: int, log_c: float, temper: float = 1.0) -> flo
 
 
 def heading_log_evidence(prob: HeadingProblem, x: Array, ne: NormalEquations, cost: float, log_w: Array,
-                         log_c: float, temper: float = 1.0, intervals: "Intervals | None" = None) -> Evidence:
+                         log_c: float, temper: float = 1.0, intervals: "Intervals | None" = None,
+                         ok: NDArray[np.bool_] | None = None) -> Evidence:
     """Evidence of a heading graph at its solution ``x`` (n, d): ``ne``, ``cost`` there,
     ``log_w`` (N,) the log square-root information ``log(s_k / sigma)`` of each hinge residual row, ``log_c``
     the hinge loss's :func:`~estimators.graph.evidence.log_partition` in 2 dimensions, the hinge factors
     tempered by ``temper``. Samples without a hinge factor (non-finite inputs) add nothing. The drift and
     prior factors' terms from their rows at ``x`` (``prob.rows_at``) or, with ``intervals``
-    (:class:`Intervals` of ``prob``), from one whitening per distinct interval (the same numbers, no rows)."""
-    ok = np.isfinite(prob.h1).all(axis=1) & np.isfinite(prob.h2).all(axis=1)
+    (:class:`Intervals` of ``prob``), from one whitening per distinct interval (the same numbers, no rows).
+    ``ok`` (N,): the samples with a hinge factor (None: from the finite inputs)."""
+    if ok is None:
+        ok = np.isfinite(prob.h1).all(axis=1) & np.isfinite(prob.h2).all(axis=1)
     drift = chain_terms(prob.rows_at(x), prob.n) if intervals is None else intervals.terms(prob)
     return log_evidence(ne, cost, drift + unary_terms(log_w[ok], 2, log_c, temper))
 
@@ -272,9 +282,15 @@ class HeadingEvidence:
         key = (spec.sigma, self.params.tilt_sigma)
         if self._inputs is None or self._inputs[0] != key:  # the hinge inputs depend on sigma alone
             h1, h2, log_w = self.inputs(*key)
-            self._inputs = (key, h1, h2, log_w, raw_delta_first(h1, h2))
-        _, h1, h2, log_w, raw = self._inputs
+            ok = np.isfinite(h1).all(axis=1) & np.isfinite(h2).all(axis=1)
+            self._inputs = (key, h1, h2, log_w, raw_delta_first(h1, h2), ok)
+        _, h1, h2, log_w, raw, _ = self._inputs
         return HeadingProblem(self.t, h1, h2, raw, spec, self.gaps), log_w
+
+    @property
+    def ok(self) -> NDArray[np.bool_] | None:
+        """The samples with a hinge factor in the last problem built (None before the first)."""
+        return None if self._inputs is None else self._inputs[5]
 
     def evidence(self, values: Mapping[str, float]) -> Evidence:
         """Solve at ``values`` (from the last solution) and return the evidence there; keeps the solution."""
@@ -298,8 +314,9 @@ class HeadingEvidence:
         prob, log_w = self.problem(values)
         ne, cost = prob.linearize(self.x)
         dx, dp = ne.solve(0.0)
-        ev = heading_log_evidence(prob, self.x, ne, cost + ne.model_change(dx, dp), log_w, self.log_c, self.temper,
-                                  self.intervals)
+        change = 0.5 * (float(np.vdot(ne.g_x, dx)) + float(np.vdot(ne.g_p, dp)))  # g^T s + s^T H s / 2 at s = -H^-1 g
+        ev = heading_log_evidence(prob, self.x, ne, cost + change, log_w, self.log_c, self.temper, self.intervals,
+                                  self.ok)
         if np.isfinite(dx).all():
             self.x = prob.retract(self.x, dx, dp)
         self.last = {"x": self.x, "values": dict(values), "evidence": ev, "problem": prob}
@@ -372,17 +389,6 @@ def on_cap(f: Callable[[dict[str, float]], float], res: TuneResult, caps: Mappin
     return tuple(out)
 
 
-def _weighted_sum(w: Array, blocks: Array) -> Array:
-    """``sum_b w[b] blocks[b]`` (B,) x (B, M) -> (M,), elementwise into one buffer (no BLAS threads, no temporaries
-    per block)."""
-    out = blocks[0] * w[0]
-    tmp = np.empty_like(out)
-    for b in range(1, blocks.shape[0]):
-        np.multiply(blocks[b], w[b], out=tmp)
-        out += tmp
-    return out
-
-
 class TiltChain:
     """The relative-tilt chain of one recording as a function of its densities and model.
 
@@ -406,32 +412,34 @@ class TiltChain:
         self.ok = R.hw > 0
         self.n_ok = int(self.ok.sum())
         self.cost0 = 0.5 * float(np.sum(R.hr[self.ok] ** 2))  # unit sigma; the other rows are 0 at eps = 0
-        self._blocks: dict[str, tuple[tuple[str, ...], Array, Array, Array]] = {}
+        self._blocks: dict[str, tuple[Array, Array, Array, dict[str, tuple[Array, Array]]]] = {}
         # the interval and prior factors' log |det W| - log C at unit densities, per model: a density q of a
         # component scales its whitening by 1 / q, adding -(n - 1) log q (:func:`chain_terms` once per model)
         self._terms = {m: chain_terms(R, n, sel) for m, sel in TILT_MODELS.items()}
 
-    def blocks(self, model: str) -> tuple[tuple[str, ...], Array, Array, Array]:
-        """The normal equations of each block of ``model`` at unit density, cached: the blocks' names ("sigma": the
-        hinge factors, "prior", and the random walk of the components of each density, "tilt_q", "heading_q"), their
-        ``H_diag`` and ``H_off`` stacked and flattened, (B, n d d) and (B, (n-1) d d), and the hinge block's
-        ``g_x`` (n, d) (the other blocks' gradients are 0 at ``eps = 0``)."""
+    def blocks(self, model: str) -> tuple[Array, Array, Array, dict[str, tuple[Array, Array]]]:
+        """The normal equations of each block of ``model`` at unit density, cached: the hinge block's ``H_diag``
+        (n, d, d) and ``g_x`` (n, d), the prior's ``H_diag[0]`` (d, d), and per random-walk density ("tilt_q",
+        "heading_q") the diagonals of its ``H_diag`` (n, d) and ``H_off`` (n-1, d) (a random walk per component:
+        those blocks are diagonal; the other gradients are 0 at ``eps = 0``)."""
         if model not in self._blocks:
             R, n, sel = self.rows, self.n, TILT_MODELS[model]
-            k = np.arange(n)
-            walks = tuple(dict.fromkeys(self.WALK_DENSITY[c] for c in sel))
-            names = ("sigma", "prior", *walks)
-            nes = {name: NormalEquations(n, sel.size) for name in names}
-            nes["sigma"].add(k, R.hr, J0=R.hJ[:, :, sel], w=R.hw)
-            nes["prior"].add(k[:1], R.pr[:, sel], J0=R.pJ[:, sel][:, :, sel])
-            if n > 1:
-                for name in walks:
-                    rows = np.array([self.WALK_DENSITY[c] == name for c in sel])
-                    J0, J1 = R.dJ0[:, sel][:, :, sel][:, rows], R.dJ1[:, sel][:, :, sel][:, rows]
-                    nes[name].add(k[:-1], R.dr[:, sel][:, rows], J0=J0, J1=J1)
-            Hd = np.stack([nes[m].H_diag.reshape(-1) for m in names])
-            Ho = np.stack([nes[m].H_off.reshape(-1) for m in names])
-            self._blocks[model] = (names, Hd, Ho, nes["sigma"].g_x.copy())
+            d, k = sel.size, np.arange(n)
+            hinge, prior = NormalEquations(n, d), NormalEquations(n, d)
+            hinge.add(k, R.hr, J0=R.hJ[:, :, sel], w=R.hw)
+            prior.add(k[:1], R.pr[:, sel], J0=R.pJ[:, sel][:, :, sel])
+            walks: dict[str, tuple[Array, Array]] = {}
+            for name in dict.fromkeys(self.WALK_DENSITY[c] for c in sel):
+                rows = np.array([self.WALK_DENSITY[c] == name for c in sel])
+                ne = NormalEquations(n, d)
+                if n > 1:
+                    ne.add(k[:-1], R.dr[:, sel][:, rows], J0=R.dJ0[:, sel][:, :, sel][:, rows],
+                           J1=R.dJ1[:, sel][:, :, sel][:, rows])
+                Dd, Do = np.diagonal(ne.H_diag, axis1=1, axis2=2), np.diagonal(ne.H_off, axis1=1, axis2=2)
+                assert np.array_equal(ne.H_diag, Dd[:, :, None] * np.eye(d)) and \
+                    np.array_equal(ne.H_off, Do[:, :, None] * np.eye(d)), "the random walk's blocks are diagonal"
+                walks[name] = (Dd.copy(), Do.copy())
+            self._blocks[model] = (hinge.H_diag, hinge.g_x, prior.H_diag[0].copy(), walks)
         return self._blocks[model]
 
     def solve(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> tuple[Evidence, Array]:
@@ -441,13 +449,18 @@ class TiltChain:
         sel = TILT_MODELS[model]
         n, d = self.n, sel.size
         dens = p._asdict()
-        names, Hd, Ho, gh = self.blocks(model)
-        w = np.array([1.0 if m == "prior" else dens[m] ** -2.0 for m in names])
-        ne = NormalEquations(n, d)
-        ne.H_diag, ne.H_off = (_weighted_sum(w, Hd).reshape(n, d, d),
-                               _weighted_sum(w, Ho).reshape(max(n - 1, 0), d, d))
+        Hh, gh, Hp, walks = self.blocks(model)
         si = 1.0 / p.sigma
+        ne = NormalEquations(n, d)
+        ne.H_diag = Hh * (si * si)
+        ne.H_diag[0] += Hp
         ne.g_x = gh * (si * si)
+        diag = ne.H_diag.reshape(n, d * d)[:, ::d + 1]  # views of the diagonals
+        off = ne.H_off.reshape(max(n - 1, 0), d * d)[:, ::d + 1]
+        for name, (Dd, Do) in walks.items():
+            w = dens[name] ** -2.0
+            diag += w * Dd
+            off += w * Do
         dx, dp = ne.solve(0.0)
         cost = self.cost0 * si * si + 0.5 * float(np.vdot(ne.g_x, dx))  # the model change at the exact minimum
         qs = np.array([dens[self.WALK_DENSITY[c]] for c in sel])
@@ -538,7 +551,8 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
     else:
         head = TuneResult(values={}, log_evidence=-math.inf, start_log_evidence=-math.inf, evaluations=0,
                           at_edge=(), bounds={})
-    tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, who=who), correlation_samples=m)
+    tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, known=("sigma", "heading_q") if compare else (),
+                                        who=who), correlation_samples=m)
     bf = tilt.log_evidence - head.log_evidence
     rejected = on_cap(f("tilt"), tilt, TILT_CAPS) if compare else ()
     model = "tilt" if bf > MIN_LOG_BAYES_FACTOR and not rejected else "heading"
