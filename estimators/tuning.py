@@ -73,7 +73,7 @@ HEADING_CAPS: dict[str, float] = {"q_delta": HEADING_BOUNDS["q_delta_odometry"][
 TILT_CAPS: dict[str, float] = {"tilt_q": TILT_BOUNDS["tilt_q"][1]}
 #: Brent's tolerance on ``log theta`` in the first sweep (whole ranges) and the later ones (a density to about 25 %;
 #: the hinge-angle error is flat in the densities at that scale, docs/parameters.md).
-XATOL = (1.0, 0.3)
+XATOL = (0.7, 0.25)
 #: Sweeps of the heading graph's search (each evaluation is a nonlinear solve; the chain's linear ones take
 #: two): one sweep finds each density to a factor 2 (XATOL), where the hinge-angle error no longer changes.
 HEADING_SWEEPS = 1
@@ -159,11 +159,20 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
 
             res = minimize_scalar(neg, bounds=(a, b), method="bounded", options={"xatol": tol})
             if sweep == 0 and local and any(abs(float(res.x) - e) < tol and lo < e < hi for e in (a, b)):
-                res = minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": xatol[0]})
-            if -res.fun > best:
-                best = -float(res.fun)
-                moved = max(moved, abs(float(res.x) - x0))
-                cur[name] = math.exp(float(res.x))
+                a, b = lo, hi
+                res = minimize_scalar(neg, bounds=(a, b), method="bounded", options={"xatol": xatol[0]})
+            x, fx = float(res.x), float(res.fun)
+            if sweep == 0 and (-fx <= best or min(x - a, b - x) < tol):
+                # Brent never evaluates the interval's ends: where it found nothing better than the start, or
+                # stopped near an end, the evidence may rise to a bound over a flat stretch; the ends are checked
+                for e in (a, b):
+                    fe = neg(e)
+                    if fe < fx:
+                        x, fx = e, fe
+            if -fx > best:
+                best = -fx
+                moved = max(moved, abs(x - x0))
+                cur[name] = math.exp(x)
         if sweep > 0 and moved <= 2 * xatol[1]:
             break
     tol = max(EDGE, xatol[min(sweep, 1)])  # an optimum within the last sweep's tolerance of a bound is on it
@@ -379,12 +388,14 @@ TILT_MODELS = {"tilt": np.array([0, 1, 2]), "heading": np.array([2])}
 
 def on_cap(f: Callable[[dict[str, float]], float], res: TuneResult, caps: Mapping[str, float]) -> tuple[str, ...]:
     """The densities of ``res`` (a search of ``f``) whose optimum sits on a physical cap (``caps``: name -> upper
-    bound): the evidence at the cap is at least that at the value found (it still rises towards the cap; one
-    evaluation per density searched near its cap, within the search's tolerance)."""
+    bound): the value found is the cap, or the evidence at the cap is at least that at the value found (it still
+    rises towards the cap; one evaluation per density found near its cap, within the search's tolerance)."""
     out = []
     for k, c in caps.items():
-        if k in res.values and math.log(c / res.values[k]) < res.tolerance and f({**res.values, k: c}) >= \
-                res.log_evidence:
+        if k not in res.values:
+            continue
+        gap = math.log(c / res.values[k])
+        if gap < 1e-9 or (gap < res.tolerance and f({**res.values, k: c}) >= res.log_evidence):
             out.append(k)
     return tuple(out)
 
