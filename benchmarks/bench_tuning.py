@@ -1,8 +1,8 @@
 """The cost of ``tune="auto"``: the tuned batch smoothers against the untuned ones, in one run.
 
-Run: ``python benchmarks/bench_tuning.py [--n 2200 20000] [--repeat 3] [--clock wall|thread] [--out docs/parameters.md]``
-(``--out``: the table between the file's ``<!-- bench_tuning -->`` markers is replaced; ``--clock thread``: this
-thread's processor time, steadier on a shared machine).
+Run: ``python benchmarks/bench_tuning.py [--n 2200 20000] [--repeat 3] [--clock wall|thread]
+[--out docs/parameters.md]`` (``--out``: the table between the file's ``<!-- bench_tuning -->`` markers is
+replaced; ``--clock thread``: this thread's processor time, steadier on a shared machine).
 
 For HeadingSmoother and RelativeSmoother on the synthetic hinge recording of :mod:`synthetic` (orientations
 and gyroscopes, 100 Hz) of each size: the best of ``--repeat`` runs with the densities as given and with

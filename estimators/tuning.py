@@ -198,7 +198,7 @@ def unary_terms(log_w: Array, nr: int, log_c: float, temper: float = 1.0) -> flo
 
 
 def heading_log_evidence(prob: HeadingProblem, x: Array, ne: NormalEquations, cost: float, log_w: Array,
-                         log_c: float, temper: float = 1.0, intervals: "Intervals | None" = None,
+                         log_c: float, temper: float = 1.0, intervals: Intervals | None = None,
                          ok: NDArray[np.bool_] | None = None) -> Evidence:
     """Evidence of a heading graph at its solution ``x`` (n, d): ``ne``, ``cost`` there,
     ``log_w`` (N,) the log square-root information ``log(s_k / sigma)`` of each hinge residual row, ``log_c``
@@ -223,7 +223,7 @@ class Intervals:
     counts: NDArray[np.intp]
 
     @classmethod
-    def of(cls, t: Array, gaps: NDArray[np.bool_] | None) -> "Intervals":
+    def of(cls, t: Array, gaps: NDArray[np.bool_] | None) -> Intervals:
         dt = np.round(np.diff(np.asarray(t, dtype=float)), 12)
         g = np.zeros(dt.size) if gaps is None else np.asarray(gaps, dtype=float)
         _, first, counts = np.unique(np.stack([dt, g], axis=1), axis=0, return_index=True, return_counts=True)

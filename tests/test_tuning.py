@@ -178,7 +178,7 @@ def test_relative_smoother_falls_back_without_tilt_error_and_not_with_a_tilt_dri
         warnings.simplefilter("ignore", TuningWarning)
         exact = RelativeSmoother(tune="auto").run(_hinge_recording(0.0))
         drift = RelativeSmoother(tune="auto").run(_hinge_recording(1.5))
-    # measured log Bayes factors (tilt vs heading-only, tempered): -10.6 (exact) and 57.4 (drift); threshold 3
+    # measured log Bayes factors (tilt vs heading-only, tempered): -11.9 (exact) and 55.8 (drift); threshold 3
     assert exact.info["tuning"]["model"] == "heading" and exact.info["model"] == "heading"
     assert np.all(exact.info["eps"][:, :2] == 0.0)
     assert drift.info["tuning"]["model"] == "tilt" and drift.info["tuning"]["log_bayes_factor"] > 30
