@@ -113,7 +113,9 @@ class HeadingSmoother:
     ``delta_unwrapped`` (N,), ``rate`` (N,) rad/s or None,
     ``information`` (N,) per-sample hinge information ``|h1||h2| / sigma^2`` (1/rad^2); with
     ``tune="auto"``: ``tuning`` (:class:`~estimators.tuning.TuneResult` as a dict: ``values``,
-    ``log_evidence``, ``evaluations``, ``at_edge``, ...) and ``params`` with the chosen densities.
+    ``log_evidence``, ``evaluations``, ``at_edge``, ``rejected``: densities whose optimum is on a physical cap,
+    in which case ``values`` are the given ones and ``optimum`` the evidence's, ...) and ``params`` with the
+    densities used.
 
     Examples
     --------

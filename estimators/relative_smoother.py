@@ -165,7 +165,9 @@ class RelativeSmoother:
     heading stage's Estimate), ``solve_time`` (s), ``model`` ("tilt" or "heading": the correction
     applied); with ``tune="auto"``: ``tuning`` (``model``, ``log_bayes_factor`` tilt vs heading-only,
     nats, ``values`` chosen, the searches of both models ``tilt``, ``heading`` and the heading stage's
-    ``heading_stage``) and ``params`` with the chosen values.
+    ``heading_stage``, ``rejected``: the tilt model's densities on a physical cap, ``fallback``: "given" when
+    that rejection made it use the heading-only model with the given densities on the recording's axes,
+    else None) and ``params`` with the chosen values.
     """
 
     name = "smoother_rel"

@@ -5,8 +5,15 @@ densities ``q_delta``, ``q_rate`` of the heading graph; ``sigma``, ``tilt_q``, `
 relative-tilt chain) are chosen to maximise the log-evidence ``log p(data | theta)`` of the
 linearised problem at its solution (:mod:`estimators.graph.evidence`: cost, ``log det H`` of the
 same banded factorisation, and each factor's normaliser). The search is coordinate-wise Brent on
-``log theta`` within stated bounds, each solve warm-started from the last one
-(:func:`maximise`); an optimum on a bound of its range is reported with a :class:`TuningWarning`.
+``log theta`` within stated bounds (:func:`maximise`); an optimum on a bound of its range is reported
+with a :class:`TuningWarning`. An evaluation is cheap: the linear tilt chain's rows are evaluated once
+and rescaled per density (:class:`TiltChain`); the heading graph's is one Gauss-Newton linearisation
+from the last state (:meth:`HeadingEvidence.step`), its drift terms one whitening per distinct
+interval (:class:`Intervals`).
+
+An optimum on a physical cap (:data:`HEADING_CAPS`, :data:`TILT_CAPS`, :func:`on_cap`) means the
+model does not describe the recording (a joint that is not a hinge): the heading graph keeps the
+given densities, the tilt model is no candidate.
 
 Where two models compete, the evidence chooses: :func:`tune_tilt` compares the tilt chain (a
 relative tilt and heading correction) with the heading-only chain (the vertical component
@@ -45,7 +52,8 @@ from .graph.optimize import optimize
 from .graph.relative import RelativeProblem
 
 __all__ = ["TUNE_CHOICES", "TuningWarning", "TuneResult", "maximise", "HEADING_BOUNDS", "TILT_BOUNDS",
-           "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "HEADING_CAPS", "TILT_CAPS", "on_cap", "TiltChain", "unary_terms",
+           "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "HEADING_CAPS", "TILT_CAPS", "on_cap", "TiltChain", "Intervals",
+           "unary_terms",
            "HeadingEvidence", "heading_log_evidence", "heading_start", "tune_heading", "TiltChoice", "tilt_evidence",
            "tune_tilt", "tune_densities", "check_tune"]
 
