@@ -229,10 +229,13 @@ def format_doc(data: dict[str, list[dict[str, Any]]], runs: int, command: str) -
               "chain)", "", "| family | H sigma | H q_delta | H q_rate | R sigma | R tilt_q | R heading_q |",
               "|---|---|---|---|---|---|---|"]
     for f in fams:
-        cells = [f"{np.nanmedian([r[w].get(k, math.nan) for r in data[f]]):.3g}"
-                 for w, k in (("H_values", "sigma"), ("H_values", "q_delta"), ("H_values", "q_rate"),
-                              ("R_values", "sigma"), ("R_values", "tilt_q"), ("R_values", "heading_q"))]
+        cells = []
+        for w, k in (("H_values", "sigma"), ("H_values", "q_delta"), ("H_values", "q_rate"),
+                     ("R_values", "sigma"), ("R_values", "tilt_q"), ("R_values", "heading_q")):
+            vals = np.array([r[w].get(k, math.nan) for r in data[f]], dtype=float)
+            cells.append(f"{np.median(vals[np.isfinite(vals)]):.3g}" if np.isfinite(vals).any() else "-")
         lines.append(f"| {f} | " + " | ".join(cells) + " |")
+    lines += ["", "(-: no run used the density: RelativeSmoother's heading-only model has no `tilt_q`.)"]
     return "\n".join(lines) + "\n"
 
 
