@@ -51,7 +51,7 @@ from .axes import MIN_TURNED_SAMPLES, hinge_axes
 from .base import checked_run, require_orientations, with_axes
 from .graph.relative import axes_in_e1, compose, solve_relative, solve_relative_gtsam
 from .heading_smoother import HeadingSmoother
-from .tuning import TILT_MODELS, check_tune, tilt_evidence, tune_tilt
+from .tuning import TILT_MODELS, TiltChain, check_tune, tune_tilt
 
 __all__ = ["RelativeSmootherParams", "RelativeSmoother", "hinge_axes", "smooth_relative_rotation"]
 
@@ -165,7 +165,9 @@ class RelativeSmoother:
     heading stage's Estimate), ``solve_time`` (s), ``model`` ("tilt" or "heading": the correction
     applied); with ``tune="auto"``: ``tuning`` (``model``, ``log_bayes_factor`` tilt vs heading-only,
     nats, ``values`` chosen, the searches of both models ``tilt``, ``heading`` and the heading stage's
-    ``heading_stage``) and ``params`` with the chosen values.
+    ``heading_stage``, ``rejected``: the tilt model's densities on a physical cap, ``fallback``: "given" when
+    that rejection made it use the heading-only model with the given densities on the recording's axes,
+    else None) and ``params`` with the chosen values.
     """
 
     name = "smoother_rel"
@@ -184,9 +186,11 @@ class RelativeSmoother:
         stage = HeadingSmoother(**hp)
         staged = rec  # the recording the heading stage sees: with the axes identified so far
         stage_tuning: dict[str, Any] | None = None
+        given: Estimate | None = None  # the heading stage on the recording's axes
         if p.identify_axes:
             for _ in range(p.axis_iterations):
                 first = stage.run(staged)
+                given = first if given is None else given
                 if "tuning" in first.info:  # tuned once, on the given axes; the later runs keep those densities
                     stage = HeadingSmoother(**{**hp, **first.info["tuning"]["values"], "tune": None})
                     stage_tuning = first.info["tuning"]
@@ -209,9 +213,20 @@ class RelativeSmoother:
             choice = tune_tilt(rec.t, jE1, jE2, tp)
             eps, model = choice.eps, choice.model
             tuning = {**choice.as_dict(), "values": choice.values,
-                      "heading_stage": head.info.get("tuning", stage_tuning)}
+                      "heading_stage": head.info.get("tuning", stage_tuning), "fallback": None}
+            if choice.rejected:
+                # the tilt density on its physical cap: the recording is not a hinge the chain describes, so
+                # nothing of the hinge model is estimated from it (the axis identification fits a hinge's rotation
+                # axis too): the heading-only model with the given densities, on the recording's axes
+                if given is not None:
+                    head, j1, j2, used = given, np.array(a1), np.array(a2), 0
+                    q2c = head.quat2
+                    jE1, jE2 = axes_in_e1(q1, q2c, j1, j2)
+                model = "heading"
+                eps = TiltChain(rec.t, jE1, jE2, p.prior_std).solve(tp, model)[1]
+                tuning.update(fallback="given", values={"sigma": p.sigma, "heading_q": p.heading_q})
         elif model == "heading":
-            eps = tilt_evidence(rec.t, jE1, jE2, tp, "heading")[1]
+            eps = TiltChain(rec.t, jE1, jE2, p.prior_std).solve(tp, "heading")[1]
         else:
             eps = smooth_relative_rotation(rec.t, jE1, jE2, sigma=p.sigma, tilt_q=p.tilt_q, heading_q=p.heading_q,
                                            prior_std=p.prior_std, solver=p.solver)

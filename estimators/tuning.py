@@ -5,8 +5,15 @@ densities ``q_delta``, ``q_rate`` of the heading graph; ``sigma``, ``tilt_q``, `
 relative-tilt chain) are chosen to maximise the log-evidence ``log p(data | theta)`` of the
 linearised problem at its solution (:mod:`estimators.graph.evidence`: cost, ``log det H`` of the
 same banded factorisation, and each factor's normaliser). The search is coordinate-wise Brent on
-``log theta`` within stated bounds, each solve warm-started from the last one
-(:func:`maximise`); an optimum on a bound of its range is reported with a :class:`TuningWarning`.
+``log theta`` within stated bounds (:func:`maximise`); an optimum on a bound of its range is reported
+with a :class:`TuningWarning`. An evaluation is cheap: the linear tilt chain's rows are evaluated once
+and rescaled per density (:class:`TiltChain`); the heading graph's is one Gauss-Newton linearisation
+from the last state (:meth:`HeadingEvidence.step`), its drift terms one whitening per distinct
+interval (:class:`Intervals`).
+
+An optimum on a physical cap (:data:`HEADING_CAPS`, :data:`TILT_CAPS`, :func:`on_cap`) means the
+model does not describe the recording (a joint that is not a hinge): the heading graph keeps the
+given densities, the tilt model is no candidate.
 
 Where two models compete, the evidence chooses: :func:`tune_tilt` compares the tilt chain (a
 relative tilt and heading correction) with the heading-only chain (the vertical component
@@ -22,7 +29,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -45,7 +52,8 @@ from .graph.optimize import optimize
 from .graph.relative import RelativeProblem
 
 __all__ = ["TUNE_CHOICES", "TuningWarning", "TuneResult", "maximise", "HEADING_BOUNDS", "TILT_BOUNDS",
-           "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "unary_terms",
+           "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "HEADING_CAPS", "TILT_CAPS", "on_cap", "TiltChain", "Intervals",
+           "unary_terms",
            "HeadingEvidence", "heading_log_evidence", "heading_start", "tune_heading", "TiltChoice", "tilt_evidence",
            "tune_tilt", "tune_densities", "check_tune"]
 
@@ -66,8 +74,17 @@ HEADING_BOUNDS: dict[str, tuple[float, float]] = {
 #: follows the joint's play; docs/parameters.md); the search stops at the cap and warns.
 TILT_BOUNDS: dict[str, tuple[float, float]] = {"sigma": (3e-3, 1.0), "tilt_q": (1e-4, 0.01),
                                                 "heading_q": (1e-5, 0.03)}
-#: Brent's tolerance on ``log theta`` in the first sweep (whole ranges) and the later ones (a density to about 5 %).
-XATOL = (0.3, 0.1)
+#: The physical caps among the bounds (name -> upper bound): an optimum there means the evidence asks for a
+#: drift the sensors cannot have, so the model (not the density) is wrong for the recording and is rejected
+#: (:func:`tune_heading`: the given densities are kept; :func:`tune_tilt`: the heading-only model is used).
+HEADING_CAPS: dict[str, float] = {"q_delta": HEADING_BOUNDS["q_delta_odometry"][1]}
+TILT_CAPS: dict[str, float] = {"tilt_q": TILT_BOUNDS["tilt_q"][1]}
+#: Brent's tolerance on ``log theta`` in the first sweep (whole ranges) and the later ones (a density to about 25 %;
+#: the hinge-angle error is flat in the densities at that scale, docs/parameters.md).
+XATOL = (0.7, 0.25)
+#: Sweeps of the heading graph's search (each evaluation is a nonlinear solve; the chain's linear ones take
+#: two): one sweep finds each density to a factor 2 (XATOL), where the hinge-angle error no longer changes.
+HEADING_SWEEPS = 1
 #: Convergence tolerance (rad) of the solves inside the search (the evidence is flat at the solution: its error is
 #: second order in the state's).
 SEARCH_TOL = 1e-7
@@ -100,6 +117,13 @@ class TuneResult:
     bounds: dict[str, tuple[float, float]]
     #: integrated autocorrelation time (samples) of the unary residuals: their likelihood's tempering
     correlation_samples: float = 1.0
+    #: densities whose optimum sits on a physical cap: the search's result is rejected (``optimum``), ``values``
+    #: are then the given ones
+    rejected: tuple[str, ...] = ()
+    #: the evidence's optimum (equal to ``values`` unless rejected)
+    optimum: dict[str, float] = field(default_factory=dict)
+    #: distance (in ``log theta``) within which an optimum counts as on a bound: the last sweep's tolerance
+    tolerance: float = EDGE
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -107,11 +131,13 @@ class TuneResult:
 
 def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
              bounds: Mapping[str, tuple[float, float]], *, sweeps: int = 2, xatol: tuple[float, float] = XATOL,
-             who: str = "tune") -> TuneResult:
+             known: Collection[str] = (), who: str = "tune") -> TuneResult:
     """Maximise ``f(values)`` over positive values, coordinate-wise by bounded Brent on ``log value``.
 
     ``start`` gives the names (searched in this order) and the first values (clipped into
-    ``bounds``). The first sweep searches each whole range to ``xatol[0]``; later sweeps a factor 2
+    ``bounds``). The first sweep searches each whole range to ``xatol[0]``, except for the ``known`` names
+    (a start from a nested model's optimum): a factor 4 either side of the start to ``xatol[1]``, and the whole
+    range only if the optimum lands on that bracket's edge; later sweeps a factor 2
     either side of the current value to ``xatol[1]``, and stop once no value moved by more than ``2 xatol[1]``. Warns
     (:class:`TuningWarning`, naming ``who``) for an optimum on a bound.
     """
@@ -130,27 +156,42 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
         for name in cur:
             lo, hi = math.log(bounds[name][0]), math.log(bounds[name][1])
             x0 = math.log(cur[name])
-            a, b = (lo, hi) if sweep == 0 else (max(lo, x0 - math.log(2.0)), min(hi, x0 + math.log(2.0)))
+            local = sweep > 0 or name in known
+            w = math.log(2.0 if sweep > 0 else 4.0)
+            a, b = (max(lo, x0 - w), min(hi, x0 + w)) if local else (lo, hi)
+            tol = xatol[1 if local else 0]
 
             def neg(x: float, name: str = name) -> float:
                 v = value({**cur, name: math.exp(x)})
                 return -v if math.isfinite(v) else math.inf
 
-            res = minimize_scalar(neg, bounds=(a, b), method="bounded", options={"xatol": xatol[min(sweep, 1)]})
-            if -res.fun > best:
-                best = -float(res.fun)
-                moved = max(moved, abs(float(res.x) - x0))
-                cur[name] = math.exp(float(res.x))
+            res = minimize_scalar(neg, bounds=(a, b), method="bounded", options={"xatol": tol})
+            if sweep == 0 and local and any(abs(float(res.x) - e) < tol and lo < e < hi for e in (a, b)):
+                a, b = lo, hi
+                res = minimize_scalar(neg, bounds=(a, b), method="bounded", options={"xatol": xatol[0]})
+            x, fx = float(res.x), float(res.fun)
+            if sweep == 0 and (-fx <= best or min(x - a, b - x) < tol):
+                # Brent never evaluates the interval's ends: where it found nothing better than the start, or
+                # stopped near an end, the evidence may rise to a bound over a flat stretch; the ends are checked
+                for e in (a, b):
+                    fe = neg(e)
+                    if fe < fx:
+                        x, fx = e, fe
+            if -fx > best:
+                best = -fx
+                moved = max(moved, abs(x - x0))
+                cur[name] = math.exp(x)
         if sweep > 0 and moved <= 2 * xatol[1]:
             break
+    tol = max(EDGE, xatol[min(sweep, 1)])  # an optimum within the last sweep's tolerance of a bound is on it
     edge = tuple(k for k in cur if min(abs(math.log(cur[k] / bounds[k][0])), abs(math.log(cur[k] / bounds[k][1])))
-                 < EDGE)
+                 < tol)
     for k in edge:
         warnings.warn(f"{who}: the evidence is largest at the edge of the search range of {k} "
                       f"({cur[k]:.3g}, range {bounds[k][0]:g}-{bounds[k][1]:g}); the data may ask for a value beyond "
                       "it (check the recording, or give the density)", TuningWarning, stacklevel=3)
     return TuneResult(values=dict(cur), log_evidence=best, start_log_evidence=first, evaluations=len(cache),
-                      at_edge=edge, bounds={k: tuple(bounds[k]) for k in cur})
+                      at_edge=edge, bounds={k: tuple(bounds[k]) for k in cur}, tolerance=tol)
 
 
 # --- the heading graph ------------------------------------------------------------------------------------------
@@ -165,14 +206,49 @@ def unary_terms(log_w: Array, nr: int, log_c: float, temper: float = 1.0) -> flo
 
 
 def heading_log_evidence(prob: HeadingProblem, x: Array, ne: NormalEquations, cost: float, log_w: Array,
-                         log_c: float, temper: float = 1.0) -> Evidence:
+                         log_c: float, temper: float = 1.0, intervals: Intervals | None = None,
+                         ok: NDArray[np.bool_] | None = None) -> Evidence:
     """Evidence of a heading graph at its solution ``x`` (n, d): ``ne``, ``cost`` there,
     ``log_w`` (N,) the log square-root information ``log(s_k / sigma)`` of each hinge residual row, ``log_c``
     the hinge loss's :func:`~estimators.graph.evidence.log_partition` in 2 dimensions, the hinge factors
-    tempered by ``temper``. Samples without a hinge factor (non-finite inputs) add nothing."""
-    ok = np.isfinite(prob.h1).all(axis=1) & np.isfinite(prob.h2).all(axis=1)
-    norm = chain_terms(prob.rows_at(x), prob.n) + unary_terms(log_w[ok], 2, log_c, temper)
-    return log_evidence(ne, cost, norm)
+    tempered by ``temper``. Samples without a hinge factor (non-finite inputs) add nothing. The drift and
+    prior factors' terms from their rows at ``x`` (``prob.rows_at``) or, with ``intervals``
+    (:class:`Intervals` of ``prob``), from one whitening per distinct interval (the same numbers, no rows).
+    ``ok`` (N,): the samples with a hinge factor (None: from the finite inputs)."""
+    if ok is None:
+        ok = np.isfinite(prob.h1).all(axis=1) & np.isfinite(prob.h2).all(axis=1)
+    drift = chain_terms(prob.rows_at(x), prob.n) if intervals is None else intervals.terms(prob)
+    return log_evidence(ne, cost, drift + unary_terms(log_w[ok], 2, log_c, temper))
+
+
+@dataclass(frozen=True)
+class Intervals:
+    """The distinct intervals of a heading graph (length rounded to 1e-12 s, odometry gap or not): ``first``
+    (M,) the index of one interval of each kind, ``counts`` (M,) how many there are. Their drift factors'
+    whitening depends on the interval and the densities alone (:func:`factors.drift.whitened_rows`)."""
+
+    first: NDArray[np.intp]
+    counts: NDArray[np.intp]
+
+    @classmethod
+    def of(cls, t: Array, gaps: NDArray[np.bool_] | None) -> Intervals:
+        dt = np.round(np.diff(np.asarray(t, dtype=float)), 12)
+        g = np.zeros(dt.size) if gaps is None else np.asarray(gaps, dtype=float)
+        _, first, counts = np.unique(np.stack([dt, g], axis=1), axis=0, return_index=True, return_counts=True)
+        return cls(first=first, counts=counts)
+
+    def terms(self, prob: HeadingProblem) -> float:
+        """:func:`~estimators.graph.evidence.chain_terms` of ``prob``'s drift and prior factors."""
+        from factors.drift import whitened_rows
+        from factors.rows import ChainRows
+
+        i = self.first
+        dt = prob.t[i + 1] - prob.t[i]
+        _, A1 = whitened_rows(dt, "random_walk" if prob.d == 1 else "constant_velocity", prob.qd[i + 1],
+                              prob.dp.q_rate)
+        e = np.zeros((0,))
+        rows = ChainRows(hr=e, hJ=e, hw=e, dr=e, dJ0=e, dJ1=A1, pr=e, pJ=prob.prior_R[None])
+        return chain_terms(rows, i.size + 1, counts=self.counts)
 
 
 @dataclass
@@ -196,8 +272,10 @@ class HeadingEvidence:
     x: Array
     temper: float = 1.0
     last: dict[str, Any] = field(default_factory=dict)
+    _inputs: tuple | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
+        self.intervals = Intervals.of(self.t, self.gaps)
         self.z1 = Q.rotate(self.q1, self.j1)[:, 2]
         self.z2 = Q.rotate(self.q2e, self.j2)[:, 2]
         p = self.params
@@ -215,22 +293,56 @@ class HeadingEvidence:
         scale = tilt_scale(self.z1, self.z2, sigma, ts) if ts > 0 else np.ones(self.t.size)
         return h1, h2, np.log(scale / sigma)
 
+    def problem(self, values: Mapping[str, float]) -> tuple[HeadingProblem, Array]:
+        """The heading graph at ``values`` and the per-sample ``log(s_k / sigma)`` of its hinge rows."""
+        spec = self.spec(values)
+        key = (spec.sigma, self.params.tilt_sigma)
+        if self._inputs is None or self._inputs[0] != key:  # the hinge inputs depend on sigma alone
+            h1, h2, log_w = self.inputs(*key)
+            ok = np.isfinite(h1).all(axis=1) & np.isfinite(h2).all(axis=1)
+            self._inputs = (key, h1, h2, log_w, raw_delta_first(h1, h2), ok)
+        _, h1, h2, log_w, raw, _ = self._inputs
+        return HeadingProblem(self.t, h1, h2, raw, spec, self.gaps), log_w
+
+    @property
+    def ok(self) -> NDArray[np.bool_] | None:
+        """The samples with a hinge factor in the last problem built (None before the first)."""
+        return None if self._inputs is None else self._inputs[5]
+
     def evidence(self, values: Mapping[str, float]) -> Evidence:
         """Solve at ``values`` (from the last solution) and return the evidence there; keeps the solution."""
+        prob, log_w = self.problem(values)
         spec = self.spec(values)
-        h1, h2, log_w = self.inputs(spec.sigma, self.params.tilt_sigma)
-        prob = HeadingProblem(self.t, h1, h2, raw_delta_first(h1, h2), spec, self.gaps)
         x, oi = optimize(prob, self.x, max_iter=spec.max_iter, tol=max(spec.tol, SEARCH_TOL), method="gn")
         assert oi.normal_equations is not None
-        ev = heading_log_evidence(prob, x, oi.normal_equations, oi.cost, log_w, self.log_c, self.temper)
+        ev = heading_log_evidence(prob, x, oi.normal_equations, oi.cost, log_w, self.log_c, self.temper,
+                                  self.intervals)
         if oi.converged or oi.reason.startswith("iteration"):
             self.x = x
         self.last = {"x": x, "info": oi, "values": dict(values), "evidence": ev, "problem": prob}
         return ev
 
+    def step(self, values: Mapping[str, float]) -> Evidence:
+        """The evidence at ``values`` from one Gauss-Newton step from the last state (the search's evaluation):
+        the normal equations there give the step, the model's minimum ``c(x) + g^T s + s^T H s / 2`` stands for
+        the cost at the solution and ``log det H`` for that at the solution (errors second order in the
+        distance of the last state from the solution, which warm starts keep small); the state moves by the step.
+        One pass of the factors and one factorisation."""
+        prob, log_w = self.problem(values)
+        ne, cost = prob.linearize(self.x)
+        dx, dp = ne.solve(0.0)
+        change = 0.5 * (float(np.vdot(ne.g_x, dx)) + float(np.vdot(ne.g_p, dp)))  # g^T s + s^T H s / 2 at s = -H^-1 g
+        ev = heading_log_evidence(prob, self.x, ne, cost + change, log_w, self.log_c, self.temper, self.intervals,
+                                  self.ok)
+        if np.isfinite(dx).all():
+            self.x = prob.retract(self.x, dx, dp)
+        self.last = {"x": self.x, "values": dict(values), "evidence": ev, "problem": prob}
+        return ev
+
     def __call__(self, values: Mapping[str, float]) -> float:
+        """The log-evidence at ``values`` by :meth:`step` (-inf if singular)."""
         try:
-            return self.evidence(values).log_evidence
+            return self.step(values).log_evidence
         except np.linalg.LinAlgError:
             return -math.inf
 
@@ -249,16 +361,27 @@ def heading_start(params: HeadingGraphParams, odometry: bool) -> tuple[dict[str,
 
 def tune_heading(model: HeadingEvidence, *, temper: bool = True, who: str = "HeadingSmoother") -> TuneResult:
     """Densities of the heading graph maximising the evidence (:func:`maximise` over :func:`heading_start`);
-    ``model`` holds the solution at the chosen values afterwards (``model.x``). ``temper``: the hinge factors'
-    likelihood tempered by the correlation length of their residuals at the starting densities."""
+    ``temper``: the hinge factors' likelihood tempered by the correlation length of their residuals at the
+    starting densities. ``model.x`` is left one warm Gauss-Newton step from the solution at the values
+    returned (the smoother's solve finishes it)."""
     start, bounds = heading_start(model.params, model.odometry)
     if temper:
-        model.evidence(start)
-        rows = model.last["problem"].rows
+        model.evidence(start)  # a full solve: the search's single steps start from its solution
+        rows = model.last["problem"].rows_at(model.x)
         model.temper = correlation_length(rows.hr, rows.hw > 0)
-    res = maximise(model, start, bounds, who=who)
-    model.evidence(res.values)  # leave the model at the optimum (one warm solve)
-    return dataclasses.replace(res, correlation_samples=model.temper)
+    res = maximise(model, start, bounds, sweeps=HEADING_SWEEPS, who=who)
+    res = dataclasses.replace(res, correlation_samples=model.temper, optimum=dict(res.values))
+    rejected = on_cap(model, res, HEADING_CAPS) if model.odometry else ()
+    if rejected:
+        # the evidence asks for a drift of delta - U the gyroscopes' bias estimates cannot leave: the residual is
+        # not what the heading graph describes (a joint that is not a hinge), so its densities are not estimated
+        warnings.warn(f"{who}: the evidence asks for {', '.join(rejected)} on its physical cap; the heading graph does "
+                      "not describe the hinge residual of this recording (a joint that is not a hinge?): the given "
+                      "densities are kept", TuningWarning, stacklevel=3)
+        res = dataclasses.replace(res, values=dict(start), log_evidence=res.start_log_evidence, rejected=rejected)
+    if rejected or model.last.get("values") != res.values:
+        model(res.values)  # leave the model's state near the values used (one warm step)
+    return res
 
 
 # --- the relative-tilt chain ------------------------------------------------------------------------------------
@@ -271,6 +394,108 @@ MIN_LOG_BAYES_FACTOR = 3.0
 TILT_MODELS = {"tilt": np.array([0, 1, 2]), "heading": np.array([2])}
 
 
+def on_cap(f: Callable[[dict[str, float]], float], res: TuneResult, caps: Mapping[str, float]) -> tuple[str, ...]:
+    """The densities of ``res`` (a search of ``f``) whose optimum sits on a physical cap (``caps``: name -> upper
+    bound): the value found is the cap, or the evidence at the cap is at least that at the value found (it still
+    rises towards the cap; one evaluation per density found near its cap, within the search's tolerance)."""
+    out = []
+    for k, c in caps.items():
+        if k not in res.values:
+            continue
+        gap = math.log(c / res.values[k])
+        if gap < 1e-9 or (gap < res.tolerance and f({**res.values, k: c}) >= res.log_evidence):
+            out.append(k)
+    return tuple(out)
+
+
+class TiltChain:
+    """The relative-tilt chain of one recording as a function of its densities and model.
+
+    ``t`` (N,) s; ``jE1``, ``jE2`` (N, 3) the axes in E1; ``prior_std`` rad. The factors' rows
+    (:func:`factors.tilt.tilt_rows`) are evaluated once, at ``eps = 0`` with unit densities. The chain is
+    linear and each block's rows scale with its inverse density (hinge ``1 / sigma``, random walk ``1 / q``
+    per component), so its normal equations are a sum of blocks, each accumulated once at unit density
+    and scaled by ``1 / density^2``: every evaluation of the evidence is that sum and one factorisation.
+    ``model``: "tilt" (all three components of ``eps``) or "heading" (the vertical one, the others 0).
+    """
+
+    #: the density scaling each block of the chain, per state component (x, y, z of ``eps``)
+    WALK_DENSITY = ("tilt_q", "tilt_q", "heading_q")
+
+    def __init__(self, t: Array, jE1: Array, jE2: Array, prior_std: float) -> None:
+        self.t = np.asarray(t, dtype=float)
+        self.n = n = self.t.size
+        prob = RelativeProblem(self.t, jE1, jE2, TiltParams(sigma=1.0, tilt_q=1.0, heading_q=1.0,
+                                                              prior_std=float(prior_std)))
+        self.rows = R = prob.rows_at(np.zeros((n, 3)))
+        self.ok = R.hw > 0
+        self.n_ok = int(self.ok.sum())
+        self.cost0 = 0.5 * float(np.sum(R.hr[self.ok] ** 2))  # unit sigma; the other rows are 0 at eps = 0
+        self._blocks: dict[str, tuple[Array, Array, Array, dict[str, tuple[Array, Array]]]] = {}
+        # the interval and prior factors' log |det W| - log C at unit densities, per model: a density q of a
+        # component scales its whitening by 1 / q, adding -(n - 1) log q (:func:`chain_terms` once per model)
+        self._terms = {m: chain_terms(R, n, sel) for m, sel in TILT_MODELS.items()}
+
+    def blocks(self, model: str) -> tuple[Array, Array, Array, dict[str, tuple[Array, Array]]]:
+        """The normal equations of each block of ``model`` at unit density, cached: the hinge block's ``H_diag``
+        (n, d, d) and ``g_x`` (n, d), the prior's ``H_diag[0]`` (d, d), and per random-walk density ("tilt_q",
+        "heading_q") the diagonals of its ``H_diag`` (n, d) and ``H_off`` (n-1, d) (a random walk per component:
+        those blocks are diagonal; the other gradients are 0 at ``eps = 0``)."""
+        if model not in self._blocks:
+            R, n, sel = self.rows, self.n, TILT_MODELS[model]
+            d, k = sel.size, np.arange(n)
+            hinge, prior = NormalEquations(n, d), NormalEquations(n, d)
+            hinge.add(k, R.hr, J0=R.hJ[:, :, sel], w=R.hw)
+            prior.add(k[:1], R.pr[:, sel], J0=R.pJ[:, sel][:, :, sel])
+            walks: dict[str, tuple[Array, Array]] = {}
+            for name in dict.fromkeys(self.WALK_DENSITY[c] for c in sel):
+                rows = np.array([self.WALK_DENSITY[c] == name for c in sel])
+                ne = NormalEquations(n, d)
+                if n > 1:
+                    ne.add(k[:-1], R.dr[:, sel][:, rows], J0=R.dJ0[:, sel][:, :, sel][:, rows],
+                           J1=R.dJ1[:, sel][:, :, sel][:, rows])
+                Dd, Do = np.diagonal(ne.H_diag, axis1=1, axis2=2), np.diagonal(ne.H_off, axis1=1, axis2=2)
+                assert np.array_equal(ne.H_diag, Dd[:, :, None] * np.eye(d)) and \
+                    np.array_equal(ne.H_off, Do[:, :, None] * np.eye(d)), "the random walk's blocks are diagonal"
+                walks[name] = (Dd.copy(), Do.copy())
+            self._blocks[model] = (hinge.H_diag, hinge.g_x, prior.H_diag[0].copy(), walks)
+        return self._blocks[model]
+
+    def solve(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> tuple[Evidence, Array]:
+        """Evidence and ``eps`` (N, 3) rad at the densities ``p`` (its ``prior_std`` is the one given at
+        construction); ``temper``: the hinge factors' tempering (:func:`unary_terms`)."""
+        check_choice("model", model, tuple(TILT_MODELS))
+        sel = TILT_MODELS[model]
+        n, d = self.n, sel.size
+        dens = p._asdict()
+        Hh, gh, Hp, walks = self.blocks(model)
+        si = 1.0 / p.sigma
+        ne = NormalEquations(n, d)
+        ne.H_diag = Hh * (si * si)
+        ne.H_diag[0] += Hp
+        ne.g_x = gh * (si * si)
+        diag = ne.H_diag.reshape(n, d * d)[:, ::d + 1]  # views of the diagonals
+        off = ne.H_off.reshape(max(n - 1, 0), d * d)[:, ::d + 1]
+        for name, (Dd, Do) in walks.items():
+            w = dens[name] ** -2.0
+            diag += w * Dd
+            off += w * Do
+        dx, dp = ne.solve(0.0)
+        cost = self.cost0 * si * si + 0.5 * float(np.vdot(ne.g_x, dx))  # the model change at the exact minimum
+        qs = np.array([dens[self.WALK_DENSITY[c]] for c in sel])
+        norm = (self._terms[model] - max(n - 1, 0) * float(np.sum(np.log(qs)))
+                + self.n_ok * unary_terms(np.array([math.log(si)]), 3, log_partition(3), temper))
+        eps = np.zeros((n, 3))
+        eps[:, sel] = dx
+        return log_evidence(ne, cost, norm), eps
+
+    def residual(self, eps: Array) -> Array:
+        """The hinge residual ``jE2 + eps x jE2 - jE1`` (N, 3) (NaN where there is no factor)."""
+        r = np.einsum("nij,nj->ni", self.rows.hJ, eps) + self.rows.hr
+        r[~self.ok] = np.nan
+        return r
+
+
 def tilt_evidence(t: Array, jE1: Array, jE2: Array, p: TiltParams, model: str = "tilt",
                   temper: float = 1.0) -> tuple[Evidence, Array]:
     """Evidence of the (linear) relative-tilt chain with densities ``p`` and its solution ``eps`` (N, 3) rad.
@@ -278,43 +503,24 @@ def tilt_evidence(t: Array, jE1: Array, jE2: Array, p: TiltParams, model: str = 
     ``model``: ``"tilt"`` (all three components of ``eps``) or ``"heading"`` (only the vertical one,
     the others fixed at 0). The chain is linear, so one factorisation gives the solution, the cost
     there and ``log det H``. ``temper``: the hinge factors' tempering (:func:`unary_terms`).
+    (One evaluation of :class:`TiltChain`, which a search reuses.)
     """
-    check_choice("model", model, tuple(TILT_MODELS))
-    sel = TILT_MODELS[model]
-    prob = RelativeProblem(t, jE1, jE2, p)
-    n = prob.n
-    ne_full, cost0 = prob.linearize(np.zeros((n, 3)))
-    R = prob.rows_at(np.zeros((n, 3)))
-    if model == "tilt":
-        ne = ne_full
-    else:
-        k = np.arange(n)
-        ne = NormalEquations(n, sel.size)
-        ne.add(k, R.hr, J0=R.hJ[:, :, sel], w=R.hw)
-        if n > 1:
-            ne.add(k[:-1], R.dr[:, sel], J0=R.dJ0[:, sel][:, :, sel], J1=R.dJ1[:, sel][:, :, sel])
-        ne.add(k[:1], R.pr[:, sel], J0=R.pJ[:, sel][:, :, sel])
-    dx, dp = ne.solve(0.0)
-    cost = cost0 + ne.model_change(dx, dp)
-    ok = R.hw > 0
-    norm = chain_terms(R, n, sel) + unary_terms(np.full(int(ok.sum()), math.log(1.0 / p.sigma)), 3,
-                                                        log_partition(3), temper)
-    eps = np.zeros((n, 3))
-    eps[:, sel] = dx
-    return log_evidence(ne, cost, norm), eps
+    return TiltChain(t, jE1, jE2, p.prior_std).solve(p, model, temper)
 
 
 @dataclass(frozen=True)
 class TiltChoice:
     """:func:`tune_tilt`'s result: the chosen ``model`` ("tilt" or "heading"), its ``eps`` (N, 3) rad, and the
     searches of both models (``tilt``, ``heading``: :class:`TuneResult`); ``log_bayes_factor`` = log-evidence of
-    the tilt model minus that of the heading-only model (nats)."""
+    the tilt model minus that of the heading-only model (nats); ``rejected``: the tilt model's densities on a
+    physical cap (:data:`TILT_CAPS`; the tilt model is then not a candidate)."""
 
     model: str
     eps: Array
     tilt: TuneResult
     heading: TuneResult
     log_bayes_factor: float
+    rejected: tuple[str, ...] = ()
 
     @property
     def values(self) -> dict[str, float]:
@@ -322,8 +528,8 @@ class TiltChoice:
         return (self.tilt if self.model == "tilt" else self.heading).values
 
     def as_dict(self) -> dict[str, Any]:
-        return {"model": self.model, "log_bayes_factor": self.log_bayes_factor, "tilt": self.tilt.as_dict(),
-                "heading": self.heading.as_dict()}
+        return {"model": self.model, "log_bayes_factor": self.log_bayes_factor, "rejected": self.rejected,
+                "tilt": self.tilt.as_dict(), "heading": self.heading.as_dict()}
 
 
 def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: bool = True, temper: bool = True,
@@ -332,21 +538,23 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
 
     ``start``: the densities to start from (``prior_std`` is kept). With ``compare`` (default) the
     heading-only chain (``sigma``, ``heading_q``) is tuned too, and the tilt model is chosen only if
-    its log Bayes factor exceeds :data:`MIN_LOG_BAYES_FACTOR` (otherwise the data do not support a
-    tilt correction); without, the tilt model is. ``temper``: the hinge factors' likelihood tempered by
-    the correlation length of their residuals at the starting densities (both models).
+    its log Bayes factor exceeds :data:`MIN_LOG_BAYES_FACTOR` and its ``tilt_q`` is not on the physical
+    cap (:data:`TILT_CAPS`: the evidence then asks for a relative tilt faster than the fusions' can
+    wander, a residual the tilt model does not describe, such as a joint that is not a hinge); otherwise
+    the data do not support a tilt correction. Without ``compare``, the tilt model is used. ``temper``: the
+    hinge factors' likelihood tempered by the correlation length of their residuals at the starting
+    densities (both models).
     """
-    t = np.asarray(t, dtype=float)
+    chain = TiltChain(t, jE1, jE2, start.prior_std)
     m = 1.0
     if temper:
-        eps0 = tilt_evidence(t, jE1, jE2, start, "tilt")[1]
-        r = jE2 + np.cross(eps0, jE2) - jE1
-        m = correlation_length(r, np.isfinite(r).all(axis=1))
+        r = chain.residual(chain.solve(start, "tilt")[1])
+        m = correlation_length(r, chain.ok)
 
     def f(model: str) -> Callable[[dict[str, float]], float]:
         def g(v: dict[str, float]) -> float:
             try:
-                return tilt_evidence(t, jE1, jE2, start._replace(**v), model, m)[0].log_evidence
+                return chain.solve(start._replace(**v), model, m)[0].log_evidence
             except np.linalg.LinAlgError:
                 return -math.inf
         return g
@@ -362,12 +570,14 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
     else:
         head = TuneResult(values={}, log_evidence=-math.inf, start_log_evidence=-math.inf, evaluations=0,
                           at_edge=(), bounds={})
-    tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, who=who), correlation_samples=m)
+    tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, known=("sigma", "heading_q") if compare else (),
+                                        who=who), correlation_samples=m)
     bf = tilt.log_evidence - head.log_evidence
-    model = "tilt" if bf > MIN_LOG_BAYES_FACTOR else "heading"
+    rejected = on_cap(f("tilt"), tilt, TILT_CAPS) if compare else ()
+    model = "tilt" if bf > MIN_LOG_BAYES_FACTOR and not rejected else "heading"
     vals = tilt.values if model == "tilt" else head.values
-    eps = tilt_evidence(t, jE1, jE2, start._replace(**vals), model)[1]
-    return TiltChoice(model=model, eps=eps, tilt=tilt, heading=head, log_bayes_factor=float(bf))
+    eps = chain.solve(start._replace(**vals), model)[1]
+    return TiltChoice(model=model, eps=eps, tilt=tilt, heading=head, log_bayes_factor=float(bf), rejected=rejected)
 
 
 # --- the offline step for every smoother ------------------------------------------------------------------------
@@ -398,6 +608,8 @@ def tune_densities(rec: Recording, estimator: str = "smoother", **params: Any) -
         est = RelativeSmoother(**{**params, "tune": "auto"}).run(rec)
         tun = est.info["tuning"]
         out = {**params, **tun["values"], "model": tun["model"]}
+        if tun.get("fallback"):  # not a hinge: the given densities on the recording's axes
+            out["identify_axes"] = False
         if tun["heading_stage"] is not None:
             out["heading"] = {**dict(params.get("heading", {})), **tun["heading_stage"]["values"]}
         return out
