@@ -73,9 +73,9 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
              initial_damping: float = 1e-4, cost_rtol: float = 0.0, cost_window: int = 5) -> tuple[Any, OptimizeInfo]:
     """Minimise ``problem``'s cost from ``state``.
 
-    ``"gn"``: Gauss-Newton with step halving (up to 30 halvings). ``"lm"``: Levenberg-Marquardt with
-    the diagonal of ``H`` as scaling and Nielsen's damping update from the gain ratio (H. B. Nielsen,
-    "Damping parameter in Marquardt's method", IMM-REP-1999-05, DTU, 1999).
+    ``"gn"``: Gauss-Newton with step halving (up to 30 halvings; a step below ``tol`` is taken whole).
+    ``"lm"``: Levenberg-Marquardt with the diagonal of ``H`` as scaling and Nielsen's damping update from
+    the gain ratio (H. B. Nielsen, "Damping parameter in Marquardt's method", IMM-REP-1999-05, DTU, 1999).
 
     Stops (converged) when the largest step component is below ``tol``, when the cost stops
     decreasing (relative decrease below 1e-12), or, with ``cost_rtol > 0``, when the cost decreased
@@ -109,17 +109,20 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
                 reason = f"singular system: {err}"
                 break
             frac, accepted = 1.0, False
+            full = _step_norm(dx, dp)
             for _ in range(30):
                 cand = problem.retract(state, dx, dp) if frac == 1.0 else problem.retract(state, frac * dx, frac * dp)
                 c_new = problem.cost(cand)
-                if c_new <= cost:
+                # a full step below tol is taken as it is: its cost change is below the cost's rounding, so
+                # halving it (up to 30 more evaluations) would only trade rounding for rounding
+                if c_new <= cost or (frac == 1.0 and full < tol):
                     accepted = True
                     break
                 frac *= 0.5
             if not accepted:
                 reason = "no decrease along the Gauss-Newton step"
                 break
-            step = frac * _step_norm(dx, dp)  # frac a power of 2: exactly max |frac dx|
+            step = frac * full  # frac a power of 2: exactly max |frac dx|
         else:
             accepted = False
             while not accepted:
