@@ -35,16 +35,15 @@ from numpy.typing import NDArray
 
 from imujoint import Estimate, Recording
 from imujoint.checks import check_choice
-from imujoint.quat import wrap_to_pi
 
 from .base import checked_run, require_orientations
 from .graph.heading import (
     SIGMA_DEFAULT,
     HeadingGraphParams,
     graph_inputs,
-    heading_outputs,
     initial_delta,
     raw_delta_first,
+    smoother_outputs,
     solve_heading,
     uses_odometry,
 )
@@ -110,7 +109,8 @@ class HeadingSmoother:
     ``total_time`` (s), ``final_error`` (cost as gtsam's ``graph.error``),
     ``converged`` (True only if the last Gauss-Newton step was below ``tol`` or the cost
     stopped decreasing), ``reason`` (why it stopped), ``solver``, ``params`` (dict),
-    ``delta_unwrapped`` (N,), ``rate`` (N,) rad/s or None,
+    ``delta_unwrapped`` (N,), ``rate`` (N,) rad/s or None, ``odometry`` (N,) rad the gyroscope odometry path
+    ``U`` (zeros without odometry), ``odometry_gaps`` (N-1,) bool its gaps (None without odometry),
     ``information`` (N,) per-sample hinge information ``|h1||h2| / sigma^2`` (1/rad^2); with
     ``tune="auto"``: ``tuning`` (:class:`~estimators.tuning.TuneResult` as a dict: ``values``,
     ``log_evidence``, ``evaluations``, ``at_edge``, ...) and ``params`` with the chosen densities.
@@ -130,11 +130,29 @@ class HeadingSmoother:
     @checked_run
     def run(self, rec: Recording) -> Estimate:
         """Smooth a whole recording; returns an :class:`imujoint.Estimate`."""
+        return self._run(rec, None)
+
+    @checked_run
+    def rerun(self, rec: Recording, previous: Estimate) -> Estimate:
+        """:meth:`run` on ``rec`` whose signals are those ``previous`` was estimated from, with other joint axes
+        (a stage run again on identified axes, :class:`~estimators.relative_smoother.RelativeSmoother`).
+
+        The gyroscope odometry path of ``previous`` (``info["odometry"]``, ``info["odometry_gaps"]``) is
+        used instead of integrating it again (it does not depend on the axes); the same numbers as
+        :meth:`run` (tests/test_relative_smoother.py). Without odometry, or a ``previous`` of another
+        length or ``gyro_odometry`` setting, it is :meth:`run`.
+        """
+        U, gaps = previous.info.get("odometry"), previous.info.get("odometry_gaps")
+        same = (previous.info.get("params") or {}).get("gyro_odometry") == self.params.gyro_odometry
+        ok = same and gaps is not None and np.shape(U) == (rec.n,)
+        return self._run(rec, (U, gaps) if ok else None)
+
+    def _run(self, rec: Recording, path: tuple | None) -> Estimate:
         t_start = time.perf_counter()
         q1, q2, j1, j2 = require_orientations(rec, "HeadingSmoother")
-        odo = uses_odometry(rec, self.params.gyro_odometry, "HeadingSmoother")
+        odo = path is not None or uses_odometry(rec, self.params.gyro_odometry, "HeadingSmoother")
         self._spec = self.params.graph_spec(odo)
-        h1, h2, U, q2e, gaps = graph_inputs(rec, self.params, "HeadingSmoother", odo)
+        h1, h2, U, q2e, gaps = graph_inputs(rec, self.params, "HeadingSmoother", odo, path)
         raw0 = raw_delta_first(h1, h2)
         init = initial_delta(rec, raw0, q2e)
         dim = self._spec.dim
@@ -153,13 +171,12 @@ class HeadingSmoother:
             x, std, info = solve_heading(rec.t, h1, h2, x0, raw0, self._spec, gaps=gaps)
         else:
             x, std, info = solve_heading_gtsam(rec.t, h1, h2, x0, raw0, self._spec, self.params.solver, gaps=gaps)
-        du = x[:, 0] + U
-        delta = wrap_to_pi(du)
-        angle, q2c, information = heading_outputs(q1, q2, j1, j2, delta, h1, h2, self._spec.sigma,
-                                                  self.params.angle_method)
+        angle, q2c, information, delta, du = smoother_outputs(q1, q2, j1, j2, x, U, h1, h2, self._spec.sigma,
+                                                              self.params.angle_method)
         info.update({
             "method": self.name, "params": dataclasses.asdict(self.params), "delta_unwrapped": du,
-            "rate": x[:, 1].copy() if dim == 2 else None, "odometry": U, "information": information,
+            "rate": x[:, 1].copy() if dim == 2 else None, "odometry": U, "odometry_gaps": gaps,
+            "information": information,
             "total_time": time.perf_counter() - t_start,
         })
         if tuning is not None:

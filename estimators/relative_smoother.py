@@ -41,15 +41,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from factors.tilt import TiltParams
 from imujoint import Estimate, Recording
-from imujoint import quat as Q
-from imujoint.angles import hinge_angle_eq13, joint_angle
 from imujoint.checks import check_bool, check_choice, check_range
 from imujoint.plausibility import Finding, report
 from imujoint.recording import InputError
 
 from .axes import MIN_TURNED_SAMPLES, hinge_axes
 from .base import checked_run, require_orientations, with_axes
-from .graph.relative import axes_in_e1, compose, solve_relative, solve_relative_gtsam
+from .graph.relative import axes_in_e1, relative_outputs, solve_relative, solve_relative_gtsam
 from .heading_smoother import HeadingSmoother
 from .tuning import TILT_MODELS, check_tune, tilt_evidence, tune_tilt
 
@@ -184,9 +182,10 @@ class RelativeSmoother:
         stage = HeadingSmoother(**hp)
         staged = rec  # the recording the heading stage sees: with the axes identified so far
         stage_tuning: dict[str, Any] | None = None
+        first = None  # the last heading-stage estimate: its odometry path serves the later runs (other axes)
         if p.identify_axes:
             for _ in range(p.axis_iterations):
-                first = stage.run(staged)
+                first = stage.run(staged) if first is None else stage.rerun(staged, first)
                 if "tuning" in first.info:  # tuned once, on the given axes; the later runs keep those densities
                     stage = HeadingSmoother(**{**hp, **first.info["tuning"]["values"], "tune": None})
                     stage_tuning = first.info["tuning"]
@@ -199,7 +198,7 @@ class RelativeSmoother:
                                     f"min_rotation={p.min_rotation:g} rad from the mean); the given axes are used")],
                            stacklevel=4)
                 staged = with_axes(rec, j1, j2)
-        head = stage.run(staged)
+        head = stage.run(staged) if first is None else stage.rerun(staged, first)
         q2c = head.quat2  # correct(q2, head.delta)
         jE1, jE2 = axes_in_e1(q1, q2c, j1, j2)
         tp = TiltParams(sigma=p.sigma, tilt_q=p.tilt_q, heading_q=p.heading_q, prior_std=p.prior_std)
@@ -215,11 +214,8 @@ class RelativeSmoother:
         else:
             eps = smooth_relative_rotation(rec.t, jE1, jE2, sigma=p.sigma, tilt_q=p.tilt_q, heading_q=p.heading_q,
                                            prior_std=p.prior_std, solver=p.solver)
-        C = Q.from_rotvec(eps)
-        q2f = compose(C, q2c)
-        delta = Q.wrap_to_pi(head.delta - hinge_angle_eq13(C))  # C's twist about the vertical
-        angle = joint_angle(q1, q2f, a1, a2, method=stage.params.angle_method)
-        tilt = float(np.degrees(np.sqrt(np.mean(np.sum(eps[:, :2] ** 2, axis=1))))) if rec.n else math.nan
+        # C = exp(eps), q2f = C q2c, delta less C's twist about the vertical, the angle, RMS tilt: one pass
+        q2f, delta, angle, tilt = relative_outputs(eps, q1, q2c, head.delta, a1, a2, stage.params.angle_method)
         info = {"method": self.name, "params": dataclasses.asdict(p), "axes": (j1, j2), "axis_samples": used,
                 "eps": eps, "tilt_correction_deg": tilt, "heading_estimate": head,
                 "solve_time": time.perf_counter() - t0, "model": model}

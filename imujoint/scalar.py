@@ -10,7 +10,7 @@ import math
 
 import numba
 
-__all__ = ["qmul", "rotate", "wrap", "wrap_mod"]
+__all__ = ["qmul", "rotate", "wrap", "wrap_mod", "exp_quat"]
 
 
 @numba.njit(cache=True, inline="always")
@@ -130,3 +130,13 @@ def half_angle(a):  # pragma: no cover - compiled
     s = x + x * z * (((((_SIN0 * z + _SIN1) * z + _SIN2) * z + _SIN3) * z + _SIN4) * z + _SIN5)
     c = 1.0 - 0.5 * z + z * z * (((((_COS0 * z + _COS1) * z + _COS2) * z + _COS3) * z + _COS4) * z + _COS5)
     return (c - s) * (c + s), 2.0 * s * c
+
+
+@numba.njit(cache=True, inline="always")
+def exp_quat(r0, r1, r2):  # pragma: no cover - compiled
+    """Unit quaternion ``(w, x, y, z)`` of the rotation vector ``(r0, r1, r2)`` rad, by the formula of
+    :func:`imujoint.quat.from_rotvec` (``sin(a/2) / a`` with its series below 1e-8; NaN in, NaN out)."""
+    ang = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    half = 0.5 * ang
+    k = math.sin(half) / ang if ang > 1e-8 else 0.5 - ang * ang / 48.0
+    return math.cos(half), k * r0, k * r1, k * r2

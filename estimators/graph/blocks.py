@@ -120,18 +120,20 @@ def block_solve(D, Ho, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - 
 
 
 @numba.njit(cache=True)
-def chain_solve(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover - compiled
+def chain_solve(D, Ho, gx, damping, min_diag, Sinv, dx, step=True):  # pragma: no cover - compiled
     """:func:`block_solve` of a chain of states of dimension ``d <= 3`` without global variables (``m = 0``),
     into the caller's ``Sinv`` (n, d, d) and ``dx`` (n, d) (workspaces reused across iterations).
 
-    Returns what :func:`block_solve` returns (``dx`` and ``Sinv`` are the arrays given).
+    Returns what :func:`block_solve` returns (``dx`` and ``Sinv`` are the arrays given). ``step`` False:
+    the factorisation alone (``Sinv``, ``logdet``, the failing block), without the backward sweep of the
+    step (``dx`` then holds the forward sweep's right-hand sides), for marginals and log-determinants.
     """
     d = gx.shape[1]
     if d == 3:
-        return _chain_solve_d3(D, Ho, gx, damping, min_diag, Sinv, dx)
+        return _chain_solve_d3(D, Ho, gx, damping, min_diag, Sinv, dx, step)
     if d == 2:
-        return _chain_solve_d2(D, Ho, gx, damping, min_diag, Sinv, dx)
-    return _chain_solve_d1(D, Ho, gx, damping, min_diag, Sinv, dx)
+        return _chain_solve_d2(D, Ho, gx, damping, min_diag, Sinv, dx, step)
+    return _chain_solve_d1(D, Ho, gx, damping, min_diag, Sinv, dx, step)
 
 
 @numba.njit(cache=True)
@@ -259,7 +261,7 @@ def _log_det_add(f, prod, logdet):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _chain_solve_d2(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover - compiled
+def _chain_solve_d2(D, Ho, gx, damping, min_diag, Sinv, dx, step=True):  # pragma: no cover - compiled
     """:func:`block_solve` of a chain of 2-D states without global variables, the block entries as scalars.
 
     The elimination of :func:`_arrowhead_solve` in the same order, with each 2 x 2 Schur block
@@ -308,6 +310,8 @@ def _chain_solve_d2(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover
         Sinv[k, 0, 0], Sinv[k, 0, 1], Sinv[k, 1, 0], Sinv[k, 1, 1] = i00, i01, i01, i11
         Z[k, 0], Z[k, 1] = z0, z1
         z0p, z1p = z0, z1
+    if not step:
+        return dx, np.zeros(0), Sinv, np.zeros((n, 2, 0)), np.zeros((0, 0)), -1, logdet + np.log(prod)
     y0 = y1 = 0.0
     for k in range(n - 1, -1, -1):
         r0, r1 = Z[k, 0], Z[k, 1]
@@ -321,7 +325,7 @@ def _chain_solve_d2(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _chain_solve_d3(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover - compiled
+def _chain_solve_d3(D, Ho, gx, damping, min_diag, Sinv, dx, step=True):  # pragma: no cover - compiled
     """:func:`block_solve` of a chain of 3-D states without global variables: the operations of
     :func:`_arrowhead_solve` and :func:`chol_inverse` in the same order on fixed-size blocks (the same
     numbers to the last bit), ``logdet`` from a running product of the blocks' determinants (kept within
@@ -392,6 +396,8 @@ def _chain_solve_d3(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover
                     s += V[c, i] * V[c, j]
                 Sinv[k, i, j] = s
                 Sinv[k, j, i] = s
+    if not step:
+        return dx, np.zeros(0), Sinv, np.zeros((n, 3, 0)), np.zeros((0, 0)), -1, logdet + np.log(prod)
     y0 = y1 = y2 = 0.0
     for k in range(n - 1, -1, -1):
         r0, r1, r2 = Z[k, 0], Z[k, 1], Z[k, 2]
@@ -407,7 +413,7 @@ def _chain_solve_d3(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _chain_solve_d1(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover - compiled
+def _chain_solve_d1(D, Ho, gx, damping, min_diag, Sinv, dx, step=True):  # pragma: no cover - compiled
     """:func:`block_solve` of a chain of scalar states without global variables (as :func:`_chain_solve_d2`)."""
     n = gx.shape[0]
     Z = dx[:, 0]  # the forward sweep's right-hand sides, overwritten by the step in the backward sweep
@@ -435,6 +441,8 @@ def _chain_solve_d1(D, Ho, gx, damping, min_diag, Sinv, dx):  # pragma: no cover
         Sinv[k, 0, 0] = ip
         Z[k] = z
         zp = z
+    if not step:
+        return dx, np.zeros(0), Sinv, np.zeros((n, 1, 0)), np.zeros((0, 0)), -1, logdet + np.log(prod)
     y = 0.0
     for k in range(n - 1, -1, -1):
         r = Z[k]
@@ -524,11 +532,13 @@ def chain_variances(Sinv, Ho, out):  # pragma: no cover - compiled
     variables (``m = 0``) factorised by :func:`block_solve`: the recursion of :func:`block_marginals`
     with its sums in the same order (the same numbers to the last bit), keeping only the current block."""
     n, d, _ = Sinv.shape
+    if n == 0:
+        return out
+    if d == 2:
+        return _chain_variances_d2(Sinv, Ho, out)
     P = np.empty((d, d))
     G = np.empty((d, d))
     GP = np.empty((d, d))
-    if n == 0:
-        return out
     for a in range(d):
         for b in range(d):
             P[a, b] = Sinv[n - 1, a, b]
@@ -537,6 +547,32 @@ def chain_variances(Sinv, Ho, out):  # pragma: no cover - compiled
         _covariance_step(Sinv[k], Ho[k], P, G, GP, P)
         for a in range(d):
             out[k, a] = P[a, a]
+    return out
+
+
+@numba.njit(cache=True)
+def _chain_variances_d2(Sinv, Ho, out):  # pragma: no cover - compiled
+    """:func:`chain_variances` of 2-D states, the block entries as scalars: the operations of
+    :func:`_covariance_step` in the same order (the same numbers to the last bit, tests/test_graph_core.py)."""
+    n = Sinv.shape[0]
+    p00, p01, p10, p11 = Sinv[n - 1, 0, 0], Sinv[n - 1, 0, 1], Sinv[n - 1, 1, 0], Sinv[n - 1, 1, 1]
+    out[n - 1, 0], out[n - 1, 1] = p00, p11
+    for k in range(n - 2, -1, -1):
+        s00, s01, s10, s11 = Sinv[k, 0, 0], Sinv[k, 0, 1], Sinv[k, 1, 0], Sinv[k, 1, 1]
+        o00, o01, o10, o11 = Ho[k, 0, 0], Ho[k, 0, 1], Ho[k, 1, 0], Ho[k, 1, 1]
+        g00 = s00 * o00 + s01 * o01  # G = S_k^-1 O_k^T
+        g01 = s00 * o10 + s01 * o11
+        g10 = s10 * o00 + s11 * o01
+        g11 = s10 * o10 + s11 * o11
+        q00 = g00 * p00 + g01 * p10  # GP = G P_{k+1}
+        q01 = g00 * p01 + g01 * p11
+        q10 = g10 * p00 + g11 * p10
+        q11 = g10 * p01 + g11 * p11
+        p00 = (s00 + q00 * g00) + q01 * g01  # P_k = S_k^-1 + GP G^T
+        p01 = (s01 + q00 * g10) + q01 * g11
+        p10 = (s10 + q10 * g00) + q11 * g01
+        p11 = (s11 + q10 * g10) + q11 * g11
+        out[k, 0], out[k, 1] = p00, p11
     return out
 
 

@@ -59,6 +59,21 @@ class ChainProblem:
         ne.add(k[:1], R.pr, J0=R.pJ)
         return ne, c
 
+    def adopt_state(self, x: Array) -> Array:
+        """Let :meth:`retract` reuse the memory of ``x`` (a C-contiguous float array the caller gives up, e.g.
+        its copy of the initial state) as one of its two state buffers; returns ``x``."""
+        self._states = [x, None]
+        return x
+
     def retract(self, x: Array, dx: Array, dp: Array) -> Array:
-        """``x + dx`` (the states are unwrapped angles, rates or small rotation vectors)."""
-        return x + dx
+        """``x + dx`` (the states are unwrapped angles, rates or small rotation vectors), into one of two
+        state buffers the problem keeps (never ``x`` itself): an optimiser holds only its state and one
+        candidate, so no fresh memory is touched per iteration. A state returned earlier stays valid
+        until the next but one call."""
+        bufs = getattr(self, "_states", None)
+        if bufs is None or bufs[0].shape != np.shape(dx):
+            bufs = self._states = [np.empty(np.shape(dx)), None]
+        out = bufs[1] if bufs[0] is x else bufs[0]
+        if out is None:
+            out = bufs[1] = np.empty(np.shape(dx))
+        return np.add(x, dx, out=out)

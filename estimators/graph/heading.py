@@ -24,6 +24,7 @@ from factors.rows import ChainRows, alloc_rows
 from imujoint import Recording
 from imujoint.angles import ANGLE_METHODS, angle_row, axis_to_z, correct, correct_row, heading_offset_row, relative_row
 from imujoint.checks import check_choice, check_range
+from imujoint.scalar import wrap_mod
 
 from ..base import require_orientations
 from ..heading_filter import HeadingFilter
@@ -33,7 +34,7 @@ from .optimize import optimize
 
 __all__ = ["HeadingGraphParams", "GraphSpec", "interval_q_delta", "chain_rows", "alloc_heading_rows",
            "HeadingProblem", "heading_normal_equations", "solve_heading", "SIGMA_DEFAULT", "uses_odometry",
-           "graph_inputs", "initial_delta", "raw_delta_first", "heading_outputs"]
+           "graph_inputs", "initial_delta", "raw_delta_first", "heading_outputs", "smoother_outputs"]
 
 Array = NDArray[np.float64]
 _ODOMETRY = ("auto", "on", "off")
@@ -218,18 +219,27 @@ def uses_odometry(rec: Recording, setting: str, who: str) -> bool:
     return have and setting != "off"
 
 
-def graph_inputs(rec: Recording, params: HeadingGraphParams, who: str,
-                 odometry: bool) -> tuple[Array, Array, Array, Array, NDArray[np.bool_] | None]:
+def graph_inputs(rec: Recording, params: HeadingGraphParams, who: str, odometry: bool,
+                 path: tuple[Array, NDArray[np.bool_]] | None = None
+                 ) -> tuple[Array, Array, Array, Array, NDArray[np.bool_] | None]:
     """``h1, h2`` (N, 2) of the hinge factor, the odometry path ``U`` (N,) rad, sensor-2 orientations in
     the odometry frame ``Rz(-U) quat2`` (N, 4), and the odometry's gaps (N-1,) bool (None without odometry).
 
     The graph estimates ``eps = delta - U``; with odometry off, ``U = 0``. ``h1``, ``h2``
-    carry the inclination weighting when ``tilt_sigma > 0``.
+    carry the inclination weighting when ``tilt_sigma > 0``. ``path``: ``(U, gaps)`` of
+    :func:`factors.odometry.odometry_path` already integrated on these signals (a stage run again
+    on other axes), used as they are (with odometry on).
     """
     q1, q2, j1, j2 = require_orientations(rec, who)
     gaps = None
     if odometry:
-        U, gaps = odometry_path(q1, rec.gyr1, q2, rec.gyr2, rec.t, rec.bias1, rec.bias2)
+        if path is None:
+            U, gaps = odometry_path(q1, rec.gyr1, q2, rec.gyr2, rec.t, rec.bias1, rec.bias2)
+        else:
+            U, gaps = path
+            if np.shape(U) != (rec.n,) or np.shape(gaps) != (max(rec.n - 1, 0),):
+                raise ValueError(f"graph_inputs: expected a path of shapes ({rec.n},), ({max(rec.n - 1, 0)},), "
+                                 f"got {np.shape(U)}, {np.shape(gaps)}")
         q2e = correct(q2, U)
     else:
         U, q2e = np.zeros(rec.n), np.asarray(q2)
@@ -292,23 +302,48 @@ def heading_outputs(q1: Array, q2: Array, axis1: Array, axis2: Array, delta: Arr
     (:func:`imujoint.angles.joint_angle`), sensor 2 in E1 ``Rz(-delta) q2`` (N, 4)
     (:func:`imujoint.angles.correct`) and the per-sample hinge information ``|h1||h2| / sigma^2``
     (N,) 1/rad^2, 0 where a projection is missing; the same row functions, the same numbers."""
-    n = np.shape(delta)[0]
-    angle, q2c, info = np.empty(n), np.empty((n, 4)), np.empty(n)
-    _outputs(np.ascontiguousarray(q1, dtype=float), np.ascontiguousarray(q2, dtype=float), axis_to_z(axis1),
-             axis_to_z(axis2), np.ascontiguousarray(delta, dtype=float), ANGLE_METHODS.index(angle_method),
-             np.ascontiguousarray(h1, dtype=float), np.ascontiguousarray(h2, dtype=float), float(sigma) ** 2,
-             angle, q2c, info)
+    d = np.ascontiguousarray(delta, dtype=float).reshape(-1, 1)
+    angle, q2c, info, _, _ = _heading_outputs(q1, q2, axis1, axis2, d, np.empty(0), h1, h2, sigma, angle_method)
     return angle, q2c, info
 
 
+def smoother_outputs(q1: Array, q2: Array, axis1: Array, axis2: Array, x: Array, U: Array, h1: Array, h2: Array,
+                     sigma: float, angle_method: str) -> tuple[Array, Array, Array, Array, Array]:
+    """:func:`heading_outputs` from the heading graph's states ``x`` (N, d) (``x[:, 0] = delta - U``) and the
+    odometry path ``U`` (N,) rad, in the same pass: the angle, corrected quat2, information, ``delta``
+    wrapped to (-pi, pi] (N,) rad (:func:`imujoint.scalar.wrap_mod`, the formula of
+    :func:`imujoint.quat.wrap_to_pi`) and the unwrapped ``delta = x[:, 0] + U`` (N,) rad."""
+    return _heading_outputs(q1, q2, axis1, axis2, x, np.ascontiguousarray(U, dtype=float), h1, h2, sigma,
+                            angle_method)
+
+
+def _heading_outputs(q1, q2, axis1, axis2, x, U, h1, h2, sigma, angle_method):
+    n = np.shape(x)[0]
+    angle, q2c, info = np.empty(n), np.empty((n, 4)), np.empty(n)
+    delta, du = (np.empty(n), np.empty(n)) if U.shape[0] else (np.empty(0), np.empty(0))
+    _outputs(np.ascontiguousarray(q1, dtype=float), np.ascontiguousarray(q2, dtype=float), axis_to_z(axis1),
+             axis_to_z(axis2), np.ascontiguousarray(x, dtype=float), U, ANGLE_METHODS.index(angle_method),
+             np.ascontiguousarray(h1, dtype=float), np.ascontiguousarray(h2, dtype=float), float(sigma) ** 2,
+             angle, q2c, info, delta, du)
+    return angle, q2c, info, delta, du
+
+
 @numba.njit(cache=True)
-def _outputs(q1, q2, r1, r2, delta, method, h1, h2, s2, angle, q2c, info):  # pragma: no cover - compiled
+def _outputs(q1, q2, r1, r2, x, U, method, h1, h2, s2, angle, q2c, info, delta, du):  # pragma: no cover - compiled
+    """``U`` empty: ``x[:, 0]`` is delta; else ``du = x[:, 0] + U`` and ``delta = wrap_mod(du)`` written out."""
     big = np.finfo(np.float64).max
-    for i in range(delta.shape[0]):
-        b0, b1, b2, b3 = correct_row(q2[i], delta[i])  # joint_angle_row's steps, keeping the corrected quat2
+    odo = U.shape[0] > 0
+    for i in range(x.shape[0]):
+        d = x[i, 0]
+        if odo:
+            d = d + U[i]
+            du[i] = d
+            d = wrap_mod(d)
+            delta[i] = d
+        b0, b1, b2, b3 = correct_row(q2[i], d)  # joint_angle_row's steps, keeping the corrected quat2
         q2c[i, 0], q2c[i, 1], q2c[i, 2], q2c[i, 3] = b0, b1, b2, b3
-        w, x, y, z = relative_row(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], b0, b1, b2, b3, r1, r2)
-        angle[i] = angle_row(w, x, y, z, method)
+        w, xx, y, z = relative_row(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], b0, b1, b2, b3, r1, r2)
+        angle[i] = angle_row(w, xx, y, z, method)
         v = math.hypot(h1[i, 0], h1[i, 1]) * math.hypot(h2[i, 0], h2[i, 1])
         if math.isnan(v):  # np.nan_to_num
             v = 0.0
@@ -561,8 +596,8 @@ def solve_heading(t: Array, h1: Array, h2: Array, x0: Array, prior_mean: float, 
     """
     t0 = time.perf_counter()
     prob = HeadingProblem(t, h1, h2, prior_mean, spec, gaps)
-    x, oi = optimize(prob, np.array(x0, dtype=float).reshape(prob.n, prob.d), max_iter=spec.max_iter, tol=spec.tol,
-                     method="gn")
+    start = prob.adopt_state(np.array(x0, dtype=float).reshape(prob.n, prob.d))  # a copy: x0 stays the caller's
+    x, oi = optimize(prob, start, max_iter=spec.max_iter, tol=spec.tol, method="gn")
     std = None
     if want_std:
         assert oi.normal_equations is not None

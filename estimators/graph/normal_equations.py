@@ -145,14 +145,15 @@ class NormalEquations:
         self._factor = None
         np.add.at(self.H_diag, kk, inf)
 
-    def _factorise(self, damping: float) -> tuple:
+    def _factorise(self, damping: float, step: bool = True) -> tuple:
+        """Factorise (and with ``step`` solve for the step, else ``dx`` is not the step)."""
         Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
         if self.m == 0 and self.d <= 3:  # block_solve's chain path, into a workspace kept across solves
             if self._sinv is None:
                 self._sinv = np.zeros((self.n, self.d, self.d))
             self._factor = None  # the workspace is overwritten now
             dx, dp, Sinv, W, Spinv, bad, logdet = chain_solve(self.H_diag, Ho, self.g_x, float(damping), _MIN_DIAG,
-                                                              self._sinv, np.empty((self.n, self.d)))
+                                                              self._sinv, np.empty((self.n, self.d)), step)
         else:
             dx, dp, Sinv, W, Spinv, bad, logdet = block_solve(self.H_diag, Ho, self.H_border, self.H_pp, self.g_x,
                                                               self.g_p, float(damping), _MIN_DIAG)
@@ -179,7 +180,7 @@ class NormalEquations:
     def marginals(self) -> Marginals:
         """Exact covariance blocks of ``H^-1`` (undamped)."""
         if self._factor is None:
-            self._factorise(0.0)
+            self._factorise(0.0, step=False)
         Sinv, W, Spinv, _ = self._factor
         Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
         cx, cn, cxp, cp = block_marginals(Sinv, Ho, W, Spinv)
@@ -189,7 +190,7 @@ class NormalEquations:
         """The diagonal of every ``cov(x_k)`` block of ``H^-1`` (undamped), (n, d): ``marginals().x`` diagonals,
         the same numbers, without the off-diagonal and border blocks when there are no global variables."""
         if self._factor is None:
-            self._factorise(0.0)
+            self._factorise(0.0, step=False)
         Sinv, W, Spinv, _ = self._factor
         if self.m:
             return np.ascontiguousarray(np.diagonal(self.marginals().x, axis1=1, axis2=2))
@@ -200,7 +201,7 @@ class NormalEquations:
         """``log det H`` (undamped), from the same elimination: the log-determinant term of a
         linear-Gaussian model's evidence."""
         if self._factor is None:
-            self._factorise(0.0)
+            self._factorise(0.0, step=False)
         return float(self._factor[3])
 
     def dense(self) -> tuple[Array, Array]:
@@ -234,9 +235,24 @@ class AlternatingNormalEquations:
         self._last: tuple | None = None  # (state, normal equations, cost) of the state costed last
 
     def fill(self, clear: bool = True) -> NormalEquations:
-        """Normal equations to accumulate into (not the ones handed out last): cleared, or with ``clear`` False
-        left as they are for a kernel that overwrites every entry (their factorisation is dropped either way)."""
-        i = 1 if self._live is not None and self._live is self._ne[0] else 0
+        """Normal equations to accumulate into: cleared, or with ``clear`` False left as they are for a kernel
+        that overwrites every entry (their factorisation is dropped either way).
+
+        Those not handed out last, or the ones handed out last once they have been factorised without
+        damping (a Gauss-Newton step taken from them: step halving needs only the step), so a Gauss-Newton
+        solve touches one set of arrays and the second is allocated only when a candidate is rejected.
+        """
+        live = self._live
+        if live is not None and live._factor is not None and self._last is not None and self._last[1] is live:
+            ne = live
+            self._live = None
+            if clear:
+                ne.clear()
+            else:
+                ne.quadratic_cost = 0.0
+                ne._factor = None
+            return ne
+        i = 1 if live is not None and live is self._ne[0] else 0
         ne = self._ne[i]
         if ne is None:
             ne = self._ne[i] = NormalEquations(self.n, self.d)

@@ -26,13 +26,14 @@ from factors.tilt import (
     tilt_walk_factor,
     tilt_walk_row,
 )
-from imujoint.scalar import qmul, rotate
+from imujoint.angles import ANGLE_METHODS, angle_row, axis_to_z, correct_row, relative_row
+from imujoint.scalar import exp_quat, qmul, rotate, wrap_mod
 
 from .chain import ChainProblem
 from .normal_equations import AlternatingNormalEquations, NormalEquations
 
 __all__ = ["RelativeProblem", "tilt_normal_equations", "solve_relative", "relative_graph", "solve_relative_gtsam",
-           "axes_in_e1", "compose"]
+           "axes_in_e1", "compose", "relative_outputs"]
 
 Array = NDArray[np.float64]
 
@@ -196,6 +197,41 @@ def _mul_rows(a, b, out):  # pragma: no cover - compiled
     for i in range(a.shape[0]):
         out[i, 0], out[i, 1], out[i, 2], out[i, 3] = qmul(a[i, 0], a[i, 1], a[i, 2], a[i, 3],
                                                           b[i, 0], b[i, 1], b[i, 2], b[i, 3])
+
+
+def relative_outputs(eps: Array, q1: Array, q2c: Array, delta: Array, axis1: Array, axis2: Array,
+                     angle_method: str) -> tuple[Array, Array, Array, float]:
+    """The outputs of the relative smoother in one compiled pass over its correction ``eps`` (N, 3) rad.
+
+    ``C = exp(eps)`` (:func:`imujoint.scalar.exp_quat`, the numbers of :func:`imujoint.quat.from_rotvec`),
+    sensor 2 fully corrected ``C q2c`` (N, 4) (``q2c``: after the heading stage), the heading part of the
+    total correction ``wrap(delta - twist_z(C))`` (N,) rad (``delta``: the heading stage's; the twist
+    by :func:`imujoint.angles.angle_row`, eq. 13, as :func:`~imujoint.angles.hinge_angle_eq13`), the hinge
+    angle (N,) rad of ``q1`` and ``C q2c`` (:func:`imujoint.angles.joint_angle`'s row functions), and the
+    RMS of the tilt part ``eps[:, :2]`` (deg; NaN for N = 0). The same row functions, the same numbers
+    (tests/test_relative_smoother.py)."""
+    n = np.shape(eps)[0]
+    q2f, dout, angle = np.empty((n, 4)), np.empty(n), np.empty(n)
+    ss = _relative_rows(np.ascontiguousarray(eps, dtype=float), np.ascontiguousarray(q1, dtype=float),
+                        np.ascontiguousarray(q2c, dtype=float), np.ascontiguousarray(delta, dtype=float),
+                        axis_to_z(axis1), axis_to_z(axis2), ANGLE_METHODS.index(angle_method), q2f, dout, angle)
+    tilt = math.degrees(math.sqrt(ss / n)) if n else math.nan
+    return q2f, dout, angle, tilt
+
+
+@numba.njit(cache=True)
+def _relative_rows(eps, q1, q2c, delta, r1, r2, method, q2f, dout, angle):  # pragma: no cover - compiled
+    ss = 0.0
+    for i in range(eps.shape[0]):
+        e0, e1, e2 = eps[i, 0], eps[i, 1], eps[i, 2]
+        ss += e0 * e0 + e1 * e1
+        c0, c1, c2, c3 = exp_quat(e0, e1, e2)
+        q2f[i, 0], q2f[i, 1], q2f[i, 2], q2f[i, 3] = qmul(c0, c1, c2, c3, q2c[i, 0], q2c[i, 1], q2c[i, 2], q2c[i, 3])
+        dout[i] = wrap_mod(delta[i] - angle_row(c0, c1, c2, c3, 0))
+        b = correct_row(q2f[i], 0.0)  # joint_angle_row with delta 0, as joint_angle(q1, q2f, ...)
+        w, x, y, z = relative_row(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], b[0], b[1], b[2], b[3], r1, r2)
+        angle[i] = angle_row(w, x, y, z, method)
+    return ss
 
 
 def solve_relative(t: Array, jE1: Array, jE2: Array, p: TiltParams) -> tuple[Array, dict]:
