@@ -145,3 +145,34 @@ def test_alternating_normal_equations_reuse_only_after_an_undamped_solve() -> No
     ne1.solve(0.0)  # a Gauss-Newton step taken: its set is filled next
     cost(x0)
     assert alt._last[1] is ne1
+
+
+def test_predict_tol_stops_when_the_distance_left_is_below_tol() -> None:
+    """On a problem converging linearly by construction (the normal equations claim 1.01 times the curvature,
+    so x_k = x_0 r^k with r = 0.01 / 1.01 and the predicted distance |s_k| r / (1 - r) is |x_k| exactly),
+    predict_tol stops at the first iterate within tol / 10 of the solution, one step before the step rule."""
+    from estimators.graph import NormalEquations, optimize
+
+    class Halving:
+        def cost(self, x: np.ndarray) -> float:
+            return 0.5 * float(x @ x)
+
+        def linearize(self, x: np.ndarray) -> tuple[NormalEquations, float]:
+            ne = NormalEquations(x.size, 1, 0)
+            k = np.arange(x.size)
+            ne.add(k, x[:, None], J0=np.ones((x.size, 1, 1)))
+            ne.add_diag(k, np.full((x.size, 1, 1), 0.01))
+            return ne, self.cost(x)
+
+        def retract(self, x: np.ndarray, dx: np.ndarray, dp: np.ndarray) -> np.ndarray:
+            return x + dx[:, 0]
+
+    x0, tol = np.ones(3), 1e-5
+    x, info = optimize(Halving(), x0, method="gn", max_iter=100, tol=tol, predict_tol=True)
+    k = info.iterations
+    assert info.converged and info.reason == "predicted distance to the solution below tol"
+    r = 0.01 / 1.01
+    assert k == 3 and np.abs(x).max() < 0.1 * tol <= np.abs(x0 * r ** (k - 1)).max()
+    np.testing.assert_allclose(x, x0 * r**k, rtol=1e-12)
+    _, full = optimize(Halving(), x0, method="gn", max_iter=100, tol=tol)
+    assert full.reason == "step below tol" and full.iterations == k + 1

@@ -597,7 +597,7 @@ def solve_heading(t: Array, h1: Array, h2: Array, x0: Array, prior_mean: float, 
     t0 = time.perf_counter()
     prob = HeadingProblem(t, h1, h2, prior_mean, spec, gaps)
     start = prob.adopt_state(np.array(x0, dtype=float).reshape(prob.n, prob.d))  # a copy: x0 stays the caller's
-    x, oi = optimize(prob, start, max_iter=spec.max_iter, tol=spec.tol, method="gn")
+    x, oi = optimize(prob, start, max_iter=spec.max_iter, tol=spec.tol, method="gn", predict_tol=True)
     std = None
     if want_std:
         assert oi.normal_equations is not None

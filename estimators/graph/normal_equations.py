@@ -77,6 +77,7 @@ class NormalEquations:
         self.quadratic_cost = 0.0
         self._factor: tuple | None = None
         self._sinv: Array | None = None  # the chain solver's workspace (m = 0, d <= 3), reused by every solve
+        self._spent = False  # H and g overwritten by solve_in_place
 
     def clear(self) -> None:
         """Zero ``H``, ``g`` and :attr:`quadratic_cost` in place, to accumulate a new linearisation into the same
@@ -85,6 +86,7 @@ class NormalEquations:
             a.fill(0.0)
         self.quadratic_cost = 0.0
         self._factor = None
+        self._spent = False
 
     def add(self, k: object, r: object, J0: object = None, J1: object = None, Jp: object = None,
             w: object = None) -> None:
@@ -147,6 +149,8 @@ class NormalEquations:
 
     def _factorise(self, damping: float, step: bool = True) -> tuple:
         """Factorise (and with ``step`` solve for the step, else ``dx`` is not the step)."""
+        if self._spent:
+            raise RuntimeError("NormalEquations: spent by solve_in_place (H and g overwritten); clear() and refill")
         Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
         if self.m == 0 and self.d <= 3:  # block_solve's chain path, into a workspace kept across solves
             if self._sinv is None:
@@ -171,6 +175,25 @@ class NormalEquations:
             raise ValueError(f"NormalEquations.solve: expected damping >= 0, got {damping}")
         dx, dp, *_ = self._factorise(damping)
         return dx, dp
+
+    def solve_in_place(self) -> Array:
+        """The Gauss-Newton step ``-H^-1 g`` (n, d) of a chain without global variables (``m = 0``, ``d <= 3``),
+        computed in the arrays themselves: the factorisation overwrites ``H_diag`` and the step ``g_x``
+        (returned), so a one-shot solve (a linear problem) touches no more memory than its equations.
+        The equations are spent afterwards: any other solve, marginal or log-determinant raises until
+        :meth:`clear`."""
+        if self.m or self.d > 3:
+            raise ValueError(f"NormalEquations.solve_in_place: needs m = 0 and d <= 3, got m={self.m}, d={self.d}")
+        self._spent = False
+        Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
+        # the chain kernels read block k of H_diag and g_x before they write block k of Sinv and the step
+        dx, _, _, _, _, bad, _ = chain_solve(self.H_diag, Ho, self.g_x, 0.0, _MIN_DIAG, self.H_diag, self.g_x, True)
+        self._factor = None
+        self._spent = True
+        if bad >= 0:
+            raise np.linalg.LinAlgError(f"normal equations not positive definite at step {bad}: a variable without "
+                                        "a constraining factor?")
+        return dx
 
     def model_change(self, dx: Array, dp: Array) -> float:
         """``g^T s + 0.5 s^T H s``: the change of the Gauss-Newton model for the step ``s``."""
@@ -251,6 +274,7 @@ class AlternatingNormalEquations:
             else:
                 ne.quadratic_cost = 0.0
                 ne._factor = None
+                ne._spent = False
             return ne
         i = 1 if live is not None and live is self._ne[0] else 0
         ne = self._ne[i]
@@ -261,6 +285,7 @@ class AlternatingNormalEquations:
         else:
             ne.quadratic_cost = 0.0
             ne._factor = None
+            ne._spent = False
         return ne
 
     def filled(self, x: object, ne: NormalEquations, cost: float) -> None:

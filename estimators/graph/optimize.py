@@ -70,7 +70,8 @@ def _step_norm(dx: np.ndarray, dp: np.ndarray) -> float:
 
 
 def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: float = 1e-9, method: str = "lm",
-             initial_damping: float = 1e-4, cost_rtol: float = 0.0, cost_window: int = 5) -> tuple[Any, OptimizeInfo]:
+             initial_damping: float = 1e-4, cost_rtol: float = 0.0, cost_window: int = 5,
+             predict_tol: bool = False) -> tuple[Any, OptimizeInfo]:
     """Minimise ``problem``'s cost from ``state``.
 
     ``"gn"``: Gauss-Newton with step halving (up to 30 halvings; a step below ``tol`` is taken whole).
@@ -83,7 +84,10 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
     average over the last ``cost_window`` iterations: the rule for problems on which Gauss-Newton
     converges only linearly (large residuals, robust losses), where the step shrinks by a constant
     factor per iteration and reaches ``tol`` only after many iterations that no longer change the
-    solution. Checked from iteration ``cost_window`` on, at every iteration.
+    solution. Checked from iteration ``cost_window`` on, at every iteration. With ``predict_tol``, also
+    when the distance to the solution that is left, estimated from the last two steps ``s_{k-1}``, ``s_k``
+    as for a linearly converging iteration (rate ``r = |s_k| / |s_{k-1}| < 1``, distance
+    ``|s_k| r / (1 - r)``), is below ``tol / 10``: the step that would only confirm convergence is not taken.
 
     Returns the final state and an :class:`OptimizeInfo`.
     """
@@ -98,7 +102,7 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
     ne, cost = problem.linearize(state)
     history = [float(cost)]
     lam, nu = float(initial_damping), 2.0
-    it, step = 0, math.inf
+    it, step, prev = 0, math.inf, math.inf
     reason, converged = "iteration limit", False
     while it < max_iter:
         it += 1
@@ -159,6 +163,10 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
         if step < tol:
             reason, converged = "step below tol", True
             break
+        if predict_tol and step < prev < math.inf and step * step / (prev - step) < 0.1 * tol:
+            reason, converged = "predicted distance to the solution below tol", True
+            break
+        prev = step
         if rel < 1e-12:
             reason, converged = "cost stopped decreasing", True
             break

@@ -246,7 +246,7 @@ def solve_relative(t: Array, jE1: Array, jE2: Array, p: TiltParams) -> tuple[Arr
     t0 = time.perf_counter()
     prob = RelativeProblem(t, jE1, jE2, p)
     ne, _ = prob.linearize(np.zeros((prob.n, 3)))
-    dx, _ = ne.solve(0.0)
+    dx = ne.solve_in_place()  # one solve: the factorisation and the step in the equations' own arrays
     empty = np.zeros((0, 3, 3))
     cost, _ = tilt_normal_equations(dx, prob.t, prob.jE1, prob.jE2, p, empty, empty, np.zeros((0, 3)), False)
     return dx, {"iterations": 1, "converged": True, "reason": "linear least squares: one exact step",
