@@ -247,8 +247,10 @@ class AlternatingNormalEquations:
     the normal equations at ``x`` in the same pass (the state's linearisation for ``linearize(x)``).
 
     :meth:`fill` clears and returns the set that :meth:`linearize` did not hand out last, so the
-    optimiser's current linearisation survives the costing of rejected candidates (step halving, a
-    Levenberg-Marquardt damping increase), and no fresh memory is touched per iteration.
+    optimiser's current linearisation survives the costing of rejected candidates (a Levenberg-Marquardt
+    damping increase), and no fresh memory is touched per iteration; once the handed-out set has been
+    factorised without damping (a Gauss-Newton step: step halving needs only the step) it is filled
+    again itself, so a Gauss-Newton solve allocates the second set only if a candidate is rejected.
     """
 
     def __init__(self, n: int, d: int) -> None:
@@ -269,18 +271,13 @@ class AlternatingNormalEquations:
         if live is not None and live._factor is not None and self._last is not None and self._last[1] is live:
             ne = live
             self._live = None
-            if clear:
-                ne.clear()
-            else:
-                ne.quadratic_cost = 0.0
-                ne._factor = None
-                ne._spent = False
-            return ne
-        i = 1 if live is not None and live is self._ne[0] else 0
-        ne = self._ne[i]
-        if ne is None:
-            ne = self._ne[i] = NormalEquations(self.n, self.d)
-        elif clear:
+        else:
+            i = 1 if live is not None and live is self._ne[0] else 0
+            ne = self._ne[i]
+            if ne is None:
+                ne = self._ne[i] = NormalEquations(self.n, self.d)
+                return ne
+        if clear:
             ne.clear()
         else:
             ne.quadratic_cost = 0.0
@@ -294,7 +291,8 @@ class AlternatingNormalEquations:
 
     def linearize(self, x: object, cost: Callable[[object], float]) -> tuple[NormalEquations, float]:
         """The normal equations and cost at ``x``: those of the last :meth:`filled` if ``x`` is that state,
-        else from ``cost(x)`` (which fills them); they are handed out (kept until the next but one fill)."""
+        else from ``cost(x)`` (which fills them); they are handed out (kept until the next but one fill, or the
+        next one once factorised without damping: :meth:`fill`)."""
         if self._last is None or self._last[0] is not x:
             cost(x)
         assert self._last is not None
