@@ -77,6 +77,7 @@ class NormalEquations:
         self.quadratic_cost = 0.0
         self._factor: tuple | None = None
         self._sinv: Array | None = None  # the chain solver's workspace (m = 0, d <= 3), reused by every solve
+        self._spent = False  # H and g overwritten by solve_in_place
 
     def clear(self) -> None:
         """Zero ``H``, ``g`` and :attr:`quadratic_cost` in place, to accumulate a new linearisation into the same
@@ -85,6 +86,7 @@ class NormalEquations:
             a.fill(0.0)
         self.quadratic_cost = 0.0
         self._factor = None
+        self._spent = False
 
     def add(self, k: object, r: object, J0: object = None, J1: object = None, Jp: object = None,
             w: object = None) -> None:
@@ -145,14 +147,17 @@ class NormalEquations:
         self._factor = None
         np.add.at(self.H_diag, kk, inf)
 
-    def _factorise(self, damping: float) -> tuple:
+    def _factorise(self, damping: float, step: bool = True) -> tuple:
+        """Factorise (and with ``step`` solve for the step, else ``dx`` is not the step)."""
+        if self._spent:
+            raise RuntimeError("NormalEquations: spent by solve_in_place (H and g overwritten); clear() and refill")
         Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
         if self.m == 0 and self.d <= 3:  # block_solve's chain path, into a workspace kept across solves
             if self._sinv is None:
                 self._sinv = np.zeros((self.n, self.d, self.d))
             self._factor = None  # the workspace is overwritten now
             dx, dp, Sinv, W, Spinv, bad, logdet = chain_solve(self.H_diag, Ho, self.g_x, float(damping), _MIN_DIAG,
-                                                              self._sinv, np.empty((self.n, self.d)))
+                                                              self._sinv, np.empty((self.n, self.d)), step)
         else:
             dx, dp, Sinv, W, Spinv, bad, logdet = block_solve(self.H_diag, Ho, self.H_border, self.H_pp, self.g_x,
                                                               self.g_p, float(damping), _MIN_DIAG)
@@ -171,6 +176,25 @@ class NormalEquations:
         dx, dp, *_ = self._factorise(damping)
         return dx, dp
 
+    def solve_in_place(self) -> Array:
+        """The Gauss-Newton step ``-H^-1 g`` (n, d) of a chain without global variables (``m = 0``, ``d <= 3``),
+        computed in the arrays themselves: the factorisation overwrites ``H_diag`` and the step ``g_x``
+        (returned), so a one-shot solve (a linear problem) touches no more memory than its equations.
+        The equations are spent afterwards: any other solve, marginal or log-determinant raises until
+        :meth:`clear`."""
+        if self.m or self.d > 3:
+            raise ValueError(f"NormalEquations.solve_in_place: needs m = 0 and d <= 3, got m={self.m}, d={self.d}")
+        self._spent = False
+        Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
+        # the chain kernels read block k of H_diag and g_x before they write block k of Sinv and the step
+        dx, _, _, _, _, bad, _ = chain_solve(self.H_diag, Ho, self.g_x, 0.0, _MIN_DIAG, self.H_diag, self.g_x, True)
+        self._factor = None
+        self._spent = True
+        if bad >= 0:
+            raise np.linalg.LinAlgError(f"normal equations not positive definite at step {bad}: a variable without "
+                                        "a constraining factor?")
+        return dx
+
     def model_change(self, dx: Array, dp: Array) -> float:
         """``g^T s + 0.5 s^T H s``: the change of the Gauss-Newton model for the step ``s``."""
         return float(quadratic_form(self.H_diag, self.H_off, self.H_border, self.H_pp, self.g_x, self.g_p,
@@ -179,7 +203,7 @@ class NormalEquations:
     def marginals(self) -> Marginals:
         """Exact covariance blocks of ``H^-1`` (undamped)."""
         if self._factor is None:
-            self._factorise(0.0)
+            self._factorise(0.0, step=False)
         Sinv, W, Spinv, _ = self._factor
         Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))
         cx, cn, cxp, cp = block_marginals(Sinv, Ho, W, Spinv)
@@ -189,7 +213,7 @@ class NormalEquations:
         """The diagonal of every ``cov(x_k)`` block of ``H^-1`` (undamped), (n, d): ``marginals().x`` diagonals,
         the same numbers, without the off-diagonal and border blocks when there are no global variables."""
         if self._factor is None:
-            self._factorise(0.0)
+            self._factorise(0.0, step=False)
         Sinv, W, Spinv, _ = self._factor
         if self.m:
             return np.ascontiguousarray(np.diagonal(self.marginals().x, axis1=1, axis2=2))
@@ -200,7 +224,7 @@ class NormalEquations:
         """``log det H`` (undamped), from the same elimination: the log-determinant term of a
         linear-Gaussian model's evidence."""
         if self._factor is None:
-            self._factorise(0.0)
+            self._factorise(0.0, step=False)
         return float(self._factor[3])
 
     def dense(self) -> tuple[Array, Array]:
@@ -223,8 +247,10 @@ class AlternatingNormalEquations:
     the normal equations at ``x`` in the same pass (the state's linearisation for ``linearize(x)``).
 
     :meth:`fill` clears and returns the set that :meth:`linearize` did not hand out last, so the
-    optimiser's current linearisation survives the costing of rejected candidates (step halving, a
-    Levenberg-Marquardt damping increase), and no fresh memory is touched per iteration.
+    optimiser's current linearisation survives the costing of rejected candidates (a Levenberg-Marquardt
+    damping increase), and no fresh memory is touched per iteration; once the handed-out set has been
+    factorised without damping (a Gauss-Newton step: step halving needs only the step) it is filled
+    again itself, so a Gauss-Newton solve allocates the second set only if a candidate is rejected.
     """
 
     def __init__(self, n: int, d: int) -> None:
@@ -234,17 +260,29 @@ class AlternatingNormalEquations:
         self._last: tuple | None = None  # (state, normal equations, cost) of the state costed last
 
     def fill(self, clear: bool = True) -> NormalEquations:
-        """Normal equations to accumulate into (not the ones handed out last): cleared, or with ``clear`` False
-        left as they are for a kernel that overwrites every entry (their factorisation is dropped either way)."""
-        i = 1 if self._live is not None and self._live is self._ne[0] else 0
-        ne = self._ne[i]
-        if ne is None:
-            ne = self._ne[i] = NormalEquations(self.n, self.d)
-        elif clear:
+        """Normal equations to accumulate into: cleared, or with ``clear`` False left as they are for a kernel
+        that overwrites every entry (their factorisation is dropped either way).
+
+        Those not handed out last, or the ones handed out last once they have been factorised without
+        damping (a Gauss-Newton step taken from them: step halving needs only the step), so a Gauss-Newton
+        solve touches one set of arrays and the second is allocated only when a candidate is rejected.
+        """
+        live = self._live
+        if live is not None and live._factor is not None and self._last is not None and self._last[1] is live:
+            ne = live
+            self._live = None
+        else:
+            i = 1 if live is not None and live is self._ne[0] else 0
+            ne = self._ne[i]
+            if ne is None:
+                ne = self._ne[i] = NormalEquations(self.n, self.d)
+                return ne
+        if clear:
             ne.clear()
         else:
             ne.quadratic_cost = 0.0
             ne._factor = None
+            ne._spent = False
         return ne
 
     def filled(self, x: object, ne: NormalEquations, cost: float) -> None:
@@ -253,7 +291,8 @@ class AlternatingNormalEquations:
 
     def linearize(self, x: object, cost: Callable[[object], float]) -> tuple[NormalEquations, float]:
         """The normal equations and cost at ``x``: those of the last :meth:`filled` if ``x`` is that state,
-        else from ``cost(x)`` (which fills them); they are handed out (kept until the next but one fill)."""
+        else from ``cost(x)`` (which fills them); they are handed out (kept until the next but one fill, or the
+        next one once factorised without damping: :meth:`fill`)."""
         if self._last is None or self._last[0] is not x:
             cost(x)
         assert self._last is not None
