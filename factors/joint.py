@@ -1,9 +1,18 @@
 """Joint factors between the two sensors' Rot3 states: the hinge axis and the joint-centre acceleration.
 
-Both are one residual, the agreement of two vectors seen from the two sensors in the common
-earth frame (:func:`agreement_rows`):
+Both are one residual, the agreement of two vectors seen from the two sensors, ``R1 u = R2 v`` in
+the common earth frame, expressed in sensor 1's frame (:func:`agreement_rows`):
 
-    r = (R1 u - R2 v) / sigma          dr/dR1 = -R1 [u]x / sigma,  dr/dR2 = R2 [v]x / sigma
+    r = (u - R1^T R2 v) / sigma        dr/dR1 = -[w]x / sigma,  dr/dR2 = R1^T R2 [v]x / sigma
+
+with ``w = R1^T R2 v``. Its norm is that of ``R1 u - R2 v``, so the cost and the robust weights are
+those of the earth-frame difference; but it depends on the relative rotation alone, so a common
+rotation of both sensors about the vertical (the unobservable common heading) leaves the residual
+vector unchanged. In the earth frame it would turn the residual vector with it, and Gauss-Newton
+(which sees ``|r + J d|^2``, not ``|r|^2``) would give that nearly free direction a curvature of
+``sum |e_z x r_i|^2 / sigma_i^2``: with a stiff hinge and the joint-centre residual of fast motion
+that spurious curvature dominated the true one of the common-heading/bias mode, and the steps fell
+short by a constant factor (rig data_1D_04: 20 iterations at a rate of 0.95, against 4 in this form).
 
 - hinge: ``u = j1``, ``v = j2`` the joint axis in each sensor frame (unit): a hinge keeps the
   axis common to both segments. ``sigma`` (unitless, about rad) is the joint's non-hinge motion
@@ -41,24 +50,36 @@ Array = NDArray[np.float64]
 
 @numba.njit(cache=True, inline="always")
 def agreement_row(R1, u, R2, v, inv_sigma, r, J1, J2):  # pragma: no cover - compiled
-    """One agreement factor: ``r = (R1 u - R2 v) * inv_sigma`` (3,) and ``dr/dR1``, ``dr/dR2`` (3, 3).
+    """One agreement factor: ``r = (u - R1^T R2 v) * inv_sigma`` (3,) and ``dr/dR1``, ``dr/dR2`` (3, 3).
 
     ``R1``, ``R2`` (3, 3); ``u``, ``v`` (3,); ``inv_sigma`` float; written into ``r``, ``J1``, ``J2``.
+    The residual is ``R1^T (R1 u - R2 v)``: the disagreement in sensor 1's frame, a function of the
+    relative rotation alone (see the module docstring).
     """
     s = inv_sigma
-    u0, u1, u2 = u[0], u[1], u[2]
     v0, v1, v2 = v[0], v[1], v[2]
+    # M = R1^T R2; w = M v; J2 = M [v]x s; J1 = -[w]x s
+    w0 = w1 = w2 = 0.0
     for a in range(3):
-        A0, A1, A2 = R1[a, 0], R1[a, 1], R1[a, 2]
-        B0, B1, B2 = R2[a, 0], R2[a, 1], R2[a, 2]
-        r[a] = (A0 * u0 + A1 * u1 + A2 * u2 - B0 * v0 - B1 * v1 - B2 * v2) * s
-        # rows of R [u]x: (A1 u2 - A2 u1, A2 u0 - A0 u2, A0 u1 - A1 u0)
-        J1[a, 0] = -(A1 * u2 - A2 * u1) * s
-        J1[a, 1] = -(A2 * u0 - A0 * u2) * s
-        J1[a, 2] = -(A0 * u1 - A1 * u0) * s
-        J2[a, 0] = (B1 * v2 - B2 * v1) * s
-        J2[a, 1] = (B2 * v0 - B0 * v2) * s
-        J2[a, 2] = (B0 * v1 - B1 * v0) * s
+        M0 = R1[0, a] * R2[0, 0] + R1[1, a] * R2[1, 0] + R1[2, a] * R2[2, 0]
+        M1 = R1[0, a] * R2[0, 1] + R1[1, a] * R2[1, 1] + R1[2, a] * R2[2, 1]
+        M2 = R1[0, a] * R2[0, 2] + R1[1, a] * R2[1, 2] + R1[2, a] * R2[2, 2]
+        wa = M0 * v0 + M1 * v1 + M2 * v2
+        r[a] = (u[a] - wa) * s
+        # rows of M [v]x: (M1 v2 - M2 v1, M2 v0 - M0 v2, M0 v1 - M1 v0)
+        J2[a, 0] = (M1 * v2 - M2 * v1) * s
+        J2[a, 1] = (M2 * v0 - M0 * v2) * s
+        J2[a, 2] = (M0 * v1 - M1 * v0) * s
+        if a == 0:
+            w0 = wa
+        elif a == 1:
+            w1 = wa
+        else:
+            w2 = wa
+    # -[w]x
+    J1[0, 0], J1[0, 1], J1[0, 2] = 0.0, w2 * s, -w1 * s
+    J1[1, 0], J1[1, 1], J1[1, 2] = -w2 * s, 0.0, w0 * s
+    J1[2, 0], J1[2, 1], J1[2, 2] = w1 * s, -w0 * s, 0.0
 
 
 @numba.njit(cache=True)
