@@ -17,13 +17,14 @@ Variables of the joint graph: ``x_k = [dR1_k, dR2_k]`` (6) per keyframe, ``p = [
 per-sample factor acts on the orientation ``R_i = R_k D_i(b)`` of sample ``i`` (keyframe ``k``,
 gyroscope integrated since it, :func:`factors.imu.preintegrate`), so its Jacobian has the columns
 ``[dR1_k, dR2_k, db1, db2]`` (columns 0-11) by the chain rule of
-:func:`factors.imu.attach_row`. Its ``J^T J`` is summed in a local 12 x 12 block (upper triangle, the
-factor's columns only) while the keyframe stays the same and flushed into ``H`` when it changes.
+:func:`factors.imu.attach_row`. Its ``J^T J`` is summed in a local block over the columns the factor
+touches (upper triangle; 6 x 6 for a gravity factor, 12 x 12 for an agreement factor) while the keyframe
+stays the same and flushed into ``H`` when it changes (:func:`flush`, which maps the compact columns).
 
 A new per-sample factor type is a kernel of a dozen lines: loop over the samples, form ``R_i`` with
 :func:`factors.so3.mm_to`, call its row function, attach with :func:`factors.imu.attach_row` into the
-columns it touches, :func:`row_loss`, :func:`add_rows`, and :func:`enter_keyframe` (which flushes the
-local block at each keyframe change).
+compact columns of its local block, :func:`row_loss`, :func:`add_rows`, and :func:`flush` of the local
+block at each keyframe change.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ from factors.robust import loss_weight, robust_loss, robust_weight
 from .graph import NormalEquations
 
 __all__ = ["Point", "FactorBatch", "GyroBatch", "GravityBatch", "AgreementBatch", "RowsBatch", "add_rows", "flush",
-           "row_loss", "enter_keyframe", "gyro_kernel", "gravity_kernel", "agreement_kernel", "retract_rotations"]
+           "row_loss", "gyro_kernel", "gravity_kernel", "agreement_kernel", "retract_rotations"]
 
 Array = NDArray[np.float64]
 
@@ -54,32 +55,34 @@ NCOL = 12
 
 
 @numba.njit(cache=True, inline="always")
-def add_rows(L, lg, A, r, w, cols):  # pragma: no cover - compiled
-    """``L += w A^T A`` (upper triangle) and ``lg += w A^T r`` over the columns ``cols`` (ascending) of ``A``
-    (nr, 12)."""
-    nc = cols.shape[0]
+def add_rows(L, lg, A, r, w):  # pragma: no cover - compiled
+    """``L += w A^T A`` (upper triangle) and ``lg += w A^T r`` for the rows ``A`` (nr, nc) of one factor, in the
+    local block's compact columns (``L`` (nc, nc), ``lg`` (nc,); :func:`flush` maps them to the variables)."""
+    nc = A.shape[1]
     for q in range(A.shape[0]):
         wr = w * r[q]
-        for ia in range(nc):
-            ca = cols[ia]
-            wa = w * A[q, ca]
-            lg[ca] += A[q, ca] * wr
-            for ib in range(ia, nc):
-                cb = cols[ib]
-                L[ca, cb] += wa * A[q, cb]
+        for a in range(nc):
+            wa = w * A[q, a]
+            lg[a] += A[q, a] * wr
+            for b in range(a, nc):
+                L[a, b] += wa * A[q, b]
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def flush(L, lg, cols, k, Hd, Hb, Hpp, gx, gp):  # pragma: no cover - compiled
-    """Add the local block (upper triangle of ``L`` (12, 12), ``lg`` (12,), nonzero in the columns ``cols`` only)
-    of keyframe ``k`` into ``H``, ``g``; zero it."""
+    """Add the local block of keyframe ``k`` (upper triangle of ``L`` (nc, nc), ``lg`` (nc,); compact column ``c``
+    is column ``cols[c]`` (ascending) of ``[dR1_k, dR2_k, db1, db2]``) into ``H``, ``g``; zero it.
+
+    Called from the kernels' loops as written out there (``if k != kcur: ... flush(...)``), not through
+    an inlined helper: numba's inlining binds every array argument anew at each row (reference counts
+    of nine arrays per row), which cost 80 ns per gravity row, half of its time (measured).
+    """
     nc = cols.shape[0]
     for ia in range(nc):
         a = cols[ia]
         for ib in range(ia, nc):
             b = cols[ib]
-            v = L[a, b]
-            L[a, b] = 0.0
+            v = L[ia, ib]
             if b < 6:
                 Hd[k, a, b] += v
                 if a != b:
@@ -91,25 +94,17 @@ def flush(L, lg, cols, k, Hd, Hb, Hpp, gx, gp):  # pragma: no cover - compiled
                 if a != b:
                     Hpp[b - 6, a - 6] += v
         if a < 6:
-            gx[k, a] += lg[a]
+            gx[k, a] += lg[ia]
         else:
-            gp[a - 6] += lg[a]
-        lg[a] = 0.0
+            gp[a - 6] += lg[ia]
+    L[:, :] = 0.0
+    lg[:] = 0.0
 
 
 @numba.njit(cache=True, inline="always")
 def row_loss(r, code, kk):  # pragma: no cover - compiled
     """``(rho, w)`` of the robust loss ``code`` (threshold ``kk``) at the norm of the whitened residual ``r`` (3,)."""
     return loss_weight(math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]), code, kk)
-
-
-@numba.njit(cache=True, inline="always")
-def enter_keyframe(k, kcur, L, lg, cols, Hd, Hb, Hpp, gx, gp):  # pragma: no cover - compiled
-    """Flush the local block of keyframe ``kcur`` (if any, :func:`flush`) when the next row is at ``k != kcur``;
-    returns ``k`` (``k = -1`` flushes at the end)."""
-    if k != kcur and kcur >= 0:
-        flush(L, lg, cols, kcur, Hd, Hb, Hpp, gx, gp)
-    return k
 
 
 @numba.njit(cache=True, inline="always")
@@ -169,9 +164,8 @@ def gravity_kernel(R, s, dR, Jb, kf, f, inv_sigma, code, kk, Hd, Hb, Hpp, gx, gp
     Ri = np.empty((3, 3))
     r = np.empty(3)
     JR = np.empty((3, 3))
-    A, L, lg = np.zeros((3, NCOL)), np.zeros((NCOL, NCOL)), np.zeros(NCOL)
-    cols = np.array([3 * s, 3 * s + 1, 3 * s + 2, 6 + 3 * s, 7 + 3 * s, 8 + 3 * s])
-    o, op = 3 * s, 6 + 3 * s
+    A, L, lg = np.zeros((3, 6)), np.zeros((6, 6)), np.zeros(6)
+    cols = np.array([3 * s, 3 * s + 1, 3 * s + 2, 6 + 3 * s, 7 + 3 * s, 8 + 3 * s])  # [dR_k, db] of sensor s
     cost, kcur = 0.0, -1
     for i in range(n):
         if inv_sigma[i] == 0.0:
@@ -183,10 +177,14 @@ def gravity_kernel(R, s, dR, Jb, kf, f, inv_sigma, code, kk, Hd, Hb, Hpp, gx, gp
         cost += rho
         if not want:
             continue
-        kcur = enter_keyframe(k, kcur, L, lg, cols, Hd, Hb, Hpp, gx, gp)
-        attach_row(JR, dR[i], Jb[i], A[:, o:o + 3], A[:, op:op + 3])
-        add_rows(L, lg, A, r, w, cols)
-    enter_keyframe(-1, kcur, L, lg, cols, Hd, Hb, Hpp, gx, gp)
+        if k != kcur:  # a new keyframe: flush the last one's local block (written out, see flush)
+            if kcur >= 0:
+                flush(L, lg, cols, kcur, Hd, Hb, Hpp, gx, gp)
+            kcur = k
+        attach_row(JR, dR[i], Jb[i], A[:, 0:3], A[:, 3:6])
+        add_rows(L, lg, A, r, w)
+    if kcur >= 0:
+        flush(L, lg, cols, kcur, Hd, Hb, Hpp, gx, gp)
     return cost
 
 
@@ -218,11 +216,15 @@ def agreement_kernel(R, dR1, Jb1, dR2, Jb2, kf, u, v, inv_sigma, code, kk, Hd, H
         cost += rho
         if not want:
             continue
-        kcur = enter_keyframe(k, kcur, L, lg, cols, Hd, Hb, Hpp, gx, gp)
+        if k != kcur:  # a new keyframe: flush the last one's local block (written out, see flush)
+            if kcur >= 0:
+                flush(L, lg, cols, kcur, Hd, Hb, Hpp, gx, gp)
+            kcur = k
         attach_row(J1, dR1[i], Jb1[i], A[:, 0:3], A[:, 6:9])
         attach_row(J2, dR2[i], Jb2[i], A[:, 3:6], A[:, 9:12])
-        add_rows(L, lg, A, r, w, cols)
-    enter_keyframe(-1, kcur, L, lg, cols, Hd, Hb, Hpp, gx, gp)
+        add_rows(L, lg, A, r, w)
+    if kcur >= 0:
+        flush(L, lg, cols, kcur, Hd, Hb, Hpp, gx, gp)
     return cost
 
 
