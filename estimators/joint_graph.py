@@ -76,10 +76,12 @@ Array = NDArray[np.float64]
 SOLVERS = ("fast", "gtsam")
 _CENTRE = ("auto", "on", "estimate", "off")
 _AXES = ("identify", "given")
-#: Iterations before each re-estimation of the densities (rig figures identical to 5 or to a converged solve)
-_ROUND_ITERATIONS = 3
-#: Iterations over which the ``cost_rtol`` rule averages the cost decrease
-_COST_WINDOW = 3
+#: Iterations before each re-estimation of the densities: Gauss-Newton converges quadratically here (the
+#: agreement residuals in sensor 1's frame, :func:`factors.joint.agreement_row`), the second iteration of a
+#: round decreases the cost by 1e-4 to 5e-4 (relative) and rig RMSEs are within 1e-4 deg of 3 iterations
+_ROUND_ITERATIONS = 2
+#: Iterations over which the ``cost_rtol`` rule averages the cost decrease: one, as the convergence is quadratic
+_COST_WINDOW = 1
 #: Initial Levenberg-Marquardt damping (relative to diag H). Small: the chain's low-frequency modes (many
 #: keyframes turning together) have a curvature far below each keyframe's diagonal, so a damping of 1e-8
 #: already shortened their steps and the decrease grew for 5 iterations at an hour of data (12 iterations,
@@ -156,12 +158,13 @@ class JointGraphParams:
     tol : float, rad
         Convergence: largest step component below ``tol``. Default 1e-8 (6e-7 deg).
     cost_rtol : float
-        Convergence also when the cost decreases by less than ``cost_rtol`` (relative) per
-        iteration over the last 3 iterations (:func:`estimators.graph.optimize`). Default 1e-6:
-        Gauss-Newton converges linearly on this large-residual problem (motion accelerations, joint
-        play), and past that point no sample's angle moves by more than 1.2e-4 deg (simulation:
-        horizontal-axis, knee and finger scenarios) and no rig RMSE by more than 6e-5 deg (against
-        1e-7, and a converged solve 150 iterations on).
+        Convergence also when the last iteration decreased the cost by less than ``cost_rtol``
+        (relative), or the next step's predicted decrease is below it (that step not taken;
+        :func:`estimators.graph.optimize`, ``cost_rtol``, ``model_rtol``). Default 1e-6: Gauss-Newton
+        converges fast here (the next iteration's decrease is 1e-8 to 1e-9), and past that point
+        no sample's angle moves by more than 1.0e-3 deg (simulation: horizontal-axis, knee and
+        finger scenarios, with and without joint play) and no rig RMSE by more than 3e-4 deg
+        (against a solve to a relative decrease of 1e-12, 6-14 iterations).
     solver : {"fast", "gtsam"}
         The compiled block solver (default) or gtsam's LM on the same graph (slow; cross-check).
     orientation : str
@@ -666,7 +669,7 @@ class JointGraphSmoother:
             x = x0
             for _ in range(p.density_rounds):  # a few iterations suffice to re-estimate the densities
                 x, _ = optimize(prob, x, max_iter=min(_ROUND_ITERATIONS, p.max_iter), tol=p.tol, method="lm",
-                                initial_damping=_INITIAL_DAMPING)
+                                initial_damping=_INITIAL_DAMPING, model_rtol=p.cost_rtol)
                 self._reestimate(prob, x, chosen)
             x, ne, sinfo = self._solve(prob, x)
         return self._estimate(rec, oriented, prob, x, ne, chosen, sinfo, t0, t_init)
@@ -675,7 +678,7 @@ class JointGraphSmoother:
         """:func:`estimators.graph.optimize` to convergence (``tol`` or the ``cost_rtol`` rule)."""
         p = self.params
         x, oi = optimize(prob, x, max_iter=p.max_iter, tol=p.tol, method="lm", initial_damping=_INITIAL_DAMPING,
-                         cost_rtol=p.cost_rtol, cost_window=_COST_WINDOW)
+                         cost_rtol=p.cost_rtol, cost_window=_COST_WINDOW, model_rtol=p.cost_rtol)
         return x, oi.normal_equations, {"iterations": oi.iterations, "converged": oi.converged, "reason": oi.reason,
                                         "cost": oi.cost, "cost_history": oi.cost_history}
 

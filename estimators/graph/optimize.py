@@ -34,8 +34,9 @@ class OptimizeInfo:
     """How an optimisation ended.
 
     ``converged`` is True only when the last accepted step was below ``tol`` (max abs entry), the
-    cost stopped decreasing (relative change below 1e-12 at an accepted step) or, with ``cost_rtol``,
-    decreased by less than ``cost_rtol`` per iteration over the last ``cost_window`` iterations;
+    cost stopped decreasing (relative change below 1e-12 at an accepted step), with ``cost_rtol``,
+    decreased by less than ``cost_rtol`` per iteration over the last ``cost_window`` iterations, or,
+    with ``model_rtol``, the next step's predicted decrease was below ``model_rtol`` (not taken);
     ``reason`` says which, or why it stopped otherwise (iteration limit, no decrease found, singular
     system).
     """
@@ -70,7 +71,8 @@ def _step_norm(dx: np.ndarray, dp: np.ndarray) -> float:
 
 
 def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: float = 1e-9, method: str = "lm",
-             initial_damping: float = 1e-4, cost_rtol: float = 0.0, cost_window: int = 5) -> tuple[Any, OptimizeInfo]:
+             initial_damping: float = 1e-4, cost_rtol: float = 0.0, cost_window: int = 5,
+             model_rtol: float = 0.0) -> tuple[Any, OptimizeInfo]:
     """Minimise ``problem``'s cost from ``state``.
 
     ``"gn"``: Gauss-Newton with step halving (up to 30 halvings). ``"lm"``: Levenberg-Marquardt with
@@ -83,7 +85,12 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
     average over the last ``cost_window`` iterations: the rule for problems on which Gauss-Newton
     converges only linearly (large residuals, robust losses), where the step shrinks by a constant
     factor per iteration and reaches ``tol`` only after many iterations that no longer change the
-    solution. Checked from iteration ``cost_window`` on, at every iteration.
+    solution. Checked from iteration ``cost_window`` on, at every iteration. With ``model_rtol > 0``
+    (``"lm"``), it also stops before trying a step whose predicted decrease ``-model_change`` is below
+    ``model_rtol`` times the cost: where Gauss-Newton converges quadratically the model's decrease is
+    the actual one to first order, so that step would move the cost (and the solution) by less than
+    that; it saves the evaluation (usually a linearisation) of the last candidate. The state returned
+    is then the one whose linearisation was last computed.
 
     Returns the final state and an :class:`OptimizeInfo`.
     """
@@ -93,6 +100,8 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
         raise ValueError(f"optimize: expected max_iter an integer >= 1, got {max_iter!r}")
     if not cost_rtol >= 0.0:
         raise ValueError(f"optimize: expected cost_rtol >= 0, got {cost_rtol!r}")
+    if not model_rtol >= 0.0:
+        raise ValueError(f"optimize: expected model_rtol >= 0, got {model_rtol!r}")
     if not (isinstance(cost_window, int) and cost_window >= 1):
         raise ValueError(f"optimize: expected cost_window an integer >= 1, got {cost_window!r}")
     ne, cost = problem.linearize(state)
@@ -121,19 +130,24 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
                 break
             step = frac * _step_norm(dx, dp)  # frac a power of 2: exactly max |frac dx|
         else:
-            accepted = False
+            accepted, small, first = False, False, True
             while not accepted:
                 try:
                     dx, dp = ne.solve(lam)
                 except np.linalg.LinAlgError:
                     lam *= nu
                     nu *= 2.0
+                    first = False
                     if lam > 1e16:
                         break
                     continue
+                predicted = -ne.model_change(dx, dp)
+                if first and model_rtol > 0.0 and 0.0 <= predicted < model_rtol * abs(cost):
+                    small = True  # the first (least damped) step of this iteration: its decrease is negligible
+                    break
+                first = False
                 cand = problem.retract(state, dx, dp)
                 c_new = problem.cost(cand)
-                predicted = -ne.model_change(dx, dp)
                 rho = (cost - c_new) / predicted if predicted > 0 else -1.0
                 if c_new <= cost:
                     accepted = True
@@ -145,6 +159,10 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
                     nu *= 2.0
                     if lam > 1e16:
                         break
+            if small:
+                it -= 1  # the step is not taken
+                reason, converged = f"predicted decrease below {model_rtol:g}", True
+                break
             if not accepted:
                 reason = "no decrease for any damping"
                 break
