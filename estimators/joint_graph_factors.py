@@ -133,10 +133,12 @@ def gyro_kernel(R, s, D, J, inv_sigma, Hd, Ho, Hb, Hpp, gx, gp, want):  # pragma
     Ja = np.empty((3, 3))
     Jb = np.empty((3, 3))
     Jp = np.empty((3, 3))
+    T = np.empty((3, 3))
+    E = np.empty((3, 3))
     o = 3 * s
     cost = 0.0
     for k in range(nk):
-        gyro_row(R[k, s], R[k + 1, s], D[k], J[k], inv_sigma[k], r, Ja, Jb, Jp)
+        gyro_row(R[k, s], R[k + 1, s], D[k], J[k], inv_sigma[k], r, Ja, Jb, Jp, T, E)
         cost += 0.5 * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
         if not want:
             continue
@@ -232,9 +234,11 @@ def agreement_kernel(R, dR1, Jb1, dR2, Jb2, kf, u, v, inv_sigma, code, kk, Hd, H
 def retract_rotations(R, dx):  # pragma: no cover - compiled
     """``R[k, i] Exp(dx[k, 3 i:3 i + 3])`` for ``R`` (K, 2, 3, 3), ``dx`` (K, 6): a new array."""
     out = np.empty_like(R)
+    E = np.empty((3, 3))
     for k in range(R.shape[0]):
         for i in range(2):
-            so3.mm_to(R[k, i], so3.exp(dx[k, 3 * i:3 * i + 3]), out[k, i])
+            so3.exp_to(dx[k, 3 * i:3 * i + 3], E)
+            so3.mm_to(R[k, i], E, out[k, i])
     return out
 
 

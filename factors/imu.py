@@ -138,14 +138,13 @@ def preintegrate(gyr, dt, bias, stride, gyro_var, gap_var):  # pragma: no cover 
 
 
 @numba.njit(cache=True, inline="always")
-def gyro_row(Ra, Rb, D, J, inv_sigma, r, Ja, Jb, Jp):  # pragma: no cover - compiled
+def gyro_row(Ra, Rb, D, J, inv_sigma, r, Ja, Jb, Jp, T, E):  # pragma: no cover - compiled
     """One gyroscope factor: ``r = Log(D^T Ra^T Rb) * inv_sigma`` (3,) and ``dr/dRa``, ``dr/dRb``, ``dr/db`` (3, 3).
 
     ``Ra``, ``Rb`` (3, 3) keyframe orientations, ``D``, ``J`` (3, 3) the preintegrated rotation and its
     bias Jacobian, ``inv_sigma`` float; written into ``r``, ``Ja``, ``Jb``, ``Jp`` (right perturbations).
+    ``T``, ``E`` (3, 3): work arrays (overwritten; no allocation per row).
     """
-    T = np.empty((3, 3))
-    E = np.empty((3, 3))
     so3.mtm_to(Ra, Rb, T)  # Ra^T Rb
     so3.mtm_to(D, T, E)  # E = D^T Ra^T Rb
     so3.log_to(E, r)
@@ -174,8 +173,10 @@ def gyro_rows(Ra, Rb, D, J, inv_sigma):  # pragma: no cover - compiled
     Ja = np.empty((n, 3, 3))
     Jbb = np.empty((n, 3, 3))
     Jp = np.empty((n, 3, 3))
+    T = np.empty((3, 3))
+    E = np.empty((3, 3))
     for i in range(n):
-        gyro_row(Ra[i], Rb[i], D[i], J[i], inv_sigma[i], r[i], Ja[i], Jbb[i], Jp[i])
+        gyro_row(Ra[i], Rb[i], D[i], J[i], inv_sigma[i], r[i], Ja[i], Jbb[i], Jp[i], T, E)
     return r, Ja, Jbb, Jp
 
 

@@ -119,6 +119,14 @@ def joint_centre_vectors(gyr: ArrayLike, acc: ArrayLike, lever: ArrayLike, t: Ar
 DENSITY_FLOOR = 1e-4
 
 
+@functools.lru_cache(maxsize=None)
+def _chi2_median(dof: int) -> float:
+    """The median of chi^2(``dof``)."""
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(0.5, dof))
+
+
 def residual_density(res: ArrayLike, dt: float, dof: int = 2) -> tuple[float, float, float]:
     """White-noise density equivalent to a correlated residual: ``(density, std, tau)``.
 
@@ -131,8 +139,7 @@ def residual_density(res: ArrayLike, dt: float, dof: int = 2) -> tuple[float, fl
     ``density / sqrt(dt)``, independent of the sampling rate. The density is at least
     :data:`DENSITY_FLOOR`.
     """
-    from scipy.fft import next_fast_len
-    from scipy.stats import chi2
+    from scipy import fft
 
     a = np.asarray(res, dtype=float)
     a = a[np.isfinite(a).all(axis=1)]
@@ -140,15 +147,16 @@ def residual_density(res: ArrayLike, dt: float, dof: int = 2) -> tuple[float, fl
         raise InputError(f"residual_density: expected at least 10 finite residual rows (samples with both sensors "
                          f"present), got {a.shape[0]}: the recording is too short to estimate the joint's density")
     e2 = np.sum(a * a, axis=1)
-    s = math.sqrt(float(np.median(e2)) / float(chi2.ppf(0.5, dof)))
-    x = a - np.median(a, axis=0)
+    s = math.sqrt(float(np.median(e2)) / _chi2_median(dof))
+    x = (a - np.median(a, axis=0)).T  # (3, n): each component contiguous for the transforms
     if not np.any(x):  # a constant (e.g. exactly zero) residual: no correlation time to measure
         return DENSITY_FLOOR, s, dt
-    n = x.shape[0]
-    # zero-padded to at least 2n - 1 (no circular wrap of the lags < n), a length with small prime factors
-    m = next_fast_len(2 * n, real=True)
-    f = np.fft.rfft(x, n=m, axis=0)
-    ac = np.fft.irfft(f * np.conj(f), n=m, axis=0)[:n].sum(axis=1)
+    n = x.shape[1]
+    # zero-padded to at least 2n - 1 (no circular wrap of the lags < n), a length with small prime factors; the sum
+    # of the components' autocorrelations as one inverse transform of their summed power spectra
+    m = fft.next_fast_len(2 * n, real=True)
+    f = fft.rfft(x, n=m, axis=1)
+    ac = fft.irfft((f.real * f.real + f.imag * f.imag).sum(axis=0), n=m)[:n]
     ac = ac / ac[0]
     neg = np.flatnonzero(ac <= 0.0)
     stop = int(neg[0]) if neg.size else n

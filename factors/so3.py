@@ -19,7 +19,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["skew", "exp", "log", "log_to", "jr", "jr_inv", "jr_inv_to", "exp_jr", "exp_rows", "mm", "mm_to", "mtm",
+__all__ = ["skew", "exp", "exp_to", "log", "log_to", "jr", "jr_inv", "jr_inv_to", "exp_jr", "exp_rows", "mm", "mm_to", "mtm",
            "mtm_to", "mmt"]
 
 Array = NDArray[np.float64]
@@ -77,17 +77,30 @@ def skew(v):  # pragma: no cover - compiled
     return s
 
 
-@numba.njit(cache=True)
-def exp(p):  # pragma: no cover - compiled
-    """Rotation matrix (3, 3) of the rotation vector ``p`` (3,) rad (Rodrigues, series below 1e-8)."""
-    th2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
+@numba.njit(cache=True, inline="always")
+def exp_to(p, out):  # pragma: no cover - compiled
+    """Rotation matrix of the rotation vector ``p`` (3,) rad written into ``out`` (3, 3), no allocation:
+    ``I + a K + b K^2`` with ``K = [p]x``, ``K^2 = p p^T - th^2 I`` (Rodrigues, series below 1e-8)."""
+    p0, p1, p2 = p[0], p[1], p[2]
+    th2 = p0 * p0 + p1 * p1 + p2 * p2
     th = math.sqrt(th2)
-    K = skew(p)
     if th < 1e-8:
         a, b = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
     else:
         a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
-    return np.eye(3) + a * K + b * mm(K, K)
+    c = 1.0 - b * th2
+    out[0, 0], out[1, 1], out[2, 2] = c + b * p0 * p0, c + b * p1 * p1, c + b * p2 * p2
+    out[0, 1], out[1, 0] = b * p0 * p1 - a * p2, b * p0 * p1 + a * p2
+    out[0, 2], out[2, 0] = b * p0 * p2 + a * p1, b * p0 * p2 - a * p1
+    out[1, 2], out[2, 1] = b * p1 * p2 - a * p0, b * p1 * p2 + a * p0
+
+
+@numba.njit(cache=True)
+def exp(p):  # pragma: no cover - compiled
+    """Rotation matrix (3, 3) of the rotation vector ``p`` (3,) rad (:func:`exp_to`)."""
+    out = np.empty((3, 3))
+    exp_to(p, out)
+    return out
 
 
 @numba.njit(cache=True)

@@ -28,6 +28,9 @@ class GraphProblem(Protocol):
     def retract(self, state: Any, dx: np.ndarray, dp: np.ndarray) -> Any:
         """A new state moved by the tangent step; ``state`` itself unchanged."""
 
+    # optional: ``cost_only(state) -> float``, the cost alone, for a problem whose ``cost`` also linearises
+    # (to reuse it when the step is accepted); :func:`optimize` with ``linearize_last=False`` uses it
+
 
 @dataclass
 class OptimizeInfo:
@@ -72,7 +75,7 @@ def _step_norm(dx: np.ndarray, dp: np.ndarray) -> float:
 
 def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: float = 1e-9, method: str = "lm",
              initial_damping: float = 1e-4, cost_rtol: float = 0.0, cost_window: int = 5,
-             model_rtol: float = 0.0) -> tuple[Any, OptimizeInfo]:
+             model_rtol: float = 0.0, linearize_last: bool = True) -> tuple[Any, OptimizeInfo]:
     """Minimise ``problem``'s cost from ``state``.
 
     ``"gn"``: Gauss-Newton with step halving (up to 30 halvings). ``"lm"``: Levenberg-Marquardt with
@@ -107,6 +110,7 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
     ne, cost = problem.linearize(state)
     history = [float(cost)]
     lam, nu = float(initial_damping), 2.0
+    cost_only = getattr(problem, "cost_only", problem.cost)
     it, step = 0, math.inf
     reason, converged = "iteration limit", False
     while it < max_iter:
@@ -147,7 +151,7 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
                     break
                 first = False
                 cand = problem.retract(state, dx, dp)
-                c_new = problem.cost(cand)
+                c_new = cost_only(cand) if it == max_iter and not linearize_last else problem.cost(cand)
                 rho = (cost - c_new) / predicted if predicted > 0 else -1.0
                 if c_new <= cost:
                     accepted = True
@@ -170,6 +174,9 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
         rel = (cost - c_new) / max(abs(cost), 1e-300)
         state, cost = cand, c_new
         history.append(float(cost))
+        if it == max_iter and not linearize_last:
+            ne = None
+            break
         ne, cost = problem.linearize(state)  # also the final state's linearisation, for marginals
         if step < tol:
             reason, converged = "step below tol", True
