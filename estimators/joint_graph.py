@@ -311,6 +311,7 @@ class JointGraphProblem:
         #: with any, the heading gauge comes from them and the heading and bias priors are left out
         self.extra: list[Any] = []
         self._cache: tuple[GraphState, NormalEquations, float] | None = None
+        self._pre: tuple[bytes, list[tuple[Array, ...]]] | None = None
 
     @property
     def inv_hinge(self) -> Array:
@@ -337,8 +338,15 @@ class JointGraphProblem:
     # --- evaluation: one list of factor batches for both cost and linearisation ---------------------------------
 
     def preintegrate(self, b: Array) -> list[tuple[Array, ...]]:
-        return [FI.preintegrate(self.gyr[i], self.dt, b[3 * i:3 * i + 3], self.s, self.gvar, self.gapvar)
-                for i in range(2)]
+        """Both sensors' :func:`factors.imu.preintegrate` at the biases ``b`` (6,); the last one is kept and
+        returned again for the same ``b`` (the density re-estimate and the Estimate follow an evaluation there)."""
+        key = np.asarray(b, dtype=float).tobytes()
+        if self._pre is not None and self._pre[0] == key:
+            return self._pre[1]
+        pre = [FI.preintegrate(self.gyr[i], self.dt, b[3 * i:3 * i + 3], self.s, self.gvar, self.gapvar)
+               for i in range(2)]
+        self._pre = (key, pre)
+        return pre
 
     def sample_rotations(self, state: GraphState, pre: list[tuple[Array, ...]]) -> list[Array]:
         """Per-sample orientations (N, 3, 3) of both sensors."""
