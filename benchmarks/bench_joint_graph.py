@@ -5,7 +5,10 @@ Run: ``python benchmarks/bench_joint_graph.py [--quick] [--shared PATH]``. Print
 - on the five rig trials (``data_1D_*``, raw signals, orientations from vqf6d included in the time):
   samples/s of ``JointGraphSmoother`` (defaults, joint-centre factor with the rig's lever arms) and
   of ``dfjimu.map_acc`` (covariances of its demo, run to convergence, as in ``eval.rig``), and
-  their ratio, both timed here in the same process;
+  their ratio, both timed here in the same process; also their CPU times (``time.process_time``, which
+  a loaded machine does not inflate as it does wall times; the one-core ratio with ``OMP_NUM_THREADS=1``),
+  the graph's set-up and solve times, and the CPU time of its axis identification
+  (``estimators.estimate_hinge_axes``) run alone, and the graph's CPU samples/s without it;
 - on synthetic raw recordings at 100 Hz (hinge motion, gyroscope bias and noise, accelerometer
   noise; orientations from vqf6d included): time at 10k, 100k and 360k samples (1 hour), the growth
   exponent of the time with N, and the peak resident memory of each run (child process; the time
@@ -73,6 +76,7 @@ def _memory_child(n: int) -> None:
 #: (the heading smoother calls nothing below) are listed disjointly
 STAGES = [
     ("vqf6d orientations (initial values)", [("imujoint/orientation.py", "orient")]),
+    ("axis identification (estimators.axes)", [("estimators/axes.py", "estimate_hinge_axes")]),
     ("heading smoother (initial heading)", [("estimators/heading_smoother.py", "run")]),
     ("densities (residual scale and correlation)", [("factors/joint.py", "residual_density")]),
     ("preintegration", [("factors/imu.py", "preintegrate")]),
@@ -98,8 +102,12 @@ def profile(n: int) -> None:
     pr.disable()
     total = time.perf_counter() - t0
     stats = pstats.Stats(pr).stats  # (file, line, name) -> (cc, nc, tt, ct, callers)
+    calls = {name: nc for (fname, _, name), (_, nc, _, _, _) in stats.items()
+             if fname.endswith("estimators/joint_graph.py") and name in ("evaluate", "cost_only")}
+    n_eval, n_cost = calls.get("evaluate", 0), calls.get("cost_only", 0)
     print(f"profile, N={n:,}: {total:.2f} s, {est.info['iterations']} iterations after the density rounds "
-          f"({est.info['reason']})")
+          f"({est.info['reason']}); {n_eval} graph evaluations, {n_eval - n_cost} with the normal equations, "
+          f"{n_cost} cost only")
     print("| stage | s | share |\n|---|---|---|")
     rest = total
     for label, funcs in STAGES:
@@ -112,23 +120,36 @@ def profile(n: int) -> None:
     print(f"| other (numpy glue, checks) | {rest:.2f} | {100 * rest / total:.0f} % |")
 
 
-def rig(shared: str | None) -> list[tuple[str, int, float, float]]:
-    """(trial, N, graph s, dfjimu s) for each rig trial."""
+def rig(shared: str | None) -> list[tuple[str, int, float, float, float, float, float]]:
+    """(trial, N, graph s, dfjimu s, graph CPU s, dfjimu CPU s, axis identification CPU s) for each rig trial.
+
+    Also printed: the graph's set-up time (``info["init_time"]``: initial orientations, axis identification,
+    heading smoother, densities) and the rest (solves, marginals); the axis identification alone, run again.
+    CPU times (``time.process_time``, all threads of the process) do not grow with the load as wall times do;
+    with ``OMP_NUM_THREADS=1`` both estimators run on one thread and their ratio is the one-core ratio.
+    """
+    from estimators.axes import estimate_hinge_axes
     from eval.rig import dfjimu_angle, trial_paths
     from imujoint.io import load
 
     rows = []
     for p in trial_paths(shared):
         rec = load(p)
-        t0 = time.perf_counter()
-        JointGraphSmoother().run(rec)
-        tg = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
+        est = JointGraphSmoother().run(rec)
+        tg, cg = time.perf_counter() - t0, time.process_time() - c0
+        t0, c0 = time.perf_counter(), time.process_time()
         dfjimu_angle(rec, "map")
-        td = time.perf_counter() - t0
-        rows.append((p.stem, rec.n, tg, td))
-        print(f"  {p.stem}: N={rec.n}, graph {rec.n / tg:,.0f} samples/s, dfjimu MAP-acc {rec.n / td:,.0f} "
-              f"samples/s, ratio {td / tg:.1f}x", flush=True)
+        td, cd = time.perf_counter() - t0, time.process_time() - c0
+        ti = est.info["init_time"]
+        c0 = time.process_time()
+        estimate_hinge_axes(rec, "gyro")  # the axis identification alone (part of the set-up), timed apart
+        ca = time.process_time() - c0
+        rows.append((p.stem, rec.n, tg, td, cg, cd, ca))
+        print(f"  {p.stem}: N={rec.n}, graph {rec.n / tg:,.0f} samples/s ({tg:.3f} s: set-up {ti:.3f} s, solves "
+              f"{tg - ti:.3f} s, {est.info['iterations']} final iterations), dfjimu MAP-acc {rec.n / td:,.0f} "
+              f"samples/s, ratio {td / tg:.1f}x; CPU: graph {cg:.3f} s (axis identification alone {ca:.3f} s), "
+              f"dfjimu {cd:.3f} s, ratio {cd / cg:.1f}x", flush=True)
     return rows
 
 
@@ -153,9 +174,11 @@ def main(argv: list[str] | None = None) -> int:
     rows = rig(args.shared)
     if rows:
         n = sum(r[1] for r in rows)
-        tg, td = sum(r[2] for r in rows), sum(r[3] for r in rows)
+        tg, td, cg, cd, ca = (sum(r[j] for r in rows) for j in range(2, 7))
         print(f"  all five: graph {n / tg:,.0f} samples/s, dfjimu MAP-acc {n / td:,.0f} samples/s, "
-              f"ratio {td / tg:.1f}x")
+              f"ratio {td / tg:.1f}x; CPU: graph {n / cg:,.0f} samples/s, dfjimu {n / cd:,.0f} samples/s, "
+              f"ratio {cd / cg:.1f}x; the graph without the axis identification {n / (cg - ca):,.0f} samples/s "
+              f"CPU, ratio {cd / (cg - ca):.1f}x")
     sizes = [10_000, 100_000] + ([] if args.quick else [360_000])
     print("synthetic raw recordings, 100 Hz (each in a child process: time, peak memory):")
     times = []

@@ -300,13 +300,17 @@ class JointGraphProblem:
         #: factor type is one more entry (any object with ``evaluate(point, ne) -> cost``)
         self.factors: list[JF.FactorBatch] = [JF.GyroBatch(0), JF.GyroBatch(1)]
         self.factors += [JF.GravityBatch(i, self.kf, acc[i], self.inv_acc[i], code, self.kk) for i in range(2)]
-        self._hinge = JF.AgreementBatch("hinge", self.kf, self.u, self.v, 1.0 / sigma_hinge, code, self.kk)
-        self.factors.append(self._hinge)
-        self._centre = None
+        names, us, vs, invs = ["hinge"], [self.u], [self.v], [1.0 / sigma_hinge]
         if centre is not None:
-            self._centre = JF.AgreementBatch("centre", self.kf, centre[0], centre[1], 1.0 / sigma_centre, code,
-                                             self.kk)
-            self.factors.append(self._centre)
+            names.append("centre")
+            us.append(centre[0])
+            vs.append(centre[1])
+            invs.append(1.0 / sigma_centre)
+        #: the hinge (and joint-centre) factors, one kernel pass over the samples for both
+        self._agree = JF.AgreementBatch(tuple(names), self.kf, np.ascontiguousarray(np.stack(us), dtype=float),
+                                        np.ascontiguousarray(np.stack(vs), dtype=float),
+                                        np.ascontiguousarray(np.stack(invs), dtype=float), code, self.kk)
+        self.factors.append(self._agree)
         #: further factors as rows, ``f(state, jac) -> list of batches`` (e.g. a fixed-lag window's priors);
         #: with any, the heading gauge comes from them and the heading and bias priors are left out
         self.extra: list[Any] = []
@@ -316,23 +320,23 @@ class JointGraphProblem:
     @property
     def inv_hinge(self) -> Array:
         """(N,) inverse std of each sample's hinge residual (0: no factor)."""
-        return self._hinge.inv_sigma
+        return self._agree.inv_sigma[0]
 
     @inv_hinge.setter
     def inv_hinge(self, value: Array) -> None:
-        self._hinge.inv_sigma = np.ascontiguousarray(value, dtype=float)
+        self._agree.inv_sigma[0] = value
         self._cache = None
 
     @property
     def inv_centre(self) -> Array | None:
         """(N,) inverse std of each sample's joint-centre residual (0: no factor), None without the factor."""
-        return None if self._centre is None else self._centre.inv_sigma
+        return None if self.centre is None else self._agree.inv_sigma[1]
 
     @inv_centre.setter
     def inv_centre(self, value: Array) -> None:
-        if self._centre is None:
+        if self.centre is None:
             raise ValueError("JointGraphProblem: no joint-centre factor (built without lever arms)")
-        self._centre.inv_sigma = np.ascontiguousarray(value, dtype=float)
+        self._agree.inv_sigma[1] = value
         self._cache = None
 
     # --- evaluation: one list of factor batches for both cost and linearisation ---------------------------------

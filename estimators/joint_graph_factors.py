@@ -196,9 +196,11 @@ def agreement_kernel(R, dR1, Jb1, dR2, Jb2, kf, u, v, inv_sigma, code, kk, Hd, H
     """The agreement factors ``R1_i u_i = R2_i v_i`` (hinge, joint centre; :func:`factors.joint.agreement_row`), robust.
 
     ``dR1``, ``Jb1``, ``dR2``, ``Jb2`` (N, 3, 3) both sensors' per-sample preintegration; ``u``, ``v``
-    (N, 3); ``inv_sigma`` (N,) (0: no factor); the rest as :func:`gravity_kernel`. Returns the robust cost.
+    (P, N, 3), ``inv_sigma`` (P, N) (0: no factor): ``P`` agreement factor types (hinge, joint centre) in one
+    pass over the samples, which share ``R1_i``, ``R2_i`` and the local block; the rest as
+    :func:`gravity_kernel`. Returns the robust cost.
     """
-    n = kf.shape[0]
+    npair, n = inv_sigma.shape
     R1 = np.empty((3, 3))
     R2 = np.empty((3, 3))
     r = np.empty(3)
@@ -208,23 +210,28 @@ def agreement_kernel(R, dR1, Jb1, dR2, Jb2, kf, u, v, inv_sigma, code, kk, Hd, H
     cols = np.arange(NCOL)
     cost, kcur = 0.0, -1
     for i in range(n):
-        if inv_sigma[i] == 0.0:
-            continue
         k = kf[i]
-        so3.mm_to(R[k, 0], dR1[i], R1)
-        so3.mm_to(R[k, 1], dR2[i], R2)
-        agreement_row(R1, u[i], R2, v[i], inv_sigma[i], r, J1, J2)
-        rho, w = row_loss(r, code, kk)
-        cost += rho
-        if not want:
-            continue
-        if k != kcur:  # a new keyframe: flush the last one's local block (written out, see flush)
-            if kcur >= 0:
-                flush(L, lg, cols, kcur, Hd, Hb, Hpp, gx, gp)
-            kcur = k
-        attach_row(J1, dR1[i], Jb1[i], A[:, 0:3], A[:, 6:9])
-        attach_row(J2, dR2[i], Jb2[i], A[:, 3:6], A[:, 9:12])
-        add_rows(L, lg, A, r, w)
+        formed = False
+        for q in range(npair):
+            s = inv_sigma[q, i]
+            if s == 0.0:
+                continue
+            if not formed:
+                so3.mm_to(R[k, 0], dR1[i], R1)
+                so3.mm_to(R[k, 1], dR2[i], R2)
+                formed = True
+            agreement_row(R1, u[q, i], R2, v[q, i], s, r, J1, J2)
+            rho, w = row_loss(r, code, kk)
+            cost += rho
+            if not want:
+                continue
+            if k != kcur:  # a new keyframe: flush the last one's local block (written out, see flush)
+                if kcur >= 0:
+                    flush(L, lg, cols, kcur, Hd, Hb, Hpp, gx, gp)
+                kcur = k
+            attach_row(J1, dR1[i], Jb1[i], A[:, 0:3], A[:, 6:9])
+            attach_row(J2, dR2[i], Jb2[i], A[:, 3:6], A[:, 9:12])
+            add_rows(L, lg, A, r, w)
     if kcur >= 0:
         flush(L, lg, cols, kcur, Hd, Hb, Hpp, gx, gp)
     return cost
@@ -307,12 +314,14 @@ class GravityBatch:
 
 @dataclass
 class AgreementBatch:
-    """Agreement factors ``R1_i u_i = R2_i v_i``, one per sample (:func:`factors.joint.agreement_row`), robust.
+    """Agreement factors ``R1_i u_i = R2_i v_i``, one per sample and type (:func:`factors.joint.agreement_row`),
+    robust, all types in one kernel pass (:func:`agreement_kernel`).
 
-    ``name`` ("hinge", "centre"), ``u``, ``v`` (N, 3), the rest as :class:`GravityBatch`.
+    ``names`` (P,) of the types ("hinge", "centre"), ``u``, ``v`` (P, N, 3), ``inv_sigma`` (P, N) (0: none), the
+    rest as :class:`GravityBatch`.
     """
 
-    name: str
+    names: tuple[str, ...]
     kf: Array
     u: Array
     v: Array
