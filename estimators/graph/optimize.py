@@ -95,6 +95,12 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
     that; it saves the evaluation (usually a linearisation) of the last candidate. The state returned
     is then the one whose linearisation was last computed.
 
+    ``linearize_last=False``: the candidates of iteration ``max_iter`` are evaluated by the problem's
+    ``cost_only`` where it has one (``"lm"``) and the final state is not linearised
+    (``normal_equations`` None when the loop ran to ``max_iter``): for a fixed number of iterations
+    whose end point is only a starting point (the joint graph's density rounds, whose weights change
+    after them).
+
     Returns the final state and an :class:`OptimizeInfo`.
     """
     if method not in METHODS:
