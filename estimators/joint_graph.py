@@ -76,11 +76,12 @@ Array = NDArray[np.float64]
 SOLVERS = ("fast", "gtsam")
 _CENTRE = ("auto", "on", "estimate", "off")
 _AXES = ("identify", "given")
-#: Iterations before each re-estimation of the densities: Gauss-Newton converges quadratically here (the
-#: agreement residuals in sensor 1's frame, :func:`factors.joint.agreement_row`), the second iteration of a
-#: round decreases the cost by 1e-4 to 5e-4 (relative) and rig RMSEs are within 1e-4 deg of 3 iterations
+#: Iterations before each re-estimation of the densities: Gauss-Newton converges fast here (the agreement
+#: residuals in sensor 1's frame, :func:`factors.joint.agreement_row`; linearly only through the Huber weights,
+#: at a rate of 0.02-0.05), the second iteration of a round decreases the cost by 1e-4 to 5e-4 (relative) and
+#: rig RMSEs are within 1e-4 deg of 3 iterations
 _ROUND_ITERATIONS = 2
-#: Iterations over which the ``cost_rtol`` rule averages the cost decrease: one, as the convergence is quadratic
+#: Iterations over which the ``cost_rtol`` rule averages the cost decrease: one, as the convergence is fast
 _COST_WINDOW = 1
 #: Initial Levenberg-Marquardt damping (relative to diag H). Small: the chain's low-frequency modes (many
 #: keyframes turning together) have a curvature far below each keyframe's diagonal, so a damping of 1e-8
