@@ -130,7 +130,8 @@ def test_fast_path_equals_gtsam_optimiser() -> None:
     a = JointGraphSmoother(**kw).run(rec)
     b = JointGraphSmoother(solver="gtsam", **kw).run(rec)
     for qa, qb in ((a.quat1, b.quat1), (a.quat2, b.quat2)):
-        # rad; measured 2.0e-9 (where the two optimisers stop)
+        # rad; measured 5.6e-15 (2.0e-9 with the agreement residuals in the earth frame, where the slow
+        # common-heading mode left the two optimisers' stopping points apart)
         assert float(np.max(Q.angle(Q.mul(Q.conj(qa), qb)))) < 1e-6
     np.testing.assert_allclose(a.info["bias1"], b.info["bias1"], atol=1e-7)
     assert a.info["cost"] == pytest.approx(b.info["cost"], rel=1e-8)
