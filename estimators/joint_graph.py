@@ -78,10 +78,13 @@ SOLVERS = ("fast", "gtsam")
 _CENTRE = ("auto", "on", "estimate", "off")
 _AXES = ("identify", "given")
 _ACC_BIAS = ("estimate", "off")
-#: Iterations before each re-estimation of the densities (rig figures identical to 5 or to a converged solve)
-_ROUND_ITERATIONS = 3
-#: Iterations over which the ``cost_rtol`` rule averages the cost decrease
-_COST_WINDOW = 3
+#: Iterations before each re-estimation of the densities: Gauss-Newton converges fast here (the agreement
+#: residuals in sensor 1's frame, :func:`factors.joint.agreement_row`; linearly only through the Huber weights,
+#: at a rate of 0.02-0.05), the second iteration of a round decreases the cost by 1e-4 to 5e-4 (relative) and
+#: rig RMSEs are within 1e-4 deg of 3 iterations
+_ROUND_ITERATIONS = 2
+#: Iterations over which the ``cost_rtol`` rule averages the cost decrease: one, as the convergence is fast
+_COST_WINDOW = 1
 #: Initial Levenberg-Marquardt damping (relative to diag H). Small: the chain's low-frequency modes (many
 #: keyframes turning together) have a curvature far below each keyframe's diagonal, so a damping of 1e-8
 #: already shortened their steps and the decrease grew for 5 iterations at an hour of data (12 iterations,
@@ -170,12 +173,13 @@ class JointGraphParams:
     tol : float, rad
         Convergence: largest step component below ``tol``. Default 1e-8 (6e-7 deg).
     cost_rtol : float
-        Convergence also when the cost decreases by less than ``cost_rtol`` (relative) per
-        iteration over the last 3 iterations (:func:`estimators.graph.optimize`). Default 1e-6:
-        Gauss-Newton converges linearly on this large-residual problem (motion accelerations, joint
-        play), and past that point no sample's angle moves by more than 1.2e-4 deg (simulation:
-        horizontal-axis, knee and finger scenarios) and no rig RMSE by more than 6e-5 deg (against
-        1e-7, and a converged solve 150 iterations on).
+        Convergence also when the last iteration decreased the cost by less than ``cost_rtol``
+        (relative), or the next step's predicted decrease is below it (that step not taken;
+        :func:`estimators.graph.optimize`, ``cost_rtol``, ``model_rtol``). Default 1e-6: Gauss-Newton
+        converges fast here (the next iteration's decrease is 1e-8 to 1e-9), and past that point
+        no sample's angle moves by more than 1.0e-3 deg (simulation: horizontal-axis, knee and
+        finger scenarios, with and without joint play) and no rig RMSE by more than 3e-4 deg
+        (against a solve to a relative decrease of 1e-12, 6-14 iterations).
     solver : {"fast", "gtsam"}
         The compiled block solver (default) or gtsam's LM on the same graph (slow; cross-check).
     orientation : str
@@ -314,17 +318,22 @@ class JointGraphProblem:
         #: factor type is one more entry (any object with ``evaluate(point, ne) -> cost``)
         self.factors: list[JF.FactorBatch] = [JF.GyroBatch(0), JF.GyroBatch(1)]
         self.factors += [JF.GravityBatch(i, self.kf, acc[i], self.inv_acc[i], code, self.kk) for i in range(2)]
-        self._hinge = JF.AgreementBatch("hinge", self.kf, self.u, self.v, 1.0 / sigma_hinge, code, self.kk)
-        self.factors.append(self._hinge)
-        self._centre = None
+        names, us, vs, invs = ["hinge"], [self.u], [self.v], [1.0 / sigma_hinge]
         if centre is not None:
-            self._centre = JF.AgreementBatch("centre", self.kf, centre[0], centre[1], 1.0 / sigma_centre, code,
-                                             self.kk)
-            self.factors.append(self._centre)
+            names.append("centre")
+            us.append(centre[0])
+            vs.append(centre[1])
+            invs.append(1.0 / sigma_centre)
+        #: the hinge (and joint-centre) factors, one kernel pass over the samples for both
+        self._agree = JF.AgreementBatch(tuple(names), self.kf, np.ascontiguousarray(np.stack(us), dtype=float),
+                                        np.ascontiguousarray(np.stack(vs), dtype=float),
+                                        np.ascontiguousarray(np.stack(invs), dtype=float), code, self.kk)
+        self.factors.append(self._agree)
         #: further factors as rows, ``f(state, jac) -> list of batches`` (e.g. a fixed-lag window's priors);
         #: with any, the heading gauge comes from them and the heading and bias priors are left out
         self.extra: list[Any] = []
         self._cache: tuple[GraphState, NormalEquations, float] | None = None
+        self._pre: tuple[bytes, list[tuple[Array, ...]]] | None = None
         #: factor on each sensor's specific force in the joint-centre vectors (gravity magnitudes made equal)
         self.centre_scale = np.ones(2)
         #: accelerometer biases (2, 3) m/s^2 removed from ``acc`` and ``centre`` (:meth:`remove_acc_bias`)
@@ -335,43 +344,52 @@ class JointGraphProblem:
         gravity and the joint-centre factors (the latter scaled by :attr:`centre_scale`)."""
         db = np.asarray(db, dtype=float).reshape(2, 3)
         self.acc -= db[:, None, :]
-        if self.centre is not None:
-            self.centre -= (self.centre_scale[:, None] * db)[:, None, :]
-        for b in self.factors:  # the batches hold views or copies: point them at the shifted arrays
+        for b in self.factors:  # the gravity batches may hold copies: point them at the shifted arrays
             if isinstance(b, JF.GravityBatch):
                 b.f = np.ascontiguousarray(self.acc[b.sensor])
-            elif b is self._centre:
-                b.u, b.v = np.ascontiguousarray(self.centre[0]), np.ascontiguousarray(self.centre[1])
+        if self.centre is not None:
+            shift = self.centre_scale[:, None] * db
+            self.centre -= shift[:, None, :]
+            c = self._agree.names.index("centre")
+            self._agree.u[c] -= shift[0]
+            self._agree.v[c] -= shift[1]
         self.acc_bias += db
         self._cache = None
 
     @property
     def inv_hinge(self) -> Array:
         """(N,) inverse std of each sample's hinge residual (0: no factor)."""
-        return self._hinge.inv_sigma
+        return self._agree.inv_sigma[0]
 
     @inv_hinge.setter
     def inv_hinge(self, value: Array) -> None:
-        self._hinge.inv_sigma = np.ascontiguousarray(value, dtype=float)
+        self._agree.inv_sigma[0] = value
         self._cache = None
 
     @property
     def inv_centre(self) -> Array | None:
         """(N,) inverse std of each sample's joint-centre residual (0: no factor), None without the factor."""
-        return None if self._centre is None else self._centre.inv_sigma
+        return None if self.centre is None else self._agree.inv_sigma[1]
 
     @inv_centre.setter
     def inv_centre(self, value: Array) -> None:
-        if self._centre is None:
+        if self.centre is None:
             raise ValueError("JointGraphProblem: no joint-centre factor (built without lever arms)")
-        self._centre.inv_sigma = np.ascontiguousarray(value, dtype=float)
+        self._agree.inv_sigma[1] = value
         self._cache = None
 
     # --- evaluation: one list of factor batches for both cost and linearisation ---------------------------------
 
     def preintegrate(self, b: Array) -> list[tuple[Array, ...]]:
-        return [FI.preintegrate(self.gyr[i], self.dt, b[3 * i:3 * i + 3], self.s, self.gvar, self.gapvar)
-                for i in range(2)]
+        """Both sensors' :func:`factors.imu.preintegrate` at the biases ``b`` (6,); the last one is kept and
+        returned again for the same ``b`` (the density re-estimate and the Estimate follow an evaluation there)."""
+        key = np.asarray(b, dtype=float).tobytes()
+        if self._pre is not None and self._pre[0] == key:
+            return self._pre[1]
+        pre = [FI.preintegrate(self.gyr[i], self.dt, b[3 * i:3 * i + 3], self.s, self.gvar, self.gapvar)
+               for i in range(2)]
+        self._pre = (key, pre)
+        return pre
 
     def sample_rotations(self, state: GraphState, pre: list[tuple[Array, ...]]) -> list[Array]:
         """Per-sample orientations (N, 3, 3) of both sensors."""
@@ -407,6 +425,10 @@ class JointGraphProblem:
         ne, c = self.evaluate(state)
         self._cache = (state, ne, c)
         return c
+
+    def cost_only(self, state: GraphState) -> float:
+        """The cost alone (the kernels without their Jacobians: 5 against 11 ms at 15,000 samples)."""
+        return self.evaluate(state, linearize=False)[1]
 
     def linearize(self, state: GraphState) -> tuple[NormalEquations, float]:
         cached = self._cache
@@ -708,7 +730,7 @@ class JointGraphSmoother:
             x = x0
             for _ in range(p.density_rounds):  # a few iterations suffice to re-estimate the densities
                 x, _ = optimize(prob, x, max_iter=min(_ROUND_ITERATIONS, p.max_iter), tol=p.tol, method="lm",
-                                initial_damping=_INITIAL_DAMPING)
+                                initial_damping=_INITIAL_DAMPING, model_rtol=p.cost_rtol, linearize_last=False)
                 self._reestimate(prob, x, chosen)
             x, ne, sinfo = self._solve(prob, x)
         return self._estimate(rec, oriented, prob, x, ne, chosen, sinfo, t0, t_init)
@@ -717,7 +739,7 @@ class JointGraphSmoother:
         """:func:`estimators.graph.optimize` to convergence (``tol`` or the ``cost_rtol`` rule)."""
         p = self.params
         x, oi = optimize(prob, x, max_iter=p.max_iter, tol=p.tol, method="lm", initial_damping=_INITIAL_DAMPING,
-                         cost_rtol=p.cost_rtol, cost_window=_COST_WINDOW)
+                         cost_rtol=p.cost_rtol, cost_window=_COST_WINDOW, model_rtol=p.cost_rtol)
         return x, oi.normal_equations, {"iterations": oi.iterations, "converged": oi.converged, "reason": oi.reason,
                                         "cost": oi.cost, "cost_history": oi.cost_history}
 

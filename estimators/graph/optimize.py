@@ -28,14 +28,18 @@ class GraphProblem(Protocol):
     def retract(self, state: Any, dx: np.ndarray, dp: np.ndarray) -> Any:
         """A new state moved by the tangent step; ``state`` itself unchanged."""
 
+    # optional: ``cost_only(state) -> float``, the cost alone, for a problem whose ``cost`` also linearises
+    # (to reuse it when the step is accepted); :func:`optimize` with ``linearize_last=False`` uses it
+
 
 @dataclass
 class OptimizeInfo:
     """How an optimisation ended.
 
     ``converged`` is True only when the last accepted step was below ``tol`` (max abs entry), the
-    cost stopped decreasing (relative change below 1e-12 at an accepted step) or, with ``cost_rtol``,
-    decreased by less than ``cost_rtol`` per iteration over the last ``cost_window`` iterations;
+    cost stopped decreasing (relative change below 1e-12 at an accepted step), with ``cost_rtol``,
+    decreased by less than ``cost_rtol`` per iteration over the last ``cost_window`` iterations, or,
+    with ``model_rtol``, the next step's predicted decrease was below ``model_rtol`` (not taken);
     ``reason`` says which, or why it stopped otherwise (iteration limit, no decrease found, singular
     system).
     """
@@ -71,7 +75,8 @@ def _step_norm(dx: np.ndarray, dp: np.ndarray) -> float:
 
 def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: float = 1e-9, method: str = "lm",
              initial_damping: float = 1e-4, cost_rtol: float = 0.0, cost_window: int = 5,
-             predict_tol: bool = False) -> tuple[Any, OptimizeInfo]:
+             predict_tol: bool = False, model_rtol: float = 0.0,
+             linearize_last: bool = True) -> tuple[Any, OptimizeInfo]:
     """Minimise ``problem``'s cost from ``state``.
 
     ``"gn"``: Gauss-Newton with step halving (up to 30 halvings; a step below ``tol`` is taken whole).
@@ -88,6 +93,17 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
     when the distance to the solution that is left, estimated from the last two steps ``s_{k-1}``, ``s_k``
     as for a linearly converging iteration (rate ``r = |s_k| / |s_{k-1}| < 1``, distance
     ``|s_k| r / (1 - r)``), is below ``tol / 10``: the step that would only confirm convergence is not taken.
+    With ``model_rtol > 0`` (``"lm"``), it also stops before trying a step whose predicted decrease ``-model_change`` is below
+    ``model_rtol`` times the cost: where Gauss-Newton converges quadratically the model's decrease is
+    the actual one to first order, so that step would move the cost (and the solution) by less than
+    that; it saves the evaluation (usually a linearisation) of the last candidate. The state returned
+    is then the one whose linearisation was last computed.
+
+    ``linearize_last=False``: the candidates of iteration ``max_iter`` are evaluated by the problem's
+    ``cost_only`` where it has one (``"lm"``) and the final state is not linearised
+    (``normal_equations`` None when the loop ran to ``max_iter``): for a fixed number of iterations
+    whose end point is only a starting point (the joint graph's density rounds, whose weights change
+    after them).
 
     Returns the final state and an :class:`OptimizeInfo`.
     """
@@ -97,11 +113,14 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
         raise ValueError(f"optimize: expected max_iter an integer >= 1, got {max_iter!r}")
     if not cost_rtol >= 0.0:
         raise ValueError(f"optimize: expected cost_rtol >= 0, got {cost_rtol!r}")
+    if not model_rtol >= 0.0:
+        raise ValueError(f"optimize: expected model_rtol >= 0, got {model_rtol!r}")
     if not (isinstance(cost_window, int) and cost_window >= 1):
         raise ValueError(f"optimize: expected cost_window an integer >= 1, got {cost_window!r}")
     ne, cost = problem.linearize(state)
     history = [float(cost)]
     lam, nu = float(initial_damping), 2.0
+    cost_only = getattr(problem, "cost_only", problem.cost)
     it, step, prev = 0, math.inf, math.inf
     reason, converged = "iteration limit", False
     while it < max_iter:
@@ -128,19 +147,24 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
                 break
             step = frac * full  # frac a power of 2: exactly max |frac dx|
         else:
-            accepted = False
+            accepted, small, first = False, False, True
             while not accepted:
                 try:
                     dx, dp = ne.solve(lam)
                 except np.linalg.LinAlgError:
                     lam *= nu
                     nu *= 2.0
+                    first = False
                     if lam > 1e16:
                         break
                     continue
-                cand = problem.retract(state, dx, dp)
-                c_new = problem.cost(cand)
                 predicted = -ne.model_change(dx, dp)
+                if first and model_rtol > 0.0 and 0.0 <= predicted < model_rtol * abs(cost):
+                    small = True  # the first (least damped) step of this iteration: its decrease is negligible
+                    break
+                first = False
+                cand = problem.retract(state, dx, dp)
+                c_new = cost_only(cand) if it == max_iter and not linearize_last else problem.cost(cand)
                 rho = (cost - c_new) / predicted if predicted > 0 else -1.0
                 if c_new <= cost:
                     accepted = True
@@ -152,6 +176,10 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
                     nu *= 2.0
                     if lam > 1e16:
                         break
+            if small:
+                it -= 1  # the step is not taken
+                reason, converged = f"predicted decrease below {model_rtol:g}", True
+                break
             if not accepted:
                 reason = "no decrease for any damping"
                 break
@@ -159,6 +187,9 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
         rel = (cost - c_new) / max(abs(cost), 1e-300)
         state, cost = cand, c_new
         history.append(float(cost))
+        if it == max_iter and not linearize_last:
+            ne = None
+            break
         ne, cost = problem.linearize(state)  # also the final state's linearisation, for marginals
         if step < tol:
             reason, converged = "step below tol", True
