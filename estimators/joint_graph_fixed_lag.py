@@ -10,6 +10,16 @@ previous solve (their cross-covariance is dropped, a conservative approximation)
 estimate is its keyframe's latest solution times the gyroscope integrated since it: the newest
 sample's estimate uses no future data (``lag`` only sets how much past is re-solved).
 
+Joint axes and lever arms, causal: the hinge factor uses ``hinge_axes`` when given (e.g. identified
+offline on a calibration recording of the same mounting with :func:`estimators.estimate_hinge_axes`),
+else the axes passed to ``reset`` until ``calibration`` seconds of samples exist; then the axes are
+identified from those samples alone (the batch graph's rule, ``JointGraphParams.axes``,
+``axes_max_uncertainty``) and used from there on. Lever arms: given (``graph`` ``lever1``/``lever2``,
+``reset``, or the recording's ``meta`` in ``run``) from the start, else identified from the
+calibration window (:func:`estimators.joint_centre.estimate_joint_centre`, the batch graph's rule
+``joint_centre``, ``centre_max_uncertainty``); no joint-centre factor before. The angle is always
+computed with the axes passed to ``reset`` (they define it).
+
 Online parameters: ``g`` is each sensor's running median ``|f|`` (over the first 60 s, then kept);
 the hinge density starts at ``hinge_density0`` and, once ``density_history`` seconds of samples have
 left the window, is the density of their final hinge residuals (:func:`factors.joint.residual_density`,
@@ -41,12 +51,15 @@ from imujoint.recording import InputError
 
 from .base import check_params_field, check_step_time, checked_run, step_gyr
 from .graph import optimize
-from .joint_graph import GraphState, JointGraphParams, JointGraphProblem
+from .joint_graph import _INITIAL_DAMPING, GraphState, JointGraphParams, JointGraphProblem, _hinge_axes, _levers
 
 __all__ = ["JointGraphFixedLagParams", "JointGraphFixedLag", "JointGraphStep"]
 
 Array = NDArray[np.float64]
 _EZ = np.array([0.0, 0.0, 1.0])
+#: Iterations over which the ``cost_rtol`` rule averages (the batch graph averages over 3: a cold start that
+#: converges linearly; a warm-started window converges in one or two iterations, each judged on its own)
+_COST_WINDOW = 1
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -58,7 +71,17 @@ class JointGraphFixedLagParams:
     lag : float, s
         Length of the re-solved window. Default 2.
     iterations : int
-        Levenberg-Marquardt iterations per window solve (warm-started). Default 3.
+        Largest number of Levenberg-Marquardt iterations per window solve (warm-started; it stops
+        earlier by the batch graph's rules ``tol`` and ``cost_rtol``, the latter judged per
+        iteration). Default 3.
+    hinge_axes : ((3,), (3,)) or None
+        Axes of the hinge factor in the sensor frames, e.g. identified offline on a calibration
+        recording of the same mounting (:func:`estimators.estimate_hinge_axes`); None (default): the
+        axes of ``reset``, replaced by those identified from the calibration window (``calibration``,
+        unless ``graph`` has ``axes="given"``).
+    calibration : float, s
+        Length of the initial calibration window from which the hinge axes (unless given) and the
+        lever arms (unless given) are identified, once, causally; 0: none. Default 30.
     hinge_density0 : float, sqrt(s)
         Hinge density until enough history exists to estimate it. Default 1e-2.
     density_history : float, s
@@ -70,6 +93,8 @@ class JointGraphFixedLagParams:
 
     lag: float = 2.0
     iterations: int = 3
+    hinge_axes: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    calibration: float = 30.0
     hinge_density0: float = 1e-2
     density_history: float = 30.0
     graph: dict[str, Any] = field(default_factory=dict)
@@ -78,6 +103,11 @@ class JointGraphFixedLagParams:
         check_params_field("lag", self.lag, 0.0, math.inf)
         check_params_field("hinge_density0", self.hinge_density0, 0.0, math.inf)
         check_params_field("density_history", self.density_history, 0.0, math.inf)
+        check_params_field("calibration", self.calibration, 0.0, math.inf, lo_open=False)
+        if self.hinge_axes is not None:
+            a = np.asarray(self.hinge_axes, dtype=float) if not isinstance(self.hinge_axes, str) else np.zeros(0)
+            if a.shape != (2, 3) or not np.isfinite(a).all() or not (np.linalg.norm(a, axis=1) > 0).all():
+                raise ValueError(f"invalid hinge_axes={self.hinge_axes!r} (valid: None or two non-zero 3-vectors)")
         if not (isinstance(self.iterations, int) and not isinstance(self.iterations, bool)) or self.iterations < 1:
             raise ValueError(f"invalid iterations={self.iterations!r} (valid: integer >= 1)")
         if not isinstance(self.graph, dict):
@@ -129,13 +159,37 @@ class JointGraphFixedLag:
 
     def reset(self, axis1: ArrayLike, axis2: ArrayLike, lever1: ArrayLike | None = None,
               lever2: ArrayLike | None = None) -> None:
-        """Start a new recording with the joint axes (3,) and, optionally, the lever arms (3,) m."""
+        """Start a new recording with the joint axes (3,) that define the angle and, optionally, the lever
+        arms (3,) m (``graph``'s ``lever1``/``lever2`` take precedence; ignored with ``joint_centre`` "off"
+        or "estimate")."""
         a = [np.asarray(x, dtype=float).reshape(3) for x in (axis1, axis2)]
         self._axes = np.stack([v / np.linalg.norm(v) for v in a])
         self._seg = [axis_to_z(self._axes[0]), axis_to_z(self._axes[1])]
-        lv = (self.gp.lever1, self.gp.lever2) if lever1 is None else (lever1, lever2)
-        self._levers = None if lv[0] is None or self.gp.joint_centre == "off" else \
-            np.stack([np.asarray(v, dtype=float) for v in lv])
+        gp, pp = self.gp, self.params
+        #: the hinge factor's axes (the angle's unless given or identified)
+        self._haxes = self._axes.copy() if pp.hinge_axes is None else \
+            np.stack([np.asarray(v, dtype=float) / np.linalg.norm(v) for v in pp.hinge_axes])
+        self._how: dict[str, Any] = {"axes_source": "given (hinge_axes)" if pp.hinge_axes is not None else
+                                     "given (reset)"}
+        lv = (gp.lever1, gp.lever2) if gp.lever1 is not None else (lever1, lever2)
+        if (lv[0] is None) != (lv[1] is None):
+            raise InputError("JointGraphFixedLag.reset: give both lever arms or neither")
+        self._levers = None
+        if gp.joint_centre not in ("off", "estimate") and lv[0] is not None:
+            self._levers = np.stack([np.asarray(v, dtype=float).reshape(3) for v in lv])
+            self._how["levers_source"] = "given"
+        elif gp.joint_centre == "off":
+            self._how["levers_source"] = "off"
+        elif pp.calibration > 0:
+            self._how["levers_source"] = "none yet (the calibration window identifies them)"
+        elif gp.joint_centre in ("on", "estimate"):
+            raise InputError(f'JointGraphFixedLag(joint_centre="{gp.joint_centre}") needs '
+                             + ("lever arms: give lever1 and lever2 (m) or a calibration window"
+                                if gp.joint_centre == "on" else "a calibration window (calibration > 0 s)"))
+        else:
+            self._how["levers_source"] = "off: no lever arms given and no calibration window"
+        self._calibrate_axes = pp.calibration > 0 and pp.hinge_axes is None and gp.axes == "identify"
+        self._calibrate_levers = pp.calibration > 0 and self._levers is None and gp.joint_centre != "off"
         self._n = 0  # samples stored
         self._tb = np.empty(1024)
         self._gb = np.empty((1024, 2, 3))
@@ -153,6 +207,8 @@ class JointGraphFixedLag:
         self._hist: list[Array] = []
         self._chist: list[Array] = []
         self._solves = 0
+        self._iterations = 0
+        self._last: tuple[JointGraphProblem, GraphState] | None = None
         self._last_t: float | None = None
 
     def _append(self, t: float, w: list[Array], f: list[Array]) -> None:
@@ -190,7 +246,7 @@ class JointGraphFixedLag:
             if not all(np.isfinite(x[0]) for x in (*w, *f)):
                 return nan
             self._start = self._n - 1
-            R1, R2 = _initial_rotations(f[0], f[1], self._axes[0], self._axes[1])
+            R1, R2 = _initial_rotations(f[0], f[1], self._haxes[0], self._haxes[1])
             self._R = [np.stack([R1, R2])]
             self._b = np.zeros(6)
             self._Rcur = self._R[0].copy()
@@ -198,6 +254,8 @@ class JointGraphFixedLag:
         i = self._n - 1 - self._start  # sample index in the graph
         s = self.gp.keyframe_stride
         if i % s == 0:
+            if (self._calibrate_axes or self._calibrate_levers) and tt - self._tb[self._start] >= self.params.calibration:
+                self._calibrate()
             self._solve(i)
             self._Rcur = self._R[-1].copy()
         else:  # the newest sample: its keyframe's solution turned by the gyroscope since (held over dropouts)
@@ -211,6 +269,27 @@ class JointGraphFixedLag:
                 E = so3.exp((wj - self._b[3 * j:3 * j + 3]) * (self._tb[k] - self._tb[k - 1]))
                 self._Rcur[j] = self._Rcur[j] @ E
         return self._output(tt)
+
+    def _calibrate(self) -> None:
+        """Axes and lever arms identified from the samples so far (once), by the batch graph's rules."""
+        a = self._start
+        rec = Recording(t=self._tb[a:self._n].copy(), gyr1=self._gb[a:self._n, 0], gyr2=self._gb[a:self._n, 1],
+                        acc1=self._ab[a:self._n, 0], acc2=self._ab[a:self._n, 1], axis1=self._axes[0],
+                        axis2=self._axes[1])
+        tag = f" (calibration window, first {rec.t[-1] - rec.t[0]:.3g} s)"
+        if self._calibrate_axes:
+            j1, j2, how = _hinge_axes(rec, self.gp)
+            self._haxes = np.stack([j1, j2])
+            self._how.update(how)
+            self._how["axes_source"] += tag
+        if self._calibrate_levers:
+            gp = self.gp if self.gp.joint_centre != "on" else dataclasses.replace(self.gp, joint_centre="estimate")
+            levers, how = _levers(rec.replace(axis1=self._haxes[0], axis2=self._haxes[1]), gp)
+            self._how.update(how)
+            self._how["levers_source"] += tag
+            if levers is not None:
+                self._levers = np.stack(levers)
+        self._calibrate_axes = self._calibrate_levers = False
 
     def _window_arrays(self, i: int) -> tuple[Array, Array, Array]:
         a, b = self._start + self._w0, self._start + i + 1
@@ -232,7 +311,7 @@ class JointGraphFixedLag:
             centre = np.where(okc[None, :, None], centre, 0.0)
             sig_c = np.where(okc, self._centre / np.sqrt(dt), np.inf)
         acc0 = np.where(np.isfinite(acc), acc, 0.0)
-        prob = JointGraphProblem(t, gyr, acc0, self._axes, sig_acc, sig_h, centre, sig_c, self._R[0][0], gp)
+        prob = JointGraphProblem(t, gyr, acc0, self._haxes, sig_acc, sig_h, centre, sig_c, self._R[0][0], gp)
         if self._prior is not None:
             Rp, Lt, bp, Lb = self._prior
 
@@ -257,10 +336,13 @@ class JointGraphFixedLag:
         self._R.append(new)
         prob = self._problem(t, gyr, acc)
         x, oi = optimize(prob, GraphState(R=np.stack(self._R), b=self._b.copy()), max_iter=self.params.iterations,
-                         tol=self.gp.tol, method="lm", initial_damping=1e-8)
+                         tol=self.gp.tol, method="lm", initial_damping=_INITIAL_DAMPING, cost_rtol=self.gp.cost_rtol,
+                         cost_window=_COST_WINDOW)
         self._R = list(x.R)
         self._b = x.b.copy()
         self._solves += 1
+        self._iterations += oi.iterations
+        self._last = (prob, x)
         keep = int(math.ceil(self.params.lag / max(float(np.median(np.diff(t))), 1e-9) / s)) + 1
         if len(self._R) > keep:
             self._slide(prob, x, oi.normal_equations, len(self._R) - keep)
@@ -279,7 +361,7 @@ class JointGraphFixedLag:
         pre = prob.preintegrate(x.b)
         Rs = prob.sample_rotations(x, pre)
         ok = prob.inv_hinge[:n_drop] > 0
-        res = Rs[0][:n_drop] @ self._axes[0] - Rs[1][:n_drop] @ self._axes[1]
+        res = Rs[0][:n_drop] @ self._haxes[0] - Rs[1][:n_drop] @ self._haxes[1]
         self._hist.append(np.where(ok[:, None], res, np.nan))
         if prob.centre is not None:
             okc = prob.inv_centre[:n_drop] > 0
@@ -302,6 +384,26 @@ class JointGraphFixedLag:
         self._R = self._R[drop:]
         self._w0 += n_drop
 
+    def sources(self) -> dict[str, Any]:
+        """How the hinge factor's axes and the lever arms were chosen so far (``axes_source``, ``hinge_axes``,
+        ``levers_source``, ``levers``, and what the calibration window identified)."""
+        if self._axes is None:
+            raise InputError("JointGraphFixedLag.sources: call reset(axis1, axis2) first (run(rec) does)")
+        return {**self._how, "hinge_axes": self._haxes.copy(),
+                "levers": None if self._levers is None else self._levers.copy()}
+
+    def window_estimate(self) -> dict[str, Array]:
+        """The latest window solution, every sample from the window's first keyframe to its newest: ``t`` (M,) s,
+        ``quat1``, ``quat2`` (M, 4), ``angle`` (M,) rad: the smoothed estimates (each sample with up to ``lag``
+        s of later data), against the newest-sample estimates of :meth:`step`. Empty before the first solve."""
+        if self._last is None:
+            return {"t": np.zeros(0), "quat1": np.zeros((0, 4)), "quat2": np.zeros((0, 4)), "angle": np.zeros(0)}
+        prob, x = self._last
+        Rs = prob.sample_rotations(x, prob.preintegrate(x.b))
+        q1, q2 = Q.from_matrix(Rs[0]), Q.from_matrix(Rs[1])
+        ang = hinge_angle_eq13(Q.mul(Q.conj(Q.mul(q1, self._seg[0])), Q.mul(q2, self._seg[1])))
+        return {"t": prob.t.copy(), "quat1": q1, "quat2": q2, "angle": np.asarray(ang, dtype=float)}
+
     def _output(self, tt: float) -> JointGraphStep:
         q1, q2 = Q.from_matrix(self._Rcur[0]), Q.from_matrix(self._Rcur[1])
         # joint_angle with the segment rotations computed once in reset
@@ -317,8 +419,8 @@ class JointGraphFixedLag:
             raise InputError(f"JointGraphFixedLag: expected an imujoint.Recording, got {type(rec).__name__}")
         rec.require("gyr1", "gyr2", "acc1", "acc2", "axis1", "axis2", who="JointGraphFixedLag")
         lv = (None, None)
-        if self.gp.lever1 is None and self.gp.joint_centre != "off" and "r_12" in rec.meta and "r_21" in rec.meta:
-            lv = (rec.meta["r_12"], rec.meta["r_21"])  # as the batch graph (estimators.joint_graph._levers)
+        if "r_12" in rec.meta and "r_21" in rec.meta:  # rig files, as the batch graph (estimators.joint_graph._levers)
+            lv = (rec.meta["r_12"], rec.meta["r_21"])
         self.reset(rec.axis1, rec.axis2, *lv)
         n = rec.n
         ang = np.full(n, np.nan)
@@ -333,5 +435,5 @@ class JointGraphFixedLag:
             delta = np.full(n, np.nan)
         info = {"method": self.name, "params": dataclasses.asdict(self.params), "bias1": self._b[:3].copy(),
                 "bias2": self._b[3:].copy(), "hinge_density": self._hinge, "solves": self._solves,
-                "solve_time": time.perf_counter() - t0}
+                "iterations": self._iterations, **self.sources(), "solve_time": time.perf_counter() - t0}
         return Estimate(t=rec.t, angle=ang, delta=delta, quat1=q1, quat2=q2, info=info)
