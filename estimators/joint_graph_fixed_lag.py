@@ -12,18 +12,19 @@ sample's estimate uses no future data (``lag`` only sets how much past is re-sol
 
 Joint axes and lever arms, causal: the hinge factor uses ``hinge_axes`` when given (e.g. identified
 offline on a calibration recording of the same mounting with :func:`estimators.estimate_hinge_axes`),
-else the axes passed to ``reset`` until ``calibration`` seconds of samples exist; then the axes are
-identified from those samples alone (the batch graph's rule, ``JointGraphParams.axes``,
-``axes_max_uncertainty``) and used from there on. Lever arms: given (``graph`` ``lever1``/``lever2``,
+else the axes passed to ``reset``; with ``identify_axes``, once ``calibration`` seconds of samples
+exist, the axes identified from those samples alone (the batch graph's rule, ``JointGraphParams.axes``,
+``axes_max_uncertainty``) from there on. Lever arms: given (``graph`` ``lever1``/``lever2``,
 ``reset``, or the recording's ``meta`` in ``run``) from the start, else identified from the
 calibration window (:func:`estimators.joint_centre.estimate_joint_centre`, the batch graph's rule
 ``joint_centre``, ``centre_max_uncertainty``); no joint-centre factor before. The angle is always
 computed with the axes passed to ``reset`` (they define it).
 
 Online parameters: ``g`` is each sensor's running median ``|f|`` (over the first 60 s, then kept);
-the hinge density starts at ``hinge_density0`` and, once ``density_history`` seconds of samples have
-left the window, is the density of their final hinge residuals (:func:`factors.joint.residual_density`,
-as the batch graph's estimate, causal). The first sample with all four signals valid starts the
+the hinge density starts at ``hinge_density0`` (the joint-centre density at 10 times that, m/s^2
+sqrt(s)) and, each time ``density_history`` seconds of samples have left the window, becomes the density
+of their final residuals (:func:`factors.joint.residual_density`, the batch graph's estimator, causal),
+for ``density_rounds`` rounds of the graph parameters (2), counted again after the calibration window. The first sample with all four signals valid starts the
 graph: inclinations from the accelerometers, sensor 2's heading such that the joint axes agree
 horizontally; earlier samples give NaN.
 """
@@ -77,15 +78,22 @@ class JointGraphFixedLagParams:
     hinge_axes : ((3,), (3,)) or None
         Axes of the hinge factor in the sensor frames, e.g. identified offline on a calibration
         recording of the same mounting (:func:`estimators.estimate_hinge_axes`); None (default): the
-        axes of ``reset``, replaced by those identified from the calibration window (``calibration``,
-        unless ``graph`` has ``axes="given"``).
+        axes of ``reset`` (with ``identify_axes`` replaced by those identified from the calibration
+        window).
     calibration : float, s
-        Length of the initial calibration window from which the hinge axes (unless given) and the
-        lever arms (unless given) are identified, once, causally; 0: none. Default 30.
+        Length of the initial calibration window from which the lever arms (unless given) and, with
+        ``identify_axes``, the hinge axes (unless given) are identified, once, causally; 0: none.
+        Default 30.
+    identify_axes : bool
+        Identify the hinge factor's axes from the calibration window (the batch graph's rule,
+        ``graph`` ``axes`` and ``axes_max_uncertainty``). Default False, by measurement on the rig
+        (docs/joint_graph.md): identified axes gain 0.02-0.10 deg on four trials, but the hinge
+        density then estimated online from the calm first minutes is 5x stiffer and costs the fifth
+        0.4 deg (mean 0.52-0.53 against 0.47 deg with the given axes).
     hinge_density0 : float, sqrt(s)
         Hinge density until enough history exists to estimate it. Default 1e-2.
     density_history : float, s
-        Seconds of final residuals the hinge density is estimated from (the latest ones). Default 30.
+        Seconds of final residuals each round of the density estimates uses. Default 10.
     graph : dict
         Parameters of the factors (:class:`~estimators.joint_graph.JointGraphParams`: densities,
         ``keyframe_stride``, robust loss, lever arms ...). ``hinge_density`` given there is used as is.
@@ -95,8 +103,9 @@ class JointGraphFixedLagParams:
     iterations: int = 3
     hinge_axes: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
     calibration: float = 30.0
+    identify_axes: bool = False
     hinge_density0: float = 1e-2
-    density_history: float = 30.0
+    density_history: float = 10.0
     graph: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -104,6 +113,8 @@ class JointGraphFixedLagParams:
         check_params_field("hinge_density0", self.hinge_density0, 0.0, math.inf)
         check_params_field("density_history", self.density_history, 0.0, math.inf)
         check_params_field("calibration", self.calibration, 0.0, math.inf, lo_open=False)
+        if not isinstance(self.identify_axes, bool):
+            raise ValueError(f"invalid identify_axes={self.identify_axes!r} (valid: True or False)")
         if self.hinge_axes is not None:
             a = np.asarray(self.hinge_axes, dtype=float) if not isinstance(self.hinge_axes, str) else np.zeros(0)
             if a.shape != (2, 3) or not np.isfinite(a).all() or not (np.linalg.norm(a, axis=1) > 0).all():
@@ -188,7 +199,7 @@ class JointGraphFixedLag:
                                 if gp.joint_centre == "on" else "a calibration window (calibration > 0 s)"))
         else:
             self._how["levers_source"] = "off: no lever arms given and no calibration window"
-        self._calibrate_axes = pp.calibration > 0 and pp.hinge_axes is None and gp.axes == "identify"
+        self._calibrate_axes = pp.calibration > 0 and pp.hinge_axes is None and pp.identify_axes
         self._calibrate_levers = pp.calibration > 0 and self._levers is None and gp.joint_centre != "off"
         self._n = 0  # samples stored
         self._tb = np.empty(1024)
@@ -206,6 +217,7 @@ class JointGraphFixedLag:
         self._centre = self.gp.centre_density if self.gp.centre_density is not None else self.params.hinge_density0 * 10
         self._hist: list[Array] = []
         self._chist: list[Array] = []
+        self._rounds = 0  # density rounds done
         self._solves = 0
         self._iterations = 0
         self._last: tuple[JointGraphProblem, GraphState] | None = None
@@ -290,6 +302,7 @@ class JointGraphFixedLag:
             if levers is not None:
                 self._levers = np.stack(levers)
         self._calibrate_axes = self._calibrate_levers = False
+        self._hist, self._chist, self._rounds = [], [], 0  # the densities again, for the new factors
 
     def _window_arrays(self, i: int) -> tuple[Array, Array, Array]:
         a, b = self._start + self._w0, self._start + i + 1
@@ -369,18 +382,7 @@ class JointGraphFixedLag:
                 - np.einsum("nij,nj->ni", Rs[1][:n_drop], prob.centre[1][:n_drop])
             self._chist.append(np.where(okc[:, None], cres, np.nan))
         dt = float(np.median(np.diff(prob.t)))
-        keep_n = int(self.params.density_history / dt)
-        hist = np.concatenate(self._hist)[-keep_n:]
-        self._hist = [hist]
-        if self.gp.hinge_density is None and hist.shape[0] * dt >= min(10.0, self.params.density_history) \
-                and np.isfinite(hist).all(axis=1).sum() >= 10:
-            self._hinge = FJ.residual_density(hist, dt)[0] * self.gp.hinge_scale
-        if self._chist:
-            ch = np.concatenate(self._chist)[-keep_n:]
-            self._chist = [ch]
-            if self.gp.centre_density is None and ch.shape[0] * dt >= min(10.0, self.params.density_history) \
-                    and np.isfinite(ch).all(axis=1).sum() >= 10:
-                self._centre = FJ.residual_density(ch, dt, dof=3)[0]
+        self._density_round(dt)
         self._R = self._R[drop:]
         self._w0 += n_drop
 
@@ -403,6 +405,29 @@ class JointGraphFixedLag:
         q1, q2 = Q.from_matrix(Rs[0]), Q.from_matrix(Rs[1])
         ang = hinge_angle_eq13(Q.mul(Q.conj(Q.mul(q1, self._seg[0])), Q.mul(q2, self._seg[1])))
         return {"t": prob.t.copy(), "quat1": q1, "quat2": q2, "angle": np.asarray(ang, dtype=float)}
+
+    def _density_round(self, dt: float) -> None:
+        """One more round of the estimated densities once ``density_history`` s of final residuals exist.
+
+        As the batch graph's ``density_rounds``: each round from the residuals of solves made with the
+        previous round's densities (the history is cleared after each), at most ``density_rounds`` rounds
+        (after which the densities stay). Re-estimating without end would feed the densities back into
+        themselves: the residuals of a stiffer hinge are smaller, and on the rig (data_1D_05) the hinge density
+        fell to 1e-4 sqrt(s), 40x below the batch graph's estimate, and the error doubled.
+        """
+        if self._rounds >= self.gp.density_rounds or not self._hist:
+            return
+        hist = np.concatenate(self._hist)
+        if hist.shape[0] * dt < self.params.density_history or np.isfinite(hist).all(axis=1).sum() < 10:
+            return
+        if self.gp.hinge_density is None:
+            self._hinge = FJ.residual_density(hist, dt)[0] * self.gp.hinge_scale
+        if self._chist and self.gp.centre_density is None:
+            ch = np.concatenate(self._chist)
+            if np.isfinite(ch).all(axis=1).sum() >= 10:
+                self._centre = FJ.residual_density(ch, dt, dof=3)[0]
+        self._rounds += 1
+        self._hist, self._chist = [], []
 
     def _output(self, tt: float) -> JointGraphStep:
         q1, q2 = Q.from_matrix(self._Rcur[0]), Q.from_matrix(self._Rcur[1])

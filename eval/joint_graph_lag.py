@@ -9,7 +9,7 @@ that the 30 s calibration window of the fixed-lag graph is inside). Error: hinge
 offset removed); throughput: samples per second of each method in the same run (wall clock; the rig is
 sampled at 50 Hz).
 
-Run ``python -m eval.joint_graph_lag [--runs 3] [--shared PATH] [--out docs/joint_graph.md] [--plot PNG]``.
+Run ``python -m eval.joint_graph_lag [--runs 3] [--shared PATH] [--out docs/joint_graph.md]``.
 """
 
 from __future__ import annotations
@@ -18,12 +18,11 @@ import argparse
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["LAGS", "FAMILIES", "method_errors", "collect", "format_table", "plot", "main"]
+__all__ = ["LAGS", "FAMILIES", "method_errors", "collect", "format_table", "main"]
 
 #: Lags (s) on the curve.
 LAGS = (0.5, 1.0, 2.0, 4.0)
@@ -141,52 +140,18 @@ def format_table(data: dict[str, list[dict[str, tuple[float, float]]]], runs: in
     return "\n".join(lines) + "\n"
 
 
-def plot(data: dict[str, list[dict[str, tuple[float, float]]]], path: str | Path) -> Path:
-    """Mean RMSE against the lag per family, the batch graph dashed and dfjimu MEKF-acc dotted (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from eval.plots import save_figure
-
-    fig, ax = plt.subplots(figsize=(6.4, 3.9))
-    keys = [f"{lag:g}" for lag in LAGS]
-    for i, (fam, rows) in enumerate(data.items()):
-        c = f"C{i}"
-        ax.plot(LAGS, [np.mean([r[k][0] for r in rows]) for k in keys], "o-", color=c, label=f"{fam}, fixed lag")
-        ax.axhline(np.mean([r["graph"][0] for r in rows]), color=c, ls="--", lw=1, label=f"{fam}, batch graph")
-        mekf = np.nanmean([r["dfjimu_mekf"][0] for r in rows])
-        if np.isfinite(mekf):
-            ax.axhline(mekf, color=c, ls=":", lw=1, label=f"{fam}, dfjimu MEKF-acc")
-    ax.set_xscale("log")
-    ax.set_xticks(LAGS)
-    ax.set_xticklabels(keys)
-    ax.set_yscale("log")
-    ax.set_xlabel("lag (s)")
-    ax.set_ylabel("hinge-angle RMSE (deg)")
-    ax.set_title("JointGraphFixedLag: accuracy against lag", fontsize=9)
-    ax.legend(fontsize=6)
-    ax.grid(alpha=0.3)
-    return save_figure(fig, path)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m eval.joint_graph_lag", description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=3, help="runs (seeds 0..runs-1) per simulation family")
     ap.add_argument("--shared", default=None, help="shared data folder (rig trials)")
     ap.add_argument("--out", default=None, help="markdown file whose graph-lag block is replaced")
-    ap.add_argument("--plot", default=None, help="PNG of the curve")
     a = ap.parse_args(argv)
     if a.runs < 1:
         ap.error(f"--runs: expected >= 1, got {a.runs}")
     data = collect(a.runs, a.shared)
-    cmd = f"python -m eval.joint_graph_lag --runs {a.runs}" + ("" if a.out is None else f" --out {a.out}") + \
-        ("" if a.plot is None else f" --plot {a.plot}")
+    cmd = f"python -m eval.joint_graph_lag --runs {a.runs}" + ("" if a.out is None else f" --out {a.out}")
     text = format_table(data, a.runs, cmd)
     print(text)
-    if a.plot:
-        plot(data, a.plot)
     if a.out:
         from imujoint.io import replace_marked
 

@@ -35,7 +35,7 @@ def _steps(f: JointGraphFixedLag, rec: Recording) -> tuple[np.ndarray, np.ndarra
 
 def test_step_equals_run_bitwise_with_the_calibration_window(knee_off: Recording) -> None:
     rec = knee_off.slice(0, 400)
-    kw = {"lag": 0.5, "calibration": 1.5}  # axes and lever arms identified at 1.5 s, inside the recording
+    kw = {"lag": 0.5, "calibration": 1.5, "identify_axes": True}  # both identified at 1.5 s, inside the recording
     est = JointGraphFixedLag(**kw).run(rec)
     f = JointGraphFixedLag(**kw)
     ang, q2 = _steps(f, rec)
@@ -101,6 +101,8 @@ def test_bad_parameters_and_input() -> None:
         JointGraphFixedLag(hinge_axes=((0, 1, 0),))
     with pytest.raises(ValueError, match="hinge_axes"):
         JointGraphFixedLag(hinge_axes=((0, 1, 0), (0, 0, 0)))
+    with pytest.raises(ValueError, match="identify_axes"):
+        JointGraphFixedLag(identify_axes=1)
     with pytest.raises(ValueError, match="calibration"):
         JointGraphFixedLag(calibration=-1.0)
     f = JointGraphFixedLag(calibration=0.0, graph={"joint_centre": "estimate"})
