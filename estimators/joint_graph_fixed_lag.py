@@ -154,7 +154,22 @@ class JointGraphFixedLag:
     ``run(rec)`` resets and steps through a recording (so ``run`` equals ``step`` to the last bit); its
     Estimate: ``angle``, ``quat1``, ``quat2`` the newest-sample estimates, ``delta`` against the
     recording's ``quat1``/``quat2`` where present (else NaN), ``info``: ``bias1``, ``bias2`` (final),
-    ``hinge_density`` (final), ``solves``, ``solve_time``.
+    ``hinge_density`` (final), ``solves``, ``iterations`` (total), ``axes_source``, ``hinge_axes``,
+    ``levers_source``, ``levers`` (:meth:`sources`), ``solve_time``.
+
+    Examples
+    --------
+    Axes and lever arms identified offline on a calibration recording of the same mounting, then used
+    online (``step`` per sample, or ``run``):
+
+    >>> from estimators import estimate_hinge_axes                                   # doctest: +SKIP
+    >>> from estimators.joint_centre import estimate_joint_centre                    # doctest: +SKIP
+    >>> a1, a2, _ = estimate_hinge_axes(calib, "gyro")                               # doctest: +SKIP
+    >>> r1, r2, _ = estimate_joint_centre(calib, axes=(a1, a2))                      # doctest: +SKIP
+    >>> f = JointGraphFixedLag(lag=2.0, hinge_axes=(tuple(a1), tuple(a2)),
+    ...                        graph={"lever1": tuple(r1), "lever2": tuple(r2)})     # doctest: +SKIP
+    >>> f.reset(rec.axis1, rec.axis2)                                                # doctest: +SKIP
+    >>> out = f.step(t, gyr1, acc1, gyr2, acc2)   # out.angle, out.quat1, out.quat2  # doctest: +SKIP
     """
 
     name = "graph_mhe"

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from estimators import JointGraphFixedLag, JointGraphSmoother, estimate_hinge_axes
+from estimators.joint_centre import estimate_joint_centre
 from eval.metrics import rmse_deg
 from imujoint import InputError, Recording
 from imujoint import quat as Q
@@ -82,7 +83,7 @@ def test_lag_of_the_whole_recording_approaches_the_batch_graph(horizontal: Recor
     assert rmse_deg(newest.angle, tr, remove_mean=True) > 1.0
 
 
-def test_given_hinge_axes_from_a_calibration_recording_help(knee_off: Recording) -> None:
+def test_axes_and_lever_arms_from_a_calibration_recording_help(knee_off: Recording) -> None:
     calib = simulate("knee", disturbance=None, orientation=None, seed=2, es_deg=5.0, duration=20.0, warmup=40.0)
     a1, a2, _ = estimate_hinge_axes(calib, "gyro")  # offline, on another recording of the same mounting
     tr = knee_off.truth.angle
@@ -94,6 +95,12 @@ def test_given_hinge_axes_from_a_calibration_recording_help(knee_off: Recording)
     # measured after the first 2 s: the recording's axes (5 deg off) 2.48 deg, the identified ones 1.87;
     # bound: at least half the measured gain of 0.61 deg
     assert e_giv < e_nom - 0.3
+    r1, r2, _ = estimate_joint_centre(calib, axes=(a1, a2))  # and the lever arms (the example of the docstring)
+    both = JointGraphFixedLag(lag=1.0, calibration=0.0, hinge_axes=(tuple(a1), tuple(a2)),
+                              graph={"lever1": tuple(r1), "lever2": tuple(r2)}).run(knee_off)
+    assert both.info["levers_source"] == "given"
+    # measured 1.06 deg (the joint-centre factor on, against none before 30 s); bound: half the gain of 0.81
+    assert rmse_deg(both.angle[200:], tr[200:], remove_mean=True) < e_giv - 0.4
 
 
 def test_bad_parameters_and_input() -> None:
