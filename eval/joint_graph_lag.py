@@ -33,6 +33,10 @@ FAMILIES: dict[str, dict[str, Any]] = {
 }
 #: Seconds simulated per run.
 SIM_DURATION = 60.0
+#: Seconds left out at the start in the second score (every method alike): the cold start of the raw-IMU
+#: online graph, which starts from the first sample's accelerometers (vqf-based methods start from the
+#: simulation's 15 s warm-up)
+BURN_IN = 5.0
 RIG = "rig 1D"
 BEGIN, END = "<!-- graph-lag:begin -->", "<!-- graph-lag:end -->"
 #: The comparison methods (columns after the lags): key -> label.
@@ -48,9 +52,10 @@ def _peer_methods() -> dict[str, Callable[[Any], np.ndarray]]:
             "dfjimu_mekf": angle_dfjimu_mekf}
 
 
-def method_errors(rec: Any, mask: Any = None) -> dict[str, tuple[float, float]]:
-    """``(RMSE deg offset removed, samples/s)`` of the fixed-lag graph at each lag (keys ``"0.5"`` ...) and
-    of every method of :data:`PEERS` on one recording with truth (a peer that cannot run: NaN)."""
+def method_errors(rec: Any, mask: Any = None) -> dict[str, tuple[float, float, float]]:
+    """``(RMSE deg offset removed, the same from BURN_IN s on, samples/s)`` of the fixed-lag graph at each lag
+    (keys ``"0.5"`` ...) and of every method of :data:`PEERS` on one recording with truth (a peer that cannot
+    run: NaN)."""
     from estimators import JointGraphFixedLag
     from eval.metrics import rmse_deg
     from eval.rig import MethodUnavailable
@@ -59,7 +64,9 @@ def method_errors(rec: Any, mask: Any = None) -> dict[str, tuple[float, float]]:
     methods: dict[str, Callable[[Any], np.ndarray]] = {
         f"{lag:g}": (lambda r, lag=lag: JointGraphFixedLag(lag=lag).run(r).angle) for lag in LAGS}
     methods.update(_peer_methods())
-    out: dict[str, tuple[float, float]] = {}
+    out: dict[str, tuple[float, float, float]] = {}
+    ok = np.ones(rec.n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    late = ok & (rec.t >= rec.t[0] + BURN_IN)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for key, fn in methods.items():
@@ -67,26 +74,25 @@ def method_errors(rec: Any, mask: Any = None) -> dict[str, tuple[float, float]]:
             try:
                 ang = fn(rec)
             except MethodUnavailable:
-                out[key] = (float("nan"), float("nan"))
+                out[key] = (float("nan"), float("nan"), float("nan"))
                 continue
             dt = time.perf_counter() - t0
-            out[key] = (rmse_deg(ang, rec.truth.angle, mask=mask, remove_mean=True), rec.n / dt)
+            out[key] = (rmse_deg(ang, rec.truth.angle, mask=ok, remove_mean=True),
+                        rmse_deg(ang, rec.truth.angle, mask=late, remove_mean=True), rec.n / dt)
     return out
 
 
-def collect(runs: int, shared: str | None = None) -> dict[str, list[dict[str, tuple[float, float]]]]:
+def collect(runs: int, shared: str | None = None) -> dict[str, list[dict[str, tuple[float, float, float]]]]:
     """Errors per family: the rig trials (if present, key ``"rig 1D"``, one row per trial in order) and
     ``runs`` seeds of each simulation family."""
     from tqdm import tqdm
 
-    from estimators import JointGraphFixedLag
     from eval.rig import prepare_trial, trial_paths
     from sim.scenario import simulate
 
-    # the compiled kernels loaded once outside the timed runs
-    JointGraphFixedLag(lag=0.5).run(simulate("horizontal", disturbance=None, orientation="vqf6d", seed=0,
-                                             duration=2.0))
-    data: dict[str, list[dict[str, tuple[float, float]]]] = {}
+    # every method once on a short recording: the compiled kernels loaded outside the timed runs
+    method_errors(simulate("horizontal", disturbance=None, orientation="vqf6d", seed=0, duration=8.0))
+    data: dict[str, list[dict[str, tuple[float, float, float]]]] = {}
     paths = trial_paths(shared)
     if paths:
         data[RIG] = []
@@ -104,7 +110,7 @@ def _keys() -> list[str]:
     return [f"{lag:g}" for lag in LAGS] + list(PEERS)
 
 
-def format_table(data: dict[str, list[dict[str, tuple[float, float]]]], runs: int, command: str,
+def format_table(data: dict[str, list[dict[str, tuple[float, float, float]]]], runs: int, command: str,
                  trial_names: Sequence[str] = ("01", "02", "03", "04", "05")) -> str:
     """Markdown: RMSE per rig trial, the rig mean and each family's mean per lag and method, and samples/s."""
     keys = _keys()
@@ -117,10 +123,9 @@ def format_table(data: dict[str, list[dict[str, tuple[float, float]]]], runs: in
              "(newest-sample estimates: causal), the batch graph and the online peers in the same run; "
              "hinge-angle RMSE (deg, offset removed), means over the runs:", "", head, sep]
 
-    def row(name: str, rows: list[dict[str, tuple[float, float]]], col: int = 0) -> str:
+    def row(name: str, rows: list[dict[str, tuple[float, float, float]]], col: int = 0) -> str:
         cells = [np.nanmean([r[k][col] for r in rows]) if rows else float("nan") for k in keys]
-        fmt = "{:.3f}" if col == 0 else "{:,.0f}"
-        return f"| {name} | " + " | ".join(fmt.format(c) if np.isfinite(c) else "-" for c in cells) + " |"
+        return f"| {name} | " + " | ".join(f"{c:.3f}" if np.isfinite(c) else "-" for c in cells) + " |"
 
     for name, r in zip(trial_names, rig):
         lines.append(row(f"rig {name}", [r]))
@@ -129,12 +134,18 @@ def format_table(data: dict[str, list[dict[str, tuple[float, float]]]], runs: in
     for fam in FAMILIES:
         if fam in data:
             lines.append(row(f"**{fam}**", data[fam]))
-    lines += ["", "Throughput (samples/s, total samples over total time per family; one process on the "
-              "shared 2-core machine):", "", head, sep]
+    lines += ["", f"The same from {BURN_IN:g} s on (the cold start left out, every method alike):", "", head, sep]
+    if rig:
+        lines.append(row("rig mean", rig, 1))
+    for fam in FAMILIES:
+        if fam in data:
+            lines.append(row(fam, data[fam], 1))
+    lines += ["", "Throughput (samples/s, harmonic mean over the runs of each family; one process on the "
+              "shared 2-core machine, every method run once before the timed runs):", "", head, sep]
     for fam, rows in data.items():
         cells = []
         for k in keys:
-            rates = np.array([r[k][1] for r in rows])
+            rates = np.array([r[k][2] for r in rows])
             cells.append(f"{1.0 / np.mean(1.0 / rates):,.0f}" if np.isfinite(rates).all() else "-")
         lines.append(f"| {fam} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
