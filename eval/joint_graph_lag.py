@@ -95,10 +95,7 @@ def collect(runs: int, shared: str | None = None) -> dict[str, list[dict[str, tu
     data: dict[str, list[dict[str, tuple[float, float, float]]]] = {}
     paths = trial_paths(shared)
     if paths:
-        data[RIG] = []
-        for p in tqdm(paths, desc=RIG):
-            _, _, rec, ok = prepare_trial(p, "vqf6d")
-            data[RIG].append(method_errors(rec, ok))
+        data[RIG] = [method_errors(*prepare_trial(p, "vqf6d")[2:]) for p in tqdm(paths, desc=RIG)]
     for fam, kw in FAMILIES.items():
         data[fam] = [method_errors(simulate(**kw, disturbance=None, orientation="vqf6d", seed=s,
                                             duration=SIM_DURATION))

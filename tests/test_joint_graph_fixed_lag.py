@@ -121,3 +121,18 @@ def test_bad_parameters_and_input() -> None:
         JointGraphFixedLag().reset([0, 1, 0], [0, 1, 0], [0.1, 0, 0], None)
     with pytest.raises(InputError, match="reset"):
         JointGraphFixedLag().sources()
+
+
+def test_lag_table_of_a_short_simulation(monkeypatch: pytest.MonkeyPatch, horizontal: Recording) -> None:
+    import eval.joint_graph_lag as L
+
+    monkeypatch.setattr(L, "LAGS", (0.5,))
+    r = L.method_errors(horizontal.slice(0, 600))
+    assert set(r) == {"0.5", *L.PEERS}
+    for key, (full, late, rate) in r.items():
+        if key == "dfjimu_mekf" and not np.isfinite(full):
+            continue  # the peer is not installed
+        assert np.isfinite(full) and np.isfinite(late) and rate > 0
+    assert r["graph"][0] < r["0.5"][0]  # the batch graph beats the cold-started online one
+    text = L.format_table({"sim horizontal": [r]}, 1, "python -m eval.joint_graph_lag --runs 1")
+    assert "| **sim horizontal** |" in text and "lag 0.5 s" in text and "from 5 s on" in text
