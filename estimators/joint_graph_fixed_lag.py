@@ -24,9 +24,9 @@ Online parameters: ``g`` is each sensor's running median ``|f|`` (over the first
 the hinge density starts at ``hinge_density0`` (the joint-centre density at 10 times that, m/s^2
 sqrt(s)) and, each time ``density_history`` seconds of samples have left the window, becomes the density
 of their final residuals (:func:`factors.joint.residual_density`, the batch graph's estimator, causal),
-for ``density_rounds`` rounds of the graph parameters (2), counted again after the calibration window. The first sample with all four signals valid starts the
-graph: inclinations from the accelerometers, sensor 2's heading such that the joint axes agree
-horizontally; earlier samples give NaN.
+for ``density_rounds`` rounds of the graph parameters (2), counted again after the calibration window.
+The first sample with all four signals valid starts the graph: inclinations from the accelerometers,
+sensor 2's heading such that the joint axes agree horizontally; earlier samples give NaN.
 """
 
 from __future__ import annotations
@@ -281,7 +281,8 @@ class JointGraphFixedLag:
         i = self._n - 1 - self._start  # sample index in the graph
         s = self.gp.keyframe_stride
         if i % s == 0:
-            if (self._calibrate_axes or self._calibrate_levers) and tt - self._tb[self._start] >= self.params.calibration:
+            due = tt - self._tb[self._start] >= self.params.calibration
+            if (self._calibrate_axes or self._calibrate_levers) and due:
                 self._calibrate()
             self._solve(i)
             self._Rcur = self._R[-1].copy()
