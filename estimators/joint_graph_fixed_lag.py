@@ -61,6 +61,17 @@ _EZ = np.array([0.0, 0.0, 1.0])
 #: Iterations over which the ``cost_rtol`` rule averages (the batch graph averages over 3: a cold start that
 #: converges linearly; a warm-started window converges in one or two iterations, each judged on its own)
 _COST_WINDOW = 1
+#: Damping (relative to diag H, as the optimiser's) of the marginals when the window's matrix is not positive definite
+_SLIDE_DAMPING = 1e-9
+
+
+def _information_sqrt(C: Array) -> Array:
+    """``L`` with ``L^T L = C^-1`` for a covariance ``C`` (d, d): from its eigendecomposition (symmetrised),
+    eigenvalues floored at ``1e-15`` of the largest (a numerically singular direction keeps a tiny, finite
+    information instead of failing the Cholesky factorisation of ``inv(C)``)."""
+    lam, V = np.linalg.eigh(0.5 * (C + C.T))
+    lam = np.maximum(lam, 1e-15 * max(float(lam[-1]), 1e-300))
+    return (V / np.sqrt(lam)).T
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -234,6 +245,7 @@ class JointGraphFixedLag:
         self._chist: list[Array] = []
         self._rounds = 0  # density rounds done
         self._solves = 0
+        self._regularised = 0
         self._iterations = 0
         self._last: tuple[JointGraphProblem, GraphState] | None = None
         self._last_t: float | None = None
@@ -379,11 +391,16 @@ class JointGraphFixedLag:
     def _slide(self, prob: JointGraphProblem, x: GraphState, ne: Any, drop: int) -> None:
         """Drop the oldest ``drop`` keyframes; their information goes into the prior on the new first one."""
         s = self.gp.keyframe_stride
-        cov = ne.marginals()
-        C = 0.5 * (cov.x[drop] + cov.x[drop].T)
-        Cp = 0.5 * (cov.p + cov.p.T)
-        Lt = np.linalg.cholesky(np.linalg.inv(C)).T
-        Lb = np.linalg.cholesky(np.linalg.inv(Cp)).T
+        try:
+            cov = ne.marginals()
+        except np.linalg.LinAlgError:
+            # the window's information matrix is not numerically positive definite (a direction no factor of the
+            # window constrains, e.g. the common heading over long dropouts at a low rate): the marginals of the
+            # slightly damped matrix, counted in info["regularised_slides"]
+            cov = ne.marginals(damping=_SLIDE_DAMPING)
+            self._regularised += 1
+        Lt = _information_sqrt(cov.x[drop])
+        Lb = _information_sqrt(cov.p)
         self._prior = (np.ascontiguousarray(x.R[drop]), Lt, x.b.copy(), Lb)
         # final residuals of the dropped samples, for the causal density estimate
         n_drop = drop * s
@@ -476,5 +493,6 @@ class JointGraphFixedLag:
             delta = np.full(n, np.nan)
         info = {"method": self.name, "params": dataclasses.asdict(self.params), "bias1": self._b[:3].copy(),
                 "bias2": self._b[3:].copy(), "hinge_density": self._hinge, "solves": self._solves,
+                "regularised_slides": self._regularised,
                 "iterations": self._iterations, **self.sources(), "solve_time": time.perf_counter() - t0}
         return Estimate(t=rec.t, angle=ang, delta=delta, quat1=q1, quat2=q2, info=info)

@@ -119,7 +119,7 @@ def joint_centre_vectors(gyr: ArrayLike, acc: ArrayLike, lever: ArrayLike, t: Ar
 DENSITY_FLOOR = 1e-4
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _chi2_median(dof: int) -> float:
     """The median of chi^2(``dof``)."""
     from scipy.stats import chi2

@@ -19,8 +19,8 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["skew", "exp", "exp_to", "log", "log_to", "jr", "jr_inv", "jr_inv_to", "exp_jr", "exp_rows", "mm", "mm_to", "mtm",
-           "mtm_to", "mmt"]
+__all__ = ["skew", "exp", "exp_to", "log", "log_to", "jr", "jr_inv", "jr_inv_to", "exp_jr", "exp_rows", "mm", "mm_to",
+           "mtm", "mtm_to", "mmt"]
 
 Array = NDArray[np.float64]
 

@@ -51,7 +51,8 @@ def test_fit_holds_the_unobservable_hinge_combination_at_zero() -> None:
 
 
 def test_graph_estimates_simulated_accelerometer_biases() -> None:
-    """Horizontal-axis simulation with accelerometer biases of 0.15 m/s^2 per axis: the angle improves. Measured (22 s runs, seeds 0-3): 0.25 -> 0.07 deg
+    """Horizontal-axis simulation with accelerometer biases of 0.15 m/s^2 per axis: the angle improves.
+    Measured (22 s runs, seeds 0-3): 0.25 -> 0.07 deg
     on the mean; this 12 s run (seed 1; seed 0's biases happen not to move the angle): 0.196 -> 0.092."""
     from eval.metrics import rmse_deg
     from sim.imu import ImuParams

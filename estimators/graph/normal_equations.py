@@ -200,9 +200,12 @@ class NormalEquations:
         return float(quadratic_form(self.H_diag, self.H_off, self.H_border, self.H_pp, self.g_x, self.g_p,
                                     np.ascontiguousarray(dx, float), np.ascontiguousarray(dp, float)))
 
-    def marginals(self) -> Marginals:
-        """Exact covariance blocks of ``H^-1`` (undamped)."""
-        if self._factor is None:
+    def marginals(self, damping: float = 0.0) -> Marginals:
+        """Exact covariance blocks of ``H^-1`` (undamped); with ``damping > 0`` those of the damped matrix
+        (the damping as in :meth:`solve`), for a matrix that is not numerically positive definite."""
+        if damping > 0.0:
+            self._factorise(damping, step=False)
+        elif self._factor is None:
             self._factorise(0.0, step=False)
         Sinv, W, Spinv, _ = self._factor
         Ho = self.H_off if self.n > 1 else np.zeros((0, self.d, self.d))

@@ -93,11 +93,11 @@ def optimize(problem: GraphProblem, state: Any, *, max_iter: int = 50, tol: floa
     when the distance to the solution that is left, estimated from the last two steps ``s_{k-1}``, ``s_k``
     as for a linearly converging iteration (rate ``r = |s_k| / |s_{k-1}| < 1``, distance
     ``|s_k| r / (1 - r)``), is below ``tol / 10``: the step that would only confirm convergence is not taken.
-    With ``model_rtol > 0`` (``"lm"``), it also stops before trying a step whose predicted decrease ``-model_change`` is below
-    ``model_rtol`` times the cost: where Gauss-Newton converges quadratically the model's decrease is
-    the actual one to first order, so that step would move the cost (and the solution) by less than
-    that; it saves the evaluation (usually a linearisation) of the last candidate. The state returned
-    is then the one whose linearisation was last computed.
+    With ``model_rtol > 0`` (``"lm"``), it also stops before trying a step whose predicted decrease
+    ``-model_change`` is below ``model_rtol`` times the cost: where Gauss-Newton converges quadratically
+    the model's decrease is the actual one to first order, so that step would move the cost (and the
+    solution) by less than that; it saves the evaluation (usually a linearisation) of the last
+    candidate. The state returned is then the one whose linearisation was last computed.
 
     ``linearize_last=False``: the candidates of iteration ``max_iter`` are evaluated by the problem's
     ``cost_only`` where it has one (``"lm"``) and the final state is not linearised
