@@ -105,18 +105,20 @@ def fit_acc_bias(R1: ArrayLike, u1: ArrayLike, R2: ArrayLike, u2: ArrayLike, inv
     rows = []
     for e, A, w0 in blocks:
         ok = (w0 > 0) & np.isfinite(e).all(axis=1) & np.isfinite(A).all(axis=(1, 2))
-        rows.append((e[ok], A[ok] @ P, w0[ok]))
+        Ak = (A[ok] @ P).reshape(-1, P.shape[1])  # (3 n, 5 or 6): the rows of every sample
+        rows.append((e[ok], Ak, w0[ok]))
     b0 = P.T @ b0
     H = np.eye(P.shape[1]) / prior_std**2
     x = np.zeros(P.shape[1])
     for _ in range(max(1, rounds)):
         H = np.eye(P.shape[1]) / prior_std**2
         g = -b0 / prior_std**2
-        for e, A, w0 in rows:
-            r = e - np.einsum("nij,j->ni", A, x)
-            w = w0**2 * robust_weight(w0 * np.linalg.norm(r, axis=1), robust, k)
-            H += np.einsum("n,nki,nkj->ij", w, A, A)
-            g += np.einsum("n,nki,nk->i", w, A, e)
+        for e, Ak, w0 in rows:
+            r = e - (Ak @ x).reshape(-1, 3)
+            w = np.repeat(w0**2 * robust_weight(w0 * np.linalg.norm(r, axis=1), robust, k), 3)
+            Aw = Ak * w[:, None]
+            H += Aw.T @ Ak
+            g += Aw.T @ e.reshape(-1)
         x = np.linalg.solve(H, g)
     x = P @ x
     return x[:3], x[3:], P @ np.linalg.inv(H) @ P.T

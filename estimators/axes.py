@@ -324,7 +324,14 @@ def _linear_start(w1: Array, w2: Array) -> tuple[Array, Array]:
     A = np.hstack([A1, -A2])
     b = np.sum(w1 * w1, axis=1) - np.sum(w2 * w2, axis=1) - c1 + c2
     scale = np.maximum(np.sum(w1 * w1, axis=1) + np.sum(w2 * w2, axis=1), 1e-6)  # equal weight per sample
-    p = np.linalg.lstsq(A / scale[:, None], b / scale, rcond=None)[0]
+    As, bs = A / scale[:, None], b / scale
+    N = As.T @ As
+    # the normal equations (10 x 10; a start of the fit, which refines it): 0.6 ms against 60 ms for an SVD
+    # least-squares solve at 15,000 samples here; lstsq where they are (nearly) singular (too little motion)
+    if np.linalg.cond(N) < 1e10:
+        p = np.linalg.solve(N, As.T @ bs)
+    else:
+        p = np.linalg.lstsq(As, bs, rcond=None)[0]
     axes = []
     for q in (p[:5], p[5:]):
         J = np.array([[q[0], q[2], q[3]], [q[2], q[1], q[4]], [q[3], q[4], 1.0 - q[0] - q[1]]])
