@@ -31,7 +31,7 @@ from imujoint import Estimate, Recording
 from imujoint.angles import angle_row, axis_to_z, correct_row, heading_offset_row, rating_row, relative_row
 from imujoint.checks import check_choice, check_range
 from imujoint.recording import InputError
-from imujoint.scalar import wrap
+from imujoint.scalar import atan2_select, wrap, wrap_near
 
 from .base import check_step_time, checked_run, require_orientations, step_quat
 
@@ -90,9 +90,56 @@ class FilterStep:
 _BLOCK = 4096  # samples per block of the three passes (their arrays stay in the L1/L2 cache)
 
 
+@numba.njit(cache=True, inline="always")
+def _angle_eq13(w, x, y, z):  # pragma: no cover - compiled
+    """:func:`imujoint.angles.angle_row` eq. (13) in branch-free form (bitwise equal, tests/test_heading_filter.py)."""
+    return wrap_near(2.0 * atan2_select(z, w))
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _angles_block(a0, a1, a2, a3, b0, b1, b2, b3, raw, delta, r1, r2, angle_method, out_angle, c0, c1, c2,
+                  c3):  # pragma: no cover - compiled
+    """Pass 3 of :func:`_kernel` on one block in columns: ``q1`` (``a0``-``a3``), ``q2`` (``b0``-``b3``) in,
+    the corrected ``quat2`` (``c0``-``c3``) and the hinge angle ``out_angle`` out, NaN where ``raw`` is.
+
+    :func:`~imujoint.angles.correct_row`, :func:`~imujoint.angles.relative_row` and eq. (13) by
+    :func:`_angle_eq13` (selects, no branches), so that the loop over contiguous columns compiles to SIMD
+    code; eq. (11) by :func:`~imujoint.angles.angle_row`. ``error_model="numpy"``: a division by zero would
+    give inf/NaN instead of raising (none occurs, every division in these rows is guarded); the check the
+    default model adds to each division prevents the vectorisation.
+    """
+    if angle_method == 0:  # two loops: a branch on the method inside the loop prevents the vectorisation
+        for i in range(raw.shape[0]):
+            e0, e1, e2, e3, w, x, y, z = _corrected_relative(i, a0, a1, a2, a3, b0, b1, b2, b3, delta, r1, r2)
+            _store_row(i, raw[i], _angle_eq13(w, x, y, z), e0, e1, e2, e3, out_angle, c0, c1, c2, c3)
+    else:
+        for i in range(raw.shape[0]):
+            e0, e1, e2, e3, w, x, y, z = _corrected_relative(i, a0, a1, a2, a3, b0, b1, b2, b3, delta, r1, r2)
+            _store_row(i, raw[i], angle_row(w, x, y, z, angle_method), e0, e1, e2, e3, out_angle, c0, c1, c2, c3)
+
+
+@numba.njit(cache=True, inline="always")
+def _corrected_relative(i, a0, a1, a2, a3, b0, b1, b2, b3, delta, r1, r2):  # pragma: no cover - compiled
+    """Sample ``i`` of :func:`_angles_block`: corrected quat2 (eq. 9) and joint orientation (eq. 10), 8 floats."""
+    e0, e1, e2, e3 = correct_row((b0[i], b1[i], b2[i], b3[i]), delta[i])
+    w, x, y, z = relative_row(a0[i], a1[i], a2[i], a3[i], e0, e1, e2, e3, r1, r2)
+    return e0, e1, e2, e3, w, x, y, z
+
+
+@numba.njit(cache=True, inline="always")
+def _store_row(i, raw, angle, e0, e1, e2, e3, out_angle, c0, c1, c2, c3):  # pragma: no cover - compiled
+    """Store sample ``i`` of :func:`_angles_block`: NaN where ``raw`` is (a dropout), by selects."""
+    ok = math.isfinite(raw)
+    out_angle[i] = angle if ok else math.nan
+    c0[i] = e0 if ok else math.nan
+    c1[i] = e1 if ok else math.nan
+    c2[i] = e2 if ok else math.nan
+    c3[i] = e3 if ok else math.nan
+
+
 @numba.njit(cache=True)
 def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle, out_delta, out_raw, out_rating,
-            out_q2, full):  # pragma: no cover - compiled
+            out_q2, full, soa):  # pragma: no cover - compiled
     """Run eqs. 6-15 over all samples; ``state`` = [delta_f, t_last, started] is updated in place.
 
     ``full`` False: the offsets only (``out_delta``); pass 3 (the corrected ``quat2`` and the angle) is
@@ -145,22 +192,24 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
                 delta_f = wrap(delta_f + out_rating[k - o] * g * inn)
             t_last = t[k]
             out_delta[k] = delta_f
-        # pass 3 (independent samples): corrected quat2 = Rz(-delta_f) * q2 (eq. 9) and the hinge angle
-        for k in range(lo, hi if full else lo):
-            if not math.isfinite(out_raw[k - o]):
-                out_angle[k] = math.nan
-                out_q2[k, 0] = math.nan
-                out_q2[k, 1] = math.nan
-                out_q2[k, 2] = math.nan
-                out_q2[k, 3] = math.nan
-                continue
-            c0, c1, c2, c3 = correct_row(q2[k], out_delta[k])
-            out_q2[k, 0] = c0
-            out_q2[k, 1] = c1
-            out_q2[k, 2] = c2
-            out_q2[k, 3] = c3
-            w, x, y, z = relative_row(q1[k, 0], q1[k, 1], q1[k, 2], q1[k, 3], c0, c1, c2, c3, r1, r2)
-            out_angle[k] = angle_row(w, x, y, z, angle_method)
+        if not full:
+            continue
+        # pass 3 (independent samples): corrected quat2 = Rz(-delta_f) * q2 (eq. 9) and the hinge angle. The
+        # rows of the block first into columns (soa), so that the loop over samples reads contiguous arrays
+        # and compiles to SIMD code (strided rows and the interleaved stores into out_q2 prevent that)
+        for k in range(lo, hi):
+            i = k - lo
+            for c in range(4):
+                soa[c, i] = q1[k, c]
+                soa[4 + c, i] = q2[k, c]
+        m = hi - lo
+        _angles_block(soa[0, :m], soa[1, :m], soa[2, :m], soa[3, :m], soa[4, :m], soa[5, :m], soa[6, :m],
+                      soa[7, :m], out_raw[lo - o:hi - o], out_delta[lo:hi], r1, r2, angle_method, out_angle[lo:hi],
+                      soa[8, :m], soa[9, :m], soa[10, :m], soa[11, :m])
+        for k in range(lo, hi):
+            i = k - lo
+            for c in range(4):
+                out_q2[k, c] = soa[8 + c, i]
     state[0] = delta_f
     state[1] = t_last
     state[2] = 1.0 if started else 0.0
@@ -228,8 +277,9 @@ class HeadingFilter:
         m = n if full else 0
         w = n if full else min(n, _BLOCK)  # delta_raw, rating: per-block scratch when not returned
         out = [np.empty(m), np.empty(n), np.empty(w), np.empty(w), np.empty((m, 4))]
+        soa = np.empty((12, min(n, _BLOCK) if full else 0))  # pass 3's block in columns
         _kernel(t, q1, q2, j1, j2, axis_to_z(j1), axis_to_z(j2), float(self.params.tau), float(self.params.clip),
-                _ANGLE_METHODS[self.params.angle_method], self._state, *out, full)
+                _ANGLE_METHODS[self.params.angle_method], self._state, *out, full, soa)
         return out
 
     def offsets(self, t: ArrayLike, quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike,

@@ -10,7 +10,7 @@ import math
 
 import numba
 
-__all__ = ["qmul", "rotate", "wrap", "wrap_mod", "exp_quat"]
+__all__ = ["qmul", "rotate", "wrap", "wrap_mod", "exp_quat", "atan2_select", "wrap_near"]
 
 
 @numba.njit(cache=True, inline="always")
@@ -140,3 +140,45 @@ def exp_quat(r0, r1, r2):  # pragma: no cover - compiled
     half = 0.5 * ang
     k = math.sin(half) / ang if ang > 1e-8 else 0.5 - ang * ang / 48.0
     return math.cos(half), k * r0, k * r1, k * r2
+
+
+# Branch-free forms (every case computed, one chosen by selects): loops of them compile to SIMD code, which the
+# branches of the forms above prevent. Same operations in the same order as those, so bitwise the same results.
+
+
+@numba.njit(cache=True, inline="always")
+def atan_pos_select(x):  # pragma: no cover - compiled
+    """:func:`atan_pos` without branches (bitwise equal to it)."""
+    big = x > _T3P8
+    small = x <= 0.66
+    base = 0.5 * math.pi if big else (0.0 if small else 0.25 * math.pi)
+    extra = _MOREBITS if big else (0.0 if small else 0.5 * _MOREBITS)
+    xb = -1.0 / (x if big else 1.0)  # no division by zero, under numba's python error model too
+    xm = (x - 1.0) / (x + 1.0)
+    x = xb if big else (x if small else xm)
+    z = x * x
+    p = (((_ATAN_P0 * z + _ATAN_P1) * z + _ATAN_P2) * z + _ATAN_P3) * z + _ATAN_P4
+    q = ((((z + _ATAN_Q0) * z + _ATAN_Q1) * z + _ATAN_Q2) * z + _ATAN_Q3) * z + _ATAN_Q4
+    return base + ((x * (z * p / q) + x) + extra)
+
+
+@numba.njit(cache=True, inline="always")
+def atan2_select(y, x):  # pragma: no cover - compiled
+    """:func:`atan2` without branches (bitwise equal to it, NaN and zeros included)."""
+    ax = abs(x)
+    ay = abs(y)
+    swap = ay > ax
+    num = ax if swap else ay
+    den = ay if swap else ax
+    r = atan_pos_select(num / (den if den > 0.0 else 1.0))  # ax = ay = 0: r not chosen below
+    a = 0.5 * math.pi - r if swap else (r if ax > 0.0 else 0.0)
+    a = math.pi - a if x < 0.0 else a
+    a = -a if y < 0.0 else a
+    return math.nan if (math.isnan(x) or math.isnan(y)) else a
+
+
+@numba.njit(cache=True, inline="always")
+def wrap_near(x):  # pragma: no cover - compiled
+    """:func:`wrap` for ``-3 pi < x <= 3 pi`` (e.g. twice an ``atan2``), without branches; bitwise equal there."""
+    shifted = x - 2.0 * math.pi if x > math.pi else x + 2.0 * math.pi
+    return x if (x > -math.pi and x <= math.pi) else shifted

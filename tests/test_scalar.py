@@ -6,7 +6,7 @@ import numba
 import numpy as np
 import pytest
 
-from imujoint.scalar import atan2, half_angle
+from imujoint.scalar import atan2, atan2_select, half_angle, wrap, wrap_near
 
 
 @numba.njit(cache=True)
@@ -51,3 +51,42 @@ def test_half_angle_equals_cos_sin() -> None:
     # measured: 3.3e-16 for both; bound 4e-16
     assert np.max(np.abs(oc - np.cos(a / 2))) <= 4e-16
     assert np.max(np.abs(os_ - np.sin(a / 2))) <= 4e-16
+
+
+@numba.njit(cache=True)
+def _select_all(y, x, o_atan2, o_select, o_wrap, o_near):  # pragma: no cover - compiled
+    for i in range(y.size):
+        o_atan2[i] = atan2(y[i], x[i])
+        o_select[i] = atan2_select(y[i], x[i])
+        o_wrap[i] = wrap(3.0 * y[i])
+        o_near[i] = wrap_near(3.0 * y[i])
+
+
+def _special_pairs() -> tuple[np.ndarray, np.ndarray]:
+    v = np.array([0.0, -0.0, 1.0, -1.0, 1e-300, -1e-300, 2.5, -2.5, np.inf, -np.inf, np.nan, 0.66, 2.41421356237309504880])
+    yy, xx = np.meshgrid(v, v)
+    keep = ~((yy == 0) & np.isnan(xx))  # atan2(+-0, NaN) divides NaN by zero: raises under numba's error model
+    return yy[keep], xx[keep]
+
+
+@pytest.mark.parametrize("scale", [1e-300, 1.0, 1e300, 0])
+def test_branch_free_forms_bitwise_equal(scale: float) -> None:
+    """atan2_select == atan2 and wrap_near == wrap (-3 pi < x <= 3 pi) to the last bit, the sign of zero included,
+    on random pairs over all quadrants and ratios (both atan reductions) and on special values."""
+    if scale:
+        rng = np.random.default_rng(3)
+        y = rng.normal(size=100_000) * scale
+        x = rng.normal(size=100_000) * scale * np.exp(rng.uniform(-14, 14, 100_000))
+        if scale == 1.0:  # wrap_near's range: 3 y in [-3 pi, 3 pi], the bounds +-pi, +-3 pi included
+            y = np.concatenate([np.clip(y, -np.pi, np.pi), np.pi / 3 * np.array([1.0, -1.0, 3.0, -3.0])])
+            x = np.concatenate([x, np.ones(4)])
+    else:
+        y, x = _special_pairs()
+    out = [np.empty_like(y) for _ in range(4)]
+    _select_all(y, x, *out)
+    np.testing.assert_array_equal(out[1], out[0])
+    assert np.array_equal(np.signbit(out[1]), np.signbit(out[0]))
+    inside = (3.0 * y > -3 * np.pi) & (3.0 * y <= 3 * np.pi)  # wrap_near's range
+    if scale in (1.0, 0):
+        np.testing.assert_array_equal(out[3][inside], out[2][inside])
+        assert np.array_equal(np.signbit(out[3][inside]), np.signbit(out[2][inside]))
