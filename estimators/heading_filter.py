@@ -28,7 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from factors.hinge import hinge_input_row
 from imujoint import Estimate, Recording
-from imujoint.angles import angle_row, axis_to_z, correct_row, heading_offset_row, rating_row, relative_row
+from imujoint.angles import angle_row, axis_to_z, correct_row, rating_row, relative_row
 from imujoint.checks import check_choice, check_range
 from imujoint.recording import InputError
 from imujoint.scalar import atan2_select, wrap, wrap_near
@@ -137,6 +137,36 @@ def _store_row(i, raw, angle, e0, e1, e2, e3, out_angle, c0, c1, c2, c3):  # pra
     c3[i] = e3 if ok else math.nan
 
 
+@numba.njit(cache=True, inline="always")
+def _heading_offset_eq8(h1x, h1y, h2x, h2y):  # pragma: no cover - compiled
+    """:func:`imujoint.angles.heading_offset_row` in branch-free form: each case's arguments chosen by selects,
+    one :func:`~imujoint.scalar.atan2_select` (bitwise equal to it, tests/test_heading_filter.py)."""
+    zero1 = (h1x == 0.0) & (h1y == 0.0)
+    zero2 = (h2x == 0.0) & (h2y == 0.0)
+    y = h2y if zero1 else (h1y if zero2 else h2y * h1x - h2x * h1y)
+    x = h2x if zero1 else (h1x if zero2 else h2x * h1x + h2y * h1y)
+    a = atan2_select(y, x)
+    return wrap_near(-a if (zero2 and not zero1) else a)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _offsets_block(a0, a1, a2, a3, b0, b1, b2, b3, j1, j2, out_raw, out_rating):  # pragma: no cover - compiled
+    """Pass 1 of :func:`_kernel` on one block in columns: ``q1`` (``a0``-``a3``), ``q2`` (``b0``-``b3``) in, the
+    heading offset of eq. (8) (``out_raw``) and the rating of eq. (14) (``out_rating``) out, NaN where either
+    quaternion is (a dropout). :func:`~factors.hinge.hinge_input_row`, :func:`_heading_offset_eq8`,
+    :func:`~imujoint.angles.rating_row`; selects, no branches, so that the loop compiles to SIMD code
+    (``error_model`` as in :func:`_angles_block`).
+    """
+    for i in range(out_raw.shape[0]):
+        ok = math.isfinite(a0[i]) & math.isfinite(b0[i])
+        e10, e11, e20, e21 = hinge_input_row((a0[i], a1[i], a2[i], a3[i]), (b0[i], b1[i], b2[i], b3[i]), j1, j2,
+                                             0.0)
+        d = _heading_offset_eq8(e10, e11, e20, e21)
+        r = rating_row(e10, e11, e20, e21)
+        out_raw[i] = d if ok else math.nan
+        out_rating[i] = r if ok else math.nan
+
+
 @numba.njit(cache=True)
 def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle, out_delta, out_raw, out_rating,
             out_q2, full, soa):  # pragma: no cover - compiled
@@ -161,15 +191,17 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
     for lo in range(0, n, _BLOCK):
         hi = min(lo + _BLOCK, n)
         o = lo if out_raw.shape[0] < n else 0  # scratch: the block's entries at k - lo
-        # pass 1 (independent samples): eq. (8) and the rating (eq. 14) into out_raw, out_rating
+        m = hi - lo
+        # the block's rows into columns (soa rows 0-3 q1, 4-7 q2), so that the loops over independent samples
+        # (passes 1 and 3) read contiguous arrays and compile to SIMD code (strided rows prevent that)
         for k in range(lo, hi):
-            if not (math.isfinite(q1[k, 0]) and math.isfinite(q2[k, 0])):  # dropout
-                out_raw[k - o] = math.nan
-                out_rating[k - o] = math.nan
-                continue
-            e10, e11, e20, e21 = hinge_input_row(q1[k], q2[k], j1, j2, 0.0)
-            out_raw[k - o] = heading_offset_row(e10, e11, e20, e21)
-            out_rating[k - o] = rating_row(e10, e11, e20, e21)
+            i = k - lo
+            for c in range(4):
+                soa[c, i] = q1[k, c]
+                soa[4 + c, i] = q2[k, c]
+        # pass 1 (independent samples): eq. (8) and the rating (eq. 14) into out_raw, out_rating
+        _offsets_block(soa[0, :m], soa[1, :m], soa[2, :m], soa[3, :m], soa[4, :m], soa[5, :m], soa[6, :m],
+                       soa[7, :m], j1, j2, out_raw[lo - o:hi - o], out_rating[lo - o:hi - o])
         # pass 2 (the recursion, eq. 15): out_delta; a dropout holds the estimate
         for k in range(lo, hi):
             d = out_raw[k - o]
@@ -194,15 +226,8 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
             out_delta[k] = delta_f
         if not full:
             continue
-        # pass 3 (independent samples): corrected quat2 = Rz(-delta_f) * q2 (eq. 9) and the hinge angle. The
-        # rows of the block first into columns (soa), so that the loop over samples reads contiguous arrays
-        # and compiles to SIMD code (strided rows and the interleaved stores into out_q2 prevent that)
-        for k in range(lo, hi):
-            i = k - lo
-            for c in range(4):
-                soa[c, i] = q1[k, c]
-                soa[4 + c, i] = q2[k, c]
-        m = hi - lo
+        # pass 3 (independent samples): corrected quat2 = Rz(-delta_f) * q2 (eq. 9) and the hinge angle, the
+        # corrected quat2 into soa rows 8-11 first (interleaved stores into out_q2 prevent SIMD code)
         _angles_block(soa[0, :m], soa[1, :m], soa[2, :m], soa[3, :m], soa[4, :m], soa[5, :m], soa[6, :m],
                       soa[7, :m], out_raw[lo - o:hi - o], out_delta[lo:hi], r1, r2, angle_method, out_angle[lo:hi],
                       soa[8, :m], soa[9, :m], soa[10, :m], soa[11, :m])
@@ -277,7 +302,7 @@ class HeadingFilter:
         m = n if full else 0
         w = n if full else min(n, _BLOCK)  # delta_raw, rating: per-block scratch when not returned
         out = [np.empty(m), np.empty(n), np.empty(w), np.empty(w), np.empty((m, 4))]
-        soa = np.empty((12, min(n, _BLOCK) if full else 0))  # pass 3's block in columns
+        soa = np.empty((12 if full else 8, min(n, _BLOCK)))  # the block in columns
         _kernel(t, q1, q2, j1, j2, axis_to_z(j1), axis_to_z(j2), float(self.params.tau), float(self.params.clip),
                 _ANGLE_METHODS[self.params.angle_method], self._state, *out, full, soa)
         return out

@@ -232,3 +232,35 @@ def test_missing_fields_and_step_misuse():
     f.step(1.0, [1.0, 0, 0, 0], [1.0, 0, 0, 0])
     with pytest.raises(InputError, match=r"expected t > 1.0"):
         f.step(1.0, [1.0, 0, 0, 0], [1.0, 0, 0, 0])
+
+
+# --- the branch-free forms of the kernel's SIMD passes against the row functions they restate --------------
+def test_branch_free_rows_bitwise_equal_row_functions():
+    """_heading_offset_eq8 == heading_offset_row and _angle_eq13 == angle_row(eq. 13) to the last bit, on random
+    projections and joint orientations and on the zero (vertical-axis) and signed-zero cases."""
+    import numba
+
+    from estimators.heading_filter import _angle_eq13, _heading_offset_eq8
+    from imujoint.angles import angle_row, heading_offset_row
+
+    @numba.njit
+    def both(h, out):
+        for i in range(h.shape[0]):
+            out[i, 0] = heading_offset_row(h[i, 0], h[i, 1], h[i, 2], h[i, 3])
+            out[i, 1] = _heading_offset_eq8(h[i, 0], h[i, 1], h[i, 2], h[i, 3])
+            out[i, 2] = angle_row(h[i, 0], h[i, 1], h[i, 2], h[i, 3], 0)
+            out[i, 3] = _angle_eq13(h[i, 0], h[i, 1], h[i, 2], h[i, 3])
+
+    rng = np.random.default_rng(5)
+    h = rng.normal(size=(20_000, 4))
+    h[::7, :2] = 0.0  # sensor 1's axis vertical
+    h[3::7, 2:] = 0.0  # sensor 2's
+    h[5::11] = 0.0  # both
+    h[6::13] = [-0.0, 0.0, -1.0, -0.0]
+    h[8::17, 2] = -1.0
+    h[8::17, 3] = -0.0  # atan2(-0, -1): -pi, wrapped to pi
+    out = np.empty_like(h)
+    both(h, out)
+    for a, b in ((0, 1), (2, 3)):
+        np.testing.assert_array_equal(out[:, b], out[:, a])
+        assert np.array_equal(np.signbit(out[:, b]), np.signbit(out[:, a]))

@@ -63,7 +63,8 @@ def _select_all(y, x, o_atan2, o_select, o_wrap, o_near):  # pragma: no cover - 
 
 
 def _special_pairs() -> tuple[np.ndarray, np.ndarray]:
-    v = np.array([0.0, -0.0, 1.0, -1.0, 1e-300, -1e-300, 2.5, -2.5, np.inf, -np.inf, np.nan, 0.66, 2.41421356237309504880])
+    v = np.array([0.0, -0.0, 1.0, -1.0, 1e-300, -1e-300, 2.5, -2.5, np.inf, -np.inf, np.nan, 0.66,
+                  2.41421356237309504880])  # the reduction bounds 0.66 and tan(3 pi / 8) too
     yy, xx = np.meshgrid(v, v)
     keep = ~((yy == 0) & np.isnan(xx))  # atan2(+-0, NaN) divides NaN by zero: raises under numba's error model
     return yy[keep], xx[keep]
