@@ -238,29 +238,42 @@ _ORDERS = {
 def _pair_motion(t: Array, q: Array, gyr: Array) -> tuple[Array, Array, Array, Array, Array]:
     """Over at most MAX_SAMPLES spread sample pairs with finite data: the sensor-frame rotation vector of
     each interval ``to_rotvec(q_k^-1 q_k+1)`` (P, 3) and its angle (P,), the mean gyroscope rate (P, 3)
-    and its norm (P,), the interval (P,) s. Shared by the rate agreement and the rate scale."""
+    and its norm (P,), the interval (P,) s. Shared by the rate agreement and the rate scale.
+
+    One compiled pass (:func:`_pair_rows`); the rotation vector by the formula of
+    :func:`imujoint.quat.to_rotvec` (tests/test_plausibility.py compares them)."""
     k = _pairs(t.size)
-    dq, g, dt = np.empty((k.size, 4)), np.empty((k.size, 3)), np.empty(k.size)
-    m = _pair_rows(np.ascontiguousarray(t), np.ascontiguousarray(q), np.ascontiguousarray(gyr), k, dq, g, dt)
-    rv = Q.to_rotvec(dq[:m])  # sensor-frame rotation over the interval
-    return rv, _row_norms(rv), g[:m], _row_norms(g[:m]), dt[:m]
+    rv, g, ang, gn, dt = np.empty((k.size, 3)), np.empty((k.size, 3)), np.empty(k.size), np.empty(k.size), \
+        np.empty(k.size)
+    m = _pair_rows(np.ascontiguousarray(t), np.ascontiguousarray(q), np.ascontiguousarray(gyr), k, rv, ang, g, gn,
+                   dt)
+    return rv[:m], ang[:m], g[:m], gn[:m], dt[:m]
 
 
 @numba.njit(cache=True)
-def _pair_rows(t, q, gyr, k, dq, g, dt):  # pragma: no cover - compiled
-    """For the pairs ``k_i, k_i + 1`` with finite data (in order): ``q_k^-1 q_k+1`` into ``dq``, the mean
-    gyroscope rate into ``g``, the interval into ``dt``. Returns their number."""
+def _pair_rows(t, q, gyr, k, rv, ang, g, gn, dt):  # pragma: no cover - compiled
+    """For the pairs ``k_i, k_i + 1`` with finite data (in order): the rotation vector of ``q_k^-1 q_k+1``
+    (:func:`imujoint.quat.to_rotvec`: the representative with ``w >= 0``, angle ``2 atan2(|v|, w)``, ``2 v / w``
+    below ``|v| = 1e-12``) into ``rv`` and its norm into ``ang``, the mean gyroscope rate into ``g`` and its
+    norm into ``gn``, the interval into ``dt``. Returns their number."""
     m = 0
     for i in range(k.size):
         a, b = k[i], k[i] + 1
         g0 = 0.5 * (gyr[a, 0] + gyr[b, 0])
         if not (math.isfinite(q[a, 0]) and math.isfinite(q[b, 0]) and math.isfinite(g0)):
             continue  # rows are all finite or all NaN (a Recording's rule)
-        dq[m, 0], dq[m, 1], dq[m, 2], dq[m, 3] = qmul(q[a, 0], -q[a, 1], -q[a, 2], -q[a, 3],
-                                                      q[b, 0], q[b, 1], q[b, 2], q[b, 3])
+        w, x, y, z = qmul(q[a, 0], -q[a, 1], -q[a, 2], -q[a, 3], q[b, 0], q[b, 1], q[b, 2], q[b, 3])
+        if w < 0.0:
+            w, x, y, z = -w, -x, -y, -z
+        w = min(max(w, -1.0), 1.0)
+        s = math.sqrt(x * x + y * y + z * z)
+        f = 2.0 * math.atan2(s, w) / s if s > 1e-12 else 2.0 / (w if w != 0.0 else 1.0)
+        rv[m, 0], rv[m, 1], rv[m, 2] = f * x, f * y, f * z
+        ang[m] = math.sqrt(rv[m, 0] * rv[m, 0] + rv[m, 1] * rv[m, 1] + rv[m, 2] * rv[m, 2])
         g[m, 0] = g0
         g[m, 1] = 0.5 * (gyr[a, 1] + gyr[b, 1])
         g[m, 2] = 0.5 * (gyr[a, 2] + gyr[b, 2])
+        gn[m] = math.sqrt(g0 * g0 + g[m, 1] * g[m, 1] + g[m, 2] * g[m, 2])
         dt[m] = t[b] - t[a]
         m += 1
     return m
@@ -271,13 +284,27 @@ def _rate_agreement(t: Array, q: Array, gyr: Array,
     """Weighted mean cosine between the rate implied by ``q`` and ``gyr``, and the pairs used
     (``motion``: :func:`_pair_motion` of the same arguments, if computed already)."""
     rv, ang, g, gn, dt = _pair_motion(t, q, gyr) if motion is None else motion
-    use = (gn > MIN_RATE) & (ang < 1.0)  # moving, and the interval's rotation not aliased
-    if use.sum() < MIN_EVIDENCE:
-        return math.nan, int(use.sum())
-    w = rv[use] / dt[use, None]
-    num = float(np.sum(np.einsum("ij,ij->i", w, g[use])))
-    den = float(np.sum(_row_norms(w) * gn[use]))
-    return (num / den if den > 0 else math.nan), int(use.sum())
+    num, den, used = _agreement_sums(rv, ang, g, gn, dt, MIN_RATE)  # moving, the rotation not aliased
+    if used < MIN_EVIDENCE:
+        return math.nan, used
+    return (num / den if den > 0 else math.nan), used
+
+
+@numba.njit(cache=True)
+def _agreement_sums(rv, ang, g, gn, dt, min_rate):  # pragma: no cover - compiled
+    """Over the pairs with ``gn > min_rate`` and ``ang < 1``: the sums of ``w . g`` and ``|w| |g|`` with
+    ``w = rv / dt`` (the implied rate), and the number of those pairs (:func:`_rate_agreement`)."""
+    num = 0.0
+    den = 0.0
+    used = 0
+    for i in range(ang.size):
+        if not (gn[i] > min_rate and ang[i] < 1.0):
+            continue
+        w0, w1, w2 = rv[i, 0] / dt[i], rv[i, 1] / dt[i], rv[i, 2] / dt[i]
+        num += w0 * g[i, 0] + w1 * g[i, 1] + w2 * g[i, 2]
+        den += math.sqrt(w0 * w0 + w1 * w1 + w2 * w2) * gn[i]
+        used += 1
+    return num, den, used
 
 
 def _gravity_agreement(q: Array, acc: Array) -> tuple[float, int]:
@@ -378,11 +405,27 @@ def _rate_scale(t: Array, q: Array, gyr: Array,
     """Least-squares scale ``s`` of ``gyr ~ s * (rate implied by q)``, and the pairs used
     (``motion``: :func:`_pair_motion` of the same arguments, if computed already)."""
     rv, ang, g, _, dt = _pair_motion(t, q, gyr) if motion is None else motion
-    use = (ang > 1e-3) & (ang < 1.0)
-    if use.sum() < MIN_EVIDENCE:
-        return math.nan, int(use.sum())
-    w = rv[use] / dt[use, None]
-    return float(np.sum(w * g[use]) / np.sum(w * w)), int(use.sum())
+    num, den, used = _scale_sums(rv, ang, g, dt)
+    if used < MIN_EVIDENCE:
+        return math.nan, used
+    return num / den, used
+
+
+@numba.njit(cache=True)
+def _scale_sums(rv, ang, g, dt):  # pragma: no cover - compiled
+    """Over the pairs with ``1e-3 < ang < 1``: the sums of ``w . g`` and ``w . w`` with ``w = rv / dt``, and
+    the number of those pairs (:func:`_rate_scale`)."""
+    num = 0.0
+    den = 0.0
+    used = 0
+    for i in range(ang.size):
+        if not (ang[i] > 1e-3 and ang[i] < 1.0):
+            continue
+        w0, w1, w2 = rv[i, 0] / dt[i], rv[i, 1] / dt[i], rv[i, 2] / dt[i]
+        num += w0 * g[i, 0] + w1 * g[i, 1] + w2 * g[i, 2]
+        den += w0 * w0 + w1 * w1 + w2 * w2
+        used += 1
+    return num, den, used
 
 
 def _tilt_scale(t: Array, acc: Array, gyr: Array) -> tuple[float, float, float]:

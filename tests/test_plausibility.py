@@ -253,3 +253,59 @@ def test_report_joins_errors_and_warns_the_rest():
         report([w])
     with pytest.raises(ValueError, match='invalid severity "fatal"'):
         Finding(code="a", field="t", figure=1.0, threshold=0.5, severity="fatal", message="x")
+
+
+# --- the compiled pair pass and sums against the numpy formulas they replace --------------------------------
+def _numpy_pair_motion(t, q, gyr):
+    """The former numpy form of plausibility._pair_motion: to_rotvec of q_k^-1 q_k+1 and row norms."""
+    from imujoint.plausibility import _pairs
+
+    k = _pairs(t.size)
+    a, b = q[k], q[k + 1]
+    g = 0.5 * (gyr[k] + gyr[k + 1])
+    ok = np.isfinite(a[:, 0]) & np.isfinite(b[:, 0]) & np.isfinite(g[:, 0])
+    dq = Q.mul(Q.conj(a[ok]), b[ok])
+    rv = Q.to_rotvec(dq)
+    return rv, np.linalg.norm(rv, axis=1), g[ok], np.linalg.norm(g[ok], axis=1), (t[k + 1] - t[k])[ok]
+
+
+@pytest.mark.parametrize("case", ["stored", "xyzw", "deg", "dropouts", "still"])
+def test_compiled_rate_figures_equal_numpy(case: str) -> None:
+    """_pair_motion, _rate_agreement and _rate_scale (compiled, one pass) equal the numpy formulas to 1e-12
+    (measured: the pair arrays equal to the last bit, the figures within 2e-15 relative, only the order of the
+    sums differs; margin 500x), on good and bad input."""
+    from imujoint.plausibility import MIN_RATE, _pair_motion, _rate_agreement, _rate_scale
+
+    rec = _sim(seed=4)
+    q, gyr = rec.quat1.copy(), rec.gyr1.copy()
+    if case == "xyzw":
+        q = q[:, [1, 2, 3, 0]]
+    elif case == "deg":
+        gyr = np.degrees(gyr)
+    elif case == "dropouts":
+        q[100:900] = np.nan
+        gyr[2000:2500] = np.nan
+    elif case == "still":
+        q[:] = q[0]
+    ref = _numpy_pair_motion(rec.t, q, gyr)
+    got = _pair_motion(rec.t, q, gyr)
+    for r, g in zip(ref, got):
+        np.testing.assert_allclose(g, r, rtol=1e-12, atol=1e-15)
+    rv, ang, g, gn, dt = ref
+    use = (gn > MIN_RATE) & (ang < 1.0)
+    w = rv[use] / dt[use, None]
+    agree = float(np.sum(np.einsum("ij,ij->i", w, g[use])) / np.sum(np.linalg.norm(w, axis=1) * gn[use]))
+    use2 = (ang > 1e-3) & (ang < 1.0)
+    w2 = rv[use2] / dt[use2, None]
+    scale = float(np.sum(w2 * g[use2]) / np.sum(w2 * w2)) if use2.sum() >= 20 else math.nan
+    a, na = _rate_agreement(rec.t, q, gyr)
+    s, ns = _rate_scale(rec.t, q, gyr)
+    assert (na, ns) == (int(use.sum()), int(use2.sum()))
+    if na >= 20:
+        assert a == pytest.approx(agree, rel=1e-12, abs=1e-14)
+    else:
+        assert math.isnan(a)
+    if ns >= 20:
+        assert s == pytest.approx(scale, rel=1e-12)
+    else:
+        assert math.isnan(s)
