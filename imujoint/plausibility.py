@@ -152,6 +152,27 @@ JITTER_MAX = 0.05
 GAP_FACTOR = 1.5
 
 
+@numba.njit(cache=True)
+def _interval_stats(t, limit):  # pragma: no cover - compiled
+    """Of the intervals ``dt = np.diff(t)``: the number of regular ones (``dt <= limit``), their standard deviation
+    (as ``np.std``: the mean first, then the mean squared deviation; NaN for none) and the number of the others
+    (gaps), without the array of intervals."""
+    n = 0
+    total = 0.0
+    for i in range(t.size - 1):
+        d = t[i + 1] - t[i]
+        if d <= limit:
+            n += 1
+            total += d
+    mean = total / n if n else math.nan
+    ss = 0.0
+    for i in range(t.size - 1):
+        d = t[i + 1] - t[i]
+        if d <= limit:
+            ss += (d - mean) * (d - mean)
+    return n, (math.sqrt(ss / n) if n else math.nan), t.size - 1 - n
+
+
 def time_findings(t: Array) -> list[Finding]:
     """Time stamps in the wrong unit, irregular sampling and gaps.
 
@@ -176,8 +197,8 @@ def time_findings(t: Array) -> list[Finding]:
     out: list[Finding] = []
     if t.size < 3:
         return out
-    dt = np.diff(t)
-    med = float(np.median(dt[_spread(dt.size)]))
+    k = _spread(t.size - 1)
+    med = float(np.median(t[k + 1] - t[k]))  # the intervals at k, as np.diff(t)[k]
     rate = 1.0 / med
     lo, hi = RATE_RANGE
     if rate < lo:
@@ -194,18 +215,21 @@ def time_findings(t: Array) -> list[Finding]:
         out.append(Finding(code="t_unit", field="t", figure=med, threshold=1.0 / hi, severity="warning",
                            message=f"t: median sample interval {med:.3g} s ({rate:.4g} Hz) is faster than any IMU "
                                    f"(<= {hi:g} Hz); expected seconds"))
-    regular = dt <= GAP_FACTOR * med
-    gaps = ~regular
-    if regular.sum() >= 2:
-        jitter = float(np.std(dt[regular]) / med)
+    n_regular, std, n_gaps = _interval_stats(t, GAP_FACTOR * med)
+    if n_regular >= 2:
+        jitter = float(std / med)
         if jitter > JITTER_MAX:
+            dt = np.diff(t)
+            regular = dt <= GAP_FACTOR * med
             out.append(Finding(
                 code="t_jitter", field="t", figure=jitter, threshold=JITTER_MAX, severity="warning",
                 message=f"t: irregular sampling, interval jitter {100 * jitter:.1f} % of the median {med * 1e3:.4g} ms "
                         f"(std {np.std(dt[regular]) * 1e3:.3g} ms, range {dt[regular].min() * 1e3:.4g}-"
                         f"{dt[regular].max() * 1e3:.4g} ms; warned above {100 * JITTER_MAX:g} %); orientation fusion "
                         f"assumes a fixed rate: resample if that matters (imujoint estimate --resample linear)"))
-    if gaps.any():
+    if n_gaps:
+        dt = np.diff(t)
+        gaps = ~(dt <= GAP_FACTOR * med)
         longest = float(dt[gaps].max())
         out.append(Finding(
             code="t_gap", field="t", figure=longest, threshold=GAP_FACTOR * med, severity="warning",
@@ -240,43 +264,53 @@ def _pair_motion(t: Array, q: Array, gyr: Array) -> tuple[Array, Array, Array, A
     each interval ``to_rotvec(q_k^-1 q_k+1)`` (P, 3) and its angle (P,), the mean gyroscope rate (P, 3)
     and its norm (P,), the interval (P,) s. Shared by the rate agreement and the rate scale.
 
-    One compiled pass (:func:`_pair_rows`); the rotation vector by the formula of
-    :func:`imujoint.quat.to_rotvec` (tests/test_plausibility.py compares them)."""
+    Two compiled passes around numpy's ``arctan2``: the rotation vector is that of
+    :func:`imujoint.quat.to_rotvec` to the last bit (tests/test_fast_paths.py)."""
     k = _pairs(t.size)
-    rv, g, ang, gn, dt = np.empty((k.size, 3)), np.empty((k.size, 3)), np.empty(k.size), np.empty(k.size), \
+    u, w, s, g, dt = np.empty((k.size, 3)), np.empty(k.size), np.empty(k.size), np.empty((k.size, 3)), \
         np.empty(k.size)
-    m = _pair_rows(np.ascontiguousarray(t), np.ascontiguousarray(q), np.ascontiguousarray(gyr), k, rv, ang, g, gn,
-                   dt)
-    return rv[:m], ang[:m], g[:m], gn[:m], dt[:m]
+    m = _pair_rows(np.ascontiguousarray(t), np.ascontiguousarray(q), np.ascontiguousarray(gyr), k, u, w, s, g, dt)
+    ang, gn = 2.0 * np.arctan2(s[:m], w[:m]), np.empty(m)
+    rv = u[:m]
+    _rotvec_rows(rv, w[:m], s[:m], ang, g[:m], gn)
+    return rv, ang, g[:m], gn, dt[:m]
 
 
 @numba.njit(cache=True)
-def _pair_rows(t, q, gyr, k, rv, ang, g, gn, dt):  # pragma: no cover - compiled
-    """For the pairs ``k_i, k_i + 1`` with finite data (in order): the rotation vector of ``q_k^-1 q_k+1``
-    (:func:`imujoint.quat.to_rotvec`: the representative with ``w >= 0``, angle ``2 atan2(|v|, w)``, ``2 v / w``
-    below ``|v| = 1e-12``) into ``rv`` and its norm into ``ang``, the mean gyroscope rate into ``g`` and its
-    norm into ``gn``, the interval into ``dt``. Returns their number."""
+def _pair_rows(t, q, gyr, k, u, w, s, g, dt):  # pragma: no cover - compiled
+    """For the pairs ``k_i, k_i + 1`` with finite data (in order): ``q_k^-1 q_k+1`` as
+    :func:`imujoint.quat.to_rotvec` takes it (the representative with ``w >= 0``), its vector part into ``u``,
+    ``w`` clipped to [-1, 1] into ``w``, the norm of ``u`` into ``s``; the mean gyroscope rate into ``g``, the
+    interval into ``dt``. Returns their number."""
     m = 0
     for i in range(k.size):
         a, b = k[i], k[i] + 1
         g0 = 0.5 * (gyr[a, 0] + gyr[b, 0])
         if not (math.isfinite(q[a, 0]) and math.isfinite(q[b, 0]) and math.isfinite(g0)):
             continue  # rows are all finite or all NaN (a Recording's rule)
-        w, x, y, z = qmul(q[a, 0], -q[a, 1], -q[a, 2], -q[a, 3], q[b, 0], q[b, 1], q[b, 2], q[b, 3])
-        if w < 0.0:
-            w, x, y, z = -w, -x, -y, -z
-        w = min(max(w, -1.0), 1.0)
-        s = math.sqrt(x * x + y * y + z * z)
-        f = 2.0 * math.atan2(s, w) / s if s > 1e-12 else 2.0 / (w if w != 0.0 else 1.0)
-        rv[m, 0], rv[m, 1], rv[m, 2] = f * x, f * y, f * z
-        ang[m] = math.sqrt(rv[m, 0] * rv[m, 0] + rv[m, 1] * rv[m, 1] + rv[m, 2] * rv[m, 2])
+        d0, d1, d2, d3 = qmul(q[a, 0], -q[a, 1], -q[a, 2], -q[a, 3], q[b, 0], q[b, 1], q[b, 2], q[b, 3])
+        if d0 < 0.0:
+            d0, d1, d2, d3 = -d0, -d1, -d2, -d3
+        u[m, 0], u[m, 1], u[m, 2] = d1, d2, d3
+        w[m] = min(max(d0, -1.0), 1.0)
+        s[m] = math.sqrt(d1 * d1 + d2 * d2 + d3 * d3)
         g[m, 0] = g0
         g[m, 1] = 0.5 * (gyr[a, 1] + gyr[b, 1])
         g[m, 2] = 0.5 * (gyr[a, 2] + gyr[b, 2])
-        gn[m] = math.sqrt(g0 * g0 + g[m, 1] * g[m, 1] + g[m, 2] * g[m, 2])
         dt[m] = t[b] - t[a]
         m += 1
     return m
+
+
+@numba.njit(cache=True)
+def _rotvec_rows(u, w, s, ang, g, gn):  # pragma: no cover - compiled
+    """In place: ``u`` (P, 3) becomes the rotation vector ``u * ang / s`` (``2 u / w`` below ``s = 1e-12``, as
+    :func:`imujoint.quat.to_rotvec`), ``ang`` (P,) its norm; ``gn`` the norms of ``g``."""
+    for i in range(ang.size):
+        f = ang[i] / (s[i] if s[i] > 0.0 else 1.0) if s[i] > 1e-12 else 2.0 / (w[i] if w[i] != 0.0 else 1.0)
+        u[i, 0], u[i, 1], u[i, 2] = f * u[i, 0], f * u[i, 1], f * u[i, 2]
+        ang[i] = math.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+        gn[i] = math.sqrt(g[i, 0] * g[i, 0] + g[i, 1] * g[i, 1] + g[i, 2] * g[i, 2])
 
 
 def _rate_agreement(t: Array, q: Array, gyr: Array,
@@ -629,6 +663,37 @@ def magnetometer_unit_findings(rec: Recording) -> list[Finding]:
 REPEATED_MAX = 0.5
 
 
+@numba.njit(cache=True)
+def _repeated_rows(a, b, k):  # pragma: no cover - compiled
+    """Over the rows ``k`` finite in both ``a`` and ``b`` (N, c): their number, the number of them equal in
+    every column, and whether those equal rows vary (any entry differs from the first equal row's)."""
+    n_ok = 0
+    n_same = 0
+    first = -1
+    varies = False
+    for i in range(k.size):
+        r = k[i]
+        if not (math.isfinite(a[r, 0]) and math.isfinite(b[r, 0])):
+            continue  # rows are all finite or all NaN (a Recording's rule)
+        n_ok += 1
+        same = True
+        for c in range(a.shape[1]):
+            if a[r, c] != b[r, c]:
+                same = False
+                break
+        if not same:
+            continue
+        n_same += 1
+        if first < 0:
+            first = r
+        elif not varies:
+            for c in range(a.shape[1]):
+                if a[r, c] != a[first, c]:
+                    varies = True
+                    break
+    return n_ok, n_same, varies
+
+
 def repeated_sensor_findings(rec: Recording) -> list[Finding]:
     """One sensor's data repeated in the other (a copy-and-paste export error).
 
@@ -645,18 +710,11 @@ def repeated_sensor_findings(rec: Recording) -> list[Finding]:
         a, b = getattr(rec, f"{f}1"), getattr(rec, f"{f}2")
         if a is None or b is None:
             continue
-        k = _spread(rec.n)
-        a, b = a[k], b[k]
-        ok = _finite_rows(a, b)
-        if ok.sum() < 2:
+        n_ok, n_same, varies = _repeated_rows(np.ascontiguousarray(a), np.ascontiguousarray(b), _spread(rec.n))
+        if n_ok < 2:
             continue
-        if not ok.all():
-            a, b = a[ok], b[ok]
-        same = a[:, 0] == b[:, 0]  # rows equal in every column (column by column: numpy's row reduction is slow)
-        for c in range(1, a.shape[1]):
-            same &= a[:, c] == b[:, c]
-        frac = float(np.count_nonzero(same)) / same.size
-        if frac > REPEATED_MAX and bool(np.any(a[same] != a[same][:1])):  # ... and the signal varies
+        frac = float(n_same) / n_ok
+        if frac > REPEATED_MAX and varies:  # ... and the signal varies
             out.append(Finding(
                 code="repeated", field=f"{f}2", figure=frac, threshold=REPEATED_MAX,
                 severity="warning" if f == "quat" else "error",

@@ -309,3 +309,36 @@ def test_compiled_rate_figures_equal_numpy(case: str) -> None:
         assert s == pytest.approx(scale, rel=1e-12)
     else:
         assert math.isnan(s)
+
+
+def test_compiled_repeated_rows_and_interval_stats_equal_numpy() -> None:
+    """_repeated_rows and _interval_stats (compiled) against the numpy formulas of the repeated-sensor and the
+    time detectors: counts exact, the interval spread to 1e-12 relative (measured 1e-16: order of the sums)."""
+    from imujoint.plausibility import GAP_FACTOR, _interval_stats, _repeated_rows, _spread
+
+    rng = np.random.default_rng(8)
+    for case in range(6):
+        a = rng.normal(size=(3000, 3))
+        b = rng.normal(size=(3000, 3))
+        b[: 500 * case] = a[: 500 * case]  # 0 to 83 % of the rows repeated
+        if case == 4:
+            a[:], b[:] = a[0], a[0]  # repeated but constant: no variation
+        a[rng.integers(0, 3000, 200)] = np.nan
+        b[rng.integers(0, 3000, 100)] = np.nan
+        k = _spread(a.shape[0], 1000)
+        aa, bb = a[k], b[k]
+        ok = np.isfinite(aa[:, 0]) & np.isfinite(bb[:, 0])
+        aa, bb = aa[ok], bb[ok]
+        same = np.all(aa == bb, axis=1)
+        varies = bool(np.any(aa[same] != aa[same][:1]))
+        assert _repeated_rows(a, b, k) == (int(ok.sum()), int(same.sum()), varies)
+    for jitter, gaps in ((0.0, 0), (0.01, 3), (0.2, 40)):
+        t = np.cumsum(0.01 * (1 + jitter * rng.standard_normal(5000)))
+        t[rng.integers(0, 5000, gaps)] += 0.05
+        t = np.sort(t)
+        dt = np.diff(t)
+        med = float(np.median(dt[_spread(dt.size)]))
+        regular = dt <= GAP_FACTOR * med
+        n, std, n_gaps = _interval_stats(t, GAP_FACTOR * med)
+        assert (n, n_gaps) == (int(regular.sum()), int((~regular).sum()))
+        assert std == pytest.approx(float(np.std(dt[regular])), rel=1e-12, abs=1e-18)
