@@ -313,7 +313,8 @@ def test_compiled_rate_figures_equal_numpy(case: str) -> None:
 
 def test_compiled_repeated_rows_and_interval_stats_equal_numpy() -> None:
     """_repeated_rows and _interval_stats (compiled) against the numpy formulas of the repeated-sensor and the
-    time detectors: counts exact, the interval spread to 1e-12 relative (measured 1e-16: order of the sums)."""
+    time detectors: counts exact, the interval spread to 1e-12 relative (measured 2e-16, the order of the sums;
+    for exactly regular stamps, a spread of rounding size, to 1e-18 s absolute)."""
     from imujoint.plausibility import GAP_FACTOR, _interval_stats, _repeated_rows, _spread
 
     rng = np.random.default_rng(8)
