@@ -783,8 +783,9 @@ STILL_RATE = 0.05
 
 @numba.njit(cache=True)
 def _pose_rows(q1, q2, k, j1, j2, axes, dq, r):  # pragma: no cover - compiled
-    """Over the samples ``k`` where both orientations are finite (in order): each sensor's rotation from its
-    first such sample, ``q_first^-1 q``, into ``dq[0]``, ``dq[1]``, and (``axes``) the rating
+    """Over the samples ``k`` where both orientations are finite (in order): of each sensor's rotation from its
+    first such sample, ``q_first^-1 q``, the norm of the vector part and ``|w|`` into ``dq[0]``, ``dq[1]`` (the
+    arguments of :func:`imujoint.quat.angle`'s ``arctan2``), and (``axes``) the rating
     ``min(|(q1 j1)_xy|, |(q2 j2)_xy|)`` into ``r``. Returns their number."""
     m = 0
     f1 = f2 = -1
@@ -795,8 +796,9 @@ def _pose_rows(q1, q2, k, j1, j2, axes, dq, r):  # pragma: no cover - compiled
         if f1 < 0:
             f1, f2 = c, c
         for s, q, f in ((0, q1, f1), (1, q2, f2)):
-            dq[s, m, 0], dq[s, m, 1], dq[s, m, 2], dq[s, m, 3] = qmul(q[f, 0], -q[f, 1], -q[f, 2], -q[f, 3],
-                                                                      q[c, 0], q[c, 1], q[c, 2], q[c, 3])
+            w, x, y, z = qmul(q[f, 0], -q[f, 1], -q[f, 2], -q[f, 3], q[c, 0], q[c, 1], q[c, 2], q[c, 3])
+            dq[s, m, 0] = math.sqrt(x * x + y * y + z * z)  # as np.linalg.norm of the vector part, bitwise
+            dq[s, m, 1] = abs(w)
         if axes:
             a0, a1, _ = rotate(q1[c, 0], q1[c, 1], q1[c, 2], q1[c, 3], j1[0], j1[1], j1[2])
             b0, b1, _ = rotate(q2[c, 0], q2[c, 1], q2[c, 2], q2[c, 3], j2[0], j2[1], j2[2])
@@ -842,13 +844,14 @@ def observability(rec: Recording) -> dict[str, object]:
     r = None
     if rec.quat1 is not None and rec.quat2 is not None:
         axes = rec.axis1 is not None and rec.axis2 is not None
-        dq, rr = np.empty((2, k.size, 4)), np.empty(k.size)
+        dq, rr = np.empty((2, k.size, 2)), np.empty(k.size)
         m = _pose_rows(np.ascontiguousarray(rec.quat1), np.ascontiguousarray(rec.quat2), k,
                        rec.axis1 if axes else np.zeros(3), rec.axis2 if axes else np.zeros(3), axes, dq, rr)
         if m:
             if axes:
                 r = rr[:m]
-            motion = float(np.max(Q.angle(dq[:, :m])))
+            norm, w = np.ascontiguousarray(dq[:, :m, 0]), np.ascontiguousarray(dq[:, :m, 1])
+            motion = float(np.max(2.0 * np.arctan2(norm, w)))  # imujoint.quat.angle, on contiguous arrays as there
             out["motion_deg"] = math.degrees(motion)
             out["moving"] = bool(math.degrees(motion) >= STILL_DEG)
             if not out["moving"]:
