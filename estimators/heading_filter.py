@@ -271,6 +271,7 @@ class HeadingFilter:
     def __init__(self, *, tau: float = 0.05, clip: float = 0.2, angle_method: str = "eq13") -> None:
         self.params = HeadingFilterParams(tau=tau, clip=clip, angle_method=angle_method)
         self._axes: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._segments: tuple[NDArray[np.float64], NDArray[np.float64]] = (np.zeros(4), np.zeros(4))  # axis_to_z
         self._state = np.array([0.0, math.nan, 0.0])
         self._t_prev: float | None = None  # time of the previous step, dropouts included
 
@@ -291,6 +292,7 @@ class HeadingFilter:
         rec = Recording(t=np.zeros(1), axis1=axis1, axis2=axis2)  # validates and normalises
         assert rec.axis1 is not None and rec.axis2 is not None
         self._axes = (rec.axis1, rec.axis2)
+        self._segments = (axis_to_z(rec.axis1), axis_to_z(rec.axis2))  # once per reset, not per step
         self._state = np.array([0.0, math.nan, 0.0])
         self._t_prev = None
 
@@ -303,7 +305,7 @@ class HeadingFilter:
         w = n if full else min(n, _BLOCK)  # delta_raw, rating: per-block scratch when not returned
         out = [np.empty(m), np.empty(n), np.empty(w), np.empty(w), np.empty((m, 4))]
         soa = np.empty((12 if full else 8, min(n, _BLOCK)))  # the block in columns
-        _kernel(t, q1, q2, j1, j2, axis_to_z(j1), axis_to_z(j2), float(self.params.tau), float(self.params.clip),
+        _kernel(t, q1, q2, j1, j2, *self._segments, float(self.params.tau), float(self.params.clip),
                 _ANGLE_METHODS[self.params.angle_method], self._state, *out, full, soa)
         return out
 

@@ -23,6 +23,7 @@ docs/reliability.md.
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from collections.abc import Iterable, Sequence
@@ -113,11 +114,12 @@ class Finding:
             raise ValueError(f'invalid severity "{self.severity}" (valid: error, warning)')
 
 
+@functools.lru_cache(maxsize=64)
 def _spread(n: int, cap: int = MAX_SAMPLES) -> NDArray[np.intp]:
-    """At most ``cap`` indices evenly spread over ``range(n)``."""
-    if n <= cap:
-        return np.arange(n)
-    return np.linspace(0, n - 1, cap).astype(np.intp)  # strictly increasing for n > cap
+    """At most ``cap`` indices evenly spread over ``range(n)`` (read-only; the same array for the same ``n``)."""
+    k = np.arange(n) if n <= cap else np.linspace(0, n - 1, cap).astype(np.intp)  # strictly increasing for n > cap
+    k.flags.writeable = False
+    return k
 
 
 def _pairs(n: int, cap: int = MAX_SAMPLES) -> NDArray[np.intp]:
