@@ -87,7 +87,7 @@ class FilterStep:
     quat2: NDArray[np.float64] = field(repr=False)
 
 
-_BLOCK = 4096  # samples per block of the three passes (their arrays stay in the L1/L2 cache)
+_BLOCK = 4096  # samples per block of the three passes (their arrays stay in the L2 cache)
 
 
 @numba.njit(cache=True, inline="always")
@@ -174,13 +174,16 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
 
     ``full`` False: the offsets only (``out_delta``); pass 3 (the corrected ``quat2`` and the angle) is
     skipped, ``out_angle``, ``out_q2`` are not touched, and ``out_raw``, ``out_rating`` may be scratch of
-    ``_BLOCK`` entries (each block's values, at ``k - lo``).
+    ``_BLOCK`` entries (each block's values, at ``k - lo``). ``soa`` (12 or, without pass 3, 8, ``_BLOCK``):
+    scratch for the block in columns.
 
     The per-sample mathematics is the one definition in :mod:`factors.hinge` and :mod:`imujoint.angles`
     (projections, eq. 8, rating, eq. 9, eqs. 10 and 13/11); the gain ``1 - exp(-dt / tau)`` is recomputed
     only when ``dt`` changes. Three passes over blocks of ``_BLOCK`` samples, so that only the recursion of
-    eq. (15) is sequential: the per-sample geometry before and after it has independent iterations that the
-    processor overlaps, and the block's arrays stay in cache between the passes.
+    eq. (15) is sequential: the per-sample geometry before and after it (passes 1 and 3) runs on the block's
+    quaternions in columns, in branch-free forms of the same row functions, and compiles to SIMD code
+    (:func:`_offsets_block`, :func:`_angles_block`; bitwise the results of the row functions); the block's
+    arrays stay in cache between the passes.
     """
     n = t.shape[0]
     delta_f = state[0]
