@@ -69,6 +69,15 @@ _MOREBITS = 6.123233995736765886130e-17  # pi / 2 - fl(pi / 2)
 
 
 @numba.njit(cache=True, inline="always")
+def _atan_reduced(x):  # pragma: no cover - compiled
+    """Cephes' (4, 5) rational approximation of ``atan(x)`` for a reduced ``|x| <= 0.66``."""
+    z = x * x
+    p = (((_ATAN_P0 * z + _ATAN_P1) * z + _ATAN_P2) * z + _ATAN_P3) * z + _ATAN_P4
+    q = ((((z + _ATAN_Q0) * z + _ATAN_Q1) * z + _ATAN_Q2) * z + _ATAN_Q3) * z + _ATAN_Q4
+    return x * (z * p / q) + x
+
+
+@numba.njit(cache=True, inline="always")
 def atan_pos(x):  # pragma: no cover - compiled
     """``atan(x)`` for ``x >= 0`` (finite or +inf), Cephes' reduction and rational approximation."""
     if x > _T3P8:
@@ -82,10 +91,7 @@ def atan_pos(x):  # pragma: no cover - compiled
         base = 0.25 * math.pi
         extra = 0.5 * _MOREBITS
         x = (x - 1.0) / (x + 1.0)
-    z = x * x
-    p = (((_ATAN_P0 * z + _ATAN_P1) * z + _ATAN_P2) * z + _ATAN_P3) * z + _ATAN_P4
-    q = ((((z + _ATAN_Q0) * z + _ATAN_Q1) * z + _ATAN_Q2) * z + _ATAN_Q3) * z + _ATAN_Q4
-    return base + ((x * (z * p / q) + x) + extra)
+    return base + (_atan_reduced(x) + extra)
 
 
 @numba.njit(cache=True, inline="always")
@@ -156,10 +162,7 @@ def atan_pos_select(x):  # pragma: no cover - compiled
     xb = -1.0 / (x if big else 1.0)  # no division by zero, under numba's python error model too
     xm = (x - 1.0) / (x + 1.0)
     x = xb if big else (x if small else xm)
-    z = x * x
-    p = (((_ATAN_P0 * z + _ATAN_P1) * z + _ATAN_P2) * z + _ATAN_P3) * z + _ATAN_P4
-    q = ((((z + _ATAN_Q0) * z + _ATAN_Q1) * z + _ATAN_Q2) * z + _ATAN_Q3) * z + _ATAN_Q4
-    return base + ((x * (z * p / q) + x) + extra)
+    return base + (_atan_reduced(x) + extra)
 
 
 @numba.njit(cache=True, inline="always")
