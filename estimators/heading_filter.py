@@ -19,6 +19,7 @@ doi:10.1109/ICORR.2017.8009375.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -243,6 +244,15 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
     state[2] = 1.0 if started else 0.0
 
 
+@functools.lru_cache(maxsize=256)
+def _segment_rotation(axis: tuple[float, float, float]) -> NDArray[np.float64]:
+    """:func:`~imujoint.angles.axis_to_z` of a joint axis (read-only), computed once per axis: a run with the
+    axes of the previous one (a study of many runs) skips its O(1) but slow small-array numpy work."""
+    r = axis_to_z(np.array(axis))
+    r.flags.writeable = False
+    return r
+
+
 class HeadingFilter:
     """Heading correction by the hinge constraint with singularity treatment (eqs. 6-15).
 
@@ -295,7 +305,7 @@ class HeadingFilter:
         rec = Recording(t=np.zeros(1), axis1=axis1, axis2=axis2)  # validates and normalises
         assert rec.axis1 is not None and rec.axis2 is not None
         self._axes = (rec.axis1, rec.axis2)
-        self._segments = (axis_to_z(rec.axis1), axis_to_z(rec.axis2))  # once per reset, not per step
+        self._segments = (_segment_rotation(tuple(rec.axis1.tolist())), _segment_rotation(tuple(rec.axis2.tolist())))
         self._state = np.array([0.0, math.nan, 0.0])
         self._t_prev = None
 
