@@ -19,6 +19,7 @@ doi:10.1109/ICORR.2017.8009375.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -28,10 +29,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from factors.hinge import hinge_input_row
 from imujoint import Estimate, Recording
-from imujoint.angles import angle_row, axis_to_z, correct_row, heading_offset_row, rating_row, relative_row
+from imujoint.angles import angle_row, axis_to_z, correct_row, rating_row, relative_row
 from imujoint.checks import check_choice, check_range
 from imujoint.recording import InputError
-from imujoint.scalar import wrap
+from imujoint.scalar import atan2_select, wrap, wrap_near
 
 from .base import check_step_time, checked_run, require_orientations, step_quat
 
@@ -87,23 +88,103 @@ class FilterStep:
     quat2: NDArray[np.float64] = field(repr=False)
 
 
-_BLOCK = 4096  # samples per block of the three passes (their arrays stay in the L1/L2 cache)
+_BLOCK = 4096  # samples per block of the three passes (their arrays stay in the L2 cache)
+
+
+@numba.njit(cache=True, inline="always")
+def _angle_eq13(w, x, y, z):  # pragma: no cover - compiled
+    """:func:`imujoint.angles.angle_row` eq. (13) in branch-free form (bitwise equal, tests/test_heading_filter.py)."""
+    return wrap_near(2.0 * atan2_select(z, w))
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _angles_block(a0, a1, a2, a3, b0, b1, b2, b3, raw, delta, r1, r2, angle_method, out_angle, c0, c1, c2,
+                  c3):  # pragma: no cover - compiled
+    """Pass 3 of :func:`_kernel` on one block in columns: ``q1`` (``a0``-``a3``), ``q2`` (``b0``-``b3``) in,
+    the corrected ``quat2`` (``c0``-``c3``) and the hinge angle ``out_angle`` out, NaN where ``raw`` is.
+
+    :func:`~imujoint.angles.correct_row`, :func:`~imujoint.angles.relative_row` and eq. (13) by
+    :func:`_angle_eq13` (selects, no branches), so that the loop over contiguous columns compiles to SIMD
+    code; eq. (11) by :func:`~imujoint.angles.angle_row`. ``error_model="numpy"``: a division by zero would
+    give inf/NaN instead of raising (none occurs, every division in these rows is guarded); the check the
+    default model adds to each division prevents the vectorisation.
+    """
+    if angle_method == 0:  # two loops: a branch on the method inside the loop prevents the vectorisation
+        for i in range(raw.shape[0]):
+            e0, e1, e2, e3, w, x, y, z = _corrected_relative(i, a0, a1, a2, a3, b0, b1, b2, b3, delta, r1, r2)
+            _store_row(i, raw[i], _angle_eq13(w, x, y, z), e0, e1, e2, e3, out_angle, c0, c1, c2, c3)
+    else:
+        for i in range(raw.shape[0]):
+            e0, e1, e2, e3, w, x, y, z = _corrected_relative(i, a0, a1, a2, a3, b0, b1, b2, b3, delta, r1, r2)
+            _store_row(i, raw[i], angle_row(w, x, y, z, angle_method), e0, e1, e2, e3, out_angle, c0, c1, c2, c3)
+
+
+@numba.njit(cache=True, inline="always")
+def _corrected_relative(i, a0, a1, a2, a3, b0, b1, b2, b3, delta, r1, r2):  # pragma: no cover - compiled
+    """Sample ``i`` of :func:`_angles_block`: corrected quat2 (eq. 9) and joint orientation (eq. 10), 8 floats."""
+    e0, e1, e2, e3 = correct_row((b0[i], b1[i], b2[i], b3[i]), delta[i])
+    w, x, y, z = relative_row(a0[i], a1[i], a2[i], a3[i], e0, e1, e2, e3, r1, r2)
+    return e0, e1, e2, e3, w, x, y, z
+
+
+@numba.njit(cache=True, inline="always")
+def _store_row(i, raw, angle, e0, e1, e2, e3, out_angle, c0, c1, c2, c3):  # pragma: no cover - compiled
+    """Store sample ``i`` of :func:`_angles_block`: NaN where ``raw`` is (a dropout), by selects."""
+    ok = math.isfinite(raw)
+    out_angle[i] = angle if ok else math.nan
+    c0[i] = e0 if ok else math.nan
+    c1[i] = e1 if ok else math.nan
+    c2[i] = e2 if ok else math.nan
+    c3[i] = e3 if ok else math.nan
+
+
+@numba.njit(cache=True, inline="always")
+def _heading_offset_eq8(h1x, h1y, h2x, h2y):  # pragma: no cover - compiled
+    """:func:`imujoint.angles.heading_offset_row` in branch-free form: each case's arguments chosen by selects,
+    one :func:`~imujoint.scalar.atan2_select` (bitwise equal to it, tests/test_heading_filter.py)."""
+    zero1 = (h1x == 0.0) & (h1y == 0.0)
+    zero2 = (h2x == 0.0) & (h2y == 0.0)
+    y = h2y if zero1 else (h1y if zero2 else h2y * h1x - h2x * h1y)
+    x = h2x if zero1 else (h1x if zero2 else h2x * h1x + h2y * h1y)
+    a = atan2_select(y, x)
+    return wrap_near(-a if (zero2 and not zero1) else a)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _offsets_block(a0, a1, a2, a3, b0, b1, b2, b3, j1, j2, out_raw, out_rating):  # pragma: no cover - compiled
+    """Pass 1 of :func:`_kernel` on one block in columns: ``q1`` (``a0``-``a3``), ``q2`` (``b0``-``b3``) in, the
+    heading offset of eq. (8) (``out_raw``) and the rating of eq. (14) (``out_rating``) out, NaN where either
+    quaternion is (a dropout). :func:`~factors.hinge.hinge_input_row`, :func:`_heading_offset_eq8`,
+    :func:`~imujoint.angles.rating_row`; selects, no branches, so that the loop compiles to SIMD code
+    (``error_model`` as in :func:`_angles_block`).
+    """
+    for i in range(out_raw.shape[0]):
+        ok = math.isfinite(a0[i]) & math.isfinite(b0[i])
+        e10, e11, e20, e21 = hinge_input_row((a0[i], a1[i], a2[i], a3[i]), (b0[i], b1[i], b2[i], b3[i]), j1, j2,
+                                             0.0)
+        d = _heading_offset_eq8(e10, e11, e20, e21)
+        r = rating_row(e10, e11, e20, e21)
+        out_raw[i] = d if ok else math.nan
+        out_rating[i] = r if ok else math.nan
 
 
 @numba.njit(cache=True)
 def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle, out_delta, out_raw, out_rating,
-            out_q2, full):  # pragma: no cover - compiled
+            out_q2, full, soa):  # pragma: no cover - compiled
     """Run eqs. 6-15 over all samples; ``state`` = [delta_f, t_last, started] is updated in place.
 
     ``full`` False: the offsets only (``out_delta``); pass 3 (the corrected ``quat2`` and the angle) is
     skipped, ``out_angle``, ``out_q2`` are not touched, and ``out_raw``, ``out_rating`` may be scratch of
-    ``_BLOCK`` entries (each block's values, at ``k - lo``).
+    ``_BLOCK`` entries (each block's values, at ``k - lo``). ``soa`` (12 or, without pass 3, 8, ``_BLOCK``):
+    scratch for the block in columns.
 
     The per-sample mathematics is the one definition in :mod:`factors.hinge` and :mod:`imujoint.angles`
     (projections, eq. 8, rating, eq. 9, eqs. 10 and 13/11); the gain ``1 - exp(-dt / tau)`` is recomputed
     only when ``dt`` changes. Three passes over blocks of ``_BLOCK`` samples, so that only the recursion of
-    eq. (15) is sequential: the per-sample geometry before and after it has independent iterations that the
-    processor overlaps, and the block's arrays stay in cache between the passes.
+    eq. (15) is sequential: the per-sample geometry before and after it (passes 1 and 3) runs on the block's
+    quaternions in columns, in branch-free forms of the same row functions, and compiles to SIMD code
+    (:func:`_offsets_block`, :func:`_angles_block`; bitwise the results of the row functions); the block's
+    arrays stay in cache between the passes.
     """
     n = t.shape[0]
     delta_f = state[0]
@@ -114,15 +195,17 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
     for lo in range(0, n, _BLOCK):
         hi = min(lo + _BLOCK, n)
         o = lo if out_raw.shape[0] < n else 0  # scratch: the block's entries at k - lo
-        # pass 1 (independent samples): eq. (8) and the rating (eq. 14) into out_raw, out_rating
+        m = hi - lo
+        # the block's rows into columns (soa rows 0-3 q1, 4-7 q2), so that the loops over independent samples
+        # (passes 1 and 3) read contiguous arrays and compile to SIMD code (strided rows prevent that)
         for k in range(lo, hi):
-            if not (math.isfinite(q1[k, 0]) and math.isfinite(q2[k, 0])):  # dropout
-                out_raw[k - o] = math.nan
-                out_rating[k - o] = math.nan
-                continue
-            e10, e11, e20, e21 = hinge_input_row(q1[k], q2[k], j1, j2, 0.0)
-            out_raw[k - o] = heading_offset_row(e10, e11, e20, e21)
-            out_rating[k - o] = rating_row(e10, e11, e20, e21)
+            i = k - lo
+            for c in range(4):
+                soa[c, i] = q1[k, c]
+                soa[4 + c, i] = q2[k, c]
+        # pass 1 (independent samples): eq. (8) and the rating (eq. 14) into out_raw, out_rating
+        _offsets_block(soa[0, :m], soa[1, :m], soa[2, :m], soa[3, :m], soa[4, :m], soa[5, :m], soa[6, :m],
+                       soa[7, :m], j1, j2, out_raw[lo - o:hi - o], out_rating[lo - o:hi - o])
         # pass 2 (the recursion, eq. 15): out_delta; a dropout holds the estimate
         for k in range(lo, hi):
             d = out_raw[k - o]
@@ -145,25 +228,29 @@ def _kernel(t, q1, q2, j1, j2, r1, r2, tau, clip, angle_method, state, out_angle
                 delta_f = wrap(delta_f + out_rating[k - o] * g * inn)
             t_last = t[k]
             out_delta[k] = delta_f
-        # pass 3 (independent samples): corrected quat2 = Rz(-delta_f) * q2 (eq. 9) and the hinge angle
-        for k in range(lo, hi if full else lo):
-            if not math.isfinite(out_raw[k - o]):
-                out_angle[k] = math.nan
-                out_q2[k, 0] = math.nan
-                out_q2[k, 1] = math.nan
-                out_q2[k, 2] = math.nan
-                out_q2[k, 3] = math.nan
-                continue
-            c0, c1, c2, c3 = correct_row(q2[k], out_delta[k])
-            out_q2[k, 0] = c0
-            out_q2[k, 1] = c1
-            out_q2[k, 2] = c2
-            out_q2[k, 3] = c3
-            w, x, y, z = relative_row(q1[k, 0], q1[k, 1], q1[k, 2], q1[k, 3], c0, c1, c2, c3, r1, r2)
-            out_angle[k] = angle_row(w, x, y, z, angle_method)
+        if not full:
+            continue
+        # pass 3 (independent samples): corrected quat2 = Rz(-delta_f) * q2 (eq. 9) and the hinge angle, the
+        # corrected quat2 into soa rows 8-11 first (interleaved stores into out_q2 prevent SIMD code)
+        _angles_block(soa[0, :m], soa[1, :m], soa[2, :m], soa[3, :m], soa[4, :m], soa[5, :m], soa[6, :m],
+                      soa[7, :m], out_raw[lo - o:hi - o], out_delta[lo:hi], r1, r2, angle_method, out_angle[lo:hi],
+                      soa[8, :m], soa[9, :m], soa[10, :m], soa[11, :m])
+        for k in range(lo, hi):
+            i = k - lo
+            for c in range(4):
+                out_q2[k, c] = soa[8 + c, i]
     state[0] = delta_f
     state[1] = t_last
     state[2] = 1.0 if started else 0.0
+
+
+@functools.lru_cache(maxsize=256)
+def _segment_rotation(axis: tuple[float, float, float]) -> NDArray[np.float64]:
+    """:func:`~imujoint.angles.axis_to_z` of a joint axis (read-only), computed once per axis: a run with the
+    axes of the previous one (a study of many runs) skips its O(1) but slow small-array numpy work."""
+    r = axis_to_z(np.array(axis))
+    r.flags.writeable = False
+    return r
 
 
 class HeadingFilter:
@@ -197,6 +284,7 @@ class HeadingFilter:
     def __init__(self, *, tau: float = 0.05, clip: float = 0.2, angle_method: str = "eq13") -> None:
         self.params = HeadingFilterParams(tau=tau, clip=clip, angle_method=angle_method)
         self._axes: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._segments: tuple[NDArray[np.float64], NDArray[np.float64]] = (np.zeros(4), np.zeros(4))  # axis_to_z
         self._state = np.array([0.0, math.nan, 0.0])
         self._t_prev: float | None = None  # time of the previous step, dropouts included
 
@@ -217,6 +305,7 @@ class HeadingFilter:
         rec = Recording(t=np.zeros(1), axis1=axis1, axis2=axis2)  # validates and normalises
         assert rec.axis1 is not None and rec.axis2 is not None
         self._axes = (rec.axis1, rec.axis2)
+        self._segments = (_segment_rotation(tuple(rec.axis1.tolist())), _segment_rotation(tuple(rec.axis2.tolist())))
         self._state = np.array([0.0, math.nan, 0.0])
         self._t_prev = None
 
@@ -228,8 +317,9 @@ class HeadingFilter:
         m = n if full else 0
         w = n if full else min(n, _BLOCK)  # delta_raw, rating: per-block scratch when not returned
         out = [np.empty(m), np.empty(n), np.empty(w), np.empty(w), np.empty((m, 4))]
-        _kernel(t, q1, q2, j1, j2, axis_to_z(j1), axis_to_z(j2), float(self.params.tau), float(self.params.clip),
-                _ANGLE_METHODS[self.params.angle_method], self._state, *out, full)
+        soa = np.empty((12 if full else 8, min(n, _BLOCK)))  # the block in columns
+        _kernel(t, q1, q2, j1, j2, *self._segments, float(self.params.tau), float(self.params.clip),
+                _ANGLE_METHODS[self.params.angle_method], self._state, *out, full, soa)
         return out
 
     def offsets(self, t: ArrayLike, quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike,

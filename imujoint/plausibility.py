@@ -23,6 +23,7 @@ docs/reliability.md.
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from collections.abc import Iterable, Sequence
@@ -113,11 +114,12 @@ class Finding:
             raise ValueError(f'invalid severity "{self.severity}" (valid: error, warning)')
 
 
+@functools.lru_cache(maxsize=64)
 def _spread(n: int, cap: int = MAX_SAMPLES) -> NDArray[np.intp]:
-    """At most ``cap`` indices evenly spread over ``range(n)``."""
-    if n <= cap:
-        return np.arange(n)
-    return np.linspace(0, n - 1, cap).astype(np.intp)  # strictly increasing for n > cap
+    """At most ``cap`` indices evenly spread over ``range(n)`` (read-only; the same array for the same ``n``)."""
+    k = np.arange(n) if n <= cap else np.linspace(0, n - 1, cap).astype(np.intp)  # strictly increasing for n > cap
+    k.flags.writeable = False
+    return k
 
 
 def _pairs(n: int, cap: int = MAX_SAMPLES) -> NDArray[np.intp]:
@@ -152,6 +154,27 @@ JITTER_MAX = 0.05
 GAP_FACTOR = 1.5
 
 
+@numba.njit(cache=True)
+def _interval_stats(t, limit):  # pragma: no cover - compiled
+    """Of the intervals ``dt = np.diff(t)``: the number of regular ones (``dt <= limit``), their standard deviation
+    (as ``np.std``: the mean first, then the mean squared deviation; NaN for none) and the number of the others
+    (gaps), without the array of intervals."""
+    n = 0
+    total = 0.0
+    for i in range(t.size - 1):
+        d = t[i + 1] - t[i]
+        if d <= limit:
+            n += 1
+            total += d
+    mean = total / n if n else math.nan
+    ss = 0.0
+    for i in range(t.size - 1):
+        d = t[i + 1] - t[i]
+        if d <= limit:
+            ss += (d - mean) * (d - mean)
+    return n, (math.sqrt(ss / n) if n else math.nan), t.size - 1 - n
+
+
 def time_findings(t: Array) -> list[Finding]:
     """Time stamps in the wrong unit, irregular sampling and gaps.
 
@@ -176,8 +199,8 @@ def time_findings(t: Array) -> list[Finding]:
     out: list[Finding] = []
     if t.size < 3:
         return out
-    dt = np.diff(t)
-    med = float(np.median(dt[_spread(dt.size)]))
+    k = _spread(t.size - 1)
+    med = float(np.median(t[k + 1] - t[k]))  # the intervals at k, as np.diff(t)[k]
     rate = 1.0 / med
     lo, hi = RATE_RANGE
     if rate < lo:
@@ -194,18 +217,21 @@ def time_findings(t: Array) -> list[Finding]:
         out.append(Finding(code="t_unit", field="t", figure=med, threshold=1.0 / hi, severity="warning",
                            message=f"t: median sample interval {med:.3g} s ({rate:.4g} Hz) is faster than any IMU "
                                    f"(<= {hi:g} Hz); expected seconds"))
-    regular = dt <= GAP_FACTOR * med
-    gaps = ~regular
-    if regular.sum() >= 2:
-        jitter = float(np.std(dt[regular]) / med)
+    n_regular, std, n_gaps = _interval_stats(t, GAP_FACTOR * med)
+    if n_regular >= 2:
+        jitter = float(std / med)
         if jitter > JITTER_MAX:
+            dt = np.diff(t)
+            regular = dt <= GAP_FACTOR * med
             out.append(Finding(
                 code="t_jitter", field="t", figure=jitter, threshold=JITTER_MAX, severity="warning",
                 message=f"t: irregular sampling, interval jitter {100 * jitter:.1f} % of the median {med * 1e3:.4g} ms "
                         f"(std {np.std(dt[regular]) * 1e3:.3g} ms, range {dt[regular].min() * 1e3:.4g}-"
                         f"{dt[regular].max() * 1e3:.4g} ms; warned above {100 * JITTER_MAX:g} %); orientation fusion "
                         f"assumes a fixed rate: resample if that matters (imujoint estimate --resample linear)"))
-    if gaps.any():
+    if n_gaps:
+        dt = np.diff(t)
+        gaps = ~(dt <= GAP_FACTOR * med)
         longest = float(dt[gaps].max())
         out.append(Finding(
             code="t_gap", field="t", figure=longest, threshold=GAP_FACTOR * med, severity="warning",
@@ -238,26 +264,38 @@ _ORDERS = {
 def _pair_motion(t: Array, q: Array, gyr: Array) -> tuple[Array, Array, Array, Array, Array]:
     """Over at most MAX_SAMPLES spread sample pairs with finite data: the sensor-frame rotation vector of
     each interval ``to_rotvec(q_k^-1 q_k+1)`` (P, 3) and its angle (P,), the mean gyroscope rate (P, 3)
-    and its norm (P,), the interval (P,) s. Shared by the rate agreement and the rate scale."""
+    and its norm (P,), the interval (P,) s. Shared by the rate agreement and the rate scale.
+
+    Two compiled passes around numpy's ``arctan2``: the rotation vector is that of
+    :func:`imujoint.quat.to_rotvec` to the last bit (tests/test_fast_paths.py)."""
     k = _pairs(t.size)
-    dq, g, dt = np.empty((k.size, 4)), np.empty((k.size, 3)), np.empty(k.size)
-    m = _pair_rows(np.ascontiguousarray(t), np.ascontiguousarray(q), np.ascontiguousarray(gyr), k, dq, g, dt)
-    rv = Q.to_rotvec(dq[:m])  # sensor-frame rotation over the interval
-    return rv, _row_norms(rv), g[:m], _row_norms(g[:m]), dt[:m]
+    u, w, s, g, dt = np.empty((k.size, 3)), np.empty(k.size), np.empty(k.size), np.empty((k.size, 3)), \
+        np.empty(k.size)
+    m = _pair_rows(np.ascontiguousarray(t), np.ascontiguousarray(q), np.ascontiguousarray(gyr), k, u, w, s, g, dt)
+    ang, gn = 2.0 * np.arctan2(s[:m], w[:m]), np.empty(m)
+    rv = u[:m]
+    _rotvec_rows(rv, w[:m], s[:m], ang, g[:m], gn)
+    return rv, ang, g[:m], gn, dt[:m]
 
 
 @numba.njit(cache=True)
-def _pair_rows(t, q, gyr, k, dq, g, dt):  # pragma: no cover - compiled
-    """For the pairs ``k_i, k_i + 1`` with finite data (in order): ``q_k^-1 q_k+1`` into ``dq``, the mean
-    gyroscope rate into ``g``, the interval into ``dt``. Returns their number."""
+def _pair_rows(t, q, gyr, k, u, w, s, g, dt):  # pragma: no cover - compiled
+    """For the pairs ``k_i, k_i + 1`` with finite data (in order): ``q_k^-1 q_k+1`` as
+    :func:`imujoint.quat.to_rotvec` takes it (the representative with ``w >= 0``), its vector part into ``u``,
+    ``w`` clipped to [-1, 1] into ``w``, the norm of ``u`` into ``s``; the mean gyroscope rate into ``g``, the
+    interval into ``dt``. Returns their number."""
     m = 0
     for i in range(k.size):
         a, b = k[i], k[i] + 1
         g0 = 0.5 * (gyr[a, 0] + gyr[b, 0])
         if not (math.isfinite(q[a, 0]) and math.isfinite(q[b, 0]) and math.isfinite(g0)):
             continue  # rows are all finite or all NaN (a Recording's rule)
-        dq[m, 0], dq[m, 1], dq[m, 2], dq[m, 3] = qmul(q[a, 0], -q[a, 1], -q[a, 2], -q[a, 3],
-                                                      q[b, 0], q[b, 1], q[b, 2], q[b, 3])
+        d0, d1, d2, d3 = qmul(q[a, 0], -q[a, 1], -q[a, 2], -q[a, 3], q[b, 0], q[b, 1], q[b, 2], q[b, 3])
+        if d0 < 0.0:
+            d0, d1, d2, d3 = -d0, -d1, -d2, -d3
+        u[m, 0], u[m, 1], u[m, 2] = d1, d2, d3
+        w[m] = min(max(d0, -1.0), 1.0)
+        s[m] = math.sqrt(d1 * d1 + d2 * d2 + d3 * d3)
         g[m, 0] = g0
         g[m, 1] = 0.5 * (gyr[a, 1] + gyr[b, 1])
         g[m, 2] = 0.5 * (gyr[a, 2] + gyr[b, 2])
@@ -266,18 +304,43 @@ def _pair_rows(t, q, gyr, k, dq, g, dt):  # pragma: no cover - compiled
     return m
 
 
+@numba.njit(cache=True)
+def _rotvec_rows(u, w, s, ang, g, gn):  # pragma: no cover - compiled
+    """In place: ``u`` (P, 3) becomes the rotation vector ``u * ang / s`` (``2 u / w`` below ``s = 1e-12``, as
+    :func:`imujoint.quat.to_rotvec`), ``ang`` (P,) its norm; ``gn`` the norms of ``g``."""
+    for i in range(ang.size):
+        f = ang[i] / (s[i] if s[i] > 0.0 else 1.0) if s[i] > 1e-12 else 2.0 / (w[i] if w[i] != 0.0 else 1.0)
+        u[i, 0], u[i, 1], u[i, 2] = f * u[i, 0], f * u[i, 1], f * u[i, 2]
+        ang[i] = math.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+        gn[i] = math.sqrt(g[i, 0] * g[i, 0] + g[i, 1] * g[i, 1] + g[i, 2] * g[i, 2])
+
+
 def _rate_agreement(t: Array, q: Array, gyr: Array,
                     motion: tuple[Array, Array, Array, Array, Array] | None = None) -> tuple[float, int]:
     """Weighted mean cosine between the rate implied by ``q`` and ``gyr``, and the pairs used
     (``motion``: :func:`_pair_motion` of the same arguments, if computed already)."""
     rv, ang, g, gn, dt = _pair_motion(t, q, gyr) if motion is None else motion
-    use = (gn > MIN_RATE) & (ang < 1.0)  # moving, and the interval's rotation not aliased
-    if use.sum() < MIN_EVIDENCE:
-        return math.nan, int(use.sum())
-    w = rv[use] / dt[use, None]
-    num = float(np.sum(np.einsum("ij,ij->i", w, g[use])))
-    den = float(np.sum(_row_norms(w) * gn[use]))
-    return (num / den if den > 0 else math.nan), int(use.sum())
+    num, den, used = _agreement_sums(rv, ang, g, gn, dt, MIN_RATE)  # moving, the rotation not aliased
+    if used < MIN_EVIDENCE:
+        return math.nan, used
+    return (num / den if den > 0 else math.nan), used
+
+
+@numba.njit(cache=True)
+def _agreement_sums(rv, ang, g, gn, dt, min_rate):  # pragma: no cover - compiled
+    """Over the pairs with ``gn > min_rate`` and ``ang < 1``: the sums of ``w . g`` and ``|w| |g|`` with
+    ``w = rv / dt`` (the implied rate), and the number of those pairs (:func:`_rate_agreement`)."""
+    num = 0.0
+    den = 0.0
+    used = 0
+    for i in range(ang.size):
+        if not (gn[i] > min_rate and ang[i] < 1.0):
+            continue
+        w0, w1, w2 = rv[i, 0] / dt[i], rv[i, 1] / dt[i], rv[i, 2] / dt[i]
+        num += w0 * g[i, 0] + w1 * g[i, 1] + w2 * g[i, 2]
+        den += math.sqrt(w0 * w0 + w1 * w1 + w2 * w2) * gn[i]
+        used += 1
+    return num, den, used
 
 
 def _gravity_agreement(q: Array, acc: Array) -> tuple[float, int]:
@@ -378,11 +441,27 @@ def _rate_scale(t: Array, q: Array, gyr: Array,
     """Least-squares scale ``s`` of ``gyr ~ s * (rate implied by q)``, and the pairs used
     (``motion``: :func:`_pair_motion` of the same arguments, if computed already)."""
     rv, ang, g, _, dt = _pair_motion(t, q, gyr) if motion is None else motion
-    use = (ang > 1e-3) & (ang < 1.0)
-    if use.sum() < MIN_EVIDENCE:
-        return math.nan, int(use.sum())
-    w = rv[use] / dt[use, None]
-    return float(np.sum(w * g[use]) / np.sum(w * w)), int(use.sum())
+    num, den, used = _scale_sums(rv, ang, g, dt)
+    if used < MIN_EVIDENCE:
+        return math.nan, used
+    return num / den, used
+
+
+@numba.njit(cache=True)
+def _scale_sums(rv, ang, g, dt):  # pragma: no cover - compiled
+    """Over the pairs with ``1e-3 < ang < 1``: the sums of ``w . g`` and ``w . w`` with ``w = rv / dt``, and
+    the number of those pairs (:func:`_rate_scale`)."""
+    num = 0.0
+    den = 0.0
+    used = 0
+    for i in range(ang.size):
+        if not (ang[i] > 1e-3 and ang[i] < 1.0):
+            continue
+        w0, w1, w2 = rv[i, 0] / dt[i], rv[i, 1] / dt[i], rv[i, 2] / dt[i]
+        num += w0 * g[i, 0] + w1 * g[i, 1] + w2 * g[i, 2]
+        den += w0 * w0 + w1 * w1 + w2 * w2
+        used += 1
+    return num, den, used
 
 
 def _tilt_scale(t: Array, acc: Array, gyr: Array) -> tuple[float, float, float]:
@@ -586,6 +665,37 @@ def magnetometer_unit_findings(rec: Recording) -> list[Finding]:
 REPEATED_MAX = 0.5
 
 
+@numba.njit(cache=True)
+def _repeated_rows(a, b, k):  # pragma: no cover - compiled
+    """Over the rows ``k`` finite in both ``a`` and ``b`` (N, c): their number, the number of them equal in
+    every column, and whether those equal rows vary (any entry differs from the first equal row's)."""
+    n_ok = 0
+    n_same = 0
+    first = -1
+    varies = False
+    for i in range(k.size):
+        r = k[i]
+        if not (math.isfinite(a[r, 0]) and math.isfinite(b[r, 0])):
+            continue  # rows are all finite or all NaN (a Recording's rule)
+        n_ok += 1
+        same = True
+        for c in range(a.shape[1]):
+            if a[r, c] != b[r, c]:
+                same = False
+                break
+        if not same:
+            continue
+        n_same += 1
+        if first < 0:
+            first = r
+        elif not varies:
+            for c in range(a.shape[1]):
+                if a[r, c] != a[first, c]:
+                    varies = True
+                    break
+    return n_ok, n_same, varies
+
+
 def repeated_sensor_findings(rec: Recording) -> list[Finding]:
     """One sensor's data repeated in the other (a copy-and-paste export error).
 
@@ -602,18 +712,11 @@ def repeated_sensor_findings(rec: Recording) -> list[Finding]:
         a, b = getattr(rec, f"{f}1"), getattr(rec, f"{f}2")
         if a is None or b is None:
             continue
-        k = _spread(rec.n)
-        a, b = a[k], b[k]
-        ok = _finite_rows(a, b)
-        if ok.sum() < 2:
+        n_ok, n_same, varies = _repeated_rows(np.ascontiguousarray(a), np.ascontiguousarray(b), _spread(rec.n))
+        if n_ok < 2:
             continue
-        if not ok.all():
-            a, b = a[ok], b[ok]
-        same = a[:, 0] == b[:, 0]  # rows equal in every column (column by column: numpy's row reduction is slow)
-        for c in range(1, a.shape[1]):
-            same &= a[:, c] == b[:, c]
-        frac = float(np.count_nonzero(same)) / same.size
-        if frac > REPEATED_MAX and bool(np.any(a[same] != a[same][:1])):  # ... and the signal varies
+        frac = float(n_same) / n_ok
+        if frac > REPEATED_MAX and varies:  # ... and the signal varies
             out.append(Finding(
                 code="repeated", field=f"{f}2", figure=frac, threshold=REPEATED_MAX,
                 severity="warning" if f == "quat" else "error",
@@ -682,8 +785,9 @@ STILL_RATE = 0.05
 
 @numba.njit(cache=True)
 def _pose_rows(q1, q2, k, j1, j2, axes, dq, r):  # pragma: no cover - compiled
-    """Over the samples ``k`` where both orientations are finite (in order): each sensor's rotation from its
-    first such sample, ``q_first^-1 q``, into ``dq[0]``, ``dq[1]``, and (``axes``) the rating
+    """Over the samples ``k`` where both orientations are finite (in order): of each sensor's rotation from its
+    first such sample, ``q_first^-1 q``, the norm of the vector part and ``|w|`` into ``dq[0]``, ``dq[1]`` (the
+    arguments of :func:`imujoint.quat.angle`'s ``arctan2``), and (``axes``) the rating
     ``min(|(q1 j1)_xy|, |(q2 j2)_xy|)`` into ``r``. Returns their number."""
     m = 0
     f1 = f2 = -1
@@ -694,8 +798,9 @@ def _pose_rows(q1, q2, k, j1, j2, axes, dq, r):  # pragma: no cover - compiled
         if f1 < 0:
             f1, f2 = c, c
         for s, q, f in ((0, q1, f1), (1, q2, f2)):
-            dq[s, m, 0], dq[s, m, 1], dq[s, m, 2], dq[s, m, 3] = qmul(q[f, 0], -q[f, 1], -q[f, 2], -q[f, 3],
-                                                                      q[c, 0], q[c, 1], q[c, 2], q[c, 3])
+            w, x, y, z = qmul(q[f, 0], -q[f, 1], -q[f, 2], -q[f, 3], q[c, 0], q[c, 1], q[c, 2], q[c, 3])
+            dq[s, m, 0] = math.sqrt(x * x + y * y + z * z)  # as np.linalg.norm of the vector part, bitwise
+            dq[s, m, 1] = abs(w)
         if axes:
             a0, a1, _ = rotate(q1[c, 0], q1[c, 1], q1[c, 2], q1[c, 3], j1[0], j1[1], j1[2])
             b0, b1, _ = rotate(q2[c, 0], q2[c, 1], q2[c, 2], q2[c, 3], j2[0], j2[1], j2[2])
@@ -741,13 +846,14 @@ def observability(rec: Recording) -> dict[str, object]:
     r = None
     if rec.quat1 is not None and rec.quat2 is not None:
         axes = rec.axis1 is not None and rec.axis2 is not None
-        dq, rr = np.empty((2, k.size, 4)), np.empty(k.size)
+        dq, rr = np.empty((2, k.size, 2)), np.empty(k.size)
         m = _pose_rows(np.ascontiguousarray(rec.quat1), np.ascontiguousarray(rec.quat2), k,
                        rec.axis1 if axes else np.zeros(3), rec.axis2 if axes else np.zeros(3), axes, dq, rr)
         if m:
             if axes:
                 r = rr[:m]
-            motion = float(np.max(Q.angle(dq[:, :m])))
+            norm, w = np.ascontiguousarray(dq[:, :m, 0]), np.ascontiguousarray(dq[:, :m, 1])
+            motion = float(np.max(2.0 * np.arctan2(norm, w)))  # imujoint.quat.angle, on contiguous arrays as there
             out["motion_deg"] = math.degrees(motion)
             out["moving"] = bool(math.degrees(motion) >= STILL_DEG)
             if not out["moving"]:

@@ -253,3 +253,93 @@ def test_report_joins_errors_and_warns_the_rest():
         report([w])
     with pytest.raises(ValueError, match='invalid severity "fatal"'):
         Finding(code="a", field="t", figure=1.0, threshold=0.5, severity="fatal", message="x")
+
+
+# --- the compiled pair pass and sums against the numpy formulas they replace --------------------------------
+def _numpy_pair_motion(t, q, gyr):
+    """The former numpy form of plausibility._pair_motion: to_rotvec of q_k^-1 q_k+1 and row norms."""
+    from imujoint.plausibility import _pairs
+
+    k = _pairs(t.size)
+    a, b = q[k], q[k + 1]
+    g = 0.5 * (gyr[k] + gyr[k + 1])
+    ok = np.isfinite(a[:, 0]) & np.isfinite(b[:, 0]) & np.isfinite(g[:, 0])
+    dq = Q.mul(Q.conj(a[ok]), b[ok])
+    rv = Q.to_rotvec(dq)
+    return rv, np.linalg.norm(rv, axis=1), g[ok], np.linalg.norm(g[ok], axis=1), (t[k + 1] - t[k])[ok]
+
+
+@pytest.mark.parametrize("case", ["stored", "xyzw", "deg", "dropouts", "still"])
+def test_compiled_rate_figures_equal_numpy(case: str) -> None:
+    """_pair_motion, _rate_agreement and _rate_scale (compiled, one pass) equal the numpy formulas to 1e-12
+    (measured: the pair arrays equal to the last bit, the figures within 2e-15 relative, only the order of the
+    sums differs; margin 500x), on good and bad input."""
+    from imujoint.plausibility import MIN_RATE, _pair_motion, _rate_agreement, _rate_scale
+
+    rec = _sim(seed=4)
+    q, gyr = rec.quat1.copy(), rec.gyr1.copy()
+    if case == "xyzw":
+        q = q[:, [1, 2, 3, 0]]
+    elif case == "deg":
+        gyr = np.degrees(gyr)
+    elif case == "dropouts":
+        q[100:900] = np.nan
+        gyr[2000:2500] = np.nan
+    elif case == "still":
+        q[:] = q[0]
+    ref = _numpy_pair_motion(rec.t, q, gyr)
+    got = _pair_motion(rec.t, q, gyr)
+    for r, g in zip(ref, got):
+        np.testing.assert_allclose(g, r, rtol=1e-12, atol=1e-15)
+    rv, ang, g, gn, dt = ref
+    use = (gn > MIN_RATE) & (ang < 1.0)
+    w = rv[use] / dt[use, None]
+    agree = float(np.sum(np.einsum("ij,ij->i", w, g[use])) / np.sum(np.linalg.norm(w, axis=1) * gn[use]))
+    use2 = (ang > 1e-3) & (ang < 1.0)
+    w2 = rv[use2] / dt[use2, None]
+    scale = float(np.sum(w2 * g[use2]) / np.sum(w2 * w2)) if use2.sum() >= 20 else math.nan
+    a, na = _rate_agreement(rec.t, q, gyr)
+    s, ns = _rate_scale(rec.t, q, gyr)
+    assert (na, ns) == (int(use.sum()), int(use2.sum()))
+    if na >= 20:
+        assert a == pytest.approx(agree, rel=1e-12, abs=1e-14)
+    else:
+        assert math.isnan(a)
+    if ns >= 20:
+        assert s == pytest.approx(scale, rel=1e-12)
+    else:
+        assert math.isnan(s)
+
+
+def test_compiled_repeated_rows_and_interval_stats_equal_numpy() -> None:
+    """_repeated_rows and _interval_stats (compiled) against the numpy formulas of the repeated-sensor and the
+    time detectors: counts exact, the interval spread to 1e-12 relative (measured 2e-16, the order of the sums;
+    for exactly regular stamps, a spread of rounding size, to 1e-18 s absolute)."""
+    from imujoint.plausibility import GAP_FACTOR, _interval_stats, _repeated_rows, _spread
+
+    rng = np.random.default_rng(8)
+    for case in range(6):
+        a = rng.normal(size=(3000, 3))
+        b = rng.normal(size=(3000, 3))
+        b[: 500 * case] = a[: 500 * case]  # 0 to 83 % of the rows repeated
+        if case == 4:
+            a[:], b[:] = a[0], a[0]  # repeated but constant: no variation
+        a[rng.integers(0, 3000, 200)] = np.nan
+        b[rng.integers(0, 3000, 100)] = np.nan
+        k = _spread(a.shape[0], 1000)
+        aa, bb = a[k], b[k]
+        ok = np.isfinite(aa[:, 0]) & np.isfinite(bb[:, 0])
+        aa, bb = aa[ok], bb[ok]
+        same = np.all(aa == bb, axis=1)
+        varies = bool(np.any(aa[same] != aa[same][:1]))
+        assert _repeated_rows(a, b, k) == (int(ok.sum()), int(same.sum()), varies)
+    for jitter, gaps in ((0.0, 0), (0.01, 3), (0.2, 40)):
+        t = np.cumsum(0.01 * (1 + jitter * rng.standard_normal(5000)))
+        t[rng.integers(0, 5000, gaps)] += 0.05
+        t = np.sort(t)
+        dt = np.diff(t)
+        med = float(np.median(dt[_spread(dt.size)]))
+        regular = dt <= GAP_FACTOR * med
+        n, std, n_gaps = _interval_stats(t, GAP_FACTOR * med)
+        assert (n, n_gaps) == (int(regular.sum()), int((~regular).sum()))
+        assert std == pytest.approx(float(np.std(dt[regular])), rel=1e-12, abs=1e-18)
