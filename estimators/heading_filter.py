@@ -29,10 +29,18 @@ from numpy.typing import ArrayLike, NDArray
 
 from factors.hinge import hinge_input_row
 from imujoint import Estimate, Recording
-from imujoint.angles import angle_row, axis_to_z, correct_row, rating_row, relative_row
+from imujoint.angles import (
+    angle_eq13_row,
+    angle_row,
+    axis_to_z,
+    correct_row,
+    heading_offset_row,
+    rating_row,
+    relative_row,
+)
 from imujoint.checks import check_choice, check_range
 from imujoint.recording import InputError
-from imujoint.scalar import atan2_select, wrap, wrap_near
+from imujoint.scalar import wrap
 
 from .base import check_step_time, checked_run, require_orientations, step_quat
 
@@ -91,12 +99,6 @@ class FilterStep:
 _BLOCK = 4096  # samples per block of the three passes (their arrays stay in the L2 cache)
 
 
-@numba.njit(cache=True, inline="always")
-def _angle_eq13(w, x, y, z):  # pragma: no cover - compiled
-    """:func:`imujoint.angles.angle_row` eq. (13) in branch-free form (bitwise equal, tests/test_heading_filter.py)."""
-    return wrap_near(2.0 * atan2_select(z, w))
-
-
 @numba.njit(cache=True, error_model="numpy")
 def _angles_block(a0, a1, a2, a3, b0, b1, b2, b3, raw, delta, r1, r2, angle_method, out_angle, c0, c1, c2,
                   c3):  # pragma: no cover - compiled
@@ -104,15 +106,15 @@ def _angles_block(a0, a1, a2, a3, b0, b1, b2, b3, raw, delta, r1, r2, angle_meth
     the corrected ``quat2`` (``c0``-``c3``) and the hinge angle ``out_angle`` out, NaN where ``raw`` is.
 
     :func:`~imujoint.angles.correct_row`, :func:`~imujoint.angles.relative_row` and eq. (13) by
-    :func:`_angle_eq13` (selects, no branches), so that the loop over contiguous columns compiles to SIMD
-    code; eq. (11) by :func:`~imujoint.angles.angle_row`. ``error_model="numpy"``: a division by zero would
-    give inf/NaN instead of raising (none occurs, every division in these rows is guarded); the check the
-    default model adds to each division prevents the vectorisation.
+    :func:`~imujoint.angles.angle_eq13_row` (selects, no branches), so that the loop over contiguous columns
+    compiles to SIMD code; eq. (11) by :func:`~imujoint.angles.angle_row`. ``error_model="numpy"``: a
+    division by zero would give inf/NaN instead of raising (none occurs, every division in these rows is
+    guarded); the check the default model adds to each division prevents the vectorisation.
     """
     if angle_method == 0:  # two loops: a branch on the method inside the loop prevents the vectorisation
         for i in range(raw.shape[0]):
             e0, e1, e2, e3, w, x, y, z = _corrected_relative(i, a0, a1, a2, a3, b0, b1, b2, b3, delta, r1, r2)
-            _store_row(i, raw[i], _angle_eq13(w, x, y, z), e0, e1, e2, e3, out_angle, c0, c1, c2, c3)
+            _store_row(i, raw[i], angle_eq13_row(w, x, y, z), e0, e1, e2, e3, out_angle, c0, c1, c2, c3)
     else:
         for i in range(raw.shape[0]):
             e0, e1, e2, e3, w, x, y, z = _corrected_relative(i, a0, a1, a2, a3, b0, b1, b2, b3, delta, r1, r2)
@@ -138,23 +140,11 @@ def _store_row(i, raw, angle, e0, e1, e2, e3, out_angle, c0, c1, c2, c3):  # pra
     c3[i] = e3 if ok else math.nan
 
 
-@numba.njit(cache=True, inline="always")
-def _heading_offset_eq8(h1x, h1y, h2x, h2y):  # pragma: no cover - compiled
-    """:func:`imujoint.angles.heading_offset_row` in branch-free form: each case's arguments chosen by selects,
-    one :func:`~imujoint.scalar.atan2_select` (bitwise equal to it, tests/test_heading_filter.py)."""
-    zero1 = (h1x == 0.0) & (h1y == 0.0)
-    zero2 = (h2x == 0.0) & (h2y == 0.0)
-    y = h2y if zero1 else (h1y if zero2 else h2y * h1x - h2x * h1y)
-    x = h2x if zero1 else (h1x if zero2 else h2x * h1x + h2y * h1y)
-    a = atan2_select(y, x)
-    return wrap_near(-a if (zero2 and not zero1) else a)
-
-
 @numba.njit(cache=True, error_model="numpy")
 def _offsets_block(a0, a1, a2, a3, b0, b1, b2, b3, j1, j2, out_raw, out_rating):  # pragma: no cover - compiled
     """Pass 1 of :func:`_kernel` on one block in columns: ``q1`` (``a0``-``a3``), ``q2`` (``b0``-``b3``) in, the
     heading offset of eq. (8) (``out_raw``) and the rating of eq. (14) (``out_rating``) out, NaN where either
-    quaternion is (a dropout). :func:`~factors.hinge.hinge_input_row`, :func:`_heading_offset_eq8`,
+    quaternion is (a dropout). :func:`~factors.hinge.hinge_input_row`, :func:`~imujoint.angles.heading_offset_row`,
     :func:`~imujoint.angles.rating_row`; selects, no branches, so that the loop compiles to SIMD code
     (``error_model`` as in :func:`_angles_block`).
     """
@@ -162,7 +152,7 @@ def _offsets_block(a0, a1, a2, a3, b0, b1, b2, b3, j1, j2, out_raw, out_rating):
         ok = math.isfinite(a0[i]) & math.isfinite(b0[i])
         e10, e11, e20, e21 = hinge_input_row((a0[i], a1[i], a2[i], a3[i]), (b0[i], b1[i], b2[i], b3[i]), j1, j2,
                                              0.0)
-        d = _heading_offset_eq8(e10, e11, e20, e21)
+        d = heading_offset_row(e10, e11, e20, e21)
         r = rating_row(e10, e11, e20, e21)
         out_raw[i] = d if ok else math.nan
         out_rating[i] = r if ok else math.nan

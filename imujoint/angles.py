@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import quat as Q
-from .scalar import atan2, half_angle, qmul, wrap
+from .scalar import atan2, atan2_select, half_angle, qmul, wrap, wrap_near
 
 __all__ = [
     "ANGLE_METHODS",
@@ -69,15 +69,18 @@ def axes_in_earth(quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike, axis2: A
 def heading_offset_row(h1x, h1y, h2x, h2y):  # pragma: no cover - compiled
     """Heading offset (eq. 8) of one sample from the horizontal parts of the joint axis in E1, E2, rad in (-pi, pi].
 
-    The difference of the two headings as one angle, that of ``h2 * conj(h1)`` in complex form (one ``atan2``,
-    :func:`imujoint.scalar.atan2`); a zero projection (axis exactly vertical) contributes heading 0, as in
-    ``atan2(h2) - atan2(h1)``.
+    The difference of the two headings as one angle, that of ``h2 * conj(h1)`` in complex form (one ``atan2``);
+    a zero projection (axis exactly vertical) contributes heading 0, as in ``atan2(h2) - atan2(h1)``. Written
+    with selects instead of branches (each case's arguments chosen, one :func:`imujoint.scalar.atan2_select`,
+    :func:`~imujoint.scalar.wrap_near`, both bitwise equal to ``atan2`` and ``wrap``), so that a loop over
+    samples compiles to SIMD code (:mod:`estimators.heading_filter`).
     """
-    if h1x == 0.0 and h1y == 0.0:
-        return wrap(atan2(h2y, h2x))
-    if h2x == 0.0 and h2y == 0.0:
-        return wrap(-atan2(h1y, h1x))
-    return wrap(atan2(h2y * h1x - h2x * h1y, h2x * h1x + h2y * h1y))
+    zero1 = (h1x == 0.0) & (h1y == 0.0)
+    zero2 = (h2x == 0.0) & (h2y == 0.0)
+    y = h2y if zero1 else (h1y if zero2 else h2y * h1x - h2x * h1y)
+    x = h2x if zero1 else (h1x if zero2 else h2x * h1x + h2y * h1y)
+    a = atan2_select(y, x)
+    return wrap_near(-a if (zero2 and not zero1) else a)
 
 
 @numba.njit(cache=True)
@@ -145,11 +148,19 @@ def relative_row(a0, a1, a2, a3, b0, b1, b2, b3, r1, r2):  # pragma: no cover - 
 
 
 @numba.njit(cache=True, inline="always")
+def angle_eq13_row(w, x, y, z):  # pragma: no cover - compiled
+    """Hinge angle (rad, (-pi, pi]) of a joint orientation by eq. (13), ``2 atan2(z, w)``; branch-free
+    (:func:`imujoint.scalar.atan2_select`, :func:`~imujoint.scalar.wrap_near`, bitwise equal to ``atan2``,
+    ``wrap``), so that a loop over samples compiles to SIMD code."""
+    return wrap_near(2.0 * atan2_select(z, w))
+
+
+@numba.njit(cache=True, inline="always")
 def angle_row(w, x, y, z, method):  # pragma: no cover - compiled
-    """Hinge angle (rad, (-pi, pi]) of a joint orientation: ``method`` 0 eq. (13) ``2 atan2(z, w)``,
+    """Hinge angle (rad, (-pi, pi]) of a joint orientation: ``method`` 0 eq. (13) (:func:`angle_eq13_row`),
     1 eq. (11) the first z-x'-y'' Euler angle (ISB)."""
     if method == 0:
-        return wrap(2.0 * atan2(z, w))
+        return angle_eq13_row(w, x, y, z)
     return wrap(atan2(2.0 * z * w - 2.0 * y * x, w * w + y * y - x * x - z * z))
 
 

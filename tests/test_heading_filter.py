@@ -236,20 +236,29 @@ def test_missing_fields_and_step_misuse():
 
 # --- the branch-free forms of the kernel's SIMD passes against the row functions they restate --------------
 def test_branch_free_rows_bitwise_equal_row_functions():
-    """_heading_offset_eq8 == heading_offset_row and _angle_eq13 == angle_row(eq. 13) to the last bit, on random
-    projections and joint orientations and on the zero (vertical-axis) and signed-zero cases."""
+    """The branch-free heading_offset_row and angle_row(eq. 13) (selects, for the filter's SIMD passes) equal the
+    plain branching statements of eqs. (8) and (13) to the last bit, on random projections and joint
+    orientations and on the zero (vertical-axis) and signed-zero cases."""
     import numba
 
-    from estimators.heading_filter import _angle_eq13, _heading_offset_eq8
     from imujoint.angles import angle_row, heading_offset_row
+    from imujoint.scalar import atan2, wrap
+
+    @numba.njit
+    def plain_eq8(h1x, h1y, h2x, h2y):  # the reference: eq. (8) with branches
+        if h1x == 0.0 and h1y == 0.0:
+            return wrap(atan2(h2y, h2x))
+        if h2x == 0.0 and h2y == 0.0:
+            return wrap(-atan2(h1y, h1x))
+        return wrap(atan2(h2y * h1x - h2x * h1y, h2x * h1x + h2y * h1y))
 
     @numba.njit
     def both(h, out):
         for i in range(h.shape[0]):
-            out[i, 0] = heading_offset_row(h[i, 0], h[i, 1], h[i, 2], h[i, 3])
-            out[i, 1] = _heading_offset_eq8(h[i, 0], h[i, 1], h[i, 2], h[i, 3])
-            out[i, 2] = angle_row(h[i, 0], h[i, 1], h[i, 2], h[i, 3], 0)
-            out[i, 3] = _angle_eq13(h[i, 0], h[i, 1], h[i, 2], h[i, 3])
+            out[i, 0] = plain_eq8(h[i, 0], h[i, 1], h[i, 2], h[i, 3])
+            out[i, 1] = heading_offset_row(h[i, 0], h[i, 1], h[i, 2], h[i, 3])
+            out[i, 2] = wrap(2.0 * atan2(h[i, 3], h[i, 0]))
+            out[i, 3] = angle_row(h[i, 0], h[i, 1], h[i, 2], h[i, 3], 0)
 
     rng = np.random.default_rng(5)
     h = rng.normal(size=(20_000, 4))
