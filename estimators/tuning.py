@@ -51,7 +51,7 @@ from .graph.normal_equations import NormalEquations
 from .graph.optimize import optimize
 from .graph.relative import RelativeProblem
 
-__all__ = ["TUNE_CHOICES", "TuningWarning", "TuneResult", "maximise", "HEADING_BOUNDS", "TILT_BOUNDS",
+__all__ = ["TUNE_CHOICES", "TuningWarning", "TuneResult", "open_ends", "line_max", "maximise", "FLAT_NATS", "HEADING_BOUNDS", "TILT_BOUNDS",
            "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "HEADING_CAPS", "TILT_CAPS", "on_cap", "TiltChain", "Intervals",
            "unary_terms",
            "HeadingEvidence", "heading_log_evidence", "heading_start", "tune_heading", "TiltChoice", "tilt_evidence",
@@ -90,6 +90,9 @@ HEADING_SWEEPS = 1
 SEARCH_TOL = 1e-7
 #: An optimum within this distance (in ``log theta``) of a bound counts as on the bound.
 EDGE = 0.1
+#: A line search of the evidence ends once its three best points lie within this many nats (:func:`line_max`):
+#: a likelihood ratio of 1.1, values the data do not tell apart (the hinge-angle error is flat there too).
+FLAT_NATS = 0.1
 
 
 class TuningWarning(ImujointWarning):
@@ -129,20 +132,96 @@ class TuneResult:
         return dataclasses.asdict(self)
 
 
+class _Stop(Exception):
+    """A line search's early end (:func:`line_max`)."""
+
+
+def open_ends(pts: Mapping[float, float], x: float, a: float, b: float) -> list[float]:
+    """The bounds ``a``, ``b`` of a line search not in ``pts`` (point -> value) where a unimodal function may still
+    exceed its value at ``x``: those with no point between ``x`` and the bound lower than at ``x`` (past such a
+    point the function keeps falling)."""
+    fx = pts[x]
+    return [e for e in (a, b) if e not in pts
+            and not any(pts[p] < fx for p in pts if min(x, e) < p < max(x, e))]
+
+
+def line_max(f: Callable[[float], float], a: float, b: float, tol: float, known: Mapping[float, float] | None = None,
+             ftol: float = 0.0) -> dict[float, float]:
+    """Maximise ``f(x)`` on ``[a, b]`` by bounded Brent to ``tol``; returns every point evaluated (and the
+    ``known`` ones within ``[a, b]``: ``x -> f(x)``), its best is the result.
+
+    Two early ends, both from the points seen so far. On a bound: where a bound ``e`` is the best point
+    known (a start on it), one probe at ``EDGE`` inside it; ``f(e) >= f(probe)`` puts the maximum within ``EDGE``
+    of ``e`` (a unimodal ``f``), which :func:`maximise` counts as on the bound. Flat: with ``ftol`` > 0, once the
+    best point's neighbours on both sides (or the bound it sits on) lie within ``ftol`` of it (the maximum of a
+    unimodal ``f`` between them exceeds theirs little: the data do not tell those values apart). Once the three
+    best points lie within ``ftol``, the bounds not excluded by a lower point (:func:`open_ends`) are evaluated
+    to close the bracket.
+    """
+    pts = {x: fx for x, fx in (known or {}).items() if a <= x <= b}
+    tried: set[float] = set()  # bounds probed
+
+    def ev(x: float) -> float:
+        if x not in pts:
+            pts[x] = f(x)
+        return pts[x]
+
+    def flat() -> bool:
+        # the best point's neighbours on both sides (or a bound it sits on) within ftol of it
+        best = max(pts, key=pts.__getitem__)
+        left, right = [x for x in pts if x < best], [x for x in pts if x > best]
+        return all(best == e or (side and pts[best] - pts[near(side)] <= ftol)
+                   for e, side, near in ((a, left, max), (b, right, min)))
+
+    def check() -> None:
+        if ftol > 0 and len(pts) >= 3:
+            if flat():
+                raise _Stop
+            top = sorted(pts.values(), reverse=True)[:3]
+            if top[0] - top[2] <= ftol:  # flat so far: the bounds on the open sides close the bracket
+                for e in open_ends(pts, max(pts, key=pts.__getitem__), a, b):
+                    ev(e)
+                if flat():
+                    raise _Stop
+        best = max(pts, key=pts.__getitem__)
+        for e, inner in ((a, a + EDGE), (b, b - EDGE)):
+            if best == e and e not in tried and a < inner < b:
+                tried.add(e)
+                if ev(inner) <= pts[e]:
+                    raise _Stop
+
+    def neg(x: float) -> float:
+        v = ev(x)
+        check()
+        return -v if math.isfinite(v) else math.inf
+
+    try:
+        if pts:
+            check()
+        minimize_scalar(neg, bounds=(a, b), method="bounded", options={"xatol": tol})
+    except _Stop:
+        pass
+    return pts
+
+
 def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
              bounds: Mapping[str, tuple[float, float]], *, sweeps: int = 2, xatol: tuple[float, float] = XATOL,
-             known: Collection[str] = (), who: str = "tune") -> TuneResult:
-    """Maximise ``f(values)`` over positive values, coordinate-wise by bounded Brent on ``log value``.
+             known: Collection[str] = (), ftol: float = 0.0, first: float | None = None,
+             who: str = "tune") -> TuneResult:
+    """Maximise ``f(values)`` over positive values, coordinate-wise by bounded Brent on ``log value``
+    (:func:`line_max`, with its early ends on a bound and, ``ftol`` > 0, where ``f`` is flat to ``ftol``).
 
     ``start`` gives the names (searched in this order) and the first values (clipped into
     ``bounds``). The first sweep searches each whole range to ``xatol[0]``, except for the ``known`` names
     (a start from a nested model's optimum): a factor 4 either side of the start to ``xatol[1]``, and the whole
     range only if the optimum lands on that bracket's edge; later sweeps a factor 2
     either side of the current value to ``xatol[1]``, and stop once no value moved by more than ``2 xatol[1]``. Warns
-    (:class:`TuningWarning`, naming ``who``) for an optimum on a bound.
+    (:class:`TuningWarning`, naming ``who``) for an optimum on a bound. ``first``: ``f(start)`` if known already.
     """
     cur = {k: float(np.clip(v, *bounds[k])) for k, v in start.items()}
     cache: dict[tuple, float] = {}
+    if first is not None:
+        cache[tuple(round(math.log(cur[k]), 9) for k in cur)] = float(first)
 
     def value(vals: dict[str, float]) -> float:
         key = tuple(round(math.log(vals[k]), 9) for k in cur)
@@ -161,24 +240,24 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
             a, b = (max(lo, x0 - w), min(hi, x0 + w)) if local else (lo, hi)
             tol = xatol[1 if local else 0]
 
-            def neg(x: float, name: str = name) -> float:
+            def g(x: float, name: str = name) -> float:
                 v = value({**cur, name: math.exp(x)})
-                return -v if math.isfinite(v) else math.inf
+                return v if math.isfinite(v) else -math.inf
 
-            res = minimize_scalar(neg, bounds=(a, b), method="bounded", options={"xatol": tol})
-            if sweep == 0 and local and any(abs(float(res.x) - e) < tol and lo < e < hi for e in (a, b)):
+            pts = line_max(g, a, b, tol, {x0: best}, ftol)
+            x = max(pts, key=pts.__getitem__)
+            if sweep == 0 and local and any(abs(x - e) < tol and lo < e < hi for e in (a, b)):
                 a, b = lo, hi
-                res = minimize_scalar(neg, bounds=(a, b), method="bounded", options={"xatol": xatol[0]})
-            x, fx = float(res.x), float(res.fun)
-            if sweep == 0 and (-fx <= best or min(x - a, b - x) < tol):
+                pts = line_max(g, a, b, xatol[0], pts, ftol)
+                x = max(pts, key=pts.__getitem__)
+            if sweep == 0 and (pts[x] <= best or min(x - a, b - x) < tol):
                 # Brent never evaluates the interval's ends: where it found nothing better than the start, or
                 # stopped near an end, the evidence may rise to a bound over a flat stretch; the ends are checked
-                for e in (a, b):
-                    fe = neg(e)
-                    if fe < fx:
-                        x, fx = e, fe
-            if -fx > best:
-                best = -fx
+                for e in open_ends(pts, x, a, b):
+                    pts[e] = g(e)
+                x = max(pts, key=pts.__getitem__)
+            if pts[x] > best:
+                best = pts[x]
                 moved = max(moved, abs(x - x0))
                 cur[name] = math.exp(x)
         if sweep > 0 and moved <= 2 * xatol[1]:
@@ -322,6 +401,18 @@ class HeadingEvidence:
         self.last = {"x": x, "info": oi, "values": dict(values), "evidence": ev, "problem": prob}
         return ev
 
+    def retemper(self, temper: float = 1.0) -> float:
+        """The log-evidence of the last full solve (:meth:`evidence`, its hinge factors tempered by ``temper``)
+        with the hinge factors tempered by the current :attr:`temper` instead (only their normaliser changes)."""
+        ev = self.last["evidence"]
+        _, log_w = self.problem(self.last["values"])
+        w = log_w[self.ok]
+        norm = (ev.log_normaliser - unary_terms(w, 2, self.log_c, temper)
+                + unary_terms(w, 2, self.log_c, self.temper))
+        ev = dataclasses.replace(ev, log_evidence=ev.log_evidence - ev.log_normaliser + norm, log_normaliser=norm)
+        self.last["evidence"] = ev
+        return ev.log_evidence
+
     def step(self, values: Mapping[str, float]) -> Evidence:
         """The evidence at ``values`` from one Gauss-Newton step from the last state (the search's evaluation):
         the normal equations there give the step, the model's minimum ``c(x) + g^T s + s^T H s / 2`` stands for
@@ -365,11 +456,14 @@ def tune_heading(model: HeadingEvidence, *, temper: bool = True, who: str = "Hea
     starting densities. ``model.x`` is left one warm Gauss-Newton step from the solution at the values
     returned (the smoother's solve finishes it)."""
     start, bounds = heading_start(model.params, model.odometry)
+    first = None
     if temper:
+        t0 = model.temper
         model.evidence(start)  # a full solve: the search's single steps start from its solution
         rows = model.last["problem"].rows_at(model.x)
         model.temper = correlation_length(rows.hr, rows.hw > 0)
-    res = maximise(model, start, bounds, sweeps=HEADING_SWEEPS, who=who)
+        first = model.retemper(t0)  # the evidence at the start, from that solve
+    res = maximise(model, start, bounds, sweeps=HEADING_SWEEPS, ftol=FLAT_NATS, first=first, who=who)
     res = dataclasses.replace(res, correlation_samples=model.temper, optimum=dict(res.values))
     rejected = on_cap(model, res, HEADING_CAPS) if model.odometry else ()
     if rejected:
@@ -432,6 +526,7 @@ class TiltChain:
         self.n_ok = int(self.ok.sum())
         self.cost0 = 0.5 * float(np.sum(R.hr[self.ok] ** 2))  # unit sigma; the other rows are 0 at eps = 0
         self._blocks: dict[str, tuple[Array, Array, Array, dict[str, tuple[Array, Array]]]] = {}
+        self._stacks: dict[str, tuple[NormalEquations, Array, Array, Array, Array, list[str]]] = {}
         # the interval and prior factors' log |det W| - log C at unit densities, per model: a density q of a
         # component scales its whitening by 1 / q, adding -(n - 1) log q (:func:`chain_terms` once per model)
         self._terms = {m: chain_terms(R, n, sel) for m, sel in TILT_MODELS.items()}
@@ -461,6 +556,20 @@ class TiltChain:
             self._blocks[model] = (hinge.H_diag, hinge.g_x, prior.H_diag[0].copy(), walks)
         return self._blocks[model]
 
+    def stacked(self, model: str) -> tuple[NormalEquations, Array, Array, Array, Array, list[str]]:
+        """:meth:`blocks` stacked for one product per evaluation, cached: normal equations of ``model`` to fill
+        (their workspace kept), the flattened ``H_diag`` of the hinge and of each walk (n d d, 1 + W) and ``H_off``
+        of each walk ((n-1) d d, W), the hinge's ``g_x``, the prior's block and the walks' density names (W)."""
+        if model not in self._stacks:
+            Hh, gh, Hp, walks = self.blocks(model)
+            n, d = self.n, TILT_MODELS[model].size
+            names = list(walks)
+            eye = np.eye(d)
+            Bd = np.stack([Hh.reshape(-1)] + [(walks[k][0][:, :, None] * eye).reshape(-1) for k in names], axis=1)
+            Bo = np.stack([(walks[k][1][:, :, None] * eye).reshape(-1) for k in names], axis=1)
+            self._stacks[model] = (NormalEquations(n, d), Bd, Bo, gh, Hp, names)
+        return self._stacks[model]
+
     def solve(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> tuple[Evidence, Array]:
         """Evidence and ``eps`` (N, 3) rad at the densities ``p`` (its ``prior_std`` is the one given at
         construction); ``temper``: the hinge factors' tempering (:func:`unary_terms`)."""
@@ -468,18 +577,15 @@ class TiltChain:
         sel = TILT_MODELS[model]
         n, d = self.n, sel.size
         dens = p._asdict()
-        Hh, gh, Hp, walks = self.blocks(model)
+        ne, Bd, Bo, gh, Hp, names = self.stacked(model)
         si = 1.0 / p.sigma
-        ne = NormalEquations(n, d)
-        ne.H_diag = Hh * (si * si)
+        w = np.array([dens[k] ** -2.0 for k in names])
+        ne.clear()  # the normal equations are linear in 1 / sigma^2 and the walks' 1 / q^2: one product each
+        np.matmul(Bd, np.concatenate([[si * si], w]), out=ne.H_diag.reshape(-1))
+        if n > 1:
+            np.matmul(Bo, w, out=ne.H_off.reshape(-1))
         ne.H_diag[0] += Hp
-        ne.g_x = gh * (si * si)
-        diag = ne.H_diag.reshape(n, d * d)[:, ::d + 1]  # views of the diagonals
-        off = ne.H_off.reshape(max(n - 1, 0), d * d)[:, ::d + 1]
-        for name, (Dd, Do) in walks.items():
-            w = dens[name] ** -2.0
-            diag += w * Dd
-            off += w * Do
+        np.multiply(gh, si * si, out=ne.g_x)
         dx, dp = ne.solve(0.0)
         cost = self.cost0 * si * si + 0.5 * float(np.vdot(ne.g_x, dx))  # the model change at the exact minimum
         qs = np.array([dens[self.WALK_DENSITY[c]] for c in sel])
