@@ -313,7 +313,7 @@ class Intervals:
     def of(cls, t: Array, gaps: NDArray[np.bool_] | None) -> Intervals:
         dt = np.round(np.diff(np.asarray(t, dtype=float)), 12)
         g = np.zeros(dt.size) if gaps is None else np.asarray(gaps, dtype=float)
-        _, first, counts = np.unique(np.stack([dt, g], axis=1), axis=0, return_index=True, return_counts=True)
+        _, first, counts = np.unique(dt + 1j * g, return_index=True, return_counts=True)  # pairs (dt, gap)
         return cls(first=first, counts=counts)
 
     def terms(self, prob: HeadingProblem) -> float:
@@ -378,7 +378,10 @@ class HeadingEvidence:
         key = (spec.sigma, self.params.tilt_sigma)
         if self._inputs is None or self._inputs[0] != key:  # the hinge inputs depend on sigma alone
             h1, h2, log_w = self.inputs(*key)
-            ok = np.isfinite(h1).all(axis=1) & np.isfinite(h2).all(axis=1)
+            if self._inputs is None:  # their dropouts do not
+                ok = np.isfinite(h1.sum(axis=1)) & np.isfinite(h2.sum(axis=1))
+            else:
+                ok = self._inputs[5]
             self._inputs = (key, h1, h2, log_w, raw_delta_first(h1, h2), ok)
         _, h1, h2, log_w, raw, _ = self._inputs
         return HeadingProblem(self.t, h1, h2, raw, spec, self.gaps), log_w
@@ -573,6 +576,16 @@ class TiltChain:
     def solve(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> tuple[Evidence, Array]:
         """Evidence and ``eps`` (N, 3) rad at the densities ``p`` (its ``prior_std`` is the one given at
         construction); ``temper``: the hinge factors' tempering (:func:`unary_terms`)."""
+        ev, dx = self._solve(p, model, temper)
+        eps = np.zeros((self.n, 3))
+        eps[:, TILT_MODELS[model]] = dx
+        return ev, eps
+
+    def evidence(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> Evidence:
+        """:meth:`solve`'s evidence alone (a search's evaluation)."""
+        return self._solve(p, model, temper)[0]
+
+    def _solve(self, p: TiltParams, model: str, temper: float) -> tuple[Evidence, Array]:
         check_choice("model", model, tuple(TILT_MODELS))
         sel = TILT_MODELS[model]
         n, d = self.n, sel.size
@@ -591,9 +604,7 @@ class TiltChain:
         qs = np.array([dens[self.WALK_DENSITY[c]] for c in sel])
         norm = (self._terms[model] - max(n - 1, 0) * float(np.sum(np.log(qs)))
                 + self.n_ok * unary_terms(np.array([math.log(si)]), 3, log_partition(3), temper))
-        eps = np.zeros((n, 3))
-        eps[:, sel] = dx
-        return log_evidence(ne, cost, norm), eps
+        return log_evidence(ne, cost, norm), dx
 
     def residual(self, eps: Array) -> Array:
         """The hinge residual ``jE2 + eps x jE2 - jE1`` (N, 3) (NaN where there is no factor)."""
@@ -660,7 +671,7 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
     def f(model: str) -> Callable[[dict[str, float]], float]:
         def g(v: dict[str, float]) -> float:
             try:
-                return chain.solve(start._replace(**v), model, m)[0].log_evidence
+                return chain.evidence(start._replace(**v), model, m).log_evidence
             except np.linalg.LinAlgError:
                 return -math.inf
         return g

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import fft as sp_fft
 from scipy import integrate
 
 from factors.robust import ROBUST_LOSSES, loss_weight, robust_code
@@ -156,9 +157,9 @@ def correlation_length(r: Array, valid: NDArray[np.bool_] | None = None, c: floa
     if n < 4:
         return 1.0
     x = x - x.mean(axis=0)
-    size = 1 << int(math.ceil(math.log2(2 * n)))
-    f = np.fft.rfft(x, n=size, axis=0)
-    acf = np.fft.irfft(f * np.conj(f), n=size, axis=0)[:n].sum(axis=1)
+    size = sp_fft.next_fast_len(2 * n, real=True)  # zero padding to >= 2n: the linear (not circular) autocorrelation
+    f = sp_fft.rfft(x, n=size, axis=0)
+    acf = sp_fft.irfft((f.real ** 2 + f.imag ** 2).sum(axis=1), n=size)[:n]  # summed over the components
     if not acf[0] > 0:
         return 1.0
     rho = acf / acf[0]
