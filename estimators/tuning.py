@@ -51,7 +51,7 @@ from .graph.normal_equations import NormalEquations
 from .graph.optimize import optimize
 from .graph.relative import RelativeProblem
 
-__all__ = ["TUNE_CHOICES", "TuningWarning", "TuneResult", "open_ends", "line_max", "maximise", "FLAT_NATS", "HEADING_BOUNDS", "TILT_BOUNDS",
+__all__ = ["TUNE_CHOICES", "TuningWarning", "TuneResult", "line_max", "maximise", "FLAT_NATS", "HEADING_BOUNDS", "TILT_BOUNDS",
            "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "HEADING_CAPS", "TILT_CAPS", "on_cap", "TiltChain", "Intervals",
            "unary_terms",
            "HeadingEvidence", "heading_log_evidence", "heading_start", "tune_heading", "TiltChoice", "tilt_evidence",
@@ -136,13 +136,8 @@ class _Stop(Exception):
     """A line search's early end (:func:`line_max`)."""
 
 
-def open_ends(pts: Mapping[float, float], x: float, a: float, b: float) -> list[float]:
-    """The bounds ``a``, ``b`` of a line search not in ``pts`` (point -> value) where a unimodal function may still
-    exceed its value at ``x``: those with no point between ``x`` and the bound lower than at ``x`` (past such a
-    point the function keeps falling)."""
-    fx = pts[x]
-    return [e for e in (a, b) if e not in pts
-            and not any(pts[p] < fx for p in pts if min(x, e) < p < max(x, e))]
+class _Rise(Exception):
+    """A line search's flat stretch followed by a rise to a bound (:func:`line_max`): (inner point, bound)."""
 
 
 def line_max(f: Callable[[float], float], a: float, b: float, tol: float, known: Mapping[float, float] | None = None,
@@ -155,8 +150,9 @@ def line_max(f: Callable[[float], float], a: float, b: float, tol: float, known:
     of ``e`` (a unimodal ``f``), which :func:`maximise` counts as on the bound. Flat: with ``ftol`` > 0, once the
     best point's neighbours on both sides (or the bound it sits on) lie within ``ftol`` of it (the maximum of a
     unimodal ``f`` between them exceeds theirs little: the data do not tell those values apart). Once the three
-    best points lie within ``ftol``, the bounds not excluded by a lower point (:func:`open_ends`) are evaluated
-    to close the bracket.
+    best points lie within ``ftol`` or the bracket is flat, both bounds are evaluated first (an evidence need not
+    be unimodal: flat over a stretch, it can rise to a bound past a dip of the single-step evaluations); where
+    a bound is then the best point by more than ``ftol``, the search goes on between it and the stretch.
     """
     pts = {x: fx for x, fx in (known or {}).items() if a <= x <= b}
     tried: set[float] = set()  # bounds probed
@@ -175,14 +171,16 @@ def line_max(f: Callable[[float], float], a: float, b: float, tol: float, known:
 
     def check() -> None:
         if ftol > 0 and len(pts) >= 3:
-            if flat():
-                raise _Stop
             top = sorted(pts.values(), reverse=True)[:3]
-            if top[0] - top[2] <= ftol:  # flat so far: the bounds on the open sides close the bracket
-                for e in open_ends(pts, max(pts, key=pts.__getitem__), a, b):
+            if flat() or top[0] - top[2] <= ftol:  # flat so far: the bounds close the bracket, or show a rise
+                inner = max(pts, key=pts.__getitem__)
+                for e in (a, b):
                     ev(e)
                 if flat():
                     raise _Stop
+                best = max(pts, key=pts.__getitem__)
+                if best in (a, b) and best != inner:
+                    raise _Rise(inner, best)
         best = max(pts, key=pts.__getitem__)
         for e, inner in ((a, a + EDGE), (b, b - EDGE)):
             if best == e and e not in tried and a < inner < b:
@@ -201,6 +199,9 @@ def line_max(f: Callable[[float], float], a: float, b: float, tol: float, known:
         minimize_scalar(neg, bounds=(a, b), method="bounded", options={"xatol": tol})
     except _Stop:
         pass
+    except _Rise as r:  # the evidence rises to a bound past a flat stretch: the search goes on between
+        lo, hi = sorted(r.args)
+        pts.update(line_max(f, lo, hi, tol, pts, ftol))
     return pts
 
 
@@ -253,7 +254,7 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
             if sweep == 0 and (pts[x] <= best or min(x - a, b - x) < tol):
                 # Brent never evaluates the interval's ends: where it found nothing better than the start, or
                 # stopped near an end, the evidence may rise to a bound over a flat stretch; the ends are checked
-                for e in open_ends(pts, x, a, b):
+                for e in (a, b):
                     pts[e] = g(e)
                 x = max(pts, key=pts.__getitem__)
             if pts[x] > best:
