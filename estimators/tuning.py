@@ -51,7 +51,8 @@ from .graph.normal_equations import NormalEquations
 from .graph.optimize import optimize
 from .graph.relative import RelativeProblem
 
-__all__ = ["TUNE_CHOICES", "TuningWarning", "TuneResult", "line_max", "maximise", "FLAT_NATS", "HEADING_BOUNDS", "TILT_BOUNDS",
+__all__ = ["TUNE_CHOICES", "TuningWarning", "TuneResult", "line_max", "maximise", "FLAT_NATS", "HEADING_BOUNDS",
+           "TILT_BOUNDS",
            "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "HEADING_CAPS", "TILT_CAPS", "on_cap", "TiltChain", "Intervals",
            "unary_terms",
            "HeadingEvidence", "heading_log_evidence", "heading_start", "tune_heading", "TiltChoice", "tilt_evidence",
@@ -589,7 +590,7 @@ class TiltChain:
     def _solve(self, p: TiltParams, model: str, temper: float) -> tuple[Evidence, Array]:
         check_choice("model", model, tuple(TILT_MODELS))
         sel = TILT_MODELS[model]
-        n, d = self.n, sel.size
+        n = self.n
         dens = p._asdict()
         ne, Bd, Bo, gh, Hp, names = self.stacked(model)
         si = 1.0 / p.sigma
