@@ -222,7 +222,7 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
     """
     cur = {k: float(np.clip(v, *bounds[k])) for k, v in start.items()}
     cache: dict[tuple, float] = {}
-    if first is not None:
+    if first is not None and all(cur[k] == float(start[k]) for k in cur):  # (a start clipped into bounds: not known)
         cache[tuple(round(math.log(cur[k]), 9) for k in cur)] = float(first)
 
     def value(vals: dict[str, float]) -> float:
