@@ -692,27 +692,25 @@ MIN_TURNED_SAMPLES = 20
 def _principal_axes(quat1: ArrayLike, quat2: ArrayLike, min_rotation: float
                     ) -> tuple[Array, Array, int, tuple[float, float]] | None:
     """Principal-axis fit of :func:`hinge_axes` with the direction std (rad) of each axis; None if too few samples."""
-    q1, q2 = np.asarray(quat1, dtype=float), np.asarray(quat2, dtype=float)
+    q1 = np.ascontiguousarray(quat1, dtype=float)
+    q2 = np.ascontiguousarray(quat2, dtype=float)
     ok = np.isfinite(q1).all(axis=1) & np.isfinite(q2).all(axis=1)
-    qrel = Q.mul(Q.conj(q1[ok]), q2[ok])
-    if qrel.shape[0] < MIN_TURNED_SAMPLES:
+    C, n = K.relative_scatter(q1, q2, ok)  # sums over q_rel = q1^-1 q2, one compiled pass each (axes_kernels)
+    if n < MIN_TURNED_SAMPLES:
         return None
-    v = np.linalg.eigh(qrel.T @ qrel)[1]  # chordal mean: principal eigenvector of sum q q^T
-    qm = v[:, -1]
-    rv = Q.to_rotvec(Q.mul(qrel, Q.conj(qm)))  # rotations about j1 (sensor-1 frame) by the angle's deviation
-    big = np.linalg.norm(rv, axis=1) > min_rotation
-    m = int(big.sum())
+    qm = np.ascontiguousarray(np.linalg.eigh(C)[1][:, -1])  # chordal mean: principal eigenvector of sum q q^T
+    # rotations about j1 (sensor-1 frame) by the angle's deviation: their principal direction
+    S, m = K.turned_scatter(q1, q2, ok, qm, float(min_rotation))
     if m < MIN_TURNED_SAMPLES:
         return None
-    _, s, vt = np.linalg.svd(rv[big], full_matrices=False)
-    j1 = vt[0]
-    lam = s**2 / m
+    ev, V = np.linalg.eigh(S)
+    j1 = np.ascontiguousarray(V[:, -1])
+    lam = np.maximum(ev[::-1], 0.0) / m  # the squared singular values of the rotation vectors, over m
     var1 = sum(lam[0] * lam[k] / (m * (lam[0] - lam[k]) ** 2) for k in (1, 2) if lam[0] > lam[k])
-    d2 = Q.rotate(Q.conj(qrel), j1)
-    j2 = np.mean(d2, axis=0)
-    j2 /= np.linalg.norm(j2)
-    spread = float(np.mean(np.sum(np.cross(d2, j2) ** 2, axis=1)))
-    return j1, j2, m, (math.sqrt(var1), math.sqrt(var1 + spread / ok.sum()))
+    sd, M, sq = K.axis_moments(q1, q2, ok, j1)  # d = q_rel^-1 j1 per sample
+    j2 = sd / np.linalg.norm(sd)
+    spread = max(float((sq - j2 @ M @ j2) / n), 0.0)  # mean |d x j2|^2 (>= 0: rounding of an exact hinge)
+    return j1, j2, m, (math.sqrt(var1), math.sqrt(var1 + spread / n))
 
 
 def hinge_axes(quat1: ArrayLike, quat2: ArrayLike, axis1: ArrayLike, axis2: ArrayLike,

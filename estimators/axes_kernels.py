@@ -22,6 +22,10 @@ terms of the sandwich covariance by direct sums (the correlation length, usually
 lags) and running sums (the Bartlett-weighted lag sum, O(n)), where the reference uses
 FFTs of the whole sequence (``estimators.axes._bartlett_lags``, ``_bartlett_cross``);
 they agree to rounding (tested).
+
+:func:`relative_scatter`, :func:`turned_scatter` and :func:`axis_moments` are the sums of the
+orientation-based principal-axis fit (``estimators.axes._principal_axes``): one pass each over the
+orientations, no per-sample temporaries.
 """
 
 from __future__ import annotations
@@ -32,8 +36,11 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from imujoint.scalar import qmul, rotate
+
 __all__ = ["XTOL", "FTOL", "MAX_ITER", "MAX_DIRECT_LAGS", "perp_norm_row", "tangent", "residual_rows", "solve",
-           "lag_correlation_length", "bartlett_cross", "sandwich_terms"]
+           "lag_correlation_length", "bartlett_cross", "sandwich_terms", "relative_scatter", "turned_scatter",
+           "axis_moments"]
 
 Array = NDArray[np.float64]
 
@@ -328,3 +335,70 @@ def sandwich_terms(J, r, f_scale):  # pragma: no cover - compiled
                 if inl:
                     H[a, b] += J[k, a] * J[k, b]
     return H, S0, psi, s
+
+
+# --- the orientation-based principal-axis fit (estimators.axes._principal_axes) -------------------------------
+
+
+@numba.njit(cache=True)
+def relative_scatter(q1, q2, ok):  # pragma: no cover - compiled
+    """``sum q q^T`` (4, 4) of the relative orientations ``q = q1^-1 q2`` over the rows where ``ok``, and their
+    count. ``q1``, ``q2`` (n, 4) unit quaternions (w, x, y, z)."""
+    S = np.zeros((4, 4))
+    n = 0
+    for i in range(q1.shape[0]):
+        if not ok[i]:
+            continue
+        q = qmul(q1[i, 0], -q1[i, 1], -q1[i, 2], -q1[i, 3], q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3])
+        for a in range(4):
+            for b in range(4):
+                S[a, b] += q[a] * q[b]
+        n += 1
+    return S, n
+
+
+@numba.njit(cache=True)
+def turned_scatter(q1, q2, ok, qm, min_rotation):  # pragma: no cover - compiled
+    """``sum r r^T`` (3, 3) of the rotation vectors ``r = log(q qm^-1)`` (``q = q1^-1 q2``, angle in [0, pi], as
+    :func:`imujoint.quat.to_rotvec`) longer than ``min_rotation`` rad, over the rows where ``ok``, and their
+    count."""
+    S = np.zeros((3, 3))
+    m = 0
+    r = np.empty(3)
+    for i in range(q1.shape[0]):
+        if not ok[i]:
+            continue
+        q = qmul(q1[i, 0], -q1[i, 1], -q1[i, 2], -q1[i, 3], q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3])
+        a0, a1, a2, a3 = qmul(q[0], q[1], q[2], q[3], qm[0], -qm[1], -qm[2], -qm[3])
+        if a0 < 0.0:  # the representative with w >= 0
+            a0, a1, a2, a3 = -a0, -a1, -a2, -a3
+        w = min(max(a0, -1.0), 1.0)
+        s = math.sqrt(a1 * a1 + a2 * a2 + a3 * a3)
+        k = 2.0 * math.atan2(s, w) / s if s > 1e-12 else 2.0 / (w if w != 0.0 else 1.0)
+        r[0], r[1], r[2] = k * a1, k * a2, k * a3
+        if math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) > min_rotation:
+            for a in range(3):
+                for b in range(3):
+                    S[a, b] += r[a] * r[b]
+            m += 1
+    return S, m
+
+
+@numba.njit(cache=True)
+def axis_moments(q1, q2, ok, j1):  # pragma: no cover - compiled
+    """Sum (3,), second moment ``sum d d^T`` (3, 3) and ``sum |d|^2`` of ``d = q^-1 j1 q`` (``j1`` in sensor 2's
+    frame, ``q = q1^-1 q2``) over the rows where ``ok``."""
+    s = np.zeros(3)
+    M = np.zeros((3, 3))
+    sq = 0.0
+    for i in range(q1.shape[0]):
+        if not ok[i]:
+            continue
+        q = qmul(q1[i, 0], -q1[i, 1], -q1[i, 2], -q1[i, 3], q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3])
+        d = rotate(q[0], -q[1], -q[2], -q[3], j1[0], j1[1], j1[2])
+        for a in range(3):
+            s[a] += d[a]
+            for b in range(3):
+                M[a, b] += d[a] * d[b]
+            sq += d[a] * d[a]
+    return s, M, sq

@@ -163,3 +163,44 @@ def test_an_unidentifiable_axis_may_differ_but_the_identifiable_one_agrees():
     assert any("sensor 1 is at rest" in w for w in ci["warnings"])
     # seeds 0-9: axis2 agrees to at most 8e-5 rad (this seed, axis1 then 2.7 deg apart); bound 1e-3 rad
     assert math.radians(A.angle_between_deg(c2, r2)) < 1e-3
+
+
+def _principal_axes_numpy(q1, q2, min_rotation):
+    """The orientation-based principal-axis fit written the plain numpy way (the reference of the compiled sums)."""
+    import math
+
+    from imujoint import quat as Q
+
+    ok = np.isfinite(q1).all(axis=1) & np.isfinite(q2).all(axis=1)
+    qrel = Q.mul(Q.conj(q1[ok]), q2[ok])
+    qm = np.linalg.eigh(qrel.T @ qrel)[1][:, -1]
+    rv = Q.to_rotvec(Q.mul(qrel, Q.conj(qm)))
+    big = np.linalg.norm(rv, axis=1) > min_rotation
+    m = int(big.sum())
+    _, s, vt = np.linalg.svd(rv[big], full_matrices=False)
+    j1 = vt[0]
+    lam = s**2 / m
+    var1 = sum(lam[0] * lam[k] / (m * (lam[0] - lam[k]) ** 2) for k in (1, 2) if lam[0] > lam[k])
+    d2 = Q.rotate(Q.conj(qrel), j1)
+    j2 = np.mean(d2, axis=0)
+    j2 /= np.linalg.norm(j2)
+    spread = float(np.mean(np.sum(np.cross(d2, j2) ** 2, axis=1)))
+    return j1, j2, m, (math.sqrt(var1), math.sqrt(var1 + spread / ok.sum()))
+
+
+def test_principal_axes_compiled_sums_equal_the_numpy_fit() -> None:
+    """The compiled one-pass sums of the orientation-based fit give the plain numpy fit's axes, sample count and
+    uncertainties (rounding: the sums' order and eigh of the 3 x 3 scatter in place of an SVD of the rows)."""
+    from estimators.axes import _principal_axes
+    from sim.scenario import simulate
+
+    rec = simulate("knee", disturbance=None, orientation="vqf6d", seed=2, duration=12.0)
+    q1, q2 = np.array(rec.quat1), np.array(rec.quat2)
+    q2[100:140] = np.nan  # a dropout
+    ref = _principal_axes_numpy(q1, q2, 0.3)
+    got = _principal_axes(q1, q2, 0.3)
+    s = 1.0 if got[0] @ ref[0] >= 0 else -1.0  # the principal direction's sign is arbitrary
+    np.testing.assert_allclose(s * got[0], ref[0], atol=1e-12)
+    np.testing.assert_allclose(s * got[1], ref[1], atol=1e-12)
+    assert got[2] == ref[2]
+    np.testing.assert_allclose(got[3], ref[3], rtol=1e-8)
