@@ -17,6 +17,8 @@ Run: ``python benchmarks/bench_joint_graph.py [--quick] [--shared PATH]``. Print
   on OpenMP threads (all cores by default): on a loaded machine those threads wait for each other and
   its speed drops by up to 25x, so ratios are only comparable at a low load; ``OMP_NUM_THREADS=1``
   runs it on one core like this project's solver;
+- with ``--fixed-lag``: ``JointGraphFixedLag`` (defaults) at 10k, 100k and 360k samples (child processes: time,
+  samples/s, peak memory) against dfjimu's MEKF-acc (the online raw-IMU peer) on the same recordings;
 - with ``--profile N``: where the time of one run on N synthetic samples goes, per stage (cProfile,
   cumulative time of the stage's functions; compiled kernels are one call each, so the profiler's
   overhead stays on the Python side).
@@ -70,6 +72,29 @@ def _memory_child(n: int) -> None:
     JointGraphSmoother().run(rec)
     dt = time.perf_counter() - t0
     print(f"{dt} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}")
+
+
+def _fixed_lag_child(n: int) -> None:
+    """One ``JointGraphFixedLag().run`` (defaults, lag 2 s) and one dfjimu MEKF-acc (its defaults, lever arms
+    estimated by it) on the same ``n``-sample recording: the two times (s) and the peak resident memory (MiB)."""
+    import dfjimu
+
+    from estimators import JointGraphFixedLag
+
+    warm = raw_recording(500)
+    JointGraphFixedLag().run(warm)  # load the compiled kernels from numba's cache first
+    rec = raw_recording(n)
+    t0 = time.perf_counter()
+    JointGraphFixedLag().run(rec)
+    dt = time.perf_counter() - t0
+    mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    q0 = np.array([1.0, 0.0, 0.0, 0.0])
+    sig = [np.ascontiguousarray(a) for a in (warm.gyr1, warm.gyr2, warm.acc1, warm.acc2)]
+    dfjimu.mekf_acc(*sig, None, None, RATE, q0)
+    sig = [np.ascontiguousarray(a) for a in (rec.gyr1, rec.gyr2, rec.acc1, rec.acc2)]
+    t0 = time.perf_counter()
+    dfjimu.mekf_acc(*sig, None, None, RATE, q0)
+    print(f"{dt} {mib} {time.perf_counter() - t0}")
 
 
 #: stages of a run: (label, functions as (file suffix, function name)); cumulative times, so nested entries
@@ -159,10 +184,33 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--shared", default=None, help="shared directory (default: $IMUJOINT_SHARED or ../shared)")
     ap.add_argument("--profile", type=int, default=None, metavar="N",
                     help="only the per-stage profile of one run on N synthetic samples")
+    ap.add_argument("--fixed-lag", action="store_true",
+                    help="only JointGraphFixedLag on the synthetic recordings (10k, 100k and, without --quick, 1 h), "
+                         "against dfjimu MEKF-acc (the online raw-IMU peer) on the same recordings")
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--child-fixed-lag", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child is not None:
         _memory_child(args.child)
+        return 0
+    if args.child_fixed_lag is not None:
+        _fixed_lag_child(args.child_fixed_lag)
+        return 0
+    if args.fixed_lag:
+        print(f"load average {os.getloadavg()[0]:.2f}; JointGraphFixedLag (defaults) against dfjimu MEKF-acc, "
+              "synthetic raw recordings at 100 Hz, each in a child process (time, peak memory):")
+        sizes = [10_000, 100_000] + ([] if args.quick else [360_000])
+        times = []
+        for n in sizes:
+            res = subprocess.run([sys.executable, __file__, "--child-fixed-lag", str(n)], capture_output=True,
+                                 text=True, check=True)
+            dt, mib, dd = (float(x) for x in res.stdout.split()[-3:])
+            times.append(dt)
+            print(f"  N={n:,} ({n / RATE / 60:.1f} min): {dt:.1f} s, {n / dt:,.0f} samples/s, peak {mib:,.0f} MiB; "
+                  f"dfjimu MEKF-acc {n / dd:,.0f} samples/s, ratio {dd / dt:.3f}x", flush=True)
+        if len(times) > 1:
+            print(f"  growth: time ~ N^{np.polyfit(np.log(sizes), np.log(times), 1)[0]:.2f}")
+        print(f"load average {os.getloadavg()[0]:.2f}")
         return 0
     if args.profile is not None:
         JointGraphSmoother().run(raw_recording(500))  # compile the kernels first
