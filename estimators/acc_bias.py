@@ -37,8 +37,7 @@ ACC_BIAS_PRIOR_STD = 0.5
 
 
 def fit_acc_bias(R1: ArrayLike, u1: ArrayLike, R2: ArrayLike, u2: ArrayLike, inv_sigma: ArrayLike,
-                 scale: ArrayLike = (1.0, 1.0), *, gravity: tuple | None = None, axes: ArrayLike | None = None,
-                 current: ArrayLike | None = None,
+                 scale: ArrayLike = (1.0, 1.0), *, axes: ArrayLike | None = None, current: ArrayLike | None = None,
                  prior_std: float = ACC_BIAS_PRIOR_STD, robust: str = "huber", k: float = 1.345,
                  rounds: int = 3) -> tuple[Array, Array, Array]:
     """The bias increments ``(db1, db2)`` that best explain the joint-centre residual at given orientations.
@@ -53,17 +52,11 @@ def fit_acc_bias(R1: ArrayLike, u1: ArrayLike, R2: ArrayLike, u2: ArrayLike, inv
         Inverse std of each sample's residual (0: no factor).
     scale : (2,)
         Factor each sensor's specific force was multiplied by before the transport.
-    gravity : ((f1, f2), (inv1, inv2)), optional
-        The gravity-direction factors of both sensors at the same orientations: specific forces
-        ``f`` (N, 3) m/s^2 (as ``u``, corrected by ``current``) and inverse stds ``inv`` (N,) rad^-1
-        (:func:`factors.imu.gravity_row`, linearised in the bias). With them every component is seen
-        (as each sensor's orientation varies) and the estimate is anchored where the joint-centre
-        residual alone would take up a joint's play.
     axes : (2, 3), optional
         Hinge axes ``j1``, ``j2`` (sensor frames). Given, the combination no hinge residual sees (equal
         biases along both axes, ``s1 j1^T b1 = s2 j2^T b2`` with both equal) is held at zero exactly
         rather than by the prior: an approximate hinge makes it weakly visible, and thousands of samples
-        would then outweigh the prior with what is joint play, not bias. Used only without ``gravity``.
+        would then outweigh the prior with what is joint play, not bias.
     current : (6,) m/s^2, optional
         The biases already removed from ``u1``, ``u2`` (``[b1, b2]``; default zero): the prior is on
         ``current + [db1, db2]``.
@@ -85,40 +78,25 @@ def fit_acc_bias(R1: ArrayLike, u1: ArrayLike, R2: ArrayLike, u2: ArrayLike, inv
     if not (np.isfinite(prior_std) and prior_std > 0):
         raise ValueError(f"fit_acc_bias: expected a finite prior_std > 0 (m/s^2), got {prior_std!r}")
     e = np.einsum("nij,nj->ni", R1, u1) - np.einsum("nij,nj->ni", R2, u2)
-    blocks = [(e, np.concatenate([s1 * R1, -s2 * R2], axis=2), np.asarray(inv_sigma, dtype=float))]  # e ~ A x
-    if gravity is not None:
-        for i, (R, f, inv) in enumerate(zip((R1, R2), *gravity)):
-            f = np.asarray(f, dtype=float)
-            nf = np.linalg.norm(f, axis=1)
-            fh = f / nf[:, None]
-            r = R[:, 2, :] - fh  # the gravity row's residual, unwhitened (factors.imu.gravity_row)
-            A = np.zeros((f.shape[0], 3, 6))
-            A[:, :, 3 * i:3 * i + 3] = -(np.eye(3) - fh[:, :, None] * fh[:, None, :]) / nf[:, None, None]
-            blocks.append((r, A, np.asarray(inv, dtype=float)))
+    A = np.concatenate([s1 * R1, -s2 * R2], axis=2)  # (n, 3, 6): e ~ A x
+    w0 = np.asarray(inv_sigma, dtype=float)
     b0 = np.zeros(6) if current is None else np.asarray(current, dtype=float).reshape(6)
     P = np.eye(6)  # the parametrisation x = P y: the complement of the unobservable combination
-    if axes is not None and gravity is None:
+    if axes is not None:
         j = np.asarray(axes, dtype=float).reshape(2, 3)
         nvec = np.r_[j[0] / s1, j[1] / s2]
         nvec /= np.linalg.norm(nvec)
         P = np.linalg.svd(np.eye(6) - np.outer(nvec, nvec))[0][:, :5]
-    rows = []
-    for e, A, w0 in blocks:
-        ok = (w0 > 0) & np.isfinite(e).all(axis=1) & np.isfinite(A).all(axis=(1, 2))
-        Ak = (A[ok] @ P).reshape(-1, P.shape[1])  # (3 n, 5 or 6): the rows of every sample
-        rows.append((e[ok], Ak, w0[ok]))
+    ok = (w0 > 0) & np.isfinite(e).all(axis=1) & np.isfinite(A).all(axis=(1, 2))
+    e, w0 = e[ok], w0[ok]
+    Ak = (A[ok] @ P).reshape(-1, P.shape[1])  # (3 n, 5 or 6): the rows of every sample
     b0 = P.T @ b0
-    H = np.eye(P.shape[1]) / prior_std**2
     x = np.zeros(P.shape[1])
     for _ in range(max(1, rounds)):
-        H = np.eye(P.shape[1]) / prior_std**2
-        g = -b0 / prior_std**2
-        for e, Ak, w0 in rows:
-            r = e - (Ak @ x).reshape(-1, 3)
-            w = np.repeat(w0**2 * robust_weight(w0 * np.linalg.norm(r, axis=1), robust, k), 3)
-            Aw = Ak * w[:, None]
-            H += Aw.T @ Ak
-            g += Aw.T @ e.reshape(-1)
-        x = np.linalg.solve(H, g)
+        r = e - (Ak @ x).reshape(-1, 3)
+        w = np.repeat(w0**2 * robust_weight(w0 * np.linalg.norm(r, axis=1), robust, k), 3)
+        Aw = Ak * w[:, None]
+        H = Aw.T @ Ak + np.eye(P.shape[1]) / prior_std**2
+        x = np.linalg.solve(H, Aw.T @ e.reshape(-1) - b0 / prior_std**2)
     x = P @ x
     return x[:3], x[3:], P @ np.linalg.inv(H) @ P.T
