@@ -36,7 +36,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from imujoint.scalar import qmul, rotate
+from imujoint.scalar import log_quat, qmul, rotate
 
 __all__ = ["XTOL", "FTOL", "MAX_ITER", "MAX_DIRECT_LAGS", "perp_norm_row", "tangent", "residual_rows", "solve",
            "lag_correlation_length", "bartlett_cross", "sandwich_terms", "relative_scatter", "turned_scatter",
@@ -340,6 +340,12 @@ def sandwich_terms(J, r, f_scale):  # pragma: no cover - compiled
 # --- the orientation-based principal-axis fit (estimators.axes._principal_axes) -------------------------------
 
 
+@numba.njit(cache=True, inline="always")
+def _relative(q1, q2, i):  # pragma: no cover - compiled
+    """``q1_i^-1 q2_i`` (4-tuple) of unit quaternions (w, x, y, z)."""
+    return qmul(q1[i, 0], -q1[i, 1], -q1[i, 2], -q1[i, 3], q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3])
+
+
 @numba.njit(cache=True)
 def relative_scatter(q1, q2, ok):  # pragma: no cover - compiled
     """``sum q q^T`` (4, 4) of the relative orientations ``q = q1^-1 q2`` over the rows where ``ok``, and their
@@ -349,7 +355,7 @@ def relative_scatter(q1, q2, ok):  # pragma: no cover - compiled
     for i in range(q1.shape[0]):
         if not ok[i]:
             continue
-        q = qmul(q1[i, 0], -q1[i, 1], -q1[i, 2], -q1[i, 3], q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3])
+        q = _relative(q1, q2, i)
         for a in range(4):
             for b in range(4):
                 S[a, b] += q[a] * q[b]
@@ -368,14 +374,9 @@ def turned_scatter(q1, q2, ok, qm, min_rotation):  # pragma: no cover - compiled
     for i in range(q1.shape[0]):
         if not ok[i]:
             continue
-        q = qmul(q1[i, 0], -q1[i, 1], -q1[i, 2], -q1[i, 3], q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3])
+        q = _relative(q1, q2, i)
         a0, a1, a2, a3 = qmul(q[0], q[1], q[2], q[3], qm[0], -qm[1], -qm[2], -qm[3])
-        if a0 < 0.0:  # the representative with w >= 0
-            a0, a1, a2, a3 = -a0, -a1, -a2, -a3
-        w = min(max(a0, -1.0), 1.0)
-        s = math.sqrt(a1 * a1 + a2 * a2 + a3 * a3)
-        k = 2.0 * math.atan2(s, w) / s if s > 1e-12 else 2.0 / (w if w != 0.0 else 1.0)
-        r[0], r[1], r[2] = k * a1, k * a2, k * a3
+        r[0], r[1], r[2] = log_quat(a0, a1, a2, a3)
         if math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) > min_rotation:
             for a in range(3):
                 for b in range(3):
@@ -394,7 +395,7 @@ def axis_moments(q1, q2, ok, j1):  # pragma: no cover - compiled
     for i in range(q1.shape[0]):
         if not ok[i]:
             continue
-        q = qmul(q1[i, 0], -q1[i, 1], -q1[i, 2], -q1[i, 3], q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3])
+        q = _relative(q1, q2, i)
         d = rotate(q[0], -q[1], -q[2], -q[3], j1[0], j1[1], j1[2])
         for a in range(3):
             s[a] += d[a]

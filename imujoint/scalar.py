@@ -148,6 +148,19 @@ def exp_quat(r0, r1, r2):  # pragma: no cover - compiled
     return math.cos(half), k * r0, k * r1, k * r2
 
 
+@numba.njit(cache=True, inline="always")
+def log_quat(w, x, y, z):  # pragma: no cover - compiled
+    """Rotation vector ``(r0, r1, r2)`` rad (angle in [0, pi]) of the unit quaternion ``(w, x, y, z)``, by the
+    formula of :func:`imujoint.quat.to_rotvec` (the representative with ``w >= 0``, ``w`` clipped to [-1, 1],
+    ``2 u / w`` below ``|u| = 1e-12``); the inverse of :func:`exp_quat`."""
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    w = min(max(w, -1.0), 1.0)
+    s = math.sqrt(x * x + y * y + z * z)
+    k = 2.0 * math.atan2(s, w) / s if s > 1e-12 else 2.0 / (w if w != 0.0 else 1.0)
+    return k * x, k * y, k * z
+
+
 # Branch-free forms (every case computed, one chosen by selects): loops of them compile to SIMD code, which the
 # branches of the forms above prevent. Same operations in the same order as those, so bitwise the same results.
 

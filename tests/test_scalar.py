@@ -91,3 +91,33 @@ def test_branch_free_forms_bitwise_equal(scale: float) -> None:
     if scale in (1.0, 0):
         np.testing.assert_array_equal(out[3][inside], out[2][inside])
         assert np.array_equal(np.signbit(out[3][inside]), np.signbit(out[2][inside]))
+
+
+def test_log_quat_equals_to_rotvec_and_inverts_exp_quat() -> None:
+    """log_quat is imujoint.quat.to_rotvec row by row (both hemispheres, tiny and near-pi angles) and the inverse
+    of exp_quat."""
+    from imujoint import quat as Q
+    from imujoint.scalar import exp_quat, log_quat
+
+    @numba.njit
+    def logs(q, out):
+        for i in range(q.shape[0]):
+            out[i, 0], out[i, 1], out[i, 2] = log_quat(q[i, 0], q[i, 1], q[i, 2], q[i, 3])
+
+    @numba.njit
+    def exps(r, out):
+        for i in range(r.shape[0]):
+            out[i, 0], out[i, 1], out[i, 2], out[i, 3] = exp_quat(r[i, 0], r[i, 1], r[i, 2])
+
+    rng = np.random.default_rng(8)
+    q = rng.standard_normal((5000, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[::5] *= -1.0  # the w < 0 representative
+    q[1::97] = [1.0, 1e-14, -2e-14, 0.0]  # below the series threshold
+    q[2::97] = [1e-9, 0.6, 0.8, 0.0]  # angle near pi
+    out = np.empty((q.shape[0], 3))
+    logs(q, out)
+    np.testing.assert_allclose(out, Q.to_rotvec(q), rtol=0, atol=1e-15)
+    back = np.empty_like(q)
+    exps(out, back)
+    np.testing.assert_allclose(np.abs(np.sum(back * q, axis=1)), 1.0, atol=1e-12)
