@@ -21,10 +21,13 @@ rotational terms at 1 rad/s and 10 cm.
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from factors.robust import robust_weight
+from factors.robust import loss_weight, robust_code
 
 __all__ = ["ACC_BIAS_PRIOR_STD", "fit_acc_bias"]
 
@@ -77,9 +80,11 @@ def fit_acc_bias(R1: ArrayLike, u1: ArrayLike, R2: ArrayLike, u2: ArrayLike, inv
     s1, s2 = (float(v) for v in np.asarray(scale, dtype=float))
     if not (np.isfinite(prior_std) and prior_std > 0):
         raise ValueError(f"fit_acc_bias: expected a finite prior_std > 0 (m/s^2), got {prior_std!r}")
-    e = np.einsum("nij,nj->ni", R1, u1) - np.einsum("nij,nj->ni", R2, u2)
-    A = np.concatenate([s1 * R1, -s2 * R2], axis=2)  # (n, 3, 6): e ~ A x
-    w0 = np.asarray(inv_sigma, dtype=float)
+    w0 = np.ascontiguousarray(inv_sigma, dtype=float)
+    n = R1.shape[0]
+    if not (R2.shape == R1.shape == (n, 3, 3) and u1.shape == u2.shape == (n, 3) and w0.shape == (n,)):
+        raise ValueError(f"fit_acc_bias: expected R1, R2 (N, 3, 3), u1, u2 (N, 3), inv_sigma (N,), got "
+                         f"{R1.shape}, {R2.shape}, {u1.shape}, {u2.shape}, {w0.shape}")
     b0 = np.zeros(6) if current is None else np.asarray(current, dtype=float).reshape(6)
     P = np.eye(6)  # the parametrisation x = P y: the complement of the unobservable combination
     if axes is not None:
@@ -87,16 +92,54 @@ def fit_acc_bias(R1: ArrayLike, u1: ArrayLike, R2: ArrayLike, u2: ArrayLike, inv
         nvec = np.r_[j[0] / s1, j[1] / s2]
         nvec /= np.linalg.norm(nvec)
         P = np.linalg.svd(np.eye(6) - np.outer(nvec, nvec))[0][:, :5]
-    ok = (w0 > 0) & np.isfinite(e).all(axis=1) & np.isfinite(A).all(axis=(1, 2))
-    e, w0 = e[ok], w0[ok]
-    Ak = (A[ok] @ P).reshape(-1, P.shape[1])  # (3 n, 5 or 6): the rows of every sample
-    b0 = P.T @ b0
-    x = np.zeros(P.shape[1])
+    code = robust_code(robust)
+    args = (np.ascontiguousarray(R1), np.ascontiguousarray(u1), np.ascontiguousarray(R2), np.ascontiguousarray(u2),
+            w0, s1, s2)
+    y = np.zeros(P.shape[1])
+    prior = np.eye(P.shape[1]) / prior_std**2
     for _ in range(max(1, rounds)):
-        r = e - (Ak @ x).reshape(-1, 3)
-        w = np.repeat(w0**2 * robust_weight(w0 * np.linalg.norm(r, axis=1), robust, k), 3)
-        Aw = Ak * w[:, None]
-        H = Aw.T @ Ak + np.eye(P.shape[1]) / prior_std**2
-        x = np.linalg.solve(H, Aw.T @ e.reshape(-1) - b0 / prior_std**2)
-    x = P @ x
+        H6, g6 = _normal_sums(*args, P @ y, code, float(k))
+        H = P.T @ H6 @ P + prior
+        y = np.linalg.solve(H, P.T @ (g6 - b0 / prior_std**2))
+    x = P @ y
     return x[:3], x[3:], P @ np.linalg.inv(H) @ P.T
+
+
+@numba.njit(cache=True)
+def _normal_sums(R1, u1, R2, u2, w0, s1, s2, x, code, k):  # pragma: no cover - compiled
+    """``(sum w A^T A, sum w A^T e)`` (6, 6), (6,) over the samples, ``A_i = [s1 R1_i, -s2 R2_i]``,
+    ``e_i = R1_i u1_i - R2_i u2_i``, ``w_i = w0_i^2 w(w0_i |e_i - A_i x|)`` the robust (IRLS) weight at the
+    increment ``x`` (6,); samples with ``w0 = 0`` or a non-finite value are left out."""
+    H = np.zeros((6, 6))
+    g = np.zeros(6)
+    M = np.zeros((3, 3))  # sum w R1^T R2
+    e = np.empty(3)
+    r = np.empty(3)
+    sw = 0.0
+    for i in range(R1.shape[0]):
+        if not w0[i] > 0.0:
+            continue
+        for a in range(3):
+            e[a] = (R1[i, a, 0] * u1[i, 0] + R1[i, a, 1] * u1[i, 1] + R1[i, a, 2] * u1[i, 2]
+                    - R2[i, a, 0] * u2[i, 0] - R2[i, a, 1] * u2[i, 1] - R2[i, a, 2] * u2[i, 2])
+            r[a] = e[a] - s1 * (R1[i, a, 0] * x[0] + R1[i, a, 1] * x[1] + R1[i, a, 2] * x[2]) \
+                + s2 * (R2[i, a, 0] * x[3] + R2[i, a, 1] * x[4] + R2[i, a, 2] * x[5])
+        nr = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+        if not (math.isfinite(nr) and math.isfinite(e[0] + e[1] + e[2])):
+            continue
+        w = w0[i] * w0[i] * loss_weight(w0[i] * nr, code, k)[1]
+        sw += w
+        for a in range(3):
+            ra = R1[i, 0, a] * e[0] + R1[i, 1, a] * e[1] + R1[i, 2, a] * e[2]  # (R1^T e)_a
+            rb = R2[i, 0, a] * e[0] + R2[i, 1, a] * e[1] + R2[i, 2, a] * e[2]
+            g[a] += w * s1 * ra
+            g[3 + a] -= w * s2 * rb
+            for b in range(3):
+                M[a, b] += w * (R1[i, 0, a] * R2[i, 0, b] + R1[i, 1, a] * R2[i, 1, b] + R1[i, 2, a] * R2[i, 2, b])
+    for a in range(3):  # A^T A = [[s1^2 I, -s1 s2 R1^T R2], [-s1 s2 R2^T R1, s2^2 I]] (rotations)
+        H[a, a] = s1 * s1 * sw
+        H[3 + a, 3 + a] = s2 * s2 * sw
+        for b in range(3):
+            H[a, 3 + b] = -s1 * s2 * M[a, b]
+            H[3 + b, a] = -s1 * s2 * M[a, b]
+    return H, g

@@ -72,3 +72,48 @@ def test_graph_estimates_simulated_accelerometer_biases() -> None:
     # error: with identified lever arms the simulated biases are not recovered component by component)
     for i in (1, 2):
         assert np.all(np.isfinite(on.info[f"acc_bias{i}"])) and np.linalg.norm(on.info[f"acc_bias{i}"]) < 1.0
+
+
+def _fit_reference(R1, u1, R2, u2, inv_sigma, scale, axes, current, prior_std, robust, k, rounds):
+    """The fit written out with dense numpy rows (3 N x 6), the slow obvious form of the compiled sums."""
+    from factors.robust import robust_weight
+
+    s1, s2 = scale
+    e = np.einsum("nij,nj->ni", R1, u1) - np.einsum("nij,nj->ni", R2, u2)
+    A = np.concatenate([s1 * R1, -s2 * R2], axis=2)
+    nvec = np.r_[axes[0] / s1, axes[1] / s2]
+    nvec /= np.linalg.norm(nvec)
+    P = np.linalg.svd(np.eye(6) - np.outer(nvec, nvec))[0][:, :5]
+    ok = (inv_sigma > 0) & np.isfinite(e).all(axis=1)
+    e, w0 = e[ok], inv_sigma[ok]
+    Ak = (A[ok] @ P).reshape(-1, 5)
+    b0 = P.T @ current
+    y = np.zeros(5)
+    for _ in range(rounds):
+        r = e - (Ak @ y).reshape(-1, 3)
+        w = np.repeat(w0**2 * robust_weight(w0 * np.linalg.norm(r, axis=1), robust, k), 3)
+        H = (Ak * w[:, None]).T @ Ak + np.eye(5) / prior_std**2
+        y = np.linalg.solve(H, (Ak * w[:, None]).T @ e.reshape(-1) - b0 / prior_std**2)
+    x = P @ y
+    return x[:3], x[3:], P @ np.linalg.inv(H) @ P.T
+
+
+@pytest.mark.parametrize("robust", ["huber", "cauchy", "none"])
+def test_compiled_sums_equal_the_dense_rows(robust: str) -> None:
+    """The compiled normal sums against dense rows: outliers (robust rounds), dropped samples, a prior."""
+    rng = np.random.default_rng(11)
+    n = 500
+    R1, R2 = _random_rotations(rng, n), _random_rotations(rng, n)
+    u1, u2 = rng.standard_normal((n, 3)), rng.standard_normal((n, 3))
+    u1[::37] += 30.0  # outliers for the robust rounds
+    u2[5] = np.nan  # a dropout
+    w = rng.uniform(0.5, 2.0, n)
+    w[::11] = 0.0  # no factor
+    axes = np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]])
+    cur = rng.standard_normal(6) * 0.1
+    args = (R1, u1, R2, u2, w, (1.02, 0.97))
+    kw = dict(axes=axes, current=cur, prior_std=0.5, robust=robust, k=1.345, rounds=3)
+    got = fit_acc_bias(*args, **kw)
+    want = _fit_reference(*args, axes, cur, 0.5, robust, 1.345, 3)
+    for a, b in zip(got, want):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
