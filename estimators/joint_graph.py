@@ -78,11 +78,12 @@ SOLVERS = ("fast", "gtsam")
 _CENTRE = ("auto", "on", "estimate", "off")
 _AXES = ("identify", "given")
 _ACC_BIAS = ("estimate", "off")
-#: Iterations before each re-estimation of the densities: Gauss-Newton converges fast here (the agreement
+#: Iterations before each re-estimation of the densities: one. Gauss-Newton converges fast here (the agreement
 #: residuals in sensor 1's frame, :func:`factors.joint.agreement_row`; linearly only through the Huber weights,
-#: at a rate of 0.02-0.05), the second iteration of a round decreases the cost by 1e-4 to 5e-4 (relative) and
-#: rig RMSEs are within 1e-4 deg of 3 iterations
-_ROUND_ITERATIONS = 2
+#: at a rate of 0.02-0.05): the first step from the initial values takes nearly all of the cost decrease, and the
+#: densities re-estimated after it are those after two (rig RMSEs within 5e-4 deg, simulated knee, horizontal
+#: hinge and joint play within 0.003 deg or better; docs/joint_graph.md "Speed")
+_ROUND_ITERATIONS = 1
 #: Iterations over which the ``cost_rtol`` rule averages the cost decrease: one, as the convergence is fast
 _COST_WINDOW = 1
 #: Initial Levenberg-Marquardt damping (relative to diag H). Small: the chain's low-frequency modes (many
@@ -155,7 +156,10 @@ class JointGraphParams:
         Density of the joint-centre residual; None (default): estimated per recording from the
         residual at the initial orientations, as the hinge density.
     keyframe_stride : int
-        Samples per keyframe. Default 5.
+        Samples per keyframe. Default 10 (0.2 s at 50 Hz, 0.1 s at 100 Hz). Every sample stays a factor of its
+        own, attached to its keyframe through the gyroscope integrated since it; within an interval the
+        orientations follow the gyroscope, whose white noise over 0.2 s (MEMS, 1e-4 rad/s/sqrt(Hz)) is
+        4e-5 rad: strides of 5, 10 and 20 give the same RMSEs to 0.001 deg (rig, simulation).
     robust : {"huber", "cauchy", "none"}
         M-estimator of the gravity, hinge and joint-centre factors. Default "huber".
     robust_k : float or None, whitened units
@@ -202,7 +206,7 @@ class JointGraphParams:
     acc_bias: str = "estimate"
     axes: str = "identify"
     axes_max_uncertainty: float = 0.5
-    keyframe_stride: int = 5
+    keyframe_stride: int = 10
     robust: str = "huber"
     robust_k: float | None = None
     gap_density: float = 1.0

@@ -74,6 +74,12 @@ def _information_sqrt(C: Array) -> Array:
     return (V / np.sqrt(lam)).T
 
 
+#: Samples per keyframe online: 5, half the batch graph's. The newest samples between two keyframes get the
+#: last window's solution carried forward by the gyroscope, without their own accelerometer and hinge rows; at 10
+#: (0.1 s at 100 Hz) a simulated knee lost 0.05-0.4 deg against 5 (tests/test_joint_graph_fixed_lag.py).
+ONLINE_KEYFRAME_STRIDE = 5
+
+
 @dataclass(frozen=True, kw_only=True)
 class JointGraphFixedLagParams:
     """Parameters of :class:`JointGraphFixedLag`.
@@ -108,6 +114,7 @@ class JointGraphFixedLagParams:
     graph : dict
         Parameters of the factors (:class:`~estimators.joint_graph.JointGraphParams`: densities,
         ``keyframe_stride``, robust loss, lever arms ...). ``hinge_density`` given there is used as is.
+        ``keyframe_stride`` defaults to :data:`ONLINE_KEYFRAME_STRIDE` here.
     """
 
     lag: float = 2.0
@@ -189,7 +196,7 @@ class JointGraphFixedLag:
 
     def __init__(self, **params: Any) -> None:
         self.params = JointGraphFixedLagParams(**params)
-        self.gp = JointGraphParams(**self.params.graph)
+        self.gp = JointGraphParams(**{"keyframe_stride": ONLINE_KEYFRAME_STRIDE, **self.params.graph})
         self._axes: Array | None = None
 
     # --- state ---------------------------------------------------------------------------------------------------

@@ -9,6 +9,9 @@ the input shape.
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -196,31 +199,47 @@ def to_matrix(q: ArrayLike) -> Array:
 
 
 def from_matrix(m: ArrayLike) -> Array:
-    """Unit quaternions (..., 4), w >= 0, of rotation matrices (..., 3, 3)."""
+    """Unit quaternions (..., 4), w >= 0, of rotation matrices (..., 3, 3).
+
+    Shepperd's method: of the four candidates ``4 w q``, ``4 x q``, ``4 y q``, ``4 z q`` the one of the
+    largest of ``tr, r00, r11, r22`` (the best conditioned), normalised; NaN in, NaN out.
+    """
     r = np.asarray(m, dtype=float)
     if r.shape[-2:] != (3, 3):
         raise ValueError(f"expected matrices of shape (..., 3, 3), got shape {r.shape}")
-    tr = r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2]
-    r00, r11, r22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
-    a = r[..., 2, 1] - r[..., 1, 2]  # 4 w x
-    b = r[..., 0, 2] - r[..., 2, 0]  # 4 w y
-    c = r[..., 1, 0] - r[..., 0, 1]  # 4 w z
-    xy = r[..., 0, 1] + r[..., 1, 0]
-    xz = r[..., 0, 2] + r[..., 2, 0]
-    yz = r[..., 1, 2] + r[..., 2, 1]
-    cand = np.stack(
-        [
-            np.stack([1 + tr, a, b, c], -1),
-            np.stack([a, 1 + 2 * r00 - tr, xy, xz], -1),
-            np.stack([b, xy, 1 + 2 * r11 - tr, yz], -1),
-            np.stack([c, xz, yz, 1 + 2 * r22 - tr], -1),
-        ],
-        axis=-2,
-    )
-    diag = np.stack([tr, r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]], -1)
-    idx = np.argmax(diag, axis=-1)
-    q = np.take_along_axis(cand, idx[..., None, None], axis=-2)[..., 0, :]
-    return canonical(normalize(q))
+    flat = np.ascontiguousarray(r.reshape(-1, 3, 3))
+    return _from_matrix_rows(flat).reshape(r.shape[:-2] + (4,))
+
+
+@numba.njit(cache=True)
+def _from_matrix_rows(r):  # pragma: no cover - compiled
+    out = np.empty((r.shape[0], 4))
+    for i in range(r.shape[0]):
+        r00, r11, r22 = r[i, 0, 0], r[i, 1, 1], r[i, 2, 2]
+        tr = r00 + r11 + r22
+        a = r[i, 2, 1] - r[i, 1, 2]  # 4 w x
+        b = r[i, 0, 2] - r[i, 2, 0]  # 4 w y
+        c = r[i, 1, 0] - r[i, 0, 1]  # 4 w z
+        xy = r[i, 0, 1] + r[i, 1, 0]
+        xz = r[i, 0, 2] + r[i, 2, 0]
+        yz = r[i, 1, 2] + r[i, 2, 1]
+        best, big = 0, tr  # the first largest, NaN counting as largest (as numpy's argmax)
+        for j, d in ((1, r00), (2, r11), (3, r22)):
+            if big == big and (d > big or d != d):
+                best, big = j, d
+        if best == 0:
+            q0, q1, q2, q3 = 1.0 + tr, a, b, c
+        elif best == 1:
+            q0, q1, q2, q3 = a, 1.0 + 2.0 * r00 - tr, xy, xz
+        elif best == 2:
+            q0, q1, q2, q3 = b, xy, 1.0 + 2.0 * r11 - tr, yz
+        else:
+            q0, q1, q2, q3 = c, xz, yz, 1.0 + 2.0 * r22 - tr
+        n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        if q0 / n < 0.0:
+            n = -n
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = q0 / n, q1 / n, q2 / n, q3 / n
+    return out
 
 
 def canonical(q: ArrayLike) -> Array:

@@ -71,7 +71,7 @@ def test_lag_of_the_whole_recording_approaches_the_batch_graph(horizontal: Recor
     newest = f.run(rec)
     w = f.window_estimate()  # the last window: the whole recording up to the last keyframe
     m = w["t"].size
-    assert m >= rec.n - FIXED.get("keyframe_stride", 5) and w["t"][0] == rec.t[0]
+    assert m >= rec.n - f.gp.keyframe_stride and w["t"][0] == rec.t[0]
     d = np.degrees(np.abs(Q.wrap_to_pi(w["angle"] - batch.angle[:m])))
     # measured: max 0.058 deg (the remaining difference: g, a running median online, the whole recording's
     # median in the batch; and the batch's cost_rtol stop); margin 2x
