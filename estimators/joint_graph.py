@@ -45,6 +45,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -69,6 +70,7 @@ from . import joint_graph_factors as JF
 from .acc_bias import fit_acc_bias
 from .base import check_params_field, checked_run
 from .graph import NormalEquations, optimize
+from .graph.threads import pair
 from .heading_smoother import HeadingSmoother
 
 __all__ = ["JointGraphParams", "JointGraphSmoother", "JointGraphProblem", "GraphState", "heading_prior_rows"]
@@ -91,6 +93,9 @@ _COST_WINDOW = 1
 #: already shortened their steps and the decrease grew for 5 iterations at an hour of data (12 iterations,
 #: against 3 with 1e-12); the full Gauss-Newton step is accepted nearly always here
 _INITIAL_DAMPING = 1e-12
+#: Samples from which a graph evaluation uses a second thread (``threads``): below, handing the work over
+#: (tens of microseconds) costs more than it saves (a fixed-lag window, a short recording)
+THREAD_MIN_SAMPLES = 1000
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -191,6 +196,11 @@ class JointGraphParams:
         Default "vqf6d".
     heading : dict
         Parameters of the heading-smoother stage of the initialisation. Default: its defaults.
+    threads : int
+        Threads of a graph evaluation: with 2 (default), the hinge and joint-centre factors and one
+        sensor's preintegration run in a second thread (:func:`estimators.graph.threads.pair`) from
+        :data:`THREAD_MIN_SAMPLES` samples on; 1: all in the calling thread. The results are bitwise the
+        same either way.
     """
 
     gyro_density: float = 3e-3
@@ -218,6 +228,7 @@ class JointGraphParams:
     solver: str = "fast"
     orientation: str = "vqf6d"
     heading: dict[str, Any] = field(default_factory=dict)
+    threads: int = 2
 
     def __post_init__(self) -> None:
         for name in ("gyro_density", "acc_density", "hinge_scale", "gap_density", "bias_std", "heading_std", "tol",
@@ -244,7 +255,7 @@ class JointGraphParams:
                     raise ValueError(f"invalid {name}={v!r} (valid: None or 3 finite numbers, m)")
         if (self.lever1 is None) != (self.lever2 is None):
             raise ValueError("invalid lever1/lever2: give both lever arms or neither")
-        for name in ("keyframe_stride", "max_iter"):
+        for name in ("keyframe_stride", "max_iter", "threads"):
             v = getattr(self, name)
             if not is_integer(v) or v < 1:
                 raise ValueError(f"invalid {name}={v!r} (valid: integer >= 1)")
@@ -342,6 +353,8 @@ class JointGraphProblem:
         self.centre_scale = np.ones(2)
         #: accelerometer biases (2, 3) m/s^2 removed from ``acc`` and ``centre`` (:meth:`remove_acc_bias`)
         self.acc_bias = np.zeros((2, 3))
+        #: evaluations use a second thread (:attr:`JointGraphParams.threads`, :data:`THREAD_MIN_SAMPLES`)
+        self.parallel = p.threads > 1 and self.n >= THREAD_MIN_SAMPLES
 
     def remove_acc_bias(self, db: Array) -> None:
         """Subtract accelerometer bias increments ``db`` (2, 3) m/s^2 from both sensors' specific forces, in the
@@ -390,8 +403,10 @@ class JointGraphProblem:
         key = np.asarray(b, dtype=float).tobytes()
         if self._pre is not None and self._pre[0] == key:
             return self._pre[1]
-        pre = [FI.preintegrate(self.gyr[i], self.dt, b[3 * i:3 * i + 3], self.s, self.gvar, self.gapvar)
-               for i in range(2)]
+        def one(i: int) -> Callable[[], tuple[Array, ...]]:
+            return lambda: FI.preintegrate(self.gyr[i], self.dt, b[3 * i:3 * i + 3], self.s, self.gvar, self.gapvar)
+
+        pre = list(pair(one(0), one(1), self.parallel))
         self._pre = (key, pre)
         return pre
 
@@ -419,10 +434,13 @@ class JointGraphProblem:
         """The robust cost at ``state`` and, with ``linearize``, the normal equations there."""
         point = JF.Point(state=state, pre=self.preintegrate(state.b))
         ne = NormalEquations(self.K, 6, 6) if linearize else None
-        total = 0.0
-        for bt in self.batches():
-            total += float(bt.evaluate(point, ne))
-        return ne, total
+        side = NormalEquations(self.K, 6, 6) if linearize else None  # the agreement factors', merged after
+        rest = [bt for bt in self.batches() if bt is not self._agree]
+        agree, costs = pair(lambda: float(self._agree.evaluate(point, side)),
+                            lambda: [float(bt.evaluate(point, ne)) for bt in rest], self.parallel)
+        if ne is not None:
+            ne.merge(side)  # type: ignore[arg-type]
+        return ne, sum(costs, agree)
 
     def cost(self, state: GraphState) -> float:
         # linearised too: LM accepts nearly every step here, and linearize() then reuses it

@@ -121,7 +121,7 @@ def _add_atr(A, r, out, oi):  # pragma: no cover - compiled
         out[oi + a] += A[0, a] * r[0] + A[1, a] * r[1] + A[2, a] * r[2]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def gyro_kernel(R, s, D, J, inv_sigma, Hd, Ho, Hb, Hpp, gx, gp, want):  # pragma: no cover - compiled
     """The gyroscope factors of sensor ``s`` between consecutive keyframes (:func:`factors.imu.gyro_row`).
 
@@ -154,7 +154,7 @@ def gyro_kernel(R, s, D, J, inv_sigma, Hd, Ho, Hb, Hpp, gx, gp, want):  # pragma
     return cost
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def gravity_kernel(R, s, dR, Jb, kf, f, inv_sigma, code, kk, Hd, Hb, Hpp, gx, gp, want):  # pragma: no cover
     """The gravity-direction factors of sensor ``s`` (:func:`factors.imu.gravity_row`), robust.
 
@@ -190,7 +190,7 @@ def gravity_kernel(R, s, dR, Jb, kf, f, inv_sigma, code, kk, Hd, Hb, Hpp, gx, gp
     return cost
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def agreement_kernel(R, dR1, Jb1, dR2, Jb2, kf, u, v, inv_sigma, code, kk, Hd, Hb, Hpp, gx, gp,
                      want):  # pragma: no cover - compiled
     """The agreement factors ``R1_i u_i = R2_i v_i`` (hinge, joint centre; :func:`factors.joint.agreement_row`), robust.

@@ -56,7 +56,7 @@ __all__ = [
 Array = NDArray[np.float64]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def preintegrate(gyr, dt, bias, stride, gyro_var, gap_var):  # pragma: no cover - compiled
     """Per-sample and per-interval preintegration at ``bias``.
 

@@ -88,6 +88,17 @@ class NormalEquations:
         self._factor = None
         self._spent = False
 
+    def merge(self, other: NormalEquations) -> None:
+        """Add the ``H``, ``g`` and quadratic cost of ``other`` (the same ``n``, ``d``, ``m``) into these."""
+        if (other.n, other.d, other.m) != (self.n, self.d, self.m):
+            raise ValueError(f"NormalEquations.merge: expected n={self.n}, d={self.d}, m={self.m}, "
+                             f"got n={other.n}, d={other.d}, m={other.m}")
+        for a, b in ((self.H_diag, other.H_diag), (self.H_off, other.H_off), (self.H_border, other.H_border),
+                     (self.H_pp, other.H_pp), (self.g_x, other.g_x), (self.g_p, other.g_p)):
+            a += b
+        self.quadratic_cost += other.quadratic_cost
+        self._factor = None
+
     def add(self, k: object, r: object, J0: object = None, J1: object = None, Jp: object = None,
             w: object = None) -> None:
         """Add a batch of ``N`` factors.
