@@ -412,7 +412,7 @@ class JointGraphProblem:
 
     def sample_rotations(self, state: GraphState, pre: list[tuple[Array, ...]]) -> list[Array]:
         """Per-sample orientations (N, 3, 3) of both sensors."""
-        return [np.matmul(state.R[self.kf, i], pre[i][0]) for i in range(2)]
+        return [JF.sample_rotations(state.R, i, self.kf, pre[i][0]) for i in range(2)]
 
     def _priors(self, state: GraphState, jac: bool) -> list[dict[str, Any]]:
         """The heading gauge on ``R1_0`` and the zero-mean bias prior, as rows."""
@@ -785,7 +785,7 @@ class JointGraphSmoother:
             if given is not None:
                 continue
             inv = prob.inv_hinge if name == "hinge" else prob.inv_centre
-            res = np.einsum("nij,nj->ni", Rs[0], u) - np.einsum("nij,nj->ni", Rs[1], v)
+            res = JF.rotated_difference(Rs[0], u, Rs[1], v)
             dens = FJ.residual_density(np.where((inv > 0)[:, None], res, np.nan), dt, dof=dof)[0]
             dens *= p.hinge_scale if name == "hinge" else 1.0
             new = np.where(inv > 0, sq / dens, 0.0)

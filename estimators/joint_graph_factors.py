@@ -46,7 +46,8 @@ from factors.robust import loss_weight, robust_loss, robust_weight
 from .graph import NormalEquations
 
 __all__ = ["Point", "FactorBatch", "GyroBatch", "GravityBatch", "AgreementBatch", "RowsBatch", "add_rows", "flush",
-           "row_loss", "gyro_kernel", "gravity_kernel", "agreement_kernel", "retract_rotations"]
+           "row_loss", "gyro_kernel", "gravity_kernel", "agreement_kernel", "retract_rotations",
+           "sample_rotations", "rotated_difference"]
 
 Array = NDArray[np.float64]
 
@@ -246,6 +247,27 @@ def retract_rotations(R, dx):  # pragma: no cover - compiled
         for i in range(2):
             so3.exp_to(dx[k, 3 * i:3 * i + 3], E)
             so3.mm_to(R[k, i], E, out[k, i])
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def sample_rotations(R, s, kf, dR):  # pragma: no cover - compiled
+    """Per-sample orientations ``R[kf[i], s] dR[i]`` (N, 3, 3) of sensor ``s`` (``R`` (K, 2, 3, 3), ``kf`` (N,),
+    ``dR`` (N, 3, 3) its preintegration)."""
+    out = np.empty((kf.shape[0], 3, 3))
+    for i in range(kf.shape[0]):
+        so3.mm_to(R[kf[i], s], dR[i], out[i])
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def rotated_difference(R1, u, R2, v):  # pragma: no cover - compiled
+    """``R1_i u_i - R2_i v_i`` (N, 3) (world-frame agreement residuals, unweighted)."""
+    out = np.empty((R1.shape[0], 3))
+    for i in range(R1.shape[0]):
+        for a in range(3):
+            out[i, a] = (R1[i, a, 0] * u[i, 0] + R1[i, a, 1] * u[i, 1] + R1[i, a, 2] * u[i, 2]
+                         - R2[i, a, 0] * v[i, 0] - R2[i, a, 1] * v[i, 1] - R2[i, a, 2] * v[i, 2])
     return out
 
 
