@@ -80,12 +80,6 @@ SOLVERS = ("fast", "gtsam")
 _CENTRE = ("auto", "on", "estimate", "off")
 _AXES = ("identify", "given")
 _ACC_BIAS = ("estimate", "off")
-#: Iterations before each re-estimation of the densities: one. Gauss-Newton converges fast here (the agreement
-#: residuals in sensor 1's frame, :func:`factors.joint.agreement_row`; linearly only through the Huber weights,
-#: at a rate of 0.02-0.05): the first step from the initial values takes nearly all of the cost decrease, and the
-#: densities re-estimated after it are those after two (rig RMSEs within 5e-4 deg, simulated knee, horizontal
-#: hinge and joint play within 0.003 deg or better; docs/joint_graph.md "Speed")
-_ROUND_ITERATIONS = 1
 #: Iterations over which the ``cost_rtol`` rule averages the cost decrease: one, as the convergence is fast
 _COST_WINDOW = 1
 #: Initial Levenberg-Marquardt damping (relative to diag H). Small: the chain's low-frequency modes (many
@@ -118,6 +112,12 @@ class JointGraphParams:
     density_rounds : int
         Rounds of re-estimating the estimated densities (hinge, joint centre) from the residuals at
         the solution and solving again (a fixed-point estimate of the residual scale). Default 2.
+    round_iterations : int
+        Gauss-Newton iterations before each re-estimation. Default 1: the convergence is fast here (the
+        agreement residuals in sensor 1's frame, :func:`factors.joint.agreement_row`; linear only through
+        the Huber weights, at a rate of 0.02-0.05) and the first step takes nearly all of the decrease; 2
+        give the same rig mean to 5e-4 deg and no better simulated figures
+        (docs/joint_graph.md, ``python -m eval.joint_graph_variants``).
     joint_centre : {"auto", "on", "estimate", "off"}
         Joint-centre acceleration factor: "auto" (default) with the lever arms given (``lever1``,
         ``lever2``) or carried by the recording's ``meta`` (rig files: ``r_12``, ``r_21``), else with
@@ -164,7 +164,8 @@ class JointGraphParams:
         Samples per keyframe. Default 10 (0.2 s at 50 Hz, 0.1 s at 100 Hz). Every sample stays a factor of its
         own, attached to its keyframe through the gyroscope integrated since it; within an interval the
         orientations follow the gyroscope, whose white noise over 0.2 s (MEMS, 1e-4 rad/s/sqrt(Hz)) is
-        4e-5 rad: strides of 5, 10 and 20 give the same RMSEs to 0.001 deg (rig, simulation).
+        4e-5 rad: strides of 5, 10 and 20 give the same RMSEs to 0.001 deg (rig, simulation;
+        docs/joint_graph.md, ``python -m eval.joint_graph_variants``).
     robust : {"huber", "cauchy", "none"}
         M-estimator of the gravity, hinge and joint-centre factors. Default "huber".
     robust_k : float or None, whitened units
@@ -208,6 +209,7 @@ class JointGraphParams:
     hinge_density: float | None = None
     hinge_scale: float = 1.0
     density_rounds: int = 2
+    round_iterations: int = 1
     joint_centre: str = "auto"
     lever1: tuple[float, float, float] | None = None
     lever2: tuple[float, float, float] | None = None
@@ -255,7 +257,7 @@ class JointGraphParams:
                     raise ValueError(f"invalid {name}={v!r} (valid: None or 3 finite numbers, m)")
         if (self.lever1 is None) != (self.lever2 is None):
             raise ValueError("invalid lever1/lever2: give both lever arms or neither")
-        for name in ("keyframe_stride", "max_iter", "threads"):
+        for name in ("keyframe_stride", "max_iter", "threads", "round_iterations"):
             v = getattr(self, name)
             if not is_integer(v) or v < 1:
                 raise ValueError(f"invalid {name}={v!r} (valid: integer >= 1)")
@@ -751,7 +753,7 @@ class JointGraphSmoother:
         else:
             x = x0
             for _ in range(p.density_rounds):  # a few iterations suffice to re-estimate the densities
-                x, _ = optimize(prob, x, max_iter=min(_ROUND_ITERATIONS, p.max_iter), tol=p.tol, method="lm",
+                x, _ = optimize(prob, x, max_iter=min(p.round_iterations, p.max_iter), tol=p.tol, method="lm",
                                 initial_damping=_INITIAL_DAMPING, model_rtol=p.cost_rtol, linearize_last=False)
                 self._reestimate(prob, x, chosen)
             x, ne, sinfo = self._solve(prob, x)
