@@ -55,7 +55,6 @@ from numpy.typing import NDArray
 
 from factors import imu as FI
 from factors import joint as FJ
-from factors import so3
 from factors.hinge import ROBUST_LOSSES
 from factors.robust import robust_code
 from imujoint import Estimate, Recording, orient
@@ -285,6 +284,12 @@ class GraphState:
     b: Array
 
 
+#: ``[e_j]x`` of the unit vectors (3, 3, 3)
+_SKEW_BASIS = np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]],
+                        [[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]],
+                        [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]])
+
+
 def heading_prior_rows(R: Array, R_ref: Array, inv_sigma: float) -> tuple[Array, Array]:
     """Whitened heading residual of ``R`` (3, 3) against ``R_ref``, ``atan2(M10 - M01, M00 + M11) * inv_sigma`` of
     ``M = R R_ref^T`` (the twist about earth z), and its Jacobian (3,) for ``R Exp(d)``."""
@@ -292,11 +297,9 @@ def heading_prior_rows(R: Array, R_ref: Array, inv_sigma: float) -> tuple[Array,
     a, c = M[1, 0] - M[0, 1], M[0, 0] + M[1, 1]
     psi = math.atan2(a, c)
     # R Exp(d) R_ref^T = M R_ref Exp(d) R_ref^T ~ M (I + [R_ref d]x): the derivative along u = R_ref d
-    g = np.empty(3)
-    for j in range(3):
-        dM = M @ so3.skew(np.eye(3)[j])
-        da, dc = dM[1, 0] - dM[0, 1], dM[0, 0] + dM[1, 1]
-        g[j] = (c * da - a * dc) / (a * a + c * c)
+    dM = M @ _SKEW_BASIS  # (3, 3, 3): M [e_j]x for j = 0, 1, 2
+    da, dc = dM[:, 1, 0] - dM[:, 0, 1], dM[:, 0, 0] + dM[:, 1, 1]
+    g = (c * da - a * dc) / (a * a + c * c)
     return np.array([psi * inv_sigma]), (g @ R_ref) * inv_sigma
 
 
