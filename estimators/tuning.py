@@ -354,6 +354,7 @@ class HeadingEvidence:
     temper: float = 1.0
     last: dict[str, Any] = field(default_factory=dict)
     _inputs: tuple | None = field(default=None, repr=False)
+    _spec: tuple | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.intervals = Intervals.of(self.t, self.gaps)
@@ -363,8 +364,12 @@ class HeadingEvidence:
         self.log_c = log_partition(2, p.robust, p.robust_k)
 
     def spec(self, values: Mapping[str, float]) -> GraphSpec:
-        """The graph spec with ``values`` replacing the densities of :attr:`params`."""
-        return dataclasses.replace(self.params, **values).graph_spec(self.odometry)
+        """The graph spec with ``values`` replacing the densities of :attr:`params` (the last one kept: a search's
+        evaluation asks for it twice)."""
+        key = tuple(sorted(values.items()))
+        if self._spec is None or self._spec[0] != key:
+            self._spec = (key, dataclasses.replace(self.params, **values).graph_spec(self.odometry))
+        return self._spec[1]
 
     def inputs(self, sigma: float, tilt_sigma: float) -> tuple[Array, Array, Array]:
         """``h1``, ``h2`` (N, 2) with the inclination weighting of ``sigma``, ``tilt_sigma``, and the per-sample
@@ -547,17 +552,18 @@ class TiltChain:
             hinge, prior = NormalEquations(n, d), NormalEquations(n, d)
             hinge.add(k, R.hr, J0=R.hJ[:, :, sel], w=R.hw)
             prior.add(k[:1], R.pr[:, sel], J0=R.pJ[:, sel][:, :, sel])
+            # a random walk per component: its rows' Jacobians are diagonal (dJ0 = -1/s, dJ1 = 1/s, tilt_rows), so
+            # its normal equations are too: J0^2 on x_k, J1^2 on x_{k+1}, J1 J0 off the diagonal
+            a0 = np.diagonal(R.dJ0, axis1=1, axis2=2)[:, sel]
+            a1 = np.diagonal(R.dJ1, axis1=1, axis2=2)[:, sel]
+            assert not np.any(R.dJ0[:, sel][:, :, sel] - a0[:, :, None] * np.eye(d)), "the random walk is diagonal"
             walks: dict[str, tuple[Array, Array]] = {}
             for name in dict.fromkeys(self.WALK_DENSITY[c] for c in sel):
-                rows = np.array([self.WALK_DENSITY[c] == name for c in sel])
-                ne = NormalEquations(n, d)
-                if n > 1:
-                    ne.add(k[:-1], R.dr[:, sel][:, rows], J0=R.dJ0[:, sel][:, :, sel][:, rows],
-                           J1=R.dJ1[:, sel][:, :, sel][:, rows])
-                Dd, Do = np.diagonal(ne.H_diag, axis1=1, axis2=2), np.diagonal(ne.H_off, axis1=1, axis2=2)
-                assert np.array_equal(ne.H_diag, Dd[:, :, None] * np.eye(d)) and \
-                    np.array_equal(ne.H_off, Do[:, :, None] * np.eye(d)), "the random walk's blocks are diagonal"
-                walks[name] = (Dd.copy(), Do.copy())
+                rows = np.array([self.WALK_DENSITY[c] == name for c in sel], dtype=float)
+                Dd = np.zeros((n, d))
+                Dd[:-1] += a0 * a0 * rows
+                Dd[1:] += a1 * a1 * rows
+                walks[name] = (Dd, a1 * a0 * rows)
             self._blocks[model] = (hinge.H_diag, hinge.g_x, prior.H_diag[0].copy(), walks)
         return self._blocks[model]
 
