@@ -5,7 +5,9 @@ densities ``q_delta``, ``q_rate`` of the heading graph; ``sigma``, ``tilt_q``, `
 relative-tilt chain) are chosen to maximise the log-evidence ``log p(data | theta)`` of the
 linearised problem at its solution (:mod:`estimators.graph.evidence`: cost, ``log det H`` of the
 same banded factorisation, and each factor's normaliser). The search is coordinate-wise Brent on
-``log theta`` within stated bounds (:func:`maximise`); an optimum on a bound of its range is reported
+``log theta`` within stated bounds (:func:`maximise`), for the linear tilt chain refined by gradient ascent
+with the exact gradient (:meth:`TiltChain.gradient`, :func:`gradient_ascent`: a coordinate search stalls on
+the ridges where two densities trade off); an optimum on a bound of its range is reported
 with a :class:`TuningWarning`. An evaluation is cheap: the linear tilt chain's rows are evaluated once
 and rescaled per density (:class:`TiltChain`); the heading graph's is one Gauss-Newton linearisation
 from the last state (:meth:`HeadingEvidence.step`), its drift terms one whitening per distinct
@@ -45,7 +47,14 @@ from imujoint import quat as Q
 from imujoint.checks import check_choice
 from imujoint.plausibility import ImujointWarning
 
-from .graph.evidence import Evidence, chain_terms, correlation_length, log_evidence, log_partition
+from .graph.evidence import (
+    Evidence,
+    chain_terms,
+    correlation_length,
+    information_traces,
+    log_evidence,
+    log_partition,
+)
 from .graph.heading import GraphSpec, HeadingGraphParams, HeadingProblem, raw_delta_first
 from .graph.normal_equations import NormalEquations
 from .graph.optimize import optimize
@@ -53,7 +62,7 @@ from .graph.relative import RelativeProblem
 
 __all__ = ["TUNE_CHOICES", "TuningWarning", "TuneResult", "line_max", "maximise", "FLAT_NATS", "HEADING_BOUNDS",
            "TILT_BOUNDS",
-           "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "HEADING_CAPS", "TILT_CAPS", "on_cap", "TiltChain", "Intervals",
+           "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "GRAD_TOL", "gradient_ascent", "HEADING_CAPS", "TILT_CAPS", "on_cap", "TiltChain", "Intervals",
            "unary_terms",
            "HeadingEvidence", "heading_log_evidence", "heading_start", "tune_heading", "TiltChoice", "tilt_evidence",
            "tune_tilt", "tune_densities", "check_tune"]
@@ -209,7 +218,8 @@ def line_max(f: Callable[[float], float], a: float, b: float, tol: float, known:
 def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
              bounds: Mapping[str, tuple[float, float]], *, sweeps: int = 2, xatol: tuple[float, float] = XATOL,
              known: Collection[str] = (), ftol: float = 0.0, first: float | None = None,
-             who: str = "tune") -> TuneResult:
+             refine: Callable[[dict[str, float], float], tuple[dict[str, float], float, int]] | None = None,
+             lines: Collection[str] | None = None, who: str = "tune") -> TuneResult:
     """Maximise ``f(values)`` over positive values, coordinate-wise by bounded Brent on ``log value``
     (:func:`line_max`, with its early ends on a bound and, ``ftol`` > 0, where ``f`` is flat to ``ftol``).
 
@@ -219,6 +229,9 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
     range only if the optimum lands on that bracket's edge; later sweeps a factor 2
     either side of the current value to ``xatol[1]``, and stop once no value moved by more than ``2 xatol[1]``. Warns
     (:class:`TuningWarning`, naming ``who``) for an optimum on a bound. ``first``: ``f(start)`` if known already.
+    ``refine``: a local maximiser from the sweeps' result (``(values, f) -> (values, f, evaluations)``, such as
+    :func:`gradient_ascent`), whose result is taken where it is higher. ``lines``: the names the sweeps search
+    (None: all; the others keep their start until ``refine``).
     """
     cur = {k: float(np.clip(v, *bounds[k])) for k, v in start.items()}
     cache: dict[tuple, float] = {}
@@ -235,6 +248,8 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
     for sweep in range(sweeps):
         moved = 0.0
         for name in cur:
+            if lines is not None and name not in lines:
+                continue
             lo, hi = math.log(bounds[name][0]), math.log(bounds[name][1])
             x0 = math.log(cur[name])
             local = sweep > 0 or name in known
@@ -265,14 +280,60 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
         if sweep > 0 and moved <= 2 * xatol[1]:
             break
     tol = max(EDGE, xatol[min(sweep, 1)])  # an optimum within the last sweep's tolerance of a bound is on it
+    extra = 0
+    if refine is not None:
+        vals, fv, extra = refine(dict(cur), best)
+        if fv > best:
+            cur, best = {k: float(np.clip(vals[k], *bounds[k])) for k in cur}, fv
+        tol = EDGE  # a local maximiser to its own tolerance: on a bound means within EDGE of it
     edge = tuple(k for k in cur if min(abs(math.log(cur[k] / bounds[k][0])), abs(math.log(cur[k] / bounds[k][1])))
                  < tol)
     for k in edge:
         warnings.warn(f"{who}: the evidence is largest at the edge of the search range of {k} "
                       f"({cur[k]:.3g}, range {bounds[k][0]:g}-{bounds[k][1]:g}); the data may ask for a value beyond "
                       "it (check the recording, or give the density)", TuningWarning, stacklevel=3)
-    return TuneResult(values=dict(cur), log_evidence=best, start_log_evidence=first, evaluations=len(cache),
+    return TuneResult(values=dict(cur), log_evidence=best, start_log_evidence=first, evaluations=len(cache) + extra,
                       at_edge=edge, bounds={k: tuple(bounds[k]) for k in cur}, tolerance=tol)
+
+
+#: Gradient ascent (:func:`gradient_ascent`) ends where no component of the projected gradient of the log-evidence
+#: exceeds this (nats per unit of ``log theta``: 1e-3 nats over a tenth of it), or after :data:`ASCENT_STEPS` steps.
+GRAD_TOL = 5e-2
+ASCENT_STEPS = 40
+
+
+def gradient_ascent(fg: Callable[[dict[str, float]], tuple[float, dict[str, float]]],
+                    bounds: Mapping[str, tuple[float, float]]
+                    ) -> Callable[[dict[str, float], float], tuple[dict[str, float], float, int]]:
+    """A local maximiser for :func:`maximise`'s ``refine``: L-BFGS-B on ``log theta`` within ``bounds`` with the
+    exact gradient, ``fg(values) -> (f, {name: df / d log value})``; returns ``(values, f, evaluations)``. A
+    coordinate search stalls on a ridge (two densities that trade off, such as the tilt chain's ``sigma`` and
+    ``tilt_q``); the gradient follows it."""
+    from scipy.optimize import minimize
+
+    def refine(vals: dict[str, float], fv: float) -> tuple[dict[str, float], float, int]:
+        names = list(vals)
+        lo = np.log([bounds[k][0] for k in names])
+        hi = np.log([bounds[k][1] for k in names])
+        count = 0
+
+        def neg(z: Array) -> tuple[float, Array]:
+            nonlocal count
+            count += 1
+            try:
+                f, g = fg({k: math.exp(v) for k, v in zip(names, z)})
+            except np.linalg.LinAlgError:
+                return math.inf, np.zeros(len(names))
+            if not math.isfinite(f):
+                return math.inf, np.zeros(len(names))
+            return -f, -np.array([g[k] for k in names])
+
+        z0 = np.clip(np.log([vals[k] for k in names]), lo, hi)
+        r = minimize(neg, z0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
+                     options={"maxiter": ASCENT_STEPS, "gtol": GRAD_TOL, "ftol": 1e-12})
+        return {k: math.exp(v) for k, v in zip(names, np.clip(r.x, lo, hi))}, -float(r.fun), count
+
+    return refine
 
 
 # --- the heading graph ------------------------------------------------------------------------------------------
@@ -536,6 +597,7 @@ class TiltChain:
         self.n_ok = int(self.ok.sum())
         self.cost0 = 0.5 * float(np.sum(R.hr[self.ok] ** 2))  # unit sigma; the other rows are 0 at eps = 0
         self._blocks: dict[str, tuple[Array, Array, Array, dict[str, tuple[Array, Array]]]] = {}
+        self._walks: dict[str, tuple[Array, Array]] = {}
         self._stacks: dict[str, tuple[NormalEquations, Array, Array, Array, Array, list[str]]] = {}
         # the interval and prior factors' log |det W| - log C at unit densities, per model: a density q of a
         # component scales its whitening by 1 / q, adding -(n - 1) log q (:func:`chain_terms` once per model)
@@ -592,6 +654,51 @@ class TiltChain:
     def evidence(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> Evidence:
         """:meth:`solve`'s evidence alone (a search's evaluation)."""
         return self._solve(p, model, temper)[0]
+
+    def gradient(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> tuple[Evidence, dict[str, float]]:
+        """The evidence at ``p`` and its gradient in the log densities, ``d log Z / d log theta`` (nats), exact.
+
+        Each density ``theta`` scales the rows of its block ``b`` by ``1 / theta`` (:meth:`blocks`), so
+        ``H = sum_b H_b / theta_b^2`` and, with ``S_b`` the block's squared residuals at unit density at the
+        solution, ``n_b`` its rows and ``gamma_b = tr(H^-1 H_b)`` its share of the posterior's information,
+
+            d log Z / d log theta_b = S_b / theta_b^2 - n_b + gamma_b
+
+        (the cost at the solution by the envelope theorem, ``log det H`` by Jacobi's formula, the normaliser's
+        ``-n_b log theta_b``; the hinge's ``n_b`` is its tempered ``3 N / m``). ``gamma_b`` from the covariance
+        blocks of the same factorisation (:meth:`~estimators.graph.normal_equations.NormalEquations.marginals`).
+        """
+        ev, dx = self._solve(p, model, temper)
+        ne, *_ = self.stacked(model)
+        Hh, _, Hp, walks = self.blocks(model)
+        sel = TILT_MODELS[model]
+        R, dens = self.rows, p._asdict()
+        Dd, Do = self.walk_diagonals(model)
+        th, tw = information_traces(ne, Hh, Dd, Do)
+        comp = [self.WALK_DENSITY[c] for c in sel]
+        q2 = np.array([dens[k] ** 2 for k in comp])
+        if self.n > 1:
+            a0 = np.diagonal(R.dJ0, axis1=1, axis2=2)[:, sel]
+            a1 = np.diagonal(R.dJ1, axis1=1, axis2=2)[:, sel]
+            sw = np.sum((a0 * dx[:-1] + a1 * dx[1:]) ** 2, axis=0)  # each component's walk rows at unit density
+        else:
+            sw = np.zeros(sel.size)
+        # the hinge's squared whitened residuals: twice the cost less the walks' and the prior's
+        prior = float(dx[0] @ Hp @ dx[0])
+        hinge = 2.0 * ev.cost - float(np.sum(sw / q2)) - prior
+        grad = {"sigma": hinge - 3.0 * self.n_ok / temper + th / p.sigma ** 2}
+        for name in walks:
+            on = np.array([k == name for k in comp])
+            grad[name] = float(np.sum(sw[on] + tw[on]) / dens[name] ** 2) - int(on.sum()) * max(self.n - 1, 0)
+        return ev, grad
+
+    def walk_diagonals(self, model: str) -> tuple[Array, Array]:
+        """The random walks' unit-density blocks of ``model`` summed (each component has one density): the
+        diagonals of ``H_diag`` (n, d) and ``H_off`` (n-1, d) (cached)."""
+        if model not in self._walks:
+            walks = self.blocks(model)[3]
+            self._walks[model] = (sum(w[0] for w in walks.values()), sum(w[1] for w in walks.values()))
+        return self._walks[model]
 
     def _solve(self, p: TiltParams, model: str, temper: float) -> tuple[Evidence, Array]:
         check_choice("model", model, tuple(TILT_MODELS))
@@ -668,7 +775,9 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
     wander, a residual the tilt model does not describe, such as a joint that is not a hinge); otherwise
     the data do not support a tilt correction. Without ``compare``, the tilt model is used. ``temper``: the
     hinge factors' likelihood tempered by the correlation length of their residuals at the starting
-    densities (both models).
+    densities (both models). Each model's search: a coordinate sweep (the heading-only model over both
+    whole ranges, the tilt model over ``tilt_q`` from the heading-only optimum), then gradient ascent in all
+    its densities (:func:`gradient_ascent`, :meth:`TiltChain.gradient`).
     """
     chain = TiltChain(t, jE1, jE2, start.prior_std)
     m = 1.0
@@ -684,19 +793,30 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
                 return -math.inf
         return g
 
+    def fg(model: str) -> Callable[[dict[str, float]], tuple[float, dict[str, float]]]:
+        def g(v: dict[str, float]) -> tuple[float, dict[str, float]]:
+            ev, grad = chain.gradient(start._replace(**v), model, m)
+            return ev.log_evidence, grad
+        return g
+
     # the heading-only model first; the tilt model starts from its optimum (a coordinate search from
-    # the given sigma can settle where the tilt drift is taken for noise)
+    # the given sigma can settle where the tilt drift is taken for noise). Each model: one coordinate sweep
+    # (whole ranges: the evidence can have more than one maximum), then gradient ascent from its result
     s_tilt = {"sigma": start.sigma, "tilt_q": start.tilt_q, "heading_q": start.heading_q}
     if compare:
         head = dataclasses.replace(
-            maximise(f("heading"), {"sigma": start.sigma, "heading_q": start.heading_q}, TILT_BOUNDS,
-                     who=f"{who} (heading-only model)"), correlation_samples=m)
+            maximise(f("heading"), {"sigma": start.sigma, "heading_q": start.heading_q}, TILT_BOUNDS, sweeps=1,
+                     refine=gradient_ascent(fg("heading"), TILT_BOUNDS), who=f"{who} (heading-only model)"),
+            correlation_samples=m)
         s_tilt.update(head.values)
     else:
         head = TuneResult(values={}, log_evidence=-math.inf, start_log_evidence=-math.inf, evaluations=0,
                           at_edge=(), bounds={})
-    tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, known=("sigma", "heading_q") if compare else (),
-                                        who=who), correlation_samples=m)
+    # the tilt model: a line search of tilt_q over its whole range from the heading-only optimum, then gradient
+    # ascent in all three densities (without the comparison: one sweep of all three first)
+    tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, sweeps=1, lines=("tilt_q",) if compare else None,
+                                        refine=gradient_ascent(fg("tilt"), TILT_BOUNDS), who=who),
+                               correlation_samples=m)
     bf = tilt.log_evidence - head.log_evidence
     rejected = on_cap(f("tilt"), tilt, TILT_CAPS) if compare else ()
     model = "tilt" if bf > MIN_LOG_BAYES_FACTOR and not rejected else "heading"

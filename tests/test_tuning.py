@@ -3,20 +3,26 @@ densities from data drawn from the model, the model choice of RelativeSmoother, 
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
 
 import numpy as np
 import pytest
 from scipy import integrate
+from scipy.optimize import minimize
 from scipy.stats import multivariate_normal
 
 from estimators import FixedLagSmoother, HeadingSmoother, RelativeSmoother
-from estimators.graph.evidence import LOG_2PI, log_partition
+from estimators.graph.evidence import LOG_2PI, information_traces, log_partition
 from estimators.graph.heading import HeadingGraphParams, HeadingProblem
 from estimators.graph.optimize import optimize
+from estimators.graph.relative import axes_in_e1
 from estimators.tuning import (
+    MIN_LOG_BAYES_FACTOR,
+    TILT_BOUNDS,
     HeadingEvidence,
+    TiltChain,
     TuningWarning,
     heading_log_evidence,
     maximise,
@@ -71,6 +77,51 @@ def test_tilt_evidence_equals_dense_marginal_likelihood(model: str) -> None:
     np.testing.assert_allclose(eps[:, sel].reshape(-1), mean, atol=1e-10)
 
 
+def _random_tilt_chain(n: int, seed: int = 0) -> TiltChain:
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.005, 0.02, n))
+    b = _unit(rng.normal(size=(n, 3)))
+    a = b + 0.01 * rng.normal(size=(n, 3))
+    if n > 10:
+        a[7] = np.nan  # a dropout: no hinge factor there
+    return TiltChain(t, a, b, 0.1)
+
+
+@pytest.mark.parametrize("model", ["tilt", "heading"])
+def test_tilt_evidence_gradient_against_finite_differences(model: str) -> None:
+    # the exact gradient in log theta (residuals, tempered rows, information traces) against central differences
+    # of the evidence itself; measured relative agreement 1e-8 .. 1e-6 (step 1e-5), bound 1e-4 relative
+    chain = _random_tilt_chain(300)
+    p = TiltParams(sigma=0.02, tilt_q=0.003, heading_q=0.001, prior_std=0.1)
+    ev, g = chain.gradient(p, model, 3.0)
+    assert ev.log_evidence == chain.evidence(p, model, 3.0).log_evidence
+    h = 1e-5
+    for k, v in g.items():
+        up = chain.evidence(p._replace(**{k: getattr(p, k) * math.exp(h)}), model, 3.0).log_evidence
+        down = chain.evidence(p._replace(**{k: getattr(p, k) * math.exp(-h)}), model, 3.0).log_evidence
+        assert v == pytest.approx((up - down) / (2 * h), rel=1e-4, abs=1e-4)
+
+
+@pytest.mark.parametrize("model", ["tilt", "heading"])
+def test_information_traces_against_the_dense_inverse(model: str) -> None:
+    # tr(H^-1 H_b) of the hinge block and of the random walks' diagonal blocks from the backward recursion, against
+    # the dense inverse of the same normal equations (measured 1e-14 relative; bound 1e-9)
+    chain = _random_tilt_chain(40, seed=1)
+    p = TiltParams(sigma=0.02, tilt_q=0.003, heading_q=0.001, prior_std=0.1)
+    chain.evidence(p, model)
+    ne = chain.stacked(model)[0]
+    Hh = chain.blocks(model)[0]
+    Dd, Do = chain.walk_diagonals(model)
+    th, tw = information_traces(ne, Hh, Dd, Do)
+    n, d = ne.n, ne.d
+    C = np.linalg.inv(ne.dense()[0])
+    blk = lambda j, k: C[j * d:(j + 1) * d, k * d:(k + 1) * d]  # noqa: E731
+    assert th == pytest.approx(sum(np.trace(blk(k, k) @ Hh[k]) for k in range(n)), rel=1e-9)
+    ref = sum(np.diag(blk(k, k)) * Dd[k] for k in range(n)) + 2 * sum(np.diag(blk(k + 1, k)) * Do[k]
+                                                                        for k in range(n - 1))
+    assert tw == pytest.approx(ref, rel=1e-9)
+
+
 @pytest.mark.parametrize("robust", ["none", "huber", "cauchy"])
 def test_log_partition_against_plane_quadrature(robust: str) -> None:
     code, k = robust_code(robust), {"none": 1.0, "huber": 1.345, "cauchy": 2.3849}[robust]
@@ -116,8 +167,9 @@ def _tilt_chain_data(rng: np.random.Generator, n: int, dt: float, p: TiltParams)
 
 
 def test_tilt_densities_recovered_from_data_of_the_model() -> None:
-    # 60 s at 100 Hz drawn from the chain's own model; measured ratios estimate/true on seed 0: sigma 1.00,
-    # tilt_q 1.10, heading_q 1.02 (seeds 0-4: 0.76-1.38, sigma within 2 %); bound: a factor 1.5
+    # 60 s at 100 Hz drawn from the chain's own model; measured ratios estimate/true on seed 0: sigma 1.18,
+    # tilt_q 0.97, heading_q 0.95 (seeds 0-4: 0.70-1.27; the tempering's correlation length, measured at the
+    # starting densities, is 1.3-1.4 samples here: untempered 1.00, 1.09, 1.01); bound: a factor 1.5
     true = TiltParams(sigma=0.01, tilt_q=0.003, heading_q=0.001, prior_std=0.1)
     t, a, b = _tilt_chain_data(np.random.default_rng(0), 6000, 0.01, true)
     with warnings.catch_warnings():
@@ -161,8 +213,9 @@ def test_maximise_warns_at_the_edge_of_the_range() -> None:
 
 
 def _hinge_recording(tilt_deg: float):
-    """The finger motion with orientations that carry heading drifts only (relative tilt exact) and, for
-    ``tilt_deg`` > 0, a relative tilt drift of that amplitude on sensor 2 (periods of 7 s and 11 s)."""
+    """The finger motion with orientations that carry heading drifts only (relative tilt exact on the recording's
+    axes, the truth's) and, for ``tilt_deg`` > 0, a relative tilt drift of that amplitude on sensor 2 (periods of
+    7 s and 11 s)."""
     rec = simulate("finger", seed=0, orientation=None, duration=10.0, warmup=0.0, rate=50.0)
     t, tr = rec.t, rec.truth
     ez = np.array([0.0, 0.0, 1.0])
@@ -173,16 +226,64 @@ def _hinge_recording(tilt_deg: float):
     return rec.replace(quat1=q1, quat2=Q.mul(Q.from_rotvec(rv), q2), gyr1=None, gyr2=None)
 
 
-def test_relative_smoother_falls_back_without_tilt_error_and_not_with_a_tilt_drift() -> None:
+def _reference_log_evidence(chain: TiltChain, p: TiltParams, model: str, temper: float,
+                            found: dict[str, float]) -> float:
+    """The largest log-evidence of ``model`` of ``chain`` that Nelder-Mead finds on ``log theta`` (clipped into
+    :data:`TILT_BOUNDS`) from the given densities, the middle of the ranges, the corners of the ranges' middle
+    half and the search's optimum ``found``: a thorough maximiser, independent of the search's sweeps and
+    gradient (the evidence can have more than one maximum)."""
+    names = ["sigma", "heading_q"] if model == "heading" else ["sigma", "tilt_q", "heading_q"]
+    lo = np.log([TILT_BOUNDS[k][0] for k in names])
+    hi = np.log([TILT_BOUNDS[k][1] for k in names])
+
+    def neg(z: np.ndarray) -> float:
+        vals = dict(zip(names, np.exp(np.clip(z, lo, hi))))
+        return -chain.evidence(p._replace(**vals), model, temper).log_evidence
+
+    mid, half = 0.5 * (lo + hi), 0.25 * (hi - lo)
+    starts = [np.clip(np.log([getattr(p, k) for k in names]), lo, hi), mid, np.log([found[k] for k in names])]
+    starts += [mid + half * np.array(c) for c in itertools.product((-1.0, 1.0), repeat=len(names))]
+    best = math.inf
+    for z0 in starts:
+        r = minimize(neg, z0, method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-6, "maxiter": 4000})
+        best = min(best, r.fun)
+    return -best
+
+
+@pytest.mark.parametrize("tilt_deg, identify_axes, model", [(0.0, False, "heading"), (0.0, True, "tilt"),
+                                                             (1.5, True, "tilt")])
+def test_model_choice_is_the_evidence_decision(tilt_deg: float, identify_axes: bool, model: str) -> None:
+    """RelativeSmoother's choice between the tilt and heading-only models equals the decision of a thorough
+    maximisation of the evidence (Nelder-Mead), and the search reaches the same maxima.
+
+    Exact relative tilt (on the recording's axes): the fallback fires (log Bayes factor -12.47, reference -12.47).
+    The same recording with the axes identified: the identified axes are 0.07 deg off the truth's, a relative
+    tilt error of the axes the tilt model explains (log Bayes factor +4.80, reference +4.80; the coordinate
+    search alone stalled on the sigma-tilt_q ridge, 17.8 nats below the tilt model's maximum, and chose
+    "heading"). A relative tilt drift of 1.5 deg: the tilt model (+55.91, reference +55.91)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", TuningWarning)
-        exact = RelativeSmoother(tune="auto").run(_hinge_recording(0.0))
-        drift = RelativeSmoother(tune="auto").run(_hinge_recording(1.5))
-    # measured log Bayes factors (tilt vs heading-only, tempered): -11.9 (exact) and 55.8 (drift); threshold 3
-    assert exact.info["tuning"]["model"] == "heading" and exact.info["model"] == "heading"
-    assert np.all(exact.info["eps"][:, :2] == 0.0)
-    assert drift.info["tuning"]["model"] == "tilt" and drift.info["tuning"]["log_bayes_factor"] > 30
-    assert drift.info["tilt_correction_deg"] > 0.2  # measured 0.34 deg RMS (the drift: 1.06 deg RMS per axis)
+        est = RelativeSmoother(tune="auto", identify_axes=identify_axes).run(_hinge_recording(tilt_deg))
+    tun = est.info["tuning"]
+    p = RelativeSmoother().params
+    tp = TiltParams(sigma=p.sigma, tilt_q=p.tilt_q, heading_q=p.heading_q, prior_std=p.prior_std)
+    j1, j2 = est.info["axes"]
+    rec = _hinge_recording(tilt_deg)
+    jE1, jE2 = axes_in_e1(rec.quat1, est.info["heading_estimate"].quat2, j1, j2)
+    chain = TiltChain(rec.t, jE1, jE2, p.prior_std)
+    m = tun["tilt"]["correlation_samples"]
+    ref = {k: _reference_log_evidence(chain, tp, k, m, tun[k]["values"]) for k in ("heading", "tilt")}
+    # the search's maxima equal the reference's (measured within 1e-3 nats; bound 0.05 nats, a likelihood ratio
+    # of 1.05) and never exceed them by more (the reference maximises the same function)
+    for k in ("heading", "tilt"):
+        assert tun[k]["log_evidence"] == pytest.approx(ref[k], abs=0.05)
+    ref_choice = "tilt" if ref["tilt"] - ref["heading"] > MIN_LOG_BAYES_FACTOR else "heading"
+    assert tun["model"] == est.info["model"] == ref_choice == model
+    if model == "heading":
+        assert np.all(est.info["eps"][:, :2] == 0.0)
+    if tilt_deg > 0:
+        assert tun["log_bayes_factor"] > 30  # measured 55.9; threshold 3
+        assert est.info["tilt_correction_deg"] > 0.2  # measured 0.34 deg RMS (the drift: 1.06 deg RMS per axis)
 
 
 def test_tune_api_and_offline_step_for_the_fixed_lag_smoother() -> None:

@@ -49,6 +49,7 @@ import functools
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 from scipy import fft as sp_fft
@@ -57,9 +58,11 @@ from scipy import integrate
 from factors.robust import ROBUST_LOSSES, loss_weight, robust_code
 from factors.rows import ChainRows
 
+from .blocks import _covariance_step
 from .normal_equations import NormalEquations
 
-__all__ = ["Evidence", "log_partition", "chain_terms", "log_evidence", "correlation_length", "LOG_2PI"]
+__all__ = ["Evidence", "log_partition", "chain_terms", "log_evidence", "information_traces", "correlation_length",
+           "LOG_2PI"]
 
 Array = NDArray[np.float64]
 
@@ -139,6 +142,59 @@ def log_evidence(ne: NormalEquations, cost: float, log_normaliser: float) -> Evi
     ld = ne.logdet()
     le = -float(cost) - 0.5 * ld + float(log_normaliser) + 0.5 * D * LOG_2PI
     return Evidence(log_evidence=le, cost=float(cost), logdet=ld, log_normaliser=float(log_normaliser), n_states=D)
+
+
+def information_traces(ne: NormalEquations, A: Array, Dd: Array, Do: Array) -> tuple[float, Array]:
+    """Traces ``tr(H^-1 H_b)`` of a chain's blocks (the derivative of ``log det H`` in a block's density, Jacobi's
+    formula), from the factorisation of ``ne`` (a chain without global variables, factorised undamped: its
+    :meth:`~estimators.graph.normal_equations.NormalEquations.solve` or ``logdet``).
+
+    ``A`` (n, d, d): a block-diagonal block (unary factors): returns ``sum_k tr(cov(x_k) A_k)``. ``Dd`` (n, d),
+    ``Do`` (n-1, d): the diagonals of a chain block that is diagonal per component (random walks), returns per
+    component ``c`` ``sum_k cov(x_k)[c, c] Dd[k, c] + 2 sum_k cov(x_{k+1}, x_k)[c, c] Do[k, c]`` (d,). The
+    covariance blocks from the backward recursion of
+    :meth:`~estimators.graph.normal_equations.NormalEquations.marginals` (:func:`~estimators.graph.blocks.
+    _covariance_step`), one pass, without storing them.
+    """
+    if ne.m or ne._factor is None:
+        ne.logdet()  # (factorises where needed; global variables are refused below)
+    if ne.m:
+        raise ValueError("information_traces: expected a chain without global variables")
+    Sinv = ne._factor[0]
+    Ho = ne.H_off if ne.n > 1 else np.zeros((0, ne.d, ne.d))
+    return _information_traces(Sinv, Ho, np.ascontiguousarray(A, float), np.ascontiguousarray(Dd, float),
+                               np.ascontiguousarray(Do, float))
+
+
+@numba.njit(cache=True)
+def _information_traces(Sinv, Ho, A, Dd, Do):  # pragma: no cover - compiled
+    n, d, _ = Sinv.shape
+    out = np.zeros(d)
+    th = 0.0
+    if n == 0:
+        return th, out
+    if d == 1:  # the recursion in scalars: G = S_k O_k, P_k = S_k + G^2 P_{k+1}, cov(x_{k+1}, x_k) = -G P_{k+1}
+        p = Sinv[n - 1, 0, 0]
+        for k in range(n - 1, -1, -1):
+            if k < n - 1:
+                g = Sinv[k, 0, 0] * Ho[k, 0, 0]
+                out[0] -= 2.0 * g * p * Do[k, 0]
+                p = Sinv[k, 0, 0] + g * p * g
+            out[0] += p * Dd[k, 0]
+            th += p * A[k, 0, 0]
+        return th, out
+    P = Sinv[n - 1].copy()  # cov(x_{n-1}); then cov(x_k) in place, k downwards
+    G, GP = np.empty_like(P), np.empty_like(P)
+    for k in range(n - 1, -1, -1):
+        if k < n - 1:
+            _covariance_step(Sinv[k], Ho[k], P, G, GP, P)  # P = cov(x_k); cov(x_{k+1}, x_k) = -GP^T
+            for c in range(d):
+                out[c] -= 2.0 * GP[c, c] * Do[k, c]
+        for a in range(d):
+            out[a] += P[a, a] * Dd[k, a]
+            for b in range(d):
+                th += P[a, b] * A[k, b, a]
+    return th, out
 
 
 def correlation_length(r: Array, valid: NDArray[np.bool_] | None = None, c: float = 5.0) -> float:
