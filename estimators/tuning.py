@@ -303,37 +303,56 @@ ASCENT_STEPS = 40
 
 
 def gradient_ascent(fg: Callable[[dict[str, float]], tuple[float, dict[str, float]]],
-                    bounds: Mapping[str, tuple[float, float]]
+                    bounds: Mapping[str, tuple[float, float]], restart: Mapping[str, float] | None = None
                     ) -> Callable[[dict[str, float], float], tuple[dict[str, float], float, int]]:
     """A local maximiser for :func:`maximise`'s ``refine``: L-BFGS-B on ``log theta`` within ``bounds`` with the
     exact gradient, ``fg(values) -> (f, {name: df / d log value})``; returns ``(values, f, evaluations)``. A
     coordinate search stalls on a ridge (two densities that trade off, such as the tilt chain's ``sigma`` and
-    ``tilt_q``); the gradient follows it."""
-    from scipy.optimize import minimize
+    ``tilt_q``); the gradient follows it. ``restart``: where the ascent ends with densities on a bound (within
+    ``EDGE``), a second ascent from the same values with those densities at ``restart``'s (a maximum on a bound
+    can be a local one beside a higher one inside, across a ridge); the higher of the two is returned."""
 
     def refine(vals: dict[str, float], fv: float) -> tuple[dict[str, float], float, int]:
-        names = list(vals)
-        lo = np.log([bounds[k][0] for k in names])
-        hi = np.log([bounds[k][1] for k in names])
-        count = 0
-
-        def neg(z: Array) -> tuple[float, Array]:
-            nonlocal count
-            count += 1
-            try:
-                f, g = fg({k: math.exp(v) for k, v in zip(names, z)})
-            except np.linalg.LinAlgError:
-                return math.inf, np.zeros(len(names))
-            if not math.isfinite(f):
-                return math.inf, np.zeros(len(names))
-            return -f, -np.array([g[k] for k in names])
-
-        z0 = np.clip(np.log([vals[k] for k in names]), lo, hi)
-        r = minimize(neg, z0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
-                     options={"maxiter": ASCENT_STEPS, "gtol": GRAD_TOL, "ftol": 1e-12})
-        return {k: math.exp(v) for k, v in zip(names, np.clip(r.x, lo, hi))}, -float(r.fun), count
+        v1, f1, c1 = _ascend(fg, bounds, vals)
+        if f1 < fv:
+            v1, f1 = dict(vals), fv
+        edge = [k for k in v1 if restart is not None and k in restart
+                and min(abs(math.log(v1[k] / bounds[k][0])), abs(math.log(v1[k] / bounds[k][1]))) < EDGE
+                and abs(math.log(restart[k] / v1[k])) > EDGE]
+        if not edge:
+            return v1, f1, c1
+        assert restart is not None
+        v2, f2, c2 = _ascend(fg, bounds, {**v1, **{k: float(np.clip(restart[k], *bounds[k])) for k in edge}})
+        return (v2, f2, c1 + c2) if f2 > f1 else (v1, f1, c1 + c2)
 
     return refine
+
+
+def _ascend(fg: Callable[[dict[str, float]], tuple[float, dict[str, float]]], bounds: Mapping[str, tuple[float, float]],
+            vals: dict[str, float]) -> tuple[dict[str, float], float, int]:
+    """:func:`gradient_ascent`'s L-BFGS-B from ``vals``: ``(values, f, evaluations)``."""
+    from scipy.optimize import minimize
+
+    names = list(vals)
+    lo = np.log([bounds[k][0] for k in names])
+    hi = np.log([bounds[k][1] for k in names])
+    count = 0
+
+    def neg(z: Array) -> tuple[float, Array]:
+        nonlocal count
+        count += 1
+        try:
+            f, g = fg({k: math.exp(v) for k, v in zip(names, z)})
+        except np.linalg.LinAlgError:
+            return math.inf, np.zeros(len(names))
+        if not math.isfinite(f):
+            return math.inf, np.zeros(len(names))
+        return -f, -np.array([g[k] for k in names])
+
+    z0 = np.clip(np.log([vals[k] for k in names]), lo, hi)
+    r = minimize(neg, z0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
+                 options={"maxiter": ASCENT_STEPS, "gtol": GRAD_TOL, "ftol": 1e-12})
+    return {k: math.exp(v) for k, v in zip(names, np.clip(r.x, lo, hi))}, -float(r.fun), count
 
 
 # --- the heading graph ------------------------------------------------------------------------------------------
@@ -806,16 +825,19 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
     if compare:
         head = dataclasses.replace(
             maximise(f("heading"), {"sigma": start.sigma, "heading_q": start.heading_q}, TILT_BOUNDS, sweeps=1,
-                     refine=gradient_ascent(fg("heading"), TILT_BOUNDS), who=f"{who} (heading-only model)"),
+                     refine=gradient_ascent(fg("heading"), TILT_BOUNDS, restart=start._asdict()),
+                     who=f"{who} (heading-only model)"),
             correlation_samples=m)
         s_tilt.update(head.values)
     else:
         head = TuneResult(values={}, log_evidence=-math.inf, start_log_evidence=-math.inf, evaluations=0,
                           at_edge=(), bounds={})
-    # the tilt model: a line search of tilt_q over its whole range from the heading-only optimum, then gradient
-    # ascent in all three densities (without the comparison: one sweep of all three first)
-    tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, sweeps=1, lines=("tilt_q",) if compare else None,
-                                        refine=gradient_ascent(fg("tilt"), TILT_BOUNDS), who=who),
+    # the tilt model: one sweep from the heading-only optimum (sigma and heading_q near it, tilt_q over its whole
+    # range), then gradient ascent in all three densities; densities it leaves on a bound are tried once more from
+    # the given ones (a maximum on a bound can be a local one across a ridge from a higher one inside)
+    tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, known=("sigma", "heading_q") if compare else (),
+                                        sweeps=1, refine=gradient_ascent(fg("tilt"), TILT_BOUNDS, restart=start._asdict()),
+                                        who=who),
                                correlation_samples=m)
     bf = tilt.log_evidence - head.log_evidence
     rejected = on_cap(f("tilt"), tilt, TILT_CAPS) if compare else ()
