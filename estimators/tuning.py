@@ -300,6 +300,9 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
 #: exceeds this (nats per unit of ``log theta``: 1e-3 nats over a tenth of it), or after :data:`ASCENT_STEPS` steps.
 GRAD_TOL = 5e-2
 ASCENT_STEPS = 40
+#: Evaluations of the probe from the restart point of :func:`gradient_ascent` (it goes on to convergence only where
+#: it has passed the first maximum within them).
+RESTART_STEPS = 8
 
 
 def gradient_ascent(fg: Callable[[dict[str, float]], tuple[float, dict[str, float]]],
@@ -322,15 +325,21 @@ def gradient_ascent(fg: Callable[[dict[str, float]], tuple[float, dict[str, floa
         if not edge:
             return v1, f1, c1
         assert restart is not None
-        v2, f2, c2 = _ascend(fg, bounds, {**v1, **{k: float(np.clip(restart[k], *bounds[k])) for k in edge}})
-        return (v2, f2, c1 + c2) if f2 > f1 else (v1, f1, c1 + c2)
+        # a probe of RESTART_STEPS steps first: it goes on only where it has passed the first maximum already
+        v2, f2, c2 = _ascend(fg, bounds, {**v1, **{k: float(np.clip(restart[k], *bounds[k])) for k in edge}},
+                             RESTART_STEPS)
+        if f2 <= f1:
+            return v1, f1, c1 + c2
+        v3, f3, c3 = _ascend(fg, bounds, v2)
+        return (v3, f3, c1 + c2 + c3) if f3 > f2 else (v2, f2, c1 + c2 + c3)
 
     return refine
 
 
 def _ascend(fg: Callable[[dict[str, float]], tuple[float, dict[str, float]]], bounds: Mapping[str, tuple[float, float]],
-            vals: dict[str, float]) -> tuple[dict[str, float], float, int]:
-    """:func:`gradient_ascent`'s L-BFGS-B from ``vals``: ``(values, f, evaluations)``."""
+            vals: dict[str, float], steps: int = 0) -> tuple[dict[str, float], float, int]:
+    """:func:`gradient_ascent`'s L-BFGS-B from ``vals`` for at most ``steps`` evaluations (0: to convergence,
+    :data:`ASCENT_STEPS` iterations): ``(values, f, evaluations)``."""
     from scipy.optimize import minimize
 
     names = list(vals)
@@ -351,7 +360,7 @@ def _ascend(fg: Callable[[dict[str, float]], tuple[float, dict[str, float]]], bo
 
     z0 = np.clip(np.log([vals[k] for k in names]), lo, hi)
     r = minimize(neg, z0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
-                 options={"maxiter": ASCENT_STEPS, "gtol": GRAD_TOL, "ftol": 1e-12})
+                 options={"maxiter": ASCENT_STEPS, "maxfun": steps or 15000, "gtol": GRAD_TOL, "ftol": 1e-12})
     return {k: math.exp(v) for k, v in zip(names, np.clip(r.x, lo, hi))}, -float(r.fun), count
 
 
@@ -617,6 +626,7 @@ class TiltChain:
         self.cost0 = 0.5 * float(np.sum(R.hr[self.ok] ** 2))  # unit sigma; the other rows are 0 at eps = 0
         self._blocks: dict[str, tuple[Array, Array, Array, dict[str, tuple[Array, Array]]]] = {}
         self._walks: dict[str, tuple[Array, Array]] = {}
+        self._walk_rows: dict[str, tuple[Array, Array]] = {}
         self._stacks: dict[str, tuple[NormalEquations, Array, Array, Array, Array, list[str]]] = {}
         # the interval and prior factors' log |det W| - log C at unit densities, per model: a density q of a
         # component scales its whitening by 1 / q, adding -(n - 1) log q (:func:`chain_terms` once per model)
@@ -697,9 +707,13 @@ class TiltChain:
         comp = [self.WALK_DENSITY[c] for c in sel]
         q2 = np.array([dens[k] ** 2 for k in comp])
         if self.n > 1:
-            a0 = np.diagonal(R.dJ0, axis1=1, axis2=2)[:, sel]
-            a1 = np.diagonal(R.dJ1, axis1=1, axis2=2)[:, sel]
-            sw = np.sum((a0 * dx[:-1] + a1 * dx[1:]) ** 2, axis=0)  # each component's walk rows at unit density
+            if model not in self._walk_rows:
+                self._walk_rows[model] = (np.ascontiguousarray(np.diagonal(R.dJ0, axis1=1, axis2=2)[:, sel]),
+                                          np.ascontiguousarray(np.diagonal(R.dJ1, axis1=1, axis2=2)[:, sel]))
+            a0, a1 = self._walk_rows[model]
+            w = a0 * dx[:-1]
+            w += a1 * dx[1:]
+            sw = np.einsum("ij,ij->j", w, w)  # each component's walk rows at unit density, squared and summed
         else:
             sw = np.zeros(sel.size)
         # the hinge's squared whitened residuals: twice the cost less the walks' and the prior's

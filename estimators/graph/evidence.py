@@ -183,6 +183,8 @@ def _information_traces(Sinv, Ho, A, Dd, Do):  # pragma: no cover - compiled
             out[0] += p * Dd[k, 0]
             th += p * A[k, 0, 0]
         return th, out
+    if d == 3:
+        return _information_traces_d3(Sinv, Ho, A, Dd, Do)
     P = Sinv[n - 1].copy()  # cov(x_{n-1}); then cov(x_k) in place, k downwards
     G, GP = np.empty_like(P), np.empty_like(P)
     for k in range(n - 1, -1, -1):
@@ -193,6 +195,41 @@ def _information_traces(Sinv, Ho, A, Dd, Do):  # pragma: no cover - compiled
         for a in range(d):
             out[a] += P[a, a] * Dd[k, a]
             for b in range(d):
+                th += P[a, b] * A[k, b, a]
+    return th, out
+
+
+@numba.njit(cache=True)
+def _information_traces_d3(Sinv, Ho, A, Dd, Do):  # pragma: no cover - compiled
+    """:func:`_information_traces` of 3-D states: the step of :func:`~estimators.graph.blocks._covariance_step`
+    (``G = S_k O_k^T``, ``GP = G P_{k+1}``, ``P_k = S_k + GP G^T``) with the dimension a constant."""
+    n = Sinv.shape[0]
+    out = np.zeros(3)
+    th = 0.0
+    P = Sinv[n - 1].copy()
+    G = np.empty((3, 3))
+    GP = np.empty((3, 3))
+    Q = np.empty((3, 3))
+    for k in range(n - 1, -1, -1):
+        if k < n - 1:
+            S, O = Sinv[k], Ho[k]
+            for a in range(3):
+                for b in range(3):
+                    G[a, b] = S[a, 0] * O[b, 0] + S[a, 1] * O[b, 1] + S[a, 2] * O[b, 2]
+            for a in range(3):
+                for b in range(3):
+                    GP[a, b] = G[a, 0] * P[0, b] + G[a, 1] * P[1, b] + G[a, 2] * P[2, b]
+            for a in range(3):
+                for b in range(3):
+                    Q[a, b] = S[a, b] + GP[a, 0] * G[b, 0] + GP[a, 1] * G[b, 1] + GP[a, 2] * G[b, 2]
+            for c in range(3):
+                out[c] -= 2.0 * GP[c, c] * Do[k, c]
+            for a in range(3):
+                for b in range(3):
+                    P[a, b] = Q[a, b]
+        for a in range(3):
+            out[a] += P[a, a] * Dd[k, a]
+            for b in range(3):
                 th += P[a, b] * A[k, b, a]
     return th, out
 
