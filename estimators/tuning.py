@@ -62,7 +62,8 @@ from .graph.relative import RelativeProblem
 
 __all__ = ["TUNE_CHOICES", "TuningWarning", "TuneResult", "line_max", "maximise", "FLAT_NATS", "HEADING_BOUNDS",
            "TILT_BOUNDS",
-           "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "GRAD_TOL", "gradient_ascent", "HEADING_CAPS", "TILT_CAPS", "on_cap", "TiltChain", "Intervals",
+           "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "GRAD_TOL", "gradient_ascent", "HEADING_CAPS", "TILT_CAPS", "on_cap",
+           "TiltChain", "Intervals",
            "unary_terms",
            "HeadingEvidence", "heading_log_evidence", "heading_start", "tune_heading", "TiltChoice", "tilt_evidence",
            "tune_tilt", "tune_densities", "check_tune"]
@@ -219,7 +220,7 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
              bounds: Mapping[str, tuple[float, float]], *, sweeps: int = 2, xatol: tuple[float, float] = XATOL,
              known: Collection[str] = (), ftol: float = 0.0, first: float | None = None,
              refine: Callable[[dict[str, float], float], tuple[dict[str, float], float, int]] | None = None,
-             lines: Collection[str] | None = None, who: str = "tune") -> TuneResult:
+             who: str = "tune") -> TuneResult:
     """Maximise ``f(values)`` over positive values, coordinate-wise by bounded Brent on ``log value``
     (:func:`line_max`, with its early ends on a bound and, ``ftol`` > 0, where ``f`` is flat to ``ftol``).
 
@@ -230,8 +231,7 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
     either side of the current value to ``xatol[1]``, and stop once no value moved by more than ``2 xatol[1]``. Warns
     (:class:`TuningWarning`, naming ``who``) for an optimum on a bound. ``first``: ``f(start)`` if known already.
     ``refine``: a local maximiser from the sweeps' result (``(values, f) -> (values, f, evaluations)``, such as
-    :func:`gradient_ascent`), whose result is taken where it is higher. ``lines``: the names the sweeps search
-    (None: all; the others keep their start until ``refine``).
+    :func:`gradient_ascent`), whose result is taken where it is higher.
     """
     cur = {k: float(np.clip(v, *bounds[k])) for k, v in start.items()}
     cache: dict[tuple, float] = {}
@@ -248,8 +248,6 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
     for sweep in range(sweeps):
         moved = 0.0
         for name in cur:
-            if lines is not None and name not in lines:
-                continue
             lo, hi = math.log(bounds[name][0]), math.log(bounds[name][1])
             x0 = math.log(cur[name])
             local = sweep > 0 or name in known
@@ -695,7 +693,7 @@ class TiltChain:
 
         (the cost at the solution by the envelope theorem, ``log det H`` by Jacobi's formula, the normaliser's
         ``-n_b log theta_b``; the hinge's ``n_b`` is its tempered ``3 N / m``). ``gamma_b`` from the covariance
-        blocks of the same factorisation (:meth:`~estimators.graph.normal_equations.NormalEquations.marginals`).
+        blocks of the same factorisation in one backward pass (:func:`~estimators.graph.evidence.information_traces`).
         """
         ev, dx = self._solve(p, model, temper)
         ne, *_ = self.stacked(model)
@@ -809,8 +807,9 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
     the data do not support a tilt correction. Without ``compare``, the tilt model is used. ``temper``: the
     hinge factors' likelihood tempered by the correlation length of their residuals at the starting
     densities (both models). Each model's search: a coordinate sweep (the heading-only model over both
-    whole ranges, the tilt model over ``tilt_q`` from the heading-only optimum), then gradient ascent in all
-    its densities (:func:`gradient_ascent`, :meth:`TiltChain.gradient`).
+    whole ranges; the tilt model from the heading-only optimum, ``tilt_q`` over its whole range), then
+    gradient ascent in all its densities, restarted once from the given densities for those it leaves on a
+    bound (:func:`gradient_ascent`, :meth:`TiltChain.gradient`).
     """
     chain = TiltChain(t, jE1, jE2, start.prior_std)
     m = 1.0
@@ -849,10 +848,9 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
     # the tilt model: one sweep from the heading-only optimum (sigma and heading_q near it, tilt_q over its whole
     # range), then gradient ascent in all three densities; densities it leaves on a bound are tried once more from
     # the given ones (a maximum on a bound can be a local one across a ridge from a higher one inside)
+    ascent = gradient_ascent(fg("tilt"), TILT_BOUNDS, restart=start._asdict())
     tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, known=("sigma", "heading_q") if compare else (),
-                                        sweeps=1, refine=gradient_ascent(fg("tilt"), TILT_BOUNDS, restart=start._asdict()),
-                                        who=who),
-                               correlation_samples=m)
+                                        sweeps=1, refine=ascent, who=who), correlation_samples=m)
     bf = tilt.log_evidence - head.log_evidence
     rejected = on_cap(f("tilt"), tilt, TILT_CAPS) if compare else ()
     model = "tilt" if bf > MIN_LOG_BAYES_FACTOR and not rejected else "heading"

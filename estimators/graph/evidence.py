@@ -212,10 +212,10 @@ def _information_traces_d3(Sinv, Ho, A, Dd, Do):  # pragma: no cover - compiled
     Q = np.empty((3, 3))
     for k in range(n - 1, -1, -1):
         if k < n - 1:
-            S, O = Sinv[k], Ho[k]
+            S, Ok = Sinv[k], Ho[k]
             for a in range(3):
                 for b in range(3):
-                    G[a, b] = S[a, 0] * O[b, 0] + S[a, 1] * O[b, 1] + S[a, 2] * O[b, 2]
+                    G[a, b] = S[a, 0] * Ok[b, 0] + S[a, 1] * Ok[b, 1] + S[a, 2] * Ok[b, 2]
             for a in range(3):
                 for b in range(3):
                     GP[a, b] = G[a, 0] * P[0, b] + G[a, 1] * P[1, b] + G[a, 2] * P[2, b]
