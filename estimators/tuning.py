@@ -5,7 +5,9 @@ densities ``q_delta``, ``q_rate`` of the heading graph; ``sigma``, ``tilt_q``, `
 relative-tilt chain) are chosen to maximise the log-evidence ``log p(data | theta)`` of the
 linearised problem at its solution (:mod:`estimators.graph.evidence`: cost, ``log det H`` of the
 same banded factorisation, and each factor's normaliser). The search is coordinate-wise Brent on
-``log theta`` within stated bounds (:func:`maximise`); an optimum on a bound of its range is reported
+``log theta`` within stated bounds (:func:`maximise`), for the linear tilt chain refined by gradient ascent
+with the exact gradient (:meth:`TiltChain.gradient`, :func:`gradient_ascent`: a coordinate search stalls on
+the ridges where two densities trade off); an optimum on a bound of its range is reported
 with a :class:`TuningWarning`. An evaluation is cheap: the linear tilt chain's rows are evaluated once
 and rescaled per density (:class:`TiltChain`); the heading graph's is one Gauss-Newton linearisation
 from the last state (:meth:`HeadingEvidence.step`), its drift terms one whitening per distinct
@@ -45,7 +47,14 @@ from imujoint import quat as Q
 from imujoint.checks import check_choice
 from imujoint.plausibility import ImujointWarning
 
-from .graph.evidence import Evidence, chain_terms, correlation_length, log_evidence, log_partition
+from .graph.evidence import (
+    Evidence,
+    chain_terms,
+    correlation_length,
+    information_traces,
+    log_evidence,
+    log_partition,
+)
 from .graph.heading import GraphSpec, HeadingGraphParams, HeadingProblem, raw_delta_first
 from .graph.normal_equations import NormalEquations
 from .graph.optimize import optimize
@@ -53,7 +62,8 @@ from .graph.relative import RelativeProblem
 
 __all__ = ["TUNE_CHOICES", "TuningWarning", "TuneResult", "line_max", "maximise", "FLAT_NATS", "HEADING_BOUNDS",
            "TILT_BOUNDS",
-           "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "HEADING_CAPS", "TILT_CAPS", "on_cap", "TiltChain", "Intervals",
+           "MIN_LOG_BAYES_FACTOR", "TILT_MODELS", "GRAD_TOL", "gradient_ascent", "HEADING_CAPS", "TILT_CAPS", "on_cap",
+           "TiltChain", "Intervals",
            "unary_terms",
            "HeadingEvidence", "heading_log_evidence", "heading_start", "tune_heading", "TiltChoice", "tilt_evidence",
            "tune_tilt", "tune_densities", "check_tune"]
@@ -209,6 +219,7 @@ def line_max(f: Callable[[float], float], a: float, b: float, tol: float, known:
 def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
              bounds: Mapping[str, tuple[float, float]], *, sweeps: int = 2, xatol: tuple[float, float] = XATOL,
              known: Collection[str] = (), ftol: float = 0.0, first: float | None = None,
+             refine: Callable[[dict[str, float], float], tuple[dict[str, float], float, int]] | None = None,
              who: str = "tune") -> TuneResult:
     """Maximise ``f(values)`` over positive values, coordinate-wise by bounded Brent on ``log value``
     (:func:`line_max`, with its early ends on a bound and, ``ftol`` > 0, where ``f`` is flat to ``ftol``).
@@ -219,6 +230,8 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
     range only if the optimum lands on that bracket's edge; later sweeps a factor 2
     either side of the current value to ``xatol[1]``, and stop once no value moved by more than ``2 xatol[1]``. Warns
     (:class:`TuningWarning`, naming ``who``) for an optimum on a bound. ``first``: ``f(start)`` if known already.
+    ``refine``: a local maximiser from the sweeps' result (``(values, f) -> (values, f, evaluations)``, such as
+    :func:`gradient_ascent`), whose result is taken where it is higher.
     """
     cur = {k: float(np.clip(v, *bounds[k])) for k, v in start.items()}
     cache: dict[tuple, float] = {}
@@ -265,14 +278,88 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
         if sweep > 0 and moved <= 2 * xatol[1]:
             break
     tol = max(EDGE, xatol[min(sweep, 1)])  # an optimum within the last sweep's tolerance of a bound is on it
+    extra = 0
+    if refine is not None:
+        vals, fv, extra = refine(dict(cur), best)
+        if fv > best:
+            cur, best = {k: float(np.clip(vals[k], *bounds[k])) for k in cur}, fv
+        tol = EDGE  # a local maximiser to its own tolerance: on a bound means within EDGE of it
     edge = tuple(k for k in cur if min(abs(math.log(cur[k] / bounds[k][0])), abs(math.log(cur[k] / bounds[k][1])))
                  < tol)
     for k in edge:
         warnings.warn(f"{who}: the evidence is largest at the edge of the search range of {k} "
                       f"({cur[k]:.3g}, range {bounds[k][0]:g}-{bounds[k][1]:g}); the data may ask for a value beyond "
                       "it (check the recording, or give the density)", TuningWarning, stacklevel=3)
-    return TuneResult(values=dict(cur), log_evidence=best, start_log_evidence=first, evaluations=len(cache),
+    return TuneResult(values=dict(cur), log_evidence=best, start_log_evidence=first, evaluations=len(cache) + extra,
                       at_edge=edge, bounds={k: tuple(bounds[k]) for k in cur}, tolerance=tol)
+
+
+#: Gradient ascent (:func:`gradient_ascent`) ends where no component of the projected gradient of the log-evidence
+#: exceeds this (nats per unit of ``log theta``: 1e-3 nats over a tenth of it), or after :data:`ASCENT_STEPS` steps.
+GRAD_TOL = 5e-2
+ASCENT_STEPS = 40
+#: Evaluations of the probe from the restart point of :func:`gradient_ascent` (it goes on to convergence only where
+#: it has passed the first maximum within them).
+RESTART_STEPS = 8
+
+
+def gradient_ascent(fg: Callable[[dict[str, float]], tuple[float, dict[str, float]]],
+                    bounds: Mapping[str, tuple[float, float]], restart: Mapping[str, float] | None = None
+                    ) -> Callable[[dict[str, float], float], tuple[dict[str, float], float, int]]:
+    """A local maximiser for :func:`maximise`'s ``refine``: L-BFGS-B on ``log theta`` within ``bounds`` with the
+    exact gradient, ``fg(values) -> (f, {name: df / d log value})``; returns ``(values, f, evaluations)``. A
+    coordinate search stalls on a ridge (two densities that trade off, such as the tilt chain's ``sigma`` and
+    ``tilt_q``); the gradient follows it. ``restart``: where the ascent ends with densities on a bound (within
+    ``EDGE``), a second ascent from the same values with those densities at ``restart``'s (a maximum on a bound
+    can be a local one beside a higher one inside, across a ridge); the higher of the two is returned."""
+
+    def refine(vals: dict[str, float], fv: float) -> tuple[dict[str, float], float, int]:
+        v1, f1, c1 = _ascend(fg, bounds, vals)
+        if f1 < fv:
+            v1, f1 = dict(vals), fv
+        edge = [k for k in v1 if restart is not None and k in restart
+                and min(abs(math.log(v1[k] / bounds[k][0])), abs(math.log(v1[k] / bounds[k][1]))) < EDGE
+                and abs(math.log(restart[k] / v1[k])) > EDGE]
+        if not edge:
+            return v1, f1, c1
+        assert restart is not None
+        # a probe of RESTART_STEPS steps first: it goes on only where it has passed the first maximum already
+        v2, f2, c2 = _ascend(fg, bounds, {**v1, **{k: float(np.clip(restart[k], *bounds[k])) for k in edge}},
+                             RESTART_STEPS)
+        if f2 <= f1:
+            return v1, f1, c1 + c2
+        v3, f3, c3 = _ascend(fg, bounds, v2)
+        return (v3, f3, c1 + c2 + c3) if f3 > f2 else (v2, f2, c1 + c2 + c3)
+
+    return refine
+
+
+def _ascend(fg: Callable[[dict[str, float]], tuple[float, dict[str, float]]], bounds: Mapping[str, tuple[float, float]],
+            vals: dict[str, float], steps: int = 0) -> tuple[dict[str, float], float, int]:
+    """:func:`gradient_ascent`'s L-BFGS-B from ``vals`` for at most ``steps`` evaluations (0: to convergence,
+    :data:`ASCENT_STEPS` iterations): ``(values, f, evaluations)``."""
+    from scipy.optimize import minimize
+
+    names = list(vals)
+    lo = np.log([bounds[k][0] for k in names])
+    hi = np.log([bounds[k][1] for k in names])
+    count = 0
+
+    def neg(z: Array) -> tuple[float, Array]:
+        nonlocal count
+        count += 1
+        try:
+            f, g = fg({k: math.exp(v) for k, v in zip(names, z)})
+        except np.linalg.LinAlgError:
+            return math.inf, np.zeros(len(names))
+        if not math.isfinite(f):
+            return math.inf, np.zeros(len(names))
+        return -f, -np.array([g[k] for k in names])
+
+    z0 = np.clip(np.log([vals[k] for k in names]), lo, hi)
+    r = minimize(neg, z0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
+                 options={"maxiter": ASCENT_STEPS, "maxfun": steps or 15000, "gtol": GRAD_TOL, "ftol": 1e-12})
+    return {k: math.exp(v) for k, v in zip(names, np.clip(r.x, lo, hi))}, -float(r.fun), count
 
 
 # --- the heading graph ------------------------------------------------------------------------------------------
@@ -354,6 +441,7 @@ class HeadingEvidence:
     temper: float = 1.0
     last: dict[str, Any] = field(default_factory=dict)
     _inputs: tuple | None = field(default=None, repr=False)
+    _spec: tuple | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.intervals = Intervals.of(self.t, self.gaps)
@@ -363,8 +451,12 @@ class HeadingEvidence:
         self.log_c = log_partition(2, p.robust, p.robust_k)
 
     def spec(self, values: Mapping[str, float]) -> GraphSpec:
-        """The graph spec with ``values`` replacing the densities of :attr:`params`."""
-        return dataclasses.replace(self.params, **values).graph_spec(self.odometry)
+        """The graph spec with ``values`` replacing the densities of :attr:`params` (the last one kept: a search's
+        evaluation asks for it twice)."""
+        key = tuple(sorted(values.items()))
+        if self._spec is None or self._spec[0] != key:
+            self._spec = (key, dataclasses.replace(self.params, **values).graph_spec(self.odometry))
+        return self._spec[1]
 
     def inputs(self, sigma: float, tilt_sigma: float) -> tuple[Array, Array, Array]:
         """``h1``, ``h2`` (N, 2) with the inclination weighting of ``sigma``, ``tilt_sigma``, and the per-sample
@@ -531,6 +623,8 @@ class TiltChain:
         self.n_ok = int(self.ok.sum())
         self.cost0 = 0.5 * float(np.sum(R.hr[self.ok] ** 2))  # unit sigma; the other rows are 0 at eps = 0
         self._blocks: dict[str, tuple[Array, Array, Array, dict[str, tuple[Array, Array]]]] = {}
+        self._walks: dict[str, tuple[Array, Array]] = {}
+        self._walk_rows: dict[str, tuple[Array, Array]] = {}
         self._stacks: dict[str, tuple[NormalEquations, Array, Array, Array, Array, list[str]]] = {}
         # the interval and prior factors' log |det W| - log C at unit densities, per model: a density q of a
         # component scales its whitening by 1 / q, adding -(n - 1) log q (:func:`chain_terms` once per model)
@@ -547,17 +641,18 @@ class TiltChain:
             hinge, prior = NormalEquations(n, d), NormalEquations(n, d)
             hinge.add(k, R.hr, J0=R.hJ[:, :, sel], w=R.hw)
             prior.add(k[:1], R.pr[:, sel], J0=R.pJ[:, sel][:, :, sel])
+            # a random walk per component: its rows' Jacobians are diagonal (dJ0 = -1/s, dJ1 = 1/s, tilt_rows), so
+            # its normal equations are too: J0^2 on x_k, J1^2 on x_{k+1}, J1 J0 off the diagonal
+            a0 = np.diagonal(R.dJ0, axis1=1, axis2=2)[:, sel]
+            a1 = np.diagonal(R.dJ1, axis1=1, axis2=2)[:, sel]
+            assert not np.any(R.dJ0[:, sel][:, :, sel] - a0[:, :, None] * np.eye(d)), "the random walk is diagonal"
             walks: dict[str, tuple[Array, Array]] = {}
             for name in dict.fromkeys(self.WALK_DENSITY[c] for c in sel):
-                rows = np.array([self.WALK_DENSITY[c] == name for c in sel])
-                ne = NormalEquations(n, d)
-                if n > 1:
-                    ne.add(k[:-1], R.dr[:, sel][:, rows], J0=R.dJ0[:, sel][:, :, sel][:, rows],
-                           J1=R.dJ1[:, sel][:, :, sel][:, rows])
-                Dd, Do = np.diagonal(ne.H_diag, axis1=1, axis2=2), np.diagonal(ne.H_off, axis1=1, axis2=2)
-                assert np.array_equal(ne.H_diag, Dd[:, :, None] * np.eye(d)) and \
-                    np.array_equal(ne.H_off, Do[:, :, None] * np.eye(d)), "the random walk's blocks are diagonal"
-                walks[name] = (Dd.copy(), Do.copy())
+                rows = np.array([self.WALK_DENSITY[c] == name for c in sel], dtype=float)
+                Dd = np.zeros((n, d))
+                Dd[:-1] += a0 * a0 * rows
+                Dd[1:] += a1 * a1 * rows
+                walks[name] = (Dd, a1 * a0 * rows)
             self._blocks[model] = (hinge.H_diag, hinge.g_x, prior.H_diag[0].copy(), walks)
         return self._blocks[model]
 
@@ -586,6 +681,55 @@ class TiltChain:
     def evidence(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> Evidence:
         """:meth:`solve`'s evidence alone (a search's evaluation)."""
         return self._solve(p, model, temper)[0]
+
+    def gradient(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> tuple[Evidence, dict[str, float]]:
+        """The evidence at ``p`` and its gradient in the log densities, ``d log Z / d log theta`` (nats), exact.
+
+        Each density ``theta`` scales the rows of its block ``b`` by ``1 / theta`` (:meth:`blocks`), so
+        ``H = sum_b H_b / theta_b^2`` and, with ``S_b`` the block's squared residuals at unit density at the
+        solution, ``n_b`` its rows and ``gamma_b = tr(H^-1 H_b)`` its share of the posterior's information,
+
+            d log Z / d log theta_b = S_b / theta_b^2 - n_b + gamma_b
+
+        (the cost at the solution by the envelope theorem, ``log det H`` by Jacobi's formula, the normaliser's
+        ``-n_b log theta_b``; the hinge's ``n_b`` is its tempered ``3 N / m``). ``gamma_b`` from the covariance
+        blocks of the same factorisation in one backward pass (:func:`~estimators.graph.evidence.information_traces`).
+        """
+        ev, dx = self._solve(p, model, temper)
+        ne, *_ = self.stacked(model)
+        Hh, _, Hp, walks = self.blocks(model)
+        sel = TILT_MODELS[model]
+        R, dens = self.rows, p._asdict()
+        Dd, Do = self.walk_diagonals(model)
+        th, tw = information_traces(ne, Hh, Dd, Do)
+        comp = [self.WALK_DENSITY[c] for c in sel]
+        q2 = np.array([dens[k] ** 2 for k in comp])
+        if self.n > 1:
+            if model not in self._walk_rows:
+                self._walk_rows[model] = (np.ascontiguousarray(np.diagonal(R.dJ0, axis1=1, axis2=2)[:, sel]),
+                                          np.ascontiguousarray(np.diagonal(R.dJ1, axis1=1, axis2=2)[:, sel]))
+            a0, a1 = self._walk_rows[model]
+            w = a0 * dx[:-1]
+            w += a1 * dx[1:]
+            sw = np.einsum("ij,ij->j", w, w)  # each component's walk rows at unit density, squared and summed
+        else:
+            sw = np.zeros(sel.size)
+        # the hinge's squared whitened residuals: twice the cost less the walks' and the prior's
+        prior = float(dx[0] @ Hp @ dx[0])
+        hinge = 2.0 * ev.cost - float(np.sum(sw / q2)) - prior
+        grad = {"sigma": hinge - 3.0 * self.n_ok / temper + th / p.sigma ** 2}
+        for name in walks:
+            on = np.array([k == name for k in comp])
+            grad[name] = float(np.sum(sw[on] + tw[on]) / dens[name] ** 2) - int(on.sum()) * max(self.n - 1, 0)
+        return ev, grad
+
+    def walk_diagonals(self, model: str) -> tuple[Array, Array]:
+        """The random walks' unit-density blocks of ``model`` summed (each component has one density): the
+        diagonals of ``H_diag`` (n, d) and ``H_off`` (n-1, d) (cached)."""
+        if model not in self._walks:
+            walks = self.blocks(model)[3]
+            self._walks[model] = (sum(w[0] for w in walks.values()), sum(w[1] for w in walks.values()))
+        return self._walks[model]
 
     def _solve(self, p: TiltParams, model: str, temper: float) -> tuple[Evidence, Array]:
         check_choice("model", model, tuple(TILT_MODELS))
@@ -662,7 +806,10 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
     wander, a residual the tilt model does not describe, such as a joint that is not a hinge); otherwise
     the data do not support a tilt correction. Without ``compare``, the tilt model is used. ``temper``: the
     hinge factors' likelihood tempered by the correlation length of their residuals at the starting
-    densities (both models).
+    densities (both models). Each model's search: a coordinate sweep (the heading-only model over both
+    whole ranges; the tilt model from the heading-only optimum, ``tilt_q`` over its whole range), then
+    gradient ascent in all its densities, restarted once from the given densities for those it leaves on a
+    bound (:func:`gradient_ascent`, :meth:`TiltChain.gradient`).
     """
     chain = TiltChain(t, jE1, jE2, start.prior_std)
     m = 1.0
@@ -678,19 +825,32 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
                 return -math.inf
         return g
 
+    def fg(model: str) -> Callable[[dict[str, float]], tuple[float, dict[str, float]]]:
+        def g(v: dict[str, float]) -> tuple[float, dict[str, float]]:
+            ev, grad = chain.gradient(start._replace(**v), model, m)
+            return ev.log_evidence, grad
+        return g
+
     # the heading-only model first; the tilt model starts from its optimum (a coordinate search from
-    # the given sigma can settle where the tilt drift is taken for noise)
+    # the given sigma can settle where the tilt drift is taken for noise). Each model: one coordinate sweep
+    # (whole ranges: the evidence can have more than one maximum), then gradient ascent from its result
     s_tilt = {"sigma": start.sigma, "tilt_q": start.tilt_q, "heading_q": start.heading_q}
     if compare:
         head = dataclasses.replace(
-            maximise(f("heading"), {"sigma": start.sigma, "heading_q": start.heading_q}, TILT_BOUNDS,
-                     who=f"{who} (heading-only model)"), correlation_samples=m)
+            maximise(f("heading"), {"sigma": start.sigma, "heading_q": start.heading_q}, TILT_BOUNDS, sweeps=1,
+                     refine=gradient_ascent(fg("heading"), TILT_BOUNDS, restart=start._asdict()),
+                     who=f"{who} (heading-only model)"),
+            correlation_samples=m)
         s_tilt.update(head.values)
     else:
         head = TuneResult(values={}, log_evidence=-math.inf, start_log_evidence=-math.inf, evaluations=0,
                           at_edge=(), bounds={})
+    # the tilt model: one sweep from the heading-only optimum (sigma and heading_q near it, tilt_q over its whole
+    # range), then gradient ascent in all three densities; densities it leaves on a bound are tried once more from
+    # the given ones (a maximum on a bound can be a local one across a ridge from a higher one inside)
+    ascent = gradient_ascent(fg("tilt"), TILT_BOUNDS, restart=start._asdict())
     tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, known=("sigma", "heading_q") if compare else (),
-                                        who=who), correlation_samples=m)
+                                        sweeps=1, refine=ascent, who=who), correlation_samples=m)
     bf = tilt.log_evidence - head.log_evidence
     rejected = on_cap(f("tilt"), tilt, TILT_CAPS) if compare else ()
     model = "tilt" if bf > MIN_LOG_BAYES_FACTOR and not rejected else "heading"
