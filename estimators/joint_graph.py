@@ -67,7 +67,7 @@ from imujoint.recording import InputError
 
 from . import joint_graph_factors as JF
 from .acc_bias import fit_acc_bias
-from .base import check_params_field, checked_run
+from .base import check_params_field, checked_run, with_axes
 from .graph import NormalEquations, optimize
 from .heading_smoother import HeadingSmoother
 
@@ -665,7 +665,7 @@ class JointGraphSmoother:
                 raise InputError(f"JointGraphSmoother: sensor {i + 1} has no valid gyroscope or accelerometer row")
         j1, j2, how = _hinge_axes(rec, p)
         # the heading stage of the initial values with the hinge factor's axes
-        head = HeadingSmoother(**p.heading).run(oriented.replace(axis1=j1, axis2=j2))
+        head = HeadingSmoother(**p.heading).run(with_axes(oriented, j1, j2))
         q1 = _fill(np.asarray(oriented.quat1))
         q2 = _fill(correct(oriented.quat2, np.nan_to_num(head.delta)))
         dt = float(np.median(np.diff(rec.t)))

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from . import quat as Q
 from .angles import hinge_angle_eq13
 from .checks import is_real
-from .recording import InputError, Recording
+from .recording import InputError, Recording, replace_checked
 
 __all__ = ["orient", "fuse", "METHODS", "OrientationMethod", "uniform_sample_time", "check_vqf_params",
            "auto_method", "heading_difference", "carry_heading"]
@@ -237,4 +237,5 @@ def orient(
         for i in (1, 2)
     ]
     meta = dict(rec.meta, orientation=method)
-    return rec.replace(quat1=q[0][0], quat2=q[1][0], bias1=q[0][1], bias2=q[1][1], meta=meta)
+    # only the new fields are checked: the raw signals are rec's, validated when it was made
+    return replace_checked(rec, quat1=q[0][0], quat2=q[1][0], bias1=q[0][1], bias2=q[1][1], meta=meta)

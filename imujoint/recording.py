@@ -7,6 +7,7 @@ partly NaN, or holds an infinity, is rejected.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
@@ -78,6 +79,9 @@ def _signal(name: str, x: Any, n: int, width: int, allow_nan: bool = True) -> Ar
     a = _real(name, x)
     if a.shape != (n, width):
         raise InputError(f"{name}: expected shape ({n}, {width}) to match t, got shape {a.shape}")
+    if np.isfinite(a).all():  # the common case, in one pass: no inf, no NaN
+        a.setflags(write=False)
+        return a
     if np.any(np.isinf(a)):
         bad = int(np.flatnonzero(np.isinf(a).any(axis=1))[0])
         raise InputError(f"{name}: expected finite values or all-NaN rows, got inf at row {bad}")
@@ -101,20 +105,22 @@ def unit_quaternions(name: str, a: Array) -> Array:
     The one rule for every quaternion input: :class:`Recording` fields and online ``step`` calls.
     """
     norm = np.linalg.norm(a, axis=1)
-    ok = np.isnan(norm)
-    dev = np.abs(norm - 1.0)
-    if np.any(~ok & (dev > QUAT_TOL)):
-        bad = int(np.flatnonzero(~ok & (dev > QUAT_TOL))[0])
+    dev = np.abs(norm - 1.0)  # NaN in NaN rows, where every comparison below is False
+    if np.any(dev > QUAT_TOL):
+        bad = int(np.flatnonzero(dev > QUAT_TOL)[0])
         what, where = ("unit quaternions", f" at row {bad}") if a.shape[0] > 1 else ("a unit quaternion", "")
         raise InputError(f"{name}: expected {what} (w, x, y, z) with |norm - 1| <= {QUAT_TOL}, "
                          f"got norm {norm[bad]:.6g}{where}")
-    fix = ~ok & (dev > 4e-16 * 8)
-    a[fix] /= norm[fix, None]
+    fix = dev > 4e-16 * 8
+    if fix.any():
+        a[fix] /= norm[fix, None]
     return a
 
 
 def _quat(name: str, x: Any, n: int, allow_nan: bool = True) -> Array:
-    a = unit_quaternions(name, np.array(_signal(name, x, n, 4, allow_nan)))
+    a = _signal(name, x, n, 4, allow_nan)
+    a.setflags(write=True)  # _signal's own copy (it owns its data): normalised in place, then read-only again
+    a = unit_quaternions(name, a)
     a.setflags(write=False)
     return a
 
@@ -225,24 +231,9 @@ class Recording:
     def __post_init__(self) -> None:
         t = _time(self.t)
         t.setflags(write=False)
-        n = t.size
-        set_ = object.__setattr__
-        set_(self, "t", t)
-        for name, width in SIGNAL_FIELDS.items():
-            v = getattr(self, name)
-            if v is None:
-                continue
-            set_(self, name, _quat(name, v, n) if width == 4 else _signal(name, v, n, width))
-        for name in ("axis1", "axis2"):
-            v = getattr(self, name)
-            if v is not None:
-                set_(self, name, _axis(name, v))
-        if self.truth is not None:
-            if not isinstance(self.truth, Truth):
-                raise InputError(f"truth: expected imujoint.Truth or None, got {type(self.truth).__name__}")
-            set_(self, "truth", self.truth.checked(n))
-        if not isinstance(self.meta, dict):
-            raise InputError(f"meta: expected a dict, got {type(self.meta).__name__}")
+        object.__setattr__(self, "t", t)
+        for name in _CHECKED_FIELDS:
+            object.__setattr__(self, name, _checked_field(name, getattr(self, name), t.size))
 
     @property
     def n(self) -> int:
@@ -290,6 +281,47 @@ class Recording:
             })
         meta = {k: (v[sl] if _per_sample(v, self.n) else v) for k, v in self.meta.items()}
         return Recording(**kw, axis1=self.axis1, axis2=self.axis2, truth=truth, meta=meta)
+
+
+#: The fields of :class:`Recording` besides ``t``, in the order they are checked.
+_CHECKED_FIELDS = (*SIGNAL_FIELDS, "axis1", "axis2", "truth", "meta")
+
+
+def _checked_field(name: str, value: Any, n: int) -> Any:
+    """``value`` of the :class:`Recording` field ``name`` (not ``t``) validated for ``n`` samples (the one rule)."""
+    if name == "meta":
+        if not isinstance(value, dict):
+            raise InputError(f"meta: expected a dict, got {type(value).__name__}")
+        return value
+    if value is None:
+        return None
+    if name in SIGNAL_FIELDS:
+        return _quat(name, value, n) if SIGNAL_FIELDS[name] == 4 else _signal(name, value, n, SIGNAL_FIELDS[name])
+    if name == "truth":
+        if not isinstance(value, Truth):
+            raise InputError(f"truth: expected imujoint.Truth or None, got {type(value).__name__}")
+        return value.checked(n)
+    return _axis(name, value)
+
+
+def replace_checked(rec: Recording, **changes: Any) -> Recording:
+    """``rec.replace(**changes)`` validating only the changed fields, by the rules of :class:`Recording`.
+
+    The unchanged fields are ``rec``'s own, validated at its construction (read-only arrays), and are
+    kept as they are: the same Recording as ``rec.replace(**changes)`` without checking every signal
+    again (O(N) per field). For the library's own stages that add computed fields to a recording they
+    were given (:func:`imujoint.orient`); ``t`` cannot change here (every signal would need checking).
+    """
+    if not isinstance(rec, Recording):
+        raise InputError(f"replace_checked: expected an imujoint.Recording, got {type(rec).__name__}")
+    unknown = sorted(set(changes) - set(_CHECKED_FIELDS))
+    if unknown:
+        raise TypeError(f"replace_checked: unknown or unchangeable Recording fields {unknown} "
+                        f"(valid: {', '.join(_CHECKED_FIELDS)})")
+    out = copy.copy(rec)
+    for name, value in changes.items():
+        object.__setattr__(out, name, _checked_field(name, value, rec.n))
+    return out
 
 
 def _per_sample(value: object, n: int) -> bool:

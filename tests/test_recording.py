@@ -71,6 +71,45 @@ def test_slice_and_replace_keep_validation():
         r.replace(quat2=_q(4))
 
 
+@pytest.mark.parametrize("kw, msg", [
+    ({"quat2": _q(4)}, r"quat2: expected shape \(5, 4\) to match t, got shape \(4, 4\)"),
+    ({"quat2": np.vstack([_q(4), [[1.1, 0, 0, 0]]])}, r"quat2: expected unit quaternions .* got norm 1.1 at row 4"),
+    ({"gyr1": np.full((5, 3), np.inf)}, "gyr1: expected finite values or all-NaN rows, got inf at row 0"),
+    ({"axis1": [0, 0, 0]}, "axis1: expected a finite non-zero axis"),
+    ({"truth": {"angle": [0, 0]}}, "truth: expected imujoint.Truth or None, got dict"),
+    ({"meta": []}, "meta: expected a dict, got list"),
+])
+def test_replace_checked_validates_the_changed_fields_like_replace(kw, msg):
+    from imujoint.recording import replace_checked
+
+    r = Recording(t=np.arange(5.0), quat1=_q(5))
+    for f in (r.replace, lambda **c: replace_checked(r, **c)):
+        with pytest.raises(InputError, match=msg):
+            f(**kw)
+
+
+def test_replace_checked_is_replace_without_checking_the_unchanged_fields_again():
+    from imujoint.recording import replace_checked
+
+    rng = np.random.default_rng(3)
+    q = rng.standard_normal((6, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    g = rng.standard_normal((6, 3))
+    g[2] = np.nan
+    r = Recording(t=np.arange(6.0), quat1=q, gyr1=g, axis1=[0, 0, 1], meta={"a": 1})
+    changes = {"quat2": q * (1 + 1e-4), "bias1": g, "axis2": [0, 2, 0], "truth": Truth(angle=np.zeros(6)),
+               "meta": {"b": 2}}
+    a, b = r.replace(**changes), replace_checked(r, **changes)
+    for f in ("t", "quat1", "quat2", "gyr1", "bias1", "axis1", "axis2"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+        assert not getattr(b, f).flags.writeable
+    assert b.quat1 is r.quat1 and b.gyr1 is r.gyr1  # the unchanged arrays are r's own
+    np.testing.assert_array_equal(a.truth.angle, b.truth.angle)
+    assert b.meta == {"b": 2} and r.meta == {"a": 1} and r.quat2 is None
+    with pytest.raises(TypeError, match="unknown or unchangeable Recording fields"):
+        replace_checked(r, t=np.arange(6.0))
+
+
 def test_estimate_fields():
     e = Estimate(t=np.zeros(2), angle=np.zeros(2), delta=np.zeros(2), quat1=_q(2), quat2=_q(2))
     assert e.info == {} and e.delta_std is None
