@@ -100,10 +100,10 @@ import scipy.optimize
 from numpy.typing import ArrayLike, NDArray
 
 from imujoint import Recording
-from imujoint import quat as Q
 from imujoint.angles import correct
 from imujoint.checks import is_real
 from imujoint.recording import InputError
+from imujoint.stats import median
 
 from . import axes_kernels as K
 from .base import check_params_field
@@ -410,23 +410,33 @@ def _bartlett_cross(s: Array, m: int, solver: str = "compiled") -> Array:
     return np.einsum("l,lab->ab", wgt, C)
 
 
-def _covariance(J: Array, r: Array, f_scale: float, solver: str = "compiled") -> tuple[Array, Array, int]:
-    """Sandwich covariance (4, 4) of the chart coordinates, the information matrix (4, 4), the lag window."""
+def _covariance(j1: Array, j2: Array, w1: Array, w2: Array, f_scale: float, solver: str = "compiled"
+                ) -> tuple[Array, Array, int, Array, Array]:
+    """Sandwich covariance (4, 4) of the chart coordinates at unit ``j1, j2``, the information matrix (4, 4), the lag
+    window, the residuals (n,) and the Gauss-Newton matrix ``J^T J`` (4, 4) of all samples.
+
+    ``compiled``: every term in one pass (:func:`estimators.axes_kernels.sandwich_rows`; its residuals are those
+    of :func:`_residual` at ``j1, j2``, bitwise); ``reference``: from the Jacobian rows of the chart about
+    ``j1, j2`` (:meth:`_Chart.rows`) in numpy.
+    """
     if solver == "compiled":
-        H, S, psi, s = K.sandwich_terms(np.ascontiguousarray(J), np.ascontiguousarray(r), float(f_scale))
+        r, psi, s, H, S, G = K.sandwich_rows(np.ascontiguousarray(j1, dtype=float),
+                                             np.ascontiguousarray(j2, dtype=float), w1, w2, float(f_scale))
     else:
+        r, J = _Chart(j1, j2).rows(np.zeros(4), w1, w2)
         inl = np.abs(r) <= f_scale
         psi = np.clip(r, -f_scale, f_scale)
         H = (J[inl].T @ J[inl])
         s = J * psi[:, None]
         S = s.T @ s
+        G = J.T @ J
     L = _bartlett_lags(psi, solver)
     m = min(2 * L, s.shape[0] - 1)  # Bartlett window of width twice the correlation length
     if m > 0:
         Cw = _bartlett_cross(s, m, solver)
         S = S + Cw + Cw.T
     Hi = np.linalg.pinv(H)
-    return Hi @ S @ Hi, H, L
+    return Hi @ S @ Hi, H, L, r, G
 
 
 def _same(a1: Array, a2: Array, b1: Array, b2: Array) -> bool:
@@ -474,27 +484,11 @@ def _multistart(starts: list[tuple[Array, Array]], v1: Array, v2: Array, solver:
 
 def _relative_sign(j1: Array, j2: Array, w1: Array, w2: Array, dt: Array, pair: NDArray[np.bool_]
                    ) -> tuple[float, float, int]:
-    """+1 or -1 for ``j2``, the mismatch ratio (wrong / right), and the samples used (module docstring)."""
-    def z(j: Array, w: Array) -> Array:
-        T = _tangent(j)
-        p = w - np.outer(w @ j, j)
-        return (p @ T[:, 0]) + 1j * (p @ T[:, 1])
-
-    z1, z2 = z(j1, w1), z(j2, w2)
-    a1, a2 = np.abs(z1), np.abs(z2)
-    big = (a1 > max(0.05, 0.1 * float(np.sqrt(np.mean(a1**2))))) & (
-        a2 > max(0.05, 0.1 * float(np.sqrt(np.mean(a2**2)))))
-    use = pair & big[1:] & big[:-1]
-    n = int(use.sum())
-    mism = []
-    for s in (1.0, -1.0):
-        zz2 = z2 if s > 0 else np.conj(z2)
-        ph = zz2 * np.conj(z1)
-        dphi = np.angle(ph[1:] * np.conj(ph[:-1]))
-        rate = s * (w2 @ j2) - (w1 @ j1)
-        mean_rate = 0.5 * (rate[1:] + rate[:-1])
-        e = Q.wrap_to_pi(dphi + mean_rate * dt)
-        mism.append(float(np.median(np.abs(e[use]))) if n else math.nan)
+    """+1 or -1 for ``j2``, the mismatch ratio (wrong / right), and the samples used (module docstring;
+    :func:`estimators.axes_kernels.phase_mismatches`)."""
+    e_plus, e_minus, n = K.phase_mismatches(np.ascontiguousarray(j1, dtype=float), np.ascontiguousarray(j2, dtype=float),
+                                            w1, w2, np.ascontiguousarray(dt, dtype=float), pair)
+    mism = [median(e_plus), median(e_minus)]
     if n < 20 or not all(math.isfinite(m) for m in mism):
         return math.nan, math.nan, n
     sign = 1.0 if mism[0] <= mism[1] else -1.0
@@ -540,10 +534,9 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     if n < 10:
         raise InputError(f"estimate_hinge_axes: expected at least 10 samples where both gyroscopes are finite, "
                          f"got {n}")
-    dt_all = np.diff(tt, prepend=tt[0] - (float(np.median(np.diff(tt))) if tt.size > 1 else 1.0))
+    dt_all = np.diff(tt, prepend=tt[0] - (median(np.diff(tt)) if tt.size > 1 else 1.0))
     w1, w2 = _chord(g1[ok], dt_all[ok]), _chord(g2[ok], dt_all[ok])
     warnings: list[str] = []
-    rate_rms = (float(np.sqrt(np.mean(np.sum(w1**2, axis=1)))), float(np.sqrt(np.mean(np.sum(w2**2, axis=1)))))
 
     # plain least squares from every start on at most MULTISTART_SAMPLES evenly spread samples (fast Gauss-Newton
     # convergence into the basins), then Huber rounds on all samples from the best
@@ -555,15 +548,19 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     # sandwich covariance has the smallest trace (adaptive M-estimation)
     best: tuple[float, Array, Array, float, float] | None = None
     a, b = j1, j2
+    r_ab: Array | None = None  # the residuals at (a, b) where already known
     for kk in sorted(p.huber_k, reverse=True):  # each candidate starts from the previous one's solution
         fs = math.inf
         for _ in range(p.robust_rounds if math.isfinite(kk) else 1):
-            r = _residual(a, b, w1, w2)
-            fs = max(kk * _MAD * float(np.median(np.abs(r - np.median(r)))), 1e-12) if math.isfinite(kk) else math.inf
+            if math.isfinite(kk):
+                r = _residual(a, b, w1, w2) if r_ab is None else r_ab
+                fs = max(kk * _MAD * median(np.abs(r - median(r))), 1e-12)
             a, b, k = _solve(a, b, w1, w2, fs if math.isfinite(fs) else None, p.solver)
             nfev += k
-        r, J = _Chart(a, b).rows(np.zeros(4), w1, w2)
-        tr = float(np.trace(_covariance(J, r, fs, p.solver)[0]))
+            r_ab = None
+        cov, _, _, r, _ = _covariance(a, b, w1, w2, fs, p.solver)
+        r_ab = r if p.solver == "compiled" else None  # the compiled terms carry _residual(a, b) bitwise
+        tr = float(np.trace(cov))
         if best is None or tr < best[0]:
             best = (tr, a, b, fs, kk)
     assert best is not None
@@ -601,14 +598,14 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     j1, j2 = sign_convention(j1, sign * j2)
 
     # quality
-    r, J = _Chart(j1, j2).rows(np.zeros(4), w1, w2)
-    cov, H, lags = _covariance(J, r, f_scale, p.solver)
+    cov, H, lags, r, G = _covariance(j1, j2, w1, w2, f_scale, p.solver)
     unc = tuple(float(np.degrees(np.sqrt(max(np.trace(cov[2 * i:2 * i + 2, 2 * i:2 * i + 2]), 0.0))))
                 for i in (0, 1))
-    excitation = float(np.sqrt(max(np.linalg.eigvalsh(J.T @ J / n)[0], 0.0)))
-    joint_rate = w2 @ j2 - w1 @ j1
-    joint_rms = float(np.sqrt(np.mean(joint_rate**2)))
-    perp = float(np.sqrt(np.mean(np.sum(np.cross(j1, w1) ** 2, axis=1))))
+    excitation = float(np.sqrt(max(np.linalg.eigvalsh(G / n)[0], 0.0)))
+    ms1, ms2, ms_joint, ms_perp = K.rate_statistics(np.ascontiguousarray(j1), np.ascontiguousarray(j2), w1, w2)
+    rate_rms = (math.sqrt(ms1), math.sqrt(ms2))
+    joint_rms = math.sqrt(ms_joint)
+    perp = math.sqrt(ms_perp)
 
     unc_list = list(unc)
     for i, rr in enumerate(rate_rms):
@@ -625,7 +622,7 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
                         f"{perp:.3f} rad/s, {100 * perp / max(rate_rms[0], 1e-12):.1f} % of the RMS rate): planar "
                         f"motion, e.g. the axis stays vertical; the relative sign "
                         + ("rests on the accelerometers" if sign_source == "accelerometers" else "is undetermined"))
-    fracs = [_vertical_fraction(tt, np.asarray(a, dtype=float), j, p.vertical_deg)
+    fracs = [_vertical_fraction(tt, np.asarray(a, dtype=float), np.ascontiguousarray(j), p.vertical_deg)
              for a, j in ((acc1, j1), (acc2, j2)) if a is not None]
     if fracs:  # either sensor's view of the same line (one of them may be at rest, its axis unknown)
         frac = max(fracs)
@@ -663,24 +660,22 @@ def _acc_sign_correlation(acc1: ArrayLike | None, acc2: ArrayLike | None, j1: Ar
     ok = np.isfinite(a1).all(axis=1) & np.isfinite(a2).all(axis=1)
     if ok.sum() < 10:
         return math.nan
-    x, y = a1[ok] @ j1, a2[ok] @ j2
-    d = math.sqrt(float(x @ x) * float(y @ y))
-    return float(x @ y) / d if d > 0 else math.nan
+    # one compiled pass (a BLAS dot of more than 10,000 samples would wake OpenBLAS's threads, which then spin)
+    sxx, syy, sxy = K.axis_gravity_statistics(a1, a2, np.ascontiguousarray(j1, dtype=float),
+                                              np.ascontiguousarray(j2, dtype=float), ok)
+    d = math.sqrt(sxx * syy)
+    return sxy / d if d > 0 else math.nan
 
 
 def _vertical_fraction(t: Array, acc: Array, j: Array, limit_deg: float) -> float:
-    """Fraction of samples where ``j`` is within ``limit_deg`` of the 1 s moving-average accelerometer direction."""
+    """Fraction of samples where ``j`` is within ``limit_deg`` of the 1 s moving-average accelerometer direction
+    (:func:`estimators.axes_kernels.vertical_count`)."""
     ok = np.isfinite(acc).all(axis=1)
     if ok.sum() < 2:
         return 0.0
-    a = acc[ok]
-    k = max(1, int(round(1.0 / float(np.median(np.diff(t[ok]))))))
-    cs = np.cumsum(np.vstack([np.zeros((1, 3)), a]), axis=0)
-    lo = np.clip(np.arange(a.shape[0]) - k // 2, 0, a.shape[0])
-    hi = np.clip(np.arange(a.shape[0]) + k // 2 + 1, 0, a.shape[0])
-    m = (cs[hi] - cs[lo]) / (hi - lo)[:, None]
-    c = np.abs(_unit(m) @ j)
-    return float(np.mean(c > math.cos(math.radians(limit_deg))))
+    a = np.ascontiguousarray(acc[ok])
+    k = max(1, int(round(1.0 / median(np.diff(t[ok])))))
+    return K.vertical_count(a, np.ascontiguousarray(j, dtype=float), k, math.cos(math.radians(limit_deg))) / a.shape[0]
 
 
 # --- the orientation method --------------------------------------------------------------------------------------

@@ -36,11 +36,11 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from imujoint.scalar import log_quat, qmul, rotate
+from imujoint.scalar import log_quat, qmul, rotate, wrap_mod
 
-__all__ = ["XTOL", "FTOL", "MAX_ITER", "MAX_DIRECT_LAGS", "perp_norm_row", "tangent", "residual_rows", "solve",
-           "lag_correlation_length", "bartlett_cross", "sandwich_terms", "relative_scatter", "turned_scatter",
-           "axis_moments"]
+__all__ = ["XTOL", "FTOL", "MAX_ITER", "MAX_DIRECT_LAGS", "perp_norm_row", "tangent", "residual_rows", "chart_row",
+           "solve", "lag_correlation_length", "bartlett_cross", "sandwich_rows", "rate_statistics", "phase_mismatches",
+           "axis_gravity_statistics", "vertical_count", "relative_scatter", "turned_scatter", "axis_moments"]
 
 Array = NDArray[np.float64]
 
@@ -118,27 +118,38 @@ def residual_rows(j1, j2, D1, D2, w1, w2, want_jac):  # pragma: no cover - compi
     return r, J
 
 
+@numba.njit(cache=True, inline="always")
+def _columns(T):  # pragma: no cover - compiled
+    """The two columns of a tangent basis ``T`` (3, 2) as one 6-tuple ``(T00, T10, T20, T01, T11, T21)``."""
+    return T[0, 0], T[1, 0], T[2, 0], T[0, 1], T[1, 1], T[2, 1]
+
+
+@numba.njit(cache=True, inline="always")
+def chart_row(j1, j2, P, Q, w1, w2, i):  # pragma: no cover - compiled
+    """Residual ``|j1 x w1_i| - |j2 x w2_i|`` of sample ``i`` and its Jacobian row ``(r0, r1, r2, r3)`` in the
+    tangent charts about ``j1``, ``j2``: ``(dn1/dj1 . T1, -dn2/dj2 . T2)`` from :func:`perp_norm_row`, the
+    bases given as :func:`_columns` ``P`` of ``T1`` and ``Q`` of ``T2``. Returns the 5-tuple ``(r, r0, r1, r2, r3)``.
+    """
+    n1, a0, a1, a2 = perp_norm_row(j1[0], j1[1], j1[2], w1[i, 0], w1[i, 1], w1[i, 2])
+    n2, b0, b1, b2 = perp_norm_row(j2[0], j2[1], j2[2], w2[i, 0], w2[i, 1], w2[i, 2])
+    return (n1 - n2, a0 * P[0] + a1 * P[1] + a2 * P[2], a0 * P[3] + a1 * P[4] + a2 * P[5],
+            -(b0 * Q[0] + b1 * Q[1] + b2 * Q[2]), -(b0 * Q[3] + b1 * Q[4] + b2 * Q[5]))
+
+
 @numba.njit(cache=True)
 def _normal_equations(j1, j2, T1, T2, w1, w2, f_scale, H, g):  # pragma: no cover - compiled
     """Huber cost ``sum rho(r)`` at ``(j1, j2)``; fills the Gauss-Newton ``H`` (4, 4) (inliers) and gradient ``g``.
 
     ``rho(r) = r^2 / 2`` for ``|r| <= f_scale``, ``f_scale |r| - f_scale^2 / 2`` beyond (the
     cost of ``least_squares(loss="huber")``); ``f_scale = inf``: plain least squares. The
-    Jacobian row is ``(dn1/dj1 . T1, -dn2/dj2 . T2)`` from :func:`perp_norm_row`.
+    rows are :func:`chart_row`'s.
     """
     h00 = h10 = h11 = h20 = h21 = h22 = h30 = h31 = h32 = h33 = 0.0
     g0 = g1 = g2 = g3 = 0.0
     cost = 0.0
-    p00, p10, p20, p01, p11, p21 = T1[0, 0], T1[1, 0], T1[2, 0], T1[0, 1], T1[1, 1], T1[2, 1]
-    q00, q10, q20, q01, q11, q21 = T2[0, 0], T2[1, 0], T2[2, 0], T2[0, 1], T2[1, 1], T2[2, 1]
+    P, Q = _columns(T1), _columns(T2)
     for i in range(w1.shape[0]):
-        n1, a0, a1, a2 = perp_norm_row(j1[0], j1[1], j1[2], w1[i, 0], w1[i, 1], w1[i, 2])
-        n2, b0, b1, b2 = perp_norm_row(j2[0], j2[1], j2[2], w2[i, 0], w2[i, 1], w2[i, 2])
-        r = n1 - n2
-        r0 = a0 * p00 + a1 * p10 + a2 * p20
-        r1 = a0 * p01 + a1 * p11 + a2 * p21
-        r2 = -(b0 * q00 + b1 * q10 + b2 * q20)
-        r3 = -(b0 * q01 + b1 * q11 + b2 * q21)
+        r, r0, r1, r2, r3 = chart_row(j1, j2, P, Q, w1, w2, i)
         if abs(r) <= f_scale:
             cost += 0.5 * r * r
             psi = r
@@ -315,26 +326,157 @@ def bartlett_cross(s, m):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def sandwich_terms(J, r, f_scale):  # pragma: no cover - compiled
-    """Huber terms of the sandwich covariance: ``H = sum_inliers J_k^T J_k`` (d, d), ``psi = clip(r, -f, f)`` (n,),
-    the score rows ``s = J * psi`` (n, d) and ``S0 = s^T s`` (d, d); ``J`` (n, d), ``r`` (n,)."""
-    n, d = J.shape
-    H = np.zeros((d, d))
-    S0 = np.zeros((d, d))
+def sandwich_rows(j1, j2, w1, w2, f_scale):  # pragma: no cover - compiled
+    """The terms of the sandwich covariance of the fit at unit ``j1``, ``j2`` in one pass over the rates ``w1``,
+    ``w2`` (n, 3), with the Jacobian rows ``J_k`` of :func:`chart_row` in the charts of :func:`tangent`.
+
+    Returns the residuals ``r`` (n,) (those of :func:`residual_rows` at ``j1``, ``j2``, bitwise),
+    ``psi = clip(r, -f_scale, f_scale)`` (n,), the score rows ``s = J * psi`` (n, 4), ``H = sum_inliers J_k^T J_k``,
+    ``S0 = s^T s`` and ``G = J^T J`` (all samples), each (4, 4).
+    """
+    n = w1.shape[0]
+    P, Q = _columns(tangent(j1)), _columns(tangent(j2))
+    r = np.empty(n)
     psi = np.empty(n)
-    s = np.empty((n, d))
+    s = np.empty((n, 4))
+    H = np.zeros((4, 4))
+    S0 = np.zeros((4, 4))
+    G = np.zeros((4, 4))
+    J = np.empty(4)
     for k in range(n):
-        inl = abs(r[k]) <= f_scale
-        ps = min(max(r[k], -f_scale), f_scale)
+        e, J[0], J[1], J[2], J[3] = chart_row(j1, j2, P, Q, w1, w2, k)
+        r[k] = e
+        ps = min(max(e, -f_scale), f_scale)
         psi[k] = ps
-        for a in range(d):
-            s[k, a] = J[k, a] * ps
-        for a in range(d):
-            for b in range(d):
+        inl = abs(e) <= f_scale
+        for a in range(4):
+            s[k, a] = J[a] * ps
+        for a in range(4):
+            for b in range(4):
                 S0[a, b] += s[k, a] * s[k, b]
+                G[a, b] += J[a] * J[b]
                 if inl:
-                    H[a, b] += J[k, a] * J[k, b]
-    return H, S0, psi, s
+                    H[a, b] += J[a] * J[b]
+    return r, psi, s, H, S0, G
+
+
+@numba.njit(cache=True)
+def rate_statistics(j1, j2, w1, w2):  # pragma: no cover - compiled
+    """Mean squares over the samples of ``|w1|``, ``|w2|``, the hinge rate ``j2.w2 - j1.w1`` and ``|j1 x w1|``
+    (the rate perpendicular to the axis), as a 4-tuple; ``w1``, ``w2`` (n, 3) rad/s, ``n >= 1``."""
+    n = w1.shape[0]
+    s1 = s2 = sj = sp = 0.0
+    for k in range(n):
+        x0, x1, x2 = w1[k, 0], w1[k, 1], w1[k, 2]
+        y0, y1, y2 = w2[k, 0], w2[k, 1], w2[k, 2]
+        s1 += x0 * x0 + x1 * x1 + x2 * x2
+        s2 += y0 * y0 + y1 * y1 + y2 * y2
+        d = (j2[0] * y0 + j2[1] * y1 + j2[2] * y2) - (j1[0] * x0 + j1[1] * x1 + j1[2] * x2)
+        sj += d * d
+        c0 = j1[1] * x2 - j1[2] * x1
+        c1 = j1[2] * x0 - j1[0] * x2
+        c2 = j1[0] * x1 - j1[1] * x0
+        sp += c0 * c0 + c1 * c1 + c2 * c2
+    return s1 / n, s2 / n, sj / n, sp / n
+
+
+@numba.njit(cache=True, inline="always")
+def _perpendicular_phasors(j, w, z, ax):  # pragma: no cover - compiled
+    """Of :func:`phase_mismatches`: ``z`` (n, 2) the real and imaginary parts of the perpendicular rate, ``ax`` (n,)
+    the rate along ``j``; returns the threshold ``max(0.05, 0.1 rms|z|)``."""
+    T = tangent(j)
+    n = w.shape[0]
+    ss = 0.0
+    for k in range(n):
+        d = w[k, 0] * j[0] + w[k, 1] * j[1] + w[k, 2] * j[2]
+        p0, p1, p2 = w[k, 0] - d * j[0], w[k, 1] - d * j[1], w[k, 2] - d * j[2]
+        re = p0 * T[0, 0] + p1 * T[1, 0] + p2 * T[2, 0]
+        im = p0 * T[0, 1] + p1 * T[1, 1] + p2 * T[2, 1]
+        z[k, 0], z[k, 1] = re, im
+        ax[k] = d
+        ss += re * re + im * im
+    return max(0.05, 0.1 * math.sqrt(ss / n)) if n > 0 else 0.05
+
+
+@numba.njit(cache=True)
+def phase_mismatches(j1, j2, w1, w2, dt, pair):  # pragma: no cover - compiled
+    """The rate-phase test of the relative sign (``estimators.axes._relative_sign``): for ``j2`` and for ``-j2``
+    the phase mismatches ``|wrap(dphi_k + rate_k dt_k)|`` of the samples it uses, and their count.
+
+    ``z_i = p_i . T_i[:, 0] + i p_i . T_i[:, 1]`` with ``p_i = w_i - (w_i . j_i) j_i`` (the rate perpendicular
+    to the axis, in the basis of :func:`tangent`); ``dphi_k`` the phase increment of ``z2 conj(z1)`` (``conj(z2)``
+    for ``-j2``) from sample ``k`` to ``k + 1``, ``rate_k`` the mean of ``+-j2.w2 - j1.w1`` at both samples; a pair
+    ``k, k + 1`` is used where ``pair[k]`` and both samples have ``|z_i| > max(0.05, 0.1 rms|z_i|)``.
+    ``w1``, ``w2`` (n, 3), ``dt`` (n - 1,) s, ``pair`` (n - 1,) bool. Returns ``(e_plus, e_minus, count)``.
+    """
+    n = w1.shape[0]
+    z = np.empty((2, n, 2))
+    ax = np.empty((2, n))
+    thr = (_perpendicular_phasors(j1, w1, z[0], ax[0]), _perpendicular_phasors(j2, w2, z[1], ax[1]))
+    big = np.empty(n, dtype=np.bool_)
+    for k in range(n):
+        big[k] = (math.hypot(z[0, k, 0], z[0, k, 1]) > thr[0]) & (math.hypot(z[1, k, 0], z[1, k, 1]) > thr[1])
+    ep = np.empty(max(n - 1, 0))
+    em = np.empty(max(n - 1, 0))
+    m = 0
+    for k in range(n - 1):
+        if not (pair[k] and big[k] and big[k + 1]):
+            continue
+        for sgn in (1.0, -1.0):
+            # ph = z2' conj(z1) at both samples (z2' = z2 or conj(z2)); the increment's phase
+            ar, ai = z[1, k, 0], sgn * z[1, k, 1]
+            br, bi = z[0, k, 0], z[0, k, 1]
+            p0r, p0i = ar * br + ai * bi, ai * br - ar * bi
+            ar, ai = z[1, k + 1, 0], sgn * z[1, k + 1, 1]
+            br, bi = z[0, k + 1, 0], z[0, k + 1, 1]
+            p1r, p1i = ar * br + ai * bi, ai * br - ar * bi
+            dphi = math.atan2(p1i * p0r - p1r * p0i, p1r * p0r + p1i * p0i)
+            rate = 0.5 * ((sgn * ax[1, k + 1] - ax[0, k + 1]) + (sgn * ax[1, k] - ax[0, k]))
+            e = abs(wrap_mod(dphi + rate * dt[k]))
+            if sgn > 0:
+                ep[m] = e
+            else:
+                em[m] = e
+        m += 1
+    return ep[:m], em[:m], m
+
+
+@numba.njit(cache=True)
+def axis_gravity_statistics(acc1, acc2, j1, j2, ok):  # pragma: no cover - compiled
+    """Sums ``(sum x x, sum y y, sum x y)`` of the specific force along the axis, ``x = j1 . a1``, ``y = j2 . a2``,
+    over the rows where ``ok``; ``acc1``, ``acc2`` (n, 3) m/s^2."""
+    sxx = syy = sxy = 0.0
+    for k in range(acc1.shape[0]):
+        if ok[k]:
+            x = j1[0] * acc1[k, 0] + j1[1] * acc1[k, 1] + j1[2] * acc1[k, 2]
+            y = j2[0] * acc2[k, 0] + j2[1] * acc2[k, 1] + j2[2] * acc2[k, 2]
+            sxx += x * x
+            syy += y * y
+            sxy += x * y
+    return sxx, syy, sxy
+
+
+@numba.njit(cache=True)
+def vertical_count(acc, j, k, cos_limit):  # pragma: no cover - compiled
+    """Samples of ``acc`` (n, 3) m/s^2 (all finite) whose centred ``k``-sample moving average (shortened at the
+    ends) is within the angle of cosine ``cos_limit`` of the line of unit ``j`` (3,)."""
+    n = acc.shape[0]
+    cs = np.zeros((n + 1, 3))
+    for i in range(n):
+        for c in range(3):
+            cs[i + 1, c] = cs[i, c] + acc[i, c]
+    h = k // 2
+    count = 0
+    for i in range(n):
+        lo = min(max(i - h, 0), n)
+        hi = min(max(i + h + 1, 0), n)
+        m0 = (cs[hi, 0] - cs[lo, 0]) / (hi - lo)
+        m1 = (cs[hi, 1] - cs[lo, 1]) / (hi - lo)
+        m2 = (cs[hi, 2] - cs[lo, 2]) / (hi - lo)
+        nm = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        if abs(m0 / nm * j[0] + m1 / nm * j[1] + m2 / nm * j[2]) > cos_limit:
+            count += 1
+    return count
 
 
 # --- the orientation-based principal-axis fit (estimators.axes._principal_axes) -------------------------------

@@ -15,6 +15,7 @@ from estimators.axes import estimate_hinge_axes
 from eval import rig
 from eval.axes import random_mounting, remount
 from imujoint import io
+from imujoint import quat as Q
 from sim.imu import IDEAL
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -118,15 +119,92 @@ def test_lag_sums_equal_the_fft_reference():
         for k in range(1, n):
             x[k] = rho * x[k - 1] + e[k]
         assert A._bartlett_lags(x, "compiled") == A._bartlett_lags(x, "reference")
-    J, r = rng.normal(size=(500, 4)), 0.1 * rng.standard_t(3, size=500)
+    j1, j2, w1, w2 = _hinge_rates(rng, 500)
     for fs in (0.05, math.inf):
-        c, ref = A._covariance(J, r, fs, "compiled"), A._covariance(J, r, fs, "reference")
-        np.testing.assert_allclose(c[0], ref[0], rtol=1e-12, atol=0)  # measured 1e-15 relative
-        np.testing.assert_allclose(c[1], ref[1], rtol=1e-12, atol=0)
+        c, ref = A._covariance(j1, j2, w1, w2, fs, "compiled"), A._covariance(j1, j2, w1, w2, fs, "reference")
+        for a, b in zip(c[:2] + c[3:], ref[:2] + ref[3:]):  # covariance, information, residuals, J^T J
+            # the reference's chart renormalises the axes (an ulp): measured 1e-15 relative, 1e-13 of the largest
+            # residual; bounds 1e-12, 1e-12
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max())
         assert c[2] == ref[2]
+        assert np.array_equal(c[3], A._residual(j1, j2, w1, w2))  # the residuals the fit's Huber scale reuses
     # beyond the directly searched lags the kernel hands over (-1) to the FFT search
     assert K.lag_correlation_length(x, 5) == -1
     assert K.lag_correlation_length(np.ones(50), 5) == 0
+
+
+def _hinge_rates(rng, n):
+    """Near-optimal axes and the rates of a noisy hinge with outliers: ``w2 = R w1 + rate j2`` (``j1 = R^T j2``)."""
+    j1, j2 = A._unit([0.2, 0.9, -0.3]), A._unit([0.0, 1.0, 0.1])
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    R *= np.sign(np.linalg.det(R))
+    j1 = R.T @ j2
+    w1 = rng.normal(size=(n, 3))
+    w2 = w1 @ R.T + rng.normal(size=(n, 1)) * j2 + 0.01 * rng.standard_t(3, size=(n, 3))
+    return A._unit(j1 + 1e-3 * rng.normal(size=3)), A._unit(j2 + 1e-3 * rng.normal(size=3)), w1, w2
+
+
+def test_fit_kernels_against_numpy():
+    """The compiled sums of the covariance, the sign tests and the diagnostics against their numpy formulas."""
+    rng = np.random.default_rng(5)
+    j1, j2, w1, w2 = _hinge_rates(rng, 2000)
+    T1, T2 = K.tangent(j1), K.tangent(j2)
+    # the Jacobian rows in the tangent charts: residual_rows with D = T gives chart_row's, bitwise
+    r, J = K.residual_rows(j1, j2, T1, T2, w1, w2, True)
+    for fs in (0.02, math.inf):
+        rr, psi, sc, H, S0, G = K.sandwich_rows(j1, j2, w1, w2, fs)
+        assert np.array_equal(rr, r) and np.array_equal(psi, np.clip(r, -fs, fs))
+        assert np.array_equal(sc, J * psi[:, None])
+        inl = np.abs(r) <= fs
+        for a, b in ((H, J[inl].T @ J[inl]), (S0, sc.T @ sc), (G, J.T @ J)):
+            # the summation order only: measured 3e-15 of the largest entry, bound 1e-13
+            np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13 * np.abs(b).max())
+        Hn, g = np.empty((4, 4)), np.empty(4)
+        cost = K._normal_equations(j1, j2, T1, T2, w1, w2, fs, Hn, g)
+        rho = np.where(inl, 0.5 * r**2, fs * np.abs(r) - 0.5 * fs**2) if math.isfinite(fs) else 0.5 * r**2
+        np.testing.assert_allclose(cost, rho.sum(), rtol=1e-13)  # measured 2e-16 (H: equal), bounds 1e-13, 1e-12
+        np.testing.assert_allclose(Hn, H, rtol=1e-13, atol=1e-13 * np.abs(H).max())
+        np.testing.assert_allclose(g, J.T @ psi, rtol=1e-12, atol=1e-13 * np.abs(J.T @ psi).max())
+    m1, m2, mj, mp = K.rate_statistics(j1, j2, w1, w2)
+    np.testing.assert_allclose([m1, m2, mj, mp], [np.mean(np.sum(w1**2, 1)), np.mean(np.sum(w2**2, 1)),
+                                                  np.mean((w2 @ j2 - w1 @ j1) ** 2),
+                                                  np.mean(np.sum(np.cross(j1, w1) ** 2, 1))], rtol=1e-13)  # 9e-16
+    # the rate-phase test: the mismatches of both signs against the complex-number formulas
+    dt = np.full(1999, 0.01)
+    pair = rng.random(1999) > 0.1
+
+    def z(j, w):
+        T = K.tangent(j)
+        p = w - np.outer(w @ j, j)
+        return (p @ T[:, 0]) + 1j * (p @ T[:, 1])
+
+    z1, z2 = z(j1, w1), z(j2, w2)
+    big = (np.abs(z1) > max(0.05, 0.1 * np.sqrt(np.mean(np.abs(z1) ** 2)))) & (
+        np.abs(z2) > max(0.05, 0.1 * np.sqrt(np.mean(np.abs(z2) ** 2))))
+    use = pair & big[1:] & big[:-1]
+    e_plus, e_minus, n = K.phase_mismatches(j1, j2, w1, w2, dt, pair)
+    assert n == use.sum() > 1000
+    for s, e in ((1.0, e_plus), (-1.0, e_minus)):
+        ph = (z2 if s > 0 else np.conj(z2)) * np.conj(z1)
+        rate = s * (w2 @ j2) - (w1 @ j1)
+        ref = np.abs(Q.wrap_to_pi(np.angle(ph[1:] * np.conj(ph[:-1])) + 0.5 * (rate[1:] + rate[:-1]) * dt))[use]
+        # libm atan2 against numpy's angle: measured 9e-16 rad, bound 1e-12
+        np.testing.assert_allclose(e, ref, rtol=0, atol=1e-12)
+    # the accelerometer sums and the vertical-axis count
+    a1, a2 = rng.normal(size=(2000, 3)) + [0, 0, 9.8], rng.normal(size=(2000, 3)) + [0, 9.8, 0]
+    ok = rng.random(2000) > 0.2
+    x, y = a1[ok] @ j1, a2[ok] @ j2
+    # measured 2e-16 relative, bound 1e-13
+    np.testing.assert_allclose(K.axis_gravity_statistics(a1, a2, j1, j2, ok), [x @ x, y @ y, x @ y], rtol=1e-13)
+    zaxis = A._unit([0.05, 0.1, 1.0])
+    for k in (1, 10, 101):
+        cs = np.cumsum(np.vstack([np.zeros((1, 3)), a1]), axis=0)
+        lo = np.clip(np.arange(2000) - k // 2, 0, 2000)
+        hi = np.clip(np.arange(2000) + k // 2 + 1, 0, 2000)
+        m = (cs[hi] - cs[lo]) / (hi - lo)[:, None]
+        c = np.abs(A._unit(m) @ zaxis)
+        for lim in (0.99, 0.999, 0.9999):
+            assert K.vertical_count(a1, zaxis, k, lim) == np.count_nonzero(c > lim)
 
 
 def test_compiled_huber_solve_reaches_the_reference_minimum_with_outliers():
