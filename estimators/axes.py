@@ -267,9 +267,9 @@ _NO_D = np.zeros((3, 2))
 
 
 def _chord(w: Array, dt: Array) -> Array:
-    """Chord rates ``w * 2 sin(|w| dt / 2) / (|w| dt)`` (n, 3) of interval-mean rates ``w`` (n, 3), ``dt`` (n,) s."""
-    h = 0.5 * np.linalg.norm(w, axis=1) * dt
-    return w * np.sinc(h / np.pi)[:, None]
+    """Chord rates ``w * 2 sin(|w| dt / 2) / (|w| dt)`` (n, 3) of interval-mean rates ``w`` (n, 3), ``dt`` (n,) s
+    (:func:`estimators.axes_kernels.chord_rates`)."""
+    return K.chord_rates(np.ascontiguousarray(w, dtype=float), np.ascontiguousarray(dt, dtype=float))
 
 
 def _residual(j1: Array, j2: Array, w1: Array, w2: Array) -> Array:

@@ -36,9 +36,9 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from imujoint.scalar import log_quat, qmul, rotate, wrap_mod
+from imujoint.scalar import atan2, log_quat, qmul, rotate, wrap_mod
 
-__all__ = ["XTOL", "FTOL", "MAX_ITER", "MAX_DIRECT_LAGS", "perp_norm_row", "tangent", "residual_rows", "chart_row",
+__all__ = ["XTOL", "FTOL", "MAX_ITER", "MAX_DIRECT_LAGS", "perp_norm_row", "tangent", "residual_rows", "chart_row", "chord_rates",
            "solve", "lag_correlation_length", "bartlett_cross", "sandwich_rows", "rate_statistics", "phase_mismatches",
            "axis_gravity_statistics", "vertical_count", "relative_scatter", "turned_scatter", "axis_moments"]
 
@@ -134,6 +134,21 @@ def chart_row(j1, j2, P, Q, w1, w2, i):  # pragma: no cover - compiled
     n2, b0, b1, b2 = perp_norm_row(j2[0], j2[1], j2[2], w2[i, 0], w2[i, 1], w2[i, 2])
     return (n1 - n2, a0 * P[0] + a1 * P[1] + a2 * P[2], a0 * P[3] + a1 * P[4] + a2 * P[5],
             -(b0 * Q[0] + b1 * Q[1] + b2 * Q[2]), -(b0 * Q[3] + b1 * Q[4] + b2 * Q[5]))
+
+
+@numba.njit(cache=True)
+def chord_rates(w, dt):  # pragma: no cover - compiled
+    """Chord rates ``w * 2 sin(|w| dt / 2) / (|w| dt)`` (n, 3) of interval-mean rates ``w`` (n, 3), ``dt`` (n,) s:
+    ``w sinc(h / pi)`` with ``h = |w| dt / 2`` and numpy's ``sinc`` (``sin(pi x) / (pi x)``, ``x = 1e-20`` at 0)."""
+    out = np.empty_like(w)
+    for i in range(w.shape[0]):
+        h = 0.5 * math.sqrt(w[i, 0] * w[i, 0] + w[i, 1] * w[i, 1] + w[i, 2] * w[i, 2]) * dt[i]
+        x = h / math.pi
+        y = math.pi * (x if x != 0.0 else 1.0e-20)
+        f = math.sin(y) / y
+        for c in range(3):
+            out[i, c] = w[i, c] * f
+    return out
 
 
 @numba.njit(cache=True)
@@ -313,16 +328,31 @@ def bartlett_cross(s, m):  # pragma: no cover - compiled
     B = np.zeros(d)
     out = np.zeros((d, d))
     c = 1.0 / (m + 1.0)
+    u = np.empty(d)
     for k in range(n):
+        for b in range(d):
+            u[b] = A[b] - c * B[b]
         for a in range(d):
             sa = s[k, a]
             for b in range(d):
-                out[a, b] += sa * (A[b] - c * B[b])
+                out[a, b] += sa * u[b]
         for b in range(d):
             old = s[k - m, b] if k >= m else 0.0
             B[b] += A[b] + s[k, b] - (m + 1.0) * old
             A[b] += s[k, b] - old
     return out
+
+
+@numba.njit(cache=True, inline="always")
+def _symmetric(u):  # pragma: no cover - compiled
+    """The symmetric (4, 4) matrix of upper triangle ``u`` (10,) in row order."""
+    M = np.empty((4, 4))
+    m = 0
+    for a in range(4):
+        for b in range(a, 4):
+            M[a, b] = M[b, a] = u[m]
+            m += 1
+    return M
 
 
 @numba.njit(cache=True)
@@ -339,24 +369,51 @@ def sandwich_rows(j1, j2, w1, w2, f_scale):  # pragma: no cover - compiled
     r = np.empty(n)
     psi = np.empty(n)
     s = np.empty((n, 4))
-    H = np.zeros((4, 4))
-    S0 = np.zeros((4, 4))
-    G = np.zeros((4, 4))
-    J = np.empty(4)
+    # the upper triangles of H, S0, G, each entry summed over the samples in order
+    h = np.zeros(10)
+    c = np.zeros(10)
+    q = np.zeros(10)
     for k in range(n):
-        e, J[0], J[1], J[2], J[3] = chart_row(j1, j2, P, Q, w1, w2, k)
+        e, J0, J1, J2, J3 = chart_row(j1, j2, P, Q, w1, w2, k)
         r[k] = e
         ps = min(max(e, -f_scale), f_scale)
         psi[k] = ps
-        inl = abs(e) <= f_scale
-        for a in range(4):
-            s[k, a] = J[a] * ps
-        for a in range(4):
-            for b in range(4):
-                S0[a, b] += s[k, a] * s[k, b]
-                G[a, b] += J[a] * J[b]
-                if inl:
-                    H[a, b] += J[a] * J[b]
+        s0, s1, s2, s3 = J0 * ps, J1 * ps, J2 * ps, J3 * ps
+        s[k, 0], s[k, 1], s[k, 2], s[k, 3] = s0, s1, s2, s3
+        g00, g01, g02, g03, g11, g12, g13, g22, g23, g33 = (J0 * J0, J0 * J1, J0 * J2, J0 * J3, J1 * J1, J1 * J2,
+                                                            J1 * J3, J2 * J2, J2 * J3, J3 * J3)
+        q[0] += g00
+        q[1] += g01
+        q[2] += g02
+        q[3] += g03
+        q[4] += g11
+        q[5] += g12
+        q[6] += g13
+        q[7] += g22
+        q[8] += g23
+        q[9] += g33
+        c[0] += s0 * s0
+        c[1] += s0 * s1
+        c[2] += s0 * s2
+        c[3] += s0 * s3
+        c[4] += s1 * s1
+        c[5] += s1 * s2
+        c[6] += s1 * s3
+        c[7] += s2 * s2
+        c[8] += s2 * s3
+        c[9] += s3 * s3
+        if abs(e) <= f_scale:
+            h[0] += g00
+            h[1] += g01
+            h[2] += g02
+            h[3] += g03
+            h[4] += g11
+            h[5] += g12
+            h[6] += g13
+            h[7] += g22
+            h[8] += g23
+            h[9] += g33
+    H, S0, G = _symmetric(h), _symmetric(c), _symmetric(q)
     return r, psi, s, H, S0, G
 
 
@@ -412,10 +469,11 @@ def phase_mismatches(j1, j2, w1, w2, dt, pair):  # pragma: no cover - compiled
     n = w1.shape[0]
     z = np.empty((2, n, 2))
     ax = np.empty((2, n))
-    thr = (_perpendicular_phasors(j1, w1, z[0], ax[0]), _perpendicular_phasors(j2, w2, z[1], ax[1]))
+    t1, t2 = _perpendicular_phasors(j1, w1, z[0], ax[0]), _perpendicular_phasors(j2, w2, z[1], ax[1])
+    t1, t2 = t1 * t1, t2 * t2
     big = np.empty(n, dtype=np.bool_)
     for k in range(n):
-        big[k] = (math.hypot(z[0, k, 0], z[0, k, 1]) > thr[0]) & (math.hypot(z[1, k, 0], z[1, k, 1]) > thr[1])
+        big[k] = (z[0, k, 0] ** 2 + z[0, k, 1] ** 2 > t1) & (z[1, k, 0] ** 2 + z[1, k, 1] ** 2 > t2)
     ep = np.empty(max(n - 1, 0))
     em = np.empty(max(n - 1, 0))
     m = 0
@@ -430,7 +488,7 @@ def phase_mismatches(j1, j2, w1, w2, dt, pair):  # pragma: no cover - compiled
             ar, ai = z[1, k + 1, 0], sgn * z[1, k + 1, 1]
             br, bi = z[0, k + 1, 0], z[0, k + 1, 1]
             p1r, p1i = ar * br + ai * bi, ai * br - ar * bi
-            dphi = math.atan2(p1i * p0r - p1r * p0i, p1r * p0r + p1i * p0i)
+            dphi = atan2(p1i * p0r - p1r * p0i, p1r * p0r + p1i * p0i)
             rate = 0.5 * ((sgn * ax[1, k + 1] - ax[0, k + 1]) + (sgn * ax[1, k] - ax[0, k]))
             e = abs(wrap_mod(dphi + rate * dt[k]))
             if sgn > 0:
