@@ -64,6 +64,7 @@ from imujoint.checks import is_integer
 from imujoint.orientation import METHODS as ORIENTATIONS
 from imujoint.orientation import heading_difference, uniform_sample_time
 from imujoint.recording import InputError
+from imujoint.stats import median, nanmedian
 
 from . import joint_graph_factors as JF
 from .acc_bias import fit_acc_bias
@@ -668,13 +669,13 @@ class JointGraphSmoother:
         head = HeadingSmoother(**p.heading).run(with_axes(oriented, j1, j2))
         q1 = _fill(np.asarray(oriented.quat1))
         q2 = _fill(correct(oriented.quat2, np.nan_to_num(head.delta)))
-        dt = float(np.median(np.diff(rec.t)))
+        dt = median(np.diff(rec.t))
         dts = np.r_[dt, np.diff(rec.t)]
-        g = np.array([float(np.nanmedian(np.linalg.norm(acc[i], axis=1))) for i in range(2)])
+        g = np.array([nanmedian(np.linalg.norm(acc[i], axis=1)) for i in range(2)])
         sig_acc = np.stack([FI.gravity_sigma(acc[i], g[i], dts, p.acc_density) for i in range(2)])
         res = Q.rotate(q1, j1) - Q.rotate(q2, j2)
-        valid = np.isfinite(gyr).all(axis=2).all(axis=0) & np.isfinite(acc).all(axis=2).all(axis=0) \
-            & np.isfinite(oriented.quat1).all(axis=1) & np.isfinite(oriented.quat2).all(axis=1)
+        raw_ok = np.isfinite(gyr).all(axis=2).all(axis=0) & np.isfinite(acc).all(axis=2).all(axis=0)
+        valid = raw_ok & np.isfinite(oriented.quat1).all(axis=1) & np.isfinite(oriented.quat2).all(axis=1)
         chosen: dict[str, Any] = {"g": g, **how}
         if p.hinge_density is None:
             dens, std, tau = FJ.residual_density(np.where(valid[:, None], res, np.nan), dt)
@@ -682,7 +683,6 @@ class JointGraphSmoother:
                           hinge_density_source="estimated from the initial hinge residual")
         else:
             chosen.update(hinge_density=float(p.hinge_density), hinge_density_source="given")
-        raw_ok = np.isfinite(gyr).all(axis=2).all(axis=0) & np.isfinite(acc).all(axis=2).all(axis=0)
         sig_h = np.where(raw_ok, chosen["hinge_density"] / np.sqrt(dts), np.inf)
         levers, how = _levers(rec, p)
         chosen.update(how)
@@ -710,7 +710,7 @@ class JointGraphSmoother:
         b0 = np.zeros(6)
         for i, bb in enumerate((oriented.bias1, oriented.bias2)):
             if bb is not None and np.isfinite(bb).any():
-                b0[3 * i:3 * i + 3] = np.nanmedian(bb, axis=0)
+                b0[3 * i:3 * i + 3] = [nanmedian(bb[:, c]) for c in range(3)]
         prob = JointGraphProblem(rec.t, gyr0, acc0, np.stack([j1, j2]), sig_acc, sig_h, centre, sig_c, R0[0, 0], p)
         if levers is not None:
             prob.centre_scale = scale

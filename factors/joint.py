@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from imujoint.recording import InputError
+from imujoint.stats import median
 
 from .imu import attach, segment
 
@@ -103,13 +104,53 @@ def joint_centre_vectors(gyr: ArrayLike, acc: ArrayLike, lever: ArrayLike, t: Ar
 
     ``gyr`` (N, 3) rad/s, ``acc`` (N, 3) m/s^2, ``lever`` (3,) m from the sensor to the joint
     centre (sensor frame), ``t`` (N,) s. The angular acceleration is the central difference of
-    the rate (one-sided at the ends); NaN where a sample or a neighbour is missing.
+    the rate (one-sided at the ends; ``np.gradient``'s second-order formula on uneven times); NaN
+    where a sample or a neighbour is missing. One compiled pass, the numbers of
+    ``acc + np.cross(w, np.cross(w, r)) + np.cross(np.gradient(w, t, axis=0), r)`` bitwise.
     """
-    w = np.asarray(gyr, dtype=float)
-    r = np.asarray(lever, dtype=float)
+    w = np.ascontiguousarray(gyr, dtype=float)
+    f = np.ascontiguousarray(acc, dtype=float)
+    r = np.ascontiguousarray(lever, dtype=float)
     tt = np.asarray(t, dtype=float)
-    dw = np.gradient(w, tt, axis=0) if w.shape[0] > 1 else np.zeros_like(w)
-    return np.asarray(acc, dtype=float) + np.cross(w, np.cross(w, r)) + np.cross(dw, r)
+    if w.ndim != 2 or w.shape[1] != 3 or f.shape != w.shape or r.shape != (3,) or tt.shape != (w.shape[0],):
+        raise InputError(f"joint_centre_vectors: expected gyr, acc (N, 3), lever (3,), t (N,), got shapes "
+                         f"{w.shape}, {f.shape}, {r.shape}, {tt.shape}")
+    d = np.diff(tt)
+    uniform = d.size > 0 and bool((d == d[0]).all())  # np.gradient's scalar spacing then
+    return _centre_vectors(w, f, r, np.ascontiguousarray(d), uniform)
+
+
+@numba.njit(cache=True)
+def _centre_vectors(w, f, r, d, uniform):  # pragma: no cover - compiled
+    """:func:`joint_centre_vectors` with the time steps ``d`` (N - 1,) (``uniform``: all equal)."""
+    n = w.shape[0]
+    out = np.empty((n, 3))
+    dw = np.zeros(3)
+    r0, r1, r2 = r[0], r[1], r[2]
+    for i in range(n):
+        if n < 2:
+            dw[0] = dw[1] = dw[2] = 0.0
+        elif i == 0 or i == n - 1:
+            lo, hi = (0, 1) if i == 0 else (n - 2, n - 1)
+            h = d[0] if uniform else d[lo]
+            for c in range(3):
+                dw[c] = (w[hi, c] - w[lo, c]) / h
+        elif uniform:
+            for c in range(3):
+                dw[c] = (w[i + 1, c] - w[i - 1, c]) / (2.0 * d[0])
+        else:
+            dx1, dx2 = d[i - 1], d[i]
+            a = -dx2 / (dx1 * (dx1 + dx2))
+            b = (dx2 - dx1) / (dx1 * dx2)
+            cc = dx1 / (dx2 * (dx1 + dx2))
+            for c in range(3):
+                dw[c] = a * w[i - 1, c] + b * w[i, c] + cc * w[i + 1, c]
+        w0, w1, w2 = w[i, 0], w[i, 1], w[i, 2]
+        u0, u1, u2 = w1 * r2 - w2 * r1, w2 * r0 - w0 * r2, w0 * r1 - w1 * r0  # w x r
+        out[i, 0] = f[i, 0] + (w1 * u2 - w2 * u1) + (dw[1] * r2 - dw[2] * r1)
+        out[i, 1] = f[i, 1] + (w2 * u0 - w0 * u2) + (dw[2] * r0 - dw[0] * r2)
+        out[i, 2] = f[i, 2] + (w0 * u1 - w1 * u0) + (dw[0] * r1 - dw[1] * r0)
+    return out
 
 
 #: Floor of an estimated joint density, rad sqrt(s): the angle random walk of a consumer MEMS gyroscope
@@ -142,13 +183,16 @@ def residual_density(res: ArrayLike, dt: float, dof: int = 2) -> tuple[float, fl
     from scipy import fft
 
     a = np.asarray(res, dtype=float)
-    a = a[np.isfinite(a).all(axis=1)]
+    finite = np.isfinite(a)
+    if not finite.all():
+        a = a[finite.all(axis=1)]
     if a.shape[0] < 10:
         raise InputError(f"residual_density: expected at least 10 finite residual rows (samples with both sensors "
                          f"present), got {a.shape[0]}: the recording is too short to estimate the joint's density")
-    e2 = np.sum(a * a, axis=1)
-    s = math.sqrt(float(np.median(e2)) / _chi2_median(dof))
-    x = (a - np.median(a, axis=0)).T  # (3, n): each component contiguous for the transforms
+    # |r|^2; for three components by columns in numpy's order of the row sum (the same numbers, faster)
+    e2 = a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1] + a[:, 2] * a[:, 2] if a.shape[1] == 3 else np.sum(a * a, axis=1)
+    s = math.sqrt(median(e2) / _chi2_median(dof))
+    x = a.T - np.array([[median(c)] for c in a.T])  # (3, n): each component contiguous for the transforms
     if not np.any(x):  # a constant (e.g. exactly zero) residual: no correlation time to measure
         return DENSITY_FLOOR, s, dt
     n = x.shape[1]

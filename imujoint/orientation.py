@@ -19,6 +19,7 @@ from . import quat as Q
 from .angles import hinge_angle_eq13
 from .checks import is_real
 from .recording import InputError, Recording, replace_checked
+from .stats import median
 
 __all__ = ["orient", "fuse", "METHODS", "OrientationMethod", "uniform_sample_time", "check_vqf_params",
            "auto_method", "heading_difference", "carry_heading"]
@@ -99,7 +100,7 @@ def uniform_sample_time(t: NDArray[np.float64], tol: float = 0.05) -> float:
     if t.size < 2:
         raise InputError(f"t: expected at least 2 samples, got {t.size}")
     d = np.diff(t)
-    ts = float(np.median(d))
+    ts = median(d)
     worst = float(np.max(np.abs(d - ts)) / ts)
     if worst > tol:
         k = int(np.argmax(np.abs(d - ts)))

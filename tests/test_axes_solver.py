@@ -165,6 +165,10 @@ def test_fit_kernels_against_numpy():
         np.testing.assert_allclose(cost, rho.sum(), rtol=1e-13)  # measured 2e-16 (H: equal), bounds 1e-13, 1e-12
         np.testing.assert_allclose(Hn, H, rtol=1e-13, atol=1e-13 * np.abs(H).max())
         np.testing.assert_allclose(g, J.T @ psi, rtol=1e-12, atol=1e-13 * np.abs(J.T @ psi).max())
+    # the chord rates against numpy's sinc: measured bitwise equal (libm sin both), bound 1 ulp
+    w, dts = np.vstack([w1, np.zeros((1, 3))]) * 10.0, np.full(2001, 0.01)
+    ref = w * np.sinc(0.5 * np.linalg.norm(w, axis=1) * dts / np.pi)[:, None]
+    np.testing.assert_allclose(K.chord_rates(w, dts), ref, rtol=2.3e-16, atol=0)
     m1, m2, mj, mp = K.rate_statistics(j1, j2, w1, w2)
     np.testing.assert_allclose([m1, m2, mj, mp], [np.mean(np.sum(w1**2, 1)), np.mean(np.sum(w2**2, 1)),
                                                   np.mean((w2 @ j2 - w1 @ j1) ** 2),
