@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 from . import quat as Q
 from .recording import InputError, Recording
 from .scalar import qmul, rotate
+from .stats import median
 
 __all__ = [
     "Finding",
@@ -469,30 +470,64 @@ def _tilt_scale(t: Array, acc: Array, gyr: Array) -> tuple[float, float, float]:
 
     Gravity fixed in the earth frame turns in the sensor frame as ``d(a/|a|)/dt = -w x a/|a|``;
     ``s`` minimises ``|d(a/|a|) + s (g x a/|a|) dt|^2`` over sample pairs whose specific force is within
-    10 % of its median norm (little linear acceleration).
+    10 % of its median norm (little linear acceleration). The sums in two compiled passes
+    (:func:`_tilt_pairs`, :func:`_tilt_sums`).
     """
-    k = _pairs(t.size)
-    a0, a1, g = acc[k], acc[k + 1], 0.5 * (gyr[k] + gyr[k + 1])
-    ok = _finite_rows(a0, a1, g)
-    a0, a1, g, dt = a0[ok], a1[ok], g[ok], (t[k + 1] - t[k])[ok]
-    n0, n1 = np.linalg.norm(a0, axis=1), np.linalg.norm(a1, axis=1)
+    k = np.ascontiguousarray(_pairs(t.size))
+    acc, gyr = np.ascontiguousarray(acc, dtype=float), np.ascontiguousarray(gyr, dtype=float)
+    sel, n0 = _tilt_pairs(acc, gyr, k)
     if n0.size < MIN_EVIDENCE:
         return math.nan, 0.0, 0.0
-    med = float(np.median(n0))
-    use = (np.abs(n0 - med) < 0.1 * med) & (np.abs(n1 - med) < 0.1 * med) & (n0 > 0)
-    if use.sum() < MIN_EVIDENCE:
+    used, mm, dd, dm, evidence = _tilt_sums(np.ascontiguousarray(t, dtype=float), acc, gyr, sel, median(n0))
+    if used < MIN_EVIDENCE or mm == 0.0:
         return math.nan, 0.0, 0.0
-    u0, u1 = a0[use] / n0[use, None], a1[use] / n1[use, None]
-    m = np.cross(g[use], 0.5 * (u0 + u1)) * dt[use, None]
-    d = u1 - u0
-    mm = float(np.sum(m * m))
-    if mm == 0.0:
-        return math.nan, 0.0, 0.0
-    dd = float(np.sum(d * d))
-    s = -float(np.sum(d * m)) / mm
-    fit = -float(np.sum(d * m)) / math.sqrt(mm * dd) if dd > 0 else 0.0  # correlation of the fit
-    evidence = float(np.sum(np.linalg.norm(d, axis=1)))  # total turning of gravity seen, rad
-    return s, evidence, fit
+    s = -dm / mm
+    fit = -dm / math.sqrt(mm * dd) if dd > 0 else 0.0  # correlation of the fit
+    return s, evidence, fit  # evidence: the total turning of gravity seen, rad
+
+
+@numba.njit(cache=True)
+def _tilt_pairs(acc, gyr, k):  # pragma: no cover - compiled
+    """Of :func:`_tilt_scale`: the pairs ``k, k + 1`` finite in ``acc`` and ``gyr`` (their ``k``) and ``|acc_k|``."""
+    sel = np.empty(k.size, dtype=np.intp)
+    n0 = np.empty(k.size)
+    m = 0
+    for i in range(k.size):
+        a, b = k[i], k[i] + 1
+        if not (np.isfinite(acc[a, 0]) and np.isfinite(acc[b, 0]) and np.isfinite(gyr[a, 0] + gyr[b, 0])):
+            continue
+        sel[m] = a
+        n0[m] = math.sqrt(acc[a, 0] * acc[a, 0] + acc[a, 1] * acc[a, 1] + acc[a, 2] * acc[a, 2])
+        m += 1
+    return sel[:m], n0[:m]
+
+
+@numba.njit(cache=True)
+def _tilt_sums(t, acc, gyr, sel, med):  # pragma: no cover - compiled
+    """Of :func:`_tilt_scale`, over the pairs ``sel`` whose norms are within 10 % of ``med``: their count, the sums
+    ``m.m``, ``d.d``, ``d.m`` and ``|d|`` of ``d = u1 - u0``, ``m = (g x (u0 + u1) / 2) dt`` (``u`` the unit specific
+    forces, ``g`` the pair's mean rate)."""
+    used = 0
+    mm = dd = dm = ev = 0.0
+    for i in range(sel.size):
+        a, b = sel[i], sel[i] + 1
+        n0 = math.sqrt(acc[a, 0] * acc[a, 0] + acc[a, 1] * acc[a, 1] + acc[a, 2] * acc[a, 2])
+        n1 = math.sqrt(acc[b, 0] * acc[b, 0] + acc[b, 1] * acc[b, 1] + acc[b, 2] * acc[b, 2])
+        if not (abs(n0 - med) < 0.1 * med and abs(n1 - med) < 0.1 * med and n0 > 0):
+            continue
+        used += 1
+        dt = t[b] - t[a]
+        u0, u1, u2 = acc[a, 0] / n0, acc[a, 1] / n0, acc[a, 2] / n0
+        v0, v1, v2 = acc[b, 0] / n1, acc[b, 1] / n1, acc[b, 2] / n1
+        g0, g1, g2 = 0.5 * (gyr[a, 0] + gyr[b, 0]), 0.5 * (gyr[a, 1] + gyr[b, 1]), 0.5 * (gyr[a, 2] + gyr[b, 2])
+        c0, c1, c2 = 0.5 * (u0 + v0), 0.5 * (u1 + v1), 0.5 * (u2 + v2)
+        m0, m1, m2 = (g1 * c2 - g2 * c1) * dt, (g2 * c0 - g0 * c2) * dt, (g0 * c1 - g1 * c0) * dt
+        d0, d1, d2 = v0 - u0, v1 - u1, v2 - u2
+        mm += m0 * m0 + m1 * m1 + m2 * m2
+        dd += d0 * d0 + d1 * d1 + d2 * d2
+        dm += d0 * m0 + d1 * m1 + d2 * m2
+        ev += math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    return used, mm, dd, dm, ev
 
 
 def _stored_motion(rec: Recording, i: str, cache: dict | None) -> tuple[Array, Array, Array, Array, Array]:
@@ -581,7 +616,7 @@ def _median_norm(x: Array | None) -> float:
         return math.nan
     a = x[_spread(x.shape[0])]
     a = a[np.isfinite(a).all(axis=1)]
-    return float(np.median(np.linalg.norm(a, axis=1))) if a.shape[0] >= MIN_EVIDENCE else math.nan
+    return median(np.linalg.norm(a, axis=1)) if a.shape[0] >= MIN_EVIDENCE else math.nan
 
 
 #: Accepted band of the median specific-force norm in m/s^2: half to twice gravity.
@@ -873,10 +908,11 @@ def observability(rec: Recording) -> dict[str, object]:
                             f"{STILL_RATE:g}); the joint axes cannot be checked or identified")
         if rec.acc1 is not None and rec.acc2 is not None and rec.axis1 is not None and rec.axis2 is not None:
             a1, a2 = rec.acc1[k], rec.acc2[k]
-            ok = _finite_rows(a1, a2) & (np.linalg.norm(a1, axis=1) > 0) & (np.linalg.norm(a2, axis=1) > 0)
+            n1, n2 = np.linalg.norm(a1, axis=1), np.linalg.norm(a2, axis=1)
+            ok = _finite_rows(a1, a2) & (n1 > 0) & (n2 > 0)
             if ok.any():
-                c1 = np.abs(a1[ok] @ rec.axis1) / np.linalg.norm(a1[ok], axis=1)
-                c2 = np.abs(a2[ok] @ rec.axis2) / np.linalg.norm(a2[ok], axis=1)
+                c1 = np.abs(a1[ok] @ rec.axis1) / n1[ok]
+                c2 = np.abs(a2[ok] @ rec.axis2) / n2[ok]
                 r = np.sqrt(np.clip(1.0 - np.maximum(c1, c2) ** 2, 0.0, 1.0))
     if r is not None and r.size:
         rmax = float(np.max(r))

@@ -343,3 +343,48 @@ def test_compiled_repeated_rows_and_interval_stats_equal_numpy() -> None:
         n, std, n_gaps = _interval_stats(t, GAP_FACTOR * med)
         assert (n, n_gaps) == (int(regular.sum()), int((~regular).sum()))
         assert std == pytest.approx(float(np.std(dt[regular])), rel=1e-12, abs=1e-18)
+
+
+def _tilt_scale_reference(t, acc, gyr):
+    """The numpy formulas of imujoint.plausibility._tilt_scale."""
+    from imujoint.plausibility import MIN_EVIDENCE, _finite_rows, _pairs
+
+    k = _pairs(t.size)
+    a0, a1, g = acc[k], acc[k + 1], 0.5 * (gyr[k] + gyr[k + 1])
+    ok = _finite_rows(a0, a1, g)
+    a0, a1, g, dt = a0[ok], a1[ok], g[ok], (t[k + 1] - t[k])[ok]
+    n0, n1 = np.linalg.norm(a0, axis=1), np.linalg.norm(a1, axis=1)
+    if n0.size < MIN_EVIDENCE:
+        return math.nan, 0.0, 0.0
+    med = float(np.median(n0))
+    use = (np.abs(n0 - med) < 0.1 * med) & (np.abs(n1 - med) < 0.1 * med) & (n0 > 0)
+    if use.sum() < MIN_EVIDENCE:
+        return math.nan, 0.0, 0.0
+    u0, u1 = a0[use] / n0[use, None], a1[use] / n1[use, None]
+    m = np.cross(g[use], 0.5 * (u0 + u1)) * dt[use, None]
+    d = u1 - u0
+    mm = float(np.sum(m * m))
+    if mm == 0.0:
+        return math.nan, 0.0, 0.0
+    dd = float(np.sum(d * d))
+    s = -float(np.sum(d * m)) / mm
+    fit = -float(np.sum(d * m)) / math.sqrt(mm * dd) if dd > 0 else 0.0
+    return s, float(np.sum(np.linalg.norm(d, axis=1))), fit
+
+
+@pytest.mark.parametrize("n", [15, 800, 12000])
+def test_tilt_scale_sums_equal_the_numpy_formulas(n):
+    from imujoint.plausibility import _tilt_scale
+
+    rng = np.random.default_rng(n)
+    t = np.arange(n) * 0.01
+    gyr = rng.normal(size=(n, 3))
+    up = np.cumsum(rng.normal(size=(n, 3)) * 0.02, axis=0) + [0, 0, 1]
+    acc = 9.81 * up / np.linalg.norm(up, axis=1, keepdims=True) + rng.normal(size=(n, 3)) * 0.3
+    acc[n // 3] = np.nan
+    gyr[n // 2] = np.nan
+    got, ref = _tilt_scale(t, acc, gyr), _tilt_scale_reference(t, acc, gyr)
+    # summation order only: measured 1e-15 relative, bound 1e-12
+    np.testing.assert_allclose(got, ref, rtol=1e-12, atol=0)
+    if n < 20:
+        assert np.isnan(got[0]) and got[1:] == (0.0, 0.0)
