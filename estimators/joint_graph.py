@@ -64,6 +64,7 @@ from imujoint.checks import is_integer
 from imujoint.orientation import METHODS as ORIENTATIONS
 from imujoint.orientation import heading_difference, uniform_sample_time
 from imujoint.recording import InputError
+from imujoint.scalar import rotate
 from imujoint.stats import median, nanmedian
 
 from . import joint_graph_factors as JF
@@ -515,6 +516,19 @@ def _fill(q: Array) -> Array:
     return q[idx]
 
 
+@numba.njit(cache=True)
+def _rotated_difference(q1, u, q2, v):  # pragma: no cover - compiled
+    """``R(q1) u - R(q2) v`` (N, 3) of unit quaternions ``q1``, ``q2`` (N, 4) and vectors ``u``, ``v`` (N, 3), by
+    :func:`imujoint.scalar.rotate`: bitwise ``imujoint.quat.rotate(q1, u) - imujoint.quat.rotate(q2, v)``."""
+    n = q1.shape[0]
+    out = np.empty((n, 3))
+    for i in range(n):
+        a0, a1, a2 = rotate(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], u[i, 0], u[i, 1], u[i, 2])
+        b0, b1, b2 = rotate(q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3], v[i, 0], v[i, 1], v[i, 2])
+        out[i, 0], out[i, 1], out[i, 2] = a0 - b0, a1 - b1, a2 - b2
+    return out
+
+
 def _hinge_axes(rec: Recording, p: JointGraphParams) -> tuple[Array, Array, dict[str, Any]]:
     """The axes of the hinge factor (identified or the recording's) and how they were chosen."""
     j1, j2 = np.asarray(rec.axis1, dtype=float), np.asarray(rec.axis2, dtype=float)
@@ -673,7 +687,8 @@ class JointGraphSmoother:
         dts = np.r_[dt, np.diff(rec.t)]
         g = np.array([nanmedian(np.linalg.norm(acc[i], axis=1)) for i in range(2)])
         sig_acc = np.stack([FI.gravity_sigma(acc[i], g[i], dts, p.acc_density) for i in range(2)])
-        res = Q.rotate(q1, j1) - Q.rotate(q2, j2)
+        n = rec.n
+        res = _rotated_difference(q1, np.broadcast_to(j1, (n, 3)), q2, np.broadcast_to(j2, (n, 3)))
         raw_ok = np.isfinite(gyr).all(axis=2).all(axis=0) & np.isfinite(acc).all(axis=2).all(axis=0)
         valid = raw_ok & np.isfinite(oriented.quat1).all(axis=1) & np.isfinite(oriented.quat2).all(axis=1)
         chosen: dict[str, Any] = {"g": g, **how}
@@ -695,7 +710,7 @@ class JointGraphSmoother:
             centre = np.stack([FJ.joint_centre_vectors(gyr[i], acc[i] * scale[i], levers[i], rec.t) for i in range(2)])
             ok = np.isfinite(centre).all(axis=2).all(axis=0)
             if p.centre_density is None:
-                cres = Q.rotate(q1, centre[0]) - Q.rotate(q2, centre[1])
+                cres = _rotated_difference(q1, centre[0], q2, centre[1])
                 cd, cstd, ctau = FJ.residual_density(np.where((ok & valid)[:, None], cres, np.nan), dt, dof=3)
                 chosen.update(centre_density=cd, centre_residual_std=cstd, centre_residual_tau=ctau)
             else:

@@ -66,3 +66,13 @@ def test_residual_density_equals_the_numpy_formulas_bitwise(case: str) -> None:
         res = np.full((n, 3), 0.25)
     for dof in (2, 3):
         assert residual_density(res, 0.01, dof) == _density_reference(res, 0.01, dof)
+
+
+def test_rotated_difference_equals_imujoint_quat_bitwise() -> None:
+    from estimators.joint_graph import _rotated_difference
+    from imujoint import quat as Q
+
+    rng = np.random.default_rng(9)
+    q1, q2 = Q.random(400, rng), Q.random(400, rng)
+    u, v = rng.normal(size=(400, 3)), rng.normal(size=(400, 3))
+    np.testing.assert_array_equal(_rotated_difference(q1, u, q2, v), Q.rotate(q1, u) - Q.rotate(q2, v))
