@@ -192,15 +192,19 @@ def residual_density(res: ArrayLike, dt: float, dof: int = 2) -> tuple[float, fl
     # |r|^2; for three components by columns in numpy's order of the row sum (the same numbers, faster)
     e2 = a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1] + a[:, 2] * a[:, 2] if a.shape[1] == 3 else np.sum(a * a, axis=1)
     s = math.sqrt(median(e2) / _chi2_median(dof))
-    x = a.T - np.array([[median(c)] for c in a.T])  # (3, n): each component contiguous for the transforms
+    x = np.ascontiguousarray(a.T)  # (3, n): each component contiguous for the medians and the transforms
+    x -= np.array([[median(c)] for c in x])
     if not np.any(x):  # a constant (e.g. exactly zero) residual: no correlation time to measure
         return DENSITY_FLOOR, s, dt
     n = x.shape[1]
     # zero-padded to at least 2n - 1 (no circular wrap of the lags < n), a length with small prime factors; the sum
     # of the components' autocorrelations as one inverse transform of their summed power spectra
     m = fft.next_fast_len(2 * n, real=True)
-    f = fft.rfft(x, n=m, axis=1)
-    ac = fft.irfft((f.real * f.real + f.imag * f.imag).sum(axis=0), n=m)[:n]
+    power = np.zeros(m // 2 + 1)
+    for comp in x:  # one transform per component: the same numbers as one call on all, in about half the time
+        f = fft.rfft(comp, n=m)
+        power += f.real * f.real + f.imag * f.imag
+    ac = fft.irfft(power, n=m)[:n]
     ac = ac / ac[0]
     neg = np.flatnonzero(ac <= 0.0)
     stop = int(neg[0]) if neg.size else n
