@@ -546,7 +546,7 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     j1, j2, minima, nfev = _multistart(starts, v1, v2, p.solver)
     # the Huber threshold from the data: of ``huber_k`` (units of the residuals' robust std), the one whose
     # sandwich covariance has the smallest trace (adaptive M-estimation)
-    best: tuple[float, Array, Array, float, float] | None = None
+    best: tuple[float, Array, Array, float, float, tuple] | None = None
     a, b = j1, j2
     r_ab: Array | None = None  # the residuals at (a, b) where already known
     for kk in sorted(p.huber_k, reverse=True):  # each candidate starts from the previous one's solution
@@ -558,13 +558,15 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
             a, b, k = _solve(a, b, w1, w2, fs if math.isfinite(fs) else None, p.solver)
             nfev += k
             r_ab = None
-        cov, _, _, r, _ = _covariance(a, b, w1, w2, fs, p.solver)
+        terms = _covariance(a, b, w1, w2, fs, p.solver)
+        cov, r = terms[0], terms[3]
         r_ab = r if p.solver == "compiled" else None  # the compiled terms carry _residual(a, b) bitwise
         tr = float(np.trace(cov))
         if best is None or tr < best[0]:
-            best = (tr, a, b, fs, kk)
+            best = (tr, a, b, fs, kk, terms)
     assert best is not None
-    _, j1, j2, f_scale, huber_k = best
+    _, j1, j2, f_scale, huber_k, terms = best
+    fit1, fit2 = j1, j2
 
     # relative sign from the data, then the global convention
     sign_source = ""
@@ -598,7 +600,11 @@ def gyro_hinge_axes(t: ArrayLike, gyr1: ArrayLike, gyr2: ArrayLike, acc1: ArrayL
     j1, j2 = sign_convention(j1, sign * j2)
 
     # quality
-    cov, H, lags, r, G = _covariance(j1, j2, w1, w2, f_scale, p.solver)
+    # the chosen fit's terms in the charts of the signed axes: turning an axis over turns the second coordinate of
+    # its chart (tangent(-j) = (-t0, t1), the gradient turns with it), the residuals stay
+    cov, H, lags, r, G = terms
+    d = np.array([1.0, float(np.sign(j1 @ fit1)), 1.0, float(np.sign(j2 @ fit2))])
+    cov, G = cov * np.outer(d, d), G * np.outer(d, d)
     unc = tuple(float(np.degrees(np.sqrt(max(np.trace(cov[2 * i:2 * i + 2, 2 * i:2 * i + 2]), 0.0))))
                 for i in (0, 1))
     excitation = float(np.sqrt(max(np.linalg.eigvalsh(G / n)[0], 0.0)))

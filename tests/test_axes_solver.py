@@ -286,3 +286,21 @@ def test_principal_axes_compiled_sums_equal_the_numpy_fit() -> None:
     np.testing.assert_allclose(s * got[1], ref[1], atol=1e-12)
     assert got[2] == ref[2]
     np.testing.assert_allclose(got[3], ref[3], rtol=1e-8)
+
+
+def test_the_reported_quality_is_that_of_the_returned_signed_axes():
+    """The covariance of the chosen fit, carried into the charts of the returned (signed) axes, against the
+    covariance computed afresh there."""
+    rec = io.load(DATA / "data_1D_01.mat")
+    for flip in (False, True):  # flipping sensor 2's frame turns axis2 over relative to the fit
+        g2 = -rec.gyr2 if flip else rec.gyr2
+        j1, j2, info = A.gyro_hinge_axes(rec.t, rec.gyr1, g2)
+        ok = np.isfinite(rec.gyr1).all(axis=1) & np.isfinite(g2).all(axis=1)
+        dt = np.diff(rec.t, prepend=rec.t[0] - np.median(np.diff(rec.t)))
+        w1, w2 = A._chord(rec.gyr1[ok], dt[ok]), A._chord(g2[ok], dt[ok])
+        cov, H, lags, r, G = A._covariance(j1, j2, w1, w2, info["huber_scale"])
+        # measured 1e-14 of the largest entry (the pseudo-inverse of the turned matrix rounds apart); bound 1e-10
+        np.testing.assert_allclose(info["covariance"], cov, rtol=0, atol=1e-10 * np.abs(cov).max())
+        assert info["correlation_lags"] == lags
+        np.testing.assert_allclose(info["residual_rms"], np.sqrt(np.mean(r**2)), rtol=1e-14)
+        np.testing.assert_allclose(info["excitation"], np.sqrt(np.linalg.eigvalsh(G / r.size)[0]), rtol=1e-10)
