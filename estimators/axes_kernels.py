@@ -23,6 +23,13 @@ lags) and running sums (the Bartlett-weighted lag sum, O(n)), where the referenc
 FFTs of the whole sequence (``estimators.axes._bartlett_lags``, ``_bartlett_cross``);
 they agree to rounding (tested).
 
+:func:`sandwich_rows` evaluates the rows of :func:`chart_row` (those of the solver) once for every term of the
+sandwich covariance (residuals, clipped scores, the information of the inliers, the Gauss-Newton matrix);
+:func:`chord_rates`, :func:`phase_mismatches` (the rate-phase test of the relative sign),
+:func:`axis_gravity_statistics` (the accelerometer test), :func:`vertical_count` and :func:`rate_statistics`
+(the warnings' figures) are one pass each over the samples for what ``estimators.axes`` computed with numpy
+temporaries; each is tested against its numpy formula (tests/test_axes_solver.py), the chord rates bitwise.
+
 :func:`relative_scatter`, :func:`turned_scatter` and :func:`axis_moments` are the sums of the
 orientation-based principal-axis fit (``estimators.axes._principal_axes``): one pass each over the
 orientations, no per-sample temporaries.
