@@ -486,8 +486,9 @@ def _relative_sign(j1: Array, j2: Array, w1: Array, w2: Array, dt: Array, pair: 
                    ) -> tuple[float, float, int]:
     """+1 or -1 for ``j2``, the mismatch ratio (wrong / right), and the samples used (module docstring;
     :func:`estimators.axes_kernels.phase_mismatches`)."""
-    e_plus, e_minus, n = K.phase_mismatches(np.ascontiguousarray(j1, dtype=float), np.ascontiguousarray(j2, dtype=float),
-                                            w1, w2, np.ascontiguousarray(dt, dtype=float), pair)
+    e_plus, e_minus, n = K.phase_mismatches(np.ascontiguousarray(j1, dtype=float),
+                                            np.ascontiguousarray(j2, dtype=float), w1, w2,
+                                            np.ascontiguousarray(dt, dtype=float), pair)
     mism = [median(e_plus), median(e_minus)]
     if n < 20 or not all(math.isfinite(m) for m in mism):
         return math.nan, math.nan, n

@@ -45,9 +45,10 @@ from numpy.typing import NDArray
 
 from imujoint.scalar import atan2, log_quat, qmul, rotate, wrap_mod
 
-__all__ = ["XTOL", "FTOL", "MAX_ITER", "MAX_DIRECT_LAGS", "perp_norm_row", "tangent", "residual_rows", "chart_row", "chord_rates",
-           "solve", "lag_correlation_length", "bartlett_cross", "sandwich_rows", "rate_statistics", "phase_mismatches",
-           "axis_gravity_statistics", "vertical_count", "relative_scatter", "turned_scatter", "axis_moments"]
+__all__ = ["XTOL", "FTOL", "MAX_ITER", "MAX_DIRECT_LAGS", "perp_norm_row", "tangent", "residual_rows", "chart_row",
+           "chord_rates", "solve", "lag_correlation_length", "bartlett_cross", "sandwich_rows", "rate_statistics",
+           "phase_mismatches", "axis_gravity_statistics", "vertical_count", "relative_scatter", "turned_scatter",
+           "axis_moments"]
 
 Array = NDArray[np.float64]
 

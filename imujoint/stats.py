@@ -37,7 +37,7 @@ def median(x: ArrayLike) -> float:
 
 
 def nanmedian(x: ArrayLike) -> float:
-    """``float(np.nanmedian(x))`` of the elements of ``x``, bitwise as :func:`median`: the median of those that are not NaN (NaN if
-    none is), without numpy's warning."""
+    """``float(np.nanmedian(x))`` of the elements of ``x``, bitwise as :func:`median`: the median of those that are
+    not NaN (NaN if none is), without numpy's warning."""
     a = np.asarray(x, dtype=float).ravel()
     return median(a[~np.isnan(a)])
