@@ -682,7 +682,8 @@ class JointGraphSmoother:
         # the heading stage of the initial values with the hinge factor's axes
         head = HeadingSmoother(**p.heading).run(with_axes(oriented, j1, j2))
         q1 = _fill(np.asarray(oriented.quat1))
-        q2 = _fill(correct(oriented.quat2, np.nan_to_num(head.delta)))
+        # Rz(-delta) quat2: the heading smoother's own corrected quat2 wherever its delta is finite
+        q2 = _fill(head.quat2 if np.isfinite(head.delta).all() else correct(oriented.quat2, np.nan_to_num(head.delta)))
         dt = median(np.diff(rec.t))
         dts = np.r_[dt, np.diff(rec.t)]
         g = np.array([nanmedian(np.linalg.norm(acc[i], axis=1)) for i in range(2)])

@@ -76,3 +76,22 @@ def test_rotated_difference_equals_imujoint_quat_bitwise() -> None:
     q1, q2 = Q.random(400, rng), Q.random(400, rng)
     u, v = rng.normal(size=(400, 3)), rng.normal(size=(400, 3))
     np.testing.assert_array_equal(_rotated_difference(q1, u, q2, v), Q.rotate(q1, u) - Q.rotate(q2, v))
+
+
+def test_prepare_starts_sensor_2_from_the_heading_smoothers_corrected_orientation() -> None:
+    """The initial R2 is Rz(-delta) quat2 of the heading stage: its own corrected quat2 (the same numbers as
+    correcting again)."""
+    from pathlib import Path
+
+    from estimators.base import unchecked
+    from estimators.joint_graph import JointGraphSmoother, _fill
+    from imujoint import io
+    from imujoint import quat as Q
+    from imujoint.angles import correct
+
+    rec = io.load(Path(__file__).resolve().parent / "data" / "data_1D_01.mat")
+    with unchecked():
+        prob, x0, oriented, chosen = JointGraphSmoother().prepare(rec)
+    head = chosen["heading_estimate"]
+    q2 = _fill(correct(oriented.quat2, np.nan_to_num(head.delta)))
+    np.testing.assert_array_equal(x0.R[:, 1], Q.to_matrix(q2[:: prob.s]))
