@@ -675,8 +675,10 @@ class JointGraphSmoother:
         oriented = rec if rec.quat1 is not None and rec.quat2 is not None else orient(rec, p.orientation)
         gyr = np.stack([rec.gyr1, rec.gyr2])
         acc = np.stack([rec.acc1, rec.acc2])
+        # a Recording's rows are all finite or all NaN (it rejects anything else): the first column tells
+        fin_g, fin_a = np.isfinite(gyr[:, :, 0]), np.isfinite(acc[:, :, 0])
         for i in range(2):
-            if not np.isfinite(acc[i]).all(axis=1).any() or not np.isfinite(gyr[i]).all(axis=1).any():
+            if not fin_a[i].any() or not fin_g[i].any():
                 raise InputError(f"JointGraphSmoother: sensor {i + 1} has no valid gyroscope or accelerometer row")
         j1, j2, how = _hinge_axes(rec, p)
         # the heading stage of the initial values with the hinge factor's axes
@@ -686,12 +688,12 @@ class JointGraphSmoother:
         q2 = _fill(head.quat2 if np.isfinite(head.delta).all() else correct(oriented.quat2, np.nan_to_num(head.delta)))
         dt = median(np.diff(rec.t))
         dts = np.r_[dt, np.diff(rec.t)]
-        g = np.array([nanmedian(np.linalg.norm(acc[i], axis=1)) for i in range(2)])
+        g = np.array([nanmedian(np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1] + a[:, 2] * a[:, 2])) for a in acc])
         sig_acc = np.stack([FI.gravity_sigma(acc[i], g[i], dts, p.acc_density) for i in range(2)])
         n = rec.n
         res = _rotated_difference(q1, np.broadcast_to(j1, (n, 3)), q2, np.broadcast_to(j2, (n, 3)))
-        raw_ok = np.isfinite(gyr).all(axis=2).all(axis=0) & np.isfinite(acc).all(axis=2).all(axis=0)
-        valid = raw_ok & np.isfinite(oriented.quat1).all(axis=1) & np.isfinite(oriented.quat2).all(axis=1)
+        raw_ok = fin_g.all(axis=0) & fin_a.all(axis=0)
+        valid = raw_ok & np.isfinite(oriented.quat1[:, 0]) & np.isfinite(oriented.quat2[:, 0])
         chosen: dict[str, Any] = {"g": g, **how}
         if p.hinge_density is None:
             dens, std, tau = FJ.residual_density(np.where(valid[:, None], res, np.nan), dt)

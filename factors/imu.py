@@ -245,7 +245,10 @@ def gravity_sigma(acc: ArrayLike, g: float, dt: ArrayLike, acc_density: float) -
     ``|f|``), ``dt`` (N,) s the sample interval, ``acc_density`` rad sqrt(s).
     """
     a = np.asarray(acc, dtype=float)
-    m = np.linalg.norm(a, axis=1) / g - 1.0
+    # |f| by columns, in the order of numpy's row norm (the same numbers, faster)
+    norm = np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1] + a[:, 2] * a[:, 2]) if a.shape[1] == 3 else \
+        np.linalg.norm(a, axis=1)
+    m = norm / g - 1.0
     s = np.sqrt(acc_density**2 / np.asarray(dt, dtype=float) + m * m)
     return np.where(np.isfinite(s), s, np.inf)
 

@@ -95,3 +95,14 @@ def test_prepare_starts_sensor_2_from_the_heading_smoothers_corrected_orientatio
     head = chosen["heading_estimate"]
     q2 = _fill(correct(oriented.quat2, np.nan_to_num(head.delta)))
     np.testing.assert_array_equal(x0.R[:, 1], Q.to_matrix(q2[:: prob.s]))
+
+
+def test_gravity_sigma_equals_the_numpy_formula_bitwise() -> None:
+    from factors.imu import gravity_sigma
+
+    rng = np.random.default_rng(10)
+    acc = rng.normal(size=(1000, 3)) * 3 + [0, 0, 9.81]
+    acc[5] = np.nan
+    dt = rng.uniform(0.005, 0.015, 1000)
+    s = np.sqrt(0.01**2 / dt + (np.linalg.norm(acc, axis=1) / 9.8 - 1.0) ** 2)
+    np.testing.assert_array_equal(gravity_sigma(acc, 9.8, dt, 0.01), np.where(np.isfinite(s), s, np.inf))
