@@ -64,10 +64,12 @@ from imujoint.checks import is_integer
 from imujoint.orientation import METHODS as ORIENTATIONS
 from imujoint.orientation import heading_difference, uniform_sample_time
 from imujoint.recording import InputError
+from imujoint.scalar import rotate
+from imujoint.stats import median, nanmedian
 
 from . import joint_graph_factors as JF
 from .acc_bias import fit_acc_bias
-from .base import check_params_field, checked_run
+from .base import check_params_field, checked_run, with_axes
 from .graph import NormalEquations, optimize
 from .graph.threads import pair
 from .heading_smoother import HeadingSmoother
@@ -541,6 +543,19 @@ def _fill(q: Array) -> Array:
     return q[idx]
 
 
+@numba.njit(cache=True)
+def _rotated_difference(q1, u, q2, v):  # pragma: no cover - compiled
+    """``R(q1) u - R(q2) v`` (N, 3) of unit quaternions ``q1``, ``q2`` (N, 4) and vectors ``u``, ``v`` (N, 3), by
+    :func:`imujoint.scalar.rotate`: bitwise ``imujoint.quat.rotate(q1, u) - imujoint.quat.rotate(q2, v)``."""
+    n = q1.shape[0]
+    out = np.empty((n, 3))
+    for i in range(n):
+        a0, a1, a2 = rotate(q1[i, 0], q1[i, 1], q1[i, 2], q1[i, 3], u[i, 0], u[i, 1], u[i, 2])
+        b0, b1, b2 = rotate(q2[i, 0], q2[i, 1], q2[i, 2], q2[i, 3], v[i, 0], v[i, 1], v[i, 2])
+        out[i, 0], out[i, 1], out[i, 2] = a0 - b0, a1 - b1, a2 - b2
+    return out
+
+
 def _hinge_axes(rec: Recording, p: JointGraphParams) -> tuple[Array, Array, dict[str, Any]]:
     """The axes of the hinge factor (identified or the recording's) and how they were chosen."""
     j1, j2 = np.asarray(rec.axis1, dtype=float), np.asarray(rec.axis2, dtype=float)
@@ -687,21 +702,25 @@ class JointGraphSmoother:
         oriented = rec if rec.quat1 is not None and rec.quat2 is not None else orient(rec, p.orientation)
         gyr = np.stack([rec.gyr1, rec.gyr2])
         acc = np.stack([rec.acc1, rec.acc2])
+        # a Recording's rows are all finite or all NaN (it rejects anything else): the first column tells
+        fin_g, fin_a = np.isfinite(gyr[:, :, 0]), np.isfinite(acc[:, :, 0])
         for i in range(2):
-            if not np.isfinite(acc[i]).all(axis=1).any() or not np.isfinite(gyr[i]).all(axis=1).any():
+            if not fin_a[i].any() or not fin_g[i].any():
                 raise InputError(f"JointGraphSmoother: sensor {i + 1} has no valid gyroscope or accelerometer row")
         j1, j2, how = _hinge_axes(rec, p)
         # the heading stage of the initial values with the hinge factor's axes
-        head = HeadingSmoother(**p.heading).run(oriented.replace(axis1=j1, axis2=j2))
+        head = HeadingSmoother(**p.heading).run(with_axes(oriented, j1, j2))
         q1 = _fill(np.asarray(oriented.quat1))
-        q2 = _fill(correct(oriented.quat2, np.nan_to_num(head.delta)))
-        dt = float(np.median(np.diff(rec.t)))
+        # Rz(-delta) quat2: the heading smoother's own corrected quat2 wherever its delta is finite
+        q2 = _fill(head.quat2 if np.isfinite(head.delta).all() else correct(oriented.quat2, np.nan_to_num(head.delta)))
+        dt = median(np.diff(rec.t))
         dts = np.r_[dt, np.diff(rec.t)]
-        g = np.array([float(np.nanmedian(np.linalg.norm(acc[i], axis=1))) for i in range(2)])
+        g = np.array([nanmedian(np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1] + a[:, 2] * a[:, 2])) for a in acc])
         sig_acc = np.stack([FI.gravity_sigma(acc[i], g[i], dts, p.acc_density) for i in range(2)])
-        res = Q.rotate(q1, j1) - Q.rotate(q2, j2)
-        valid = np.isfinite(gyr).all(axis=2).all(axis=0) & np.isfinite(acc).all(axis=2).all(axis=0) \
-            & np.isfinite(oriented.quat1).all(axis=1) & np.isfinite(oriented.quat2).all(axis=1)
+        n = rec.n
+        res = _rotated_difference(q1, np.broadcast_to(j1, (n, 3)), q2, np.broadcast_to(j2, (n, 3)))
+        raw_ok = fin_g.all(axis=0) & fin_a.all(axis=0)
+        valid = raw_ok & np.isfinite(oriented.quat1[:, 0]) & np.isfinite(oriented.quat2[:, 0])
         chosen: dict[str, Any] = {"g": g, **how}
         if p.hinge_density is None:
             dens, std, tau = FJ.residual_density(np.where(valid[:, None], res, np.nan), dt)
@@ -709,7 +728,6 @@ class JointGraphSmoother:
                           hinge_density_source="estimated from the initial hinge residual")
         else:
             chosen.update(hinge_density=float(p.hinge_density), hinge_density_source="given")
-        raw_ok = np.isfinite(gyr).all(axis=2).all(axis=0) & np.isfinite(acc).all(axis=2).all(axis=0)
         sig_h = np.where(raw_ok, chosen["hinge_density"] / np.sqrt(dts), np.inf)
         levers, how = _levers(rec, p)
         chosen.update(how)
@@ -722,7 +740,7 @@ class JointGraphSmoother:
             centre = np.stack([FJ.joint_centre_vectors(gyr[i], acc[i] * scale[i], levers[i], rec.t) for i in range(2)])
             ok = np.isfinite(centre).all(axis=2).all(axis=0)
             if p.centre_density is None:
-                cres = Q.rotate(q1, centre[0]) - Q.rotate(q2, centre[1])
+                cres = _rotated_difference(q1, centre[0], q2, centre[1])
                 cd, cstd, ctau = FJ.residual_density(np.where((ok & valid)[:, None], cres, np.nan), dt, dof=3)
                 chosen.update(centre_density=cd, centre_residual_std=cstd, centre_residual_tau=ctau)
             else:
@@ -737,7 +755,7 @@ class JointGraphSmoother:
         b0 = np.zeros(6)
         for i, bb in enumerate((oriented.bias1, oriented.bias2)):
             if bb is not None and np.isfinite(bb).any():
-                b0[3 * i:3 * i + 3] = np.nanmedian(bb, axis=0)
+                b0[3 * i:3 * i + 3] = [nanmedian(bb[:, c]) for c in range(3)]
         prob = JointGraphProblem(rec.t, gyr0, acc0, np.stack([j1, j2]), sig_acc, sig_h, centre, sig_c, R0[0, 0], p)
         if levers is not None:
             prob.centre_scale = scale
