@@ -1,6 +1,8 @@
 """Speed and memory of the raw-IMU joint graph (JointGraphSmoother), against dfjimu's MAP-acc in one run.
 
-Run: ``python benchmarks/bench_joint_graph.py [--quick] [--shared PATH]``. Prints
+Run: ``python benchmarks/bench_joint_graph.py [--quick] [--repeat R] [--threads T] [--shared PATH] [--out FILE]``.
+With ``--out`` the tables replace the part of FILE between ``<!-- bench-joint-graph:begin -->`` and
+``<!-- bench-joint-graph:end -->`` (``bench-joint-graph-one-core`` with ``--threads 1``). Prints
 
 - on the five rig trials (``data_1D_*``, raw signals, orientations from vqf6d included in the time):
   samples/s of ``JointGraphSmoother`` (defaults, joint-centre factor with the rig's lever arms) and
@@ -16,7 +18,7 @@ Run: ``python benchmarks/bench_joint_graph.py [--quick] [--shared PATH]``. Print
 - the load average before and after (``os.getloadavg``). dfjimu's MAP-acc runs its Gauss-Newton loop
   on OpenMP threads (all cores by default): on a loaded machine those threads wait for each other and
   its speed drops by up to 25x, so ratios are only comparable at a low load; ``OMP_NUM_THREADS=1``
-  runs it on one core like this project's solver;
+  runs it on one core, and ``--threads 1`` the graph (its default is 2: ``JointGraphParams.threads``);
 - with ``--fixed-lag``: ``JointGraphFixedLag`` (defaults) at 10k, 100k and 360k samples (child processes: time,
   samples/s, peak memory) against dfjimu's MEKF-acc (the online raw-IMU peer) on the same recordings;
 - with ``--profile N``: where the time of one run on N synthetic samples goes, per stage (cProfile,
@@ -28,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import math
 import os
 import pstats
 import resource
@@ -65,11 +68,11 @@ def raw_recording(n: int, seed: int = 0) -> Recording:
     return Recording(t=base.t, axis1=base.axis1, axis2=base.axis2, **out)
 
 
-def _memory_child(n: int) -> None:
-    JointGraphSmoother().run(raw_recording(500))  # load the compiled kernels from numba's cache first
+def _memory_child(n: int, threads: int) -> None:
+    JointGraphSmoother(threads=threads).run(raw_recording(500))  # load the compiled kernels from numba's cache first
     rec = raw_recording(n)
     t0 = time.perf_counter()
-    JointGraphSmoother().run(rec)
+    JointGraphSmoother(threads=threads).run(rec)
     dt = time.perf_counter() - t0
     print(f"{dt} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}")
 
@@ -145,13 +148,17 @@ def profile(n: int) -> None:
     print(f"| other (numpy glue, checks) | {rest:.2f} | {100 * rest / total:.0f} % |")
 
 
-def rig(shared: str | None) -> list[tuple[str, int, float, float, float, float, float]]:
+Row = tuple[str, int, float, float, float, float, float]
+
+
+def rig(shared: str | None, repeat: int = 1, threads: int = 2) -> list[Row]:
     """(trial, N, graph s, dfjimu s, graph CPU s, dfjimu CPU s, axis identification CPU s) for each rig trial.
 
-    Also printed: the graph's set-up time (``info["init_time"]``: initial orientations, axis identification,
-    heading smoother, densities) and the rest (solves, marginals); the axis identification alone, run again.
-    CPU times (``time.process_time``, all threads of the process) do not grow with the load as wall times do;
-    with ``OMP_NUM_THREADS=1`` both estimators run on one thread and their ratio is the one-core ratio.
+    Each estimator runs ``repeat`` times per trial, alternating, and the fastest run of each counts (wall and
+    CPU separately). Also printed: the graph's set-up time (``info["init_time"]``: initial orientations, axis
+    identification, heading smoother, densities) and the rest (solves, marginals); the axis identification
+    alone, run again. CPU times (``time.process_time``, all threads of the process) do not grow with the load
+    as wall times do; with ``OMP_NUM_THREADS=1`` dfjimu runs on one thread.
     """
     from estimators.axes import estimate_hinge_axes
     from eval.rig import dfjimu_angle, trial_paths
@@ -160,22 +167,38 @@ def rig(shared: str | None) -> list[tuple[str, int, float, float, float, float, 
     rows = []
     for p in trial_paths(shared):
         rec = load(p)
-        t0, c0 = time.perf_counter(), time.process_time()
-        est = JointGraphSmoother().run(rec)
-        tg, cg = time.perf_counter() - t0, time.process_time() - c0
-        t0, c0 = time.perf_counter(), time.process_time()
-        dfjimu_angle(rec, "map")
-        td, cd = time.perf_counter() - t0, time.process_time() - c0
-        ti = est.info["init_time"]
-        c0 = time.process_time()
-        estimate_hinge_axes(rec, "gyro")  # the axis identification alone (part of the set-up), timed apart
-        ca = time.process_time() - c0
+        tg = td = cg = cd = ca = ti = math.inf
+        for _ in range(repeat):
+            t0, c0 = time.perf_counter(), time.process_time()
+            est = JointGraphSmoother(threads=threads).run(rec)
+            t, c = time.perf_counter() - t0, time.process_time() - c0
+            if t < tg:
+                tg, ti = t, est.info["init_time"]
+            cg = min(cg, c)
+            t0, c0 = time.perf_counter(), time.process_time()
+            dfjimu_angle(rec, "map")
+            td, cd = min(td, time.perf_counter() - t0), min(cd, time.process_time() - c0)
+            c0 = time.process_time()
+            estimate_hinge_axes(rec, "gyro")  # the axis identification alone (part of the set-up), timed apart
+            ca = min(ca, time.process_time() - c0)
         rows.append((p.stem, rec.n, tg, td, cg, cd, ca))
         print(f"  {p.stem}: N={rec.n}, graph {rec.n / tg:,.0f} samples/s ({tg:.3f} s: set-up {ti:.3f} s, solves "
               f"{tg - ti:.3f} s, {est.info['iterations']} final iterations), dfjimu MAP-acc {rec.n / td:,.0f} "
               f"samples/s, ratio {td / tg:.1f}x; CPU: graph {cg:.3f} s (axis identification alone {ca:.3f} s), "
               f"dfjimu {cd:.3f} s, ratio {cd / cg:.1f}x", flush=True)
     return rows
+
+
+def rig_table(rows: list[Row]) -> str:
+    """Markdown table of :func:`rig`'s rows and their total."""
+    out = ["| recording | graph (samples/s) | dfjimu MAP-acc (samples/s) | ratio | CPU ratio |",
+           "|---|---|---|---|---|"]
+    for name, n, tg, td, cg, cd, _ in rows:
+        out.append(f"| {name} ({n:,} samples) | {n / tg:,.0f} | {n / td:,.0f} | {td / tg:.1f}x | {cd / cg:.1f}x |")
+    n = sum(r[1] for r in rows)
+    tg, td, cg, cd = (sum(r[j] for r in rows) for j in range(2, 6))
+    out.append(f"| **all five** ({n:,}) | {n / tg:,.0f} | {n / td:,.0f} | **{td / tg:.1f}x** | {cd / cg:.1f}x |")
+    return "\n".join(out) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -187,11 +210,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fixed-lag", action="store_true",
                     help="only JointGraphFixedLag on the synthetic recordings (10k, 100k and, without --quick, 1 h), "
                          "against dfjimu MEKF-acc (the online raw-IMU peer) on the same recordings")
+    ap.add_argument("--threads", type=int, default=2, help="JointGraphSmoother threads (default 2, its default)")
+    ap.add_argument("--repeat", type=int, default=1, help="runs of each estimator per rig trial, the fastest counts")
+    ap.add_argument("--out", default=None, help="markdown file whose part between <!-- bench-joint-graph:begin --> "
+                    "and <!-- bench-joint-graph:end --> (with --threads 1: bench-joint-graph-one-core) receives the "
+                    "tables")
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--child-fixed-lag", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child is not None:
-        _memory_child(args.child)
+        _memory_child(args.child, args.threads)
         return 0
     if args.child_fixed_lag is not None:
         _fixed_lag_child(args.child_fixed_lag)
@@ -218,8 +246,12 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     JointGraphSmoother().run(raw_recording(500))  # compile the kernels first
     print(f"load average {os.getloadavg()[0]:.2f}, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}")
+    if args.repeat < 1:
+        print(f"error: expected --repeat >= 1, got {args.repeat}", file=sys.stderr)
+        return 2
+    load0 = os.getloadavg()[0]
     print("rig trials (raw signals; vqf6d initial orientations included in the time):")
-    rows = rig(args.shared)
+    rows = rig(args.shared, args.repeat, args.threads)
     if rows:
         n = sum(r[1] for r in rows)
         tg, td, cg, cd, ca = (sum(r[j] for r in rows) for j in range(2, 7))
@@ -230,17 +262,37 @@ def main(argv: list[str] | None = None) -> int:
     sizes = [10_000, 100_000] + ([] if args.quick else [360_000])
     print("synthetic raw recordings, 100 Hz (each in a child process: time, peak memory):")
     times = []
+    synth = ["| synthetic recording | time (s) | samples/s | peak MiB |", "|---|---|---|---|"]
     for n in sizes:
-        res = subprocess.run([sys.executable, __file__, "--child", str(n)], capture_output=True, text=True,
-                             check=True)
+        res = subprocess.run([sys.executable, __file__, "--child", str(n), "--threads", str(args.threads)],
+                             capture_output=True, text=True, check=True)
         dt, mib = (float(x) for x in res.stdout.split()[-2:])
         times.append(dt)
         print(f"  N={n:,} ({n / RATE / 60:.1f} min): {dt:.1f} s, {n / dt:,.0f} samples/s, peak {mib:,.0f} MiB",
               flush=True)
+        synth.append(f"| {n:,} samples ({n / RATE / 60:.1f} min at 100 Hz) | {dt:.1f} | {n / dt:,.0f} | {mib:,.0f} |")
+    growth = ""
     if len(times) > 1:
         k = np.polyfit(np.log(sizes), np.log(times), 1)[0]
-        print(f"  growth: time ~ N^{k:.2f}")
-    print(f"load average {os.getloadavg()[0]:.2f}")
+        growth = f"time ~ N^{k:.2f}"
+        print(f"  growth: {growth}")
+    load1 = os.getloadavg()[0]
+    print(f"load average {load1:.2f}")
+    if args.out and rows:
+        from imujoint.io import replace_marked
+
+        cmd = " ".join(["python benchmarks/bench_joint_graph.py"] + (argv if argv is not None else sys.argv[1:]))
+        omp = os.environ.get("OMP_NUM_THREADS")
+        mark = "bench-joint-graph" + ("-one-core" if args.threads == 1 else "")
+        text = (f"Measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} by `{cmd}`"
+                + (f" with `OMP_NUM_THREADS={omp}`" if omp else "")
+                + (" (package defaults: dfjimu on its OpenMP threads, the graph with `threads=2`)" if args.threads == 2
+                   and not omp else f" (the graph with `threads={args.threads}`)")
+                + f", load average {load0:.2f} before, {load1:.2f} after; fastest of {args.repeat} runs per trial and "
+                "estimator; vqf6d initial orientations included in the graph's time. CPU ratio: process CPU time "
+                "(all threads).\n\n" + rig_table(rows) + "\n" + "\n".join(synth) + "\n"
+                + (f"\nGrowth: {growth}.\n" if growth else ""))
+        replace_marked(args.out, f"<!-- {mark}:begin -->", f"<!-- {mark}:end -->", text)
     return 0
 
 
