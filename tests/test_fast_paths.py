@@ -301,3 +301,25 @@ def test_relative_row_helpers_equal_quat_module() -> None:
     np.testing.assert_array_equal(b, Q.rotate(q2, [0.0, 0.6, 0.8]))
     C = Q.from_rotvec(0.01 * np.random.default_rng(9).normal(size=(rec.n, 3)))
     np.testing.assert_array_equal(compose(C, q2), Q.mul(C, q2))
+
+
+def test_the_6x6_arrowhead_solve_is_the_generic_one_bitwise() -> None:
+    """block_solve's specialisation for d = m = 6 (the joint graph's) against the generic body."""
+    from estimators.graph.blocks import _arrowhead_solve_6x6
+
+    rng = np.random.default_rng(5)
+    n, d, m = 40, 6, 6
+    D = np.empty((n, d, d))
+    for k in range(n):
+        a = rng.standard_normal((d, d))
+        D[k] = a @ a.T + 5.0 * np.eye(d)
+    Ho = rng.standard_normal((n - 1, d, d)) * 0.3
+    Bd = rng.standard_normal((n, m, d)) * 0.3
+    C = np.eye(m) * 50.0
+    gx, gp = rng.standard_normal((n, d)), rng.standard_normal(m)
+    for damping in (0.0, 1e-3):
+        a = _arrowhead_solve_6x6(D, Ho, Bd, C, gx, gp, damping, 1e-6)
+        b = _arrowhead_solve(D, Ho, Bd, C, gx, gp, damping, 1e-6)
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+        assert a[5] == -1  # positive definite: solved

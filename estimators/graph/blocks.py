@@ -116,6 +116,8 @@ def block_solve(D, Ho, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - 
     m = gp.shape[0]
     if m == 0 and d <= 3:
         return chain_solve(D, Ho, gx, damping, min_diag, np.zeros((n, d, d)), np.zeros((n, d)))
+    if d == 6 and m == 6:
+        return _arrowhead_solve_6x6(D, Ho, Bd, C, gx, gp, damping, min_diag)
     return _arrowhead_solve(D, Ho, Bd, C, gx, gp, damping, min_diag)
 
 
@@ -138,9 +140,22 @@ def chain_solve(D, Ho, gx, damping, min_diag, Sinv, dx, step=True):  # pragma: n
 
 @numba.njit(cache=True)
 def _arrowhead_solve(D, Ho, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - compiled
-    """:func:`block_solve` for any ``d`` and ``m`` (loops over the block entries)."""
-    n, d = gx.shape
-    m = gp.shape[0]
+    """:func:`block_solve` for any ``d`` and ``m``."""
+    return _arrowhead(D, Ho, Bd, C, gx, gp, damping, min_diag, gx.shape[1], gp.shape[0])
+
+
+@numba.njit(cache=True)
+def _arrowhead_solve_6x6(D, Ho, Bd, C, gx, gp, damping, min_diag):  # pragma: no cover - compiled
+    """:func:`block_solve` for ``d = m = 6`` (the joint graph's): the same body with the sizes constants, which
+    the compiler unrolls (twice as fast at 1,500 blocks, bitwise the same step)."""
+    return _arrowhead(D, Ho, Bd, C, gx, gp, damping, min_diag, 6, 6)
+
+
+@numba.njit(cache=True, inline="always")
+def _arrowhead(D, Ho, Bd, C, gx, gp, damping, min_diag, d, m):  # pragma: no cover - compiled
+    """The arrowhead solve of :func:`block_solve` with block size ``d`` and ``m`` global variables (loops over
+    the block entries; inlined into each caller, so constant sizes specialise it)."""
+    n = gx.shape[0]
     ncol = 1 + m
     Sinv = np.zeros((n, d, d))
     Z = np.zeros((n, d, ncol))
