@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from estimators.graph.threads import ENV as KERNEL_THREADS
 from estimators.registry import make
 from imujoint import Estimate, Recording
 from imujoint.angles import correct, joint_angle
@@ -175,11 +176,12 @@ _BLAS_LIMIT: Any = None
 
 
 def _init_worker() -> None:
-    """One BLAS/OpenMP thread per worker process (the pool provides the parallelism)."""
+    """One BLAS/OpenMP/kernel thread per worker process (the pool provides the parallelism)."""
     global _BLAS_LIMIT
     from threadpoolctl import threadpool_limits
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")  # for libraries that start their pools later
+    os.environ[KERNEL_THREADS] = "1"  # the joint graph's kernel pairs in one thread (estimators.graph.threads)
     _BLAS_LIMIT = threadpool_limits(limits=1)  # the pools already running (numpy's BLAS in a forked child)
 
 

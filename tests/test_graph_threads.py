@@ -64,3 +64,33 @@ def test_merge_adds_and_checks_shapes() -> None:
     assert np.all(a.H_diag == 1.0) and np.all(a.g_p == 2.0) and a.quadratic_cost == 3.0
     with pytest.raises(ValueError, match="n=4, d=3, m=2, got n=5"):
         a.merge(NormalEquations(5, 3, 2))
+
+
+def test_the_environment_keeps_pairs_in_the_calling_thread(monkeypatch) -> None:
+    import threading
+
+    from estimators.graph.threads import ENV, enabled
+
+    here = threading.get_ident()
+    monkeypatch.setenv(ENV, "1")
+    assert not enabled()
+    a, b = pair(threading.get_ident, threading.get_ident, True)
+    assert a == b == here
+    monkeypatch.delenv(ENV)
+    assert enabled()
+    a, b = pair(threading.get_ident, threading.get_ident, True)
+    assert a != here and b == here
+
+
+def test_a_study_worker_runs_the_kernels_in_one_thread(monkeypatch) -> None:
+    import eval.study as study
+    from estimators.graph.threads import ENV, enabled
+
+    monkeypatch.delenv(ENV, raising=False)
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")  # restored after the test, as ENV (monkeypatch)
+    study._init_worker()
+    try:
+        assert not enabled()
+    finally:
+        study._BLAS_LIMIT.restore_original_limits()  # type: ignore[union-attr]
+        monkeypatch.delenv(ENV, raising=False)

@@ -3,6 +3,9 @@
 :func:`pair` runs two independent calls at once, one in a worker thread of this process (created on first
 use, again in a forked child) and one in the caller's; both kernels must write disjoint arrays. The results
 are those of running them one after the other: nothing is summed across the threads.
+
+The environment variable :data:`ENV` = 1 keeps every pair in the calling thread: for processes that already
+run one per core (a study's worker processes set it, :func:`eval.study._init_worker`).
 """
 
 from __future__ import annotations
@@ -13,7 +16,10 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import TypeVar
 
-__all__ = ["pair"]
+__all__ = ["ENV", "pair", "enabled"]
+
+#: Environment variable: "1" runs every :func:`pair` in the calling thread
+ENV = "IMUJOINT_KERNEL_THREADS"
 
 A = TypeVar("A")
 B = TypeVar("B")
@@ -31,12 +37,18 @@ def _worker() -> ThreadPoolExecutor:
         return _POOL[1]
 
 
+def enabled() -> bool:
+    """Whether :func:`pair` may use the worker thread (:data:`ENV` is not "1")."""
+    return os.environ.get(ENV, "").strip() != "1"
+
+
 def pair(f: Callable[[], A], g: Callable[[], B], parallel: bool) -> tuple[A, B]:
-    """``(f(), g())``: ``f`` in the worker thread while ``g`` runs here if ``parallel``, else one after the other.
+    """``(f(), g())``: ``f`` in the worker thread while ``g`` runs here if ``parallel`` (and :func:`enabled`), else
+    one after the other.
 
     An exception of either is raised here (``f``'s first), after both have finished.
     """
-    if not parallel:
+    if not (parallel and enabled()):
         return f(), g()
     fut = _worker().submit(f)
     try:
