@@ -213,8 +213,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=2, help="JointGraphSmoother threads (default 2, its default)")
     ap.add_argument("--repeat", type=int, default=1, help="runs of each estimator per rig trial, the fastest counts")
     ap.add_argument("--out", default=None, help="markdown file whose part between <!-- bench-joint-graph:begin --> "
-                    "and <!-- bench-joint-graph:end --> (with --threads 1: bench-joint-graph-one-core) receives the "
-                    "tables")
+                    "and <!-- bench-joint-graph:end --> (with --threads 1: bench-joint-graph-one-core, "
+                    "with --fixed-lag: bench-joint-graph-fixed-lag) receives the tables")
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--child-fixed-lag", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -227,8 +227,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.fixed_lag:
         print(f"load average {os.getloadavg()[0]:.2f}; JointGraphFixedLag (defaults) against dfjimu MEKF-acc, "
               "synthetic raw recordings at 100 Hz, each in a child process (time, peak memory):")
+        load0 = os.getloadavg()[0]
         sizes = [10_000, 100_000] + ([] if args.quick else [360_000])
         times = []
+        lines = ["| samples | JointGraphFixedLag | peak memory | dfjimu MEKF-acc | ratio |", "|---|---|---|---|---|"]
         for n in sizes:
             res = subprocess.run([sys.executable, __file__, "--child-fixed-lag", str(n)], capture_output=True,
                                  text=True, check=True)
@@ -236,9 +238,24 @@ def main(argv: list[str] | None = None) -> int:
             times.append(dt)
             print(f"  N={n:,} ({n / RATE / 60:.1f} min): {dt:.1f} s, {n / dt:,.0f} samples/s, peak {mib:,.0f} MiB; "
                   f"dfjimu MEKF-acc {n / dd:,.0f} samples/s, ratio {dd / dt:.3f}x", flush=True)
+            lines.append(f"| {n:,}{' (1 h)' if n == 360_000 else ''} | {n / dt:,.0f} samples/s ({dt:.1f} s) | "
+                         f"{mib:,.0f} MiB | {n / dd:,.0f} samples/s | {dd / dt:.3f}x |")
+        growth = ""
         if len(times) > 1:
-            print(f"  growth: time ~ N^{np.polyfit(np.log(sizes), np.log(times), 1)[0]:.2f}")
-        print(f"load average {os.getloadavg()[0]:.2f}")
+            growth = f"time ~ N^{np.polyfit(np.log(sizes), np.log(times), 1)[0]:.2f}"
+            print(f"  growth: {growth}")
+        load1 = os.getloadavg()[0]
+        print(f"load average {load1:.2f}")
+        if args.out:
+            from imujoint.io import replace_marked
+
+            cmd = " ".join(["python benchmarks/bench_joint_graph.py"] + (argv if argv is not None else sys.argv[1:]))
+            text = (f"Measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} by `{cmd}`, load average "
+                    f"{load0:.2f} before, {load1:.2f} after; synthetic raw recordings at 100 Hz, each in a child "
+                    "process, against dfjimu MEKF-acc on the same recordings.\n\n" + "\n".join(lines) + "\n"
+                    + (f"\nGrowth: {growth}.\n" if growth else ""))
+            replace_marked(args.out, "<!-- bench-joint-graph-fixed-lag:begin -->",
+                           "<!-- bench-joint-graph-fixed-lag:end -->", text)
         return 0
     if args.profile is not None:
         JointGraphSmoother().run(raw_recording(500))  # compile the kernels first
