@@ -218,7 +218,7 @@ def line_max(f: Callable[[float], float], a: float, b: float, tol: float, known:
 
 def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
              bounds: Mapping[str, tuple[float, float]], *, sweeps: int = 2, xatol: tuple[float, float] = XATOL,
-             known: Collection[str] = (), ftol: float = 0.0, first: float | None = None,
+             known: Collection[str] = (), fixed: Collection[str] = (), ftol: float = 0.0, first: float | None = None,
              refine: Callable[[dict[str, float], float], tuple[dict[str, float], float, int]] | None = None,
              who: str = "tune") -> TuneResult:
     """Maximise ``f(values)`` over positive values, coordinate-wise by bounded Brent on ``log value``
@@ -227,7 +227,8 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
     ``start`` gives the names (searched in this order) and the first values (clipped into
     ``bounds``). The first sweep searches each whole range to ``xatol[0]``, except for the ``known`` names
     (a start from a nested model's optimum): a factor 4 either side of the start to ``xatol[1]``, and the whole
-    range only if the optimum lands on that bracket's edge; later sweeps a factor 2
+    range only if the optimum lands on that bracket's edge, and the ``fixed`` names not at all (left to ``refine``);
+    later sweeps a factor 2
     either side of the current value to ``xatol[1]``, and stop once no value moved by more than ``2 xatol[1]``. Warns
     (:class:`TuningWarning`, naming ``who``) for an optimum on a bound. ``first``: ``f(start)`` if known already.
     ``refine``: a local maximiser from the sweeps' result (``(values, f) -> (values, f, evaluations)``, such as
@@ -248,6 +249,8 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
     for sweep in range(sweeps):
         moved = 0.0
         for name in cur:
+            if name in fixed:
+                continue
             lo, hi = math.log(bounds[name][0]), math.log(bounds[name][1])
             x0 = math.log(cur[name])
             local = sweep > 0 or name in known
@@ -301,6 +304,11 @@ ASCENT_STEPS = 40
 #: Evaluations of the probe from the restart point of :func:`gradient_ascent` (it goes on to convergence only where
 #: it has passed the first maximum within them).
 RESTART_STEPS = 8
+#: The probe is not taken where the quadratic model at its start (:func:`_ascend`'s ``floor``) peaks more than this many
+#: nats below the first maximum: the restarts that found a higher maximum started within 0.2 nats of it by that model,
+#: those that did not 2-16 nats below on simulated hinges and 300-8500 on the benchmarks' exact recordings
+#: (docs/parameters.md).
+RESTART_MARGIN = 50.0
 
 
 def gradient_ascent(fg: Callable[[dict[str, float]], tuple[float, dict[str, float]]],
@@ -325,7 +333,7 @@ def gradient_ascent(fg: Callable[[dict[str, float]], tuple[float, dict[str, floa
         assert restart is not None
         # a probe of RESTART_STEPS steps first: it goes on only where it has passed the first maximum already
         v2, f2, c2 = _ascend(fg, bounds, {**v1, **{k: float(np.clip(restart[k], *bounds[k])) for k in edge}},
-                             RESTART_STEPS)
+                             RESTART_STEPS, floor=f1 - RESTART_MARGIN)
         if f2 <= f1:
             return v1, f1, c1 + c2
         v3, f3, c3 = _ascend(fg, bounds, v2)
@@ -335,31 +343,51 @@ def gradient_ascent(fg: Callable[[dict[str, float]], tuple[float, dict[str, floa
 
 
 def _ascend(fg: Callable[[dict[str, float]], tuple[float, dict[str, float]]], bounds: Mapping[str, tuple[float, float]],
-            vals: dict[str, float], steps: int = 0) -> tuple[dict[str, float], float, int]:
+            vals: dict[str, float], steps: int = 0, floor: float | None = None) -> tuple[dict[str, float], float, int]:
     """:func:`gradient_ascent`'s L-BFGS-B from ``vals`` for at most ``steps`` evaluations (0: to convergence,
-    :data:`ASCENT_STEPS` iterations): ``(values, f, evaluations)``."""
+    :data:`ASCENT_STEPS` iterations): ``(values, f, evaluations)``. Where ``fg`` also returns each density's
+    curvature scale ``c`` (``{name: c}``, about ``-d^2 f / d (log value)^2 / 2``), the variables are
+    ``sqrt(2 c) log value`` at the start, so that the first steps are of the right length; with ``floor``, an
+    ascent whose quadratic model at the start (``f + sum g^2 / (4 c)``) peaks below ``floor`` ends there (one
+    evaluation)."""
     from scipy.optimize import minimize
 
     names = list(vals)
     lo = np.log([bounds[k][0] for k in names])
     hi = np.log([bounds[k][1] for k in names])
     count = 0
+    seen: dict[tuple[float, ...], tuple[float, Array, dict[str, float] | None]] = {}
 
-    def neg(z: Array) -> tuple[float, Array]:
+    def call(z: Array) -> tuple[float, Array, dict[str, float] | None]:
         nonlocal count
-        count += 1
-        try:
-            f, g = fg({k: math.exp(v) for k, v in zip(names, z)})
-        except np.linalg.LinAlgError:
-            return math.inf, np.zeros(len(names))
-        if not math.isfinite(f):
-            return math.inf, np.zeros(len(names))
-        return -f, -np.array([g[k] for k in names])
+        key = tuple(np.round(z, 10))
+        if key not in seen:
+            count += 1
+            try:
+                out = fg({k: math.exp(v) for k, v in zip(names, z)})
+            except np.linalg.LinAlgError:
+                out = (math.inf, {})
+            f, g = out[0], out[1]
+            if not math.isfinite(f):
+                seen[key] = (math.inf, np.zeros(len(names)), None)
+            else:
+                seen[key] = (-f, -np.array([g[k] for k in names]), out[2] if len(out) > 2 else None)
+        return seen[key]
 
     z0 = np.clip(np.log([vals[k] for k in names]), lo, hi)
-    r = minimize(neg, z0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
+    f0, g0, curv = call(z0)
+    s = np.ones(len(names)) if curv is None else np.sqrt(np.maximum(2.0 * np.array([curv[k] for k in names]), 1.0))
+    if floor is not None and curv is not None and math.isfinite(f0) and -f0 + 0.5 * float(np.sum((g0 / s) ** 2)) < floor:
+        # the quadratic model from here (the gradient, the curvature scale) peaks below ``floor``: not pursued
+        return {k: math.exp(v) for k, v in zip(names, z0)}, -f0, count
+
+    def neg(y: Array) -> tuple[float, Array]:
+        f, g, _ = call(np.clip(y / s, lo, hi))
+        return f, g / s
+
+    r = minimize(neg, z0 * s, jac=True, method="L-BFGS-B", bounds=list(zip(lo * s, hi * s)),
                  options={"maxiter": ASCENT_STEPS, "maxfun": steps or 15000, "gtol": GRAD_TOL, "ftol": 1e-12})
-    return {k: math.exp(v) for k, v in zip(names, np.clip(r.x, lo, hi))}, -float(r.fun), count
+    return {k: math.exp(v) for k, v in zip(names, np.clip(r.x / s, lo, hi))}, -float(r.fun), count
 
 
 # --- the heading graph ------------------------------------------------------------------------------------------
@@ -442,6 +470,7 @@ class HeadingEvidence:
     last: dict[str, Any] = field(default_factory=dict)
     _inputs: tuple | None = field(default=None, repr=False)
     _spec: tuple | None = field(default=None, repr=False)
+    _problem: HeadingProblem | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.intervals = Intervals.of(self.t, self.gaps)
@@ -478,7 +507,11 @@ class HeadingEvidence:
                 ok = self._inputs[5]
             self._inputs = (key, h1, h2, log_w, raw_delta_first(h1, h2), ok)
         _, h1, h2, log_w, raw, _ = self._inputs
-        return HeadingProblem(self.t, h1, h2, raw, spec, self.gaps), log_w
+        if self._problem is None:
+            self._problem = HeadingProblem(self.t, h1, h2, raw, spec, self.gaps)
+        else:  # one problem, its workspaces kept: no fresh memory per evaluation
+            self._problem.update(h1, h2, raw, spec)
+        return self._problem, log_w
 
     @property
     def ok(self) -> NDArray[np.bool_] | None:
@@ -489,7 +522,8 @@ class HeadingEvidence:
         """Solve at ``values`` (from the last solution) and return the evidence there; keeps the solution."""
         prob, log_w = self.problem(values)
         spec = self.spec(values)
-        x, oi = optimize(prob, self.x, max_iter=spec.max_iter, tol=max(spec.tol, SEARCH_TOL), method="gn")
+        # from a copy: the problem's state buffers (:meth:`HeadingProblem.retract`) may hold the state given
+        x, oi = optimize(prob, self.x.copy(), max_iter=spec.max_iter, tol=max(spec.tol, SEARCH_TOL), method="gn")
         assert oi.normal_equations is not None
         ev = heading_log_evidence(prob, x, oi.normal_equations, oi.cost, log_w, self.log_c, self.temper,
                                   self.intervals)
@@ -682,7 +716,9 @@ class TiltChain:
         """:meth:`solve`'s evidence alone (a search's evaluation)."""
         return self._solve(p, model, temper)[0]
 
-    def gradient(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> tuple[Evidence, dict[str, float]]:
+    def gradient(self, p: TiltParams, model: str = "tilt", temper: float = 1.0,
+                 curvature: bool = False) -> tuple[Evidence, dict[str, float]] | tuple[Evidence, dict[str, float],
+                                                                                       dict[str, float]]:
         """The evidence at ``p`` and its gradient in the log densities, ``d log Z / d log theta`` (nats), exact.
 
         Each density ``theta`` scales the rows of its block ``b`` by ``1 / theta`` (:meth:`blocks`), so
@@ -694,6 +730,8 @@ class TiltChain:
         (the cost at the solution by the envelope theorem, ``log det H`` by Jacobi's formula, the normaliser's
         ``-n_b log theta_b``; the hinge's ``n_b`` is its tempered ``3 N / m``). ``gamma_b`` from the covariance
         blocks of the same factorisation in one backward pass (:func:`~estimators.graph.evidence.information_traces`).
+        ``curvature``: also each density's ``S_b / theta_b^2`` (the leading term of ``-d^2 log Z / d (log theta_b)^2 / 2``,
+        the scale of :func:`gradient_ascent`'s variables).
         """
         ev, dx = self._solve(p, model, temper)
         ne, *_ = self.stacked(model)
@@ -718,10 +756,12 @@ class TiltChain:
         prior = float(dx[0] @ Hp @ dx[0])
         hinge = 2.0 * ev.cost - float(np.sum(sw / q2)) - prior
         grad = {"sigma": hinge - 3.0 * self.n_ok / temper + th / p.sigma ** 2}
+        curv = {"sigma": hinge}
         for name in walks:
             on = np.array([k == name for k in comp])
+            curv[name] = float(np.sum(sw[on]) / dens[name] ** 2)
             grad[name] = float(np.sum(sw[on] + tw[on]) / dens[name] ** 2) - int(on.sum()) * max(self.n - 1, 0)
-        return ev, grad
+        return (ev, grad, curv) if curvature else (ev, grad)
 
     def walk_diagonals(self, model: str) -> tuple[Array, Array]:
         """The random walks' unit-density blocks of ``model`` summed (each component has one density): the
@@ -825,10 +865,10 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
                 return -math.inf
         return g
 
-    def fg(model: str) -> Callable[[dict[str, float]], tuple[float, dict[str, float]]]:
-        def g(v: dict[str, float]) -> tuple[float, dict[str, float]]:
-            ev, grad = chain.gradient(start._replace(**v), model, m)
-            return ev.log_evidence, grad
+    def fg(model: str) -> Callable[[dict[str, float]], tuple[float, dict[str, float], dict[str, float]]]:
+        def g(v: dict[str, float]) -> tuple[float, dict[str, float], dict[str, float]]:
+            ev, grad, curv = chain.gradient(start._replace(**v), model, m, curvature=True)
+            return ev.log_evidence, grad, curv
         return g
 
     # the heading-only model first; the tilt model starts from its optimum (a coordinate search from
@@ -849,7 +889,7 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
     # range), then gradient ascent in all three densities; densities it leaves on a bound are tried once more from
     # the given ones (a maximum on a bound can be a local one across a ridge from a higher one inside)
     ascent = gradient_ascent(fg("tilt"), TILT_BOUNDS, restart=start._asdict())
-    tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, known=("sigma", "heading_q") if compare else (),
+    tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, fixed=("sigma", "heading_q") if compare else (),
                                         sweeps=1, refine=ascent, who=who), correlation_samples=m)
     bf = tilt.log_evidence - head.log_evidence
     rejected = on_cap(f("tilt"), tilt, TILT_CAPS) if compare else ()

@@ -558,6 +558,22 @@ class HeadingProblem(ChainProblem):
         self.prior_mean[0] = prior_mean
         self.prior_R = np.diag(1.0 / np.asarray(spec.prior_std, dtype=float))
         self._lin = AlternatingNormalEquations(self.n, self.d)
+        self._gaps = gaps
+
+    def update(self, h1: Array, h2: Array, prior_mean: float, spec: GraphSpec) -> HeadingProblem:
+        """The same graph with other inputs and densities (``spec`` of the same drift model), in place: its
+        workspaces are kept, so an evidence search's evaluations touch no fresh memory. Returns ``self``."""
+        if spec.dim != self.d:
+            raise ValueError(f"HeadingProblem.update: expected a spec of dimension {self.d}, got {spec.dim}")
+        self.h1 = np.ascontiguousarray(h1, dtype=float)
+        self.h2 = np.ascontiguousarray(h2, dtype=float)
+        self.qd = interval_q_delta(spec, self.n, self._gaps)
+        self.hp, self.dp = spec.hinge, spec.drift
+        self.prior_mean[0] = prior_mean
+        self.prior_R = np.diag(1.0 / np.asarray(spec.prior_std, dtype=float))
+        self._lin._last = None  # a linearisation at the old densities
+        self._at = None
+        return self
 
     @property
     def rows(self) -> ChainRows:  # type: ignore[override]
