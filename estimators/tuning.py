@@ -425,12 +425,17 @@ class Intervals:
 
     first: NDArray[np.intp]
     counts: NDArray[np.intp]
+    #: :meth:`terms` of the last densities (a search changes one density at a time)
+    _last: dict = field(default_factory=dict, compare=False, repr=False)
 
     @classmethod
     def of(cls, t: Array, gaps: NDArray[np.bool_] | None) -> Intervals:
         dt = np.round(np.diff(np.asarray(t, dtype=float)), 12)
-        g = np.zeros(dt.size) if gaps is None else np.asarray(gaps, dtype=float)
-        _, first, counts = np.unique(dt + 1j * g, return_index=True, return_counts=True)  # pairs (dt, gap)
+        if gaps is None or not np.any(gaps):  # the lengths alone (the same order and first indices as the pairs)
+            _, first, counts = np.unique(dt, return_index=True, return_counts=True)
+        else:
+            _, first, counts = np.unique(dt + 1j * np.asarray(gaps, dtype=float), return_index=True,
+                                         return_counts=True)  # pairs (dt, gap)
         return cls(first=first, counts=counts)
 
     def terms(self, prob: HeadingProblem) -> float:
@@ -439,12 +444,15 @@ class Intervals:
         from factors.rows import ChainRows
 
         i = self.first
-        dt = prob.t[i + 1] - prob.t[i]
-        _, A1 = whitened_rows(dt, "random_walk" if prob.d == 1 else "constant_velocity", prob.qd[i + 1],
-                              prob.dp.q_rate)
-        e = np.zeros((0,))
-        rows = ChainRows(hr=e, hJ=e, hw=e, dr=e, dJ0=e, dJ1=A1, pr=e, pJ=prob.prior_R[None])
-        return chain_terms(rows, i.size + 1, counts=self.counts)
+        q = prob.qd[i + 1]
+        key = (prob.d, tuple(q), float(prob.dp.q_rate), prob.prior_R.tobytes())
+        if self._last.get("key") != key:
+            dt = prob.t[i + 1] - prob.t[i]
+            _, A1 = whitened_rows(dt, "random_walk" if prob.d == 1 else "constant_velocity", q, prob.dp.q_rate)
+            e = np.zeros((0,))
+            rows = ChainRows(hr=e, hJ=e, hw=e, dr=e, dJ0=e, dJ1=A1, pr=e, pJ=prob.prior_R[None])
+            self._last.update(key=key, terms=chain_terms(rows, i.size + 1, counts=self.counts))
+        return self._last["terms"]
 
 
 @dataclass
@@ -471,6 +479,8 @@ class HeadingEvidence:
     _inputs: tuple | None = field(default=None, repr=False)
     _spec: tuple | None = field(default=None, repr=False)
     _problem: HeadingProblem | None = field(default=None, repr=False)
+    _base: GraphSpec | None = field(default=None, repr=False)
+    _terms: tuple | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.intervals = Intervals.of(self.t, self.gaps)
@@ -484,7 +494,10 @@ class HeadingEvidence:
         evaluation asks for it twice)."""
         key = tuple(sorted(values.items()))
         if self._spec is None or self._spec[0] != key:
-            self._spec = (key, dataclasses.replace(self.params, **values).graph_spec(self.odometry))
+            if self._base is None:
+                self._base = self.params.graph_spec(self.odometry)
+            # the densities are fields of the spec itself (graph_spec derives nothing else from them)
+            self._spec = (key, dataclasses.replace(self._base, **{k: float(v) for k, v in values.items()}))
         return self._spec[1]
 
     def inputs(self, sigma: float, tilt_sigma: float) -> tuple[Array, Array, Array]:
@@ -604,8 +617,9 @@ def tune_heading(model: HeadingEvidence, *, temper: bool = True, who: str = "Hea
                       "not describe the hinge residual of this recording (a joint that is not a hinge?): the given "
                       "densities are kept", TuningWarning, stacklevel=3)
         res = dataclasses.replace(res, values=dict(start), log_evidence=res.start_log_evidence, rejected=rejected)
-    if rejected or model.last.get("values") != res.values:
-        model(res.values)  # leave the model's state near the values used (one warm step)
+    if rejected:
+        model(res.values)  # leave the model's state near the values used (one warm step; the smoother's solve
+        # finishes from the search's last state otherwise)
     return res
 
 
