@@ -673,7 +673,7 @@ class TiltChain:
         self._blocks: dict[str, tuple[Array, Array, Array, dict[str, tuple[Array, Array]]]] = {}
         self._walks: dict[str, tuple[Array, Array]] = {}
         self._walk_rows: dict[str, tuple[Array, Array]] = {}
-        self._stacks: dict[str, tuple[NormalEquations, Array, Array, Array, Array, list[str]]] = {}
+        self._stacks: dict[str, tuple[NormalEquations, Array, Array, Array, Array, Array, list[str]]] = {}
         # the interval and prior factors' log |det W| - log C at unit densities, per model: a density q of a
         # component scales its whitening by 1 / q, adding -(n - 1) log q (:func:`chain_terms` once per model)
         self._terms = {m: chain_terms(R, n, sel) for m, sel in TILT_MODELS.items()}
@@ -693,7 +693,8 @@ class TiltChain:
             # its normal equations are too: J0^2 on x_k, J1^2 on x_{k+1}, J1 J0 off the diagonal
             a0 = np.diagonal(R.dJ0, axis1=1, axis2=2)[:, sel]
             a1 = np.diagonal(R.dJ1, axis1=1, axis2=2)[:, sel]
-            assert not np.any(R.dJ0[:, sel][:, :, sel] - a0[:, :, None] * np.eye(d)), "the random walk is diagonal"
+            off = [i for i in range(9) if i % 4]  # the off-diagonal entries of each 3 x 3 Jacobian, flattened
+            assert not np.any(R.dJ0.reshape(-1, 9)[:, off]), "the random walk is diagonal"
             walks: dict[str, tuple[Array, Array]] = {}
             for name in dict.fromkeys(self.WALK_DENSITY[c] for c in sel):
                 rows = np.array([self.WALK_DENSITY[c] == name for c in sel], dtype=float)
@@ -704,18 +705,15 @@ class TiltChain:
             self._blocks[model] = (hinge.H_diag, hinge.g_x, prior.H_diag[0].copy(), walks)
         return self._blocks[model]
 
-    def stacked(self, model: str) -> tuple[NormalEquations, Array, Array, Array, Array, list[str]]:
-        """:meth:`blocks` stacked for one product per evaluation, cached: normal equations of ``model`` to fill
-        (their workspace kept), the flattened ``H_diag`` of the hinge and of each walk (n d d, 1 + W) and ``H_off``
-        of each walk ((n-1) d d, W), the hinge's ``g_x``, the prior's block and the walks' density names (W)."""
+    def stacked(self, model: str) -> tuple[NormalEquations, Array, Array, Array, Array, Array, list[str]]:
+        """:meth:`blocks` arranged for an evaluation, cached: normal equations of ``model`` to fill (their workspace
+        kept), the hinge's ``H_diag`` (n, d, d), the walks' diagonals of ``H_diag`` (n, d) and ``H_off`` (n-1, d)
+        (:meth:`walk_diagonals`), the hinge's ``g_x``, the prior's block and each component's density name (d)."""
         if model not in self._stacks:
-            Hh, gh, Hp, walks = self.blocks(model)
-            n, d = self.n, TILT_MODELS[model].size
-            names = list(walks)
-            eye = np.eye(d)
-            Bd = np.stack([Hh.reshape(-1)] + [(walks[k][0][:, :, None] * eye).reshape(-1) for k in names], axis=1)
-            Bo = np.stack([(walks[k][1][:, :, None] * eye).reshape(-1) for k in names], axis=1)
-            self._stacks[model] = (NormalEquations(n, d), Bd, Bo, gh, Hp, names)
+            Hh, gh, Hp, _ = self.blocks(model)
+            Dd, Do = self.walk_diagonals(model)
+            comp = [self.WALK_DENSITY[c] for c in TILT_MODELS[model]]
+            self._stacks[model] = (NormalEquations(self.n, TILT_MODELS[model].size), Hh, Dd, Do, gh, Hp, comp)
         return self._stacks[model]
 
     def solve(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> tuple[Evidence, Array]:
@@ -790,15 +788,19 @@ class TiltChain:
         sel = TILT_MODELS[model]
         n = self.n
         dens = p._asdict()
-        ne, Bd, Bo, gh, Hp, names = self.stacked(model)
+        ne, Hh, Dd, Do, gh, Hp, comp = self.stacked(model)
         si = 1.0 / p.sigma
-        w = np.array([dens[k] ** -2.0 for k in names])
-        ne.clear()  # the normal equations are linear in 1 / sigma^2 and the walks' 1 / q^2: one product each
-        np.matmul(Bd, np.concatenate([[si * si], w]), out=ne.H_diag.reshape(-1))
+        w = np.array([dens[k] ** -2.0 for k in comp])  # each component's 1 / q^2
+        d = sel.size
+        # the normal equations are linear in 1 / sigma^2 and the walks' 1 / q^2, the walks' blocks diagonal: the
+        # hinge block scaled, the walks' diagonals added (the off-diagonal entries of H_off stay 0 from allocation)
+        np.multiply(Hh, si * si, out=ne.H_diag)
+        ne.H_diag.reshape(n, d * d)[:, ::d + 1] += Dd * w
         if n > 1:
-            np.matmul(Bo, w, out=ne.H_off.reshape(-1))
+            np.multiply(Do, w, out=ne.H_off.reshape(n - 1, d * d)[:, ::d + 1])
         ne.H_diag[0] += Hp
         np.multiply(gh, si * si, out=ne.g_x)
+        ne.invalidate()
         dx, dp = ne.solve(0.0)
         cost = self.cost0 * si * si + 0.5 * float(np.vdot(ne.g_x, dx))  # the model change at the exact minimum
         qs = np.array([dens[self.WALK_DENSITY[c]] for c in sel])

@@ -88,6 +88,12 @@ class NormalEquations:
         self._factor = None
         self._spent = False
 
+    def invalidate(self) -> None:
+        """Drop the factorisation after ``H`` or ``g`` were written in place (the arrays kept: a caller that fills
+        them itself, such as a linear chain rescaled per evaluation)."""
+        self._factor = None
+        self._spent = False
+
     def merge(self, other: NormalEquations) -> None:
         """Add the ``H``, ``g`` and quadratic cost of ``other`` (the same ``n``, ``d``, ``m``) into these."""
         if (other.n, other.d, other.m) != (self.n, self.d, self.m):
