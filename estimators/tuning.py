@@ -7,8 +7,8 @@ linearised problem at its solution (:mod:`estimators.graph.evidence`: cost, ``lo
 same banded factorisation, and each factor's normaliser). The search is coordinate-wise Brent on
 ``log theta`` within stated bounds (:func:`maximise`), for the linear tilt chain refined by gradient ascent
 with the exact gradient (:meth:`TiltChain.gradient`, :func:`gradient_ascent`: a coordinate search stalls on
-the ridges where two densities trade off); an optimum on a bound of its range is reported
-with a :class:`TuningWarning`. An evaluation is cheap: the linear tilt chain's rows are evaluated once
+the ridges where two densities trade off; its variables scaled by each density's curvature); an optimum on a
+bound of its range is reported with a :class:`TuningWarning`. An evaluation is cheap: the linear tilt chain's rows are evaluated once
 and rescaled per density (:class:`TiltChain`); the heading graph's is one Gauss-Newton linearisation
 from the last state (:meth:`HeadingEvidence.step`), its drift terms one whitening per distinct
 interval (:class:`Intervals`).
@@ -863,7 +863,7 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
     the data do not support a tilt correction. Without ``compare``, the tilt model is used. ``temper``: the
     hinge factors' likelihood tempered by the correlation length of their residuals at the starting
     densities (both models). Each model's search: a coordinate sweep (the heading-only model over both
-    whole ranges; the tilt model from the heading-only optimum, ``tilt_q`` over its whole range), then
+    whole ranges; the tilt model from the heading-only optimum, ``tilt_q`` alone over its whole range), then
     gradient ascent in all its densities, restarted once from the given densities for those it leaves on a
     bound (:func:`gradient_ascent`, :meth:`TiltChain.gradient`).
     """
@@ -901,8 +901,8 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
     else:
         head = TuneResult(values={}, log_evidence=-math.inf, start_log_evidence=-math.inf, evaluations=0,
                           at_edge=(), bounds={})
-    # the tilt model: one sweep from the heading-only optimum (sigma and heading_q near it, tilt_q over its whole
-    # range), then gradient ascent in all three densities; densities it leaves on a bound are tried once more from
+    # the tilt model: one line search of tilt_q over its whole range at the heading-only optimum's sigma and
+    # heading_q (the ascent moves those along the ridges it follows), then gradient ascent in all three densities; densities it leaves on a bound are tried once more from
     # the given ones (a maximum on a bound can be a local one across a ridge from a higher one inside)
     ascent = gradient_ascent(fg("tilt"), TILT_BOUNDS, restart=start._asdict())
     tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, fixed=("sigma", "heading_q") if compare else (),

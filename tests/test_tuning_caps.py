@@ -120,6 +120,33 @@ def test_heading_step_evidence_and_interval_terms_equal_the_full_solve_and_the_r
         assert stepped == pytest.approx(model.evidence(near).log_evidence, abs=1e-3)
 
 
+def test_heading_problem_updated_in_place_equals_a_fresh_one() -> None:
+    # the search's evaluations reuse one problem (its workspaces kept): updated to other inputs and densities, its
+    # cost, normal equations and step equal those of a problem built fresh (bit for bit)
+    rng = np.random.default_rng(5)
+    n = 300
+    t = np.arange(n) * 0.01
+    h1 = rng.normal(size=(n, 2))
+    h2 = rng.normal(size=(n, 2))
+    h1[40] = np.nan
+    gaps = np.zeros(n - 1, bool)
+    gaps[100:120] = True
+    x = np.stack([0.1 * np.cumsum(rng.normal(size=n)) * 0.01, 0.01 * rng.normal(size=n)], axis=1)
+    p1 = HeadingGraphParams(sigma=0.05, q_delta=0.02, q_rate=0.003).graph_spec(True)
+    p2 = HeadingGraphParams(sigma=0.2, q_delta=0.001, q_rate=0.03).graph_spec(True)
+    reused = HeadingProblem(t, h1, h2, 0.3, p1, gaps)
+    reused.linearize(x)
+    reused.update(h2, h1, -0.2, p2)  # other inputs too (the inclination weighting moves them with sigma)
+    fresh = HeadingProblem(t, h2, h1, -0.2, p2, gaps)
+    (a, ca), (b, cb) = reused.linearize(x), fresh.linearize(x)
+    assert ca == cb
+    for name in ("H_diag", "H_off", "g_x"):
+        assert np.array_equal(getattr(a, name), getattr(b, name))
+    assert np.array_equal(a.solve(0.0)[0], b.solve(0.0)[0]) and a.logdet() == b.logdet()
+    with pytest.raises(ValueError, match="dimension"):
+        reused.update(h1, h2, 0.0, HeadingGraphParams(drift="random_walk").graph_spec(True))
+
+
 def _ej_recording(ej_deg: float):
     return simulate("finger", seed=1, orientation="vqf6d", duration=12.0, warmup=5.0, rate=50.0, ej_deg=ej_deg)
 
