@@ -403,18 +403,22 @@ def unary_terms(log_w: Array, nr: int, log_c: float, temper: float = 1.0) -> flo
 
 def heading_log_evidence(prob: HeadingProblem, x: Array, ne: NormalEquations, cost: float, log_w: Array,
                          log_c: float, temper: float = 1.0, intervals: Intervals | None = None,
-                         ok: NDArray[np.bool_] | None = None) -> Evidence:
+                         ok: NDArray[np.bool_] | None = None, unary: float | None = None) -> Evidence:
     """Evidence of a heading graph at its solution ``x`` (n, d): ``ne``, ``cost`` there,
     ``log_w`` (N,) the log square-root information ``log(s_k / sigma)`` of each hinge residual row, ``log_c``
     the hinge loss's :func:`~estimators.graph.evidence.log_partition` in 2 dimensions, the hinge factors
     tempered by ``temper``. Samples without a hinge factor (non-finite inputs) add nothing. The drift and
     prior factors' terms from their rows at ``x`` (``prob.rows_at``) or, with ``intervals``
     (:class:`Intervals` of ``prob``), from one whitening per distinct interval (the same numbers, no rows).
-    ``ok`` (N,): the samples with a hinge factor (None: from the finite inputs)."""
+    ``ok`` (N,): the samples with a hinge factor (None: from the finite inputs). ``unary``: the hinge factors'
+    :func:`unary_terms` of these ``log_w``, ``ok``, ``log_c``, ``temper`` if known (a search keeps it while ``sigma``
+    stays)."""
     if ok is None:
         ok = np.isfinite(prob.h1).all(axis=1) & np.isfinite(prob.h2).all(axis=1)
     drift = chain_terms(prob.rows_at(x), prob.n) if intervals is None else intervals.terms(prob)
-    return log_evidence(ne, cost, drift + unary_terms(log_w[ok], 2, log_c, temper))
+    if unary is None:
+        unary = unary_terms(log_w[ok], 2, log_c, temper)
+    return log_evidence(ne, cost, drift + unary)
 
 
 @dataclass(frozen=True)
@@ -480,7 +484,7 @@ class HeadingEvidence:
     _spec: tuple | None = field(default=None, repr=False)
     _problem: HeadingProblem | None = field(default=None, repr=False)
     _base: GraphSpec | None = field(default=None, repr=False)
-    _terms: tuple | None = field(default=None, repr=False)
+    _unary: tuple | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.intervals = Intervals.of(self.t, self.gaps)
@@ -567,8 +571,11 @@ class HeadingEvidence:
         ne, cost = prob.linearize(self.x)
         dx, dp = ne.solve(0.0)
         change = 0.5 * (float(np.vdot(ne.g_x, dx)) + float(np.vdot(ne.g_p, dp)))  # g^T s + s^T H s / 2 at s = -H^-1 g
+        key = (self._inputs[0] if self._inputs is not None else None, self.temper)
+        if self._unary is None or self._unary[0] != key:  # the hinge factors' normaliser: sigma and the tempering
+            self._unary = (key, unary_terms(log_w[self.ok], 2, self.log_c, self.temper))
         ev = heading_log_evidence(prob, self.x, ne, cost + change, log_w, self.log_c, self.temper, self.intervals,
-                                  self.ok)
+                                  self.ok, self._unary[1])
         if np.isfinite(dx).all():
             self.x = prob.retract(self.x, dx, dp)
         self.last = {"x": self.x, "values": dict(values), "evidence": ev, "problem": prob}

@@ -559,6 +559,7 @@ class HeadingProblem(ChainProblem):
         self.prior_R = np.diag(1.0 / np.asarray(spec.prior_std, dtype=float))
         self._lin = AlternatingNormalEquations(self.n, self.d)
         self._gaps = gaps
+        self._qkey = (spec.q_delta, spec.q_delta_gap)
 
     def update(self, h1: Array, h2: Array, prior_mean: float, spec: GraphSpec) -> HeadingProblem:
         """The same graph with other inputs and densities (``spec`` of the same drift model), in place: its
@@ -567,7 +568,9 @@ class HeadingProblem(ChainProblem):
             raise ValueError(f"HeadingProblem.update: expected a spec of dimension {self.d}, got {spec.dim}")
         self.h1 = np.ascontiguousarray(h1, dtype=float)
         self.h2 = np.ascontiguousarray(h2, dtype=float)
-        self.qd = interval_q_delta(spec, self.n, self._gaps)
+        if (spec.q_delta, spec.q_delta_gap) != self._qkey:  # the intervals' densities, kept while they stay
+            self.qd = interval_q_delta(spec, self.n, self._gaps)
+            self._qkey = (spec.q_delta, spec.q_delta_gap)
         self.hp, self.dp = spec.hinge, spec.drift
         self.prior_mean[0] = prior_mean
         self.prior_R = np.diag(1.0 / np.asarray(spec.prior_std, dtype=float))
