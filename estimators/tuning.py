@@ -7,8 +7,8 @@ linearised problem at its solution (:mod:`estimators.graph.evidence`: cost, ``lo
 same banded factorisation, and each factor's normaliser). The search is coordinate-wise Brent on
 ``log theta`` within stated bounds (:func:`maximise`), for the linear tilt chain refined by gradient ascent
 with the exact gradient (:meth:`TiltChain.gradient`, :func:`gradient_ascent`: a coordinate search stalls on
-the ridges where two densities trade off); an optimum on a bound of its range is reported
-with a :class:`TuningWarning`. An evaluation is cheap: the linear tilt chain's rows are evaluated once
+the ridges where two densities trade off; its variables scaled by each density's curvature); an optimum on a
+bound of its range is reported with a :class:`TuningWarning`. An evaluation is cheap: the linear tilt chain's rows are evaluated once
 and rescaled per density (:class:`TiltChain`); the heading graph's is one Gauss-Newton linearisation
 from the last state (:meth:`HeadingEvidence.step`), its drift terms one whitening per distinct
 interval (:class:`Intervals`).
@@ -218,7 +218,7 @@ def line_max(f: Callable[[float], float], a: float, b: float, tol: float, known:
 
 def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
              bounds: Mapping[str, tuple[float, float]], *, sweeps: int = 2, xatol: tuple[float, float] = XATOL,
-             known: Collection[str] = (), ftol: float = 0.0, first: float | None = None,
+             known: Collection[str] = (), fixed: Collection[str] = (), ftol: float = 0.0, first: float | None = None,
              refine: Callable[[dict[str, float], float], tuple[dict[str, float], float, int]] | None = None,
              who: str = "tune") -> TuneResult:
     """Maximise ``f(values)`` over positive values, coordinate-wise by bounded Brent on ``log value``
@@ -227,7 +227,8 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
     ``start`` gives the names (searched in this order) and the first values (clipped into
     ``bounds``). The first sweep searches each whole range to ``xatol[0]``, except for the ``known`` names
     (a start from a nested model's optimum): a factor 4 either side of the start to ``xatol[1]``, and the whole
-    range only if the optimum lands on that bracket's edge; later sweeps a factor 2
+    range only if the optimum lands on that bracket's edge, and the ``fixed`` names not at all (left to ``refine``);
+    later sweeps a factor 2
     either side of the current value to ``xatol[1]``, and stop once no value moved by more than ``2 xatol[1]``. Warns
     (:class:`TuningWarning`, naming ``who``) for an optimum on a bound. ``first``: ``f(start)`` if known already.
     ``refine``: a local maximiser from the sweeps' result (``(values, f) -> (values, f, evaluations)``, such as
@@ -248,6 +249,8 @@ def maximise(f: Callable[[dict[str, float]], float], start: Mapping[str, float],
     for sweep in range(sweeps):
         moved = 0.0
         for name in cur:
+            if name in fixed:
+                continue
             lo, hi = math.log(bounds[name][0]), math.log(bounds[name][1])
             x0 = math.log(cur[name])
             local = sweep > 0 or name in known
@@ -301,6 +304,11 @@ ASCENT_STEPS = 40
 #: Evaluations of the probe from the restart point of :func:`gradient_ascent` (it goes on to convergence only where
 #: it has passed the first maximum within them).
 RESTART_STEPS = 8
+#: The probe is not taken where the quadratic model at its start (:func:`_ascend`'s ``floor``) peaks more than this many
+#: nats below the first maximum: the restarts that found a higher maximum started within 0.2 nats of it by that model,
+#: those that did not 2-16 nats below on simulated hinges and 300-8500 on the benchmarks' exact recordings
+#: (docs/parameters.md).
+RESTART_MARGIN = 50.0
 
 
 def gradient_ascent(fg: Callable[[dict[str, float]], tuple[float, dict[str, float]]],
@@ -325,7 +333,7 @@ def gradient_ascent(fg: Callable[[dict[str, float]], tuple[float, dict[str, floa
         assert restart is not None
         # a probe of RESTART_STEPS steps first: it goes on only where it has passed the first maximum already
         v2, f2, c2 = _ascend(fg, bounds, {**v1, **{k: float(np.clip(restart[k], *bounds[k])) for k in edge}},
-                             RESTART_STEPS)
+                             RESTART_STEPS, floor=f1 - RESTART_MARGIN)
         if f2 <= f1:
             return v1, f1, c1 + c2
         v3, f3, c3 = _ascend(fg, bounds, v2)
@@ -335,31 +343,51 @@ def gradient_ascent(fg: Callable[[dict[str, float]], tuple[float, dict[str, floa
 
 
 def _ascend(fg: Callable[[dict[str, float]], tuple[float, dict[str, float]]], bounds: Mapping[str, tuple[float, float]],
-            vals: dict[str, float], steps: int = 0) -> tuple[dict[str, float], float, int]:
+            vals: dict[str, float], steps: int = 0, floor: float | None = None) -> tuple[dict[str, float], float, int]:
     """:func:`gradient_ascent`'s L-BFGS-B from ``vals`` for at most ``steps`` evaluations (0: to convergence,
-    :data:`ASCENT_STEPS` iterations): ``(values, f, evaluations)``."""
+    :data:`ASCENT_STEPS` iterations): ``(values, f, evaluations)``. Where ``fg`` also returns each density's
+    curvature scale ``c`` (``{name: c}``, about ``-d^2 f / d (log value)^2 / 2``), the variables are
+    ``sqrt(2 c) log value`` at the start, so that the first steps are of the right length; with ``floor``, an
+    ascent whose quadratic model at the start (``f + sum g^2 / (4 c)``) peaks below ``floor`` ends there (one
+    evaluation)."""
     from scipy.optimize import minimize
 
     names = list(vals)
     lo = np.log([bounds[k][0] for k in names])
     hi = np.log([bounds[k][1] for k in names])
     count = 0
+    seen: dict[tuple[float, ...], tuple[float, Array, dict[str, float] | None]] = {}
 
-    def neg(z: Array) -> tuple[float, Array]:
+    def call(z: Array) -> tuple[float, Array, dict[str, float] | None]:
         nonlocal count
-        count += 1
-        try:
-            f, g = fg({k: math.exp(v) for k, v in zip(names, z)})
-        except np.linalg.LinAlgError:
-            return math.inf, np.zeros(len(names))
-        if not math.isfinite(f):
-            return math.inf, np.zeros(len(names))
-        return -f, -np.array([g[k] for k in names])
+        key = tuple(np.round(z, 10))
+        if key not in seen:
+            count += 1
+            try:
+                out = fg({k: math.exp(v) for k, v in zip(names, z)})
+            except np.linalg.LinAlgError:
+                out = (math.inf, {})
+            f, g = out[0], out[1]
+            if not math.isfinite(f):
+                seen[key] = (math.inf, np.zeros(len(names)), None)
+            else:
+                seen[key] = (-f, -np.array([g[k] for k in names]), out[2] if len(out) > 2 else None)
+        return seen[key]
 
     z0 = np.clip(np.log([vals[k] for k in names]), lo, hi)
-    r = minimize(neg, z0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
+    f0, g0, curv = call(z0)
+    s = np.ones(len(names)) if curv is None else np.sqrt(np.maximum(2.0 * np.array([curv[k] for k in names]), 1.0))
+    if floor is not None and curv is not None and math.isfinite(f0) and -f0 + 0.5 * float(np.sum((g0 / s) ** 2)) < floor:
+        # the quadratic model from here (the gradient, the curvature scale) peaks below ``floor``: not pursued
+        return {k: math.exp(v) for k, v in zip(names, z0)}, -f0, count
+
+    def neg(y: Array) -> tuple[float, Array]:
+        f, g, _ = call(np.clip(y / s, lo, hi))
+        return f, g / s
+
+    r = minimize(neg, z0 * s, jac=True, method="L-BFGS-B", bounds=list(zip(lo * s, hi * s)),
                  options={"maxiter": ASCENT_STEPS, "maxfun": steps or 15000, "gtol": GRAD_TOL, "ftol": 1e-12})
-    return {k: math.exp(v) for k, v in zip(names, np.clip(r.x, lo, hi))}, -float(r.fun), count
+    return {k: math.exp(v) for k, v in zip(names, np.clip(r.x / s, lo, hi))}, -float(r.fun), count
 
 
 # --- the heading graph ------------------------------------------------------------------------------------------
@@ -375,18 +403,22 @@ def unary_terms(log_w: Array, nr: int, log_c: float, temper: float = 1.0) -> flo
 
 def heading_log_evidence(prob: HeadingProblem, x: Array, ne: NormalEquations, cost: float, log_w: Array,
                          log_c: float, temper: float = 1.0, intervals: Intervals | None = None,
-                         ok: NDArray[np.bool_] | None = None) -> Evidence:
+                         ok: NDArray[np.bool_] | None = None, unary: float | None = None) -> Evidence:
     """Evidence of a heading graph at its solution ``x`` (n, d): ``ne``, ``cost`` there,
     ``log_w`` (N,) the log square-root information ``log(s_k / sigma)`` of each hinge residual row, ``log_c``
     the hinge loss's :func:`~estimators.graph.evidence.log_partition` in 2 dimensions, the hinge factors
     tempered by ``temper``. Samples without a hinge factor (non-finite inputs) add nothing. The drift and
     prior factors' terms from their rows at ``x`` (``prob.rows_at``) or, with ``intervals``
     (:class:`Intervals` of ``prob``), from one whitening per distinct interval (the same numbers, no rows).
-    ``ok`` (N,): the samples with a hinge factor (None: from the finite inputs)."""
+    ``ok`` (N,): the samples with a hinge factor (None: from the finite inputs). ``unary``: the hinge factors'
+    :func:`unary_terms` of these ``log_w``, ``ok``, ``log_c``, ``temper`` if known (a search keeps it while ``sigma``
+    stays)."""
     if ok is None:
         ok = np.isfinite(prob.h1).all(axis=1) & np.isfinite(prob.h2).all(axis=1)
     drift = chain_terms(prob.rows_at(x), prob.n) if intervals is None else intervals.terms(prob)
-    return log_evidence(ne, cost, drift + unary_terms(log_w[ok], 2, log_c, temper))
+    if unary is None:
+        unary = unary_terms(log_w[ok], 2, log_c, temper)
+    return log_evidence(ne, cost, drift + unary)
 
 
 @dataclass(frozen=True)
@@ -397,12 +429,17 @@ class Intervals:
 
     first: NDArray[np.intp]
     counts: NDArray[np.intp]
+    #: :meth:`terms` of the last densities (a search changes one density at a time)
+    _last: dict = field(default_factory=dict, compare=False, repr=False)
 
     @classmethod
     def of(cls, t: Array, gaps: NDArray[np.bool_] | None) -> Intervals:
         dt = np.round(np.diff(np.asarray(t, dtype=float)), 12)
-        g = np.zeros(dt.size) if gaps is None else np.asarray(gaps, dtype=float)
-        _, first, counts = np.unique(dt + 1j * g, return_index=True, return_counts=True)  # pairs (dt, gap)
+        if gaps is None or not np.any(gaps):  # the lengths alone (the same order and first indices as the pairs)
+            _, first, counts = np.unique(dt, return_index=True, return_counts=True)
+        else:
+            _, first, counts = np.unique(dt + 1j * np.asarray(gaps, dtype=float), return_index=True,
+                                         return_counts=True)  # pairs (dt, gap)
         return cls(first=first, counts=counts)
 
     def terms(self, prob: HeadingProblem) -> float:
@@ -411,12 +448,15 @@ class Intervals:
         from factors.rows import ChainRows
 
         i = self.first
-        dt = prob.t[i + 1] - prob.t[i]
-        _, A1 = whitened_rows(dt, "random_walk" if prob.d == 1 else "constant_velocity", prob.qd[i + 1],
-                              prob.dp.q_rate)
-        e = np.zeros((0,))
-        rows = ChainRows(hr=e, hJ=e, hw=e, dr=e, dJ0=e, dJ1=A1, pr=e, pJ=prob.prior_R[None])
-        return chain_terms(rows, i.size + 1, counts=self.counts)
+        q = prob.qd[i + 1]
+        key = (prob.d, tuple(q), float(prob.dp.q_rate), prob.prior_R.tobytes())
+        if self._last.get("key") != key:
+            dt = prob.t[i + 1] - prob.t[i]
+            _, A1 = whitened_rows(dt, "random_walk" if prob.d == 1 else "constant_velocity", q, prob.dp.q_rate)
+            e = np.zeros((0,))
+            rows = ChainRows(hr=e, hJ=e, hw=e, dr=e, dJ0=e, dJ1=A1, pr=e, pJ=prob.prior_R[None])
+            self._last.update(key=key, terms=chain_terms(rows, i.size + 1, counts=self.counts))
+        return self._last["terms"]
 
 
 @dataclass
@@ -442,6 +482,9 @@ class HeadingEvidence:
     last: dict[str, Any] = field(default_factory=dict)
     _inputs: tuple | None = field(default=None, repr=False)
     _spec: tuple | None = field(default=None, repr=False)
+    _problem: HeadingProblem | None = field(default=None, repr=False)
+    _base: GraphSpec | None = field(default=None, repr=False)
+    _unary: tuple | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.intervals = Intervals.of(self.t, self.gaps)
@@ -455,7 +498,10 @@ class HeadingEvidence:
         evaluation asks for it twice)."""
         key = tuple(sorted(values.items()))
         if self._spec is None or self._spec[0] != key:
-            self._spec = (key, dataclasses.replace(self.params, **values).graph_spec(self.odometry))
+            if self._base is None:
+                self._base = self.params.graph_spec(self.odometry)
+            # the densities are fields of the spec itself (graph_spec derives nothing else from them)
+            self._spec = (key, dataclasses.replace(self._base, **{k: float(v) for k, v in values.items()}))
         return self._spec[1]
 
     def inputs(self, sigma: float, tilt_sigma: float) -> tuple[Array, Array, Array]:
@@ -478,7 +524,11 @@ class HeadingEvidence:
                 ok = self._inputs[5]
             self._inputs = (key, h1, h2, log_w, raw_delta_first(h1, h2), ok)
         _, h1, h2, log_w, raw, _ = self._inputs
-        return HeadingProblem(self.t, h1, h2, raw, spec, self.gaps), log_w
+        if self._problem is None:
+            self._problem = HeadingProblem(self.t, h1, h2, raw, spec, self.gaps)
+        else:  # one problem, its workspaces kept: no fresh memory per evaluation
+            self._problem.update(h1, h2, raw, spec)
+        return self._problem, log_w
 
     @property
     def ok(self) -> NDArray[np.bool_] | None:
@@ -489,7 +539,8 @@ class HeadingEvidence:
         """Solve at ``values`` (from the last solution) and return the evidence there; keeps the solution."""
         prob, log_w = self.problem(values)
         spec = self.spec(values)
-        x, oi = optimize(prob, self.x, max_iter=spec.max_iter, tol=max(spec.tol, SEARCH_TOL), method="gn")
+        # from a copy: the problem's state buffers (:meth:`HeadingProblem.retract`) may hold the state given
+        x, oi = optimize(prob, self.x.copy(), max_iter=spec.max_iter, tol=max(spec.tol, SEARCH_TOL), method="gn")
         assert oi.normal_equations is not None
         ev = heading_log_evidence(prob, x, oi.normal_equations, oi.cost, log_w, self.log_c, self.temper,
                                   self.intervals)
@@ -520,8 +571,11 @@ class HeadingEvidence:
         ne, cost = prob.linearize(self.x)
         dx, dp = ne.solve(0.0)
         change = 0.5 * (float(np.vdot(ne.g_x, dx)) + float(np.vdot(ne.g_p, dp)))  # g^T s + s^T H s / 2 at s = -H^-1 g
+        key = (self._inputs[0] if self._inputs is not None else None, self.temper)
+        if self._unary is None or self._unary[0] != key:  # the hinge factors' normaliser: sigma and the tempering
+            self._unary = (key, unary_terms(log_w[self.ok], 2, self.log_c, self.temper))
         ev = heading_log_evidence(prob, self.x, ne, cost + change, log_w, self.log_c, self.temper, self.intervals,
-                                  self.ok)
+                                  self.ok, self._unary[1])
         if np.isfinite(dx).all():
             self.x = prob.retract(self.x, dx, dp)
         self.last = {"x": self.x, "values": dict(values), "evidence": ev, "problem": prob}
@@ -570,8 +624,9 @@ def tune_heading(model: HeadingEvidence, *, temper: bool = True, who: str = "Hea
                       "not describe the hinge residual of this recording (a joint that is not a hinge?): the given "
                       "densities are kept", TuningWarning, stacklevel=3)
         res = dataclasses.replace(res, values=dict(start), log_evidence=res.start_log_evidence, rejected=rejected)
-    if rejected or model.last.get("values") != res.values:
-        model(res.values)  # leave the model's state near the values used (one warm step)
+    if rejected:
+        model(res.values)  # leave the model's state near the values used (one warm step; the smoother's solve
+        # finishes from the search's last state otherwise)
     return res
 
 
@@ -625,7 +680,7 @@ class TiltChain:
         self._blocks: dict[str, tuple[Array, Array, Array, dict[str, tuple[Array, Array]]]] = {}
         self._walks: dict[str, tuple[Array, Array]] = {}
         self._walk_rows: dict[str, tuple[Array, Array]] = {}
-        self._stacks: dict[str, tuple[NormalEquations, Array, Array, Array, Array, list[str]]] = {}
+        self._stacks: dict[str, tuple[NormalEquations, Array, Array, Array, Array, Array, list[str]]] = {}
         # the interval and prior factors' log |det W| - log C at unit densities, per model: a density q of a
         # component scales its whitening by 1 / q, adding -(n - 1) log q (:func:`chain_terms` once per model)
         self._terms = {m: chain_terms(R, n, sel) for m, sel in TILT_MODELS.items()}
@@ -645,7 +700,8 @@ class TiltChain:
             # its normal equations are too: J0^2 on x_k, J1^2 on x_{k+1}, J1 J0 off the diagonal
             a0 = np.diagonal(R.dJ0, axis1=1, axis2=2)[:, sel]
             a1 = np.diagonal(R.dJ1, axis1=1, axis2=2)[:, sel]
-            assert not np.any(R.dJ0[:, sel][:, :, sel] - a0[:, :, None] * np.eye(d)), "the random walk is diagonal"
+            off = [i for i in range(9) if i % 4]  # the off-diagonal entries of each 3 x 3 Jacobian, flattened
+            assert not np.any(R.dJ0.reshape(-1, 9)[:, off]), "the random walk is diagonal"
             walks: dict[str, tuple[Array, Array]] = {}
             for name in dict.fromkeys(self.WALK_DENSITY[c] for c in sel):
                 rows = np.array([self.WALK_DENSITY[c] == name for c in sel], dtype=float)
@@ -656,18 +712,15 @@ class TiltChain:
             self._blocks[model] = (hinge.H_diag, hinge.g_x, prior.H_diag[0].copy(), walks)
         return self._blocks[model]
 
-    def stacked(self, model: str) -> tuple[NormalEquations, Array, Array, Array, Array, list[str]]:
-        """:meth:`blocks` stacked for one product per evaluation, cached: normal equations of ``model`` to fill
-        (their workspace kept), the flattened ``H_diag`` of the hinge and of each walk (n d d, 1 + W) and ``H_off``
-        of each walk ((n-1) d d, W), the hinge's ``g_x``, the prior's block and the walks' density names (W)."""
+    def stacked(self, model: str) -> tuple[NormalEquations, Array, Array, Array, Array, Array, list[str]]:
+        """:meth:`blocks` arranged for an evaluation, cached: normal equations of ``model`` to fill (their workspace
+        kept), the hinge's ``H_diag`` (n, d, d), the walks' diagonals of ``H_diag`` (n, d) and ``H_off`` (n-1, d)
+        (:meth:`walk_diagonals`), the hinge's ``g_x``, the prior's block and each component's density name (d)."""
         if model not in self._stacks:
-            Hh, gh, Hp, walks = self.blocks(model)
-            n, d = self.n, TILT_MODELS[model].size
-            names = list(walks)
-            eye = np.eye(d)
-            Bd = np.stack([Hh.reshape(-1)] + [(walks[k][0][:, :, None] * eye).reshape(-1) for k in names], axis=1)
-            Bo = np.stack([(walks[k][1][:, :, None] * eye).reshape(-1) for k in names], axis=1)
-            self._stacks[model] = (NormalEquations(n, d), Bd, Bo, gh, Hp, names)
+            Hh, gh, Hp, _ = self.blocks(model)
+            Dd, Do = self.walk_diagonals(model)
+            comp = [self.WALK_DENSITY[c] for c in TILT_MODELS[model]]
+            self._stacks[model] = (NormalEquations(self.n, TILT_MODELS[model].size), Hh, Dd, Do, gh, Hp, comp)
         return self._stacks[model]
 
     def solve(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> tuple[Evidence, Array]:
@@ -682,7 +735,9 @@ class TiltChain:
         """:meth:`solve`'s evidence alone (a search's evaluation)."""
         return self._solve(p, model, temper)[0]
 
-    def gradient(self, p: TiltParams, model: str = "tilt", temper: float = 1.0) -> tuple[Evidence, dict[str, float]]:
+    def gradient(self, p: TiltParams, model: str = "tilt", temper: float = 1.0,
+                 curvature: bool = False) -> tuple[Evidence, dict[str, float]] | tuple[Evidence, dict[str, float],
+                                                                                       dict[str, float]]:
         """The evidence at ``p`` and its gradient in the log densities, ``d log Z / d log theta`` (nats), exact.
 
         Each density ``theta`` scales the rows of its block ``b`` by ``1 / theta`` (:meth:`blocks`), so
@@ -694,6 +749,8 @@ class TiltChain:
         (the cost at the solution by the envelope theorem, ``log det H`` by Jacobi's formula, the normaliser's
         ``-n_b log theta_b``; the hinge's ``n_b`` is its tempered ``3 N / m``). ``gamma_b`` from the covariance
         blocks of the same factorisation in one backward pass (:func:`~estimators.graph.evidence.information_traces`).
+        ``curvature``: also each density's ``S_b / theta_b^2`` (the leading term of ``-d^2 log Z / d (log theta_b)^2 / 2``,
+        the scale of :func:`gradient_ascent`'s variables).
         """
         ev, dx = self._solve(p, model, temper)
         ne, *_ = self.stacked(model)
@@ -718,10 +775,12 @@ class TiltChain:
         prior = float(dx[0] @ Hp @ dx[0])
         hinge = 2.0 * ev.cost - float(np.sum(sw / q2)) - prior
         grad = {"sigma": hinge - 3.0 * self.n_ok / temper + th / p.sigma ** 2}
+        curv = {"sigma": hinge}
         for name in walks:
             on = np.array([k == name for k in comp])
+            curv[name] = float(np.sum(sw[on]) / dens[name] ** 2)
             grad[name] = float(np.sum(sw[on] + tw[on]) / dens[name] ** 2) - int(on.sum()) * max(self.n - 1, 0)
-        return ev, grad
+        return (ev, grad, curv) if curvature else (ev, grad)
 
     def walk_diagonals(self, model: str) -> tuple[Array, Array]:
         """The random walks' unit-density blocks of ``model`` summed (each component has one density): the
@@ -736,15 +795,19 @@ class TiltChain:
         sel = TILT_MODELS[model]
         n = self.n
         dens = p._asdict()
-        ne, Bd, Bo, gh, Hp, names = self.stacked(model)
+        ne, Hh, Dd, Do, gh, Hp, comp = self.stacked(model)
         si = 1.0 / p.sigma
-        w = np.array([dens[k] ** -2.0 for k in names])
-        ne.clear()  # the normal equations are linear in 1 / sigma^2 and the walks' 1 / q^2: one product each
-        np.matmul(Bd, np.concatenate([[si * si], w]), out=ne.H_diag.reshape(-1))
+        w = np.array([dens[k] ** -2.0 for k in comp])  # each component's 1 / q^2
+        d = sel.size
+        # the normal equations are linear in 1 / sigma^2 and the walks' 1 / q^2, the walks' blocks diagonal: the
+        # hinge block scaled, the walks' diagonals added (the off-diagonal entries of H_off stay 0 from allocation)
+        np.multiply(Hh, si * si, out=ne.H_diag)
+        ne.H_diag.reshape(n, d * d)[:, ::d + 1] += Dd * w
         if n > 1:
-            np.matmul(Bo, w, out=ne.H_off.reshape(-1))
+            np.multiply(Do, w, out=ne.H_off.reshape(n - 1, d * d)[:, ::d + 1])
         ne.H_diag[0] += Hp
         np.multiply(gh, si * si, out=ne.g_x)
+        ne.invalidate()
         dx, dp = ne.solve(0.0)
         cost = self.cost0 * si * si + 0.5 * float(np.vdot(ne.g_x, dx))  # the model change at the exact minimum
         qs = np.array([dens[self.WALK_DENSITY[c]] for c in sel])
@@ -807,7 +870,7 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
     the data do not support a tilt correction. Without ``compare``, the tilt model is used. ``temper``: the
     hinge factors' likelihood tempered by the correlation length of their residuals at the starting
     densities (both models). Each model's search: a coordinate sweep (the heading-only model over both
-    whole ranges; the tilt model from the heading-only optimum, ``tilt_q`` over its whole range), then
+    whole ranges; the tilt model from the heading-only optimum, ``tilt_q`` alone over its whole range), then
     gradient ascent in all its densities, restarted once from the given densities for those it leaves on a
     bound (:func:`gradient_ascent`, :meth:`TiltChain.gradient`).
     """
@@ -825,10 +888,10 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
                 return -math.inf
         return g
 
-    def fg(model: str) -> Callable[[dict[str, float]], tuple[float, dict[str, float]]]:
-        def g(v: dict[str, float]) -> tuple[float, dict[str, float]]:
-            ev, grad = chain.gradient(start._replace(**v), model, m)
-            return ev.log_evidence, grad
+    def fg(model: str) -> Callable[[dict[str, float]], tuple[float, dict[str, float], dict[str, float]]]:
+        def g(v: dict[str, float]) -> tuple[float, dict[str, float], dict[str, float]]:
+            ev, grad, curv = chain.gradient(start._replace(**v), model, m, curvature=True)
+            return ev.log_evidence, grad, curv
         return g
 
     # the heading-only model first; the tilt model starts from its optimum (a coordinate search from
@@ -845,11 +908,11 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
     else:
         head = TuneResult(values={}, log_evidence=-math.inf, start_log_evidence=-math.inf, evaluations=0,
                           at_edge=(), bounds={})
-    # the tilt model: one sweep from the heading-only optimum (sigma and heading_q near it, tilt_q over its whole
-    # range), then gradient ascent in all three densities; densities it leaves on a bound are tried once more from
+    # the tilt model: one line search of tilt_q over its whole range at the heading-only optimum's sigma and
+    # heading_q (the ascent moves those along the ridges it follows), then gradient ascent in all three densities; densities it leaves on a bound are tried once more from
     # the given ones (a maximum on a bound can be a local one across a ridge from a higher one inside)
     ascent = gradient_ascent(fg("tilt"), TILT_BOUNDS, restart=start._asdict())
-    tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, known=("sigma", "heading_q") if compare else (),
+    tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, fixed=("sigma", "heading_q") if compare else (),
                                         sweeps=1, refine=ascent, who=who), correlation_samples=m)
     bf = tilt.log_evidence - head.log_evidence
     rejected = on_cap(f("tilt"), tilt, TILT_CAPS) if compare else ()
