@@ -92,9 +92,12 @@ def test_exact_hinge_recovers_the_lever_arms(hinge):
     p1, p2, _ = estimate_joint_centre(hinge, axes=None, params=EXACT)
     assert centre_shift_error((p1, p2), (LEVER1, LEVER2), (hinge.axis1, hinge.axis2)) < 5e-4
     # the default equalises the two gravity magnitudes (their medians of |f| differ here by the motion alone, the
-    # accelerometers are exact): measured 7.9 mm; bound 12 mm
-    q1, q2, _ = estimate_joint_centre(hinge)
+    # accelerometers are exact): measured 7.9 mm without the bias estimate, bound 12 mm; with it the biases take up
+    # part of that gain error (measured 0.17 m/s^2, 15.5 mm), bound 20 mm
+    q1, q2, _ = estimate_joint_centre(hinge, params=JointCentreParams(estimate_bias=False))
     assert centre_shift_error((q1, q2), (LEVER1, LEVER2), (hinge.axis1, hinge.axis2)) < 0.012
+    q1, q2, _ = estimate_joint_centre(hinge)
+    assert centre_shift_error((q1, q2), (LEVER1, LEVER2), (hinge.axis1, hinge.axis2)) < 0.020
 
 
 def test_residual_jacobian_against_central_differences(hinge):
@@ -134,15 +137,24 @@ def rig():
 def test_rig_fixture_against_the_rig_lever_arms(rig):
     rec, (r1, r2, info) = rig
     ref = (np.asarray(rec.meta["r_12"]), np.asarray(rec.meta["r_21"]))
-    # measured 6.4 mm from the rig's lever arms (uncertainty 1.8 mm); bound 10 mm
-    assert centre_shift_error((r1, r2), ref, (rec.axis1, rec.axis2)) < 0.010
-    assert np.all(info["uncertainty"] < 0.004)  # measured 1.8 mm
+    ax = (rec.axis1, rec.axis2)
+    # with the accelerometer biases (default): measured 9.5 mm from the rig's lever arms (uncertainty 1.6 mm), bound
+    # 12 mm; the graph scores better with them than with those of the bias-free model (docs/joint_graph_rig.md)
+    assert centre_shift_error((r1, r2), ref, ax) < 0.012
+    assert np.all(info["uncertainty"] < 0.004)  # measured 1.6 mm
+    # biases measured within 0.13 m/s^2 of zero, every component's std below the prior's (0.5)
+    assert np.all(np.abs(np.r_[info["acc_bias1"], info["acc_bias2"]]) < 0.3)
+    assert np.all(info["acc_bias_uncertainty"] <= 0.5 + 1e-9)
+    # without: measured 6.4 mm (uncertainty 1.8 mm); bound 10 mm
+    n1, n2, ninfo = estimate_joint_centre(rec, params=JointCentreParams(estimate_bias=False))
+    assert centre_shift_error((n1, n2), ref, ax) < 0.010
+    assert np.all(ninfo["uncertainty"] < 0.004) and "acc_bias1" not in ninfo
     if HAVE_DFJIMU:
         import dfjimu
 
         d1, d2 = dfjimu.estimate_lever_arms(rec.gyr1, rec.gyr2, rec.acc1, rec.acc2, 50.0)
-        # the peer, live: measured 4.0 mm from the rig's, 2.7 mm from ours; bound 6 mm
-        assert centre_shift_error((r1, r2), (-d1, -d2), (rec.axis1, rec.axis2)) < 0.006
+        # the peer, live (the same model, no biases): measured 4.0 mm from the rig's, 2.7 mm from ours; bound 6 mm
+        assert centre_shift_error((n1, n2), (-d1, -d2), ax) < 0.006
 
 
 def test_graph_with_identified_lever_arms_on_the_rig_fixture(rig):
