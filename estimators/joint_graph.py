@@ -607,6 +607,9 @@ def _levers(rec: Recording, p: JointGraphParams) -> tuple[tuple[Array, Array] | 
     rel = jinfo["uncertainty"] / np.maximum([np.linalg.norm(r1), np.linalg.norm(r2)], 1e-12)
     worst = float(np.max(rel))
     chosen = {"levers_estimate": (r1, r2), "levers_uncertainty": jinfo["uncertainty"]}
+    if "acc_bias1" in jinfo:  # the identification's own (nuisance) biases; the graph estimates its own
+        chosen.update(levers_acc_bias=(jinfo["acc_bias1"], jinfo["acc_bias2"]),
+                      levers_acc_bias_uncertainty=jinfo["acc_bias_uncertainty"])
     if p.joint_centre == "auto" and not (worst <= p.centre_max_uncertainty):
         chosen["levers_source"] = (f"off: identified lever arms too uncertain (relative uncertainty {worst:.3g} > "
                                    f"centre_max_uncertainty {p.centre_max_uncertainty:g})")
