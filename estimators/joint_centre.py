@@ -36,7 +36,7 @@ play, a gain difference) would otherwise pass as bias there: for a hinge, equal 
 (``s1 b1 = c j1``, ``s2 b2 = c j2``, which no norm sees: ``R1 j1 = R2 j2``), and each sensor's bias along
 its mean specific force, opposite in sign (mostly gravity: it offsets ``e`` by a constant, as a gain
 difference left by ``equal_gravity`` does; measured on the horizontal-axis simulation, estimating it moved
-the lever arms 2-3 mm away from the truth and took up 0.3-0.5 m/s^2 where there was no bias).
+the lever arms 1.5-2.3 mm away from the truth and took up 0.3-0.5 m/s^2 where there was no bias).
 
 References
 ----------
