@@ -154,8 +154,8 @@ class JointGraphParams:
         has a bias (0.05-0.2 m/s^2 after calibration), and one of 0.1 m/s^2 tilts a gravity direction by
         0.6 deg. Measured (docs/joint_graph.md, "Accelerometer bias"): rig, every trial better (mean
         0.337 -> 0.315 deg; the biases the same on every trial); simulated biases of 0.15 m/s^2: 0.10 ->
-        0.05 deg (horizontal axis), 0.80 -> 0.59 (knee, joint play); simulation without biases: at most
-        0.02 deg worse.
+        0.05 deg (horizontal axis), 0.81 -> 0.36 (knee, joint play, lever arms identified with the
+        biases, :mod:`estimators.joint_centre`); simulation without biases: at most 0.02 deg worse.
     lever1, lever2 : (3,) m or None
         Lever arms from each sensor to the joint centre, sensor frame.
     centre_density : float or None, m/s^2 sqrt(s)
