@@ -213,8 +213,8 @@ def _offset_direction(f: tuple[Array, Array], scale: ArrayLike) -> Array:
     return np.r_[-s1 * m[0], s2 * m[1]]
 
 
-def _gauss_newton(x: Array, f: tuple[Array, Array], K: tuple[Array, Array], axes: Array | None,
-                  p: JointCentreParams, scale: Array, hold: Array | None = None) -> tuple[Array, float, float, int, bool]:
+def _gauss_newton(x: Array, f: tuple[Array, Array], K: tuple[Array, Array], axes: Array | None, p: JointCentreParams,
+                  scale: Array, hold: Array | None = None) -> tuple[Array, float, float, int, bool]:
     """Robust Gauss-Newton from ``x`` (6,) or (12,) with biases: the solution, residual scale, rms, iterations,
     converged. With biases, the prior rows ``b / bias_prior_std`` join the whitened residual ``e / s``."""
     x = _shift(x, axes)

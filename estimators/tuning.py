@@ -8,10 +8,10 @@ same banded factorisation, and each factor's normaliser). The search is coordina
 ``log theta`` within stated bounds (:func:`maximise`), for the linear tilt chain refined by gradient ascent
 with the exact gradient (:meth:`TiltChain.gradient`, :func:`gradient_ascent`: a coordinate search stalls on
 the ridges where two densities trade off; its variables scaled by each density's curvature); an optimum on a
-bound of its range is reported with a :class:`TuningWarning`. An evaluation is cheap: the linear tilt chain's rows are evaluated once
-and rescaled per density (:class:`TiltChain`); the heading graph's is one Gauss-Newton linearisation
-from the last state (:meth:`HeadingEvidence.step`), its drift terms one whitening per distinct
-interval (:class:`Intervals`).
+bound of its range is reported with a :class:`TuningWarning`. An evaluation is cheap: the linear tilt
+chain's rows are evaluated once and rescaled per density (:class:`TiltChain`); the heading graph's is one
+Gauss-Newton linearisation from the last state (:meth:`HeadingEvidence.step`), its drift terms one whitening
+per distinct interval (:class:`Intervals`).
 
 An optimum on a physical cap (:data:`HEADING_CAPS`, :data:`TILT_CAPS`, :func:`on_cap`) means the
 model does not describe the recording (a joint that is not a hinge): the heading graph keeps the
@@ -377,7 +377,8 @@ def _ascend(fg: Callable[[dict[str, float]], tuple[float, dict[str, float]]], bo
     z0 = np.clip(np.log([vals[k] for k in names]), lo, hi)
     f0, g0, curv = call(z0)
     s = np.ones(len(names)) if curv is None else np.sqrt(np.maximum(2.0 * np.array([curv[k] for k in names]), 1.0))
-    if floor is not None and curv is not None and math.isfinite(f0) and -f0 + 0.5 * float(np.sum((g0 / s) ** 2)) < floor:
+    peak = -f0 + 0.5 * float(np.sum((g0 / s) ** 2)) if curv is not None and math.isfinite(f0) else math.inf
+    if floor is not None and peak < floor:
         # the quadratic model from here (the gradient, the curvature scale) peaks below ``floor``: not pursued
         return {k: math.exp(v) for k, v in zip(names, z0)}, -f0, count
 
@@ -749,8 +750,8 @@ class TiltChain:
         (the cost at the solution by the envelope theorem, ``log det H`` by Jacobi's formula, the normaliser's
         ``-n_b log theta_b``; the hinge's ``n_b`` is its tempered ``3 N / m``). ``gamma_b`` from the covariance
         blocks of the same factorisation in one backward pass (:func:`~estimators.graph.evidence.information_traces`).
-        ``curvature``: also each density's ``S_b / theta_b^2`` (the leading term of ``-d^2 log Z / d (log theta_b)^2 / 2``,
-        the scale of :func:`gradient_ascent`'s variables).
+        ``curvature``: also each density's ``S_b / theta_b^2`` (the leading term of
+        ``-d^2 log Z / d (log theta_b)^2 / 2``, the scale of :func:`gradient_ascent`'s variables).
         """
         ev, dx = self._solve(p, model, temper)
         ne, *_ = self.stacked(model)
@@ -909,8 +910,9 @@ def tune_tilt(t: Array, jE1: Array, jE2: Array, start: TiltParams, *, compare: b
         head = TuneResult(values={}, log_evidence=-math.inf, start_log_evidence=-math.inf, evaluations=0,
                           at_edge=(), bounds={})
     # the tilt model: one line search of tilt_q over its whole range at the heading-only optimum's sigma and
-    # heading_q (the ascent moves those along the ridges it follows), then gradient ascent in all three densities; densities it leaves on a bound are tried once more from
-    # the given ones (a maximum on a bound can be a local one across a ridge from a higher one inside)
+    # heading_q (the ascent moves those along the ridges it follows), then gradient ascent in all three
+    # densities; densities it leaves on a bound are tried once more from the given ones (a maximum on a bound
+    # can be a local one across a ridge from a higher one inside)
     ascent = gradient_ascent(fg("tilt"), TILT_BOUNDS, restart=start._asdict())
     tilt = dataclasses.replace(maximise(f("tilt"), s_tilt, TILT_BOUNDS, fixed=("sigma", "heading_q") if compare else (),
                                         sweeps=1, refine=ascent, who=who), correlation_samples=m)
