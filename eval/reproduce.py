@@ -26,7 +26,7 @@ from .store import ResultStore
 from .study import ORACLE, summarize
 from .studyfile import builtin_study
 
-__all__ = ["table1", "fig6", "fig7", "fig7_outputs", "knee", "PAPER", "default_methods"]
+__all__ = ["table1", "fig6", "fig7", "fig7_outputs", "knee", "horizontal", "PAPER", "default_methods"]
 
 #: The paper's figures (deg): Table I and the sensitivity results.
 PAPER = {
@@ -221,6 +221,28 @@ def knee(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int
     lines.append(f"\nPaper (filter): finger 2.6, knee {PAPER['knee']} deg.")
     md = "\n".join(lines) + "\n"
     atomic_write_text(outd / "knee.md", md)
+    return md
+
+
+def horizontal(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int | None = None,
+               methods: Sequence[str] | None = None, orientation: str = "vqf6d", progress: bool = True,
+               client: Any = None) -> str:
+    """The horizontal-axis scenario (not in the paper): the hinge axis near horizontal, where the relative
+    heading is always observable and the fusions' tilt errors dominate; a true hinge and EJ = 5 deg."""
+    outd, methods = _prepare("horizontal", out, methods, runs)
+    rows = _run_builtin("horizontal", outd, runs, methods, workers, progress, client, orientation=orientation)
+    for r in rows:
+        r["ej"] = r["sim_ej_deg"]
+    _write_csv(outd / "horizontal.csv", rows)
+    summ = summarize(rows, ("ej", "method"))
+    lines = [f"RMSE (deg), mean ± std over {runs} runs, horizontal hinge axis (80 deg from vertical), homogeneous "
+             f"field, orientation {orientation}.", "",
+             "| joint | " + " | ".join(_LABEL.get(m, m) for m in methods) + " |", "|---|" + "---|" * len(methods)]
+    for ej in sorted({float(r["ej"]) for r in rows}):
+        name = "hinge" if ej == 0 else f"EJ = {ej:g} deg"
+        lines.append(f"| {name} | " + " | ".join(_fmt(_lookup(summ, ej=ej, method=m)) for m in methods) + " |")
+    md = "\n".join(lines) + "\n"
+    atomic_write_text(outd / "horizontal.md", md)
     return md
 
 

@@ -61,7 +61,7 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--workers", type=int, default=None,
                    help="processes for a folder or glob of inputs (default: all CPUs; 1: in this process)")
     r = sub.add_parser("reproduce", help="reproduce the paper's tables and figures in simulation")
-    r.add_argument("what", choices=["table1", "fig6", "fig7", "knee", "all"])
+    r.add_argument("what", choices=["table1", "fig6", "fig7", "knee", "horizontal", "all"])
     r.add_argument("--runs", type=int, default=100, help="simulation runs per cell (default 100)")
     r.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
     r.add_argument("--methods", default=None, help="comma-separated estimator names (default: all, and oracle)")
@@ -77,7 +77,8 @@ def _parser() -> argparse.ArgumentParser:
 def _add_study_parsers(sub) -> None:
     """The ``study`` and ``report`` subcommands."""
     s = sub.add_parser("study", help="run a study file (TOML) into a resumable Parquet results store")
-    s.add_argument("file", help="study file (.toml), or the name of a shipped study (table1, fig7, knee)")
+    s.add_argument("file", help="study file (.toml), or the name of a shipped study (table1, fig7, knee, "
+                   "horizontal)")
     s.add_argument("--out", required=True, help="output folder: NAME.parquet dataset, summary and figures")
     s.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs; 1: in this process)")
     s.add_argument("--dask", default=None, metavar="local|tcp://HOST:PORT",
@@ -463,7 +464,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         bad = [m for m in methods if m not in METHODS and m != "oracle"]
         if bad:
             raise UsageError(f'invalid method "{bad[0]}" (valid: {", ".join([*METHODS, "oracle"])})')
-    todo = ["table1", "fig6", "fig7", "knee"] if args.what == "all" else [args.what]
+    todo = ["table1", "fig6", "fig7", "knee", "horizontal"] if args.what == "all" else [args.what]
     with _dask_client(args.dask, args.workers) as client:
         for what in todo:
             if what == "fig6":

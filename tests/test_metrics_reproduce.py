@@ -71,3 +71,15 @@ def test_fig6_includes_the_oracle(tmp_path):
     md = reproduce.fig6(0, out=tmp_path, methods=("filter", "oracle"))
     assert "| paper filter |" in md and "| oracle (true delta) | " in md
     assert (tmp_path / "fig6.png").stat().st_size > 10_000
+
+
+def test_horizontal_reproduction_graph_below_half_the_oracle(tmp_path):
+    """The horizontal-axis study: its table, and the graph's hinge row against the oracle's (2 runs).
+
+    Measured (100 runs, docs/reproduction.md): graph 0.02, oracle 0.45 deg; 2 runs: 0.02 and 0.37-0.45.
+    Bound: half the oracle, the issue's target."""
+    md = reproduce.horizontal(2, out=tmp_path, methods=("graph", "oracle"), workers=1, progress=False)
+    assert (tmp_path / "horizontal.md").read_text() == md and (tmp_path / "horizontal.csv").exists()
+    hinge = next(line for line in md.splitlines() if line.startswith("| hinge"))
+    graph, oracle = (float(c.split("±")[0]) for c in hinge.strip("|").split("|")[1:])
+    assert graph < 0.5 * oracle
