@@ -92,6 +92,17 @@ def _fmt(s: dict[str, Any]) -> str:
     return f"{s['mean']:.2f} ± {s['std']:.2f}"
 
 
+def _method_table(title: str, first: str, rows: Sequence[tuple[str, dict[str, Any]]], summ: Any,
+                  methods: Sequence[str]) -> list[str]:
+    """The lines of a markdown table: ``title``, then one row per ``(label, key)`` of ``rows`` with each method's
+    ``mean ± std`` of the summary entry matching ``key`` (the first column headed ``first``)."""
+    lines = [title, "", f"| {first} | " + " | ".join(_LABEL.get(m, m) for m in methods) + " |",
+             "|---|" + "---|" * len(methods)]
+    for label, key in rows:
+        lines.append(f"| {label} | " + " | ".join(_fmt(_lookup(summ, **key, method=m)) for m in methods) + " |")
+    return lines
+
+
 def _lookup(summary, **key) -> dict[str, Any]:
     for s in summary:
         if all(s.get(k) == v for k, v in key.items()):
@@ -214,10 +225,8 @@ def knee(runs: int = 100, *, out: str | Path = "docs/reproduction", workers: int
         r["scenario"] = r["sim_scenario"]
     _write_csv(outd / "knee.csv", rows)
     summ = summarize(rows, ("scenario", "method"))
-    lines = [f"RMSE (deg), mean ± std over {runs} runs, strong disturbance, orientation {orientation}.", "",
-             "| scale | " + " | ".join(_LABEL.get(m, m) for m in methods) + " |", "|---|" + "---|" * len(methods)]
-    for s in ("finger", "knee"):
-        lines.append(f"| {s} | " + " | ".join(_fmt(_lookup(summ, scenario=s, method=m)) for m in methods) + " |")
+    lines = _method_table(f"RMSE (deg), mean ± std over {runs} runs, strong disturbance, orientation {orientation}.",
+                          "scale", [(sc, {"scenario": sc}) for sc in ("finger", "knee")], summ, methods)
     lines.append(f"\nPaper (filter): finger 2.6, knee {PAPER['knee']} deg.")
     md = "\n".join(lines) + "\n"
     atomic_write_text(outd / "knee.md", md)
@@ -235,12 +244,10 @@ def horizontal(runs: int = 100, *, out: str | Path = "docs/reproduction", worker
         r["ej"] = r["sim_ej_deg"]
     _write_csv(outd / "horizontal.csv", rows)
     summ = summarize(rows, ("ej", "method"))
-    lines = [f"RMSE (deg), mean ± std over {runs} runs, horizontal hinge axis (80 deg from vertical), homogeneous "
-             f"field, orientation {orientation}.", "",
-             "| joint | " + " | ".join(_LABEL.get(m, m) for m in methods) + " |", "|---|" + "---|" * len(methods)]
-    for ej in sorted({float(r["ej"]) for r in rows}):
-        name = "hinge" if ej == 0 else f"EJ = {ej:g} deg"
-        lines.append(f"| {name} | " + " | ".join(_fmt(_lookup(summ, ej=ej, method=m)) for m in methods) + " |")
+    ejs = sorted({float(r["ej"]) for r in rows})
+    lines = _method_table(f"RMSE (deg), mean ± std over {runs} runs, horizontal hinge axis (80 deg from vertical), "
+                          f"homogeneous field, orientation {orientation}.", "joint",
+                          [("hinge" if ej == 0 else f"EJ = {ej:g} deg", {"ej": ej}) for ej in ejs], summ, methods)
     md = "\n".join(lines) + "\n"
     atomic_write_text(outd / "horizontal.md", md)
     return md
